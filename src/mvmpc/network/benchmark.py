@@ -1,0 +1,181 @@
+"""Build the paper's 20 kV rural benchmark as a pandapower network.
+
+Names are part of the interface: MV buses ``N01`` (132 kV side of the OLTC) ... ``N32``; LV buses
+``LV1.05`` ...; loads as in Table 8 (``N03``, ``N27.2``, ...); static generators ``DG1`` ... ``DG8``;
+transformers as in Table 5 (``TR AT/MT`` is the OLTC); lines as in Table 7.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+
+import pandapower as pp
+
+from mvmpc.network.tables import assumptions, check_hour, read_table
+
+OLTC_NAME = "TR AT/MT"
+BUSBAR = "N02"
+SLACK_BUS = "N01"
+
+
+def _norm(type_name: str) -> str:
+    return re.sub(r"\s+", "", type_name)
+
+
+def _mv_node_of_trafo(trafo_name: str) -> str:
+    # "TR2.27.1" -> "N27"; "TR1.05" -> "N05"
+    number = trafo_name.split(".")[1]
+    return f"N{number}"
+
+
+def benchmark_net(hour: str = "7am", *, tap_pos: int | None = None) -> pp.pandapowerNet:
+    """Return the benchmark network at one of the paper's operating points.
+
+    Parameters
+    ----------
+    hour : {"1am", "7am", "1pm", "7pm"}
+        Operating point: loads from Table 8 and DG active powers from Table 2 at that hour.
+    tap_pos : int, optional
+        OLTC position (-6 ... +6); default from ``assumptions.toml`` (-3).
+
+    Returns
+    -------
+    pandapower.pandapowerNet
+        All DGs at unity power factor (``q_mvar = 0``). ``net.bus`` carries extra columns ``feeder``
+        (0 for the substation, 1 or 2) and ``dist_km`` (line distance from N02). Loads use the ZIP
+        percentages of ``assumptions.toml``. ``net.sgen`` carries ``dg_type`` (TG/PV/AE) and
+        ``p_nominal_mw`` from Table 2.
+    """
+    check_hour(hour)
+    a = assumptions()
+    dgs = read_table("dg")
+    hv = read_table("hv_mv_transformer").iloc[0]
+    lv_types = read_table("mv_lv_transformer_types").set_index("model")
+    trafos = read_table("transformers")
+    line_types = read_table("line_types")
+    lines = read_table("lines")
+    loads = read_table("loads")
+
+    net = pp.create_empty_network(name=f"Farina MV benchmark {hour}", f_hz=a["lines"]["frequency_hz"])
+
+    grid = a["grid"]
+    oltc = a["oltc"]
+    bus = {}
+    bus["N01"] = pp.create_bus(net, vn_kv=oltc["vn_hv_kv"], name="N01", zone="substation")
+    mv_names = {f"N{i:02d}" for i in range(2, 33)}
+    for name in sorted(mv_names):
+        bus[name] = pp.create_bus(net, vn_kv=oltc["vn_lv_kv"], name=name)
+    pp.create_ext_grid(
+        net, bus["N01"], vm_pu=grid["vm_pu"], va_degree=grid["va_degree"], name="HV grid",
+        s_sc_max_mva=grid["s_sc_max_mva"], rx_max=grid["rx_max"],
+    )
+
+    # HV/MV OLTC transformer (Table 3). Copper losses -> vkr = P_cu / S_n.
+    sn = float(hv["sn_mva"])
+    pp.create_transformer_from_parameters(
+        net, bus["N01"], bus["N02"], sn_mva=sn, vn_hv_kv=oltc["vn_hv_kv"], vn_lv_kv=oltc["vn_lv_kv"],
+        vk_percent=float(hv["vk_percent"]), vkr_percent=float(hv["copper_losses_kw"]) / (10 * sn),
+        pfe_kw=oltc["pfe_kw"], i0_percent=oltc["i0_percent"], shift_degree=0.0,
+        tap_side=oltc["tap_side"], tap_neutral=oltc["tap_neutral"], tap_min=int(hv["tap_min"]),
+        tap_max=int(hv["tap_max"]), tap_step_percent=float(hv["tap_step_percent"]),
+        tap_changer_type="Ratio",
+        tap_pos=oltc["initial_tap"] if tap_pos is None else int(tap_pos), name=OLTC_NAME,
+    )
+
+    # Lines (Tables 6 and 7): X = 2 pi f L, C in nF/km for pandapower.
+    f = a["lines"]["frequency_hz"]
+    lt = {_norm(r["name"]): r for _, r in line_types.iterrows()}
+    ratings = {_norm(k): v for k, v in a["lines"]["max_i_ka"].items()}
+    for _, row in lines.iterrows():
+        t = lt[_norm(row["type"])]
+        m = re.fullmatch(r"D(\d)-(\d\d)_(\d\d)", row["name"])
+        if m is None:
+            raise ValueError(f"line name {row['name']!r} does not follow D<feeder>-<from>_<to>")
+        pp.create_line_from_parameters(
+            net, bus[f"N{m.group(2)}"], bus[f"N{m.group(3)}"], length_km=float(row["length_km"]),
+            r_ohm_per_km=float(t["r_ohm_per_km"]),
+            x_ohm_per_km=2 * math.pi * f * float(t["l_mh_per_km"]) * 1e-3,
+            c_nf_per_km=float(t["c_uf_per_km"]) * 1e3, max_i_ka=ratings[_norm(t["name"])],
+            name=row["name"], type="cs" if t["kind"] == "cable" else "ol",
+        )
+
+    # MV/LV transformers (Tables 4 and 5) and their LV buses.
+    mvlv = a["mv_lv_transformers"]
+    lv_bus_of_load = {}
+    for _, row in trafos.iterrows():
+        if row["name"] == OLTC_NAME:
+            continue
+        ty = lv_types.loc[row["type"]]
+        sn_t = float(ty["sn_kva"]) / 1e3
+        lv_name = "LV" + row["name"][2:]
+        bus[lv_name] = pp.create_bus(net, vn_kv=mvlv["vn_lv_kv"], name=lv_name)
+        pp.create_transformer_from_parameters(
+            net, bus[_mv_node_of_trafo(row["name"])], bus[lv_name], sn_mva=sn_t,
+            vn_hv_kv=mvlv["vn_hv_kv"], vn_lv_kv=mvlv["vn_lv_kv"], vk_percent=float(ty["vk_percent"]),
+            vkr_percent=float(ty["copper_losses_kw"]) / (10 * sn_t), pfe_kw=mvlv["pfe_kw"],
+            i0_percent=mvlv["i0_percent"], shift_degree=0.0, name=row["name"],
+        )
+        lv_bus_of_load[mvlv["lv_load_of"][row["name"]]] = bus[lv_name]
+
+    # Loads (Table 8).
+    zip_ = a["loads"]
+    mv_of = a["mv_loads"]
+    for _, row in loads.iterrows():
+        name, kind = row["name"], row["type"]
+        if kind.endswith("-LV"):
+            if name not in lv_bus_of_load:
+                raise ValueError(f"LV load {name} has no MV/LV transformer in assumptions.toml")
+            b = lv_bus_of_load[name]
+        else:
+            b = bus[mv_of.get(name, name)]
+        pp.create_load(
+            net, b, p_mw=float(row[f"p_{hour}_mw"]), q_mvar=float(row[f"q_{hour}_mvar"]), name=name,
+            type=kind, **zip_,
+        )
+
+    # DGs (Table 2) at the nodes of the placement assumption, unity power factor.
+    place = a["placement"]
+    pf_rated = a["dgs"]["rated_power_factor"]
+    for _, row in dgs.iterrows():
+        pp.create_sgen(
+            net, bus[place[row["name"]]], p_mw=float(row[f"p_{hour}_mw"]), q_mvar=0.0,
+            sn_mva=float(row["p_nominal_mw"]) / pf_rated, name=row["name"], type=row["type"],
+        )
+    net.sgen["dg_type"] = dgs["type"].to_numpy()
+    net.sgen["p_nominal_mw"] = dgs["p_nominal_mw"].to_numpy(dtype=float)
+    net.sgen["feeder"] = dgs["feeder"].to_numpy(dtype=int)
+
+    _annotate_feeders(net)
+    return net
+
+
+def _annotate_feeders(net: pp.pandapowerNet) -> None:
+    """Add ``feeder`` and ``dist_km`` (from the busbar N02, along lines) to ``net.bus``."""
+    import networkx as nx
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g = pp.topology.create_nxgraph(net, calc_branch_impedances=False, include_trafos=True)
+    busbar = int(net.bus.index[net.bus.name == BUSBAR][0])
+    for u, v, data in g.edges(data=True):
+        data["w"] = float(data.get("weight", 0.0) or 0.0)
+    line_len = {}
+    for idx, ln in net.line.iterrows():
+        line_len[frozenset((ln.from_bus, ln.to_bus))] = ln.length_km
+    h = nx.Graph()
+    h.add_nodes_from(g.nodes)
+    for u, v in g.edges():
+        h.add_edge(u, v, w=line_len.get(frozenset((u, v)), 0.0))
+    dist = nx.single_source_dijkstra_path_length(h, busbar, weight="w")
+    net.bus["dist_km"] = [float(dist.get(b, 0.0)) for b in net.bus.index]
+    feeder = {}
+    for idx, ln in net.line.iterrows():
+        fd = int(ln["name"][1])
+        feeder[ln.from_bus] = feeder[ln.to_bus] = fd
+    for _, tr in net.trafo.iterrows():
+        if tr.lv_bus not in feeder and tr.hv_bus in feeder:
+            feeder[tr.lv_bus] = feeder[tr.hv_bus]
+    feeder[busbar] = 0
+    net.bus["feeder"] = [int(feeder.get(b, 0)) for b in net.bus.index]
