@@ -7,8 +7,8 @@ Stated once here; every module imports these helpers instead of re-deriving them
 * A power-factor reference ``pf`` lies in ``(0, 1]`` and always means **absorbing** (under-excited)
   operation, as in the paper (bounds 0.6 ... 1): ``Q = -P * tan(acos(pf))``. ``pf = 1`` is unity.
 * Voltages are in p.u. of the bus nominal voltage; powers in MW / Mvar unless a name says ``_pu``.
-* OLTC tap positions are integers; the tap changer sits on the HV winding, so a **higher** tap position
-  **lowers** the MV busbar voltage.
+* OLTC tap positions are integers; the tap changer sits on the HV winding, so a **higher** tap
+  position **lowers** the MV busbar voltage.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def q_from_pf(p_mw: ArrayLike, pf: ArrayLike) -> NDArray[np.float64]:
     Returns
     -------
     numpy.ndarray
-        Reactive power (Mvar, positive when injected), ``-P * tan(acos(pf))``, so ``<= 0`` for P >= 0.
+        Reactive power (Mvar, positive when injected), ``-P * tan(acos(pf))``: ``<= 0`` for P >= 0.
 
     Raises
     ------

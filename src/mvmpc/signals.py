@@ -51,15 +51,19 @@ class Measurement:
         try:
             return self.vm_pu[[idx[n] for n in names]]
         except KeyError as exc:
-            raise KeyError(f"bus {exc.args[0]!r} is not measured; measured: {self.bus_names}") from None
+            msg = f"bus {exc.args[0]!r} is not measured; measured: {self.bus_names}"
+            raise KeyError(msg) from None
 
-    def dg(self, names: tuple[str, ...] | list[str]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def dg(
+        self, names: tuple[str, ...] | list[str]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(P in MW, Q in Mvar) of ``names`` in that order; raises KeyError for an unknown DG."""
         idx = {n: i for i, n in enumerate(self.dg_names)}
         try:
             sel = [idx[n] for n in names]
         except KeyError as exc:
-            raise KeyError(f"DG {exc.args[0]!r} is not measured; measured: {self.dg_names}") from None
+            msg = f"DG {exc.args[0]!r} is not measured; measured: {self.dg_names}"
+            raise KeyError(msg) from None
         return self.p_mw[sel], self.q_mvar[sel]
 
 
@@ -73,6 +77,9 @@ class Setpoints:
         Power-factor reference per DG, absorbing convention, in (0, 1].
     q_ref_mvar : mapping of str to float
         Reactive-power reference per DG (Mvar, + injected); overrides a pf reference for that DG.
+    p_ref_mw : mapping of str to float
+        Active-power reference per DG (MW): the set point of the DG's prime mover (or converter),
+        which its output follows with the DG's own dynamics.
     tap_step : int
         Relative OLTC command: +1 raises the tap position (lowers the MV busbar voltage), -1 lowers
         it, 0 does nothing. Executed after the tap changer's operating time.
@@ -80,4 +87,5 @@ class Setpoints:
 
     pf_ref: Mapping[str, float] = field(default_factory=dict)
     q_ref_mvar: Mapping[str, float] = field(default_factory=dict)
+    p_ref_mw: Mapping[str, float] = field(default_factory=dict)
     tap_step: int = 0

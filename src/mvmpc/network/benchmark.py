@@ -1,15 +1,14 @@
 """Build the paper's 20 kV rural benchmark as a pandapower network.
 
 Names are part of the interface: MV buses ``N01`` (132 kV side of the OLTC) ... ``N32``; LV buses
-``LV1.05`` ...; loads as in Table 8 (``N03``, ``N27.2``, ...); static generators ``DG1`` ... ``DG8``;
-transformers as in Table 5 (``TR AT/MT`` is the OLTC); lines as in Table 7.
+``LV1.05`` ...; loads as in Table 8 (``N03``, ``N27.2``, ...); static generators ``DG1`` ...
+``DG8``; transformers as in Table 5 (``TR AT/MT`` is the OLTC); lines as in Table 7.
 """
 
 from __future__ import annotations
 
 import math
 import re
-import warnings
 
 import pandapower as pp
 
@@ -58,7 +57,9 @@ def benchmark_net(hour: str = "7am", *, tap_pos: int | None = None) -> pp.pandap
     lines = read_table("lines")
     loads = read_table("loads")
 
-    net = pp.create_empty_network(name=f"Farina MV benchmark {hour}", f_hz=a["lines"]["frequency_hz"])
+    net = pp.create_empty_network(
+        name=f"Farina MV benchmark {hour}", f_hz=a["lines"]["frequency_hz"]
+    )
 
     grid = a["grid"]
     oltc = a["oltc"]
@@ -68,20 +69,37 @@ def benchmark_net(hour: str = "7am", *, tap_pos: int | None = None) -> pp.pandap
     for name in sorted(mv_names):
         bus[name] = pp.create_bus(net, vn_kv=oltc["vn_lv_kv"], name=name)
     pp.create_ext_grid(
-        net, bus["N01"], vm_pu=grid["vm_pu"], va_degree=grid["va_degree"], name="HV grid",
-        s_sc_max_mva=grid["s_sc_max_mva"], rx_max=grid["rx_max"],
+        net,
+        bus["N01"],
+        vm_pu=grid["vm_pu"],
+        va_degree=grid["va_degree"],
+        name="HV grid",
+        s_sc_max_mva=grid["s_sc_max_mva"],
+        rx_max=grid["rx_max"],
     )
 
     # HV/MV OLTC transformer (Table 3). Copper losses -> vkr = P_cu / S_n.
     sn = float(hv["sn_mva"])
     pp.create_transformer_from_parameters(
-        net, bus["N01"], bus["N02"], sn_mva=sn, vn_hv_kv=oltc["vn_hv_kv"], vn_lv_kv=oltc["vn_lv_kv"],
-        vk_percent=float(hv["vk_percent"]), vkr_percent=float(hv["copper_losses_kw"]) / (10 * sn),
-        pfe_kw=oltc["pfe_kw"], i0_percent=oltc["i0_percent"], shift_degree=0.0,
-        tap_side=oltc["tap_side"], tap_neutral=oltc["tap_neutral"], tap_min=int(hv["tap_min"]),
-        tap_max=int(hv["tap_max"]), tap_step_percent=float(hv["tap_step_percent"]),
+        net,
+        bus["N01"],
+        bus["N02"],
+        sn_mva=sn,
+        vn_hv_kv=oltc["vn_hv_kv"],
+        vn_lv_kv=oltc["vn_lv_kv"],
+        vk_percent=float(hv["vk_percent"]),
+        vkr_percent=float(hv["copper_losses_kw"]) / (10 * sn),
+        pfe_kw=oltc["pfe_kw"],
+        i0_percent=oltc["i0_percent"],
+        shift_degree=0.0,
+        tap_side=oltc["tap_side"],
+        tap_neutral=oltc["tap_neutral"],
+        tap_min=int(hv["tap_min"]),
+        tap_max=int(hv["tap_max"]),
+        tap_step_percent=float(hv["tap_step_percent"]),
         tap_changer_type="Ratio",
-        tap_pos=oltc["initial_tap"] if tap_pos is None else int(tap_pos), name=OLTC_NAME,
+        tap_pos=oltc["initial_tap"] if tap_pos is None else int(tap_pos),
+        name=OLTC_NAME,
     )
 
     # Lines (Tables 6 and 7): X = 2 pi f L, C in nF/km for pandapower.
@@ -94,11 +112,16 @@ def benchmark_net(hour: str = "7am", *, tap_pos: int | None = None) -> pp.pandap
         if m is None:
             raise ValueError(f"line name {row['name']!r} does not follow D<feeder>-<from>_<to>")
         pp.create_line_from_parameters(
-            net, bus[f"N{m.group(2)}"], bus[f"N{m.group(3)}"], length_km=float(row["length_km"]),
+            net,
+            bus[f"N{m.group(2)}"],
+            bus[f"N{m.group(3)}"],
+            length_km=float(row["length_km"]),
             r_ohm_per_km=float(t["r_ohm_per_km"]),
             x_ohm_per_km=2 * math.pi * f * float(t["l_mh_per_km"]) * 1e-3,
-            c_nf_per_km=float(t["c_uf_per_km"]) * 1e3, max_i_ka=ratings[_norm(t["name"])],
-            name=row["name"], type="cs" if t["kind"] == "cable" else "ol",
+            c_nf_per_km=float(t["c_uf_per_km"]) * 1e3,
+            max_i_ka=ratings[_norm(t["name"])],
+            name=row["name"],
+            type="cs" if t["kind"] == "cable" else "ol",
         )
 
     # MV/LV transformers (Tables 4 and 5) and their LV buses.
@@ -112,10 +135,18 @@ def benchmark_net(hour: str = "7am", *, tap_pos: int | None = None) -> pp.pandap
         lv_name = "LV" + row["name"][2:]
         bus[lv_name] = pp.create_bus(net, vn_kv=mvlv["vn_lv_kv"], name=lv_name)
         pp.create_transformer_from_parameters(
-            net, bus[_mv_node_of_trafo(row["name"])], bus[lv_name], sn_mva=sn_t,
-            vn_hv_kv=mvlv["vn_hv_kv"], vn_lv_kv=mvlv["vn_lv_kv"], vk_percent=float(ty["vk_percent"]),
-            vkr_percent=float(ty["copper_losses_kw"]) / (10 * sn_t), pfe_kw=mvlv["pfe_kw"],
-            i0_percent=mvlv["i0_percent"], shift_degree=0.0, name=row["name"],
+            net,
+            bus[_mv_node_of_trafo(row["name"])],
+            bus[lv_name],
+            sn_mva=sn_t,
+            vn_hv_kv=mvlv["vn_hv_kv"],
+            vn_lv_kv=mvlv["vn_lv_kv"],
+            vk_percent=float(ty["vk_percent"]),
+            vkr_percent=float(ty["copper_losses_kw"]) / (10 * sn_t),
+            pfe_kw=mvlv["pfe_kw"],
+            i0_percent=mvlv["i0_percent"],
+            shift_degree=0.0,
+            name=row["name"],
         )
         lv_bus_of_load[mvlv["lv_load_of"][row["name"]]] = bus[lv_name]
 
@@ -131,8 +162,13 @@ def benchmark_net(hour: str = "7am", *, tap_pos: int | None = None) -> pp.pandap
         else:
             b = bus[mv_of.get(name, name)]
         pp.create_load(
-            net, b, p_mw=float(row[f"p_{hour}_mw"]), q_mvar=float(row[f"q_{hour}_mvar"]), name=name,
-            type=kind, **zip_,
+            net,
+            b,
+            p_mw=float(row[f"p_{hour}_mw"]),
+            q_mvar=float(row[f"q_{hour}_mvar"]),
+            name=name,
+            type=kind,
+            **zip_,
         )
 
     # DGs (Table 2) at the nodes of the placement assumption, unity power factor.
@@ -140,8 +176,13 @@ def benchmark_net(hour: str = "7am", *, tap_pos: int | None = None) -> pp.pandap
     pf_rated = a["dgs"]["rated_power_factor"]
     for _, row in dgs.iterrows():
         pp.create_sgen(
-            net, bus[place[row["name"]]], p_mw=float(row[f"p_{hour}_mw"]), q_mvar=0.0,
-            sn_mva=float(row["p_nominal_mw"]) / pf_rated, name=row["name"], type=row["type"],
+            net,
+            bus[place[row["name"]]],
+            p_mw=float(row[f"p_{hour}_mw"]),
+            q_mvar=0.0,
+            sn_mva=float(row["p_nominal_mw"]) / pf_rated,
+            name=row["name"],
+            type=row["type"],
         )
     net.sgen["dg_type"] = dgs["type"].to_numpy()
     net.sgen["p_nominal_mw"] = dgs["p_nominal_mw"].to_numpy(dtype=float)
@@ -152,30 +193,21 @@ def benchmark_net(hour: str = "7am", *, tap_pos: int | None = None) -> pp.pandap
 
 
 def _annotate_feeders(net: pp.pandapowerNet) -> None:
-    """Add ``feeder`` and ``dist_km`` (from the busbar N02, along lines) to ``net.bus``."""
+    """Add ``feeder`` and ``dist_km`` (line distance from the busbar N02) to ``net.bus``."""
     import networkx as nx
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        g = pp.topology.create_nxgraph(net, calc_branch_impedances=False, include_trafos=True)
+    g = nx.Graph()
+    g.add_nodes_from(net.bus.index)
+    for ln in net.line.itertuples():
+        g.add_edge(ln.from_bus, ln.to_bus, km=ln.length_km, feeder=int(ln.name[1]))
+    for tr in net.trafo.itertuples():
+        g.add_edge(tr.hv_bus, tr.lv_bus, km=0.0, feeder=0)
     busbar = int(net.bus.index[net.bus.name == BUSBAR][0])
-    for u, v, data in g.edges(data=True):
-        data["w"] = float(data.get("weight", 0.0) or 0.0)
-    line_len = {}
-    for idx, ln in net.line.iterrows():
-        line_len[frozenset((ln.from_bus, ln.to_bus))] = ln.length_km
-    h = nx.Graph()
-    h.add_nodes_from(g.nodes)
-    for u, v in g.edges():
-        h.add_edge(u, v, w=line_len.get(frozenset((u, v)), 0.0))
-    dist = nx.single_source_dijkstra_path_length(h, busbar, weight="w")
+    dist = nx.single_source_dijkstra_path_length(g, busbar, weight="km")
     net.bus["dist_km"] = [float(dist.get(b, 0.0)) for b in net.bus.index]
-    feeder = {}
-    for idx, ln in net.line.iterrows():
-        fd = int(ln["name"][1])
-        feeder[ln.from_bus] = feeder[ln.to_bus] = fd
-    for _, tr in net.trafo.iterrows():
-        if tr.lv_bus not in feeder and tr.hv_bus in feeder:
-            feeder[tr.lv_bus] = feeder[tr.hv_bus]
-    feeder[busbar] = 0
-    net.bus["feeder"] = [int(feeder.get(b, 0)) for b in net.bus.index]
+    # a bus belongs to the feeder of the first line on its path from the busbar
+    feeder = dict.fromkeys(net.bus.index, 0)
+    for b, path in nx.single_source_shortest_path(g, busbar).items():
+        if len(path) > 1 and g.edges[path[0], path[1]]["feeder"]:
+            feeder[b] = g.edges[path[0], path[1]]["feeder"]
+    net.bus["feeder"] = [feeder[b] for b in net.bus.index]

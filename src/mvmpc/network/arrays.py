@@ -1,0 +1,164 @@
+"""Pure-array view of a pandapower network: the one place that reads pandapower internals.
+
+The dynamic plant, the fast power flow and the placement search work on :class:`NetworkArrays`;
+everything pandapower-specific stays in this module. The bus admittance matrix is taken from
+pandapower's own model (``net._ppc["internal"]["Ybus"]``, private API: pinned pandapower version,
+and tests compare the resulting power flow with ``runpp`` to 1e-8 p.u.).
+"""
+
+from __future__ import annotations
+
+import copy
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import pandapower as pp
+from numpy.typing import NDArray
+from scipy import sparse
+
+
+class NetworkModelError(ValueError):
+    """The pandapower net cannot be represented (unsupported element, topology or data)."""
+
+
+@dataclass(frozen=True)
+class NetworkArrays:
+    """Arrays describing one network state, in a fixed bus order.
+
+    All per-unit quantities are on ``base_mva`` and the bus nominal voltages.
+
+    Attributes
+    ----------
+    bus_names : tuple of str
+        Names of the in-service buses, in array order (the pandapower bus order).
+    bus_index : numpy.ndarray
+        pandapower bus indices, in array order.
+    base_mva : float
+        System power base (MVA).
+    ybus : scipy.sparse.csr_matrix
+        Bus admittance matrix (p.u.) of lines, transformers at their tap and shunts; loads and
+        generators are not in it.
+    slack : int
+        Array position of the external-grid bus; ``v_slack`` its complex voltage (p.u.).
+    load_names, load_bus, load_s_pu, load_zip : arrays
+        Load names, bus positions, nominal complex powers (p.u., consumption positive, already
+        multiplied by ``scaling``; zero when out of service) and ZIP fractions as an (n_load, 4)
+        array of (z_p, i_p, z_q, i_q) in [0, 1]; the constant-power part is the remainder.
+    sgen_names, sgen_bus, sgen_s_pu, sgen_sn_mva : arrays
+        Static generators: names, bus positions, complex power (p.u., injection positive) and
+        rating (MVA).
+    trafo_names : tuple of str
+        Transformer names (for tap-dependent rebuilds).
+    """
+
+    bus_names: tuple[str, ...]
+    bus_index: NDArray[np.int64]
+    base_mva: float
+    ybus: sparse.csr_matrix
+    slack: int
+    v_slack: complex
+    load_names: tuple[str, ...]
+    load_bus: NDArray[np.int64]
+    load_s_pu: NDArray[np.complex128]
+    load_zip: NDArray[np.float64]
+    sgen_names: tuple[str, ...]
+    sgen_bus: NDArray[np.int64]
+    sgen_s_pu: NDArray[np.complex128]
+    sgen_sn_mva: NDArray[np.float64]
+
+    def bus_pos(self, name: str) -> int:
+        """Array position of the bus called ``name``; KeyError naming the known buses otherwise."""
+        try:
+            return self.bus_names.index(name)
+        except ValueError:
+            raise KeyError(f"unknown bus {name!r}") from None
+
+
+def _check_supported(net: pp.pandapowerNet) -> None:
+    if len(net.ext_grid[net.ext_grid.in_service]) != 1:
+        raise NetworkModelError(
+            f"need exactly one in-service ext_grid, found {int(net.ext_grid.in_service.sum())}"
+        )
+    for table in ("gen", "trafo3w", "impedance", "ward", "xward", "dcline", "storage", "svc"):
+        if table in net and len(net[table]) and net[table].get("in_service", True).any():
+            raise NetworkModelError(f"pandapower element table {table!r} is not supported")
+    names = net.bus.name
+    if names.isna().any() or names.duplicated().any():
+        raise NetworkModelError("every bus needs a unique name")
+
+
+def ybus_of(net: pp.pandapowerNet) -> tuple[sparse.csr_matrix, NDArray[np.int64], float]:
+    """Bus admittance matrix of ``net`` in pandapower's model, in ``net.bus`` order.
+
+    Returns
+    -------
+    ybus : scipy.sparse.csr_matrix
+        Complex admittance (p.u. on ``base_mva``), rows/columns in the order of in-service buses.
+    bus_index : numpy.ndarray
+        pandapower indices of those buses.
+    base_mva : float
+    """
+    work = copy.deepcopy(net)
+    # A flat start with no injections always converges in one or two iterations and leaves
+    # pandapower's internal model (Ybus with taps and shunts) in work._ppc.
+    work.load["in_service"] = False
+    work.sgen["in_service"] = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        pp.runpp(work, numba=False, init="flat", calculate_voltage_angles=True)
+    ppc = work._ppc
+    lookup = work._pd2ppc_lookups["bus"]
+    in_service = net.bus.index[net.bus.in_service.astype(bool)].to_numpy()
+    pos = lookup[in_service]
+    if len(np.unique(pos)) != len(pos):
+        raise NetworkModelError("buses joined by bus-bus switches are not supported; merge them")
+    ybus = ppc["internal"]["Ybus"]
+    if ybus.shape[0] != len(ppc["bus"]):
+        raise NetworkModelError("isolated or out-of-service buses are not supported; drop them")
+    ybus = sparse.csr_matrix(ybus)[pos][:, pos]
+    return ybus.tocsr(), in_service.astype(np.int64), float(ppc["baseMVA"])
+
+
+def network_arrays(net: pp.pandapowerNet) -> NetworkArrays:
+    """Extract :class:`NetworkArrays` from a pandapower net (which is not modified)."""
+    _check_supported(net)
+    ybus, bus_index, base = ybus_of(net)
+    pos = {int(b): i for i, b in enumerate(bus_index)}
+    names = tuple(str(n) for n in net.bus.name.loc[bus_index])
+
+    eg = net.ext_grid[net.ext_grid.in_service].iloc[0]
+    v_slack = complex(eg.vm_pu * np.exp(1j * np.deg2rad(eg.va_degree)))
+
+    ld = net.load
+    on = ld.in_service.astype(float).to_numpy()
+    scale = ld.scaling.to_numpy(dtype=float) * on
+    load_s = (ld.p_mw.to_numpy(float) + 1j * ld.q_mvar.to_numpy(float)) * scale / base
+    zip_ = np.column_stack(
+        [
+            ld[c].fillna(0.0).to_numpy(float) / 100.0
+            for c in ("const_z_p_percent", "const_i_p_percent", "const_z_q_percent",
+                      "const_i_q_percent")
+        ]
+    ) if len(ld) else np.zeros((0, 4))
+    if np.any(zip_ < 0) or np.any(zip_[:, 0] + zip_[:, 1] > 1 + 1e-12) or np.any(
+        zip_[:, 2] + zip_[:, 3] > 1 + 1e-12
+    ):
+        raise NetworkModelError("load ZIP percentages must be >= 0 and sum to at most 100 per axis")
+    try:
+        load_bus = np.array([pos[int(b)] for b in ld.bus], dtype=np.int64)
+        sg = net.sgen
+        sgen_bus = np.array([pos[int(b)] for b in sg.bus], dtype=np.int64)
+    except KeyError as exc:
+        raise NetworkModelError(f"element connected to out-of-service bus {exc.args[0]}") from None
+    sg_on = sg.in_service.astype(float).to_numpy() * sg.scaling.to_numpy(dtype=float)
+    sgen_s = (sg.p_mw.to_numpy(float) + 1j * sg.q_mvar.to_numpy(float)) * sg_on / base
+    sn = sg.sn_mva.to_numpy(dtype=float) if "sn_mva" in sg else np.full(len(sg), np.nan)
+    return NetworkArrays(
+        bus_names=names, bus_index=bus_index, base_mva=base, ybus=ybus,
+        slack=pos[int(eg.bus)], v_slack=v_slack,
+        load_names=tuple(str(n) for n in ld.name), load_bus=load_bus,
+        load_s_pu=load_s.astype(np.complex128), load_zip=zip_,
+        sgen_names=tuple(str(n) for n in sg.name), sgen_bus=sgen_bus,
+        sgen_s_pu=sgen_s.astype(np.complex128), sgen_sn_mva=sn,
+    )

@@ -1,0 +1,62 @@
+"""The fast fixed-point power flow equals pandapower runpp within 1e-8 p.u."""
+
+import copy
+
+import numpy as np
+import pandapower as pp
+import pytest
+
+from mvmpc.conventions import q_from_pf
+from mvmpc.network import HOURS, benchmark_net
+from mvmpc.network.arrays import NetworkModelError, network_arrays
+from mvmpc.network.powerflow import solve_power_flow
+
+
+def _complex_v(net, order):
+    r = net.res_bus.loc[order]
+    return r.vm_pu.to_numpy() * np.exp(1j * np.deg2rad(r.va_degree.to_numpy()))
+
+
+@pytest.mark.parametrize("hour", HOURS)
+@pytest.mark.parametrize("pf", [1.0, 0.8])
+def test_matches_runpp(hour, pf):
+    net = benchmark_net(hour)
+    m = net.sgen.name.isin(["DG4", "DG5", "DG6", "DG7", "DG8"])
+    net.sgen.loc[m, "q_mvar"] = q_from_pf(net.sgen.loc[m, "p_mw"], pf)
+    ref = copy.deepcopy(net)
+    pp.runpp(ref, numba=False, tolerance_mva=1e-12, max_iteration=50)
+    a = network_arrays(net)
+    res = solve_power_flow(a)
+    assert res.converged
+    assert np.max(np.abs(res.v - _complex_v(ref, a.bus_index))) < 1e-8
+
+
+@pytest.mark.parametrize("tap", [-6, 0, 6])
+def test_matches_runpp_other_taps_and_zip(tap):
+    net = benchmark_net("1pm", tap_pos=tap)
+    # ZIP loads on buses without DGs, where pandapower applies the fractions to the load alone
+    dg_buses = set(net.sgen.bus)
+    free = ~net.load.bus.isin(dg_buses)
+    net.load.loc[free, "const_z_q_percent"] = 100.0
+    net.load.loc[free, "const_i_p_percent"] = 60.0
+    net.load.loc[free, "const_z_p_percent"] = 20.0
+    net.load.loc[net.load.name == "N05", "in_service"] = False
+    net.load.loc[net.load.name == "N08", "scaling"] = 1.7
+    ref = copy.deepcopy(net)
+    pp.runpp(ref, numba=False, tolerance_mva=1e-12, max_iteration=50)
+    a = network_arrays(net)
+    res = solve_power_flow(a)
+    assert np.max(np.abs(res.v - _complex_v(ref, a.bus_index))) < 1e-8
+
+
+def test_rejects_two_slacks():
+    net = benchmark_net("7am")
+    pp.create_ext_grid(net, int(net.bus.index[net.bus.name == "N32"][0]))
+    with pytest.raises(NetworkModelError, match="exactly one"):
+        network_arrays(net)
+
+
+def test_unknown_bus_name():
+    a = network_arrays(benchmark_net("7am"))
+    with pytest.raises(KeyError, match="N99"):
+        a.bus_pos("N99")

@@ -1,0 +1,24 @@
+"""The command line: output a user reads, files it writes, clean errors."""
+
+from mvmpc.cli import main
+
+
+def test_network_command_prints_and_plots(tmp_path, capsys):
+    png = tmp_path / "profile.png"
+    assert main(["network", "--hour", "7am", "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "N18" in out and "NO" in out  # N18 is out of band at 7am, unity pf
+    assert "OLTC tap position: -3" in out
+    assert png.stat().st_size > 10_000
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_network_command_pf_brings_in_band(capsys):
+    assert main(["network", "--hour", "7am", "--pf", "0.9"]) == 0
+    out = capsys.readouterr().out
+    assert " NO" not in out
+
+
+def test_bad_pf_is_a_user_error(capsys):
+    assert main(["network", "--pf", "1.5"]) == 2
+    assert "--pf must be in (0, 1]" in capsys.readouterr().err
