@@ -1,1 +1,56 @@
-"""mvmpc.identification."""
+"""Identification of the paper's truncated impulse-response model from plant experiments.
+
+* :mod:`~mvmpc.identification.model`: :class:`ImpulseResponseModel` and its ``.npz`` file format.
+* :mod:`~mvmpc.identification.experiments`: step and random-binary experiments on any
+  :class:`PlantLike`, driven by an :class:`IdentificationConfig`, and held-out validation.
+* :mod:`~mvmpc.identification.fir`: :class:`FIRRegressor`, regularised least-squares FIR fit.
+* :mod:`~mvmpc.identification.metrics`: :func:`nrmse` (fit) and :func:`vaf`.
+"""
+
+from mvmpc.identification.experiments import (
+    ExperimentRecord,
+    FIRIdentification,
+    IdentificationConfig,
+    PlantLike,
+    SetPRef,
+    StepIdentification,
+    ValidationResult,
+    evaluate,
+    identify_fir,
+    identify_step,
+    prbs_experiment,
+    step_experiments,
+    validate_model,
+)
+from mvmpc.identification.fir import FIRRegressor, lagged_regressor
+from mvmpc.identification.metrics import nrmse, vaf
+from mvmpc.identification.model import (
+    ImpulseResponseModel,
+    ModelCompatibilityError,
+    ModelFileError,
+    fir_response,
+)
+
+__all__ = [
+    "ExperimentRecord",
+    "FIRIdentification",
+    "FIRRegressor",
+    "IdentificationConfig",
+    "ImpulseResponseModel",
+    "ModelCompatibilityError",
+    "ModelFileError",
+    "PlantLike",
+    "SetPRef",
+    "StepIdentification",
+    "ValidationResult",
+    "evaluate",
+    "fir_response",
+    "identify_fir",
+    "identify_step",
+    "lagged_regressor",
+    "nrmse",
+    "prbs_experiment",
+    "step_experiments",
+    "vaf",
+    "validate_model",
+]

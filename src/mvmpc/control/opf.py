@@ -1,0 +1,579 @@
+"""Upper layer of the control hierarchy: a static AC OPF that computes the MPC's references.
+
+Section II of Farina et al.: "at the upper layer (tertiary control) a static OPF is periodically
+solved and the optimal voltage profiles along the distribution network are computed". The paper does
+not state the OPF; we use the usual one for this set-up:
+
+* decision variables: the reactive powers of the manipulated DGs (DG4 ... DG8), each inside its
+  power-factor range (absorbing only by default:
+  ``q in [-P tan(acos(pf_min)), -P tan(acos(pf_max))]``);
+* everything else fixed at the caller's operating point: DG active powers, the P and Q of the other
+  (measured-disturbance) DGs, loads, the OLTC tap and the external-grid voltage;
+* constraints: AC power flow, MV bus voltages in ``[v_min, v_max]``;
+* objective: network losses. With loads and DG active powers fixed, the external-grid import
+  equals losses plus a constant, so a linear cost of 1 per MW on the external grid's P is the loss
+  objective.
+
+The solver is pandapower's ``runopp`` (PYPOWER interior point). Three pandapower facts shape the
+implementation (see the field notes and ``tests/control/test_opf.py``):
+
+1. ``runopp`` always models loads as constant power (``voltage_depend_loads`` is off in the OPF),
+   as do the benchmark net and ``runpp`` (ZIP percentages zero, see ``assumptions.toml``). The
+   returned references are not ``runopp``'s own voltages but those of a confirming ``runpp`` of the
+   caller's network at the OPF's reactive powers, so ``v_ref`` and ``pf_ref`` are one power-flow
+   solution by construction; the OPF/``runpp`` mismatch (about 1e-9 p.u. here) is reported in the
+   message if it exceeds 1e-6 p.u. (e.g. a net with voltage-dependent loads).
+2. With default tolerances ``runopp`` can report success at a point that violates the power balance
+   by 0.04 MW (seen at 1pm with ``init="pf"``) or is visibly sub-optimal; we solve with tight
+   tolerances and accept a point only after the independent ``runpp`` confirms it is in band.
+3. ``OPFNotConverged`` is raised for infeasible and for numerically failed problems alike; the
+   fallback chain below distinguishes them with two extreme-point power flows.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import pandapower as pp
+from pandapower.optimal_powerflow import OPFNotConverged
+from pandapower.powerflow import LoadflowNotConverged
+
+from mvmpc.conventions import pf_from_pq, q_from_pf
+from mvmpc.network import ControlSetup, control_setup
+
+__all__ = ["Q_MODES", "OPFConfig", "OPFResult", "mv_bus_mask", "opf_references"]
+
+Q_MODES = ("absorbing", "two_sided", "capability")
+
+#: Buses with a nominal voltage in (MV_KV_RANGE[0], MV_KV_RANGE[1]] kV carry the voltage band.
+MV_KV_RANGE = (1.0, 36.0)
+#: Voltage limits given to the buses that do not carry the band (132 kV slack, 0.4 kV LV buses).
+_UNCONSTRAINED_PU = (0.5, 1.5)
+#: Tolerance (p.u.) on the band when the independent power flow checks an OPF point.
+_FEAS_TOL_PU = 1e-6
+#: OPF-vs-runpp voltage mismatch (p.u.) above which the message mentions it.
+_MISMATCH_NOTE_PU = 1e-6
+
+# Tight interior-point tolerances: the defaults (5e-6 / 1e-6) stop early at sub-optimal points.
+_OPF_TOLERANCES = dict(
+    OPF_VIOLATION=1e-8, PDIPM_GRADTOL=1e-9, PDIPM_COMPTOL=1e-9, PDIPM_COSTTOL=1e-9,
+    PDIPM_MAX_IT=200,
+)
+
+
+@dataclass(frozen=True)
+class OPFConfig:
+    """Settings of the reference OPF.
+
+    Attributes
+    ----------
+    v_min_pu, v_max_pu : float or None
+        Voltage band (p.u.) imposed on every MV bus. ``None`` takes the band of the
+        :class:`~mvmpc.network.ControlSetup` (0.9 ... 1.1 p.u. in the paper), so the OPF and the MPC
+        cannot disagree silently.
+    pf_min, pf_max : float or None
+        Power-factor range (absorbing convention, (0, 1]) of the manipulated DGs; ``None`` takes the
+        set-up's (0.6 ... 1).
+    q_mode : {"absorbing", "two_sided", "capability"}
+        Reactive-power range of each manipulated DG with active power P (MW):
+
+        * ``"absorbing"`` (paper): ``q in [q_from_pf(P, pf_min), q_from_pf(P, pf_max)]``, i.e.
+          ``[-P tan(acos(pf_min)), 0]`` Mvar for ``pf_max = 1``;
+        * ``"two_sided"``: ``q in [-P tan(acos(pf_min)), +P tan(acos(pf_min))]``;
+        * ``"capability"``: ``q in [-c, +c]`` with ``c`` from ``q_capability_mvar``.
+    q_capability_mvar : float, mapping of str to float, or None
+        Only for ``q_mode="capability"``: the reactive capability ``c`` (Mvar, >= 0), one value for
+        all manipulated DGs or one per DG name. ``None`` uses each sgen's
+        ``sqrt(sn_mva**2 - P**2)``.
+    relax_step_pu : float
+        Step (p.u., > 0) by which a violated side of the band is widened when the OPF is infeasible.
+    relax_max_pu : float
+        Largest widening (p.u., >= 0) of either side before falling back; 0 disables relaxation.
+    band_margin_pu : float
+        The OPF is solved on the band shrunk by this margin (p.u., >= 0) on both sides, so that the
+        confirming power flow lands inside the band despite solver tolerances.
+    p_zero_mw : float
+        A manipulated DG with ``|P| <= p_zero_mw`` (MW, >= 0) has an empty power-factor range: its
+        Q is held at 0 and its ``pf_ref`` is 1 (except in ``"capability"`` mode).
+    """
+
+    v_min_pu: float | None = None
+    v_max_pu: float | None = None
+    pf_min: float | None = None
+    pf_max: float | None = None
+    q_mode: Literal["absorbing", "two_sided", "capability"] = "absorbing"
+    q_capability_mvar: float | Mapping[str, float] | None = None
+    relax_step_pu: float = 0.005
+    relax_max_pu: float = 0.05
+    band_margin_pu: float = 1e-5
+    p_zero_mw: float = 1e-6
+
+    def __post_init__(self) -> None:
+        def finite(name: str, value: object) -> float:
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+            return float(value)
+
+        for name in ("v_min_pu", "v_max_pu"):
+            v = getattr(self, name)
+            if v is not None and not 0.0 < finite(name, v) < 2.0:
+                raise ValueError(f"{name} must be in (0, 2) p.u., got {v}")
+        if self.v_min_pu is not None and self.v_max_pu is not None:
+            if not self.v_min_pu < self.v_max_pu:
+                raise ValueError(
+                    f"v_min_pu ({self.v_min_pu}) must be below v_max_pu ({self.v_max_pu})"
+                )
+        for name in ("pf_min", "pf_max"):
+            v = getattr(self, name)
+            if v is not None and not 0.0 < finite(name, v) <= 1.0:
+                raise ValueError(f"{name} must be in (0, 1], got {v}")
+        if self.pf_min is not None and self.pf_max is not None and self.pf_min > self.pf_max:
+            raise ValueError(f"pf_min ({self.pf_min}) must not exceed pf_max ({self.pf_max})")
+        if self.q_mode not in Q_MODES:
+            raise ValueError(f"q_mode must be one of {Q_MODES}, got {self.q_mode!r}")
+        cap = self.q_capability_mvar
+        if cap is not None:
+            values = cap.values() if isinstance(cap, Mapping) else [cap]
+            for v in values:
+                if finite("q_capability_mvar", v) < 0.0:
+                    raise ValueError(f"q_capability_mvar must be >= 0, got {v}")
+        if finite("relax_step_pu", self.relax_step_pu) <= 0.0:
+            raise ValueError(f"relax_step_pu must be > 0, got {self.relax_step_pu}")
+        if finite("relax_max_pu", self.relax_max_pu) < 0.0:
+            raise ValueError(f"relax_max_pu must be >= 0, got {self.relax_max_pu}")
+        if not 0.0 <= finite("band_margin_pu", self.band_margin_pu) < 0.01:
+            raise ValueError(f"band_margin_pu must be in [0, 0.01), got {self.band_margin_pu}")
+        if finite("p_zero_mw", self.p_zero_mw) < 0.0:
+            raise ValueError(f"p_zero_mw must be >= 0, got {self.p_zero_mw}")
+
+
+@dataclass(frozen=True)
+class OPFResult:
+    """References for the MPC layer, all taken from one operating point.
+
+    Attributes
+    ----------
+    v_ref_pu : dict of str to float
+        Voltage references (p.u.) of the controlled nodes: the plant (``runpp``, ZIP loads) voltages
+        at the returned reactive powers. For ``status="fallback"`` they are clipped into the nominal
+        band (see :func:`opf_references`); otherwise they equal ``v_mv_pu`` at those nodes.
+    pf_ref : dict of str to float
+        Power-factor references of the manipulated DGs, absorbing convention (0, 1]:
+        ``P / sqrt(P**2 + Q**2)`` for ``Q < 0``; 1.0 when ``Q >= 0`` or ``|P| <= p_zero_mw``.
+        In the two-sided / capability modes an injecting DG (``Q > 0``) also gets 1.0: use
+        ``q_mvar`` there.
+    q_mvar : dict of str to float
+        Reactive powers (Mvar, positive injected) of the manipulated DGs at the returned point.
+    q_bounds_mvar : dict of str to tuple of float
+        The ``(q_min, q_max)`` range (Mvar) each manipulated DG was given.
+    v_mv_pu : dict of str to float
+        Unclipped voltages (p.u.) of all MV buses at the returned point.
+    losses_mw : float
+        Active losses (MW) of lines and transformers at the returned point (``runpp``).
+    status : {"optimal", "relaxed", "fallback"}
+        ``"optimal"``: OPF solved on the requested band. ``"relaxed"``: solved on a widened band
+        ``[v_min_used_pu, v_max_used_pu]``. ``"fallback"``: no OPF point; extreme-Q power flow.
+    v_min_used_pu, v_max_used_pu : float
+        Band (p.u.) the returned point satisfies (the nominal band for ``"fallback"``, into which
+        ``v_ref_pu`` is clipped; ``v_mv_pu`` may lie outside it).
+    message : str
+        Human-readable account of what was solved and, if not optimal, why.
+    solve_time_s : float
+        Wall-clock time (s) of the whole call.
+    n_opf_solves : int
+        Number of ``runopp`` calls made.
+    """
+
+    v_ref_pu: dict[str, float]
+    pf_ref: dict[str, float]
+    q_mvar: dict[str, float]
+    q_bounds_mvar: dict[str, tuple[float, float]]
+    v_mv_pu: dict[str, float]
+    losses_mw: float
+    status: Literal["optimal", "relaxed", "fallback"]
+    v_min_used_pu: float
+    v_max_used_pu: float
+    message: str
+    solve_time_s: float
+    n_opf_solves: int = field(default=0)
+
+
+def mv_bus_mask(net: pp.pandapowerNet) -> np.ndarray:
+    """Boolean mask over ``net.bus`` of the MV buses (nominal voltage in (1, 36] kV)."""
+    vn = net.bus.vn_kv.to_numpy(dtype=float)
+    return (vn > MV_KV_RANGE[0]) & (vn <= MV_KV_RANGE[1])
+
+
+# ----------------------------------------------------------------------------------------------
+# internals
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Point:
+    """One plant operating point: manipulated-DG Q (Mvar) and its runpp results."""
+
+    q: np.ndarray
+    vm: np.ndarray  # all buses, net.bus order
+    losses_mw: float
+
+
+class _Problem:
+    """The caller's network (deep-copied) and everything derived from it once."""
+
+    def __init__(self, net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig) -> None:
+        self.plant = copy.deepcopy(net)  # never mutated except sgen.q of manipulated DGs
+        self.cfg = cfg
+        self.v_min = float(setup.v_min_pu if cfg.v_min_pu is None else cfg.v_min_pu)
+        self.v_max = float(setup.v_max_pu if cfg.v_max_pu is None else cfg.v_max_pu)
+        if not self.v_min < self.v_max:
+            raise ValueError(f"v_min_pu ({self.v_min}) must be below v_max_pu ({self.v_max})")
+        self.pf_min = float(setup.pf_min if cfg.pf_min is None else cfg.pf_min)
+        self.pf_max = float(setup.pf_max if cfg.pf_max is None else cfg.pf_max)
+        if self.pf_min > self.pf_max:
+            raise ValueError(f"pf_min ({self.pf_min}) must not exceed pf_max ({self.pf_max})")
+
+        bus_names = self.plant.bus.name.astype(str).to_numpy()
+        self.bus_names = bus_names
+        self.mv = mv_bus_mask(self.plant)
+        pos = {n: i for i, n in enumerate(bus_names)}
+        missing = [n for n in setup.controlled_nodes if n not in pos]
+        if missing:
+            raise ValueError(f"controlled nodes not in net.bus.name: {missing}")
+        self.ctrl_pos = np.array([pos[n] for n in setup.controlled_nodes], dtype=int)
+        self.ctrl_names = tuple(setup.controlled_nodes)
+
+        sgen_names = self.plant.sgen.name.astype(str)
+        idx = []
+        for name in setup.manipulated_dgs:
+            hit = self.plant.sgen.index[sgen_names == name]
+            if len(hit) != 1:
+                raise ValueError(
+                    f"manipulated DG {name!r} must match exactly one sgen, got {len(hit)}"
+                )
+            idx.append(hit[0])
+        self.dg_idx = np.array(idx)
+        self.dg_names = tuple(setup.manipulated_dgs)
+        sg = self.plant.sgen.loc[self.dg_idx]
+        scaling = sg.scaling.to_numpy(dtype=float)
+        on = sg.in_service.to_numpy(dtype=bool)
+        self.scaling = scaling
+        self.p = np.where(on, sg.p_mw.to_numpy(dtype=float) * scaling, 0.0)  # effective P (MW)
+        self.active = on & (np.abs(self.p) > cfg.p_zero_mw)
+        if cfg.q_mode == "capability":
+            self.active = on.copy()
+        self.q_lo, self.q_hi = self._q_bounds(sg)
+
+    def _q_bounds(self, sg) -> tuple[np.ndarray, np.ndarray]:
+        cfg, p = self.cfg, np.abs(self.p)
+        if cfg.q_mode == "absorbing":
+            lo, hi = q_from_pf(p, self.pf_min), q_from_pf(p, self.pf_max)
+        elif cfg.q_mode == "two_sided":
+            lo = q_from_pf(p, self.pf_min)
+            hi = -lo
+        else:
+            cap = cfg.q_capability_mvar
+            if cap is None:
+                sn = sg.sn_mva.to_numpy(dtype=float)
+                if np.any(~np.isfinite(sn)):
+                    raise ValueError(
+                        "q_mode='capability' without q_capability_mvar needs sgen.sn_mva"
+                    )
+                c = np.sqrt(np.maximum(sn**2 - p**2, 0.0))
+            elif isinstance(cap, Mapping):
+                missing = [n for n in self.dg_names if n not in cap]
+                if missing:
+                    raise ValueError(f"q_capability_mvar has no entry for {missing}")
+                c = np.array([float(cap[n]) for n in self.dg_names])
+            else:
+                c = np.full(len(self.dg_names), float(cap))
+            lo, hi = -c, c
+        lo = np.where(self.active, lo, 0.0)
+        hi = np.where(self.active, hi, 0.0)
+        return lo.astype(float), hi.astype(float)
+
+    # -- plant power flow --------------------------------------------------------------------
+    def plant_point(self, q: np.ndarray) -> _Point:
+        """``runpp`` of the caller's network with the manipulated DGs at ``q`` (Mvar)."""
+        net = self.plant
+        with np.errstate(divide="ignore", invalid="ignore"):
+            q_set = np.where(self.scaling != 0.0, q / self.scaling, 0.0)
+        net.sgen.loc[self.dg_idx, "q_mvar"] = q_set
+        pp.runpp(net)
+        losses = float(net.res_line.pl_mw.sum() + net.res_trafo.pl_mw.sum())
+        if len(net.trafo3w):
+            losses += float(net.res_trafo3w.pl_mw.sum())
+        return _Point(
+            q=np.asarray(q, dtype=float).copy(), vm=net.res_bus.vm_pu.to_numpy(), losses_mw=losses
+        )
+
+    def band_violation(self, pt: _Point, v_lo: float, v_hi: float) -> tuple[float, float]:
+        """(over-voltage, under-voltage) in p.u. of the MV buses of ``pt`` w.r.t. the band."""
+        v = pt.vm[self.mv]
+        return max(0.0, float(v.max()) - v_hi), max(0.0, v_lo - float(v.min()))
+
+    # -- OPF ---------------------------------------------------------------------------------
+    def opf_net(self, v_lo: float, v_hi: float) -> pp.pandapowerNet:
+        """A fresh OPF copy: manipulated DGs controllable in Q, all else fixed, loss cost."""
+        n = copy.deepcopy(self.plant)
+        m = self.cfg.band_margin_pu
+        n.bus["min_vm_pu"] = np.where(self.mv, v_lo + m, _UNCONSTRAINED_PU[0])
+        n.bus["max_vm_pu"] = np.where(self.mv, v_hi - m, _UNCONSTRAINED_PU[1])
+        # External grid: voltage pinned at its set point (controllable=True lets runopp move it).
+        n.ext_grid["controllable"] = False
+        for tab in ("gen", "storage", "load"):
+            if len(n[tab]):
+                n[tab]["controllable"] = False
+        sg = n.sgen
+        # Effective powers, scaling folded in, so bounds are in the same units as results.
+        sg["p_mw"] = sg.p_mw * sg.scaling
+        sg["q_mvar"] = sg.q_mvar * sg.scaling
+        sg["scaling"] = 1.0
+        sg["controllable"] = False
+        ctrl = np.zeros(len(sg), dtype=bool)
+        ctrl[sg.index.get_indexer(self.dg_idx)] = self.active
+        sg["controllable"] = ctrl
+        sg["min_p_mw"] = sg.p_mw
+        sg["max_p_mw"] = sg.p_mw
+        sg["min_q_mvar"] = 0.0
+        sg["max_q_mvar"] = 0.0
+        sg.loc[self.dg_idx, "min_q_mvar"] = self.q_lo
+        sg.loc[self.dg_idx, "max_q_mvar"] = self.q_hi
+        # Inactive manipulated DGs sit at Q = 0 (empty range).
+        sg.loc[self.dg_idx[~self.active], "q_mvar"] = 0.0
+        for tab in ("poly_cost", "pwl_cost"):
+            if tab in n and len(n[tab]):
+                n[tab] = n[tab].iloc[0:0]
+        for eg in n.ext_grid.index[n.ext_grid.in_service]:
+            pp.create_poly_cost(n, eg, "ext_grid", cp1_eur_per_mw=1.0)
+        return n
+
+    def solve(self, v_lo: float, v_hi: float) -> tuple[_Point | None, str, int]:
+        """OPF on band ``[v_lo, v_hi]``, confirmed by ``runpp``.
+
+        Returns the confirmed plant point (or None), a note, and the number of ``runopp`` calls.
+        """
+        n = self.opf_net(v_lo, v_hi)
+        solves = 0
+        ok = False
+        for init in ("flat", "pf"):
+            solves += 1
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    pp.runopp(n, init=init, **_OPF_TOLERANCES)
+                ok = True
+                break
+            except (OPFNotConverged, LoadflowNotConverged):
+                continue
+        if not ok:
+            return None, "runopp did not converge", solves
+        q = n.res_sgen.q_mvar.to_numpy(dtype=float)[n.sgen.index.get_indexer(self.dg_idx)]
+        q = np.clip(q, self.q_lo, self.q_hi)
+        try:
+            pt = self.plant_point(q)
+        except LoadflowNotConverged:
+            return None, "runpp at the OPF point did not converge", solves
+        err = float(np.max(np.abs(pt.vm - n.res_bus.vm_pu.to_numpy())))
+        over, under = self.band_violation(pt, v_lo, v_hi)
+        if over > _FEAS_TOL_PU or under > _FEAS_TOL_PU:
+            return None, (
+                f"runopp reported success but the confirming power flow is out of band "
+                f"(over {over:.2e}, under {under:.2e} p.u.; "
+                f"OPF/runpp voltage mismatch {err:.1e} p.u.)"
+            ), solves
+        note = "" if err <= _MISMATCH_NOTE_PU else (
+            f" (OPF and runpp voltages differ by up to {err:.1e} p.u. at the same Q: voltage-"
+            "dependent loads? runopp models loads as constant power; the references are runpp's)"
+        )
+        return pt, note, solves
+
+
+def _pf_ref(
+    p: np.ndarray, q: np.ndarray, active: np.ndarray, pf_min: float, p_zero: float
+) -> np.ndarray:
+    pf = pf_from_pq(p, q)
+    pf = np.where(active & (q < 0.0) & (np.abs(p) > p_zero), pf, 1.0)
+    # Q within its bounds already implies pf >= pf_min; the clip only removes round-off.
+    return np.clip(pf, pf_min, 1.0)
+
+
+def opf_references(
+    net: pp.pandapowerNet,
+    setup: ControlSetup | None = None,
+    config: OPFConfig | None = None,
+) -> OPFResult:
+    """Solve the loss-minimising OPF and return voltage and power-factor references for the MPC.
+
+    Parameters
+    ----------
+    net : pandapower.pandapowerNet
+        The network at the current operating point (e.g. :func:`mvmpc.network.benchmark_net`). Not
+        modified: all work is done on deep copies. Loads, DG active powers, the reactive powers of
+        the DGs that are not manipulated, the OLTC tap and the external-grid voltage set point are
+        taken as they are and held fixed.
+    setup : ControlSetup, optional
+        Controlled nodes and manipulated DGs (default :func:`mvmpc.network.control_setup`); also the
+        default band and power-factor range.
+    config : OPFConfig, optional
+        Solver settings (default ``OPFConfig()``).
+
+    Returns
+    -------
+    OPFResult
+        References from one operating point of the plant model (``runpp`` with the network's ZIP
+        loads): ``v_ref_pu`` of the controlled nodes, ``pf_ref`` and ``q_mvar`` of the manipulated
+        DGs, losses (MW), status and the band used.
+
+    Notes
+    -----
+    Which buses carry the band: every MV bus (nominal voltage in (1, 36] kV: N02 ... N32), not just
+    the eleven controlled nodes, because the paper's band is statutory. The 132 kV bus N01 is fixed
+    by the external grid (not controllable, so ``runopp`` cannot lower it) and gets no band; the
+    0.4 kV LV buses sit one MV/LV transformer drop (up to a few per cent) below their MV node, are
+    not controlled by the paper's MPC, and would make low-voltage cases infeasible spuriously, so
+    they get only the loose limits 0.5 ... 1.5 p.u.
+
+    Infeasibility handling (``runopp`` raises ``OPFNotConverged`` for infeasible and for numerically
+    failed problems alike):
+
+    1. Solve on the nominal band; each solve is tried with ``init="flat"`` and then ``init="pf"``.
+       Success -> ``status="optimal"``.
+    2. Otherwise run two extreme-point power flows, all manipulated DGs at their lowest Q (maximum
+       absorption, pf_min) and at their highest Q. Since MV voltages rise with injected Q, the first
+       gives the lowest reachable over-voltage and the second the least under-voltage. The side(s)
+       still violated there are the infeasible side(s); if neither is, the failure is treated as
+       numerical/coupled and both sides are widened. If the needed widening exceeds
+       ``relax_max_pu``, go to 3. Else widen the violated side(s) to the first multiple of
+       ``relax_step_pu`` that covers the extreme-point violation (capped at ``relax_max_pu``),
+       then by further steps, the last one exactly ``relax_max_pu``, until the OPF solves ->
+       ``status="relaxed"`` with the band used in
+       ``v_min_used_pu`` / ``v_max_used_pu``. Within the widened band the OPF still minimises
+       losses, so the relaxed point may use some of the extra band instead of the full
+       power-factor range; ``v_ref`` is that consistent point, unclipped.
+    3. Fallback (``status="fallback"``): of the two extreme points, the one with the smaller worst
+       band violation (for over-voltage: every manipulated DG at pf_min); ``v_ref`` are its
+       controlled-node voltages clipped into the nominal band, so the MPC is asked for the band
+       edge while its power-factor references sit at the limit that pushes that way.
+
+    ``v_ref`` and ``pf_ref`` always come from the same plant operating point (apart from the
+    fallback clipping), so the MPC's two tracking terms (Q = 10 I on voltages, R = 0.1 on power
+    factors) do not pull against each other at the reference.
+    """
+    t0 = time.perf_counter()
+    setup = control_setup() if setup is None else setup
+    cfg = OPFConfig() if config is None else config
+    prob = _Problem(net, setup, cfg)
+
+    n_solves = 0
+
+    pt, note, k = prob.solve(prob.v_min, prob.v_max)
+    n_solves += k
+    if pt is not None:
+        msg = f"optimal: OPF solved on the band [{prob.v_min:g}, {prob.v_max:g}] p.u.{note}"
+        return _result(prob, pt, "optimal", prob.v_min, prob.v_max, msg, t0, n_solves)
+    first_failure = note
+
+    # Extreme points: lowest Q everywhere (max absorption) and highest Q everywhere.
+    low = prob.plant_point(prob.q_lo)
+    high = prob.plant_point(prob.q_hi)
+    over, _ = prob.band_violation(low, prob.v_min, prob.v_max)
+    _, under = prob.band_violation(high, prob.v_min, prob.v_max)
+    v_mv_low, v_mv_high = low.vm[prob.mv], high.vm[prob.mv]
+    mv_names = prob.bus_names[prob.mv]
+    why = []
+    if over > 0:
+        why.append(
+            f"with every manipulated DG at its lowest Q ({_q_desc(cfg, prob.pf_min)}) the highest "
+            f"MV voltage is still {v_mv_low.max():.4f} p.u. at {mv_names[v_mv_low.argmax()]} "
+            f"> v_max {prob.v_max:g}"
+        )
+    if under > 0:
+        why.append(
+            f"with every manipulated DG at its highest Q the lowest MV voltage is still "
+            f"{v_mv_high.min():.4f} p.u. at {mv_names[v_mv_high.argmin()]} < v_min {prob.v_min:g}"
+        )
+    if not why:
+        why.append(f"the OPF failed ({first_failure}) although neither extreme point proves "
+                   "infeasibility (numerical failure or coupled over/under-voltage)")
+    reason = "; ".join(why)
+
+    step, rmax = cfg.relax_step_pu, cfg.relax_max_pu
+    widen_hi, widen_lo = (over > 0, under > 0) if (over > 0 or under > 0) else (True, True)
+    eps = 1e-12
+    # First widening: the smallest multiple of the step that covers the extreme-point violation
+    # (a lower bound on the widening needed, since every MV voltage rises with every DG's Q).
+    k_hi = max(1, math.ceil(over / step - eps)) if widen_hi else 0
+    k_lo = max(1, math.ceil(under / step - eps)) if widen_lo else 0
+    attempts: list[str] = []
+    if max(over, under) <= rmax + eps and rmax > 0.0:
+        while True:
+            w_hi = min(k_hi * step, rmax)
+            w_lo = min(k_lo * step, rmax)
+            v_lo, v_hi = prob.v_min - w_lo, prob.v_max + w_hi
+            pt, note, k = prob.solve(v_lo, v_hi)
+            n_solves += k
+            if pt is not None:
+                return _result(
+                    prob, pt, "relaxed", v_lo, v_hi,
+                    f"relaxed: {reason}; OPF solved on the widened band [{v_lo:g}, {v_hi:g}] p.u."
+                    f"{note}", t0, n_solves,
+                )
+            attempts.append(f"[{v_lo:g}, {v_hi:g}] ({note})")
+            if (not widen_hi or w_hi >= rmax - eps) and (not widen_lo or w_lo >= rmax - eps):
+                break
+            k_hi += 1 if widen_hi else 0
+            k_lo += 1 if widen_lo else 0
+
+    # Fallback: the extreme point with the smaller worst violation of the nominal band.
+    worst_low = max(prob.band_violation(low, prob.v_min, prob.v_max))
+    worst_high = max(prob.band_violation(high, prob.v_min, prob.v_max))
+    pt, which = (low, "lowest Q (maximum absorption)") if worst_low <= worst_high else (
+        high, "highest Q")
+    tried = f"; widened bands tried: {', '.join(attempts)}" if attempts else (
+        f"; no widening within relax_max_pu={rmax:g} covers it")
+    msg = (f"fallback: {reason}{tried}. Returned the power flow with every manipulated DG at its "
+           f"{which}; v_ref clipped into [{prob.v_min:g}, {prob.v_max:g}] p.u.")
+    return _result(prob, pt, "fallback", prob.v_min, prob.v_max, msg, t0, n_solves, clip=True)
+
+
+def _q_desc(cfg: OPFConfig, pf_min: float) -> str:
+    if cfg.q_mode == "capability":
+        return "minus its capability"
+    return f"pf {pf_min:g} absorbing"
+
+
+def _result(prob: _Problem, pt: _Point, status: str, v_lo: float, v_hi: float, message: str,
+            t0: float, n_solves: int, clip: bool = False) -> OPFResult:
+    v_ctrl = pt.vm[prob.ctrl_pos]
+    if clip:
+        v_ctrl = np.clip(v_ctrl, prob.v_min, prob.v_max)
+    pf_floor = prob.pf_min if prob.cfg.q_mode != "capability" else 0.0
+    pf = _pf_ref(prob.p, pt.q, prob.active, pf_floor, prob.cfg.p_zero_mw)
+    return OPFResult(
+        v_ref_pu={n: float(v) for n, v in zip(prob.ctrl_names, v_ctrl, strict=True)},
+        pf_ref={n: float(v) for n, v in zip(prob.dg_names, pf, strict=True)},
+        q_mvar={n: float(v) for n, v in zip(prob.dg_names, pt.q, strict=True)},
+        q_bounds_mvar={
+            n: (float(lo), float(hi))
+            for n, lo, hi in zip(prob.dg_names, prob.q_lo, prob.q_hi, strict=True)
+        },
+        v_mv_pu={str(n): float(v) for n, v in zip(prob.bus_names[prob.mv], pt.vm[prob.mv],
+                                                   strict=True)},
+        losses_mw=pt.losses_mw,
+        status=status,  # type: ignore[arg-type]
+        v_min_used_pu=float(v_lo),
+        v_max_used_pu=float(v_hi),
+        message=message,
+        solve_time_s=time.perf_counter() - t0,
+        n_opf_solves=n_solves,
+    )

@@ -1,0 +1,977 @@
+"""Identification experiments on a plant: step responses, a random-binary FIR fit, validation.
+
+Everything here talks to the plant only through :class:`PlantLike` (measure / apply / advance), as
+an engineer would with a simulator or the real network, and is driven by one frozen
+:class:`IdentificationConfig`. Each experiment gets a **fresh** plant from ``make_plant()``, so all
+start from the same steady state at the operating point.
+
+Sampling and timing convention (the paper's model is strictly proper):
+at sample ``k`` (time ``t0 + k T``) the experiment first **measures** ``y(k)`` and ``d(k)``, then
+**applies** the references ``u(k)`` (and the disturbance references), then advances the plant to
+``t0 + (k + 1) T``. So ``u(k)`` first shows in ``y(k + 1)``.
+
+Signals, units and signs (:mod:`mvmpc.conventions`):
+
+* outputs ``y``: voltage magnitude deviations (p.u.) of ``output_buses`` from the baseline;
+* inputs ``u``: deviations of the manipulated DGs' power-factor references from ``pf_initial``
+  (absorbing convention, pf in (0, 1]; the pf can only go **down** from 1, so input steps are
+  negative, ``u = -pf_step``);
+* disturbances ``d``: deviations of the *measured* active power (MW) and reactive power (Mvar,
+  positive when injected) of ``disturbance_dgs``, channels ``p_mw:DG`` and ``q_mvar:DG``.
+
+The disturbance powers are moved by their references: P by ``Setpoints(p_ref_mw=...)`` (or a
+``set_p_ref`` hook, see :class:`IdentificationConfig`), Q by ``Setpoints(q_ref_mvar=...)``. The
+machines respond with their own dynamics, so ``d`` is not an ideal step and ``gamma`` is obtained by
+deconvolution (least squares) of the measured ``d`` record, not from the reference.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Literal, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mvmpc.conventions import pf_from_pq
+from mvmpc.identification.fir import FIRRegressor, lagged_regressor
+from mvmpc.identification.metrics import nrmse, vaf
+from mvmpc.identification.model import ImpulseResponseModel
+from mvmpc.signals import Measurement, Setpoints
+
+__all__ = [
+    "ExperimentRecord",
+    "FIRIdentification",
+    "IdentificationConfig",
+    "PlantLike",
+    "SetPRef",
+    "StepIdentification",
+    "ValidationResult",
+    "evaluate",
+    "identify_fir",
+    "identify_step",
+    "prbs_experiment",
+    "step_experiments",
+    "validate_model",
+]
+
+
+@runtime_checkable
+class PlantLike(Protocol):
+    """What an identification experiment needs from a plant (simulator or test double)."""
+
+    @property
+    def t_s(self) -> float:
+        """Current simulation time (s)."""
+        ...
+
+    def measure(self, buses: Sequence[str]) -> Measurement:
+        """Sensor snapshot with the voltages of ``buses`` and P/Q of (at least) the DGs used."""
+        ...
+
+    def apply(self, setpoints: Setpoints) -> None:
+        """Send references; omitted entries leave the plant unchanged."""
+        ...
+
+    def advance(self, t_s: float) -> None:
+        """Integrate to the **absolute** time ``t_s`` (s)."""
+        ...
+
+
+SetPRef = Callable[[PlantLike, str, float], None]
+"""Hook ``set_p_ref(plant, dg, p_mw)`` that sets DG ``dg``'s active-power reference (MW)."""
+
+
+def _names(value: Sequence[str], what: str, *, allow_empty: bool = False) -> tuple[str, ...]:
+    if isinstance(value, str):
+        raise ValueError(f"{what} must be a sequence of names, not the string {value!r}")
+    out = tuple(value)
+    if not out and not allow_empty:
+        raise ValueError(f"{what} must not be empty")
+    if any(not isinstance(n, str) or not n for n in out):
+        raise ValueError(f"{what} must be non-empty strings, got {out}")
+    if len(set(out)) != len(out):
+        raise ValueError(f"{what} must be unique, got {out}")
+    return out
+
+
+def _pos_int(value: object, what: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        raise ValueError(f"{what} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _finite(value: object, what: str) -> float:
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{what} must be finite, got {value!r}")
+    return x
+
+
+@dataclass(frozen=True)
+class IdentificationConfig:
+    """Settings of the identification experiments, validated at construction.
+
+    Step sizes. They must be large enough that the response stands well above measurement noise and
+    the simulator's numerical noise (solver tolerances, ~1e-6 p.u.), and small enough that the
+    network stays in its linear range. The defaults:
+
+    * ``pf_step = 0.05`` (pf 1 -> 0.95): the DG then absorbs ``Q = P tan(acos 0.95) = 0.33 P``, a
+      few tenths of a Mvar for the paper's DGs, i.e. voltage changes of the order of 1e-3 p.u. on a
+      20 kV rural feeder, one to two orders above a 1e-4 p.u. sensor noise. Note that ``Q(pf)`` is
+      strongly non-linear near pf = 1 (``dQ/dpf`` is unbounded there), so the identified gain in
+      p.u. per unit pf depends on the step size; it is the secant gain over ``[1 - pf_step, 1]``.
+    * ``p_step_frac = q_step_frac = -0.1``: 10 % of the DG rating, comparable to the pf step's Q and
+      to ordinary load/production changes, far from machine limits. Negative means P decreases and
+      Q goes towards absorption; a P step that would leave ``[0, rating]`` is flipped in sign.
+
+    Parameters
+    ----------
+    output_buses : sequence of str
+        Controlled buses (voltage magnitudes, p.u.), e.g. ``("N03", "N06")``.
+    manipulated_dgs : sequence of str
+        DGs whose power-factor reference is an input; channel names ``"pf_ref:<DG>"``.
+    disturbance_dgs : sequence of str
+        DGs whose measured P and Q are disturbances; channels ``"p_mw:<DG>"``, ``"q_mvar:<DG>"``.
+    dg_rating_mva : mapping of str to float
+        Rating (MVA) of each disturbance DG, sets the P/Q step sizes. Required for those DGs.
+    sampling_time_s : float
+        Sampling time T (s) > 0; the paper uses 2 s.
+    M : int
+        Impulse-response length (>= 1); the paper uses 90.
+    n_settle : int
+        Samples recorded at the operating point before anything is moved (>= 1). The baseline is
+        their mean (together with the sample at which the first change is applied).
+    n_extra : int
+        Step experiments record ``M + n_extra`` samples after the step (>= 1), so that one can
+        check the response has settled within ``M`` samples.
+    pf_initial : float
+        Power-factor reference of the manipulated DGs at the operating point, in (pf_min, 1].
+    pf_min : float
+        Lowest admissible pf reference (the paper's 0.6).
+    pf_step : float
+        Size of the pf step (> 0; applied downwards), at most ``pf_initial - pf_min``.
+    p_step_frac, q_step_frac : float
+        Signed P and Q step as a fraction of the DG rating, 0 < |frac| <= 0.5.
+    subtract_free_response : bool
+        Also run an experiment with nothing moved and subtract it sample by sample from every
+        step record; removes any drift of an imperfect initial steady state.
+    step_solver : {"difference", "joint"}
+        ``"difference"``: ``g_i = (s_i - s_{i-1}) / step`` from each input step response (the
+        paper's method) and ``gamma`` by deconvolution of the disturbance experiments.
+        ``"joint"``: ``g`` and ``gamma`` together by least squares over all step records, using
+        the measured ``d`` also in the input experiments (for plants where moving a pf also moves
+        a measured disturbance).
+    prbs_n_samples : int
+        Length of the random-binary experiment (> M + n_settle).
+    prbs_hold : int
+        The random-binary levels are held for this many samples (>= 1).
+    prbs_pf_amplitude : float
+        pf levels are ``pf_initial`` and ``pf_initial - prbs_pf_amplitude``.
+    prbs_p_frac, prbs_q_frac : float
+        Signed P / Q levels as a fraction of the rating (other level: the initial value).
+    noise_std_vm_pu, noise_std_p_mw, noise_std_q_mvar : float
+        Standard deviation of additive Gaussian measurement noise (p.u., MW, Mvar) put on the
+        recorded voltages and powers of the random-binary experiments (and of the step
+        experiments if ``noise_in_steps``). Only the records get noise; the references are
+        computed from the noise-free first measurement.
+    noise_in_steps : bool
+        Add the noise to the step experiments too.
+    seed, validation_seed : int
+        Seeds of the identification and the held-out random-binary experiments (signals and
+        noise). They must differ.
+    fir_ridge, fir_kernel, fir_decay
+        Settings of :class:`~mvmpc.identification.fir.FIRRegressor`.
+    pf_check_tol : float or None
+        At the start of each experiment the measured pf of every manipulated DG with P > 0 must be
+        within this of ``pf_initial``; None disables the check.
+    set_p_ref : callable or None
+        Hook ``set_p_ref(plant, dg, p_mw)`` setting a DG's active-power reference (MW). If None,
+        ``Setpoints(p_ref_mw={dg: p_mw})`` is sent with the other references (the normal way);
+        a hook is for plants that take the P reference some other way. It is called right after
+        ``plant.apply`` at the same sample.
+
+    Raises
+    ------
+    ValueError
+        On any out-of-range setting.
+    """
+
+    output_buses: tuple[str, ...]
+    manipulated_dgs: tuple[str, ...]
+    disturbance_dgs: tuple[str, ...] = ()
+    dg_rating_mva: Mapping[str, float] = field(default_factory=dict)
+    sampling_time_s: float = 2.0
+    M: int = 90
+    n_settle: int = 5
+    n_extra: int = 10
+    pf_initial: float = 1.0
+    pf_min: float = 0.6
+    pf_step: float = 0.05
+    p_step_frac: float = -0.1
+    q_step_frac: float = -0.1
+    subtract_free_response: bool = True
+    step_solver: Literal["difference", "joint"] = "difference"
+    prbs_n_samples: int = 2000
+    prbs_hold: int = 5
+    prbs_pf_amplitude: float = 0.05
+    prbs_p_frac: float = -0.1
+    prbs_q_frac: float = -0.1
+    noise_std_vm_pu: float = 1e-4
+    noise_std_p_mw: float = 0.0
+    noise_std_q_mvar: float = 0.0
+    noise_in_steps: bool = False
+    seed: int = 0
+    validation_seed: int = 1
+    fir_ridge: float | Literal["gcv"] = "gcv"
+    fir_kernel: Literal["tc", "ridge"] = "tc"
+    fir_decay: float = 0.9
+    pf_check_tol: float | None = 0.01
+    set_p_ref: SetPRef | None = None
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        outs = _names(self.output_buses, "output_buses")
+        manip = _names(self.manipulated_dgs, "manipulated_dgs")
+        dist = _names(self.disturbance_dgs, "disturbance_dgs", allow_empty=True)
+        both = set(manip) & set(dist)
+        if both:
+            raise ValueError(f"DGs cannot be both manipulated and disturbances: {sorted(both)}")
+        if not isinstance(self.dg_rating_mva, Mapping):
+            raise ValueError("dg_rating_mva must be a mapping DG name -> rating (MVA)")
+        ratings = {
+            str(k): _finite(v, f"dg_rating_mva[{k!r}]") for k, v in self.dg_rating_mva.items()
+        }
+        missing = [dg for dg in dist if dg not in ratings]
+        if missing:
+            raise ValueError(f"dg_rating_mva lacks the disturbance DG(s) {missing}")
+        bad = [dg for dg in dist if ratings[dg] <= 0.0]
+        if bad:
+            raise ValueError(f"dg_rating_mva must be > 0 for {bad}")
+        t = _finite(self.sampling_time_s, "sampling_time_s")
+        if t <= 0.0:
+            raise ValueError(f"sampling_time_s must be > 0, got {t}")
+        m = _pos_int(self.M, "M", 1)
+        _pos_int(self.n_settle, "n_settle", 1)
+        _pos_int(self.n_extra, "n_extra", 1)
+        pf0 = _finite(self.pf_initial, "pf_initial")
+        pf_min = _finite(self.pf_min, "pf_min")
+        if not 0.0 < pf_min < pf0 <= 1.0:
+            raise ValueError(f"need 0 < pf_min < pf_initial <= 1, got {pf_min}, {pf0}")
+        for name in ("pf_step", "prbs_pf_amplitude"):
+            step = _finite(getattr(self, name), name)
+            if not 0.0 < step <= pf0 - pf_min + 1e-12:
+                raise ValueError(
+                    f"{name} must be in (0, pf_initial - pf_min] = (0, {pf0 - pf_min:g}] so the pf "
+                    f"stays in [{pf_min}, {pf0}] (steps go down), got {step}"
+                )
+        for name in ("p_step_frac", "q_step_frac", "prbs_p_frac", "prbs_q_frac"):
+            frac = _finite(getattr(self, name), name)
+            if not 0.0 < abs(frac) <= 0.5:
+                raise ValueError(f"{name} must satisfy 0 < |{name}| <= 0.5 (of rating), got {frac}")
+        if self.step_solver not in ("difference", "joint"):
+            raise ValueError(
+                f"step_solver must be 'difference' or 'joint', got {self.step_solver!r}"
+            )
+        n_prbs = _pos_int(self.prbs_n_samples, "prbs_n_samples", 2)
+        if n_prbs <= m + self.n_settle:
+            raise ValueError(f"prbs_n_samples must exceed M + n_settle = {m + self.n_settle}")
+        _pos_int(self.prbs_hold, "prbs_hold", 1)
+        for name in ("noise_std_vm_pu", "noise_std_p_mw", "noise_std_q_mvar"):
+            if _finite(getattr(self, name), name) < 0.0:
+                raise ValueError(f"{name} must be >= 0")
+        _pos_int(self.seed, "seed", 0)
+        _pos_int(self.validation_seed, "validation_seed", 0)
+        if self.seed == self.validation_seed:
+            raise ValueError("seed and validation_seed must differ (held-out data must be new)")
+        if self.pf_check_tol is not None and not _finite(self.pf_check_tol, "pf_check_tol") > 0:
+            raise ValueError("pf_check_tol must be > 0 or None")
+        if self.set_p_ref is not None and not callable(self.set_p_ref):
+            raise ValueError("set_p_ref must be callable(plant, dg, p_mw) or None")
+        # The regressor validates its own settings; fail here rather than after an experiment.
+        FIRRegressor(
+            M=m, ridge=self.fir_ridge, kernel=self.fir_kernel, decay=self.fir_decay
+        )._check_params()
+        set_(self, "output_buses", outs)
+        set_(self, "manipulated_dgs", manip)
+        set_(self, "disturbance_dgs", dist)
+        set_(self, "dg_rating_mva", MappingProxyType(ratings))
+        set_(self, "sampling_time_s", t)
+
+    @classmethod
+    def from_control_setup(
+        cls, setup: Any, dg_rating_mva: Mapping[str, float], **overrides: Any
+    ) -> IdentificationConfig:
+        """Config from a :class:`mvmpc.network.ControlSetup` (nodes, DGs, T, M, pf_min).
+
+        Parameters
+        ----------
+        setup : mvmpc.network.ControlSetup
+        dg_rating_mva : mapping of str to float
+            Ratings (MVA) of at least the measured-disturbance DGs.
+        **overrides
+            Any other field of this class.
+        """
+        kw: dict[str, Any] = {
+            "output_buses": tuple(setup.controlled_nodes),
+            "manipulated_dgs": tuple(setup.manipulated_dgs),
+            "disturbance_dgs": tuple(setup.measured_disturbance_dgs),
+            "dg_rating_mva": dict(dg_rating_mva),
+            "sampling_time_s": float(setup.sampling_time_s),
+            "M": int(setup.impulse_response_length),
+            "pf_min": float(setup.pf_min),
+        }
+        kw.update(overrides)
+        return cls(**kw)
+
+    # ---------------------------------------------------------------- channels
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """Input channel names, ``"pf_ref:<DG>"``."""
+        return tuple(f"pf_ref:{dg}" for dg in self.manipulated_dgs)
+
+    @property
+    def disturbance_names(self) -> tuple[str, ...]:
+        """Disturbance channel names, ``"p_mw:<DG>"``, ``"q_mvar:<DG>"`` per DG, in that order."""
+        return tuple(n for dg in self.disturbance_dgs for n in (f"p_mw:{dg}", f"q_mvar:{dg}"))
+
+    @property
+    def step_index(self) -> int:
+        """Sample ``k0`` at which the first change is applied (= ``n_settle``)."""
+        return int(self.n_settle)
+
+    @property
+    def step_record_length(self) -> int:
+        """Samples in each step record, ``n_settle + M + n_extra + 1``."""
+        return int(self.n_settle + self.M + self.n_extra + 1)
+
+
+# --------------------------------------------------------------------- records
+@dataclass(frozen=True, eq=False)
+class ExperimentRecord:
+    """One experiment's data in deviation form.
+
+    Attributes
+    ----------
+    label : str
+        E.g. ``"step:pf_ref:DG4"``, ``"prbs:seed=0"``, ``"free"``.
+    t_s : numpy.ndarray, shape (N,)
+        Sample times (s, plant clock).
+    u : numpy.ndarray, shape (N, nu)
+        pf-reference deviations applied at each sample (dimensionless, <= 0).
+    d : numpy.ndarray, shape (N, nd)
+        Measured disturbance deviations (MW, Mvar; Q + injected), noise included.
+    y : numpy.ndarray, shape (N, ny)
+        Measured voltage deviations (p.u.), noise included.
+    d_ref : numpy.ndarray, shape (N, nd)
+        Deviations of the P/Q **references** commanded (what an ideal actuator would produce).
+    y_reference, d_reference : numpy.ndarray, shapes (N, ny), (N, nd)
+        What was subtracted from the measurements: the baseline (constant rows) or the free
+        response. ``y + y_reference`` is the measured voltage (p.u.).
+    step_channel : str or None
+        Channel stepped in a step experiment.
+    step_size : float or None
+        Its signed deviation (pf units, MW or Mvar).
+    """
+
+    label: str
+    t_s: NDArray[np.float64]
+    u: NDArray[np.float64]
+    d: NDArray[np.float64]
+    y: NDArray[np.float64]
+    d_ref: NDArray[np.float64]
+    y_reference: NDArray[np.float64]
+    d_reference: NDArray[np.float64]
+    step_channel: str | None = None
+    step_size: float | None = None
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples N."""
+        return int(self.y.shape[0])
+
+
+@dataclass(frozen=True)
+class _Raw:
+    t_s: NDArray[np.float64]
+    vm: NDArray[np.float64]  # (N, ny) absolute p.u.
+    dm: NDArray[np.float64]  # (N, nd) absolute MW / Mvar
+    u: NDArray[np.float64]  # (N, nu) pf deviation
+    d_ref: NDArray[np.float64]  # (N, nd) reference deviation
+
+
+def _check_plant(plant: object) -> PlantLike:
+    if not isinstance(plant, PlantLike):
+        raise TypeError(
+            f"make_plant() returned {type(plant).__name__}, which lacks t_s/measure/apply/advance "
+            "(see mvmpc.identification.PlantLike)"
+        )
+    return plant
+
+
+def _index(names: tuple[str, ...], wanted: tuple[str, ...], what: str) -> NDArray[np.intp]:
+    pos = {n: i for i, n in enumerate(names)}
+    missing = [n for n in wanted if n not in pos]
+    if missing:
+        raise KeyError(f"the plant does not report {what} {missing}; it reports {names}")
+    return np.array([pos[n] for n in wanted], dtype=np.intp)
+
+
+def _levels(cfg: IdentificationConfig, m0: Measurement, p_frac: float, q_frac: float):
+    """Signed P and Q deviations (MW, Mvar) per disturbance DG, and the initial P/Q."""
+    dg_idx = _index(m0.dg_names, cfg.disturbance_dgs, "DGs")
+    p0 = np.asarray(m0.p_mw, dtype=float)[dg_idx]
+    q0 = np.asarray(m0.q_mvar, dtype=float)[dg_idx]
+    rating = np.array([cfg.dg_rating_mva[dg] for dg in cfg.disturbance_dgs])
+    dp = p_frac * rating
+    tol = 1e-9 * rating
+    out_of_range = (p0 + dp < -tol) | (p0 + dp > rating + tol)
+    dp = np.where(out_of_range, -dp, dp)
+    still = (p0 + dp < -tol) | (p0 + dp > rating + tol)
+    if np.any(still):
+        bad = [cfg.disturbance_dgs[i] for i in np.flatnonzero(still)]
+        raise ValueError(
+            f"a P step of {p_frac:+.0%} of rating does not fit in [0, rating] for {bad}"
+        )
+    return p0, q0, dp, q_frac * rating
+
+
+def _check_pf(cfg: IdentificationConfig, m0: Measurement) -> None:
+    if cfg.pf_check_tol is None:
+        return
+    reported = [dg for dg in cfg.manipulated_dgs if dg in m0.dg_names]  # check what is measured
+    idx = _index(tuple(m0.dg_names), tuple(reported), "DGs")
+    p = np.asarray(m0.p_mw, dtype=float)[idx]
+    q = np.asarray(m0.q_mvar, dtype=float)[idx]
+    pf = pf_from_pq(p, q)
+    bad = [
+        f"{dg} (P={p[i]:.4g} MW, Q={q[i]:+.4g} Mvar, pf={pf[i]:.4f})"
+        for i, dg in enumerate(reported)
+        if p[i] > 1e-6 and abs(pf[i] - cfg.pf_initial) > cfg.pf_check_tol
+    ]
+    if bad:
+        raise ValueError(
+            f"manipulated DG(s) do not run at pf_initial = {cfg.pf_initial} at the operating "
+            f"point: {', '.join(bad)}; set pf_initial (or pf_check_tol=None)"
+        )
+
+
+def _run(
+    make_plant: Callable[[], PlantLike],
+    cfg: IdentificationConfig,
+    u_dev: NDArray[np.float64],
+    p_on: NDArray[np.bool_],
+    q_on: NDArray[np.bool_],
+    p_frac: float,
+    q_frac: float,
+) -> _Raw:
+    """Run one experiment. ``u_dev`` (N, nu) pf deviations; ``p_on``/``q_on`` (N, ndg) levels."""
+    n = u_dev.shape[0]
+    plant = _check_plant(make_plant())
+    buses = cfg.output_buses
+    t0 = float(plant.t_s)
+    big_t = cfg.sampling_time_s
+    m0 = plant.measure(buses)
+    _check_pf(cfg, m0)
+    bus_names0 = tuple(m0.bus_names)
+    bus_idx = _index(bus_names0, buses, "buses")
+    dg_names0 = tuple(m0.dg_names)
+    ndg = len(cfg.disturbance_dgs)
+    if ndg:
+        p0, q0, dp, dq = _levels(cfg, m0, p_frac, q_frac)
+        dg_idx = _index(dg_names0, cfg.disturbance_dgs, "DGs")
+    else:
+        p0 = q0 = dp = dq = np.zeros(0)
+        dg_idx = np.zeros(0, dtype=np.intp)
+
+    # Pre-compute every command so the loop does nothing but talk to the plant.
+    u_abs = cfg.pf_initial + u_dev
+    p_abs = p0 + np.where(p_on, dp, 0.0)
+    q_abs = q0 + np.where(q_on, dq, 0.0)
+    prev_u = np.full(len(cfg.manipulated_dgs), cfg.pf_initial)
+    prev_p, prev_q = p0.copy(), q0.copy()
+    use_hook = cfg.set_p_ref is not None
+    commands: list[tuple[Setpoints | None, list[tuple[str, float]]]] = []
+    for k in range(n):
+        cu = np.flatnonzero(u_abs[k] != prev_u)
+        cp = np.flatnonzero(p_abs[k] != prev_p)
+        cq = np.flatnonzero(q_abs[k] != prev_q)
+        pf_ref = {cfg.manipulated_dgs[j]: float(u_abs[k, j]) for j in cu}
+        q_ref = {cfg.disturbance_dgs[j]: float(q_abs[k, j]) for j in cq}
+        p_ref = [(cfg.disturbance_dgs[j], float(p_abs[k, j])) for j in cp]
+        sp: Setpoints | None = None
+        p_sp = {} if use_hook else dict(p_ref)
+        if pf_ref or q_ref or p_sp:
+            sp = Setpoints(pf_ref=pf_ref, q_ref_mvar=q_ref, p_ref_mw=p_sp)
+        commands.append((sp, p_ref if use_hook else []))
+        prev_u, prev_p, prev_q = u_abs[k], p_abs[k], q_abs[k]
+
+    ny, nd = len(buses), 2 * ndg
+    t_rec = np.empty(n)
+    vm = np.empty((n, ny))
+    dm = np.empty((n, nd))
+    hook = cfg.set_p_ref
+    m = m0
+    for k in range(n):
+        if k:
+            m = plant.measure(buses)
+            if m.bus_names != bus_names0:
+                bus_idx = _index(tuple(m.bus_names), buses, "buses")
+                bus_names0 = tuple(m.bus_names)
+            if m.dg_names != dg_names0 and ndg:
+                dg_idx = _index(tuple(m.dg_names), cfg.disturbance_dgs, "DGs")
+                dg_names0 = tuple(m.dg_names)
+        t_rec[k] = m.t_s
+        vm[k] = m.vm_pu[bus_idx]
+        if ndg:
+            dm[k, 0::2] = m.p_mw[dg_idx]
+            dm[k, 1::2] = m.q_mvar[dg_idx]
+        sp, hooks = commands[k]
+        if sp is not None:
+            plant.apply(sp)
+        for dg, val in hooks:
+            hook(plant, dg, val)  # type: ignore[misc]
+        if k + 1 < n:
+            plant.advance(t0 + (k + 1) * big_t)
+
+    expected = t0 + big_t * np.arange(n)
+    late = np.flatnonzero(np.abs(t_rec - expected) > 1e-6 * big_t + 1e-9)
+    if late.size:
+        k = int(late[0])
+        raise RuntimeError(
+            f"plant clock is {t_rec[k]} s at sample {k}, expected {expected[k]} s: advance(t_s) "
+            "must integrate to the absolute time t_s"
+        )
+    for arr, what in ((vm, "voltage"), (dm, "P/Q")):
+        if not np.all(np.isfinite(arr)):
+            k = int(np.argwhere(~np.isfinite(arr))[0, 0])
+            raise ValueError(f"the plant reported a missing (NaN) {what} measurement at sample {k}")
+    d_ref = np.empty((n, nd))
+    d_ref[:, 0::2] = p_abs - p0
+    d_ref[:, 1::2] = q_abs - q0
+    return _Raw(t_s=t_rec, vm=vm, dm=dm, u=u_dev.astype(float, copy=True), d_ref=d_ref)
+
+
+def _add_noise(raw: _Raw, cfg: IdentificationConfig, rng: np.random.Generator | None) -> _Raw:
+    if rng is None:
+        return raw
+    vm = raw.vm.copy()
+    if cfg.noise_std_vm_pu:
+        vm += rng.normal(0.0, cfg.noise_std_vm_pu, vm.shape)
+    dm = raw.dm.copy()
+    if cfg.noise_std_p_mw:
+        dm[:, 0::2] += rng.normal(0.0, cfg.noise_std_p_mw, dm[:, 0::2].shape)
+    if cfg.noise_std_q_mvar:
+        dm[:, 1::2] += rng.normal(0.0, cfg.noise_std_q_mvar, dm[:, 1::2].shape)
+    return _Raw(t_s=raw.t_s, vm=vm, dm=dm, u=raw.u, d_ref=raw.d_ref)
+
+
+def _record(
+    raw: _Raw,
+    cfg: IdentificationConfig,
+    label: str,
+    free: _Raw | None = None,
+    step_channel: str | None = None,
+    step_size: float | None = None,
+) -> ExperimentRecord:
+    if free is not None:
+        y_ref, d_ref0 = free.vm, free.dm
+    else:
+        k0 = cfg.step_index
+        y_ref = np.broadcast_to(raw.vm[: k0 + 1].mean(axis=0), raw.vm.shape).copy()
+        d_ref0 = np.broadcast_to(raw.dm[: k0 + 1].mean(axis=0), raw.dm.shape).copy()
+    return ExperimentRecord(
+        label=label,
+        t_s=raw.t_s,
+        u=raw.u,
+        d=raw.dm - d_ref0,
+        y=raw.vm - y_ref,
+        d_ref=raw.d_ref,
+        y_reference=y_ref,
+        d_reference=d_ref0,
+        step_channel=step_channel,
+        step_size=step_size,
+    )
+
+
+# ------------------------------------------------------------ step experiments
+@dataclass(frozen=True, eq=False)
+class StepIdentification:
+    """Result of :func:`identify_step`.
+
+    Attributes
+    ----------
+    model : ImpulseResponseModel
+        ``method="step"``.
+    records : mapping of str to ExperimentRecord
+        One per stepped channel, keyed by channel name (``"pf_ref:DG4"``, ``"p_mw:DG1"``...).
+    free : ExperimentRecord or None
+        The free-response record (nothing moved), if ``subtract_free_response``.
+    step_sizes : mapping of str to float
+        Signed step per channel (pf units, MW, Mvar).
+    """
+
+    model: ImpulseResponseModel
+    records: Mapping[str, ExperimentRecord]
+    free: ExperimentRecord | None
+    step_sizes: Mapping[str, float]
+
+
+def step_experiments(
+    make_plant: Callable[[], PlantLike], config: IdentificationConfig
+) -> tuple[dict[str, ExperimentRecord], ExperimentRecord | None]:
+    """Run one step experiment per input and per disturbance channel (plus the free response).
+
+    Each record has ``config.step_record_length`` samples; the step is applied at sample
+    ``k0 = config.n_settle`` (after measuring it) and held. Input steps lower one DG's pf reference
+    from ``pf_initial`` by ``pf_step``; disturbance steps move one DG's active-power reference by
+    ``p_step_frac`` (or its reactive-power reference by ``q_step_frac``) times its rating.
+
+    Returns
+    -------
+    (dict of str to ExperimentRecord, ExperimentRecord or None)
+        Records keyed by channel name, and the free-response record.
+    """
+    cfg = config
+    n, k0 = cfg.step_record_length, cfg.step_index
+    nu, ndg = len(cfg.manipulated_dgs), len(cfg.disturbance_dgs)
+    zeros_u = np.zeros((n, nu))
+    off = np.zeros((n, ndg), dtype=bool)
+    rng = np.random.default_rng(cfg.seed) if cfg.noise_in_steps else None
+    frac = (cfg.p_step_frac, cfg.q_step_frac)
+
+    free_raw = None
+    if cfg.subtract_free_response:
+        free_raw = _add_noise(_run(make_plant, cfg, zeros_u, off, off, *frac), cfg, rng)
+    records: dict[str, ExperimentRecord] = {}
+    for j, name in enumerate(cfg.input_names):
+        u = zeros_u.copy()
+        u[k0:, j] = -cfg.pf_step
+        raw = _add_noise(_run(make_plant, cfg, u, off, off, *frac), cfg, rng)
+        records[name] = _record(raw, cfg, f"step:{name}", free_raw, name, -cfg.pf_step)
+    for j in range(ndg):
+        for which in ("p", "q"):
+            on = off.copy()
+            on[k0:, j] = True
+            p_on, q_on = (on, off) if which == "p" else (off, on)
+            raw = _add_noise(_run(make_plant, cfg, zeros_u, p_on, q_on, *frac), cfg, rng)
+            col = 2 * j + (0 if which == "p" else 1)
+            name = cfg.disturbance_names[col]
+            size = float(raw.d_ref[-1, col])
+            records[name] = _record(raw, cfg, f"step:{name}", free_raw, name, size)
+    free = _record(free_raw, cfg, "free") if free_raw is not None else None
+    return records, free
+
+
+def _deconvolve(
+    recs: Sequence[ExperimentRecord], m: int, k0: int, use_u: bool, use_d: bool
+) -> tuple[NDArray[np.float64], int, float]:
+    """Least-squares impulse response from step records.
+
+    An input step is applied at sample ``k0`` (``u(k0) != 0``) while a measured disturbance first
+    moves at ``k0 + 1``; the rows used are the ``M`` samples after that first non-zero sample. In
+    them every lag 1..M is excited and no lag beyond M, so for a noise-free linear plant the
+    solution is exact (no truncation error). Returns (coefficients (M, ny, n), rank, condition
+    number of the column-scaled regressor).
+    """
+    blocks, targets = [], []
+    for r in recs:
+        x = np.hstack([r.u] * use_u + [r.d] * use_d)
+        first = k0 if np.any(r.u[k0] != 0.0) else k0 + 1
+        phi = lagged_regressor(x, m)[first + 1 : first + m + 1]
+        blocks.append(phi)
+        targets.append(r.y[first + 1 : first + m + 1])
+    phi = np.vstack(blocks)
+    y = np.vstack(targets)
+    n_ch = phi.shape[1] // m
+    col_scale = np.linalg.norm(phi, axis=0)
+    col_scale[col_scale == 0.0] = 1.0
+    theta, _, rank, sv = np.linalg.lstsq(phi / col_scale, y, rcond=None)
+    theta = theta / col_scale[:, None]
+    cond = float(sv[0] / sv[-1]) if sv.size and sv[-1] > 0 else math.inf
+    coeffs = np.transpose(theta.reshape(n_ch, m, y.shape[1]), (1, 2, 0))
+    return np.ascontiguousarray(coeffs), int(rank), cond
+
+
+def identify_step(
+    make_plant: Callable[[], PlantLike],
+    config: IdentificationConfig,
+    *,
+    operating_point: str = "",
+    network: str = "",
+    plant_version: str = "",
+) -> StepIdentification:
+    """Identify ``g`` and ``gamma`` from step experiments (the paper's procedure).
+
+    ``g_i = (s_i - s_{i-1}) / step`` for each input step (``s`` the sampled step response of the
+    voltage deviations, ``s_0`` the sample at which the step is applied), and ``gamma`` by
+    least-squares deconvolution of the *measured* disturbance records of all disturbance
+    experiments together (P and Q of one DG move together when one reference is stepped, and
+    neither is an ideal step). With ``step_solver="joint"`` both are solved together.
+
+    Parameters
+    ----------
+    make_plant : callable
+        Returns a fresh plant at the operating point.
+    config : IdentificationConfig
+    operating_point, network, plant_version : str
+        Stored in the model's metadata.
+
+    Returns
+    -------
+    StepIdentification
+        ``model.info`` holds the step sizes, the in-sample NRMSE of the model on every step record
+        (``"record_nrmse"``, per output) and, per input, ``"settling_tail"``: the largest change of
+        the step response over the ``n_extra`` samples after ``M`` relative to its largest value
+        (should be small if ``M`` covers the dynamics).
+    """
+    cfg = config
+    records, free = step_experiments(make_plant, cfg)
+    m, k0 = cfg.M, cfg.step_index
+    u_recs = [records[n] for n in cfg.input_names]
+    d_recs = [records[n] for n in cfg.disturbance_names]
+    ny, nu, nd = len(cfg.output_buses), len(cfg.input_names), len(cfg.disturbance_names)
+    info: dict[str, Any] = {"experiment": "step", "step_solver": cfg.step_solver}
+    if cfg.step_solver == "joint":
+        coeffs, rank, cond = _deconvolve(u_recs + d_recs, m, k0, use_u=True, use_d=True)
+        g, gamma = coeffs[:, :, :nu], coeffs[:, :, nu:]
+        info.update(deconvolution_rank=rank, deconvolution_cond=cond)
+    else:
+        g = np.empty((m, ny, nu))
+        for j, r in enumerate(u_recs):
+            s = r.y[k0 : k0 + m + 1]
+            g[:, :, j] = np.diff(s, axis=0) / r.step_size
+        if nd:
+            gamma, rank, cond = _deconvolve(d_recs, m, k0, use_u=False, use_d=True)
+            info.update(deconvolution_rank=rank, deconvolution_cond=cond)
+        else:
+            gamma = np.zeros((m, ny, 0))
+    tails = {}
+    for r in u_recs:
+        s = r.y[k0:]
+        peak = float(np.max(np.abs(s)))
+        tail = float(np.max(np.abs(s[m:] - s[m]))) if peak > 0 else 0.0
+        tails[r.step_channel] = tail / peak if peak > 0 else 0.0
+    model0 = ImpulseResponseModel(
+        g=g, gamma=gamma, sampling_time_s=cfg.sampling_time_s, output_names=cfg.output_buses,
+        input_names=cfg.input_names, disturbance_names=cfg.disturbance_names,
+    )
+    rec_fit = {  # None where an output does not move at all in that record (fit undefined)
+        name: [None if math.isnan(v) else v for v in nrmse(r.y, model0.simulate(r.u, r.d)).tolist()]
+        for name, r in records.items()
+    }
+    coupling = {}
+    if nd:
+        d_scale = np.array([abs(records[n].step_size) for n in cfg.disturbance_names])
+        for r in u_recs:
+            coupling[r.step_channel] = float(np.max(np.abs(r.d) / d_scale)) if r.d.size else 0.0
+    step_sizes = {name: float(r.step_size) for name, r in records.items()}
+    info.update(
+        step_sizes=step_sizes,
+        settling_tail=tails,
+        record_nrmse=rec_fit,
+        d_moved_by_inputs=coupling,
+        subtract_free_response=cfg.subtract_free_response,
+        n_extra=cfg.n_extra,
+    )
+    model = ImpulseResponseModel(
+        g=g,
+        gamma=gamma,
+        sampling_time_s=cfg.sampling_time_s,
+        output_names=cfg.output_buses,
+        input_names=cfg.input_names,
+        disturbance_names=cfg.disturbance_names,
+        operating_point=operating_point,
+        network=network,
+        method="step",
+        plant_version=plant_version,
+        info=info,
+    )
+    return StepIdentification(
+        model=model,
+        records=MappingProxyType(records),
+        free=free,
+        step_sizes=MappingProxyType(step_sizes),
+    )
+
+
+# ------------------------------------------------------ random-binary experiment
+def _random_binary(rng: np.random.Generator, n: int, k0: int, hold: int, n_ch: int) -> NDArray:
+    n_seg = -(-(n - k0) // hold)
+    levels = rng.integers(0, 2, size=(n_seg, n_ch)).astype(bool)
+    # Make sure every channel switches at least once (identifiability), without bias.
+    for c in np.flatnonzero(levels.min(axis=0) == levels.max(axis=0)):
+        levels[rng.integers(0, n_seg), c] ^= True
+    out = np.zeros((n, n_ch), dtype=bool)
+    out[k0:] = np.repeat(levels, hold, axis=0)[: n - k0]
+    return out
+
+
+def prbs_experiment(
+    make_plant: Callable[[], PlantLike], config: IdentificationConfig, *, seed: int
+) -> ExperimentRecord:
+    """One experiment moving all inputs and disturbance references by independent random binary
+    signals, with measurement noise.
+
+    After ``n_settle`` samples at the operating point every channel switches at random between its
+    initial value and initial + amplitude (``prbs_pf_amplitude`` downwards for the pf,
+    ``prbs_p_frac`` / ``prbs_q_frac`` of the rating for P and Q), the level being redrawn every
+    ``prbs_hold`` samples. Signals and noise come from ``numpy.random.default_rng(seed)``.
+
+    Returns
+    -------
+    ExperimentRecord
+        ``prbs_n_samples`` samples, deviations from the mean of the first ``n_settle + 1``.
+    """
+    cfg = config
+    n, k0, hold = cfg.prbs_n_samples, cfg.step_index, cfg.prbs_hold
+    nu, ndg = len(cfg.manipulated_dgs), len(cfg.disturbance_dgs)
+    sig_ss, noise_ss = np.random.SeedSequence(seed).spawn(2)
+    levels = _random_binary(np.random.default_rng(sig_ss), n, k0, hold, nu + 2 * ndg)
+    u = np.where(levels[:, :nu], -cfg.prbs_pf_amplitude, 0.0)
+    p_on, q_on = levels[:, nu : nu + ndg], levels[:, nu + ndg :]
+    raw = _run(make_plant, cfg, u, p_on, q_on, cfg.prbs_p_frac, cfg.prbs_q_frac)
+    raw = _add_noise(raw, cfg, np.random.default_rng(noise_ss))
+    return _record(raw, cfg, f"prbs:seed={seed}")
+
+
+@dataclass(frozen=True, eq=False)
+class FIRIdentification:
+    """Result of :func:`identify_fir`: the model, the record it was fitted on and the estimator."""
+
+    model: ImpulseResponseModel
+    record: ExperimentRecord
+    regressor: FIRRegressor
+
+
+def identify_fir(
+    make_plant: Callable[[], PlantLike],
+    config: IdentificationConfig,
+    *,
+    operating_point: str = "",
+    network: str = "",
+    plant_version: str = "",
+) -> FIRIdentification:
+    """Identify ``g`` and ``gamma`` by regularised least squares from one random-binary experiment.
+
+    Runs :func:`prbs_experiment` with ``config.seed`` and fits a
+    :class:`~mvmpc.identification.fir.FIRRegressor` (``M``, ``fir_ridge``, ``fir_kernel``,
+    ``fir_decay``) to the pf-reference deviations and the *measured* disturbance deviations.
+
+    Returns
+    -------
+    FIRIdentification
+        ``model.method == "fir-ls"``; ``model.info`` holds the estimator settings, fitted offset,
+        residual std per output and the experiment settings.
+    """
+    cfg = config
+    rec = prbs_experiment(make_plant, cfg, seed=cfg.seed)
+    reg = FIRRegressor(
+        M=cfg.M, ridge=cfg.fir_ridge, kernel=cfg.fir_kernel, decay=cfg.fir_decay
+    ).fit(rec.u, rec.d, rec.y)
+    info = {
+        "experiment": "prbs",
+        "seed": cfg.seed,
+        "n_samples": cfg.prbs_n_samples,
+        "hold": cfg.prbs_hold,
+        "pf_amplitude": cfg.prbs_pf_amplitude,
+        "p_frac": cfg.prbs_p_frac,
+        "q_frac": cfg.prbs_q_frac,
+        "noise_std_vm_pu": cfg.noise_std_vm_pu,
+        "noise_std_p_mw": cfg.noise_std_p_mw,
+        "noise_std_q_mvar": cfg.noise_std_q_mvar,
+    }
+    model = reg.to_model(
+        sampling_time_s=cfg.sampling_time_s,
+        output_names=cfg.output_buses,
+        input_names=cfg.input_names,
+        disturbance_names=cfg.disturbance_names,
+        operating_point=operating_point,
+        network=network,
+        plant_version=plant_version,
+        info=info,
+    )
+    return FIRIdentification(model=model, record=rec, regressor=reg)
+
+
+# ------------------------------------------------------------------ validation
+@dataclass(frozen=True, eq=False)
+class ValidationResult:
+    """Fit of a model on a record.
+
+    Attributes
+    ----------
+    output_names : tuple of str
+    nrmse : numpy.ndarray, shape (ny,)
+        Normalised-RMSE fit per output (1 perfect, 0 = mean predictor), see
+        :func:`~mvmpc.identification.metrics.nrmse`.
+    vaf : numpy.ndarray, shape (ny,)
+        Variance accounted for per output (1 perfect; bias-blind).
+    y_pred : numpy.ndarray, shape (N, ny)
+        Model prediction (p.u. deviations).
+    record : ExperimentRecord
+        The data compared with.
+    """
+
+    output_names: tuple[str, ...]
+    nrmse: NDArray[np.float64]
+    vaf: NDArray[np.float64]
+    y_pred: NDArray[np.float64]
+    record: ExperimentRecord
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        """``{bus: {"nrmse": ..., "vaf": ...}}`` as plain floats."""
+        return {
+            n: {"nrmse": float(a), "vaf": float(b)}
+            for n, a, b in zip(self.output_names, self.nrmse, self.vaf, strict=True)
+        }
+
+
+def evaluate(model: ImpulseResponseModel, record: ExperimentRecord) -> ValidationResult:
+    """Simulate ``model`` on ``record``'s inputs and compare with its measured outputs."""
+    if record.u.shape[1] != model.nu or record.d.shape[1] != model.nd:
+        raise ValueError(
+            f"record has {record.u.shape[1]} inputs and {record.d.shape[1]} disturbances, model "
+            f"{model.nu} and {model.nd}"
+        )
+    y_pred = model.simulate(record.u, record.d)
+    return ValidationResult(
+        output_names=model.output_names,
+        nrmse=np.atleast_1d(nrmse(record.y, y_pred)),
+        vaf=np.atleast_1d(vaf(record.y, y_pred)),
+        y_pred=y_pred,
+        record=record,
+    )
+
+
+def validate_model(
+    model: ImpulseResponseModel,
+    make_plant: Callable[[], PlantLike],
+    config: IdentificationConfig,
+    *,
+    seed: int | None = None,
+) -> ValidationResult:
+    """Held-out validation: a new random-binary experiment (``config.validation_seed``) and the fit.
+
+    Raises
+    ------
+    ModelCompatibilityError
+        If the model's channels or sampling time do not match ``config``.
+    """
+    model.check_compatible(
+        output_names=config.output_buses,
+        input_names=config.input_names,
+        disturbance_names=config.disturbance_names,
+        sampling_time_s=config.sampling_time_s,
+    )
+    rec = prbs_experiment(
+        make_plant, config, seed=config.validation_seed if seed is None else seed
+    )
+    return evaluate(model, rec)
+
