@@ -113,10 +113,20 @@ def ybus_of(net: pp.pandapowerNet) -> tuple[sparse.csr_matrix, NDArray[np.int64]
     pos = lookup[in_service]
     if len(np.unique(pos)) != len(pos):
         raise NetworkModelError("buses joined by bus-bus switches are not supported; merge them")
-    ybus = ppc["internal"]["Ybus"]
+    ybus = sparse.csr_matrix(ppc["internal"]["Ybus"])
     if ybus.shape[0] != len(ppc["bus"]):
         raise NetworkModelError("isolated or out-of-service buses are not supported; drop them")
-    ybus = sparse.csr_matrix(ybus)[pos][:, pos]
+    aux = np.setdiff1d(np.arange(ybus.shape[0]), pos)
+    if len(aux):
+        # pandapower adds auxiliary buses (e.g. at open line switches); they carry no injection,
+        # so eliminating them (Kron reduction) is exact
+        y_aa = ybus[aux][:, aux].toarray()
+        y_na = ybus[pos][:, aux].toarray()
+        y_an = ybus[aux][:, pos].toarray()
+        red = ybus[pos][:, pos].toarray() - y_na @ np.linalg.solve(y_aa, y_an)
+        red[np.abs(red) < 1e-14] = 0.0
+        return sparse.csr_matrix(red), in_service.astype(np.int64), float(ppc["baseMVA"])
+    ybus = ybus[pos][:, pos]
     return ybus.tocsr(), in_service.astype(np.int64), float(ppc["baseMVA"])
 
 

@@ -100,10 +100,15 @@ class FactorisedNetwork:
         (V, iterations, error, converged)
         """
         n = self.n
-        v = np.full(n, abs(v_slack) + 0j) if v0 is None else np.array(v0, dtype=complex)
-        v[self.slack] = v_slack
         o = self.others
         rhs_slack = -self._y_os * v_slack
+        if v0 is None:
+            # the no-load solution: carries transformer ratios and phase shifts, unlike a flat start
+            v = np.empty(n, dtype=complex)
+            v[o] = self._lu.solve(rhs_slack)
+        else:
+            v = np.array(v0, dtype=complex)
+        v[self.slack] = v_slack
         p0, q0 = load_s.real, load_s.imag
         zp, ip, zq, iq = load_zip.T
         pp_, pq_ = 1.0 - zp - ip, 1.0 - zq - iq

@@ -1,0 +1,220 @@
+"""The RMS plant against pandapower's power flow, analytic facts and its own convergence."""
+
+import copy
+import math
+
+import numpy as np
+import pandapower as pp
+import pandapower.networks as pn
+import pytest
+
+from mvmpc.conventions import q_from_pf
+from mvmpc.network import HOURS, benchmark_net
+from mvmpc.plant import LoadModel, Plant, PlantConfig, SimulationError
+from mvmpc.plant.events import (
+    DGPowerStep,
+    DGReference,
+    DGTrip,
+    LoadDisconnect,
+    LoadScale,
+    TapCommand,
+)
+from mvmpc.signals import Setpoints
+
+
+def _runpp_vm(net, names):
+    ref = copy.deepcopy(net)
+    pp.runpp(ref, numba=False, tolerance_mva=1e-11, max_iteration=50)
+    vm = ref.res_bus.vm_pu.copy()
+    vm.index = ref.bus.name.to_numpy()
+    return vm.loc[list(names)].to_numpy()
+
+
+@pytest.fixture(scope="module")
+def plant7():
+    return Plant(benchmark_net("7am"))
+
+
+@pytest.mark.parametrize("hour", HOURS)
+def test_initial_point_equals_runpp(hour):
+    net = benchmark_net(hour)
+    plant = Plant(net, initial_pf={"DG5": 0.9})
+    ref_net = copy.deepcopy(net)
+    m5 = ref_net.sgen.name == "DG5"
+    ref_net.sgen.loc[m5, "q_mvar"] = q_from_pf(ref_net.sgen.loc[m5, "p_mw"], 0.9)
+    m = plant.measure()
+    assert np.max(np.abs(m.vm_pu - _runpp_vm(ref_net, m.bus_names))) < 1e-5
+    assert m.p_mw == pytest.approx(net.sgen.p_mw.to_numpy(), abs=1e-9)
+
+
+def test_no_event_run_does_not_drift():
+    plant = Plant(benchmark_net("1pm"))
+    v0 = plant.measure().vm_pu
+    plant.advance(600.0)
+    assert np.max(np.abs(plant.measure().vm_pu - v0)) < 1e-6
+    assert plant.t_s == pytest.approx(600.0)
+
+
+def test_settled_state_after_events_equals_runpp():
+    net = benchmark_net("7am")
+    plant = Plant(net)
+    plant.schedule([
+        LoadScale(5.0, "N32.2", 1.5), DGPowerStep(10.0, "DG2", 1.75), LoadScale(15.0, "N08", 2.0),
+        DGReference(20.0, "DG5", pf=0.9), DGReference(20.0, "DG7", q_mvar=-0.3),
+        LoadDisconnect(25.0, "N03"), TapCommand(30.0, +1),
+    ])
+    plant.advance(150.0)
+    m = plant.measure()
+    assert m.tap_pos == -2
+    # the same operating point in pandapower: loads at the plant's consumption, DGs at its P, Q
+    p_ld, q_ld = plant.load_power()
+    ref = copy.deepcopy(net)
+    ref.trafo.loc[ref.trafo.name == "TR AT/MT", "tap_pos"] = -2
+    ref.load["p_mw"], ref.load["q_mvar"], ref.load["scaling"] = p_ld, q_ld, 1.0
+    ref.sgen["p_mw"], ref.sgen["q_mvar"] = m.p_mw, m.q_mvar
+    assert np.max(np.abs(m.vm_pu - _runpp_vm(ref, m.bus_names))) < 1e-5
+    # settled: the references are met
+    p, q = m.dg(["DG2", "DG5", "DG7"])
+    assert q[1] == pytest.approx(q_from_pf(p[1], 0.9), abs=1e-5)
+    assert q[2] == pytest.approx(-0.3, abs=1e-5)
+    assert p[0] == pytest.approx(1.75, abs=0.01)  # reference is mechanical power; minus ra I^2
+
+
+def test_avr_tracks_pf_step_without_overshoot(plant7):
+    plant = copy.deepcopy(plant7)
+    plant.apply(Setpoints(pf_ref={"DG5": 0.9}))
+    t = np.arange(0.0, 60.0, 0.5)
+    q = []
+    for tk in t:
+        plant.advance(tk)
+        q.append(plant.measure([]).dg(["DG5"])[1][0])
+    q = np.array(q)
+    p_end = plant.measure([]).dg(["DG5"])[0][0]
+    target = q_from_pf(p_end, 0.9)
+    assert q[-1] == pytest.approx(target, abs=1e-4)  # zero steady-state error
+    assert q.min() >= target - 0.02 * abs(target)  # no overshoot (absorbing: Q goes down)
+    settled = np.abs(q - target) <= 0.02 * abs(target)
+    first = int(np.argmax(settled))
+    assert settled[first:].all() and t[first] < 20.0  # << 90 x 2 s
+
+
+def test_tap_moves_busbar_by_about_one_step(plant7):
+    plant = copy.deepcopy(plant7)
+    v0 = plant.measure(["N02"]).vm_pu[0]
+    plant.apply(Setpoints(tap_step=-1))
+    plant.advance(plant.t_s + 4.0)
+    assert plant.tap_pos == -3  # still moving (operating time 5 s)
+    plant.advance(plant.t_s + 30.0)
+    assert plant.tap_pos == -4 and plant.tap_operations == 1
+    dv = plant.measure(["N02"]).vm_pu[0] - v0
+    assert 0.8 * 0.015 * v0 < dv < 1.2 * 0.015 * v0
+
+
+def test_tap_limits_refuse():
+    plant = Plant(benchmark_net("7am", tap_pos=6))
+    plant.apply(Setpoints(tap_step=+1))
+    plant.advance(10.0)
+    assert plant.tap_pos == 6 and plant.stats.taps_refused == 1
+
+
+def test_halving_the_step_changes_little():
+    def run(h):
+        plant = Plant(benchmark_net("7am"), PlantConfig(step_s=h))
+        plant.schedule([DGPowerStep(1.0, "DG5", 3.75), LoadScale(2.0, "N08", 2.0)])
+        out = []
+        for tk in np.arange(0.0, 10.0, 0.1):
+            plant.advance(float(tk))
+            m = plant.measure(["N18", "N19"])
+            out.append(np.r_[m.vm_pu, m.q_mvar])
+        return np.array(out)
+
+    a, b = run(0.02), run(0.01)
+    assert np.max(np.abs(a - b)) < 1e-4
+
+
+def test_collapse_raises_clear_error():
+    plant = Plant(benchmark_net("7am"))
+    plant.schedule([LoadScale(1.0, "N18", 400.0)])
+    with pytest.raises(SimulationError, match=r"t = 1\.\d+ s") as info:
+        plant.advance(20.0)
+    assert info.value.where.startswith(("N", "LV", "DG"))
+    # a failed plant never hands out numbers afterwards
+    with pytest.raises(SimulationError, match="diverged"):
+        plant.measure()
+    with pytest.raises(SimulationError, match="diverged"):
+        plant.advance(30.0)
+
+
+def test_trip_removes_dg(plant7):
+    plant = copy.deepcopy(plant7)
+    plant.schedule([DGTrip(plant.t_s + 1.0, "DG1")])
+    plant.advance(plant.t_s + 30.0)
+    m = plant.measure(["N11"])
+    assert m.dg(["DG1"])[0][0] == 0.0
+    assert m.vm_pu[0] < 1.08  # DG1 (4.9 MW at N11) no longer lifts its node
+
+
+def test_bad_inputs(plant7):
+    plant = copy.deepcopy(plant7)
+    with pytest.raises(KeyError, match="unknown DG"):
+        plant.apply(Setpoints(pf_ref={"DG9": 0.9}))
+    with pytest.raises(ValueError, match=r"\(0, 1\]"):
+        plant.apply(Setpoints(pf_ref={"DG4": 1.2}))
+    with pytest.raises(ValueError, match="finite"):
+        plant.apply(Setpoints(q_ref_mvar={"DG4": math.nan}))
+    with pytest.raises(KeyError, match="unknown bus"):
+        plant.measure(["N99"])
+    with pytest.raises(KeyError, match="unknown load"):
+        plant.schedule([LoadScale(1.0, "N99", 2.0)])
+    with pytest.raises(ValueError, match="back in time"):
+        plant.advance(-1.0)
+    with pytest.raises(ValueError, match="step_s"):
+        PlantConfig(step_s=0.0)
+
+
+@pytest.mark.parametrize("model", ["sync2", "inverter"])
+def test_other_dg_models_start_in_equilibrium_and_respond(model):
+    cfg = PlantConfig(dg_models={f"DG{i}": model for i in range(1, 9)})
+    plant = Plant(benchmark_net("7am"), cfg)
+    v0 = plant.measure(["N18"]).vm_pu[0]
+    plant.advance(20.0)
+    assert abs(plant.measure(["N18"]).vm_pu[0] - v0) < 1e-6
+    plant.apply(Setpoints(p_ref_mw={"DG2": 1.75}))
+    plant.advance(60.0)
+    m = plant.measure(["N18"])
+    assert m.vm_pu[0] < v0 - 0.01
+    assert m.dg(["DG2"])[0][0] == pytest.approx(1.75, abs=0.02)
+
+
+def test_voltage_dependent_loads_react():
+    z = Plant(benchmark_net("7am"), PlantConfig(load_model=LoadModel.constant_impedance()))
+    z.apply(Setpoints(tap_step=+1))
+    z.advance(40.0)
+    p, _ = z.load_power()
+    nominal = benchmark_net("7am").load.p_mw.to_numpy()
+    assert np.all(p < nominal + 1e-12) and p.sum() < nominal.sum() * 0.99  # V fell by ~1.5 %
+
+
+@pytest.mark.parametrize("maker", ["cigre", "case33"])
+def test_other_pandapower_nets_load(maker):
+    if maker == "cigre":
+        net = pn.create_cigre_network_mv(with_der="pv_wind")
+    else:
+        net = pn.case33bw()
+        for b in (17, 32):
+            pp.create_sgen(net, b, p_mw=0.5, q_mvar=0.0, sn_mva=1.0, name=f"DG@{b}")
+        net.bus["name"] = [f"B{i}" for i in net.bus.index]
+    if "sn_mva" not in net.sgen or net.sgen.sn_mva.isna().any():
+        net.sgen["sn_mva"] = net.sgen.p_mw.clip(lower=0.1) * 1.25
+    net.sgen["name"] = [f"DG{i}" for i in range(len(net.sgen))]
+    net.load["name"] = [f"L{i}" for i in range(len(net.load))]
+    plant = Plant(net)
+    m0 = plant.measure()
+    assert np.max(np.abs(m0.vm_pu - _runpp_vm(net, m0.bus_names))) < 1e-5
+    dg = plant.dg_names[int(np.argmax(plant.sn_mva))]
+    q_target = -0.2 * float(plant.sn_mva.max())
+    plant.apply(Setpoints(q_ref_mvar={dg: q_target}))
+    plant.advance(60.0)
+    m = plant.measure()
+    assert np.all(np.isfinite(m.vm_pu))
+    assert m.dg([dg])[1][0] == pytest.approx(q_target, rel=1e-3)
