@@ -1,0 +1,933 @@
+"""Impulse-response (FIR) model predictive controller of Farina et al., Section II.A.
+
+Signals and sign conventions
+----------------------------
+The MPC works on **deviations from the OPF layer's references** (our reading of the paper's
+"deviations of the voltages with respect to their nominal values" and "deviations of the power
+factor references"):
+
+* ``y = V - v_ref`` (p.u.): controlled-node voltage magnitudes ``V`` minus the OPF voltage
+  references ``v_ref`` of those nodes;
+* ``u = pf - pf_ref`` (dimensionless): DG power-factor references minus the OPF power-factor
+  references.  Power factors are **absorbing** (under-excited), in ``[pf_min, pf_max]`` (default
+  ``[0.6, 1]``), as in :mod:`mvmpc.conventions`; so a positive ``u`` means *less* absorption and
+  normally a *higher* voltage;
+* ``d``: measured disturbances (e.g. P in MW and Q in Mvar, + injected, of DG1-DG3) in exactly the
+  offset and units the impulse-response coefficients ``gamma`` were identified with.
+
+Constant offsets between these coordinates and the ones the model was identified in are absorbed by
+the disturbance estimate ``delta_hat`` (the model is linear and ``delta_hat`` is re-estimated every
+step), so no integral action is needed for offset-free prediction.
+
+Model and prediction (exactly the paper's)
+------------------------------------------
+``y(k) = sum_{i=1..M} [g_i u(k-i) + gamma_i d(k-i)] + delta(k)``,
+``delta_hat(k) = y(k) - sum_{i=1..M} [g_i u(k-i) + gamma_i d(k-i)]``, held constant over the
+horizon; future disturbances are held at the last measurement ``d(k)`` unless a forecast is given;
+the control is blocked after ``Nu`` moves (``u(k+j) = u(k+Nu-1)`` for ``j >= Nu``).  Stacking
+``Y = [y(k+1); ...; y(k+N)]`` and ``U = [u(k); ...; u(k+Nu-1)]`` gives the condensed prediction
+``Y = Psi U + F`` where ``Psi`` and the matrices that map the stored input / disturbance histories
+to the free response ``F`` are built once in ``__init__``; a step only computes matrix-vector
+products.
+
+Optimisation problem
+--------------------
+``min  Y'QY + U'RU + mu1 eps1^2 + mu2 eps2^2 + lam (eps1 + eps2)``
+``s.t. U_min <= U <= U_max``, ``Y_min - eps1 1 <= Y <= Y_max + eps2 1``, ``0 <= eps_i <= eps_max``
+
+with ``U_min = pf_min - pf_ref``, ``U_max = pf_max - pf_ref``, ``Y_min = v_min - v_ref``,
+``Y_max = v_max - v_ref``.
+
+.. warning:: The paper prints the output constraint as ``eps1 1 + Y_min <= Y <= eps2 1 + Y_max``.
+   Read literally, a positive ``eps1`` would *tighten* the lower bound (and could never restore
+   feasibility); the stated intent (soft constraints that guarantee feasibility) is the relaxation
+   ``Y_min - eps1 1 <= Y``, which is what is implemented here.
+
+``lam`` is an added *exact-penalty* term (not in the paper, whose mode is ``lam = 0``).  With a
+quadratic penalty only, the slacks are positive (about ``sum(nu) / (2 mu)``, ``nu`` the multipliers
+of the hard output constraints) whenever an output bound is active, even when it could be met; the
+OLTC logic, which reads the slacks, would then see spurious violations.  With
+``lam > sum(nu)`` (for the lower and the upper rows separately) the soft QP returns exactly the
+hard-constrained solution and ``eps1 = eps2 = 0`` whenever the bounds can be met.  See
+:data:`DEFAULT_LAM` for the default.
+
+Lifecycle (in the spirit of pandapower controllers)
+---------------------------------------------------
+``__init__`` builds all matrices and the DAQP workspace once; :meth:`ImpulseResponseMPC.initialise`
+fills the histories with a constant past; :meth:`ImpulseResponseMPC.step` is called every sampling
+time ``T``; :meth:`ImpulseResponseMPC.set_references` lets the OPF layer move the references (only
+vectors are rebuilt).  A failed or infeasible QP never raises: the previous plan is shifted and
+applied (see :meth:`ImpulseResponseMPC.step`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from numbers import Integral, Real
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mvmpc.control.qp import DAQPSolver, QPProblem, QPResult
+
+__all__ = [
+    "DEFAULT_LAM",
+    "ImpulseResponseMPC",
+    "MPCConfig",
+    "MPCStepResult",
+    "block_matrix",
+    "condensed_prediction_matrices",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: Default linear (exact-penalty) slack weight ``lam`` (1/p.u.; the cost is in units of Q y^2).
+#:
+#: Theory: the soft QP returns the hard-constrained solution, with ``eps1 = eps2 = 0``, iff ``lam``
+#: exceeds the sum of the multipliers of the hard output constraints that the slack relaxes (lower
+#: and upper rows separately).  No finite ``lam`` covers every case: the multipliers grow without
+#: bound as the hard problem approaches infeasibility, typically through the first predicted
+#: samples, which ``u(k)`` barely moves (``g_1`` is small).  Measured with
+#: :func:`mvmpc.bench.control.slack_penalty_study` (defaults, paper-sized random models):
+#:
+#: * 601 random states whose hard problem is feasible: the slack is nonzero in 27 % of them with
+#:   ``lam = 0`` (the paper's mode; up to 0.014 p.u.), 8.7 % with 10, 1.2 % with 100 (up to
+#:   0.004 p.u.), 0.3 % with 1000 (up to 2.7e-4 p.u.) and none with 1e4;
+#: * closed loop, one node started 0.005-0.04 p.u. outside the band (20 cases): after 120 s
+#:   11 cases were still outside with ``lam = 0`` (up to 0.012 p.u.), 10 with 10, none with 100
+#:   or more.  The failure mode is a *self-sustaining* slack: the first predicted sample is
+#:   unavoidably violated, the single horizon-wide slack then relaxes the whole horizon by the
+#:   same amount and the violation decays very slowly or not at all.  The test
+#:   ``test_closed_loop_on_exact_model_brings_voltages_into_the_band`` has a case where
+#:   ``lam = 100`` still leaves 0.007 p.u. after 160 s and ``lam = 1000`` clears it in 10 s.
+#:
+#: Hence 1000 (= mu1 = mu2, so the linear term dominates for violations below
+#: ``lam / (2 mu) = 0.5`` p.u.: in effect an l1 exact penalty, the violation is minimised first).
+#: ``lam`` only enters ``f``, so a large value costs nothing numerically (1e4 is also fine and
+#: leaked in none of the states above); it should scale with ``q``.  ``lam = 0`` reproduces the
+#: paper's purely quadratic penalty.
+DEFAULT_LAM = 1000.0
+
+_NONFINITE_POLICIES = ("raise",)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, Integral) and not isinstance(value, bool)
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, Real) and not isinstance(value, bool)
+
+
+def _normalise_vector_field(obj: Any, name: str) -> tuple[float, ...] | float:
+    """Scalars stay floats; sequences / arrays become tuples of floats (hashable, frozen)."""
+    value = getattr(obj, name)
+    if _is_real(value):
+        out: tuple[float, ...] | float = float(value)
+        vals = np.array([out])
+    elif isinstance(value, Sequence | np.ndarray) and not isinstance(value, str):
+        arr = np.asarray(value, dtype=float)
+        if arr.ndim != 1 or arr.size == 0:
+            raise ValueError(f"{name} must be a scalar or a non-empty 1-D sequence, got {value!r}")
+        out = tuple(float(v) for v in arr)
+        vals = arr
+    else:
+        raise ValueError(f"{name} must be a real scalar or a 1-D sequence, got {value!r}")
+    if not np.all(np.isfinite(vals)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    object.__setattr__(obj, name, out)
+    return out
+
+
+def _broadcast(value: float | tuple[float, ...], n: int, name: str, dim: str) -> FloatArray:
+    """A config scalar / per-channel tuple as an array of length ``n``."""
+    if isinstance(value, tuple):
+        if len(value) != n:
+            raise ValueError(f"{name} has {len(value)} entries, expected {dim} = {n}")
+        return np.array(value, dtype=float)
+    return np.full(n, float(value))
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Tuning and limits of :class:`ImpulseResponseMPC` (defaults: Section III of the paper).
+
+    Attributes
+    ----------
+    prediction_horizon : int, default 10
+        N, number of predicted samples (``1 <= N <= M``; ``N <= M`` is checked by the MPC).
+    control_horizon : int, default 2
+        Nu, number of free moves (``1 <= Nu <= N``).
+    q : float or tuple of float, default 10.0
+        Output weights (1/p.u.^2): ``Q = diag(q)`` repeated over the horizon; scalar or one per
+        output.  Must be > 0.
+    r : float or tuple of float, default 0.1
+        Input weights: ``R = diag(r)`` repeated over the Nu moves; scalar or one per input, > 0.
+    mu1, mu2 : float, default 1000.0
+        Quadratic weights of the lower / upper slack (1/p.u.^2), > 0.
+    lam : float, default :data:`DEFAULT_LAM` (1000.0)
+        Linear exact-penalty weight on ``eps1 + eps2`` (1/p.u.), >= 0; ``0`` is the paper's mode.
+    v_min_pu, v_max_pu : float or tuple of float, default 0.9 / 1.1
+        Voltage band (p.u.), scalar or one per output; ``v_min_pu < v_max_pu``.
+    pf_min, pf_max : float or tuple of float, default 0.6 / 1.0
+        Absorbing power-factor bounds, scalar or one per input; ``0 < pf_min <= pf_max <= 1``.
+    eps_max_pu : float, default 1.0
+        Finite upper bound of each slack (p.u.), > 0.  A finite bound keeps the QP well posed for
+        any solver; a step that would need more relaxation is reported infeasible (fallback).
+    primal_tol : float, default 1e-9
+        DAQP primal feasibility tolerance (DAQP's own 1e-6 is too loose; see the field notes).
+    qp_iter_limit : int, default 1000
+        DAQP iteration limit (reached -> fallback).
+    max_primal_residual : float, default 1e-6
+        A solution whose bound violation exceeds this (p.u.) is rejected (fallback).
+    nonfinite_measurements : str, default "raise"
+        What to do with NaN / inf in ``y_meas`` or ``d_meas``.  Only ``"raise"`` (a clear
+        ``ValueError``) exists now; measurement-fault handling will add policies here (hook:
+        :meth:`ImpulseResponseMPC._handle_nonfinite`).
+
+    Raises
+    ------
+    ValueError
+        From ``__post_init__``, naming the offending field.
+    """
+
+    prediction_horizon: int = 10
+    control_horizon: int = 2
+    q: float | tuple[float, ...] = 10.0
+    r: float | tuple[float, ...] = 0.1
+    mu1: float = 1000.0
+    mu2: float = 1000.0
+    lam: float = DEFAULT_LAM
+    v_min_pu: float | tuple[float, ...] = 0.9
+    v_max_pu: float | tuple[float, ...] = 1.1
+    pf_min: float | tuple[float, ...] = 0.6
+    pf_max: float | tuple[float, ...] = 1.0
+    eps_max_pu: float = 1.0
+    primal_tol: float = 1e-9
+    qp_iter_limit: int = 1000
+    max_primal_residual: float = 1e-6
+    nonfinite_measurements: str = "raise"
+
+    def __post_init__(self) -> None:
+        for name in ("prediction_horizon", "control_horizon", "qp_iter_limit"):
+            if not _is_int(getattr(self, name)):
+                raise ValueError(f"{name} must be an int, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, int(getattr(self, name)))
+        if self.prediction_horizon < 1:
+            raise ValueError(f"prediction_horizon (N) must be >= 1, got {self.prediction_horizon}")
+        if not 1 <= self.control_horizon <= self.prediction_horizon:
+            raise ValueError(
+                "control_horizon (Nu) must satisfy 1 <= Nu <= prediction_horizon = "
+                f"{self.prediction_horizon}, got {self.control_horizon}"
+            )
+        if self.qp_iter_limit < 1:
+            raise ValueError(f"qp_iter_limit must be >= 1, got {self.qp_iter_limit}")
+        for name in ("q", "r"):
+            vals = np.atleast_1d(_normalise_vector_field(self, name))
+            if np.any(vals <= 0.0):
+                raise ValueError(f"{name} (weights) must be > 0, got {getattr(self, name)!r}")
+        for name, strict in (
+            ("mu1", True),
+            ("mu2", True),
+            ("lam", False),
+            ("eps_max_pu", True),
+            ("primal_tol", True),
+            ("max_primal_residual", True),
+        ):
+            value = getattr(self, name)
+            if not _is_real(value) or not np.isfinite(value):
+                raise ValueError(f"{name} must be a finite real number, got {value!r}")
+            if (strict and value <= 0.0) or (not strict and value < 0.0):
+                rel = "> 0" if strict else ">= 0"
+                raise ValueError(f"{name} must be {rel}, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        vmin = np.atleast_1d(_normalise_vector_field(self, "v_min_pu"))
+        vmax = np.atleast_1d(_normalise_vector_field(self, "v_max_pu"))
+        if vmin.size > 1 and vmax.size > 1 and vmin.size != vmax.size:
+            raise ValueError("v_min_pu and v_max_pu have different lengths")
+        if np.any(vmin <= 0.0):
+            raise ValueError(f"v_min_pu must be > 0 p.u., got {self.v_min_pu!r}")
+        if not np.all(vmin < vmax):
+            raise ValueError(
+                f"v_min_pu must be below v_max_pu, got {self.v_min_pu!r} and {self.v_max_pu!r}"
+            )
+        pmin = np.atleast_1d(_normalise_vector_field(self, "pf_min"))
+        pmax = np.atleast_1d(_normalise_vector_field(self, "pf_max"))
+        if pmin.size > 1 and pmax.size > 1 and pmin.size != pmax.size:
+            raise ValueError("pf_min and pf_max have different lengths")
+        if np.any(pmin <= 0.0) or np.any(pmin > 1.0):
+            raise ValueError(f"pf_min must be in (0, 1], got {self.pf_min!r}")
+        if np.any(pmax <= 0.0) or np.any(pmax > 1.0):
+            raise ValueError(f"pf_max must be in (0, 1], got {self.pf_max!r}")
+        if not np.all(pmin <= pmax):
+            raise ValueError(
+                f"pf_min must not exceed pf_max, got {self.pf_min!r} and {self.pf_max!r}"
+            )
+        if self.nonfinite_measurements not in _NONFINITE_POLICIES:
+            raise ValueError(
+                f"nonfinite_measurements must be one of {_NONFINITE_POLICIES}, "
+                f"got {self.nonfinite_measurements!r}"
+            )
+
+
+@dataclass(frozen=True)
+class MPCStepResult:
+    """What one :meth:`ImpulseResponseMPC.step` decided.  Arrays are read-only copies.
+
+    Attributes
+    ----------
+    k : int
+        Step index (0 for the first step after :meth:`~ImpulseResponseMPC.initialise`).
+    u : ndarray, shape (nu,)
+        Deviation ``pf - pf_ref`` applied now (recorded in the input history).
+    pf : ndarray, shape (nu,)
+        Absolute absorbing power-factor references ``pf_ref + u``, clipped to
+        ``[pf_min, pf_max]``; send these to the DGs.
+    U : ndarray, shape (Nu, nu)
+        The plan ``u(k), ..., u(k+Nu-1)`` (deviations) this step stands for (the shifted previous
+        plan after a fallback).
+    eps1, eps2 : float
+        Lower / upper output slack (p.u., >= 0).  After a fallback: the violation of the output
+        band that the applied plan is *predicted* to need (so the OLTC logic still sees it).
+    status : str
+        QP status string (see :mod:`mvmpc.control.qp`).
+    exitflag : int
+        Raw DAQP exit flag.
+    iterations : int
+        QP iterations.
+    solve_time_s : float
+        Wall-clock time of the QP solve (s).
+    fallback : bool
+        True if the QP result was not used.
+    fallback_reason : str or None
+        Why (``None`` when ``fallback`` is False).
+    y_pred : ndarray, shape (N, ny)
+        Predicted output deviations ``y(k+1..k+N)`` under ``U`` (p.u.).
+    delta_hat : ndarray, shape (ny,)
+        Unmeasured-disturbance estimate ``delta_hat(k)`` (p.u.).
+    """
+
+    k: int
+    u: FloatArray
+    pf: FloatArray
+    U: FloatArray
+    eps1: float
+    eps2: float
+    status: str
+    exitflag: int
+    iterations: int
+    solve_time_s: float
+    fallback: bool
+    fallback_reason: str | None
+    y_pred: FloatArray
+    delta_hat: FloatArray
+
+    @property
+    def delta_eps(self) -> float:
+        """``eps2 - eps1`` (p.u.): > 0 upper bound violated more, < 0 lower bound violated more."""
+        return self.eps2 - self.eps1
+
+
+def _ro(a: ArrayLike) -> FloatArray:
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+def block_matrix(n_total: int, n_moves: int, n_channels: int) -> FloatArray:
+    """Move-blocking matrix ``T`` with ``[u(k); ...; u(k+n_total-1)] = T U``.
+
+    Parameters
+    ----------
+    n_total : int
+        Number of input samples spanned (N).
+    n_moves : int
+        Number of free moves (Nu); ``u(k+j) = u(k+Nu-1)`` for ``j >= Nu``.
+    n_channels : int
+        Inputs per sample (nu).
+
+    Returns
+    -------
+    ndarray, shape (n_total * n_channels, n_moves * n_channels)
+    """
+    T = np.zeros((n_total * n_channels, n_moves * n_channels))
+    eye = np.eye(n_channels)
+    for t in range(n_total):
+        m = min(t, n_moves - 1)
+        T[t * n_channels : (t + 1) * n_channels, m * n_channels : (m + 1) * n_channels] = eye
+    return T
+
+
+def _history_matrix(coef: FloatArray, N: int) -> FloatArray:
+    """``[W0; W1; ...; WN]`` with ``Wi @ h = sum_{p=1..M-i} coef_{p+i} h_p``.
+
+    ``h = [x(k-1); x(k-2); ...; x(k-M)]`` (newest first).  ``W0`` gives the model's output
+    ``sum_p coef_p x(k-p)``; ``Wi`` (i >= 1) the part of ``y(k+i)`` due to past samples.
+    """
+    M, ny, nx = coef.shape
+    W = np.zeros(((N + 1) * ny, M * nx))
+    for i in range(N + 1):
+        shifted = np.zeros_like(coef)
+        shifted[: M - i] = coef[i:]
+        W[i * ny : (i + 1) * ny] = shifted.transpose(1, 0, 2).reshape(ny, M * nx)
+    return W
+
+
+def _future_matrix(coef: FloatArray, N: int) -> FloatArray:
+    """Lower block-triangular ``G`` with ``[y(k+1..k+N)] = G [x(k); ...; x(k+N-1)]``."""
+    M, ny, nx = coef.shape
+    G = np.zeros((N * ny, N * nx))
+    for i in range(1, N + 1):
+        for t in range(i):
+            j = i - t
+            if j <= M:
+                G[(i - 1) * ny : i * ny, t * nx : (t + 1) * nx] = coef[j - 1]
+    return G
+
+
+def condensed_prediction_matrices(
+    g: FloatArray, gamma: FloatArray, N: int, Nu: int
+) -> dict[str, FloatArray]:
+    """Matrices of the condensed prediction ``Y = Psi U + F``.
+
+    ``F = tile(delta_hat) + W_u[ny:] h_u + W_d[ny:] h_d + G_d D`` with
+    ``delta_hat = y(k) - W_u[:ny] h_u - W_d[:ny] h_d`` and ``D = [d(k); ...; d(k+N-1)]``.
+
+    Parameters
+    ----------
+    g : ndarray, shape (M, ny, nu)
+        Input impulse-response coefficients ``g_1..g_M``.
+    gamma : ndarray, shape (M, ny, nd)
+        Disturbance coefficients ``gamma_1..gamma_M`` (nd may be 0).
+    N, Nu : int
+        Prediction and control horizons.
+
+    Returns
+    -------
+    dict
+        ``Psi`` (N ny, Nu nu), ``W_u`` ((N+1) ny, M nu), ``W_d`` ((N+1) ny, M nd),
+        ``G_d`` (N ny, N nd) and ``G_d_hold`` (N ny, nd) = ``G_d`` applied to a held ``d(k)``.
+    """
+    nu = g.shape[2]
+    nd = gamma.shape[2]
+    G_u = _future_matrix(g, N)
+    G_d = _future_matrix(gamma, N)
+    return {
+        "Psi": G_u @ block_matrix(N, Nu, nu),
+        "W_u": _history_matrix(g, N),
+        "W_d": _history_matrix(gamma, N),
+        "G_d": G_d,
+        "G_d_hold": G_d @ block_matrix(N, 1, nd) if nd else np.zeros((N * g.shape[1], 0)),
+    }
+
+
+class ImpulseResponseMPC:
+    """The paper's impulse-response MPC (Section II.A), one instance per controller.
+
+    Parameters
+    ----------
+    g : array_like, shape (M, ny, nu)
+        Input impulse-response coefficients ``g_1..g_M`` (p.u. voltage per unit power factor).
+        ``g[i-1]`` is ``g_i``: the effect of ``u(k-i)`` on ``y(k)``.
+    gamma : array_like, shape (M, ny, nd), or None
+        Measured-disturbance coefficients; ``None`` or ``nd = 0`` for none.
+    sampling_time_s : float
+        Sampling time T (s), the period at which :meth:`step` must be called (2 s in the paper).
+        Stored for the caller; the algebra is in samples.
+    config : MPCConfig, optional
+        Tuning and limits (paper defaults).
+    v_ref : float or array_like, shape (ny,), default 1.0
+        OPF voltage references of the controlled nodes (p.u.).
+    pf_ref : float or array_like, shape (nu,), default 1.0
+        OPF absorbing power-factor references of the manipulated DGs, within
+        ``[pf_min, pf_max]``.
+
+    Raises
+    ------
+    ValueError
+        On bad shapes, non-finite coefficients, ``prediction_horizon > M``, references out of
+        range, or per-channel config vectors of the wrong length.
+
+    Attributes
+    ----------
+    n_fallbacks : int
+        Number of steps since :meth:`initialise` in which the QP result was not used.
+    """
+
+    def __init__(
+        self,
+        g: ArrayLike,
+        gamma: ArrayLike | None,
+        sampling_time_s: float,
+        config: MPCConfig | None = None,
+        *,
+        v_ref: ArrayLike = 1.0,
+        pf_ref: ArrayLike = 1.0,
+    ) -> None:
+        cfg = MPCConfig() if config is None else config
+        if not isinstance(cfg, MPCConfig):
+            raise ValueError(f"config must be an MPCConfig, got {type(cfg).__name__}")
+        g_arr = np.array(g, dtype=float)
+        if g_arr.ndim != 3 or min(g_arr.shape) < 1:
+            raise ValueError(f"g must have shape (M, ny, nu) with all > 0, got {g_arr.shape}")
+        M, ny, nu = g_arr.shape
+        if gamma is None:
+            gamma_arr = np.zeros((M, ny, 0))
+        else:
+            gamma_arr = np.array(gamma, dtype=float)
+            if gamma_arr.ndim != 3 or gamma_arr.shape[:2] != (M, ny):
+                raise ValueError(f"gamma must have shape ({M}, {ny}, nd), got {gamma_arr.shape}")
+        if not (np.all(np.isfinite(g_arr)) and np.all(np.isfinite(gamma_arr))):
+            raise ValueError("g and gamma must be finite")
+        if (
+            not _is_real(sampling_time_s)
+            or not np.isfinite(sampling_time_s)
+            or (sampling_time_s <= 0)
+        ):
+            raise ValueError(
+                f"sampling_time_s must be a finite number > 0, got {sampling_time_s!r}"
+            )
+        N, Nu = cfg.prediction_horizon, cfg.control_horizon
+        if N > M:
+            raise ValueError(
+                f"prediction_horizon (N = {N}) must not exceed the impulse-response length M = {M}"
+            )
+        nd = gamma_arr.shape[2]
+        self.config = cfg
+        self.sampling_time_s = float(sampling_time_s)
+        self.M, self.ny, self.nu, self.nd, self.N, self.Nu = M, ny, nu, nd, N, Nu
+        self._g = _ro(g_arr)
+        self._gamma = _ro(gamma_arr)
+
+        # --- per-channel parameters -----------------------------------------------------------
+        self._q = _broadcast(cfg.q, ny, "q", "ny")
+        self._r = _broadcast(cfg.r, nu, "r", "nu")
+        self._v_min = _broadcast(cfg.v_min_pu, ny, "v_min_pu", "ny")
+        self._v_max = _broadcast(cfg.v_max_pu, ny, "v_max_pu", "ny")
+        self._pf_min = _broadcast(cfg.pf_min, nu, "pf_min", "nu")
+        self._pf_max = _broadcast(cfg.pf_max, nu, "pf_max", "nu")
+
+        # --- condensed prediction (built once) ------------------------------------------------
+        mats = condensed_prediction_matrices(g_arr, gamma_arr, N, Nu)
+        self._Psi = mats["Psi"]
+        self._G_d = mats["G_d"]
+        # One matrix-vector product per step: z = Z @ [h_u; h_d; d(k)] with
+        #   z[:ny]  = model output of the past inputs  (delta_hat = y(k) - z[:ny]),
+        #   z[ny:]  = F - tile(y(k))                     (free response minus the measured output).
+        W_u, W_d = mats["W_u"], mats["W_d"]
+        nh_u, nh_d = M * nu, M * nd
+        Z = np.zeros(((N + 1) * ny, nh_u + nh_d + nd))
+        Z[:ny, :nh_u] = W_u[:ny]
+        Z[:ny, nh_u : nh_u + nh_d] = W_d[:ny]
+        Z[ny:, :nh_u] = W_u[ny:] - np.tile(W_u[:ny], (N, 1))
+        Z[ny:, nh_u : nh_u + nh_d] = W_d[ny:] - np.tile(W_d[:ny], (N, 1))
+        Z[ny:, nh_u + nh_d :] = mats["G_d_hold"]
+        self._Z = Z
+        self._z = np.empty((N + 1) * ny)
+
+        # --- QP data: x = [U (Nu nu); eps1; eps2] ---------------------------------------------
+        nU = Nu * nu
+        n = nU + 2
+        nY = N * ny
+        self._nU, self._n, self._nY = nU, n, nY
+        q_stack = np.tile(self._q, N)
+        r_stack = np.tile(self._r, Nu)
+        H = np.zeros((n, n))
+        H[:nU, :nU] = 2.0 * (self._Psi.T @ (q_stack[:, None] * self._Psi) + np.diag(r_stack))
+        H[nU, nU] = 2.0 * cfg.mu1
+        H[nU + 1, nU + 1] = 2.0 * cfg.mu2
+        H = 0.5 * (H + H.T)
+        self._Pf = 2.0 * self._Psi.T * q_stack[None, :]  # f_U = Pf @ F
+        A = np.zeros((2 * nY, n))
+        A[:nY, :nU] = self._Psi
+        A[:nY, nU] = 1.0  # Psi U + eps1 >= Y_min - F
+        A[nY:, :nU] = self._Psi
+        A[nY:, nU + 1] = -1.0  # Psi U - eps2 <= Y_max - F
+        self._f = np.zeros(n)
+        self._f[nU:] = cfg.lam
+        self._bl = np.empty(n + 2 * nY)
+        self._bu = np.empty(n + 2 * nY)
+        self._bl[nU:n] = 0.0
+        self._bu[nU:n] = cfg.eps_max_pu
+        self._bu[n : n + nY] = np.inf
+        self._bl[n + nY :] = -np.inf
+
+        # --- references, bounds, histories ----------------------------------------------------
+        self._v_ref = np.empty(ny)
+        self._pf_ref = np.empty(nu)
+        self._Y_min = np.empty(nY)
+        self._Y_max = np.empty(nY)
+        self._u_lo = np.empty(nu)
+        self._u_hi = np.empty(nu)
+        self._set_refs(self._check_v_ref(v_ref), self._check_pf_ref(pf_ref))
+        self._bl[n : n + nY] = self._Y_min
+        self._bu[n + nY :] = self._Y_max
+        self._solver = DAQPSolver(
+            H,
+            self._f,
+            A,
+            self._bl,
+            self._bu,
+            primal_tol=cfg.primal_tol,
+            iter_limit=cfg.qp_iter_limit,
+        )
+        # [u(k-1); ...; u(k-M) | d(k-1); ...; d(k-M) | d(k)], newest first; shift buffers.
+        self._hist = np.zeros(nh_u + nh_d + nd)
+        self._h_u = self._hist[:nh_u]
+        self._h_d = self._hist[nh_u : nh_u + nh_d]
+        self._d_now = self._hist[nh_u + nh_d :]
+        self._plan = np.zeros((Nu, nu))
+        self._F = np.empty(nY)
+        self._D = np.empty(N * nd)
+        self.n_fallbacks = 0
+        self.k = 0
+        self.last_qp_result: QPResult | None = None
+        self.initialise()
+
+    # ------------------------------------------------------------------ construction helpers
+    @classmethod
+    def from_model(
+        cls,
+        model: Any,
+        config: MPCConfig | None = None,
+        *,
+        sampling_time_s: float | None = None,
+        v_ref: ArrayLike = 1.0,
+        pf_ref: ArrayLike = 1.0,
+    ) -> ImpulseResponseMPC:
+        """Build from any object with attributes ``g`` and (optionally) ``gamma`` (duck-typed).
+
+        Parameters
+        ----------
+        model : object
+            Has ``g`` (M, ny, nu), optionally ``gamma`` (M, ny, nd) and ``sampling_time_s``.
+        config, v_ref, pf_ref
+            As in the constructor.
+        sampling_time_s : float, optional
+            Overrides ``model.sampling_time_s``; one of the two is required.
+        """
+        if not hasattr(model, "g"):
+            raise ValueError("model must have an attribute g of shape (M, ny, nu)")
+        ts = (
+            sampling_time_s
+            if sampling_time_s is not None
+            else getattr(model, "sampling_time_s", None)
+        )
+        if ts is None:
+            raise ValueError("sampling_time_s not given and model has no sampling_time_s")
+        return cls(model.g, getattr(model, "gamma", None), ts, config, v_ref=v_ref, pf_ref=pf_ref)
+
+    def _check_v_ref(self, v_ref: ArrayLike) -> FloatArray:
+        v = np.broadcast_to(np.asarray(v_ref, dtype=float), (self.ny,)).copy()
+        if not np.all(np.isfinite(v)) or np.any(v <= 0.0):
+            raise ValueError(f"v_ref must be finite and > 0 p.u., got {v_ref!r}")
+        return v
+
+    def _check_pf_ref(self, pf_ref: ArrayLike) -> FloatArray:
+        p = np.broadcast_to(np.asarray(pf_ref, dtype=float), (self.nu,)).copy()
+        if not np.all(np.isfinite(p)):
+            raise ValueError(f"pf_ref must be finite, got {pf_ref!r}")
+        if np.any(p < self._pf_min - 1e-12) or np.any(p > self._pf_max + 1e-12):
+            raise ValueError(
+                f"pf_ref must lie in [pf_min, pf_max] = [{self.config.pf_min}, "
+                f"{self.config.pf_max}], got {pf_ref!r}"
+            )
+        return p
+
+    def _set_refs(self, v_ref: FloatArray, pf_ref: FloatArray) -> None:
+        self._v_ref[:] = v_ref
+        self._pf_ref[:] = pf_ref
+        self._Y_min[:] = np.tile(self._v_min - v_ref, self.N)
+        self._Y_max[:] = np.tile(self._v_max - v_ref, self.N)
+        self._u_lo[:] = self._pf_min - pf_ref
+        self._u_hi[:] = self._pf_max - pf_ref
+        self._bl[: self._nU] = np.tile(self._u_lo, self.Nu)
+        self._bu[: self._nU] = np.tile(self._u_hi, self.Nu)
+
+    # ------------------------------------------------------------------ public read-only views
+    @property
+    def Psi(self) -> FloatArray:
+        """Forced-response matrix, shape (N ny, Nu nu) (copy)."""
+        return self._Psi.copy()
+
+    @property
+    def v_ref(self) -> FloatArray:
+        """Current voltage references (p.u.), copy."""
+        return self._v_ref.copy()
+
+    @property
+    def pf_ref(self) -> FloatArray:
+        """Current power-factor references, copy."""
+        return self._pf_ref.copy()
+
+    @property
+    def u_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """Current deviation bounds ``(pf_min - pf_ref, pf_max - pf_ref)``, copies."""
+        return self._u_lo.copy(), self._u_hi.copy()
+
+    @property
+    def y_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """Current output bounds ``(v_min - v_ref, v_max - v_ref)`` (p.u.), shape (ny,)."""
+        return self._Y_min[: self.ny].copy(), self._Y_max[: self.ny].copy()
+
+    @property
+    def u_history(self) -> FloatArray:
+        """Past applied deviations, shape (M, nu), row 0 = ``u(k-1)`` (copy)."""
+        return self._h_u.reshape(self.M, self.nu).copy()
+
+    @property
+    def d_history(self) -> FloatArray:
+        """Past disturbances, shape (M, nd), row 0 = ``d(k-1)`` (copy)."""
+        return self._h_d.reshape(self.M, self.nd).copy()
+
+    @property
+    def plan(self) -> FloatArray:
+        """The plan of the last step, shape (Nu, nu) (copy)."""
+        return self._plan.copy()
+
+    def qp_problem(self) -> QPProblem:
+        """The QP as last set up (after :meth:`step`: the one just solved), as a snapshot."""
+        return self._solver.problem
+
+    # ------------------------------------------------------------------ lifecycle
+    def initialise(self, u0: ArrayLike | None = None, d0: ArrayLike | None = None) -> None:
+        """Reset the controller to a constant past (an initial steady state).
+
+        Parameters
+        ----------
+        u0 : array_like, shape (nu,), optional
+            Deviation ``pf0 - pf_ref`` applied over the whole past (default 0: at the reference).
+        d0 : array_like, shape (nd,), optional
+            Disturbance over the whole past (default 0).
+
+        Notes
+        -----
+        Also resets the fallback plan to ``u0`` held, the step counter and ``n_fallbacks``.
+        """
+        u = np.zeros(self.nu) if u0 is None else self._vector(u0, self.nu, "u0")
+        d = np.zeros(self.nd) if d0 is None else self._vector(d0, self.nd, "d0")
+        self._h_u[:] = np.tile(u, self.M)
+        self._h_d[:] = np.tile(d, self.M)
+        self._plan[:] = u
+        self.n_fallbacks = 0
+        self.k = 0
+        self.last_qp_result = None
+
+    def set_references(
+        self, v_ref: ArrayLike | None = None, pf_ref: ArrayLike | None = None
+    ) -> None:
+        """Update the OPF references (only vectors are rebuilt).
+
+        Parameters
+        ----------
+        v_ref : array_like, shape (ny,) or scalar, optional
+            New voltage references (p.u.); moves ``Y_min``, ``Y_max``.
+        pf_ref : array_like, shape (nu,) or scalar, optional
+            New power-factor references in ``[pf_min, pf_max]``; moves ``U_min``, ``U_max``.
+
+        Notes
+        -----
+        The stored input history and the fallback plan are re-expressed in the new coordinates
+        (shifted by ``-(pf_ref_new - pf_ref_old)``), so they keep describing the *absolute*
+        power factors that were applied and the prediction stays consistent.  Output deviations
+        need no such care: ``y(k)`` is measured afresh every step against the current ``v_ref``.
+        """
+        v = self._v_ref.copy() if v_ref is None else self._check_v_ref(v_ref)
+        p = self._pf_ref.copy() if pf_ref is None else self._check_pf_ref(pf_ref)
+        shift = p - self._pf_ref
+        if np.any(shift != 0.0):
+            self._h_u.reshape(self.M, self.nu)[:] -= shift
+            self._plan -= shift
+        self._set_refs(v, p)
+
+    # ------------------------------------------------------------------ measurements
+    def _vector(self, value: ArrayLike | None, n: int, name: str) -> FloatArray:
+        if value is None:
+            if n == 0:
+                return np.zeros(0)
+            raise ValueError(f"{name} is required (expected shape ({n},))")
+        arr = np.asarray(value, dtype=float)
+        if arr.ndim == 0 and n == 1:
+            arr = arr.reshape(1)
+        if arr.shape != (n,):
+            raise ValueError(f"{name} must have shape ({n},), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            return self._handle_nonfinite(name, arr)
+        return arr
+
+    def _handle_nonfinite(self, name: str, value: FloatArray) -> FloatArray:
+        """Hook for measurement faults (policy ``config.nonfinite_measurements``).
+
+        Only ``"raise"`` exists: a ``ValueError`` naming the signal and the bad channels.  A later
+        fault-handling policy can return a substitute vector here instead.
+        """
+        bad = np.flatnonzero(~np.isfinite(value)).tolist()
+        raise ValueError(f"{name} contains non-finite values at indices {bad}: {value}")
+
+    def _forecast(self, d: FloatArray, forecast: ArrayLike | None) -> FloatArray | None:
+        if forecast is None or self.nd == 0:
+            return None
+        fc = np.asarray(forecast, dtype=float)
+        if fc.shape != (self.N, self.nd):
+            raise ValueError(f"forecast must have shape ({self.N}, {self.nd}), got {fc.shape}")
+        if not np.all(np.isfinite(fc)):
+            raise ValueError("forecast contains non-finite values")
+        D = self._D
+        D[: self.nd] = d
+        D[self.nd :] = fc[:-1].ravel()
+        return D
+
+    def _free_response_into(
+        self, y: FloatArray, d: FloatArray, D: FloatArray | None, out: FloatArray
+    ) -> FloatArray:
+        """Write ``F`` into ``out`` and return ``delta_hat``."""
+        ny = self.ny
+        self._d_now[:] = d if D is None else 0.0
+        z = np.matmul(self._Z, self._hist, out=self._z)
+        delta = y - z[:ny]
+        np.add(z[ny:].reshape(self.N, ny), y, out=out.reshape(self.N, ny))
+        if D is not None:
+            out += self._G_d @ D
+        return delta
+
+    def free_response(
+        self, y_meas: ArrayLike, d_meas: ArrayLike | None = None, forecast: ArrayLike | None = None
+    ) -> FloatArray:
+        """Free response ``F`` (prediction for ``U = 0``) of the current histories; no side effects.
+
+        Parameters
+        ----------
+        y_meas : array_like, shape (ny,)
+            Output deviation ``y(k) = V(k) - v_ref`` (p.u.).
+        d_meas : array_like, shape (nd,), optional
+            Measured disturbance ``d(k)`` (required if nd > 0).
+        forecast : array_like, shape (N, nd), optional
+            ``d(k+1), ..., d(k+N)`` (row ``j`` is ``d(k+j+1)``; the last row does not affect
+            ``y(k+1..k+N)`` because the model is strictly proper).  Default: ``d(k)`` held.
+
+        Returns
+        -------
+        ndarray, shape (N, ny)
+            ``F`` such that ``Y = Psi U + F``.
+        """
+        y = self._vector(y_meas, self.ny, "y_meas")
+        d = self._vector(d_meas, self.nd, "d_meas")
+        D = self._forecast(d, forecast)
+        out = np.empty(self._nY)
+        self._free_response_into(y, d, D, out)
+        return out.reshape(self.N, self.ny)
+
+    def predict(
+        self,
+        U: ArrayLike,
+        y_meas: ArrayLike,
+        d_meas: ArrayLike | None = None,
+        forecast: ArrayLike | None = None,
+    ) -> FloatArray:
+        """``Y = Psi U + F`` for a given plan ``U`` of shape (Nu, nu); returns shape (N, ny)."""
+        Uv = np.asarray(U, dtype=float).reshape(self._nU)
+        F = self.free_response(y_meas, d_meas, forecast).ravel()
+        return (self._Psi @ Uv + F).reshape(self.N, self.ny)
+
+    # ------------------------------------------------------------------ the control step
+    def step(
+        self,
+        y_meas: ArrayLike,
+        d_meas: ArrayLike | None = None,
+        forecast: ArrayLike | None = None,
+    ) -> MPCStepResult:
+        """One receding-horizon step at time k.
+
+        Parameters
+        ----------
+        y_meas : array_like, shape (ny,)
+            Measured output deviations ``y(k) = V(k) - v_ref`` (p.u.).
+        d_meas : array_like, shape (nd,), optional
+            Measured disturbances ``d(k)`` (required if nd > 0).
+        forecast : array_like, shape (N, nd), optional
+            ``d(k+1..k+N)``; see :meth:`free_response`.  Default: ``d(k)`` held.
+
+        Returns
+        -------
+        MPCStepResult
+
+        Raises
+        ------
+        ValueError
+            On wrong shapes or non-finite measurements (policy ``"raise"``).  Solver failures
+            never raise.
+
+        Notes
+        -----
+        Fallback: if DAQP does not report success, returns a non-finite ``x``, or its solution
+        violates a bound by more than ``config.max_primal_residual``, the previous plan shifted
+        by one sample with its last move held (``[U_prev[1], ..., U_prev[Nu-1], U_prev[Nu-1]]``),
+        clipped to the current input bounds, is applied instead and ``n_fallbacks`` is
+        incremented.  Consecutive fallbacks keep shifting, i.e. hold the last planned move.
+
+        After ``u(k)`` is chosen it is pushed into the input history together with ``d(k)``, so
+        that the next step's free response accounts for ``u(k)`` acting on ``y(k+1)``.
+        """
+        y = self._vector(y_meas, self.ny, "y_meas")
+        d = self._vector(d_meas, self.nd, "d_meas")
+        D = self._forecast(d, forecast)
+        F = self._F
+        delta = self._free_response_into(y, d, D, F)
+        nU, n, nY = self._nU, self._n, self._nY
+        np.matmul(self._Pf, F, out=self._f[:nU])
+        np.subtract(self._Y_min, F, out=self._bl[n : n + nY])
+        np.subtract(self._Y_max, F, out=self._bu[n + nY :])
+        self._solver.update(f=self._f, blower=self._bl, bupper=self._bu)
+        res = self._solver.solve()
+        self.last_qp_result = res
+
+        reason: str | None = None
+        x = res.x
+        if x is None or not res.found:
+            reason = f"QP {res.status} (exitflag {res.exitflag})"
+        elif res.primal_residual > self.config.max_primal_residual:
+            reason = f"QP solution violates a bound by {res.primal_residual:.3g}"
+        if reason is None and x is not None:
+            U = np.clip(x[:nU].reshape(self.Nu, self.nu), self._u_lo, self._u_hi)
+            eps1 = max(float(x[nU]), 0.0)
+            eps2 = max(float(x[nU + 1]), 0.0)
+            y_pred = self._Psi @ U.ravel() + F
+        else:
+            self.n_fallbacks += 1
+            U = np.vstack([self._plan[1:], self._plan[-1:]])
+            U = np.clip(U, self._u_lo, self._u_hi)
+            y_pred = self._Psi @ U.ravel() + F
+            eps1 = max(0.0, float(np.max(self._Y_min - y_pred)))
+            eps2 = max(0.0, float(np.max(y_pred - self._Y_max)))
+
+        pf = np.clip(self._pf_ref + U[0], self._pf_min, self._pf_max)
+        u_applied = pf - self._pf_ref
+        # Record what is applied: u(k) acts on y(k+1); d(k) likewise.
+        h_u = self._h_u
+        h_u[self.nu :] = h_u[: -self.nu]
+        h_u[: self.nu] = u_applied
+        if self.nd:
+            h_d = self._h_d
+            h_d[self.nd :] = h_d[: -self.nd]
+            h_d[: self.nd] = d
+        self._plan[:] = U
+        k = self.k
+        self.k += 1
+        return MPCStepResult(
+            k=k,
+            u=_ro(u_applied),
+            pf=_ro(pf),
+            U=_ro(U),
+            eps1=eps1,
+            eps2=eps2,
+            status=res.status,
+            exitflag=res.exitflag,
+            iterations=res.iterations,
+            solve_time_s=res.solve_time_s,
+            fallback=reason is not None,
+            fallback_reason=reason,
+            y_pred=_ro(y_pred.reshape(self.N, self.ny)),
+            delta_hat=_ro(delta),
+        )

@@ -1,0 +1,351 @@
+"""A small QP layer: a solver-independent result type and a set-up-once DAQP wrapper.
+
+Problem form (the one DAQP uses natively)::
+
+    minimise    0.5 x' H x + f' x
+    subject to  blower[:ms]  <=  x[:ms]  <= bupper[:ms]        (simple bounds, ms = n_simple)
+                blower[ms:]  <=  A x     <= bupper[ms:]         (general rows)
+
+``±inf`` entries mean "no bound".  The multipliers ``lam`` returned by DAQP follow the convention
+``H x + f + C' lam = 0`` with ``C = [I_ms 0; A]``: ``lam_i > 0`` when the *upper* bound of row ``i``
+is active, ``lam_i < 0`` when the *lower* bound is active, ``0`` otherwise.
+
+:class:`DAQPSolver` wraps ``daqp.Model`` (DAQP >= 0.11): the workspace is allocated once in
+``__init__`` (``Model.setup``); afterwards only the vectors ``f``, ``bupper`` and ``blower`` are
+changed (``Model.update``) and the problem is re-solved, warm-started from the previous working
+set.  The exit flag of *every* ``update`` and ``solve`` is checked; a failed update is reported as a
+failed solve (DAQP would otherwise silently solve the previously set-up problem).
+
+The primal feasibility tolerance defaults to ``1e-9``: DAQP's own default (``1e-6``) gave a visibly
+wrong answer on an ill-conditioned MPC QP on this project's machines (see the field notes).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import daqp
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["DAQP_EXIT_STATUS", "DAQPSolver", "QPProblem", "QPResult", "primal_residual"]
+
+#: DAQP exit flags (``include/constants.h`` of DAQP 0.11) and the status strings used here.
+DAQP_EXIT_STATUS: dict[int, str] = {
+    2: "soft_optimal",
+    1: "optimal",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration_limit",
+    -5: "nonconvex",
+    -6: "overdetermined_initial_active_set",
+    -7: "time_limit",
+    -8: "unsupported",
+}
+
+#: Exit flags accepted as a solution.  ``2`` (soft optimal) only arises with soft constraints
+#: (``sense = 8``), which this layer never sets; it is accepted for completeness.
+_SUCCESS_FLAGS = frozenset({1, 2})
+
+
+@dataclass(frozen=True)
+class QPProblem:
+    """Snapshot of one QP in the form documented in the module docstring.
+
+    Attributes
+    ----------
+    H : ndarray, shape (n, n)
+        Symmetric positive-definite Hessian.
+    f : ndarray, shape (n,)
+        Linear cost.
+    A : ndarray, shape (mA, n)
+        General constraint rows.
+    blower, bupper : ndarray, shape (n_simple + mA,)
+        Lower / upper bounds (simple bounds first); ``±inf`` means unbounded.
+    n_simple : int
+        Number of leading variables with simple bounds.
+    """
+
+    H: NDArray[np.float64]
+    f: NDArray[np.float64]
+    A: NDArray[np.float64]
+    blower: NDArray[np.float64]
+    bupper: NDArray[np.float64]
+    n_simple: int
+
+    @property
+    def C(self) -> NDArray[np.float64]:
+        """Full constraint matrix ``[I_ms 0; A]``, shape (n_simple + mA, n)."""
+        n = self.H.shape[0]
+        return np.vstack([np.eye(self.n_simple, n), self.A])
+
+    def objective(self, x: ArrayLike) -> float:
+        """``0.5 x' H x + f' x``."""
+        xv = np.asarray(x, dtype=float)
+        return float(0.5 * xv @ self.H @ xv + self.f @ xv)
+
+
+@dataclass(frozen=True)
+class QPResult:
+    """Outcome of one QP solve (in the style of ``qpsolvers.Solution``).
+
+    Attributes
+    ----------
+    x : ndarray or None
+        Primal solution, ``None`` if the solver returned nothing usable.
+    status : str
+        Human-readable status (``"optimal"``, ``"infeasible"``, ``"iteration_limit"``, ...,
+        ``"update_failed"``, ``"nonfinite_data"``, ``"exception"``).
+    exitflag : int
+        Raw solver exit flag (DAQP convention: ``1`` optimal, ``< 0`` failure).
+    iterations : int
+        Active-set iterations (0 if the solver was not called).
+    solve_time_s : float
+        Wall-clock time of the solve call (s), Python overhead of the wrapper included.
+    primal_residual : float
+        Largest bound violation ``max(blower - Cx, Cx - bupper, 0)`` at ``x`` (``inf`` if no x).
+    objective : float
+        ``0.5 x' H x + f' x`` at ``x`` (``nan`` if no x).
+    lam : ndarray or None
+        Multipliers, DAQP sign convention (see module docstring).
+    message : str
+        Extra detail for failures (empty on success).
+    """
+
+    x: NDArray[np.float64] | None
+    status: str
+    exitflag: int
+    iterations: int
+    solve_time_s: float
+    primal_residual: float
+    objective: float
+    lam: NDArray[np.float64] | None = None
+    message: str = field(default="")
+
+    @property
+    def found(self) -> bool:
+        """True if the solver reported success and returned a finite ``x``."""
+        return (
+            self.exitflag in _SUCCESS_FLAGS
+            and self.x is not None
+            and bool(np.all(np.isfinite(self.x)))
+        )
+
+
+def primal_residual(
+    x: NDArray[np.float64],
+    A: NDArray[np.float64],
+    blower: NDArray[np.float64],
+    bupper: NDArray[np.float64],
+    n_simple: int,
+) -> float:
+    """Largest bound violation of ``x`` (0 if feasible), in the units of the constraints.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        Candidate point.
+    A : ndarray, shape (mA, n)
+        General rows.
+    blower, bupper : ndarray, shape (n_simple + mA,)
+        Bounds, simple bounds first.
+    n_simple : int
+        Number of simple bounds.
+
+    Returns
+    -------
+    float
+        ``max(0, max(blower - Cx), max(Cx - bupper))``.
+    """
+    cx = np.concatenate([x[:n_simple], A @ x])
+    if cx.size == 0:
+        return 0.0
+    # inf bounds give -inf terms (never NaN for finite x); NaN bounds propagate to NaN -> inf.
+    worst = float(np.max(np.maximum(blower - cx, cx - bupper)))
+    return float("inf") if np.isnan(worst) else max(0.0, worst)
+
+
+class DAQPSolver:
+    """A DAQP workspace set up once; only ``f`` and the bounds change between solves.
+
+    Parameters
+    ----------
+    H : array_like, shape (n, n)
+        Symmetric positive-definite Hessian (fixed for the life of the solver).
+    f : array_like, shape (n,)
+        Initial linear cost.
+    A : array_like, shape (mA, n)
+        General constraint rows (fixed).
+    blower, bupper : array_like, shape (n_simple + mA,)
+        Initial bounds; ``±inf`` allowed.
+    primal_tol : float, default 1e-9
+        DAQP primal feasibility tolerance.
+    iter_limit : int, default 1000
+        DAQP iteration limit (a step that hits it is reported as failed).
+
+    Raises
+    ------
+    ValueError
+        On inconsistent shapes, non-finite ``H``/``A``/``f``, or if DAQP's set-up fails.
+
+    Notes
+    -----
+    ``n_simple = len(bupper) - A.shape[0]`` leading variables carry simple bounds, exactly as in
+    ``daqp.solve``.  Arrays passed to :meth:`update` are copied into preallocated buffers.
+    """
+
+    def __init__(
+        self,
+        H: ArrayLike,
+        f: ArrayLike,
+        A: ArrayLike,
+        blower: ArrayLike,
+        bupper: ArrayLike,
+        *,
+        primal_tol: float = 1e-9,
+        iter_limit: int = 1000,
+    ) -> None:
+        self._H = np.array(H, dtype=float, order="C")
+        self._A = np.array(A, dtype=float, order="C")
+        self._f = np.array(f, dtype=float)
+        self._bl = np.array(blower, dtype=float)
+        self._bu = np.array(bupper, dtype=float)
+        n = self._H.shape[0]
+        if self._H.shape != (n, n):
+            raise ValueError(f"H must be square, got shape {self._H.shape}")
+        if self._A.ndim != 2 or self._A.shape[1] != n:
+            raise ValueError(f"A must have shape (mA, {n}), got {self._A.shape}")
+        if self._f.shape != (n,):
+            raise ValueError(f"f must have shape ({n},), got {self._f.shape}")
+        if self._bl.shape != self._bu.shape or self._bu.ndim != 1:
+            raise ValueError("blower and bupper must be 1-D with equal length")
+        self.n_simple = self._bu.size - self._A.shape[0]
+        if not 0 <= self.n_simple <= n:
+            raise ValueError(
+                f"len(bupper) - A.shape[0] = {self.n_simple} simple bounds, must be in [0, {n}]"
+            )
+        if not (np.all(np.isfinite(self._H)) and np.all(np.isfinite(self._A))):
+            raise ValueError("H and A must be finite")
+        if not np.allclose(self._H, self._H.T, rtol=1e-12, atol=1e-12 * np.abs(self._H).max()):
+            raise ValueError("H must be symmetric")
+        if not np.all(np.isfinite(self._f)):
+            raise ValueError("f must be finite")
+        self.n = n
+        self.primal_tol = float(primal_tol)
+        self.iter_limit = int(iter_limit)
+        self._model = daqp.Model()
+        flag, _ = self._model.setup(self._H, self._f, self._A, self._bu, self._bl)
+        if flag < 0:
+            raise ValueError(
+                f"DAQP setup failed with exitflag {flag} "
+                f"({DAQP_EXIT_STATUS.get(flag, 'unknown')}); is H positive definite?"
+            )
+        self._model.settings = {"primal_tol": self.primal_tol, "iter_limit": self.iter_limit}
+        self._pending_update_flag = 0
+
+    @property
+    def problem(self) -> QPProblem:
+        """A copy of the currently set-up QP."""
+        return QPProblem(
+            H=self._H.copy(),
+            f=self._f.copy(),
+            A=self._A.copy(),
+            blower=self._bl.copy(),
+            bupper=self._bu.copy(),
+            n_simple=self.n_simple,
+        )
+
+    def update(
+        self,
+        f: ArrayLike | None = None,
+        blower: ArrayLike | None = None,
+        bupper: ArrayLike | None = None,
+    ) -> None:
+        """Replace some of the vectors (copied into the preallocated buffers).
+
+        Failures (non-finite ``f``, crossed bounds) do not raise: they are reported by the next
+        :meth:`solve` as a failed :class:`QPResult`, so a control loop never crashes here.
+        """
+        if f is not None:
+            self._f[:] = f
+        if blower is not None:
+            self._bl[:] = blower
+        if bupper is not None:
+            self._bu[:] = bupper
+        self._pending_update_flag = 0
+        # Cheap screening: sums propagate NaN.  (+inf in blower or -inf in bupper, infeasible
+        # anyway, also turn a sum into NaN and are rejected here.)
+        if not (
+            np.isfinite(self._f.sum())
+            and not np.isnan(self._bl.sum())
+            and not np.isnan(self._bu.sum())
+        ):
+            self._pending_update_flag = -100  # marker: non-finite data, not sent to DAQP
+            return
+        flag = self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
+        self._pending_update_flag = int(flag)
+
+    def _failure(self, status: str, exitflag: int, t0: float, message: str) -> QPResult:
+        return QPResult(
+            x=None,
+            status=status,
+            exitflag=exitflag,
+            iterations=0,
+            solve_time_s=time.perf_counter() - t0,
+            primal_residual=float("inf"),
+            objective=float("nan"),
+            lam=None,
+            message=message,
+        )
+
+    def solve(self) -> QPResult:
+        """Solve the current QP; never raises on solver failure.
+
+        Returns
+        -------
+        QPResult
+            ``found`` is True only if DAQP's exit flag is a success flag and ``x`` is finite.
+        """
+        t0 = time.perf_counter()
+        if self._pending_update_flag == -100:
+            return self._failure("nonfinite_data", -100, t0, "non-finite f or NaN bound")
+        if self._pending_update_flag < 0:
+            flag = self._pending_update_flag
+            return self._failure(
+                "update_failed", flag, t0, f"daqp.Model.update returned {flag} (crossed bounds?)"
+            )
+        try:
+            x, _fval, flag, info = self._model.solve()
+        except Exception as exc:  # pragma: no cover - defensive: the C layer should not raise
+            return self._failure("exception", -99, t0, repr(exc))
+        dt = time.perf_counter() - t0
+        flag = int(flag)
+        status = DAQP_EXIT_STATUS.get(flag, f"unknown_exitflag_{flag}")
+        x = np.array(x, dtype=float)
+        if flag in _SUCCESS_FLAGS and np.all(np.isfinite(x)):
+            res = primal_residual(x, self._A, self._bl, self._bu, self.n_simple)
+            obj = float(0.5 * x @ self._H @ x + self._f @ x)
+            lam = np.array(info["lam"], dtype=float)
+            return QPResult(
+                x=x,
+                status=status,
+                exitflag=flag,
+                iterations=int(info["iterations"]),
+                solve_time_s=dt,
+                primal_residual=res,
+                objective=obj,
+                lam=lam,
+            )
+        return QPResult(
+            x=None,
+            status=status,
+            exitflag=flag,
+            iterations=int(info.get("iterations", 0)),
+            solve_time_s=dt,
+            primal_residual=float("inf"),
+            objective=float("nan"),
+            lam=None,
+            message=f"DAQP exitflag {flag}",
+        )

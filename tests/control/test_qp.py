@@ -1,0 +1,154 @@
+"""Tests of the QP layer (mvmpc.control.qp): DAQP wrapper against quadprog and KKT conditions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import quadprog
+
+from mvmpc.control.qp import DAQP_EXIT_STATUS, DAQPSolver, QPResult, primal_residual
+
+
+def random_qp(rng, n=6, m=15, n_simple=None):
+    """A strictly convex random QP with a known feasible point 0 (bounds straddle 0)."""
+    n_simple = n if n_simple is None else n_simple
+    L = rng.normal(size=(n, n))
+    H = L @ L.T + 0.1 * np.eye(n)
+    f = rng.normal(size=n) * 3
+    A = rng.normal(size=(m, n))
+    lo = np.concatenate([-rng.uniform(0.1, 1, n_simple), -rng.uniform(0.1, 1, m)])
+    hi = np.concatenate([rng.uniform(0.1, 1, n_simple), rng.uniform(0.1, 1, m)])
+    # some one-sided rows
+    lo[n_simple : n_simple + m // 3] = -np.inf
+    hi[n_simple + m // 3 : n_simple + 2 * (m // 3)] = np.inf
+    return H, f, A, lo, hi, n_simple
+
+
+def quadprog_reference(H, f, A, lo, hi, n_simple):
+    n = H.shape[0]
+    C = np.vstack([np.eye(n_simple, n), A])
+    rows, rhs = [], []
+    for i in range(C.shape[0]):
+        if np.isfinite(lo[i]):
+            rows.append(C[i])
+            rhs.append(lo[i])
+        if np.isfinite(hi[i]):
+            rows.append(-C[i])
+            rhs.append(-hi[i])
+    return quadprog.solve_qp(H, -f, np.array(rows).T, np.array(rhs), 0)[0]
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_daqp_solver_matches_quadprog_and_kkt(seed):
+    rng = np.random.default_rng(seed)
+    H, f, A, lo, hi, ms = random_qp(rng, n_simple=[6, 3, 0][seed % 3])
+    solver = DAQPSolver(H, f, A, lo, hi)
+    res = solver.solve()
+    assert res.found and res.status == "optimal" and res.exitflag == 1
+    x_ref = quadprog_reference(H, f, A, lo, hi, ms)
+    np.testing.assert_allclose(res.x, x_ref, atol=1e-7)
+    # KKT with DAQP's multipliers: H x + f + C' lam = 0, sign <-> active side, complementarity
+    C = solver.problem.C
+    cx = C @ res.x
+    lam = res.lam
+    np.testing.assert_allclose(H @ res.x + f + C.T @ lam, 0.0, atol=1e-9)
+    assert res.primal_residual <= 1e-9
+    up = lam > 1e-12
+    dn = lam < -1e-12
+    np.testing.assert_allclose(cx[up], hi[up], atol=1e-8)
+    np.testing.assert_allclose(cx[dn], lo[dn], atol=1e-8)
+    assert res.objective == pytest.approx(0.5 * res.x @ H @ res.x + f @ res.x, rel=1e-12)
+    assert res.iterations >= 0 and res.solve_time_s >= 0
+
+
+def test_update_changes_only_vectors_and_agrees_with_fresh_solve():
+    rng = np.random.default_rng(1)
+    H, f, A, lo, hi, ms = random_qp(rng, n=5, m=12)
+    solver = DAQPSolver(H, f, A, lo, hi)
+    solver.solve()
+    for _ in range(20):
+        f2 = rng.normal(size=5) * 3
+        lo2 = lo * rng.uniform(0.5, 1.5, lo.size)
+        hi2 = hi * rng.uniform(0.5, 1.5, hi.size)
+        solver.update(f=f2, blower=lo2, bupper=hi2)
+        res = solver.solve()
+        assert res.found
+        np.testing.assert_allclose(res.x, quadprog_reference(H, f2, A, lo2, hi2, ms), atol=1e-7)
+        fresh = DAQPSolver(H, f2, A, lo2, hi2).solve()
+        np.testing.assert_allclose(res.x, fresh.x, atol=1e-9)
+
+
+def test_primal_tolerance_is_tight():
+    rng = np.random.default_rng(0)
+    H, f, A, lo, hi, _ = random_qp(rng)
+    solver = DAQPSolver(H, f, A, lo, hi)
+    assert solver._model.settings["primal_tol"] == pytest.approx(1e-9)
+    assert DAQPSolver(H, f, A, lo, hi, primal_tol=1e-7)._model.settings[
+        "primal_tol"
+    ] == pytest.approx(1e-7)
+
+
+def test_infeasible_problem_is_reported_not_raised():
+    H = np.eye(2)
+    f = np.zeros(2)
+    A = np.array([[1.0, 1.0], [1.0, 1.0]])
+    lo = np.array([-1.0, -1.0, 1.5, -np.inf])
+    hi = np.array([1.0, 1.0, np.inf, 0.5])  # x1 + x2 >= 1.5 and <= 0.5
+    res = DAQPSolver(H, f, A, lo, hi).solve()
+    assert not res.found
+    assert res.status == "infeasible" and res.exitflag == -1
+    assert res.x is None and res.primal_residual == float("inf")
+
+
+def test_crossed_bounds_update_fails_the_next_solve():
+    """DAQP rejects the update; without the check the *old* problem would be solved silently."""
+    rng = np.random.default_rng(2)
+    H, f, A, lo, hi, _ = random_qp(rng, n=3, m=4)
+    solver = DAQPSolver(H, f, A, lo, hi)
+    assert solver.solve().found
+    bad_hi = hi.copy()
+    bad_hi[0] = lo[0] - 1.0
+    solver.update(bupper=bad_hi)
+    res = solver.solve()
+    assert not res.found and res.status == "update_failed" and res.exitflag < 0
+    solver.update(bupper=hi)
+    assert solver.solve().found
+
+
+def test_nonfinite_vector_fails_the_next_solve():
+    rng = np.random.default_rng(3)
+    H, f, A, lo, hi, _ = random_qp(rng, n=3, m=4)
+    solver = DAQPSolver(H, f, A, lo, hi)
+    f_bad = f.copy()
+    f_bad[1] = np.nan
+    solver.update(f=f_bad)
+    res = solver.solve()
+    assert not res.found and res.status == "nonfinite_data"
+    lo_bad = lo.copy()
+    lo_bad[4] = np.nan
+    solver.update(f=f, blower=lo_bad)
+    assert solver.solve().status == "nonfinite_data"
+
+
+def test_constructor_validation():
+    H = np.eye(2)
+    with pytest.raises(ValueError, match="symmetric"):
+        DAQPSolver(np.array([[1.0, 0.5], [0.0, 1.0]]), np.zeros(2), np.ones((1, 2)), [0], [1])
+    with pytest.raises(ValueError, match="A must have shape"):
+        DAQPSolver(H, np.zeros(2), np.ones((1, 3)), [0], [1])
+    with pytest.raises(ValueError, match="simple bounds"):
+        DAQPSolver(H, np.zeros(2), np.ones((1, 2)), np.zeros(4), np.ones(4))
+    with pytest.raises(ValueError, match="f must"):
+        DAQPSolver(H, np.zeros(3), np.ones((1, 2)), [0], [1])
+
+
+def test_primal_residual_and_result_flags():
+    A = np.array([[1.0, 1.0]])
+    lo = np.array([0.0, -np.inf, -1.0])
+    hi = np.array([1.0, 2.0, 1.0])
+    assert primal_residual(np.array([0.5, 0.2]), A, lo, hi, 2) == 0.0
+    assert primal_residual(np.array([1.5, 0.2]), A, lo, hi, 2) == pytest.approx(0.7)
+    assert primal_residual(np.array([-0.25, -0.9]), A, lo, hi, 2) == pytest.approx(0.25)
+    r = QPResult(np.array([np.nan]), "optimal", 1, 1, 0.0, 0.0, 0.0)
+    assert not r.found
+    assert DAQP_EXIT_STATUS[1] == "optimal" and DAQP_EXIT_STATUS[-1] == "infeasible"
