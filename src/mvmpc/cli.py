@@ -56,6 +56,92 @@ def _cmd_network(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress_bar(total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="stage", leave=True, dynamic_ncols=True)
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from mvmpc.identification.model import ModelFileError
+    from mvmpc.scenarios.reproduce import ReproductionPlan, reproduce, short_plan
+
+    plan = short_plan() if args.quick else ReproductionPlan()
+    n_stages = 1 + len({s.hour for s in plan.specs()}) + len(plan.specs()) + 2
+    bar = _progress_bar(n_stages, "reproduce")
+
+    def note(label: str) -> None:
+        bar.set_postfix_str(label)
+        bar.update(1)
+
+    try:
+        summary = reproduce(args.out, plan=plan, model_path=args.model, progress=note)
+    except (ModelFileError, ValueError) as exc:
+        bar.close()
+        raise UserError(str(exc)) from None
+    bar.close()
+    failed = [n for n, k in summary["runs"].items() if k["status"] != "ok"]
+    print(f"{len(summary['runs'])} runs in {summary['wall_s']:.1f} s; results in {args.out}/ "
+          f"(report.md, summary.json, fig*.png, one folder per run)")
+    for name in failed:
+        print(f"run {name} FAILED: {summary['runs'][name]['error']}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from mvmpc.identification.run import identify_benchmark
+
+    try:
+        res = identify_benchmark(args.hour, method=args.method, validate=not args.no_validate)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    path = res.model.save(args.out)
+    print(f"{res.model.method} model at {args.hour}: M = {res.model.M}, T = "
+          f"{res.model.sampling_time_s} s, {res.model.ny} outputs, {res.model.nu} inputs, "
+          f"{res.model.nd} measured disturbances ({res.wall_s:.1f} s) -> {path}")
+    if res.validation is not None:
+        print("held-out random-binary experiment (fit = 1 - NRMSE, VAF):")
+        for node, v in res.validation.summary().items():
+            print(f"  {node:5s}  fit {v['nrmse']:.3f}   VAF {v['vaf']:.3f}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    import json
+
+    if args.what == "plant":
+        from mvmpc.bench.plant import bench_plant, format_bench_plant
+
+        result = bench_plant(include_andes=not args.no_andes, repeats=args.repeats,
+                             progress=True)
+        print(format_bench_plant(result))
+    else:
+        from mvmpc.bench.control import bench_control
+
+        result = bench_control(n_steps=args.steps)
+        print("One MPC step (prediction + QP + OLTC logic), paper size "
+              f"(ny={result['sizes']['ny']}, nu={result['sizes']['nu']}, "
+              f"nd={result['sizes']['nd']}, M={result['sizes']['M']}, N={result['sizes']['N']}, "
+              f"Nu={result['sizes']['Nu']}), {result['n_steps']} closed-loop steps:")
+        print(f"  mvmpc (DAQP, condensed QP updated in place): median "
+              f"{1e6 * result['step_median_s']:.1f} us, p95 {1e6 * result['step_p95_s']:.1f} us "
+              f"(QP alone {1e6 * result['qp_median_s']:.1f} us)")
+        if result.get("cvxpy_available"):
+            print(f"  cvxpy ({result['cvxpy_solver']}), same QPs: median "
+                  f"{1e6 * result['cvxpy_median_s']:.1f} us -> ratio "
+                  f"{result['ratio_median']:.1f}x the whole mvmpc step, "
+                  f"{result['ratio_qp_median']:.0f}x its QP; max |dx| "
+                  f"{result['cvxpy_max_abs_dx']:.1e}")
+        else:
+            print("  cvxpy not installed (pip install -e '.[bench]'): no baseline ratio")
+    if args.json:
+        from pathlib import Path
+
+        Path(args.json).write_text(json.dumps(result, indent=2, default=str))
+        print(f"figures written to {args.json}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``mvmpc`` command."""
     p = argparse.ArgumentParser(
@@ -71,6 +157,28 @@ def build_parser() -> argparse.ArgumentParser:
     net.add_argument("--tap", type=int, default=None, help="OLTC position (default -3)")
     net.add_argument("--plot", metavar="FILE.png", default=None, help="save a voltage profile")
     net.set_defaults(func=_cmd_network)
+
+    rep = sub.add_parser("reproduce", help="reproduce the paper's Experiments 1 and 2")
+    rep.add_argument("--out", required=True, help="output folder")
+    rep.add_argument("--model", default=None, help="reuse an identified model (.npz)")
+    rep.add_argument("--quick", action="store_true",
+                     help="7am, 300 s, paper controller only (a smoke run)")
+    rep.set_defaults(func=_cmd_reproduce)
+
+    ide = sub.add_parser("identify", help="identify the impulse-response model on the plant")
+    ide.add_argument("--hour", default="7am", choices=["1am", "7am", "1pm", "7pm"])
+    ide.add_argument("--method", default="step", choices=["step", "fir"])
+    ide.add_argument("--out", required=True, help="model file to write (.npz)")
+    ide.add_argument("--no-validate", action="store_true", help="skip the held-out experiment")
+    ide.set_defaults(func=_cmd_identify)
+
+    ben = sub.add_parser("bench", help="speed benchmarks against named baselines")
+    ben.add_argument("what", choices=["plant", "control"])
+    ben.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    ben.add_argument("--repeats", type=int, default=1, help="plant: repetitions (median)")
+    ben.add_argument("--no-andes", action="store_true", help="plant: skip the ANDES baseline")
+    ben.add_argument("--steps", type=int, default=600, help="control: MPC steps to time")
+    ben.set_defaults(func=_cmd_bench)
     return p
 
 

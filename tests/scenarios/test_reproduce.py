@@ -1,0 +1,49 @@
+"""The reproduction pipeline writes what the issue asks for (shortened runs)."""
+
+import json
+
+import pandas as pd
+import pytest
+
+from mvmpc.cli import main
+from mvmpc.control.oltc import OLTCConfig
+from mvmpc.scenarios.reproduce import ReproductionPlan
+
+
+@pytest.mark.slow
+def test_quick_reproduction_via_cli(tmp_path, capsys):
+    out = tmp_path / "repro"
+    assert main(["reproduce", "--out", str(out), "--quick"]) == 0
+    assert "runs in" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    k = summary["runs"]["exp1_7am_paper"]
+    for key in ("v_min_after_settle_pu", "v_max_after_settle_pu", "time_outside_s",
+                "violation_integral_pus", "slack_time_s", "tap_operations", "qp_time_median_s",
+                "qp_time_max_s", "qp_failures"):
+        assert key in k
+    assert set(k["time_outside_s"]) == {"N03", "N06", "N11", "N14", "N18", "N19", "N21", "N23",
+                                        "N27", "N28", "N32"}
+    assert summary["identification"]["validation"]["N18"]["vaf"] > 0.5
+    df = pd.read_csv(out / "exp1_7am_paper" / "timeseries.csv")
+    for col in ("t_s", "vm_pu:N01", "vm_pu:N32", "p_mw:DG1", "q_mvar:DG8", "pf_ref:DG4",
+                "tap_pos", "eps1", "eps2", "qp_status", "qp_time_s"):
+        assert col in df
+    assert df.t_s.iloc[0] == 0.0 and df.t_s.diff().max() <= 1.0 + 1e-9
+    for name in ("fig03_exp1_7am_voltages.png", "fig04_exp1_7am_pf.png", "report.md",
+                 "model_7am.npz", "identification.json"):
+        assert (out / name).stat().st_size > 500
+    report = (out / "report.md").read_text()
+    assert "the paper says" in report and "7am" in report
+
+
+def test_plan_covers_the_paper():
+    specs = ReproductionPlan().specs()
+    names = {s.name for s in specs}
+    for h in ("1am", "7am", "1pm", "7pm"):
+        assert f"exp1_{h}_paper" in names
+    exp2 = [s for s in specs if s.name.startswith("exp2") and s.name.endswith("_paper")]
+    assert [s.oltc_logic for s in exp2] == [False, True]
+    assert all(s.hour == "7am" and s.oltc == OLTCConfig(dwell_time_s=75.0) for s in exp2)
+    paper = next(s for s in specs if s.name == "exp1_7am_paper").mpc
+    assert (paper.prediction_horizon, paper.control_horizon, paper.q, paper.r, paper.mu1,
+            paper.mu2, paper.lam) == (10, 2, 10.0, 0.1, 1000.0, 1000.0, 0.0)
