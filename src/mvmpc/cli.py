@@ -88,6 +88,16 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from mvmpc.scenarios.open_loop import run_simulate_command
+    from mvmpc.scenarios.scenario_file import ScenarioError
+
+    try:
+        return run_simulate_command(args.scenario, args.out, not args.no_progress)
+    except ScenarioError as exc:
+        raise UserError(str(exc)) from None
+
+
 def _cmd_identify(args: argparse.Namespace) -> int:
     from mvmpc.identification.run import identify_benchmark
 
@@ -157,6 +167,12 @@ def build_parser() -> argparse.ArgumentParser:
     net.add_argument("--tap", type=int, default=None, help="OLTC position (default -3)")
     net.add_argument("--plot", metavar="FILE.png", default=None, help="save a voltage profile")
     net.set_defaults(func=_cmd_network)
+
+    sim = sub.add_parser("simulate", help="run a scenario file open loop on the plant")
+    sim.add_argument("scenario", help="scenario file (YAML, see docs/scenarios.md)")
+    sim.add_argument("--out", required=True, help="output folder")
+    sim.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sim.set_defaults(func=_cmd_simulate)
 
     rep = sub.add_parser("reproduce", help="reproduce the paper's Experiments 1 and 2")
     rep.add_argument("--out", required=True, help="output folder")
