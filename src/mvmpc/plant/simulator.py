@@ -500,6 +500,11 @@ class Plant:
             out[name] = r
         return out
 
+    def pf_references(self) -> NDArray[np.float64]:
+        """Power-factor reference of each DG (``dg_names`` order); NaN for DGs in Q mode."""
+        kpf = self._u[:, K.U_KPF]
+        return np.where(self._u[:, K.U_QMODE] > 0.5, 1.0 / np.sqrt(1.0 + kpf * kpf), np.nan)
+
     def apply(self, setpoints: Setpoints) -> None:
         """Send references (zero-order hold until the next call).
 

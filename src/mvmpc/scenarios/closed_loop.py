@@ -15,14 +15,16 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
-from mvmpc.control.mpc import ImpulseResponseMPC, MPCConfig
-from mvmpc.control.oltc import OLTCConfig, SlackOLTCLogic
+from mvmpc.control.base import Controller
+from mvmpc.control.mpc import MPCConfig
+from mvmpc.control.mpc_controller import MPCController
+from mvmpc.control.oltc import OLTCConfig
 from mvmpc.control.opf import OPFResult, opf_references
 from mvmpc.identification.model import ImpulseResponseModel
 from mvmpc.network import benchmark_net, control_setup
@@ -90,7 +92,8 @@ class ClosedLoopResult:
     frame : DataFrame
         The recorded time series (:mod:`mvmpc.scenarios.recorder` columns plus ``eps1``,
         ``eps2``, ``qp_status``, ``qp_time_s``, ``step_time_s``, ``v_ref:<node>``).
-    references : OPFResult
+    references : OPFResult or None
+        The OPF references the controller tracks (None for controllers without them).
     status : str
         ``"ok"`` or ``"failed"``; ``error`` holds the message of a failure.
     wall_s : float
@@ -100,21 +103,12 @@ class ClosedLoopResult:
 
     spec: ClosedLoopSpec
     frame: pd.DataFrame
-    references: OPFResult
+    references: OPFResult | None
     status: str
     error: str
     wall_s: float
     n_fallbacks: int
     tap_operations: int
-
-
-def _channel_dgs(names: Sequence[str], prefix: str) -> list[str]:
-    out = []
-    for n in names:
-        if not n.startswith(prefix):
-            raise ValueError(f"model channel {n!r} does not start with {prefix!r}")
-        out.append(n[len(prefix):])
-    return out
 
 
 def run_closed_loop(
@@ -125,11 +119,12 @@ def run_closed_loop(
     references: OPFResult | None = None,
     on_step: Callable[[float], None] | None = None,
 ) -> ClosedLoopResult:
-    """Run ``spec`` on the benchmark plant with the MPC built from ``model``.
+    """Run ``spec`` on the benchmark plant with the paper's MPC layer built from ``model``.
 
     Parameters
     ----------
     spec : ClosedLoopSpec
+        Its ``mpc``, ``oltc`` and ``oltc_logic`` configure the :class:`MPCController`.
     model : ImpulseResponseModel
         Outputs = controlled nodes, inputs ``pf_ref:<DG>``, disturbances ``p_mw:<DG>`` /
         ``q_mvar:<DG>``; checked against ``setup`` and its sampling time.
@@ -148,88 +143,83 @@ def run_closed_loop(
         recorded up to the failure.
     """
     setup = setup or control_setup()
-    model.check_compatible(
-        output_names=setup.controlled_nodes,
-        input_names=tuple(f"pf_ref:{d}" for d in setup.manipulated_dgs),
-        sampling_time_s=setup.sampling_time_s,
+    refs = references or opf_references(benchmark_net(spec.hour), setup)
+    controller = MPCController(
+        model, setup, refs.v_ref_pu, refs.pf_ref, mpc=spec.mpc,
+        oltc=spec.oltc if spec.oltc_logic else None,
     )
+    return run_controller(spec, controller, setup, references=refs, on_step=on_step)
+
+
+def run_controller(
+    spec: ClosedLoopSpec,
+    controller: Controller,
+    setup: ControlSetup | None = None,
+    *,
+    references: OPFResult | None = None,
+    on_step: Callable[[float], None] | None = None,
+) -> ClosedLoopResult:
+    """Run ``spec`` on the benchmark plant with any :class:`~mvmpc.control.base.Controller`.
+
+    The controller is called every ``controller.sampling_time_s``; its setpoints are held in
+    between. Only ``spec.hour``, ``duration_s``, ``events``, ``plant``, ``record_s`` and
+    ``initial_pf`` are used here (the MPC fields are the MPC controller's business).
+    """
+    setup = setup or control_setup()
     w0 = time.perf_counter()
     net = benchmark_net(spec.hour)
-    refs = references or opf_references(net, setup)
     manip = list(setup.manipulated_dgs)
     plant = Plant(net, spec.plant, initial_pf=dict.fromkeys(manip, spec.initial_pf))
     # every DG runs on a power-factor reference (unity for the non-manipulated ones, as in the net)
     plant.apply(Setpoints(pf_ref={d: 1.0 for d in plant.dg_names if d not in manip}))
     plant.schedule(spec.events)
 
-    v_ref = np.array([refs.v_ref_pu[n] for n in setup.controlled_nodes])
-    pf_ref = np.array([refs.pf_ref[d] for d in manip])
-    mpc = ImpulseResponseMPC.from_model(model, spec.mpc, v_ref=v_ref, pf_ref=pf_ref)
-    d_dgs = _disturbance_index(model.disturbance_names)
-    logic = SlackOLTCLogic(spec.oltc) if spec.oltc_logic else None
-
     buses = [b for b in MV_BUSES if b in plant.bus_names]
+    v_ref_map = dict(controller.voltage_references())
     extra = ["eps1", "eps2", "qp_status", "qp_time_s", "step_time_s"]
     extra += [f"v_ref:{n}" for n in setup.controlled_nodes]
     rec = TimeSeriesRecorder(buses, plant.dg_names, extra)
-    ctrl_idx = [buses.index(n) for n in setup.controlled_nodes]
-    dg_pos = {d: i for i, d in enumerate(plant.dg_names)}
-    manip_pos = [dg_pos[d] for d in manip]
-    pf_now = np.ones(len(plant.dg_names))
-    pf_now[manip_pos] = spec.initial_pf
+    ch = np.full(len(extra), np.nan)
+    ch[5:] = [v_ref_map.get(n, np.nan) for n in setup.controlled_nodes]
+    ch_between = ch.copy()  # controller channels are NaN between control instants
 
     m0 = plant.measure(buses)
-    mpc.initialise(u0=pf_now[manip_pos] - pf_ref, d0=_d_vector(m0, d_dgs, dg_pos))
-    T = setup.sampling_time_s
+    first = controller.initialise(m0)
+    plant.apply(first)
+    T = float(controller.sampling_time_s)
     n_ctrl = math.floor(spec.duration_s / T + 1e-9)
     sub = max(1, round(T / spec.record_s))
-    ch = np.full(len(extra), np.nan)
-    ch[5:] = v_ref
-    ch_between = ch.copy()  # MPC channels are NaN between control instants
     status, error = "ok", ""
     try:
         for k in range(n_ctrl + 1):
             t_k = k * T
             m = plant.measure(buses)
             ts = time.perf_counter()
-            res = mpc.step(m.vm_pu[ctrl_idx] - v_ref, _d_vector(m, d_dgs, dg_pos))
-            tap_step = logic.step(t_k, res.eps1, res.eps2, m.tap_pos) if logic else 0
+            act = controller.step(m)
             step_time = time.perf_counter() - ts
-            ch[0], ch[1] = res.eps1, res.eps2
-            ch[2] = 0.0 if not res.fallback else 1.0
-            ch[3], ch[4] = res.solve_time_s, step_time
-            pf_now[manip_pos] = res.pf
-            rec.add(m, pf_now, ch)
+            ch[0], ch[1], ch[2], ch[3], ch[4] = (act.eps1, act.eps2, act.qp_status,
+                                                 act.qp_time_s, step_time)
+            plant.apply(act.setpoints)
+            rec.add(m, _pf_refs(plant), ch)
             if k == n_ctrl:
                 break
-            plant.apply(Setpoints(pf_ref=dict(zip(manip, map(float, res.pf), strict=True)),
-                                  tap_step=int(tap_step)))
             for j in range(1, sub):
                 plant.advance(t_k + j * spec.record_s)
-                rec.add(plant.measure(buses), pf_now, ch_between)
+                rec.add(plant.measure(buses), _pf_refs(plant), ch_between)
             plant.advance(t_k + T)
             if on_step is not None:
                 on_step(t_k + T)
     except SimulationError as exc:
         status, error = "failed", str(exc)
+    counters = getattr(controller, "counters", None)
     return ClosedLoopResult(
-        spec=spec, frame=rec.to_frame(), references=refs, status=status, error=error,
-        wall_s=time.perf_counter() - w0, n_fallbacks=mpc.n_fallbacks,
+        spec=spec, frame=rec.to_frame(), references=references, status=status, error=error,
+        wall_s=time.perf_counter() - w0,
+        n_fallbacks=int(getattr(counters, "fallbacks", 0)),
         tap_operations=plant.tap_operations,
     )
 
 
-def _disturbance_index(names: Sequence[str]) -> list[tuple[str, str]]:
-    out = []
-    for n in names:
-        kind, _, dg = n.partition(":")
-        if kind not in ("p_mw", "q_mvar") or not dg:
-            raise ValueError(f"unsupported disturbance channel {n!r} (need p_mw:<DG>/q_mvar:<DG>)")
-        out.append((kind, dg))
-    return out
-
-
-def _d_vector(m, d_index, dg_pos) -> np.ndarray:
-    return np.array(
-        [(m.p_mw if kind == "p_mw" else m.q_mvar)[dg_pos[dg]] for kind, dg in d_index]
-    )
+def _pf_refs(plant: Plant) -> np.ndarray:
+    """The pf reference each DG runs on now (NaN for DGs on a Q reference)."""
+    return plant.pf_references()
