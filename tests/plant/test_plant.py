@@ -218,3 +218,15 @@ def test_other_pandapower_nets_load(maker):
     m = plant.measure()
     assert np.all(np.isfinite(m.vm_pu))
     assert m.dg([dg])[1][0] == pytest.approx(q_target, rel=1e-3)
+
+
+def test_grid_power_and_losses_equal_runpp():
+    net = benchmark_net("1pm")
+    plant = Plant(net, PlantConfig(load_model=LoadModel(z_p=0.0, i_p=0.0, z_q=0.0, i_q=0.0)))
+    ref = copy.deepcopy(net)
+    pp.runpp(ref, numba=False, tolerance_mva=1e-11)
+    s = plant.grid_power()
+    assert s.real == pytest.approx(ref.res_ext_grid.p_mw.iloc[0], abs=1e-7)
+    assert s.imag == pytest.approx(ref.res_ext_grid.q_mvar.iloc[0], abs=1e-7)
+    losses = ref.res_line.pl_mw.sum() + ref.res_trafo.pl_mw.sum()
+    assert plant.losses_mw() == pytest.approx(losses, abs=1e-7)

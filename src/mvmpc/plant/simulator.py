@@ -456,14 +456,7 @@ class Plant:
         KeyError
             For an unknown bus name.
         """
-        self._check_alive()
-        if self._dirty:
-            self._eval()
-        tot = K.injection_currents(self._x, self._ityp, self._par, self._u, self._jdg,
-                                   self._ymach, self._ld_j, self._ld_s0, self._ld_par, self._vj)
-        v = np.empty(len(self.bus_names), dtype=complex)
-        v[self._others] = self._vb_o + self._z_oj @ tot
-        v[self._slack_pos()] = self._v_slack
+        v = self._bus_voltages()
         names = self.bus_names if buses is None else tuple(buses)
         try:
             idx = [self._bus_pos[b] for b in names]
@@ -474,6 +467,30 @@ class Plant:
             dg_names=self.dg_names, p_mw=self._aux[:, K.A_P] * self.sn_mva,
             q_mvar=self._aux[:, K.A_Q] * self.sn_mva, tap_pos=self._tap,
         )
+
+    def _bus_voltages(self) -> NDArray[np.complex128]:
+        self._check_alive()
+        if self._dirty:
+            self._eval()
+        tot = K.injection_currents(self._x, self._ityp, self._par, self._u, self._jdg,
+                                   self._ymach, self._ld_j, self._ld_s0, self._ld_par, self._vj)
+        v = np.empty(len(self.bus_names), dtype=complex)
+        v[self._others] = self._vb_o + self._z_oj @ tot
+        v[self._slack_pos()] = self._v_slack
+        return v
+
+    def grid_power(self) -> complex:
+        """Complex power (MW + j Mvar) the external grid injects into the network now."""
+        v = self._bus_voltages()
+        arr = self._arrays(self._tap)
+        s = arr.slack
+        i_s = arr.ybus.getrow(s).dot(v)[0]
+        return complex(v[s] * np.conj(i_s) * self._base)
+
+    def losses_mw(self) -> float:
+        """Active losses of lines and transformers (MW): grid + DG injection - load consumption."""
+        p_load, _ = self.load_power()
+        return float(self.grid_power().real + self._aux[:, K.A_P] @ self.sn_mva - p_load.sum())
 
     def load_power(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Present consumption (P in MW, Q in Mvar) of every load, in ``load_names`` order."""

@@ -91,7 +91,8 @@ class ClosedLoopResult:
     spec : ClosedLoopSpec
     frame : DataFrame
         The recorded time series (:mod:`mvmpc.scenarios.recorder` columns plus ``eps1``,
-        ``eps2``, ``qp_status``, ``qp_time_s``, ``step_time_s``, ``v_ref:<node>``).
+        ``eps2``, ``qp_status``, ``qp_time_s``, ``step_time_s``, ``losses_mw`` (line and transformer
+        losses, MW), ``v_ref:<node>``).
     references : OPFResult or None
         The OPF references the controller tracks (None for controllers without them).
     status : str
@@ -176,11 +177,11 @@ def run_controller(
 
     buses = [b for b in MV_BUSES if b in plant.bus_names]
     v_ref_map = dict(controller.voltage_references())
-    extra = ["eps1", "eps2", "qp_status", "qp_time_s", "step_time_s"]
+    extra = ["eps1", "eps2", "qp_status", "qp_time_s", "step_time_s", "losses_mw"]
     extra += [f"v_ref:{n}" for n in setup.controlled_nodes]
     rec = TimeSeriesRecorder(buses, plant.dg_names, extra)
     ch = np.full(len(extra), np.nan)
-    ch[5:] = [v_ref_map.get(n, np.nan) for n in setup.controlled_nodes]
+    ch[6:] = [v_ref_map.get(n, np.nan) for n in setup.controlled_nodes]
     ch_between = ch.copy()  # controller channels are NaN between control instants
 
     m0 = plant.measure(buses)
@@ -200,11 +201,13 @@ def run_controller(
             ch[0], ch[1], ch[2], ch[3], ch[4] = (act.eps1, act.eps2, act.qp_status,
                                                  act.qp_time_s, step_time)
             plant.apply(act.setpoints)
+            ch[5] = plant.losses_mw()
             rec.add(m, _pf_refs(plant), ch)
             if k == n_ctrl:
                 break
             for j in range(1, sub):
                 plant.advance(t_k + j * spec.record_s)
+                ch_between[5] = plant.losses_mw()
                 rec.add(plant.measure(buses), _pf_refs(plant), ch_between)
             plant.advance(t_k + T)
             if on_step is not None:
