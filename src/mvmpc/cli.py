@@ -128,7 +128,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     else:
         from mvmpc.bench.control import bench_control
 
-        result = bench_control(n_steps=args.steps)
+        result = bench_control(n_steps=args.steps, cvxpy_solver=args.cvxpy_solver)
         print("One MPC step (prediction + QP + OLTC logic), paper size "
               f"(ny={result['sizes']['ny']}, nu={result['sizes']['nu']}, "
               f"nd={result['sizes']['nd']}, M={result['sizes']['M']}, N={result['sizes']['N']}, "
@@ -194,6 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     ben.add_argument("--repeats", type=int, default=1, help="plant: repetitions (median)")
     ben.add_argument("--no-andes", action="store_true", help="plant: skip the ANDES baseline")
     ben.add_argument("--steps", type=int, default=600, help="control: MPC steps to time")
+    ben.add_argument("--cvxpy-solver", default="CLARABEL",
+                     help="control: solver behind the cvxpy baseline (CLARABEL is accurate here; "
+                          "OSQP is faster but inaccurate at these tolerances)")
     ben.set_defaults(func=_cmd_bench)
     return p
 

@@ -222,6 +222,90 @@ def test_free_response_has_no_side_effects_and_step_records_applied_input():
         res.u[0] = 1.0  # read-only
 
 
+@pytest.mark.parametrize(
+    ("spec", "seed"),
+    [
+        ("paper", 0),  # M = 90, ny = 11, nu = 5, nd = 6, N = 10, Nu = 2
+        ((12, 3, 2, 2, 5, 2), 1),
+        ((8, 2, 3, 0, 8, 1), 2),  # N = M, no disturbances
+        ((10, 1, 1, 1, 4, 4), 3),  # Nu = N
+    ],
+)
+def test_incremental_free_response_equals_dense_reference(monkeypatch, spec, seed):
+    """The DMC-style state gives the same F and delta_hat as the dense product with the full
+    histories, over random steps with forecasts, reference changes, re-initialisations and
+    fallbacks (forced and genuine)."""
+    rng = np.random.default_rng(seed)
+    if spec == "paper":
+        model = random_fir_model(seed)
+        g, gamma, cfg = model.g, model.gamma, MPCConfig(eps_max_pu=0.05)
+    else:
+        M, ny, nu, nd, N, Nu = spec
+        g, gamma = random_model(rng, M, ny, nu, nd, scale=1.0)
+        cfg = MPCConfig(prediction_horizon=N, control_horizon=Nu, eps_max_pu=0.05)
+    mpc = ImpulseResponseMPC(g, gamma, 2.0, cfg, v_ref=1.0, pf_ref=0.8)
+    ny, nu, nd, N = mpc.ny, mpc.nu, mpc.nd, mpc.N
+    real_solve = mpc._solver.solve
+    counts = dict.fromkeys(("forecast", "refs", "init", "forced", "fallback"), 0)
+    for _ in range(300):
+        event = rng.random()
+        if event < 0.05:
+            mpc.set_references(
+                pf_ref=rng.uniform(0.65, 0.95, nu), v_ref=rng.uniform(0.98, 1.04, ny)
+            )
+            counts["refs"] += 1
+        elif event < 0.08:
+            mpc.initialise(u0=rng.uniform(-0.2, 0.1, nu), d0=rng.normal(0, 1, nd))
+            counts["init"] += 1
+        y = rng.normal(0, 0.05, ny) + rng.choice([-0.3, 0.0, 0.0, 0.0, 0.3])
+        d = rng.normal(0, 1, nd)
+        fc = rng.normal(0, 1, (N, nd)) if nd and rng.random() < 0.3 else None
+        counts["forecast"] += fc is not None
+        F_ref, delta_ref = mpc._free_response_dense(y, d, fc)
+        np.testing.assert_allclose(mpc.free_response(y, d, fc), F_ref, rtol=0, atol=1e-12)
+        forced = rng.random() < 0.1
+        if forced:
+            monkeypatch.setattr(mpc._solver, "solve", lambda: _failed())
+            counts["forced"] += 1
+        res = mpc.step(y, d, fc)
+        if forced:
+            monkeypatch.setattr(mpc._solver, "solve", real_solve)
+        counts["fallback"] += res.fallback
+        np.testing.assert_allclose(res.delta_hat, delta_ref, rtol=0, atol=1e-12)
+        F_step = res.y_pred - (mpc.Psi @ res.U.ravel()).reshape(N, ny)
+        np.testing.assert_allclose(F_step, F_ref, rtol=0, atol=1e-12)
+        # the QP the solver got is built on the same F
+        qp = mpc.qp_problem()
+        np.testing.assert_allclose(
+            qp.blower[mpc.Nu * nu + 2 :][: N * ny],
+            np.tile(mpc.y_bounds[0], N) - F_ref.ravel(),
+            rtol=0,
+            atol=1e-12,
+        )
+    # every kind of event happened (no forecasts without disturbances), and genuine fallbacks
+    # (a small eps_max makes the far-off states infeasible) besides the forced ones
+    assert all(v > 0 for e, v in counts.items() if nd or e != "forecast"), counts
+    assert counts["fallback"] > counts["forced"], counts
+
+
+def test_step_results_do_not_alias_internal_buffers():
+    rng = np.random.default_rng(4)
+    mpc = ImpulseResponseMPC.from_model(random_fir_model(6), v_ref=1.02, pf_ref=0.9)
+    r1 = mpc.step(rng.normal(0, 0.05, 11) + 0.07, rng.normal(0, 1, 6))
+    fields = ("u", "pf", "U", "y_pred", "delta_hat")
+    saved = {f: getattr(r1, f).copy() for f in fields}
+    x1 = mpc.last_qp_result.x.copy()
+    qp1 = mpc.last_qp_result
+    for _ in range(5):
+        mpc.step(rng.normal(0, 0.05, 11) - 0.07, rng.normal(0, 1, 6))
+    mpc.set_references(pf_ref=0.85)
+    for f in fields:
+        arr = getattr(r1, f)
+        np.testing.assert_array_equal(arr, saved[f])
+        assert not arr.flags.writeable
+    np.testing.assert_array_equal(qp1.x, x1)
+
+
 # ------------------------------------------------------------- QP: quadprog agreement and KKT
 
 

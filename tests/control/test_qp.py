@@ -152,3 +152,66 @@ def test_primal_residual_and_result_flags():
     r = QPResult(np.array([np.nan]), "optimal", 1, 1, 0.0, 0.0, 0.0)
     assert not r.found
     assert DAQP_EXIT_STATUS[1] == "optimal" and DAQP_EXIT_STATUS[-1] == "infeasible"
+
+
+@pytest.mark.parametrize("n_simple", [6, 3, 0])
+def test_in_place_vectors_and_fast_bookkeeping_match_the_reference(n_simple):
+    """Writing into ``vectors`` + update() equals passing copies; the per-solve residual and
+    objective equal :func:`primal_residual` and ``0.5 x'Hx + f'x``."""
+    rng = np.random.default_rng(10 + n_simple)
+    H, f, A, lo, hi, ms = random_qp(rng, n_simple=n_simple)
+    copying = DAQPSolver(H, f, A, lo, hi)
+    in_place = DAQPSolver(H, f, A, lo, hi)
+    vf, vlo, vhi = in_place.vectors
+    for _ in range(20):
+        f2 = rng.normal(size=f.size) * 3
+        lo2 = lo * rng.uniform(0.5, 1.5, lo.size)
+        hi2 = hi * rng.uniform(0.5, 1.5, hi.size)
+        copying.update(f=f2, blower=lo2, bupper=hi2)
+        vf[:], vlo[:], vhi[:] = f2, lo2, hi2
+        in_place.update(f=vf, blower=vlo, bupper=vhi)
+        a, b = copying.solve(), in_place.solve()
+        assert a.found and b.found
+        np.testing.assert_array_equal(a.x, b.x)
+        assert a.primal_residual == pytest.approx(
+            primal_residual(a.x, A, lo2, hi2, ms), rel=1e-12, abs=1e-15
+        )
+        assert a.objective == pytest.approx(0.5 * a.x @ H @ a.x + f2 @ a.x, rel=1e-12)
+        # arbitrary (mostly infeasible) points
+        z = rng.normal(size=f.size) * 2
+        assert copying._primal_residual(z) == pytest.approx(
+            primal_residual(z, A, lo2, hi2, ms), rel=1e-12, abs=1e-15
+        )
+        assert copying._objective(z) == pytest.approx(0.5 * z @ H @ z + f2 @ z, rel=1e-12)
+    np.testing.assert_array_equal(in_place.problem.bupper, copying.problem.bupper)
+    # the result does not alias the solver's buffers or the previous result
+    r1 = in_place.solve()
+    x1 = r1.x.copy()
+    vf[:] = rng.normal(size=f.size)
+    in_place.update(f=vf)
+    in_place.solve()
+    np.testing.assert_array_equal(r1.x, x1)
+    # NaN bounds: the residual is inf, as for primal_residual
+    vlo[ms] = np.nan
+    assert in_place._primal_residual(x1) == float("inf")
+    assert primal_residual(x1, A, vlo, vhi, ms) == float("inf")
+
+
+def test_finiteness_screening_is_exact():
+    from mvmpc.control.qp import _all_finite
+
+    big = np.full(5, 1e200)  # the sum of squares overflows: falls back to the element-wise test
+    with np.errstate(over="ignore"):
+        assert _all_finite(big)
+    assert _all_finite(np.zeros(0)) and _all_finite(np.ones((3, 2)))
+    for bad in (np.nan, np.inf, -np.inf):
+        v = np.ones(7)
+        v[3] = bad
+        assert not _all_finite(v)
+        assert not _all_finite(v.reshape(1, 7))
+    H = np.eye(2)
+    solver = DAQPSolver(H, np.zeros(2), np.ones((1, 2)), [-1.0, -1.0, -1.0], [1.0, 1.0, 1.0])
+    with np.errstate(over="ignore"):
+        solver.update(f=np.array([1e300, 1e300]))  # huge but finite: sent to DAQP
+        assert solver.solve().status != "nonfinite_data"
+        assert QPResult(np.array([1e200, 1e200]), "optimal", 1, 1, 0.0, 0.0, 0.0).found

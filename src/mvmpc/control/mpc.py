@@ -26,9 +26,19 @@ Model and prediction (exactly the paper's)
 horizon; future disturbances are held at the last measurement ``d(k)`` unless a forecast is given;
 the control is blocked after ``Nu`` moves (``u(k+j) = u(k+Nu-1)`` for ``j >= Nu``).  Stacking
 ``Y = [y(k+1); ...; y(k+N)]`` and ``U = [u(k); ...; u(k+Nu-1)]`` gives the condensed prediction
-``Y = Psi U + F`` where ``Psi`` and the matrices that map the stored input / disturbance histories
-to the free response ``F`` are built once in ``__init__``; a step only computes matrix-vector
-products.
+``Y = Psi U + F`` where ``Psi`` is built once in ``__init__``.
+
+The free response is updated incrementally (as in DMC) instead of being recomputed from the
+histories: the controller keeps, for ``j = 0..M-1``, the part of ``y(k+j)`` due to the past
+samples ``x(k-p) = [u(k-p); d(k-p)]``, ``S_j(k) = sum_{p=1..M-j} c_{p+j} x(k-p)`` with
+``c_i = [g_i gamma_i]``.  Then ``delta_hat(k) = y(k) - S_0(k)``,
+``F_j = y(k) + S_j(k) - S_0(k) + sum_{i=1..j} gamma_i d(k)`` (held ``d``; a forecast enters
+through the same block-triangular map as before), and after ``u(k)`` is applied
+``S_j(k+1) = S_{j+1}(k) + c_{j+1} x(k)`` (``S_M = 0``): ``O(M ny (nu + nd))`` per step instead of
+the ``O(N ny M (nu + nd))`` product with the full histories.  ``S(k)`` is a function of the last
+``M`` samples only (every term leaves after at most ``M`` shifts), so rounding cannot drift; the
+histories themselves are still kept (:attr:`ImpulseResponseMPC.u_history`) and the state is
+rebuilt from them when :meth:`ImpulseResponseMPC.set_references` re-expresses the input history.
 
 Optimisation problem
 --------------------
@@ -70,7 +80,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mvmpc.control.qp import DAQPSolver, QPProblem, QPResult
+from mvmpc.control.qp import DAQPSolver, QPProblem, QPResult, _all_finite
 
 __all__ = [
     "DEFAULT_LAM",
@@ -336,6 +346,15 @@ def _ro(a: ArrayLike) -> FloatArray:
     return out
 
 
+def _frozen(a: FloatArray) -> FloatArray:
+    """Mark a freshly computed array (referenced nowhere else) read-only; no copy."""
+    a.setflags(write=False)
+    return a
+
+
+_EMPTY = _ro(np.zeros(0))
+
+
 def block_matrix(n_total: int, n_moves: int, n_channels: int) -> FloatArray:
     """Move-blocking matrix ``T`` with ``[u(k); ...; u(k+n_total-1)] = T U``.
 
@@ -513,25 +532,35 @@ class ImpulseResponseMPC:
         mats = condensed_prediction_matrices(g_arr, gamma_arr, N, Nu)
         self._Psi = mats["Psi"]
         self._G_d = mats["G_d"]
-        # One matrix-vector product per step: z = Z @ [h_u; h_d; d(k)] with
-        #   z[:ny]  = model output of the past inputs  (delta_hat = y(k) - z[:ny]),
-        #   z[ny:]  = F - tile(y(k))                     (free response minus the measured output).
-        W_u, W_d = mats["W_u"], mats["W_d"]
-        nh_u, nh_d = M * nu, M * nd
-        Z = np.zeros(((N + 1) * ny, nh_u + nh_d + nd))
-        Z[:ny, :nh_u] = W_u[:ny]
-        Z[:ny, nh_u : nh_u + nh_d] = W_d[:ny]
-        Z[ny:, :nh_u] = W_u[ny:] - np.tile(W_u[:ny], (N, 1))
-        Z[ny:, nh_u : nh_u + nh_d] = W_d[ny:] - np.tile(W_d[:ny], (N, 1))
-        Z[ny:, nh_u + nh_d :] = mats["G_d_hold"]
-        self._Z = Z
-        self._z = np.empty((N + 1) * ny)
+        # column-major copies of the tall matrices: faster matrix-vector products
+        self._G_d_hold = np.asfortranarray(mats["G_d_hold"])
+        self._Psi_F = np.asfortranarray(self._Psi)
+        self._Z: FloatArray | None = None  # dense reference map, built on demand (_dense_Z)
+
+        # --- incremental free response (see the module docstring) ------------------------------
+        # coef[i-1] = c_i = [g_i gamma_i]; block j of the state is S_j, j = 0..M-1, plus a
+        # trailing zero block S_M.  Two buffers: the update writes S(k+1) into the other one.
+        nx = nu + nd
+        coef = np.concatenate([g_arr, gamma_arr], axis=2)
+        self._nx = nx
+        self._C_step = np.asfortranarray(coef.reshape(M * ny, nx))  # S' = C_step x + shift(S)
+        self._C_tail = np.cumsum(coef[::-1], axis=0)[::-1].reshape(M * ny, nx)  # sum_{i>j} c_i
+        self._S_views = []
+        for _ in range(2):
+            buf = np.zeros((M + 1) * ny)
+            # (S_0, [S_1; ...; S_N] as (N, ny), S_0..S_{M-1} (written), S_1..S_M (read))
+            self._S_views.append(
+                (buf[:ny], buf[ny : (N + 1) * ny].reshape(N, ny), buf[: M * ny], buf[ny:])
+            )
+        self._S_cur = 0
+        self._S_stale = False  # set_references moved the input history: rebuild before use
 
         # --- QP data: x = [U (Nu nu); eps1; eps2] ---------------------------------------------
         nU = Nu * nu
         n = nU + 2
         nY = N * ny
         self._nU, self._n, self._nY = nU, n, nY
+        self._nUnu = (Nu, nu)
         q_stack = np.tile(self._q, N)
         r_stack = np.tile(self._r, Nu)
         H = np.zeros((n, n))
@@ -539,20 +568,20 @@ class ImpulseResponseMPC:
         H[nU, nU] = 2.0 * cfg.mu1
         H[nU + 1, nU + 1] = 2.0 * cfg.mu2
         H = 0.5 * (H + H.T)
-        self._Pf = 2.0 * self._Psi.T * q_stack[None, :]  # f_U = Pf @ F
+        self._Pf = np.ascontiguousarray(2.0 * self._Psi.T * q_stack[None, :])  # f_U = Pf @ F
         A = np.zeros((2 * nY, n))
         A[:nY, :nU] = self._Psi
         A[:nY, nU] = 1.0  # Psi U + eps1 >= Y_min - F
         A[nY:, :nU] = self._Psi
         A[nY:, nU + 1] = -1.0  # Psi U - eps2 <= Y_max - F
-        self._f = np.zeros(n)
-        self._f[nU:] = cfg.lam
-        self._bl = np.empty(n + 2 * nY)
-        self._bu = np.empty(n + 2 * nY)
-        self._bl[nU:n] = 0.0
-        self._bu[nU:n] = cfg.eps_max_pu
-        self._bu[n : n + nY] = np.inf
-        self._bl[n + nY :] = -np.inf
+        f0 = np.zeros(n)
+        f0[nU:] = cfg.lam
+        bl0 = np.empty(n + 2 * nY)
+        bu0 = np.empty(n + 2 * nY)
+        bl0[nU:n] = 0.0
+        bu0[nU:n] = cfg.eps_max_pu
+        bu0[n : n + nY] = np.inf
+        bl0[n + nY :] = -np.inf
 
         # --- references, bounds, histories ----------------------------------------------------
         self._v_ref = np.empty(ny)
@@ -561,25 +590,38 @@ class ImpulseResponseMPC:
         self._Y_max = np.empty(nY)
         self._u_lo = np.empty(nu)
         self._u_hi = np.empty(nu)
+        self._U_lo = np.empty(nU)  # tile(u_lo, Nu): the simple bounds of U
+        self._U_hi = np.empty(nU)
         self._set_refs(self._check_v_ref(v_ref), self._check_pf_ref(pf_ref))
-        self._bl[n : n + nY] = self._Y_min
-        self._bu[n + nY :] = self._Y_max
+        bl0[:nU] = self._U_lo
+        bu0[:nU] = self._U_hi
+        bl0[n : n + nY] = self._Y_min
+        bu0[n + nY :] = self._Y_max
         self._solver = DAQPSolver(
             H,
-            self._f,
+            f0,
             A,
-            self._bl,
-            self._bu,
+            bl0,
+            bu0,
             primal_tol=cfg.primal_tol,
             iter_limit=cfg.qp_iter_limit,
         )
-        # [u(k-1); ...; u(k-M) | d(k-1); ...; d(k-M) | d(k)], newest first; shift buffers.
-        self._hist = np.zeros(nh_u + nh_d + nd)
-        self._h_u = self._hist[:nh_u]
-        self._h_d = self._hist[nh_u : nh_u + nh_d]
-        self._d_now = self._hist[nh_u + nh_d :]
+        # The per-step parts of the QP vectors are written straight into the solver's buffers;
+        # the U bounds are copied there at the first step after a reference change.
+        self._qf, self._qbl, self._qbu = self._solver.vectors
+        self._qf_U = self._qf[:nU]
+        self._qbl_Y = self._qbl[n : n + nY]
+        self._qbu_Y = self._qbu[n + nY :]
+        self._refs_pending = False
+        # Histories, newest first: row p = x(k-1-p) = [u(k-1-p); d(k-1-p)].
+        self._X = np.zeros((M, nx))
+        self._X0 = self._X[0]  # the newest sample x(k-1) (a view)
+        self._X0_u = self._X0[:nu]
+        self._X0_d = self._X0[nu:]
         self._plan = np.zeros((Nu, nu))
         self._F = np.empty(nY)
+        self._F2 = self._F.reshape(N, ny)
+        self._Fd = np.empty(nY)
         self._D = np.empty(N * nd)
         self.n_fallbacks = 0
         self.k = 0
@@ -643,8 +685,9 @@ class ImpulseResponseMPC:
         self._Y_max[:] = np.tile(self._v_max - v_ref, self.N)
         self._u_lo[:] = self._pf_min - pf_ref
         self._u_hi[:] = self._pf_max - pf_ref
-        self._bl[: self._nU] = np.tile(self._u_lo, self.Nu)
-        self._bu[: self._nU] = np.tile(self._u_hi, self.Nu)
+        self._U_lo[:] = np.tile(self._u_lo, self.Nu)
+        self._U_hi[:] = np.tile(self._u_hi, self.Nu)
+        self._refs_pending = True
 
     # ------------------------------------------------------------------ public read-only views
     @property
@@ -675,12 +718,12 @@ class ImpulseResponseMPC:
     @property
     def u_history(self) -> FloatArray:
         """Past applied deviations, shape (M, nu), row 0 = ``u(k-1)`` (copy)."""
-        return self._h_u.reshape(self.M, self.nu).copy()
+        return self._X[:, : self.nu].copy()
 
     @property
     def d_history(self) -> FloatArray:
         """Past disturbances, shape (M, nd), row 0 = ``d(k-1)`` (copy)."""
-        return self._h_d.reshape(self.M, self.nd).copy()
+        return self._X[:, self.nu :].copy()
 
     @property
     def plan(self) -> FloatArray:
@@ -708,8 +751,11 @@ class ImpulseResponseMPC:
         """
         u = np.zeros(self.nu) if u0 is None else self._vector(u0, self.nu, "u0")
         d = np.zeros(self.nd) if d0 is None else self._vector(d0, self.nd, "d0")
-        self._h_u[:] = np.tile(u, self.M)
-        self._h_d[:] = np.tile(d, self.M)
+        self._X[:, : self.nu] = u
+        self._X[:, self.nu :] = d
+        # constant past: S_j = sum_{i=j+1..M} c_i x0
+        np.matmul(self._C_tail, self._X[0], out=self._S_views[self._S_cur][2])
+        self._S_stale = False
         self._plan[:] = u
         self.n_fallbacks = 0
         self.k = 0
@@ -738,22 +784,24 @@ class ImpulseResponseMPC:
         p = self._pf_ref.copy() if pf_ref is None else self._check_pf_ref(pf_ref)
         shift = p - self._pf_ref
         if np.any(shift != 0.0):
-            self._h_u.reshape(self.M, self.nu)[:] -= shift
+            self._X[:, : self.nu] -= shift
             self._plan -= shift
+            self._S_stale = True  # rebuilt from the histories at the next use (~0.3 ms)
         self._set_refs(v, p)
 
     # ------------------------------------------------------------------ measurements
     def _vector(self, value: ArrayLike | None, n: int, name: str) -> FloatArray:
         if value is None:
             if n == 0:
-                return np.zeros(0)
+                return _EMPTY
             raise ValueError(f"{name} is required (expected shape ({n},))")
         arr = np.asarray(value, dtype=float)
-        if arr.ndim == 0 and n == 1:
-            arr = arr.reshape(1)
         if arr.shape != (n,):
-            raise ValueError(f"{name} must have shape ({n},), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
+            if arr.ndim == 0 and n == 1:
+                arr = arr.reshape(1)
+            else:
+                raise ValueError(f"{name} must have shape ({n},), got {arr.shape}")
+        if not _all_finite(arr):
             return self._handle_nonfinite(name, arr)
         return arr
 
@@ -772,25 +820,89 @@ class ImpulseResponseMPC:
         fc = np.asarray(forecast, dtype=float)
         if fc.shape != (self.N, self.nd):
             raise ValueError(f"forecast must have shape ({self.N}, {self.nd}), got {fc.shape}")
-        if not np.all(np.isfinite(fc)):
+        if not _all_finite(fc):
             raise ValueError("forecast contains non-finite values")
         D = self._D
         D[: self.nd] = d
         D[self.nd :] = fc[:-1].ravel()
         return D
 
-    def _free_response_into(
-        self, y: FloatArray, d: FloatArray, D: FloatArray | None, out: FloatArray
-    ) -> FloatArray:
-        """Write ``F`` into ``out`` and return ``delta_hat``."""
-        ny = self.ny
-        self._d_now[:] = d if D is None else 0.0
-        z = np.matmul(self._Z, self._hist, out=self._z)
-        delta = y - z[:ny]
-        np.add(z[ny:].reshape(self.N, ny), y, out=out.reshape(self.N, ny))
-        if D is not None:
-            out += self._G_d @ D
+    def _free_response_into(self, y: FloatArray, d: FloatArray, D: FloatArray | None) -> FloatArray:
+        """Write ``F`` into ``self._F`` (from the incremental state) and return ``delta_hat``."""
+        if self._S_stale:
+            self._rebuild_state()
+        S0, S1N, _, _ = self._S_views[self._S_cur]
+        delta = np.subtract(y, S0)
+        np.add(S1N, delta, out=self._F2)
+        if self.nd:
+            if D is None:
+                np.dot(self._G_d_hold, d, out=self._Fd)
+            else:
+                np.dot(self._G_d, D, out=self._Fd)
+            np.add(self._F, self._Fd, out=self._F)
         return delta
+
+    def _advance(self, x: FloatArray) -> None:
+        """Record the sample ``x(k) = [u(k); d(k)]``: ``S_j <- S_{j+1} + c_{j+1} x(k)``."""
+        nxt = 1 - self._S_cur
+        head = self._S_views[nxt][2]
+        np.dot(self._C_step, x, out=head)
+        np.add(head, self._S_views[self._S_cur][3], out=head)
+        self._S_cur = nxt
+
+    def _rebuild_state(self) -> None:
+        """Recompute the incremental state from the stored histories (replay, oldest first).
+
+        The replay performs the very operations the steps would have performed, so the state is
+        the same as if the histories had been recorded step by step.
+        """
+        self._S_views[self._S_cur][2][:] = 0.0
+        for p in range(self.M - 1, -1, -1):
+            self._advance(self._X[p])
+        self._S_stale = False
+
+    def _dense_Z(self) -> FloatArray:
+        """The dense map ``z = Z [h_u; h_d; d(k)]`` of the original formulation (reference)."""
+        if self._Z is None:
+            M, ny, nu, nd, N = self.M, self.ny, self.nu, self.nd, self.N
+            W_u = _history_matrix(np.asarray(self._g), N)
+            W_d = _history_matrix(np.asarray(self._gamma), N)
+            nh_u, nh_d = M * nu, M * nd
+            Z = np.zeros(((N + 1) * ny, nh_u + nh_d + nd))
+            Z[:ny, :nh_u] = W_u[:ny]
+            Z[:ny, nh_u : nh_u + nh_d] = W_d[:ny]
+            Z[ny:, :nh_u] = W_u[ny:] - np.tile(W_u[:ny], (N, 1))
+            Z[ny:, nh_u : nh_u + nh_d] = W_d[ny:] - np.tile(W_d[:ny], (N, 1))
+            Z[ny:, nh_u + nh_d :] = self._G_d_hold
+            self._Z = Z
+        return self._Z
+
+    def _free_response_dense(
+        self, y_meas: ArrayLike, d_meas: ArrayLike | None = None, forecast: ArrayLike | None = None
+    ) -> tuple[FloatArray, FloatArray]:
+        """Reference: ``(F, delta_hat)`` by the dense product with the full histories.
+
+        ``z = Z [u(k-1); ...; u(k-M) | d(k-1); ...; d(k-M) | d(k)]`` with ``z[:ny]`` the model
+        output of the past (``delta_hat = y(k) - z[:ny]``) and ``z[ny:] = F - tile(y(k))``; what
+        :meth:`free_response` computed before the incremental update.  Only for tests.
+        """
+        ny, N = self.ny, self.N
+        y = self._vector(y_meas, ny, "y_meas")
+        d = self._vector(d_meas, self.nd, "d_meas")
+        D = self._forecast(d, forecast)
+        hist = np.concatenate(
+            [
+                self._X[:, : self.nu].ravel(),
+                self._X[:, self.nu :].ravel(),
+                d if D is None else np.zeros_like(d),
+            ]
+        )
+        z = self._dense_Z() @ hist
+        delta = y - z[:ny]
+        F = z[ny:].reshape(N, ny) + y
+        if D is not None:
+            F += (self._G_d @ D).reshape(N, ny)
+        return F, delta
 
     def free_response(
         self, y_meas: ArrayLike, d_meas: ArrayLike | None = None, forecast: ArrayLike | None = None
@@ -815,9 +927,8 @@ class ImpulseResponseMPC:
         y = self._vector(y_meas, self.ny, "y_meas")
         d = self._vector(d_meas, self.nd, "d_meas")
         D = self._forecast(d, forecast)
-        out = np.empty(self._nY)
-        self._free_response_into(y, d, D, out)
-        return out.reshape(self.N, self.ny)
+        self._free_response_into(y, d, D)  # self._F is scratch, rewritten by every step
+        return self._F2.copy()
 
     def predict(
         self,
@@ -873,14 +984,19 @@ class ImpulseResponseMPC:
         y = self._vector(y_meas, self.ny, "y_meas")
         d = self._vector(d_meas, self.nd, "d_meas")
         D = self._forecast(d, forecast)
+        delta = self._free_response_into(y, d, D)
         F = self._F
-        delta = self._free_response_into(y, d, D, F)
-        nU, n, nY = self._nU, self._n, self._nY
-        np.matmul(self._Pf, F, out=self._f[:nU])
-        np.subtract(self._Y_min, F, out=self._bl[n : n + nY])
-        np.subtract(self._Y_max, F, out=self._bu[n + nY :])
-        self._solver.update(f=self._f, blower=self._bl, bupper=self._bu)
-        res = self._solver.solve()
+        nU = self._nU
+        np.dot(self._Pf, F, out=self._qf_U)
+        np.subtract(self._Y_min, F, out=self._qbl_Y)
+        np.subtract(self._Y_max, F, out=self._qbu_Y)
+        if self._refs_pending:
+            self._qbl[:nU] = self._U_lo
+            self._qbu[:nU] = self._U_hi
+            self._refs_pending = False
+        solver = self._solver
+        solver.update(f=self._qf, blower=self._qbl, bupper=self._qbu)
+        res = solver.solve()
         self.last_qp_result = res
 
         reason: str | None = None
@@ -890,10 +1006,13 @@ class ImpulseResponseMPC:
         elif res.primal_residual > self.config.max_primal_residual:
             reason = f"QP solution violates a bound by {res.primal_residual:.3g}"
         if reason is None and x is not None:
-            U = np.clip(x[:nU].reshape(self.Nu, self.nu), self._u_lo, self._u_hi)
+            # clip (to rounding: DAQP meets the bounds to primal_tol); a new array, not a view of x
+            U = np.maximum(x[:nU].reshape(self._nUnu), self._u_lo)
+            np.minimum(U, self._u_hi, out=U)
             eps1 = max(float(x[nU]), 0.0)
             eps2 = max(float(x[nU + 1]), 0.0)
-            y_pred = self._Psi @ U.ravel() + F
+            y_pred = np.dot(self._Psi_F, U.reshape(nU))
+            np.add(y_pred, F, out=y_pred)
         else:
             self.n_fallbacks += 1
             U = np.vstack([self._plan[1:], self._plan[-1:]])
@@ -902,24 +1021,26 @@ class ImpulseResponseMPC:
             eps1 = max(0.0, float(np.max(self._Y_min - y_pred)))
             eps2 = max(0.0, float(np.max(y_pred - self._Y_max)))
 
-        pf = np.clip(self._pf_ref + U[0], self._pf_min, self._pf_max)
-        u_applied = pf - self._pf_ref
+        pf = np.add(self._pf_ref, U[0])
+        np.maximum(pf, self._pf_min, out=pf)
+        np.minimum(pf, self._pf_max, out=pf)
+        u_applied = np.subtract(pf, self._pf_ref)
         # Record what is applied: u(k) acts on y(k+1); d(k) likewise.
-        h_u = self._h_u
-        h_u[self.nu :] = h_u[: -self.nu]
-        h_u[: self.nu] = u_applied
+        X = self._X
+        X[1:] = X[:-1]
+        self._X0_u[:] = u_applied
         if self.nd:
-            h_d = self._h_d
-            h_d[self.nd :] = h_d[: -self.nd]
-            h_d[: self.nd] = d
+            self._X0_d[:] = d
+        self._advance(self._X0)
         self._plan[:] = U
         k = self.k
         self.k += 1
+        # u_applied, pf, U, y_pred and delta are new arrays referenced nowhere else: freeze them
         return MPCStepResult(
             k=k,
-            u=_ro(u_applied),
-            pf=_ro(pf),
-            U=_ro(U),
+            u=_frozen(u_applied),
+            pf=_frozen(pf),
+            U=_frozen(U),
             eps1=eps1,
             eps2=eps2,
             status=res.status,
@@ -928,6 +1049,6 @@ class ImpulseResponseMPC:
             solve_time_s=res.solve_time_s,
             fallback=reason is not None,
             fallback_reason=reason,
-            y_pred=_ro(y_pred.reshape(self.N, self.ny)),
-            delta_hat=_ro(delta),
+            y_pred=_frozen(y_pred).reshape(self.N, self.ny),
+            delta_hat=_frozen(delta),
         )

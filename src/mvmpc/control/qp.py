@@ -22,6 +22,7 @@ wrong answer on an ill-conditioned MPC QP on this project's machines (see the fi
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -48,6 +49,21 @@ DAQP_EXIT_STATUS: dict[int, str] = {
 #: Exit flags accepted as a solution.  ``2`` (soft optimal) only arises with soft constraints
 #: (``sense = 8``), which this layer never sets; it is accepted for completeness.
 _SUCCESS_FLAGS = frozenset({1, 2})
+
+_add_reduce = np.add.reduce
+_max_reduce = np.maximum.reduce
+
+
+def _all_finite(a: NDArray[np.float64]) -> bool:
+    """``np.all(np.isfinite(a))`` of a float array, cheaply: a sum is finite only if every term is.
+
+    Exact: a finite sum (of squares, for a 1-D array: one BLAS call) proves all terms finite; a
+    non-finite one (a non-finite term, or an overflow of huge finite terms) falls back to the
+    element-wise test.  (Entries above ~1e154 make numpy warn about the overflow; the answer is
+    still exact.)
+    """
+    s = a.dot(a) if a.ndim == 1 else _add_reduce(a, axis=None)
+    return math.isfinite(s) or bool(np.isfinite(a).all())
 
 
 @dataclass(frozen=True)
@@ -130,7 +146,7 @@ class QPResult:
         return (
             self.exitflag in _SUCCESS_FLAGS
             and self.x is not None
-            and bool(np.all(np.isfinite(self.x)))
+            and _all_finite(np.asarray(self.x, dtype=float))
         )
 
 
@@ -167,6 +183,12 @@ def primal_residual(
     return float("inf") if np.isnan(worst) else max(0.0, worst)
 
 
+def _fresh(a: ArrayLike) -> NDArray[np.float64]:
+    """``a`` as a float array that owns its data (DAQP returns new arrays: no copy then)."""
+    arr = np.asarray(a, dtype=float)
+    return arr if arr.flags.owndata else arr.copy()
+
+
 class DAQPSolver:
     """A DAQP workspace set up once; only ``f`` and the bounds change between solves.
 
@@ -193,7 +215,8 @@ class DAQPSolver:
     Notes
     -----
     ``n_simple = len(bupper) - A.shape[0]`` leading variables carry simple bounds, exactly as in
-    ``daqp.solve``.  Arrays passed to :meth:`update` are copied into preallocated buffers.
+    ``daqp.solve``.  Arrays passed to :meth:`update` are copied into preallocated buffers,
+    except the solver's own buffers (:attr:`vectors`), which a caller may fill in place.
     """
 
     def __init__(
@@ -244,6 +267,24 @@ class DAQPSolver:
             )
         self._model.settings = {"primal_tol": self.primal_tol, "iter_limit": self.iter_limit}
         self._pending_update_flag = 0
+        # Scratch for the per-solve bookkeeping: C = [I_ms 0; A] (fixed), C x and two bound gaps.
+        m = self._bu.size
+        self._ones = np.ones(m)  # x.dot(ones) is x.sum() as one BLAS call
+        self._C = np.asfortranarray(np.vstack([np.eye(self.n_simple, n), self._A]))
+        self._cx = np.empty(m)
+        self._gaps = np.empty((2, m))  # [blower - C x; C x - bupper]
+        self._H_half = 0.5 * self._H
+        self._Hx = np.empty(n)
+
+    @property
+    def vectors(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The solver's own ``(f, blower, bupper)`` buffers (no copy), for in-place writes.
+
+        Writing into them changes nothing in DAQP by itself: call :meth:`update` afterwards (with
+        these very arrays, which are then not copied, or with no arguments); until then
+        :attr:`problem` shows the new values but :meth:`solve` still solves the last updated QP.
+        """
+        return self._f, self._bl, self._bu
 
     @property
     def problem(self) -> QPProblem:
@@ -268,24 +309,41 @@ class DAQPSolver:
         Failures (non-finite ``f``, crossed bounds) do not raise: they are reported by the next
         :meth:`solve` as a failed :class:`QPResult`, so a control loop never crashes here.
         """
-        if f is not None:
+        if f is not None and f is not self._f:
             self._f[:] = f
-        if blower is not None:
+        if blower is not None and blower is not self._bl:
             self._bl[:] = blower
-        if bupper is not None:
+        if bupper is not None and bupper is not self._bu:
             self._bu[:] = bupper
         self._pending_update_flag = 0
         # Cheap screening: sums propagate NaN.  (+inf in blower or -inf in bupper, infeasible
-        # anyway, also turn a sum into NaN and are rejected here.)
+        # anyway, also turn a sum into NaN and are rejected here.)  An overflowing sum of a huge
+        # but finite f is re-checked element-wise.
         if not (
-            np.isfinite(self._f.sum())
-            and not np.isnan(self._bl.sum())
-            and not np.isnan(self._bu.sum())
+            _all_finite(self._f)
+            and not math.isnan(self._bl.dot(self._ones))
+            and not math.isnan(self._bu.dot(self._ones))
         ):
             self._pending_update_flag = -100  # marker: non-finite data, not sent to DAQP
             return
         flag = self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
         self._pending_update_flag = int(flag)
+
+    def _primal_residual(self, x: NDArray[np.float64]) -> float:
+        """:func:`primal_residual` of a finite ``x`` for the current bounds, on scratch buffers."""
+        if self._cx.size == 0:
+            return 0.0
+        cx = np.dot(self._C, x, out=self._cx)
+        gaps = self._gaps
+        np.subtract(self._bl, cx, out=gaps[0])
+        np.subtract(cx, self._bu, out=gaps[1])
+        worst = float(_max_reduce(gaps, axis=None))
+        return float("inf") if math.isnan(worst) else max(0.0, worst)
+
+    def _objective(self, x: NDArray[np.float64]) -> float:
+        """``0.5 x' H x + f' x`` as ``x' (0.5 H x + f)``."""
+        hx = np.dot(self._H_half, x, out=self._Hx)
+        return float(x.dot(np.add(hx, self._f, out=hx)))
 
     def _failure(self, status: str, exitflag: int, t0: float, message: str) -> QPResult:
         return QPResult(
@@ -322,21 +380,18 @@ class DAQPSolver:
             return self._failure("exception", -99, t0, repr(exc))
         dt = time.perf_counter() - t0
         flag = int(flag)
-        status = DAQP_EXIT_STATUS.get(flag, f"unknown_exitflag_{flag}")
-        x = np.array(x, dtype=float)
-        if flag in _SUCCESS_FLAGS and np.all(np.isfinite(x)):
-            res = primal_residual(x, self._A, self._bl, self._bu, self.n_simple)
-            obj = float(0.5 * x @ self._H @ x + self._f @ x)
-            lam = np.array(info["lam"], dtype=float)
+        status = DAQP_EXIT_STATUS.get(flag) or f"unknown_exitflag_{flag}"
+        x = _fresh(x)
+        if flag in _SUCCESS_FLAGS and _all_finite(x):
             return QPResult(
                 x=x,
                 status=status,
                 exitflag=flag,
                 iterations=int(info["iterations"]),
                 solve_time_s=dt,
-                primal_residual=res,
-                objective=obj,
-                lam=lam,
+                primal_residual=self._primal_residual(x),
+                objective=self._objective(x),
+                lam=_fresh(info["lam"]),
             )
         return QPResult(
             x=None,
