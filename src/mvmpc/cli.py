@@ -67,7 +67,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from mvmpc.scenarios.reproduce import ReproductionPlan, reproduce, short_plan
 
     plan = short_plan() if args.quick else ReproductionPlan()
-    n_stages = 1 + len({s.hour for s in plan.specs()}) + len(plan.specs()) + 2
+    n_stages = 1 + len({s.hour for s in plan.specs()}) + len(plan.specs()) + 3
     bar = _progress_bar(n_stages, "reproduce")
 
     def note(label: str) -> None:
@@ -96,6 +96,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         return run_simulate_command(args.scenario, args.out, not args.no_progress)
     except ScenarioError as exc:
         raise UserError(str(exc)) from None
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from mvmpc.report.html import write_html_report
+
+    try:
+        path = write_html_report(args.dir, instant_s=args.instant)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    print(f"wrote {path}")
+    return 0
 
 
 def _cmd_identify(args: argparse.Namespace) -> int:
@@ -180,6 +191,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--quick", action="store_true",
                      help="7am, 300 s, paper controller only (a smoke run)")
     rep.set_defaults(func=_cmd_reproduce)
+
+    rpt = sub.add_parser("report", help="write DIR/report.html (self-contained, opens offline)")
+    rpt.add_argument("dir", help="output folder of reproduce or simulate")
+    rpt.add_argument("--instant", type=float, default=None,
+                     help="time (s) at which the network diagram is coloured (default: the end)")
+    rpt.set_defaults(func=_cmd_report)
 
     ide = sub.add_parser("identify", help="identify the impulse-response model on the plant")
     ide.add_argument("--hour", default="7am", choices=["1am", "7am", "1pm", "7pm"])

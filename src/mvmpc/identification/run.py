@@ -45,6 +45,8 @@ class IdentifyResult:
             "pf_step": self.config.pf_step, "p_step_frac": self.config.p_step_frac,
             "q_step_frac": self.config.q_step_frac,
             "validation_noise_std_vm_pu": self.config.noise_std_vm_pu,
+            "seed": self.config.seed,
+            "validation_seed": self.config.validation_seed,
         }
         if self.validation is not None:
             out["validation"] = {

@@ -181,6 +181,10 @@ def reproduce(
     from mvmpc.scenarios.reproduce_report import write_report
 
     write_report(out, summary, results)
+    note("HTML report")
+    from mvmpc.report.html import write_html_report
+
+    write_html_report(out)
     return summary
 
 

@@ -99,7 +99,7 @@ def write_report(out: Path, summary: dict, results: dict[str, ClosedLoopResult])
             n18_0 > 1.1 and mv <= ON_BOUND_PU)
         mad = k7["tracking_mad_mean_pu"]
         row(f"[{ctrl}] 7am: the voltages tend to their references",
-            f"mean |V − V_ref| over the last 100 s: {_fmt(mad)} p.u.",
+            f"mean \\|V − V_ref\\| over the last 100 s: {_fmt(mad)} p.u.",
             mad is not None and mad < 0.01)
         tv7 = pf_total_variation(df7)
         for h in ("1pm", "7pm", "1am"):
