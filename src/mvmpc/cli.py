@@ -56,7 +56,7 @@ def _cmd_network(args: argparse.Namespace) -> int:
     return 0
 
 
-def _progress_bar(total: int, desc: str):
+def _progress_bar(total: int | None, desc: str):
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit="stage", leave=True, dynamic_ncols=True)
@@ -96,6 +96,32 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         return run_simulate_command(args.scenario, args.out, not args.no_progress)
     except ScenarioError as exc:
         raise UserError(str(exc)) from None
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from mvmpc.identification.model import ImpulseResponseModel, ModelFileError
+    from mvmpc.scenarios.compare import compare
+
+    try:
+        model = ImpulseResponseModel.load(args.model) if args.model else None
+    except ModelFileError as exc:
+        raise UserError(str(exc)) from None
+    bar = _progress_bar(None, "compare")
+
+    def note(label: str) -> None:
+        bar.set_postfix_str(label)
+        bar.update(1)
+
+    try:
+        result = compare(args.out, model=model, quick=args.quick, progress=note)
+    except ValueError as exc:
+        bar.close()
+        raise UserError(str(exc)) from None
+    bar.close()
+    print(result["statement"])
+    print(f"results in {args.out}/ (compare.md, compare.csv, kpis_*.png, n18_*.png) after "
+          f"{result['wall_s']:.0f} s")
+    return 0
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -191,6 +217,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--quick", action="store_true",
                      help="7am, 300 s, paper controller only (a smoke run)")
     rep.set_defaults(func=_cmd_reproduce)
+
+    cmp_ = sub.add_parser("compare", help="the MPC against local laws and an OLTC relay")
+    cmp_.add_argument("--out", required=True, help="output folder")
+    cmp_.add_argument("--model", default=None, help="reuse an identified model (.npz)")
+    cmp_.add_argument("--quick", action="store_true", help="7am only, 200 s (a smoke run)")
+    cmp_.set_defaults(func=_cmd_compare)
 
     rpt = sub.add_parser("report", help="write DIR/report.html (self-contained, opens offline)")
     rpt.add_argument("dir", help="output folder of reproduce or simulate")

@@ -1,0 +1,846 @@
+"""Compare the paper's MPC with the baselines a DSO would run, on the same plant and disturbances.
+
+:func:`compare` runs every strategy on Experiment 1 (Table 1) at the four hours and on Experiment 2
+(loads N03 and N18 disconnected at 180 s) at 7am, each on the benchmark plant through
+:func:`mvmpc.scenarios.closed_loop.run_controller`, and writes ``compare.csv``, ``compare.md``,
+one KPI bar chart per run (``kpis_<run>.png``) and one N18 overlay per run (``n18_<run>.png``).
+
+Strategies (:data:`STRATEGIES`)
+-------------------------------
+``no_control``
+    every DG at unity power factor, OLTC fixed (:class:`~mvmpc.control.local_laws.NoControl`);
+``fixed_pf_0.95``
+    the local DGs at a fixed absorbing power factor of 0.95;
+``cosphi_p``
+    the local DGs on the cos φ(P) characteristic (1 up to 0.5 Pn, 0.9 absorbing at Pn);
+``qu_ieee1547`` / ``qu_eu``
+    the local DGs on Q(U): IEEE 1547-2018 category B default, and the European-style linear
+    curve (±0.33 p.u. at 0.93 / 1.07 p.u.), both with a 5-s open-loop response time;
+``relay``
+    a conventional busbar OLTC relay (N02, 1.00 ± 0.0125 p.u., 30 s delay), DGs at unity;
+``mpc_paper``
+    the paper's MPC (``MPCConfig(lam=0.0)``) with the slack-driven OLTC logic, Ts = 75 s;
+``mpc_exact``
+    the same with mvmpc's default exact-penalty slack (``MPCConfig()``), OLTC logic Ts = 75 s.
+
+Choices (all stated again in ``compare.md``):
+
+* **Which DGs the local laws drive.** The MPC manipulates DG4-DG8 only (DG1-DG3 are the paper's
+  measured disturbances, at unity power factor). The local laws drive the same five DGs by default
+  (``local_dgs``), so every strategy has the same actuators; DG2 sits at N18, so a law on all
+  eight DGs would act on N18 directly, which the MPC is not allowed to.
+* **OLTC logic for both MPC variants in every run**, Experiment 1 included, with the paper's
+  Experiment 2 dwell time Ts = 75 s: a DSO would not switch it off, and it makes the tap count
+  comparable with the relay's. (The paper's Experiment 1 figures show no tap action; with the OLTC
+  logic on, the paper MPC's leaking slacks may move the tap where the paper did not.)
+* One impulse-response model identified at 7am (step method) for every hour, as in the paper;
+  OPF references per hour.
+
+KPIs (one row of ``compare.csv`` per strategy × run)
+----------------------------------------------------
+Voltages are assessed on **all MV buses N02-N32** (what a DSO is held to), not only the eleven
+controlled nodes (``violation_integral_ctrl_pus`` gives those):
+
+``violation_integral_pus``
+    ∫ Σ_buses max(0, V − 1.1, 0.9 − V) dt (p.u.·s), exact for the piecewise-linear recording
+    (:func:`mvmpc.report.kpis.run_kpis`);
+``time_outside_s``
+    time with any MV bus outside [0.9, 1.1] p.u. by more than :data:`OUTSIDE_TOL_PU` = 1e-4 p.u.
+    (2 V at 20 kV, the slack KPI's threshold) (s): a voltage held *on* a bound by an MPC sits
+    there up to solver round-off (1e-12 p.u.), which is not time outside;
+    ``time_outside_strict_s`` is the same without the tolerance;
+``max_violation_pu``
+    largest distance outside the band (p.u., 0 if always inside);
+``max_abs_dev_pu``
+    largest |V − 1| over the MV buses (p.u.);
+``tap_operations``
+    executed tap changes;
+``losses_mwh``
+    ∫ ``losses_mw`` dt, trapezoid, over the run (MWh);
+``dg_q_energy_mvarh``
+    ∫ Σ_all eight DGs |Q| dt (Mvarh);
+``slack_time_s``
+    time with an MPC slack above 1e-4 p.u. (s; NaN for strategies without slacks);
+``step_time_median_us``
+    median wall time of one controller step (µs);
+``osc_reversals``
+    oscillation metric: for each DG the strategy commands, the number of **direction reversals
+    of its reactive-power command** over the last :data:`OSC_WINDOW_S` = 200 s of the run,
+    counted with a hysteresis of :data:`OSC_HYSTERESIS` = 1e-3 in the command's own unit (power
+    factor for pf references, p.u. of rating for Q references): a reversal is counted when the
+    command, after rising (falling), falls (rises) more than 1e-3 below (above) its running
+    extremum. The column holds the largest count over the DGs; a run **oscillates** when it is
+    >= :data:`OSC_LIMIT` = 3 (a single overshoot-and-settle gives at most 2);
+``pf_tv``
+    total variation Σ_DG Σ_k |pf_k − pf_{k−1}| of the pf commands over the same window (-);
+plus ``violation_integral_ctrl_pus``, ``v_max_pu``, ``v_min_pu``, ``n18_max_pu``,
+``n18_final_pu``, ``fallbacks``, ``status``, ``error``, ``wall_s``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mvmpc.control.base import ControlAction, Controller
+from mvmpc.control.local_laws import (
+    QU,
+    QU_EU_LINEAR,
+    QU_IEEE1547_CAT_B,
+    Combined,
+    CosPhiP,
+    FixedPowerFactor,
+    NoControl,
+    VoltageRelay,
+    dg_terminals,
+)
+from mvmpc.control.mpc import MPCConfig
+from mvmpc.control.mpc_controller import MPCController
+from mvmpc.control.oltc import OLTCConfig
+from mvmpc.control.opf import OPFResult, opf_references
+from mvmpc.network import HOURS, benchmark_net, control_setup
+from mvmpc.network.control_setup import ControlSetup
+from mvmpc.plant.events import Event
+from mvmpc.scenarios.closed_loop import ClosedLoopResult, ClosedLoopSpec, run_controller
+from mvmpc.scenarios.experiments import (
+    EXPERIMENT1_DURATION_S,
+    EXPERIMENT2_DURATION_S,
+    EXPERIMENT2_DWELL_TIME_S,
+    experiment1_events,
+    experiment2_events,
+)
+from mvmpc.signals import Measurement, Setpoints
+
+__all__ = [
+    "CSV_COLUMNS",
+    "LOCAL_STRATEGIES",
+    "MPC_STRATEGIES",
+    "STRATEGIES",
+    "CompareRun",
+    "StrategyContext",
+    "compare",
+    "compare_runs",
+    "default_strategies",
+    "reversals",
+]
+
+LOCAL_STRATEGIES: tuple[str, ...] = (
+    "no_control", "fixed_pf_0.95", "cosphi_p", "qu_ieee1547", "qu_eu", "relay",
+)
+"""The baselines, in table order."""
+MPC_STRATEGIES: tuple[str, ...] = ("mpc_paper", "mpc_exact")
+"""The MPC variants, in table order."""
+STRATEGIES: tuple[str, ...] = LOCAL_STRATEGIES + MPC_STRATEGIES
+"""Every default strategy, in table order."""
+
+STRATEGY_LABELS: Mapping[str, str] = {
+    "no_control": "no control (unity pf, fixed tap)",
+    "fixed_pf_0.95": "fixed pf 0.95 absorbing",
+    "cosphi_p": "cos φ(P): 1 up to 0.5 Pn, 0.9 at Pn",
+    "qu_ieee1547": "Q(U) IEEE 1547-2018 cat. B, 5 s",
+    "qu_eu": "Q(U) European linear ±0.33 @ 0.93/1.07, 5 s",
+    "relay": "OLTC relay N02 1.00 ± 0.0125 p.u., 30 s; DGs at unity",
+    "mpc_paper": "paper MPC (λ = 0) + OLTC logic (Ts 75 s)",
+    "mpc_exact": "exact-penalty MPC (λ = 1000) + OLTC logic (Ts 75 s)",
+}
+
+OSC_WINDOW_S = 200.0
+"""Window (s) at the end of each run over which the oscillation metric is computed."""
+OSC_HYSTERESIS = 1e-3
+"""Reversal hysteresis of the oscillation metric (pf, or p.u. of rating for Q commands)."""
+OSC_LIMIT = 3
+"""A run oscillates when some DG's command reverses at least this often in the window."""
+OUTSIDE_TOL_PU = 1e-4
+"""Excursions beyond the band smaller than this (p.u.) do not count in ``time_outside_s``."""
+TIE_TOL_PUS = 1e-9
+"""Violation integrals closer than this (p.u.·s) count as a tie."""
+
+CSV_COLUMNS: tuple[str, ...] = (
+    "strategy", "run", "experiment", "hour", "status", "violation_integral_pus",
+    "violation_integral_ctrl_pus", "time_outside_s", "time_outside_strict_s", "max_violation_pu",
+    "max_abs_dev_pu", "v_max_pu", "v_min_pu", "n18_max_pu", "n18_final_pu", "tap_operations",
+    "losses_mwh", "dg_q_energy_mvarh", "slack_time_s", "step_time_median_us", "osc_reversals",
+    "pf_tv", "fallbacks", "wall_s", "error",
+)
+"""Columns of ``compare.csv``, in order (definitions: module docstring)."""
+
+MV_BUSES = tuple(f"N{i:02d}" for i in range(2, 33))
+"""Buses whose voltages are assessed: the MV busbar and both feeders (N01 is the 132 kV bus)."""
+
+
+# --------------------------------------------------------------------------------------------
+# runs and strategies
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CompareRun:
+    """One operating point × disturbance set.
+
+    Attributes
+    ----------
+    name : str
+        ``exp1_<hour>`` or ``exp2_7am``.
+    experiment : int
+        1 or 2.
+    hour : str
+    duration_s : float
+    events : tuple of Event
+    """
+
+    name: str
+    experiment: int
+    hour: str
+    duration_s: float
+    events: tuple[Event, ...] = ()
+
+
+def compare_runs(hours: Sequence[str] = HOURS, *, quick: bool = False) -> list[CompareRun]:
+    """Experiment 1 at each of ``hours``, then Experiment 2 at 7am.
+
+    ``quick``: 7am only, both experiments for 200 s.
+    """
+    for h in hours:
+        if h not in HOURS:
+            raise ValueError(f"unknown hour {h!r}; choose from {HOURS}")
+    if quick:
+        hours, d1, d2 = ("7am",), 200.0, 200.0
+    else:
+        d1, d2 = EXPERIMENT1_DURATION_S, EXPERIMENT2_DURATION_S
+    out = [CompareRun(f"exp1_{h}", 1, h, d1, tuple(experiment1_events())) for h in hours]
+    out.append(CompareRun("exp2_7am", 2, "7am", d2, tuple(experiment2_events())))
+    return out
+
+
+@dataclass(frozen=True)
+class StrategyContext:
+    """What a strategy factory may use to build its controller for one run.
+
+    Attributes
+    ----------
+    run : CompareRun
+    model : object
+        The impulse-response model (identified at 7am unless given).
+    references : OPFResult
+        OPF references at ``run.hour``.
+    setup : ControlSetup
+    net : pandapowerNet
+        ``benchmark_net(run.hour)`` (DG terminal buses, ratings, rated powers).
+    local_dgs : tuple of str
+        DGs the local laws drive.
+    """
+
+    run: CompareRun
+    model: Any
+    references: OPFResult
+    setup: ControlSetup
+    net: Any
+    local_dgs: tuple[str, ...]
+
+
+StrategyFactory = Callable[[StrategyContext], Controller]
+
+
+def _mpc(ctx: StrategyContext, cfg: MPCConfig, name: str) -> Controller:
+    r = ctx.references
+    return MPCController(ctx.model, ctx.setup, r.v_ref_pu, r.pf_ref, mpc=cfg,
+                         oltc=OLTCConfig(dwell_time_s=EXPERIMENT2_DWELL_TIME_S), name=name)
+
+
+def default_strategies() -> dict[str, StrategyFactory]:
+    """Factories of the :data:`STRATEGIES`, keyed by name."""
+    return {
+        "no_control": lambda ctx: NoControl(name="no_control"),
+        "fixed_pf_0.95": lambda ctx: FixedPowerFactor(pf=0.95, dgs=ctx.local_dgs,
+                                                      name="fixed_pf_0.95"),
+        "cosphi_p": lambda ctx: CosPhiP.for_net(ctx.net, dgs=ctx.local_dgs, name="cosphi_p"),
+        "qu_ieee1547": lambda ctx: QU.for_net(ctx.net, curve=QU_IEEE1547_CAT_B,
+                                              dgs=ctx.local_dgs, name="qu_ieee1547"),
+        "qu_eu": lambda ctx: QU.for_net(ctx.net, curve=QU_EU_LINEAR, dgs=ctx.local_dgs,
+                                        name="qu_eu"),
+        "relay": lambda ctx: Combined(NoControl(), VoltageRelay(), name="relay"),
+        "mpc_paper": lambda ctx: _mpc(ctx, MPCConfig(lam=0.0), "mpc_paper"),
+        "mpc_exact": lambda ctx: _mpc(ctx, MPCConfig(), "mpc_exact"),
+    }
+
+
+def _select(strategies: Sequence[str] | Mapping[str, StrategyFactory] | None,
+            ) -> dict[str, StrategyFactory]:
+    defaults = default_strategies()
+    if strategies is None:
+        return defaults
+    if isinstance(strategies, Mapping):
+        out = dict(strategies)
+        for k, f in out.items():
+            if not isinstance(k, str) or not callable(f):
+                raise ValueError(f"strategy {k!r}: need a name and a factory callable")
+    else:
+        if isinstance(strategies, str):
+            strategies = [strategies]
+        unknown = [s for s in strategies if s not in defaults]
+        if unknown:
+            raise ValueError(f"unknown strategies {unknown}; choose from {list(STRATEGIES)}")
+        out = {s: defaults[s] for s in strategies}
+    if not out:
+        raise ValueError("no strategy to compare")
+    return out
+
+
+class _CommandLog:
+    """Wraps a controller and logs the reactive-power commands it sends (for the oscillation
+    metric): per step, DG → (kind, value) with kind ``"pf"`` or ``"q"`` (Mvar)."""
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.sampling_time_s = inner.sampling_time_s
+        self.t: list[float] = []
+        self.setpoints: list[Setpoints] = []
+
+    @property
+    def counters(self) -> Any:
+        return getattr(self.inner, "counters", None)
+
+    def initialise(self, m0: Measurement) -> Setpoints:
+        return self.inner.initialise(m0)
+
+    def step(self, m: Measurement) -> ControlAction:
+        act = self.inner.step(m)
+        self.t.append(m.t_s)
+        self.setpoints.append(act.setpoints)
+        return act
+
+    def voltage_references(self) -> Mapping[str, float]:
+        return self.inner.voltage_references()
+
+    def command_series(self, ratings: Mapping[str, float], t0: float,
+                       ) -> dict[str, tuple[str, np.ndarray]]:
+        """Per DG: (kind, values at the steps with ``t >= t0``), a held value where a step sent
+        nothing for the DG; pf as is, Q in p.u. of rating. DGs never commanded are left out."""
+        held: dict[str, tuple[str, float]] = {}
+        series: dict[str, list[tuple[str, float]]] = {}
+        for t, sp in zip(self.t, self.setpoints, strict=True):
+            for d, v in sp.pf_ref.items():
+                held[d] = ("pf", float(v))
+            for d, v in sp.q_ref_mvar.items():
+                held[d] = ("q", float(v) / ratings.get(d, 1.0))
+            if t >= t0 - 1e-9:
+                for d, kv in held.items():
+                    series.setdefault(d, []).append(kv)
+        out = {}
+        for d, kv in series.items():
+            kind = kv[-1][0]
+            out[d] = (kind, np.array([v for k, v in kv if k == kind], dtype=float))
+        return out
+
+
+def reversals(x: Sequence[float] | np.ndarray, hysteresis: float = OSC_HYSTERESIS) -> int:
+    """Direction reversals of a sampled signal, with hysteresis.
+
+    The direction is set when the signal first moves more than ``hysteresis`` from its start; a
+    reversal is counted each time it then moves more than ``hysteresis`` back from its running
+    extremum. Non-finite samples are skipped.
+
+    Examples
+    --------
+    >>> reversals([0, 1, 0, 1, 0], 0.5)
+    3
+    >>> reversals([0, 0.1, 0, 0.1], 0.5)
+    0
+    """
+    v = np.asarray(x, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size < 2:
+        return 0
+    direction = 0
+    ext = lo = hi = float(v[0])
+    n = 0
+    for y in v[1:]:
+        y = float(y)
+        if direction == 0:
+            lo, hi = min(lo, y), max(hi, y)
+            if y - lo > hysteresis:
+                direction, ext = 1, y
+            elif hi - y > hysteresis:
+                direction, ext = -1, y
+        elif direction > 0:
+            if y > ext:
+                ext = y
+            elif ext - y > hysteresis:
+                direction, ext, n = -1, y, n + 1
+        else:
+            if y < ext:
+                ext = y
+            elif y - ext > hysteresis:
+                direction, ext, n = 1, y, n + 1
+    return n
+
+
+# --------------------------------------------------------------------------------------------
+# KPIs of one run
+# --------------------------------------------------------------------------------------------
+
+
+def _trapz(t: np.ndarray, y: np.ndarray) -> float:
+    ok = np.isfinite(y)
+    if ok.sum() < 2:
+        return 0.0
+    t, y = t[ok], y[ok]
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+def _row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: _CommandLog,
+         setup: ControlSetup, ratings: Mapping[str, float]) -> dict[str, Any]:
+    from mvmpc.report.kpis import integrate_abs, run_kpis
+
+    df = res.frame
+    t = df["t_s"].to_numpy(dtype=float)
+    row: dict[str, Any] = {
+        "strategy": strategy, "run": run.name, "experiment": run.experiment, "hour": run.hour,
+        "status": res.status, "error": res.error, "wall_s": res.wall_s,
+        "fallbacks": res.n_fallbacks,
+    }
+    if t.size < 2:
+        return row
+    mv = [b for b in MV_BUSES if f"vm_pu:{b}" in df]
+    k_all = run_kpis(df, setup, nodes=mv)
+    k_ctrl = run_kpis(df, setup)
+    loose = replace(setup, v_min_pu=setup.v_min_pu - OUTSIDE_TOL_PU,
+                    v_max_pu=setup.v_max_pu + OUTSIDE_TOL_PU)
+    k_tol = run_kpis(df, loose, nodes=mv)
+    vm = df[[f"vm_pu:{b}" for b in mv]].to_numpy(dtype=float)
+    row.update({
+        "violation_integral_pus": k_all["violation_integral_pus"],
+        "violation_integral_ctrl_pus": k_ctrl["violation_integral_pus"],
+        "time_outside_s": k_tol["time_outside_total_s"],
+        "time_outside_strict_s": k_all["time_outside_total_s"],
+        "max_violation_pu": k_all["max_violation_pu"],
+        "max_abs_dev_pu": float(np.nanmax(np.abs(vm - 1.0))),
+        "v_max_pu": float(np.nanmax(vm)),
+        "v_min_pu": float(np.nanmin(vm)),
+        "n18_max_pu": float(df["vm_pu:N18"].max()) if "vm_pu:N18" in df else math.nan,
+        "n18_final_pu": float(df["vm_pu:N18"].iloc[-1]) if "vm_pu:N18" in df else math.nan,
+        "tap_operations": k_all["tap_operations"],
+        "losses_mwh": _trapz(t, df["losses_mw"].to_numpy(dtype=float)) / 3600.0,
+        "dg_q_energy_mvarh": sum(
+            integrate_abs(t, df[c].to_numpy(dtype=float)) for c in df.columns
+            if c.startswith("q_mvar:")) / 3600.0,
+    })
+    has_eps = df[["eps1", "eps2"]].notna().to_numpy().any()
+    row["slack_time_s"] = k_all["slack_time_s"] if has_eps else math.nan
+    st = df["step_time_s"].dropna().to_numpy(dtype=float)
+    row["step_time_median_us"] = float(np.median(st)) * 1e6 if st.size else math.nan
+    t0 = float(t[-1]) - OSC_WINDOW_S
+    series = log.command_series(ratings, t0)
+    row["osc_reversals"] = max((reversals(v) for _, v in series.values()), default=0)
+    row["pf_tv"] = float(sum(np.abs(np.diff(v)).sum() for k, v in series.values() if k == "pf"))
+    return row
+
+
+# --------------------------------------------------------------------------------------------
+# verdict
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Verdict:
+    """The machine-generated statement of ``compare.md``."""
+
+    best: str | None
+    holds: bool
+    lines: list[str] = field(default_factory=list)
+    failures: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"best_mpc": self.best, "holds": self.holds, "lines": self.lines,
+                "failures": self.failures}
+
+
+def _fmt(x: Any, nd: int = 4) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "–"
+    if isinstance(x, int | np.integer):
+        return str(int(x))
+    return f"{x:.{nd}g}"
+
+
+def verdict(table: pd.DataFrame) -> Verdict:
+    """Does the best MPC variant beat the paper's MPC and every local baseline on the violation
+    integral in every run, without oscillating, with no more tap operations than the relay?
+
+    The best MPC variant is the one with the smallest violation integral summed over the runs.
+    "Beats" is strict; equal integrals (within :data:`TIE_TOL_PUS`, typically both zero) are
+    reported as ties and do not break the statement.
+    """
+    mpcs = [s for s in MPC_STRATEGIES if s in set(table.strategy)]
+    if not mpcs:
+        return Verdict(None, False, ["No MPC variant was run: nothing to assess."])
+    vi = table.pivot(index="run", columns="strategy", values="violation_integral_pus")
+    runs = list(dict.fromkeys(table.run))
+    vi = vi.loc[runs]
+    best = min(mpcs, key=lambda s: float(vi[s].sum()))
+    others = [s for s in vi.columns if s != best]
+    rivals = [s for s in others if s in MPC_STRATEGIES or s in LOCAL_STRATEGIES]
+    rivals += [s for s in others if s not in rivals]
+    v = Verdict(best, True)
+    total = {s: float(vi[s].sum()) for s in vi.columns}
+    v.lines.append(
+        f"Best MPC variant (smallest violation integral summed over the {len(runs)} runs): "
+        f"**{best}** ({_fmt(total[best])} p.u.·s"
+        + "".join(f"; {s}: {_fmt(total[s])}" for s in mpcs if s != best) + ")."
+    )
+    ties: list[str] = []
+    for r in runs:
+        for s in rivals:
+            a, b = float(vi.at[r, best]), float(vi.at[r, s])
+            if not (math.isfinite(a) and math.isfinite(b)):
+                v.failures.append(f"{r}: violation integral of {best} or {s} missing")
+            elif abs(a - b) <= TIE_TOL_PUS:
+                ties.append(f"{r} vs {s} ({_fmt(a)})")
+            elif a > b:
+                v.failures.append(
+                    f"{r}: {best} has a larger violation integral than {s} "
+                    f"({_fmt(a)} vs {_fmt(b)} p.u.·s)")
+    sub = table.set_index(["run", "strategy"])
+    for r in runs:
+        osc = sub.at[(r, best), "osc_reversals"]
+        if osc >= OSC_LIMIT:
+            v.failures.append(
+                f"{r}: {best} oscillates ({int(osc)} reversals of a reactive-power command "
+                f"in the last {OSC_WINDOW_S:g} s; at most {OSC_LIMIT - 1} allowed)")
+    if "relay" in set(table.strategy):
+        for r in runs:
+            a, b = sub.at[(r, best), "tap_operations"], sub.at[(r, "relay"), "tap_operations"]
+            if a > b:
+                v.failures.append(
+                    f"{r}: {best} makes more tap operations than the relay ({int(a)} vs {int(b)})")
+    else:
+        v.failures.append("the relay was not run: the tap-operation condition is not assessed")
+    missing = [s for s in STRATEGIES if s not in set(table.strategy)]
+    if missing:
+        v.failures.append(f"not every baseline was run (missing: {', '.join(missing)})")
+    failed = table[table.status != "ok"]
+    for _, row in failed.iterrows():
+        v.failures.append(f"{row.run}: {row.strategy} failed ({row.error})")
+    v.holds = not v.failures
+    claim = (f"{best} beats the paper's MPC and every local baseline on the violation integral "
+             f"in every run, without oscillations (< {OSC_LIMIT} reversals), with no more tap "
+             "operations than the voltage relay")
+    if best == "mpc_paper":
+        claim = claim.replace("the paper's MPC and ", "")
+    if v.holds:
+        v.lines.append(f"**Yes**: {claim}.")
+    else:
+        v.lines.append(f"**No**: it is not true that {claim}. What fails:")
+        v.lines += [f"- {f}" for f in v.failures]
+    local = [s for s in LOCAL_STRATEGIES if s in vi.columns]
+    if local:
+        per_run = []
+        for r in runs:
+            b = min(local, key=lambda s, r=r: float(vi.at[r, s]))
+            per_run.append(f"{r}: {best} {_fmt(float(vi.at[r, best]))}, best baseline {b} "
+                           f"{_fmt(float(vi.at[r, b]))}")
+        v.lines.append("Violation integral per run (p.u.·s): " + "; ".join(per_run) + ".")
+    if ties:
+        v.lines.append("Ties (equal violation integrals, not counted as beaten): "
+                       + "; ".join(ties) + ".")
+    return v
+
+
+# --------------------------------------------------------------------------------------------
+# figures
+# --------------------------------------------------------------------------------------------
+
+_KPI_PANELS = (
+    ("violation_integral_pus", "violation integral (p.u.·s)"),
+    ("time_outside_s", "time outside [0.9, 1.1] (s)"),
+    ("max_violation_pu", "max violation (p.u.)"),
+    ("tap_operations", "tap operations"),
+    ("dg_q_energy_mvarh", "DG reactive energy (Mvarh)"),
+    ("losses_mwh", "network losses (MWh)"),
+)
+
+
+def _figure(figsize: tuple[float, float]) -> Any:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _colours(n: int) -> list:
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10"]
+    return [cmap(i % 10) for i in range(n)]
+
+
+def _plot_kpis(table: pd.DataFrame, run: str, path: Path) -> Path:
+    sub = table[table.run == run]
+    names = list(sub.strategy)
+    cols = _colours(len(names))
+    fig = _figure((11.0, 6.5))
+    axes = fig.subplots(2, 3).ravel()
+    y = np.arange(len(names))
+    for ax, (key, label) in zip(axes, _KPI_PANELS, strict=True):
+        vals = pd.to_numeric(sub[key], errors="coerce").fillna(0.0).to_numpy(dtype=float)
+        ax.barh(y, vals, color=cols)
+        ax.set_yticks(y, names if ax in (axes[0], axes[3]) else [""] * len(names), fontsize=8)
+        ax.invert_yaxis()
+        ax.set_title(label, fontsize=10)
+        ax.grid(True, axis="x", alpha=0.35)
+        ax.tick_params(axis="x", labelsize=8)
+    fig.suptitle(f"{run}: KPIs per strategy (all MV buses)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def _plot_n18(frames: Mapping[str, pd.DataFrame], run: str, path: Path,
+              v_max: float) -> Path:
+    fig = _figure((10.0, 4.2))
+    ax = fig.add_subplot(1, 1, 1)
+    styles = ["-", "-", "-", "-", "-", "-", "--", "--", ":", ":"]
+    for i, ((name, df), c) in enumerate(zip(frames.items(), _colours(len(frames)), strict=True)):
+        if "vm_pu:N18" in df:
+            ax.plot(df["t_s"], df["vm_pu:N18"], color=c, lw=1.3 if i < 6 else 1.8,
+                    ls=styles[i % len(styles)], label=name)
+    ax.axhline(v_max, color="k", ls="-.", lw=1.1, label=f"Ymax = {v_max:g} p.u.")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("N18 voltage (p.u.)")
+    ax.set_title(f"{run}: N18, all strategies")
+    ax.grid(True, alpha=0.35)
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# report
+# --------------------------------------------------------------------------------------------
+
+_MD_COLUMNS = (
+    ("strategy", "strategy", None),
+    ("run", "run", None),
+    ("violation_integral_pus", "viol. integral (p.u.·s)", 4),
+    ("time_outside_s", "time outside (s)", 4),
+    ("max_violation_pu", "max viol. (p.u.)", 3),
+    ("max_abs_dev_pu", "max abs(V−1) (p.u.)", 4),
+    ("tap_operations", "taps", None),
+    ("losses_mwh", "losses (MWh)", 4),
+    ("dg_q_energy_mvarh", "DG Q energy (Mvarh)", 4),
+    ("slack_time_s", "slack time (s)", 4),
+    ("step_time_median_us", "step (µs, median)", 3),
+    ("osc_reversals", "reversals (last 200 s)", None),
+)
+
+
+def _md_table(table: pd.DataFrame) -> list[str]:
+    head = "| " + " | ".join(h for _, h, _ in _MD_COLUMNS) + " |"
+    sep = "|" + "|".join("---" if nd is None and k in ("strategy", "run") else "---:"
+                         for k, _, nd in _MD_COLUMNS) + "|"
+    lines = [head, sep]
+    for _, row in table.iterrows():
+        cells = []
+        for k, _, nd in _MD_COLUMNS:
+            x = row.get(k)
+            if k in ("strategy", "run"):
+                cells.append(str(x))
+            elif nd is None:
+                cells.append(_fmt(int(x)) if x is not None and not pd.isna(x) else "–")
+            else:
+                cells.append(_fmt(float(x), nd) if x is not None and not pd.isna(x) else "–")
+        if row.get("status") != "ok":
+            cells[0] += " (failed)"
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def _write_md(path: Path, table: pd.DataFrame, v: Verdict, info: Mapping[str, Any],
+              figures: Sequence[Path]) -> None:
+    runs = list(dict.fromkeys(table.run))
+    strategies = list(dict.fromkeys(table.strategy))
+    lines = [
+        "# mvmpc: the MPC against the DSO baselines",
+        "",
+        f"Every strategy on the same benchmark plant and disturbances: {', '.join(runs)} "
+        "(Experiment 1 = Table 1 of the paper at each hour; Experiment 2 = loads N03 and N18 "
+        "disconnected at 180 s, 7am). "
+        f"Durations: {info['durations']}. Model: {info['model']}. OPF references per hour.",
+        "",
+        "Strategies:",
+        "",
+    ]
+    lines += [f"- `{s}`: {STRATEGY_LABELS.get(s, 'custom strategy')}" for s in strategies]
+    lines += [
+        "",
+        f"Local laws drive {', '.join(info['local_dgs'])} (the MPC's manipulated DGs, so every "
+        "strategy has the same actuators); the other DGs stay at unity power factor. Both MPC "
+        "variants run the slack-driven OLTC logic (Ts = 75 s) in every run, Experiment 1 "
+        "included, so their tap counts compare with the relay's. Every run starts from the "
+        "benchmark's nominal point, tap −3, busbar N02 at 1.034–1.044 p.u.: above the relay's "
+        "band, so the relay lowers the busbar in its first minute at every hour.",
+        "",
+        "## Verdict (machine-generated)",
+        "",
+        *v.lines,
+        "",
+        "## Results",
+        "",
+        "Voltages assessed on all MV buses N02–N32. Violation integral: ∫ Σ_buses max(0, V − 1.1, "
+        "0.9 − V) dt. Time outside: time with any MV bus more than 1e-4 p.u. outside [0.9, 1.1] "
+        "(a voltage held on a bound sits there within solver round-off; `compare.csv` has the "
+        "strict figure too). Max viol.: "
+        "largest distance outside the band. Losses: ∫ losses_mw dt (trapezoid). DG Q energy: "
+        "∫ Σ_all DGs |Q| dt. Slack time: MPC slack > 1e-4 p.u. (– without slacks). Step: median "
+        "controller wall time per step. Reversals: oscillation metric, below.",
+        "",
+        *_md_table(table),
+        "",
+        "## Oscillation metric",
+        "",
+        f"For each DG a strategy commands, count the direction reversals of its reactive-power "
+        f"command over the last {OSC_WINDOW_S:g} s of the run, with a hysteresis of "
+        f"{OSC_HYSTERESIS:g} in the command's own unit (power factor for pf references, p.u. of "
+        "rating for Q references): after rising (falling), a reversal is counted when the "
+        f"command falls (rises) more than {OSC_HYSTERESIS:g} from its running extremum. The "
+        f"table shows the largest count over the DGs; a run oscillates when it is ≥ {OSC_LIMIT}. "
+        "`compare.csv` also has `pf_tv`, the total variation of the pf commands over the same "
+        "window, and the violation integral over the eleven controlled nodes only.",
+        "",
+        "## Figures",
+        "",
+    ]
+    lines += [f"- [{p.name}]({p.name})" for p in figures]
+    lines += ["", f"Wall time: {info['wall_s']:.0f} s.", ""]
+    path.write_text("\n".join(lines), encoding="utf-8")
+
+
+# --------------------------------------------------------------------------------------------
+# the entry point
+# --------------------------------------------------------------------------------------------
+
+
+def compare(
+    out_dir: str | Path,
+    *,
+    model: Any = None,
+    hours: Sequence[str] = HOURS,
+    strategies: Sequence[str] | Mapping[str, StrategyFactory] | None = None,
+    progress: Callable[[str], None] | None = None,
+    quick: bool = False,
+    local_dgs: Sequence[str] | None = None,
+    figures: bool = True,
+) -> dict[str, Any]:
+    """Run every strategy on every run and write the comparison.
+
+    Parameters
+    ----------
+    out_dir : path
+        Gets ``compare.csv`` (:data:`CSV_COLUMNS`), ``compare.md``, ``kpis_<run>.png`` and
+        ``n18_<run>.png``.
+    model : ImpulseResponseModel, optional
+        For the MPC strategies; default: identified once at 7am
+        (``identify_benchmark("7am", method="step", validate=False).model``).
+    hours : sequence of str
+        Hours of Experiment 1 (Experiment 2 always runs at 7am).
+    strategies : sequence of names or mapping of name to factory, optional
+        A subset of :data:`STRATEGIES`, or custom factories ``f(StrategyContext) -> Controller``;
+        default: all of :data:`STRATEGIES`.
+    progress : callable, optional
+        Called with a short label before each stage.
+    quick : bool
+        7am only, 200 s per experiment (tests).
+    local_dgs : sequence of str, optional
+        DGs the local laws drive; default the MPC's manipulated DGs (DG4-DG8).
+    figures : bool
+        Draw the PNGs.
+
+    Returns
+    -------
+    dict
+        ``rows`` (list of dicts, the CSV rows), ``verdict`` (``best_mpc``, ``holds``, ``lines``,
+        ``failures``), ``statement`` (markdown text), ``files`` (paths written), ``wall_s``.
+    """
+    w0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    note = progress or (lambda _label: None)
+    setup = control_setup()
+    factories = _select(strategies)
+    runs = compare_runs(hours, quick=quick)
+    ldgs = tuple(local_dgs) if local_dgs is not None else tuple(setup.manipulated_dgs)
+
+    needs_model = isinstance(strategies, Mapping) or any(s in MPC_STRATEGIES for s in factories)
+    if model is None and needs_model:
+        from mvmpc.identification.run import identify_benchmark
+
+        note("identification at 7am")
+        model = identify_benchmark("7am", method="step", setup=setup, validate=False).model
+        model_label = "impulse response identified at 7am (step method, M = 90, T = 2 s)"
+    else:
+        model_label = "given" if model is not None else "none (no MPC strategy)"
+
+    nets = {h: benchmark_net(h) for h in dict.fromkeys(r.hour for r in runs)}
+    refs: dict[str, OPFResult] = {}
+    for h in nets:
+        note(f"OPF references at {h}")
+        refs[h] = opf_references(benchmark_net(h), setup)
+
+    rows: list[dict[str, Any]] = []
+    frames: dict[str, dict[str, pd.DataFrame]] = {}
+    for run in runs:
+        net = nets[run.hour]
+        _, ratings = dg_terminals(net)
+        ctx = StrategyContext(run=run, model=model, references=refs[run.hour], setup=setup,
+                              net=net, local_dgs=ldgs)
+        for name, factory in factories.items():
+            note(f"{run.name} {name}")
+            log = _CommandLog(factory(ctx))
+            spec = ClosedLoopSpec(name=f"{run.name}_{name}", hour=run.hour,
+                                  duration_s=run.duration_s, events=run.events)
+            is_mpc = isinstance(log.inner, MPCController)
+            res = run_controller(spec, log, setup, references=refs[run.hour] if is_mpc else None)
+            rows.append(_row(name, run, res, log, setup, ratings))
+            frames.setdefault(run.name, {})[name] = res.frame
+
+    table = pd.DataFrame(rows)
+    for c in CSV_COLUMNS:
+        if c not in table:
+            table[c] = np.nan
+    table = table[list(CSV_COLUMNS)]
+    csv_path = out / "compare.csv"
+    table.to_csv(csv_path, index=False, float_format="%.10g")
+
+    figs: list[Path] = []
+    if figures:
+        note("figures")
+        for run in runs:
+            figs.append(_plot_kpis(table, run.name, out / f"kpis_{run.name}.png"))
+            figs.append(_plot_n18(frames[run.name], run.name, out / f"n18_{run.name}.png",
+                                  float(setup.v_max_pu)))
+
+    note("report")
+    v = verdict(table)
+    durations = ", ".join(sorted({f"{r.duration_s:g} s" for r in runs}))
+    info = {"model": model_label, "local_dgs": ldgs, "durations": durations,
+            "wall_s": time.perf_counter() - w0}
+    md_path = out / "compare.md"
+    _write_md(md_path, table, v, info, figs)
+    return {
+        "rows": table.to_dict(orient="records"),
+        "verdict": v.as_dict(),
+        "statement": "\n".join(v.lines),
+        "files": {"csv": csv_path, "md": md_path, "figures": figs},
+        "wall_s": time.perf_counter() - w0,
+    }

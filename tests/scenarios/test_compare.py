@@ -1,0 +1,166 @@
+"""The strategy comparison (mvmpc.scenarios.compare): files, columns, strategies, physics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mvmpc.scenarios.compare import (
+    CSV_COLUMNS,
+    LOCAL_STRATEGIES,
+    MPC_STRATEGIES,
+    OSC_LIMIT,
+    STRATEGIES,
+    compare,
+    compare_runs,
+    reversals,
+    verdict,
+)
+
+QUICK_RUNS = ("exp1_7am", "exp2_7am")
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare")
+    labels: list[str] = []
+    result = compare(out, quick=True, progress=labels.append)
+    return out, result, labels
+
+
+@pytest.mark.slow
+def test_quick_compare_writes_csv_markdown_and_figures(quick):
+    out, result, labels = quick
+    df = pd.read_csv(out / "compare.csv")
+    assert tuple(df.columns) == CSV_COLUMNS
+    assert len(df) == len(STRATEGIES) * len(QUICK_RUNS)
+    for run in QUICK_RUNS:
+        assert sorted(df[df.run == run].strategy) == sorted(STRATEGIES)
+        assert (out / f"kpis_{run}.png").stat().st_size > 5000
+        assert (out / f"n18_{run}.png").stat().st_size > 5000
+    assert (df.status == "ok").all()
+    md = (out / "compare.md").read_text(encoding="utf-8")
+    assert "viol. integral (p.u.·s)" in md and "## Verdict (machine-generated)" in md
+    for s in STRATEGIES:
+        assert f"| {s} | exp1_7am |" in md
+    assert "Oscillation metric" in md and "reversals" in md
+    assert result["verdict"]["best_mpc"] in MPC_STRATEGIES
+    assert isinstance(result["verdict"]["holds"], bool)
+    assert result["statement"].splitlines()[1].startswith(("**Yes**", "**No**"))
+    assert {"identification at 7am", "OPF references at 7am", "exp1_7am mpc_exact",
+            "figures", "report"} <= set(labels)
+    assert len(result["rows"]) == len(df)
+
+
+@pytest.mark.slow
+def test_quick_compare_physics(quick):
+    _, result, _ = quick
+    df = pd.DataFrame(result["rows"]).set_index(["run", "strategy"])
+    for run in QUICK_RUNS:
+        none, fixed = df.loc[(run, "no_control")], df.loc[(run, "fixed_pf_0.95")]
+        # unity power factor, fixed tap: no reactive energy, no tap operation
+        assert none.tap_operations == 0
+        assert none.dg_q_energy_mvarh == pytest.approx(0.0, abs=2e-3)
+        # absorbing 0.95 on DG4-DG8 costs reactive energy (and losses) and lowers the feeder end
+        assert fixed.dg_q_energy_mvarh > 0.1
+        assert fixed.losses_mwh > none.losses_mwh
+        assert fixed.n18_final_pu < none.n18_final_pu - 1e-3
+        assert fixed.violation_integral_pus < none.violation_integral_pus
+        # the relay sees the busbar at about 1.036 p.u. > 1.0125 and taps within the run
+        assert df.loc[(run, "relay")].tap_operations >= 1
+        for s in LOCAL_STRATEGIES:
+            assert math.isnan(df.loc[(run, s)].slack_time_s)
+            assert df.loc[(run, s)].step_time_median_us < 1000.0
+        for s in MPC_STRATEGIES:
+            assert df.loc[(run, s)].slack_time_s >= 0.0
+    # Experiment 2 (loads N03, N18 off at 180 s) raises N18 without control
+    assert df.loc[("exp2_7am", "no_control")].n18_max_pu > df.loc[("exp1_7am", "no_control")
+                                                                  ].n18_max_pu + 0.01
+
+
+def test_subset_without_mpc_needs_no_model(tmp_path):
+    labels: list[str] = []
+    res = compare(tmp_path, quick=True, strategies=["no_control", "relay"], figures=False,
+                  progress=labels.append)
+    assert "identification at 7am" not in labels
+    df = pd.read_csv(tmp_path / "compare.csv")
+    assert sorted(set(df.strategy)) == ["no_control", "relay"]
+    assert res["verdict"]["best_mpc"] is None and not res["verdict"]["holds"]
+    assert "No MPC variant" in (tmp_path / "compare.md").read_text(encoding="utf-8")
+
+
+def test_unknown_strategy_is_named(tmp_path):
+    with pytest.raises(ValueError, match="mpc_magic"):
+        compare(tmp_path, quick=True, strategies=["mpc_magic"])
+
+
+def test_runs():
+    full = compare_runs()
+    assert [r.name for r in full] == ["exp1_1am", "exp1_7am", "exp1_1pm", "exp1_7pm",
+                                      "exp2_7am"]
+    assert all(r.duration_s == 800.0 for r in full)
+    assert len(full[0].events) == 6 and len(full[-1].events) == 2
+    assert [(r.name, r.duration_s) for r in compare_runs(quick=True)] == [
+        ("exp1_7am", 200.0), ("exp2_7am", 200.0)]
+    with pytest.raises(ValueError, match="3am"):
+        compare_runs(("3am",))
+
+
+@pytest.mark.parametrize(
+    ("x", "h", "n"),
+    [
+        ([0, 1, 0, 1, 0], 0.5, 3),
+        ([0, 0.1, 0, 0.1, 0], 0.5, 0),  # inside the hysteresis
+        ([0, 1, 2, 3], 0.5, 0),  # monotone
+        ([1.0, 0.9, 0.95, 0.9, 0.95], 0.01, 3),
+        ([0, 1, 0.6, 1.2], 0.5, 0),  # the dip of 0.4 is inside the hysteresis
+        ([0, 1, 0.4, 1.2], 0.5, 2),
+        ([0, np.nan, 1, 0], 0.5, 1),  # NaN skipped
+        ([], 0.5, 0),
+    ],
+)
+def test_reversals(x, h, n):
+    assert reversals(x, h) == n
+
+
+def _table(vi, taps=None, osc=None):
+    rows = []
+    for (run, s), v in vi.items():
+        rows.append({"run": run, "strategy": s, "status": "ok", "error": "",
+                     "violation_integral_pus": v,
+                     "tap_operations": (taps or {}).get((run, s), 0),
+                     "osc_reversals": (osc or {}).get((run, s), 0)})
+    return pd.DataFrame(rows)
+
+
+def test_verdict_holds_when_the_best_mpc_beats_everything():
+    vi = {(r, s): (0.0 if s == "mpc_exact" else 1.0 + i)
+          for r in ("a", "b") for i, s in enumerate(STRATEGIES)}
+    v = verdict(_table(vi))
+    assert v.best == "mpc_exact" and v.holds and not v.failures
+    assert "**Yes**" in v.lines[1]
+
+
+def test_verdict_says_what_fails_with_numbers():
+    vi = {(r, s): (0.5 if s == "mpc_exact" else 1.0) for r in ("a", "b") for s in STRATEGIES}
+    vi[("b", "relay")] = 0.25
+    taps = {("a", "mpc_exact"): 3, ("a", "relay"): 2}
+    osc = {("b", "mpc_exact"): OSC_LIMIT}
+    v = verdict(_table(vi, taps, osc))
+    assert v.best == "mpc_exact" and not v.holds
+    text = "\n".join(v.lines)
+    assert "**No**" in text
+    assert "b: mpc_exact has a larger violation integral than relay (0.5 vs 0.25" in text
+    assert "a: mpc_exact makes more tap operations than the relay (3 vs 2)" in text
+    assert f"b: mpc_exact oscillates ({OSC_LIMIT} reversals" in text
+
+
+def test_verdict_reports_ties_separately():
+    vi = {(r, s): (0.0 if s in ("mpc_exact", "qu_eu") else 1.0)
+          for r in ("a",) for s in STRATEGIES}
+    v = verdict(_table(vi))
+    assert v.holds
+    assert any("Ties" in line and "qu_eu" in line for line in v.lines)
