@@ -13,9 +13,13 @@ at sample ``k`` (time ``t0 + k T``) the experiment first **measures** ``y(k)`` a
 Signals, units and signs (:mod:`mvmpc.conventions`):
 
 * outputs ``y``: voltage magnitude deviations (p.u.) of ``output_buses`` from the baseline;
-* inputs ``u``: deviations of the manipulated DGs' power-factor references from ``pf_initial``
-  (absorbing convention, pf in (0, 1]; the pf can only go **down** from 1, so input steps are
-  negative, ``u = -pf_step``);
+* inputs ``u`` (``input_kind="pf"``, the paper's): deviations of the manipulated DGs'
+  power-factor references from ``pf_initial`` (absorbing convention, pf in (0, 1]; the pf can only
+  go **down** from 1, so input steps are negative, ``u = -pf_step``), channels ``pf_ref:DG``;
+* or inputs ``u`` (``input_kind="q"``): the manipulated DGs' reactive-power references in p.u. of
+  their rating, ``u = Q_ref / S_rated`` (positive when injected), from an initial Q of 0; steps of
+  ``q_input_step_pu`` (default -0.1, absorbing), channels ``q_ref:DG``. The network is (nearly)
+  linear in Q, whereas ``Q(pf) = -P tan(acos pf)`` makes a pf-input model depend on the DG's P;
 * disturbances ``d``: deviations of the *measured* active power (MW) and reactive power (Mvar,
   positive when injected) of ``disturbance_dgs``, channels ``p_mw:DG`` and ``q_mvar:DG``.
 
@@ -130,17 +134,22 @@ class IdentificationConfig:
     * ``p_step_frac = q_step_frac = -0.1``: 10 % of the DG rating, comparable to the pf step's Q and
       to ordinary load/production changes, far from machine limits. Negative means P decreases and
       Q goes towards absorption; a P step that would leave ``[0, rating]`` is flipped in sign.
+    * ``q_input_step_pu = -0.1`` (``input_kind="q"``): the manipulated DG absorbs 10 % of its
+      rating, 0.4-0.7 Mvar for the paper's DGs, the same order as the pf step's Q at mid
+      production; unlike the pf step its size does not depend on the DG's P.
 
     Parameters
     ----------
     output_buses : sequence of str
         Controlled buses (voltage magnitudes, p.u.), e.g. ``("N03", "N06")``.
     manipulated_dgs : sequence of str
-        DGs whose power-factor reference is an input; channel names ``"pf_ref:<DG>"``.
+        DGs whose power-factor reference (``input_kind="pf"``; channels ``"pf_ref:<DG>"``) or
+        reactive-power reference (``input_kind="q"``; channels ``"q_ref:<DG>"``) is an input.
     disturbance_dgs : sequence of str
         DGs whose measured P and Q are disturbances; channels ``"p_mw:<DG>"``, ``"q_mvar:<DG>"``.
     dg_rating_mva : mapping of str to float
-        Rating (MVA) of each disturbance DG, sets the P/Q step sizes. Required for those DGs.
+        Rating (MVA) of each disturbance DG, sets the P/Q step sizes. Required for those DGs, and
+        for the manipulated DGs when ``input_kind="q"`` (the input is in p.u. of the rating).
     sampling_time_s : float
         Sampling time T (s) > 0; the paper uses 2 s.
     M : int
@@ -151,6 +160,13 @@ class IdentificationConfig:
     n_extra : int
         Step experiments record ``M + n_extra`` samples after the step (>= 1), so that one can
         check the response has settled within ``M`` samples.
+    input_kind : {"pf", "q"}
+        ``"pf"`` (default, the paper's): the inputs are power-factor references, ``u = pf -
+        pf_initial``, applied with ``Setpoints(pf_ref=...)``. ``"q"``: the inputs are reactive-power
+        references in p.u. of the DG rating, ``u = Q / S_rated`` (+ injected) from an initial Q of
+        0, applied with ``Setpoints(q_ref_mvar={dg: u * rating})``; the plant must run the
+        manipulated DGs at Q = 0 at the operating point (checked, see ``q_check_tol_pu``). The
+        ``pf_*`` settings are then unused (but still validated).
     pf_initial : float
         Power-factor reference of the manipulated DGs at the operating point, in (pf_min, 1].
     pf_min : float
@@ -158,7 +174,11 @@ class IdentificationConfig:
     pf_step : float
         Size of the pf step (> 0; applied downwards), at most ``pf_initial - pf_min``.
     p_step_frac, q_step_frac : float
-        Signed P and Q step as a fraction of the DG rating, 0 < |frac| <= 0.5.
+        Signed P and Q step of the disturbance DGs as a fraction of the DG rating,
+        0 < |frac| <= 0.5.
+    q_input_step_pu : float
+        ``input_kind="q"``: signed step of the manipulated DGs' Q reference (p.u. of rating,
+        negative = absorbing), 0 < |step| <= 0.5.
     subtract_free_response : bool
         Also run an experiment with nothing moved and subtract it sample by sample from every
         step record; removes any drift of an imperfect initial steady state.
@@ -176,6 +196,9 @@ class IdentificationConfig:
         pf levels are ``pf_initial`` and ``pf_initial - prbs_pf_amplitude``.
     prbs_p_frac, prbs_q_frac : float
         Signed P / Q levels as a fraction of the rating (other level: the initial value).
+    prbs_q_input_pu : float
+        ``input_kind="q"``: the manipulated DGs' Q reference toggles between 0 and this signed
+        level (p.u. of rating), 0 < |level| <= 0.5.
     noise_std_vm_pu, noise_std_p_mw, noise_std_q_mvar : float
         Standard deviation of additive Gaussian measurement noise (p.u., MW, Mvar) put on the
         recorded voltages and powers of the random-binary experiments (and of the step
@@ -189,8 +212,11 @@ class IdentificationConfig:
     fir_ridge, fir_kernel, fir_decay
         Settings of :class:`~mvmpc.identification.fir.FIRRegressor`.
     pf_check_tol : float or None
-        At the start of each experiment the measured pf of every manipulated DG with P > 0 must be
-        within this of ``pf_initial``; None disables the check.
+        ``input_kind="pf"``: at the start of each experiment the measured pf of every manipulated
+        DG with P > 0 must be within this of ``pf_initial``; None disables the check.
+    q_check_tol_pu : float or None
+        ``input_kind="q"``: at the start of each experiment the measured Q of every manipulated DG
+        must be within this (p.u. of its rating) of 0; None disables the check.
     set_p_ref : callable or None
         Hook ``set_p_ref(plant, dg, p_mw)`` setting a DG's active-power reference (MW). If None,
         ``Setpoints(p_ref_mw={dg: p_mw})`` is sent with the other references (the normal way);
@@ -211,11 +237,13 @@ class IdentificationConfig:
     M: int = 90
     n_settle: int = 5
     n_extra: int = 10
+    input_kind: Literal["pf", "q"] = "pf"
     pf_initial: float = 1.0
     pf_min: float = 0.6
     pf_step: float = 0.05
     p_step_frac: float = -0.1
     q_step_frac: float = -0.1
+    q_input_step_pu: float = -0.1
     subtract_free_response: bool = True
     step_solver: Literal["difference", "joint"] = "difference"
     prbs_n_samples: int = 2000
@@ -223,6 +251,7 @@ class IdentificationConfig:
     prbs_pf_amplitude: float = 0.05
     prbs_p_frac: float = -0.1
     prbs_q_frac: float = -0.1
+    prbs_q_input_pu: float = -0.1
     noise_std_vm_pu: float = 1e-4
     noise_std_p_mw: float = 0.0
     noise_std_q_mvar: float = 0.0
@@ -233,6 +262,7 @@ class IdentificationConfig:
     fir_kernel: Literal["tc", "ridge"] = "tc"
     fir_decay: float = 0.9
     pf_check_tol: float | None = 0.01
+    q_check_tol_pu: float | None = 0.01
     set_p_ref: SetPRef | None = None
 
     def __post_init__(self) -> None:
@@ -248,10 +278,19 @@ class IdentificationConfig:
         ratings = {
             str(k): _finite(v, f"dg_rating_mva[{k!r}]") for k, v in self.dg_rating_mva.items()
         }
+        if self.input_kind not in ("pf", "q"):
+            raise ValueError(f"input_kind must be 'pf' or 'q', got {self.input_kind!r}")
         missing = [dg for dg in dist if dg not in ratings]
         if missing:
             raise ValueError(f"dg_rating_mva lacks the disturbance DG(s) {missing}")
-        bad = [dg for dg in dist if ratings[dg] <= 0.0]
+        rated = dist + manip if self.input_kind == "q" else dist
+        missing = [dg for dg in manip if dg not in ratings] if self.input_kind == "q" else []
+        if missing:
+            raise ValueError(
+                f"dg_rating_mva lacks the manipulated DG(s) {missing}, needed with input_kind='q' "
+                "(the input is Q in p.u. of the rating)"
+            )
+        bad = [dg for dg in rated if ratings[dg] <= 0.0]
         if bad:
             raise ValueError(f"dg_rating_mva must be > 0 for {bad}")
         t = _finite(self.sampling_time_s, "sampling_time_s")
@@ -271,7 +310,10 @@ class IdentificationConfig:
                     f"{name} must be in (0, pf_initial - pf_min] = (0, {pf0 - pf_min:g}] so the pf "
                     f"stays in [{pf_min}, {pf0}] (steps go down), got {step}"
                 )
-        for name in ("p_step_frac", "q_step_frac", "prbs_p_frac", "prbs_q_frac"):
+        for name in (
+            "p_step_frac", "q_step_frac", "prbs_p_frac", "prbs_q_frac", "q_input_step_pu",
+            "prbs_q_input_pu",
+        ):
             frac = _finite(getattr(self, name), name)
             if not 0.0 < abs(frac) <= 0.5:
                 raise ValueError(f"{name} must satisfy 0 < |{name}| <= 0.5 (of rating), got {frac}")
@@ -292,6 +334,10 @@ class IdentificationConfig:
             raise ValueError("seed and validation_seed must differ (held-out data must be new)")
         if self.pf_check_tol is not None and not _finite(self.pf_check_tol, "pf_check_tol") > 0:
             raise ValueError("pf_check_tol must be > 0 or None")
+        if self.q_check_tol_pu is not None and not (
+            _finite(self.q_check_tol_pu, "q_check_tol_pu") > 0
+        ):
+            raise ValueError("q_check_tol_pu must be > 0 or None")
         if self.set_p_ref is not None and not callable(self.set_p_ref):
             raise ValueError("set_p_ref must be callable(plant, dg, p_mw) or None")
         # The regressor validates its own settings; fail here rather than after an experiment.
@@ -333,8 +379,23 @@ class IdentificationConfig:
     # ---------------------------------------------------------------- channels
     @property
     def input_names(self) -> tuple[str, ...]:
-        """Input channel names, ``"pf_ref:<DG>"``."""
-        return tuple(f"pf_ref:{dg}" for dg in self.manipulated_dgs)
+        """Input channel names, ``"pf_ref:<DG>"`` (``input_kind="pf"``) or ``"q_ref:<DG>"``."""
+        prefix = "q_ref" if self.input_kind == "q" else "pf_ref"
+        return tuple(f"{prefix}:{dg}" for dg in self.manipulated_dgs)
+
+    @property
+    def input_step(self) -> float:
+        """Signed input step of the step experiments: ``-pf_step`` (pf units) or
+        ``q_input_step_pu`` (p.u. of rating)."""
+        return float(self.q_input_step_pu if self.input_kind == "q" else -self.pf_step)
+
+    @property
+    def prbs_input_level(self) -> float:
+        """Signed non-zero input level of the random-binary experiment: ``-prbs_pf_amplitude``
+        (pf units) or ``prbs_q_input_pu`` (p.u. of rating)."""
+        return float(
+            self.prbs_q_input_pu if self.input_kind == "q" else -self.prbs_pf_amplitude
+        )
 
     @property
     def disturbance_names(self) -> tuple[str, ...]:
@@ -364,7 +425,8 @@ class ExperimentRecord:
     t_s : numpy.ndarray, shape (N,)
         Sample times (s, plant clock).
     u : numpy.ndarray, shape (N, nu)
-        pf-reference deviations applied at each sample (dimensionless, <= 0).
+        Input deviations applied at each sample: pf-reference deviations (dimensionless, <= 0)
+        or, with ``input_kind="q"``, Q references in p.u. of the DG rating (+ injected).
     d : numpy.ndarray, shape (N, nd)
         Measured disturbance deviations (MW, Mvar; Q + injected), noise included.
     y : numpy.ndarray, shape (N, ny)
@@ -377,7 +439,7 @@ class ExperimentRecord:
     step_channel : str or None
         Channel stepped in a step experiment.
     step_size : float or None
-        Its signed deviation (pf units, MW or Mvar).
+        Its signed deviation (pf units or p.u. of rating for an input, MW or Mvar).
     """
 
     label: str
@@ -402,7 +464,7 @@ class _Raw:
     t_s: NDArray[np.float64]
     vm: NDArray[np.float64]  # (N, ny) absolute p.u.
     dm: NDArray[np.float64]  # (N, nd) absolute MW / Mvar
-    u: NDArray[np.float64]  # (N, nu) pf deviation
+    u: NDArray[np.float64]  # (N, nu) pf deviation or Q in p.u. of rating
     d_ref: NDArray[np.float64]  # (N, nd) reference deviation
 
 
@@ -442,7 +504,29 @@ def _levels(cfg: IdentificationConfig, m0: Measurement, p_frac: float, q_frac: f
     return p0, q0, dp, q_frac * rating
 
 
+def _check_q(cfg: IdentificationConfig, m0: Measurement) -> None:
+    if cfg.q_check_tol_pu is None:
+        return
+    reported = [dg for dg in cfg.manipulated_dgs if dg in m0.dg_names]  # check what is measured
+    idx = _index(tuple(m0.dg_names), tuple(reported), "DGs")
+    q = np.asarray(m0.q_mvar, dtype=float)[idx]
+    rating = np.array([cfg.dg_rating_mva[dg] for dg in reported])
+    bad = [
+        f"{dg} (Q={q[i]:+.4g} Mvar = {q[i] / rating[i]:+.4f} p.u.)"
+        for i, dg in enumerate(reported)
+        if abs(q[i]) > cfg.q_check_tol_pu * rating[i]
+    ]
+    if bad:
+        raise ValueError(
+            "input_kind='q' needs the manipulated DG(s) at Q = 0 at the operating point, but: "
+            f"{', '.join(bad)}; start the plant in Q mode at Q = 0 (or q_check_tol_pu=None)"
+        )
+
+
 def _check_pf(cfg: IdentificationConfig, m0: Measurement) -> None:
+    if cfg.input_kind == "q":
+        _check_q(cfg, m0)
+        return
     if cfg.pf_check_tol is None:
         return
     reported = [dg for dg in cfg.manipulated_dgs if dg in m0.dg_names]  # check what is measured
@@ -471,7 +555,12 @@ def _run(
     p_frac: float,
     q_frac: float,
 ) -> _Raw:
-    """Run one experiment. ``u_dev`` (N, nu) pf deviations; ``p_on``/``q_on`` (N, ndg) levels."""
+    """Run one experiment. ``u_dev`` (N, nu) input deviations; ``p_on``/``q_on`` (N, ndg) levels.
+
+    With ``input_kind="q"`` the Q references of all manipulated DGs are sent at sample 0 (Q = 0
+    unless the input moves then), so they run on a Q reference whatever mode the plant started
+    in; the check at sample 0 has confirmed Q = 0 already, so this moves nothing.
+    """
     n = u_dev.shape[0]
     plant = _check_plant(make_plant())
     buses = cfg.output_buses
@@ -491,10 +580,16 @@ def _run(
         dg_idx = np.zeros(0, dtype=np.intp)
 
     # Pre-compute every command so the loop does nothing but talk to the plant.
-    u_abs = cfg.pf_initial + u_dev
+    q_mode = cfg.input_kind == "q"
+    if q_mode:
+        u_rating = np.array([cfg.dg_rating_mva[dg] for dg in cfg.manipulated_dgs])
+        u_abs = u_dev * u_rating  # Mvar
+        prev_u = np.full(len(cfg.manipulated_dgs), np.nan)  # send all at sample 0
+    else:
+        u_abs = cfg.pf_initial + u_dev
+        prev_u = np.full(len(cfg.manipulated_dgs), cfg.pf_initial)
     p_abs = p0 + np.where(p_on, dp, 0.0)
     q_abs = q0 + np.where(q_on, dq, 0.0)
-    prev_u = np.full(len(cfg.manipulated_dgs), cfg.pf_initial)
     prev_p, prev_q = p0.copy(), q0.copy()
     use_hook = cfg.set_p_ref is not None
     commands: list[tuple[Setpoints | None, list[tuple[str, float]]]] = []
@@ -502,8 +597,11 @@ def _run(
         cu = np.flatnonzero(u_abs[k] != prev_u)
         cp = np.flatnonzero(p_abs[k] != prev_p)
         cq = np.flatnonzero(q_abs[k] != prev_q)
-        pf_ref = {cfg.manipulated_dgs[j]: float(u_abs[k, j]) for j in cu}
+        u_ref = {cfg.manipulated_dgs[j]: float(u_abs[k, j]) for j in cu}
+        pf_ref = {} if q_mode else u_ref
         q_ref = {cfg.disturbance_dgs[j]: float(q_abs[k, j]) for j in cq}
+        if q_mode:
+            q_ref.update(u_ref)
         p_ref = [(cfg.disturbance_dgs[j], float(p_abs[k, j])) for j in cp]
         sp: Setpoints | None = None
         p_sp = {} if use_hook else dict(p_ref)
@@ -630,8 +728,10 @@ def step_experiments(
 
     Each record has ``config.step_record_length`` samples; the step is applied at sample
     ``k0 = config.n_settle`` (after measuring it) and held. Input steps lower one DG's pf reference
-    from ``pf_initial`` by ``pf_step``; disturbance steps move one DG's active-power reference by
-    ``p_step_frac`` (or its reactive-power reference by ``q_step_frac``) times its rating.
+    from ``pf_initial`` by ``pf_step`` (or, with ``input_kind="q"``, move its Q reference from 0
+    by ``q_input_step_pu`` times its rating); disturbance steps move one DG's active-power
+    reference by ``p_step_frac`` (or its reactive-power reference by ``q_step_frac``) times its
+    rating.
 
     Returns
     -------
@@ -652,9 +752,9 @@ def step_experiments(
     records: dict[str, ExperimentRecord] = {}
     for j, name in enumerate(cfg.input_names):
         u = zeros_u.copy()
-        u[k0:, j] = -cfg.pf_step
+        u[k0:, j] = cfg.input_step
         raw = _add_noise(_run(make_plant, cfg, u, off, off, *frac), cfg, rng)
-        records[name] = _record(raw, cfg, f"step:{name}", free_raw, name, -cfg.pf_step)
+        records[name] = _record(raw, cfg, f"step:{name}", free_raw, name, cfg.input_step)
     for j in range(ndg):
         for which in ("p", "q"):
             on = off.copy()
@@ -737,7 +837,9 @@ def identify_step(
     u_recs = [records[n] for n in cfg.input_names]
     d_recs = [records[n] for n in cfg.disturbance_names]
     ny, nu, nd = len(cfg.output_buses), len(cfg.input_names), len(cfg.disturbance_names)
-    info: dict[str, Any] = {"experiment": "step", "step_solver": cfg.step_solver}
+    info: dict[str, Any] = {
+        "experiment": "step", "step_solver": cfg.step_solver, "input_kind": cfg.input_kind,
+    }
     if cfg.step_solver == "joint":
         coeffs, rank, cond = _deconvolve(u_recs + d_recs, m, k0, use_u=True, use_d=True)
         g, gamma = coeffs[:, :, :nu], coeffs[:, :, nu:]
@@ -820,8 +922,9 @@ def prbs_experiment(
     signals, with measurement noise.
 
     After ``n_settle`` samples at the operating point every channel switches at random between its
-    initial value and initial + amplitude (``prbs_pf_amplitude`` downwards for the pf,
-    ``prbs_p_frac`` / ``prbs_q_frac`` of the rating for P and Q), the level being redrawn every
+    initial value and initial + amplitude (``prbs_pf_amplitude`` downwards for the pf, or
+    ``prbs_q_input_pu`` of the rating for a Q input, ``prbs_p_frac`` / ``prbs_q_frac`` of the
+    rating for the disturbance P and Q), the level being redrawn every
     ``prbs_hold`` samples. Signals and noise come from ``numpy.random.default_rng(seed)``.
 
     Returns
@@ -834,7 +937,7 @@ def prbs_experiment(
     nu, ndg = len(cfg.manipulated_dgs), len(cfg.disturbance_dgs)
     sig_ss, noise_ss = np.random.SeedSequence(seed).spawn(2)
     levels = _random_binary(np.random.default_rng(sig_ss), n, k0, hold, nu + 2 * ndg)
-    u = np.where(levels[:, :nu], -cfg.prbs_pf_amplitude, 0.0)
+    u = np.where(levels[:, :nu], cfg.prbs_input_level, 0.0)
     p_on, q_on = levels[:, nu : nu + ndg], levels[:, nu + ndg :]
     raw = _run(make_plant, cfg, u, p_on, q_on, cfg.prbs_p_frac, cfg.prbs_q_frac)
     raw = _add_noise(raw, cfg, np.random.default_rng(noise_ss))
@@ -862,7 +965,8 @@ def identify_fir(
 
     Runs :func:`prbs_experiment` with ``config.seed`` and fits a
     :class:`~mvmpc.identification.fir.FIRRegressor` (``M``, ``fir_ridge``, ``fir_kernel``,
-    ``fir_decay``) to the pf-reference deviations and the *measured* disturbance deviations.
+    ``fir_decay``) to the input deviations (pf references, or Q references in p.u. of rating)
+    and the *measured* disturbance deviations.
 
     Returns
     -------
@@ -880,7 +984,9 @@ def identify_fir(
         "seed": cfg.seed,
         "n_samples": cfg.prbs_n_samples,
         "hold": cfg.prbs_hold,
+        "input_kind": cfg.input_kind,
         "pf_amplitude": cfg.prbs_pf_amplitude,
+        "q_input_pu": cfg.prbs_q_input_pu,
         "p_frac": cfg.prbs_p_frac,
         "q_frac": cfg.prbs_q_frac,
         "noise_std_vm_pu": cfg.noise_std_vm_pu,

@@ -3,6 +3,10 @@
 Each experiment starts from a copy of one plant built at the operating point (manipulated DGs at
 unity power factor, the others at their power-flow Q), so every experiment sees the same steady
 state, as repeated experiments on a real network at the same hour would.
+
+With ``input_kind="q"`` the manipulated DGs start instead in Q mode at Q = 0 (the same power flow:
+unity power factor is Q = 0) and the model's inputs are their Q references in p.u. of their ratings
+(channels ``q_ref:<DG>``), see :class:`~mvmpc.identification.experiments.IdentificationConfig`.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
 import pandapower as pp
 
 from mvmpc.identification.experiments import (
@@ -22,7 +27,7 @@ from mvmpc.identification.experiments import (
     validate_model,
 )
 from mvmpc.identification.model import ImpulseResponseModel
-from mvmpc.network import benchmark_net, control_setup
+from mvmpc.network import HOURS, benchmark_net, control_setup
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.plant import PLANT_VERSION, Plant, PlantConfig
 
@@ -44,6 +49,8 @@ class IdentifyResult:
             "sampling_time_s": self.model.sampling_time_s, "wall_s": self.wall_s,
             "pf_step": self.config.pf_step, "p_step_frac": self.config.p_step_frac,
             "q_step_frac": self.config.q_step_frac,
+            "input_kind": self.config.input_kind,
+            "q_input_step_pu": self.config.q_input_step_pu,
             "validation_noise_std_vm_pu": self.config.noise_std_vm_pu,
             "seed": self.config.seed,
             "validation_seed": self.config.validation_seed,
@@ -71,6 +78,7 @@ def identify_on_net(
     plant_config: PlantConfig | None = None,
     validate: bool = True,
     config: IdentificationConfig | None = None,
+    input_kind: Literal["pf", "q"] | None = None,
 ) -> IdentifyResult:
     """Identify the model of ``net`` with the paper's experiments (or a least-squares FIR fit).
 
@@ -84,18 +92,50 @@ def identify_on_net(
         ``"step"``: one step per input and disturbance channel (the paper's "simple
         experiments"); ``"fir"``: regularised least squares on one random-binary experiment with
         measurement noise.
+    setup : ControlSetup, optional
+        Controlled nodes, manipulated and disturbance DGs, T, M (default: the paper's).
+    plant_config : PlantConfig, optional
     validate : bool
         Also run a held-out random-binary experiment and report NRMSE / VAF per output.
+    config : IdentificationConfig, optional
+        Default: :meth:`IdentificationConfig.from_control_setup` with the net's ratings and
+        ``input_kind``.
+    input_kind : {"pf", "q"} or None
+        ``"pf"``: inputs are the manipulated DGs' power-factor references, the plant starts them in
+        pf mode at pf 1 (the paper's model). ``"q"``: inputs are their Q references in p.u. of
+        their rating, the plant starts them in Q mode at Q = 0 (the net's ``q_mvar`` of those DGs
+        is set to 0 first). None: ``config.input_kind`` if a config is given, else ``"pf"``.
+
+    Raises
+    ------
+    ValueError
+        If ``input_kind`` contradicts ``config.input_kind``, or for an unknown ``method``.
     """
+    if input_kind is None:
+        input_kind = config.input_kind if config is not None else "pf"
+    if input_kind not in ("pf", "q"):
+        raise ValueError(f"input_kind must be 'pf' or 'q', got {input_kind!r}")
+    if config is not None and config.input_kind != input_kind:
+        raise ValueError(
+            f"input_kind={input_kind!r} contradicts config.input_kind={config.input_kind!r}"
+        )
     setup = setup or control_setup()
     w0 = time.perf_counter()
-    base = Plant(net, plant_config, initial_pf=dict.fromkeys(setup.manipulated_dgs, 1.0))
+    if input_kind == "pf":
+        base = Plant(net, plant_config, initial_pf=dict.fromkeys(setup.manipulated_dgs, 1.0))
+    else:
+        # Without initial_pf the plant starts every DG in Q mode at the net's q_mvar: make that 0
+        # for the manipulated DGs (the benchmark's is 0 already: unity power factor).
+        net = copy.deepcopy(net)
+        manip = net.sgen.name.isin(list(setup.manipulated_dgs)).to_numpy()
+        net.sgen.loc[manip, "q_mvar"] = 0.0
+        base = Plant(net, plant_config)
 
     def make_plant() -> Plant:
         return copy.deepcopy(base)
 
     rating = dict(zip(net.sgen.name, net.sgen.sn_mva.astype(float), strict=True))
-    cfg = config or IdentificationConfig.from_control_setup(setup, rating)
+    cfg = config or IdentificationConfig.from_control_setup(setup, rating, input_kind=input_kind)
     label = network_label(net)
     kw = dict(operating_point=operating_point, network=label, plant_version=PLANT_VERSION)
     if method == "step":
@@ -115,7 +155,53 @@ def identify_benchmark(
     method: Literal["step", "fir"] = "step",
     setup: ControlSetup | None = None,
     validate: bool = True,
+    input_kind: Literal["pf", "q"] = "pf",
 ) -> IdentifyResult:
-    """:func:`identify_on_net` on the paper's benchmark at ``hour``."""
+    """:func:`identify_on_net` on the paper's benchmark at ``hour``.
+
+    ``input_kind="q"`` identifies the model with the manipulated DGs' Q references (p.u. of
+    rating) as inputs instead of their power-factor references.
+    """
     return identify_on_net(benchmark_net(hour), hour, method=method, setup=setup,
-                           validate=validate)
+                           validate=validate, input_kind=input_kind)
+
+
+def identify_all_hours(
+    method: Literal["step", "fir"] = "step",
+    input_kind: Literal["pf", "q"] = "pf",
+    *,
+    hours: tuple[str, ...] = HOURS,
+    setup: ControlSetup | None = None,
+) -> dict[str, ImpulseResponseModel]:
+    """One model per operating point of the benchmark (for gain scheduling).
+
+    Parameters
+    ----------
+    method : {"step", "fir"}
+        As in :func:`identify_on_net`.
+    input_kind : {"pf", "q"}
+        As in :func:`identify_on_net`.
+    hours : tuple of str
+        Operating points (default the paper's four: 1am, 7am, 1pm, 7pm).
+    setup : ControlSetup, optional
+
+    Returns
+    -------
+    dict of str to ImpulseResponseModel
+        ``{hour: model}`` in the order of ``hours``, each model's ``operating_point`` the hour.
+        No held-out validation is run (use :func:`identify_benchmark` for that). About 3.5 s per
+        hour with ``method="step"``.
+    """
+    return {
+        h: identify_benchmark(h, method=method, setup=setup, validate=False,
+                              input_kind=input_kind).model
+        for h in hours
+    }
+
+
+def static_gains(model: ImpulseResponseModel) -> np.ndarray:
+    """Static (DC) input gains ``sum_i g_i`` of a model, shape (ny, nu).
+
+    p.u. voltage per unit pf (pf inputs) or per p.u. of rating of Q (Q inputs).
+    """
+    return np.asarray(model.g, dtype=float).sum(axis=0)
