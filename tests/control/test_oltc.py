@@ -8,6 +8,7 @@ from mvmpc.control.oltc import (
     TAP_STEP_LOWER_VOLTAGE,
     TAP_STEP_RAISE_VOLTAGE,
     OLTCConfig,
+    PerNodeSlackOLTCLogic,
     SlackOLTCLogic,
 )
 
@@ -179,3 +180,143 @@ def test_step_input_validation(args, match):
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         OLTCConfig(**{field: value})
+
+
+# ------------------------------------------------------------------- per-node slacks (variant)
+
+# per-node slack vectors over 3 nodes: (eps1_nodes, eps2_nodes)
+P_UP = ((0.0, 0.0, 0.0), (0.0, 0.01, 0.0))  # node 1 too high -> lower the voltage
+P_DOWN = ((0.0, 0.0, 0.02), (0.0, 0.0, 0.0))  # node 2 too low -> raise it
+P_BOTH = ((0.0, 0.0, 0.02), (0.03, 0.0, 0.0))  # node 0 too high, node 2 too low -> nothing
+P_NONE = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+def run_nodes(logic, eps_of_t, t_end, T=2.0, tap0=0):
+    """As :func:`run` for the per-node logic; returns the switches."""
+    tap = tap0
+    switches = []
+    for i in range(round(t_end / T) + 1):
+        t = i * T
+        e1, e2 = eps_of_t(t)
+        cmd = logic.step(t, e1, e2, tap)
+        assert cmd in (-1, 0, 1)
+        if cmd:
+            tap += cmd
+            switches.append((t, cmd, tap))
+    return switches
+
+
+@pytest.mark.parametrize(
+    ("eps1_nodes", "eps2_nodes", "expected", "blocking"),
+    [
+        ((0, 0, 0), (0, 0, 0), 0, ()),  # all bounds met
+        ((0, 0, 0), (0, 0.02, 0), +1, ()),  # one node too high -> lower the voltage
+        ((0, 0, 0), (0.01, 0.02, 0.005), +1, ()),  # several too high
+        ((0, 0.02, 0), (0, 0, 0), -1, ()),  # one node too low -> raise it
+        ((0.01, 0, 0.03), (0, 0, 0), -1, ()),
+        ((0, 0, 0.02), (0.03, 0, 0), 0, (0, 2)),  # opposite violations: no tap, conflict
+        ((0, 0.01, 0), (0, 0.01, 0), 0, (1,)),  # one node both ways (band too narrow)
+        ((0, 0, 0), (0, 5e-5, 0), 0, ()),  # below the threshold (solver noise)
+        ((0, 5e-5, 0), (0, 0.02, 0), +1, ()),  # opposite slack below threshold: ignored
+        ((0, 0, 0), (0, 2e-4, 0), +1, ()),  # just above it
+        ((2e-4,), (0.0,), -1, ()),  # a single node
+    ],
+)
+def test_per_node_cases(eps1_nodes, eps2_nodes, expected, blocking):
+    logic = PerNodeSlackOLTCLogic(OLTCConfig(dwell_time_s=0.0))
+    assert logic.condition(eps1_nodes, eps2_nodes) == (expected, blocking)
+    assert logic.step(0.0, eps1_nodes, eps2_nodes, 0) == expected  # zero dwell: immediate
+    assert logic.conflict is bool(blocking)
+    assert logic.conflict_nodes == blocking
+    assert logic.n_conflicts == int(bool(blocking))
+
+
+@pytest.mark.parametrize(
+    ("eps", "margin_lo", "margin_hi", "expected", "blocking"),
+    [
+        # node 1 too high; node 0 is 0.01 above its lower bound: one tap (0.015) would push it out
+        (P_UP, (0.01, 0.0, 0.05), (0.1, 0.0, 0.1), 0, (0,)),
+        (P_UP, (0.02, 0.0, 0.05), (0.1, 0.0, 0.1), +1, ()),  # enough room everywhere
+        (P_UP, (0.02, -0.5, 0.05), (0.1, -0.1, 0.1), +1, ()),  # the asking node is exempt
+        # node 2 too low; node 1 is near its upper bound: no raise
+        (P_DOWN, (0.1, 0.1, 0.0), (0.1, 0.005, 0.0), 0, (1,)),
+        (P_DOWN, (0.1, 0.1, 0.0), (0.1, 0.05, 0.0), -1, ()),
+        (P_UP, None, None, +1, ()),  # margins not given: slack rule only
+    ],
+)
+def test_per_node_tap_withheld_without_margin(eps, margin_lo, margin_hi, expected, blocking):
+    logic = PerNodeSlackOLTCLogic(OLTCConfig(dwell_time_s=0.0), tap_voltage_step_pu=0.015)
+    kw = {} if margin_lo is None else {"margin_lo_pu": margin_lo, "margin_hi_pu": margin_hi}
+    assert logic.step(0.0, *eps, 0, **kw) == expected
+    assert logic.conflict_nodes == blocking
+    # margins are ignored without tap_voltage_step_pu
+    plain = PerNodeSlackOLTCLogic(OLTCConfig(dwell_time_s=0.0))
+    assert plain.step(0.0, *eps, 0, **kw) == (+1 if eps is P_UP else -1)
+
+
+@pytest.mark.parametrize(("eps", "cmd"), [(P_UP, +1), (P_DOWN, -1)])
+@pytest.mark.parametrize(
+    ("dwell_s", "T", "first_switch_s"),
+    [(75.0, 2.0, 76.0), (10.0, 2.0, 10.0), (7.0, 3.0, 9.0), (0.0, 2.0, 0.0)],
+)
+def test_per_node_dwell_time_same_as_paper_logic(dwell_s, T, first_switch_s, eps, cmd):
+    logic = PerNodeSlackOLTCLogic(OLTCConfig(dwell_time_s=dwell_s))
+    switches = run_nodes(logic, lambda t: eps, first_switch_s + 0.5 * dwell_s, T=T)
+    assert switches[0][:2] == (first_switch_s, cmd)
+
+
+def test_per_node_dwell_restarts_after_every_switch_and_end_stops_hold():
+    logic = PerNodeSlackOLTCLogic()
+    switches = run_nodes(logic, lambda t: P_UP, 400.0, tap0=3)
+    assert [s[0] for s in switches] == [76.0, 152.0, 228.0]
+    assert [s[2] for s in switches] == [4, 5, 6]  # then the end stop
+    assert logic.armed_direction == +1 and logic.n_switches == 3
+
+
+@pytest.mark.parametrize(
+    ("gap_eps", "expected_first"),
+    [
+        (P_NONE, 148.0),  # lapses at 70 s -> re-armed at 72 s -> 72 + 76
+        (P_BOTH, 148.0),  # a conflict sample disarms the timer too
+        (P_DOWN, 148.0),
+    ],
+)
+def test_per_node_timer_resets_on_lapse_or_conflict(gap_eps, expected_first):
+    logic = PerNodeSlackOLTCLogic()
+    switches = run_nodes(logic, lambda t: gap_eps if t == 70.0 else P_UP, 200.0)
+    assert next(s for s in switches if s[1] == +1)[0] == expected_first
+    assert logic.n_conflicts == (1 if gap_eps is P_BOTH else 0)
+
+
+def test_per_node_persistent_conflict_never_taps_and_is_counted():
+    logic = PerNodeSlackOLTCLogic(OLTCConfig(dwell_time_s=10.0))
+    assert run_nodes(logic, lambda t: P_BOTH, 200.0) == []
+    assert logic.n_conflicts == 101 and logic.conflict and logic.conflict_nodes == (0, 2)
+    logic.reset()
+    assert logic.n_conflicts == 0 and not logic.conflict and logic.conflict_nodes == ()
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "match"),
+    [
+        ((4.0, (0, 0), (0, 0), 0), {}, "increase"),
+        ((6.0, (0, float("nan")), (0, 0), 0), {}, "eps1_nodes"),
+        ((6.0, (0, 0), (0, 0, 0), 0), {}, "eps2_nodes"),
+        ((6.0, (), (), 0), {}, "eps1_nodes"),
+        ((6.0, (0, 0), (0, 0), 7), {}, "outside"),
+        ((6.0, (0, 0), (0, 0), 1.0), {}, "int"),
+        ((float("inf"), (0, 0), (0, 0), 0), {}, "finite"),
+        ((6.0, (0, 0), (0, 0.1), 0), {"margin_lo_pu": (0.1, 0.1)}, "margin"),
+    ],
+)
+def test_per_node_step_input_validation(args, kwargs, match):
+    logic = PerNodeSlackOLTCLogic()
+    logic.step(4.0, (0, 0), (0, 0), 0)
+    with pytest.raises(ValueError, match=match):
+        logic.step(*args, **kwargs)
+
+
+@pytest.mark.parametrize("value", [0.0, -0.01, float("nan"), True, "0.015"])
+def test_per_node_bad_tap_voltage_step_names_the_field(value):
+    with pytest.raises(ValueError, match="tap_voltage_step_pu"):
+        PerNodeSlackOLTCLogic(tap_voltage_step_pu=value)

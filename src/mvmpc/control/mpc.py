@@ -61,6 +61,28 @@ OLTC logic, which reads the slacks, would then see spurious violations.  With
 hard-constrained solution and ``eps1 = eps2 = 0`` whenever the bounds can be met.  See
 :data:`DEFAULT_LAM` for the default.
 
+Variants (configuration; the defaults are the formulation above)
+-----------------------------------------------------------------
+* **Move suppression** (``MPCConfig.r_delta``, default 0): the cost gets
+  ``sum_{j=0..Nu-1} ||u(k+j) - u(k+j-1)||^2_{R_Delta}`` with ``u(k-1)`` the input applied at
+  the previous step.  With the differencing matrix ``Dm`` (``(Dm U)_j = u(k+j) - u(k+j-1)`` for
+  ``j >= 1``, ``u(k)`` for ``j = 0``) and ``E = [I; 0]`` this is ``||Dm U - E u(k-1)||^2``:
+  ``H`` gets ``2 Dm' R_Delta Dm`` (once, in ``__init__``) and ``f_U`` gets
+  ``-2 Dm' R_Delta E u(k-1)`` (one small product per step, skipped when ``r_delta = 0``).
+* **One slack pair per output** (``MPCConfig.slack_mode = "per_node"``): ``eps1``, ``eps2``
+  become vectors ``(eps1_i)``, ``(eps2_i)`` over the controlled outputs, each horizon-wide
+  (``Y_min,i - eps1_i <= y_i(k+j) <= Y_max,i + eps2_i`` for all ``j``), with the penalty
+  ``sum_i mu1 eps1_i^2 + mu2 eps2_i^2 + lam (eps1_i + eps2_i)``; the exact-penalty argument
+  above then holds node by node.  :class:`MPCStepResult` reports the vectors
+  (``eps1_nodes``, ``eps2_nodes``) and their maxima as ``eps1``, ``eps2``.
+* **Absolute input bounds** (``MPCConfig.u_min`` / ``u_max``) instead of ``pf_min`` / ``pf_max``,
+  for inputs that are not power factors (Q-mode: reactive power in p.u. of the DG rating,
+  both signs); the references are then called ``u_ref`` (an alias of ``pf_ref``) and the
+  bounds may be changed every step with :meth:`ImpulseResponseMPC.set_input_bounds`
+  (vectors only).
+* **Forecasts** of the measured disturbances: ``step(..., forecast=D)`` with
+  ``D = [d(k+1); ...; d(k+N)]`` replaces the held ``d(k)`` in the prediction.
+
 Lifecycle (in the spirit of pandapower controllers)
 ---------------------------------------------------
 ``__init__`` builds all matrices and the DAQP workspace once; :meth:`ImpulseResponseMPC.initialise`
@@ -84,6 +106,7 @@ from mvmpc.control.qp import DAQPSolver, QPProblem, QPResult, _all_finite
 
 __all__ = [
     "DEFAULT_LAM",
+    "SLACK_MODES",
     "ImpulseResponseMPC",
     "MPCConfig",
     "MPCStepResult",
@@ -121,6 +144,9 @@ FloatArray = NDArray[np.float64]
 DEFAULT_LAM = 1000.0
 
 _NONFINITE_POLICIES = ("raise",)
+
+#: Values of :attr:`MPCConfig.slack_mode`.
+SLACK_MODES = ("paper", "per_node")
 
 
 def _is_int(value: Any) -> bool:
@@ -196,6 +222,24 @@ class MPCConfig:
         What to do with NaN / inf in ``y_meas`` or ``d_meas``.  Only ``"raise"`` (a clear
         ``ValueError``) exists now; measurement-fault handling will add policies here (hook:
         :meth:`ImpulseResponseMPC._handle_nonfinite`).
+    r_delta : float or tuple of float, default 0.0
+        Move-suppression weights ``R_Delta = diag(r_delta)`` (scalar or one per input, >= 0):
+        adds ``sum_{j=0..Nu-1} ||u(k+j) - u(k+j-1)||^2_{R_Delta}`` with ``u(k-1)`` the input
+        applied at the previous step (the "simple filtering action" the paper suggests for its
+        oscillations, inside the optimisation).  Moves after ``Nu`` are zero by the blocking.
+        ``0`` (default) is the paper's cost and leaves the step's work unchanged.
+    slack_mode : {"paper", "per_node"}, default "paper"
+        ``"paper"``: one horizon-wide pair ``(eps1, eps2)`` for all outputs (Section II.A).
+        ``"per_node"``: one horizon-wide pair ``(eps1_i, eps2_i)`` per output (the paper's
+        "future work"), each with the same penalty ``mu1 eps1_i^2 + mu2 eps2_i^2 +
+        lam (eps1_i + eps2_i)``; :class:`MPCStepResult` then carries ``eps1_nodes`` /
+        ``eps2_nodes``.
+    u_min, u_max : float or tuple of float or None, default None
+        Absolute input bounds (scalar or one per input, ``u_min <= u_max``) for inputs that are
+        *not* power factors, e.g. reactive powers in p.u. of the DG rating (Q-mode): then the
+        absolute input is ``u_ref + u`` and ``U_min = u_min - u_ref``.  Give both or neither;
+        with them, ``pf_min`` / ``pf_max`` must stay at their defaults (they are ignored).
+        ``None`` (default): power-factor inputs bounded by ``pf_min`` / ``pf_max``.
 
     Raises
     ------
@@ -219,6 +263,25 @@ class MPCConfig:
     qp_iter_limit: int = 1000
     max_primal_residual: float = 1e-6
     nonfinite_measurements: str = "raise"
+    r_delta: float | tuple[float, ...] = 0.0
+    slack_mode: str = "paper"
+    u_min: float | tuple[float, ...] | None = None
+    u_max: float | tuple[float, ...] | None = None
+
+    @property
+    def pf_inputs(self) -> bool:
+        """True if the inputs are power factors (``u_min`` / ``u_max`` not given)."""
+        return self.u_min is None
+
+    @property
+    def input_min(self) -> float | tuple[float, ...]:
+        """The absolute lower input bound in use: ``u_min`` if given, else ``pf_min``."""
+        return self.pf_min if self.u_min is None else self.u_min
+
+    @property
+    def input_max(self) -> float | tuple[float, ...]:
+        """The absolute upper input bound in use: ``u_max`` if given, else ``pf_max``."""
+        return self.pf_max if self.u_max is None else self.u_max
 
     def __post_init__(self) -> None:
         for name in ("prediction_horizon", "control_horizon", "qp_iter_limit"):
@@ -280,6 +343,30 @@ class MPCConfig:
                 f"nonfinite_measurements must be one of {_NONFINITE_POLICIES}, "
                 f"got {self.nonfinite_measurements!r}"
             )
+        rd = np.atleast_1d(_normalise_vector_field(self, "r_delta"))
+        if np.any(rd < 0.0):
+            raise ValueError(f"r_delta (move weights) must be >= 0, got {self.r_delta!r}")
+        if self.slack_mode not in SLACK_MODES:
+            raise ValueError(f"slack_mode must be one of {SLACK_MODES}, got {self.slack_mode!r}")
+        if (self.u_min is None) != (self.u_max is None):
+            raise ValueError(
+                "u_min and u_max must be given together (absolute input bounds), got "
+                f"u_min={self.u_min!r}, u_max={self.u_max!r}"
+            )
+        if self.u_min is not None:
+            umin = np.atleast_1d(_normalise_vector_field(self, "u_min"))
+            umax = np.atleast_1d(_normalise_vector_field(self, "u_max"))
+            if umin.size > 1 and umax.size > 1 and umin.size != umax.size:
+                raise ValueError("u_min and u_max have different lengths")
+            if not np.all(umin <= umax):
+                raise ValueError(
+                    f"u_min must not exceed u_max, got {self.u_min!r} and {self.u_max!r}"
+                )
+            if self.pf_min != 0.6 or self.pf_max != 1.0:
+                raise ValueError(
+                    "pf_min / pf_max bound power-factor inputs and cannot be combined with "
+                    f"u_min / u_max; got pf_min={self.pf_min!r}, pf_max={self.pf_max!r}"
+                )
 
 
 @dataclass(frozen=True)
@@ -294,13 +381,18 @@ class MPCStepResult:
         Deviation ``pf - pf_ref`` applied now (recorded in the input history).
     pf : ndarray, shape (nu,)
         Absolute absorbing power-factor references ``pf_ref + u``, clipped to
-        ``[pf_min, pf_max]``; send these to the DGs.
+        ``[pf_min, pf_max]``; send these to the DGs.  With absolute input bounds
+        (``MPCConfig.u_min`` / ``u_max``, e.g. Q-mode) this is the absolute input
+        ``u_ref + u`` in its own units, clipped to the current input bounds (also
+        available as :attr:`u_abs`).
     U : ndarray, shape (Nu, nu)
         The plan ``u(k), ..., u(k+Nu-1)`` (deviations) this step stands for (the shifted previous
         plan after a fallback).
     eps1, eps2 : float
         Lower / upper output slack (p.u., >= 0).  After a fallback: the violation of the output
         band that the applied plan is *predicted* to need (so the OLTC logic still sees it).
+        With ``slack_mode="per_node"``: the largest of the per-node slacks, so consumers of
+        the paper's pair keep working.
     status : str
         QP status string (see :mod:`mvmpc.control.qp`).
     exitflag : int
@@ -317,6 +409,11 @@ class MPCStepResult:
         Predicted output deviations ``y(k+1..k+N)`` under ``U`` (p.u.).
     delta_hat : ndarray, shape (ny,)
         Unmeasured-disturbance estimate ``delta_hat(k)`` (p.u.).
+    eps1_nodes, eps2_nodes : ndarray, shape (ny,), or None
+        ``slack_mode="per_node"``: the lower / upper slack of every output (p.u., >= 0; after a
+        fallback the per-node predicted violation).  ``slack_mode="paper"``: ``None`` -- the
+        paper's single pair is not attributable to nodes (broadcasting it would claim that every
+        node is violated); use ``eps1`` / ``eps2``.
     """
 
     k: int
@@ -333,11 +430,18 @@ class MPCStepResult:
     fallback_reason: str | None
     y_pred: FloatArray
     delta_hat: FloatArray
+    eps1_nodes: FloatArray | None = None
+    eps2_nodes: FloatArray | None = None
 
     @property
     def delta_eps(self) -> float:
         """``eps2 - eps1`` (p.u.): > 0 upper bound violated more, < 0 lower bound violated more."""
         return self.eps2 - self.eps1
+
+    @property
+    def u_abs(self) -> FloatArray:
+        """Absolute inputs ``u_ref + u`` (the same array as :attr:`pf`)."""
+        return self.pf
 
 
 def _ro(a: ArrayLike) -> FloatArray:
@@ -462,6 +566,10 @@ class ImpulseResponseMPC:
     pf_ref : float or array_like, shape (nu,), default 1.0
         OPF absorbing power-factor references of the manipulated DGs, within
         ``[pf_min, pf_max]``.
+    u_ref : float or array_like, shape (nu,), optional
+        Input references for configs with absolute input bounds (``u_min`` / ``u_max``), within
+        them; default 0.  An alias of ``pf_ref`` (give at most one of the two): the MPC is
+        input-agnostic, ``u = input - reference`` either way.
 
     Raises
     ------
@@ -483,7 +591,8 @@ class ImpulseResponseMPC:
         config: MPCConfig | None = None,
         *,
         v_ref: ArrayLike = 1.0,
-        pf_ref: ArrayLike = 1.0,
+        pf_ref: ArrayLike | None = None,
+        u_ref: ArrayLike | None = None,
     ) -> None:
         cfg = MPCConfig() if config is None else config
         if not isinstance(cfg, MPCConfig):
@@ -525,8 +634,15 @@ class ImpulseResponseMPC:
         self._r = _broadcast(cfg.r, nu, "r", "nu")
         self._v_min = _broadcast(cfg.v_min_pu, ny, "v_min_pu", "ny")
         self._v_max = _broadcast(cfg.v_max_pu, ny, "v_max_pu", "ny")
-        self._pf_min = _broadcast(cfg.pf_min, nu, "pf_min", "nu")
-        self._pf_max = _broadcast(cfg.pf_max, nu, "pf_max", "nu")
+        lo_name, hi_name = ("pf_min", "pf_max") if cfg.pf_inputs else ("u_min", "u_max")
+        self._in_min = _broadcast(cfg.input_min, nu, lo_name, "nu")  # absolute input bounds
+        self._in_max = _broadcast(cfg.input_max, nu, hi_name, "nu")
+        self._r_delta = _broadcast(cfg.r_delta, nu, "r_delta", "nu")
+        if pf_ref is not None and u_ref is not None:
+            raise ValueError("give pf_ref or u_ref (aliases of the input reference), not both")
+        ref_arg = pf_ref if u_ref is None else u_ref
+        if ref_arg is None:
+            ref_arg = 1.0 if cfg.pf_inputs else 0.0
 
         # --- condensed prediction (built once) ------------------------------------------------
         mats = condensed_prediction_matrices(g_arr, gamma_arr, N, Nu)
@@ -555,25 +671,40 @@ class ImpulseResponseMPC:
         self._S_cur = 0
         self._S_stale = False  # set_references moved the input history: rebuild before use
 
-        # --- QP data: x = [U (Nu nu); eps1; eps2] ---------------------------------------------
+        # --- QP data: x = [U (Nu nu); eps1 (ne); eps2 (ne)] -----------------------------------
+        # ne = 1 (paper: one horizon-wide pair) or ny (per_node: one pair per output)
         nU = Nu * nu
-        n = nU + 2
+        self._per_node = cfg.slack_mode == "per_node"
+        ne = ny if self._per_node else 1
+        n = nU + 2 * ne
         nY = N * ny
-        self._nU, self._n, self._nY = nU, n, nY
+        self._nU, self._n, self._nY, self._ne = nU, n, nY, ne
         self._nUnu = (Nu, nu)
         q_stack = np.tile(self._q, N)
         r_stack = np.tile(self._r, Nu)
         H = np.zeros((n, n))
         H[:nU, :nU] = 2.0 * (self._Psi.T @ (q_stack[:, None] * self._Psi) + np.diag(r_stack))
-        H[nU, nU] = 2.0 * cfg.mu1
-        H[nU + 1, nU + 1] = 2.0 * cfg.mu2
+        # move suppression: sum_j ||u(k+j) - u(k+j-1)||^2_{R_Delta} = ||Dm U - E u(k-1)||^2
+        self._Pd: FloatArray | None = None
+        if np.any(self._r_delta > 0.0):
+            Dm = np.eye(nU) - np.eye(nU, k=-nu)
+            E = np.eye(nU, nu)
+            rd_stack = np.tile(self._r_delta, Nu)
+            H[:nU, :nU] += 2.0 * Dm.T @ (rd_stack[:, None] * Dm)
+            self._Pd = np.ascontiguousarray(-2.0 * Dm.T @ (rd_stack[:, None] * E))  # f += Pd u
+            self._fd_U = np.empty(nU)
+        idx = np.arange(nU, nU + ne)
+        H[idx, idx] = 2.0 * cfg.mu1
+        H[idx + ne, idx + ne] = 2.0 * cfg.mu2
         H = 0.5 * (H + H.T)
         self._Pf = np.ascontiguousarray(2.0 * self._Psi.T * q_stack[None, :])  # f_U = Pf @ F
+        # slack-to-row map: every predicted sample of output i is relaxed by eps_i (or eps)
+        Sm = np.ones((nY, 1)) if ne == 1 else np.tile(np.eye(ny), (N, 1))
         A = np.zeros((2 * nY, n))
         A[:nY, :nU] = self._Psi
-        A[:nY, nU] = 1.0  # Psi U + eps1 >= Y_min - F
+        A[:nY, nU : nU + ne] = Sm  # Psi U + eps1 >= Y_min - F
         A[nY:, :nU] = self._Psi
-        A[nY:, nU + 1] = -1.0  # Psi U - eps2 <= Y_max - F
+        A[nY:, nU + ne :] = -Sm  # Psi U - eps2 <= Y_max - F
         f0 = np.zeros(n)
         f0[nU:] = cfg.lam
         bl0 = np.empty(n + 2 * nY)
@@ -585,14 +716,14 @@ class ImpulseResponseMPC:
 
         # --- references, bounds, histories ----------------------------------------------------
         self._v_ref = np.empty(ny)
-        self._pf_ref = np.empty(nu)
+        self._u_ref = np.empty(nu)
         self._Y_min = np.empty(nY)
         self._Y_max = np.empty(nY)
         self._u_lo = np.empty(nu)
         self._u_hi = np.empty(nu)
         self._U_lo = np.empty(nU)  # tile(u_lo, Nu): the simple bounds of U
         self._U_hi = np.empty(nU)
-        self._set_refs(self._check_v_ref(v_ref), self._check_pf_ref(pf_ref))
+        self._set_refs(self._check_v_ref(v_ref), self._check_u_ref(ref_arg))
         bl0[:nU] = self._U_lo
         bu0[:nU] = self._U_hi
         bl0[n : n + nY] = self._Y_min
@@ -637,7 +768,8 @@ class ImpulseResponseMPC:
         *,
         sampling_time_s: float | None = None,
         v_ref: ArrayLike = 1.0,
-        pf_ref: ArrayLike = 1.0,
+        pf_ref: ArrayLike | None = None,
+        u_ref: ArrayLike | None = None,
     ) -> ImpulseResponseMPC:
         """Build from any object with attributes ``g`` and (optionally) ``gamma`` (duck-typed).
 
@@ -645,7 +777,7 @@ class ImpulseResponseMPC:
         ----------
         model : object
             Has ``g`` (M, ny, nu), optionally ``gamma`` (M, ny, nd) and ``sampling_time_s``.
-        config, v_ref, pf_ref
+        config, v_ref, pf_ref, u_ref
             As in the constructor.
         sampling_time_s : float, optional
             Overrides ``model.sampling_time_s``; one of the two is required.
@@ -659,7 +791,10 @@ class ImpulseResponseMPC:
         )
         if ts is None:
             raise ValueError("sampling_time_s not given and model has no sampling_time_s")
-        return cls(model.g, getattr(model, "gamma", None), ts, config, v_ref=v_ref, pf_ref=pf_ref)
+        return cls(
+            model.g, getattr(model, "gamma", None), ts, config, v_ref=v_ref, pf_ref=pf_ref,
+            u_ref=u_ref,
+        )
 
     def _check_v_ref(self, v_ref: ArrayLike) -> FloatArray:
         v = np.broadcast_to(np.asarray(v_ref, dtype=float), (self.ny,)).copy()
@@ -667,27 +802,81 @@ class ImpulseResponseMPC:
             raise ValueError(f"v_ref must be finite and > 0 p.u., got {v_ref!r}")
         return v
 
-    def _check_pf_ref(self, pf_ref: ArrayLike) -> FloatArray:
-        p = np.broadcast_to(np.asarray(pf_ref, dtype=float), (self.nu,)).copy()
+    def _check_u_ref(self, u_ref: ArrayLike) -> FloatArray:
+        """An input reference: finite, within the *configured* absolute input bounds."""
+        cfg = self.config
+        name, lo, hi = (
+            ("pf_ref", "pf_min", "pf_max") if cfg.pf_inputs else ("u_ref", "u_min", "u_max")
+        )
+        try:
+            p = np.broadcast_to(np.asarray(u_ref, dtype=float), (self.nu,)).copy()
+        except ValueError:
+            raise ValueError(f"{name} must be a scalar or have shape ({self.nu},)") from None
         if not np.all(np.isfinite(p)):
-            raise ValueError(f"pf_ref must be finite, got {pf_ref!r}")
-        if np.any(p < self._pf_min - 1e-12) or np.any(p > self._pf_max + 1e-12):
+            raise ValueError(f"{name} must be finite, got {u_ref!r}")
+        lo_cfg = _broadcast(cfg.input_min, self.nu, lo, "nu")
+        hi_cfg = _broadcast(cfg.input_max, self.nu, hi, "nu")
+        if np.any(p < lo_cfg - 1e-12) or np.any(p > hi_cfg + 1e-12):
             raise ValueError(
-                f"pf_ref must lie in [pf_min, pf_max] = [{self.config.pf_min}, "
-                f"{self.config.pf_max}], got {pf_ref!r}"
+                f"{name} must lie in [{lo}, {hi}] = [{cfg.input_min}, {cfg.input_max}], "
+                f"got {u_ref!r}"
             )
         return p
 
-    def _set_refs(self, v_ref: FloatArray, pf_ref: FloatArray) -> None:
+    def _set_refs(self, v_ref: FloatArray, u_ref: FloatArray) -> None:
         self._v_ref[:] = v_ref
-        self._pf_ref[:] = pf_ref
+        self._u_ref[:] = u_ref
         self._Y_min[:] = np.tile(self._v_min - v_ref, self.N)
         self._Y_max[:] = np.tile(self._v_max - v_ref, self.N)
-        self._u_lo[:] = self._pf_min - pf_ref
-        self._u_hi[:] = self._pf_max - pf_ref
-        self._U_lo[:] = np.tile(self._u_lo, self.Nu)
-        self._U_hi[:] = np.tile(self._u_hi, self.Nu)
+        self._set_u_bounds()
+
+    def _set_u_bounds(self) -> None:
+        """Deviation bounds from the absolute bounds and the references (vectors only)."""
+        np.subtract(self._in_min, self._u_ref, out=self._u_lo)
+        np.subtract(self._in_max, self._u_ref, out=self._u_hi)
+        self._U_lo.reshape(self._nUnu)[:] = self._u_lo  # tile over the Nu moves
+        self._U_hi.reshape(self._nUnu)[:] = self._u_hi
         self._refs_pending = True
+
+    def set_input_bounds(self, u_min: ArrayLike, u_max: ArrayLike) -> None:
+        """Replace the absolute input bounds from the next step on (only vectors change).
+
+        For time-varying limits such as a DG's reactive capability at its measured P (see
+        :class:`mvmpc.control.mpc_controller.QModeMPCController`).  The configured bounds
+        (``pf_min`` / ``pf_max`` or ``u_min`` / ``u_max``) are the initial ones.
+
+        Parameters
+        ----------
+        u_min, u_max : array_like, shape (nu,) or scalar
+            New absolute bounds, finite, ``u_min <= u_max`` (equal pins the input).  For
+            power-factor inputs they must lie in ``(0, 1]``.
+
+        Notes
+        -----
+        The current references may lie outside the new bounds (e.g. an OPF reactive power that
+        the DG can no longer deliver at its present P): then ``U = 0`` is infeasible, but the QP
+        stays well posed (its input bounds are simple bounds) and simply optimises within the
+        new bounds.  :meth:`initialise` keeps the bounds set here.
+        """
+        lo = self._bound_vector(u_min, "u_min")
+        hi = self._bound_vector(u_max, "u_max")
+        if (lo > hi).any():
+            raise ValueError(f"u_min must not exceed u_max, got {lo} and {hi}")
+        if self.config.pf_inputs and ((lo <= 0.0).any() or (hi > 1.0).any()):
+            raise ValueError(f"power-factor bounds must lie in (0, 1], got {lo} and {hi}")
+        self._in_min[:] = lo
+        self._in_max[:] = hi
+        self._set_u_bounds()
+
+    def _bound_vector(self, value: ArrayLike, name: str) -> FloatArray:
+        v = np.asarray(value, dtype=float)
+        if v.shape != (self.nu,):
+            if v.ndim != 0:
+                raise ValueError(f"{name} must be a scalar or have shape ({self.nu},)")
+            v = np.full(self.nu, float(v))
+        if not _all_finite(v):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+        return v
 
     # ------------------------------------------------------------------ public read-only views
     @property
@@ -702,13 +891,28 @@ class ImpulseResponseMPC:
 
     @property
     def pf_ref(self) -> FloatArray:
-        """Current power-factor references, copy."""
-        return self._pf_ref.copy()
+        """Current power-factor references (the input references, see :attr:`u_ref`), copy."""
+        return self._u_ref.copy()
+
+    @property
+    def u_ref(self) -> FloatArray:
+        """Current input references (same as :attr:`pf_ref`), copy."""
+        return self._u_ref.copy()
 
     @property
     def u_bounds(self) -> tuple[FloatArray, FloatArray]:
         """Current deviation bounds ``(pf_min - pf_ref, pf_max - pf_ref)``, copies."""
         return self._u_lo.copy(), self._u_hi.copy()
+
+    @property
+    def input_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """Current absolute input bounds (``pf_min, pf_max`` or ``u_min, u_max``), copies."""
+        return self._in_min.copy(), self._in_max.copy()
+
+    @property
+    def slack_mode(self) -> str:
+        """``"paper"`` or ``"per_node"`` (from the config)."""
+        return self.config.slack_mode
 
     @property
     def y_bounds(self) -> tuple[FloatArray, FloatArray]:
@@ -741,7 +945,8 @@ class ImpulseResponseMPC:
         Parameters
         ----------
         u0 : array_like, shape (nu,), optional
-            Deviation ``pf0 - pf_ref`` applied over the whole past (default 0: at the reference).
+            Deviation ``pf0 - pf_ref`` (or ``u0_abs - u_ref``) applied over the whole past
+            (default 0: at the reference).
         d0 : array_like, shape (nd,), optional
             Disturbance over the whole past (default 0).
 
@@ -762,7 +967,11 @@ class ImpulseResponseMPC:
         self.last_qp_result = None
 
     def set_references(
-        self, v_ref: ArrayLike | None = None, pf_ref: ArrayLike | None = None
+        self,
+        v_ref: ArrayLike | None = None,
+        pf_ref: ArrayLike | None = None,
+        *,
+        u_ref: ArrayLike | None = None,
     ) -> None:
         """Update the OPF references (only vectors are rebuilt).
 
@@ -772,6 +981,8 @@ class ImpulseResponseMPC:
             New voltage references (p.u.); moves ``Y_min``, ``Y_max``.
         pf_ref : array_like, shape (nu,) or scalar, optional
             New power-factor references in ``[pf_min, pf_max]``; moves ``U_min``, ``U_max``.
+        u_ref : array_like, shape (nu,) or scalar, optional
+            Alias of ``pf_ref`` for absolute-bound (``u_min`` / ``u_max``) inputs.
 
         Notes
         -----
@@ -780,9 +991,12 @@ class ImpulseResponseMPC:
         power factors that were applied and the prediction stays consistent.  Output deviations
         need no such care: ``y(k)`` is measured afresh every step against the current ``v_ref``.
         """
+        if pf_ref is not None and u_ref is not None:
+            raise ValueError("give pf_ref or u_ref (aliases of the input reference), not both")
+        ref = pf_ref if u_ref is None else u_ref
         v = self._v_ref.copy() if v_ref is None else self._check_v_ref(v_ref)
-        p = self._pf_ref.copy() if pf_ref is None else self._check_pf_ref(pf_ref)
-        shift = p - self._pf_ref
+        p = self._u_ref.copy() if ref is None else self._check_u_ref(ref)
+        shift = p - self._u_ref
         if np.any(shift != 0.0):
             self._X[:, : self.nu] -= shift
             self._plan -= shift
@@ -988,6 +1202,8 @@ class ImpulseResponseMPC:
         F = self._F
         nU = self._nU
         np.dot(self._Pf, F, out=self._qf_U)
+        if self._Pd is not None:  # move suppression: the term of u(k-1) (still row 0 of X)
+            np.add(self._qf_U, np.dot(self._Pd, self._X0_u, out=self._fd_U), out=self._qf_U)
         np.subtract(self._Y_min, F, out=self._qbl_Y)
         np.subtract(self._Y_max, F, out=self._qbu_Y)
         if self._refs_pending:
@@ -1005,12 +1221,19 @@ class ImpulseResponseMPC:
             reason = f"QP {res.status} (exitflag {res.exitflag})"
         elif res.primal_residual > self.config.max_primal_residual:
             reason = f"QP solution violates a bound by {res.primal_residual:.3g}"
+        e1n = e2n = None
         if reason is None and x is not None:
             # clip (to rounding: DAQP meets the bounds to primal_tol); a new array, not a view of x
             U = np.maximum(x[:nU].reshape(self._nUnu), self._u_lo)
             np.minimum(U, self._u_hi, out=U)
-            eps1 = max(float(x[nU]), 0.0)
-            eps2 = max(float(x[nU + 1]), 0.0)
+            if self._per_node:
+                ne = self._ne
+                e1n = np.maximum(x[nU : nU + ne], 0.0)
+                e2n = np.maximum(x[nU + ne :], 0.0)
+                eps1, eps2 = float(e1n.max()), float(e2n.max())
+            else:
+                eps1 = max(float(x[nU]), 0.0)
+                eps2 = max(float(x[nU + 1]), 0.0)
             y_pred = np.dot(self._Psi_F, U.reshape(nU))
             np.add(y_pred, F, out=y_pred)
         else:
@@ -1018,13 +1241,19 @@ class ImpulseResponseMPC:
             U = np.vstack([self._plan[1:], self._plan[-1:]])
             U = np.clip(U, self._u_lo, self._u_hi)
             y_pred = self._Psi @ U.ravel() + F
-            eps1 = max(0.0, float(np.max(self._Y_min - y_pred)))
-            eps2 = max(0.0, float(np.max(y_pred - self._Y_max)))
+            if self._per_node:
+                shape = (self.N, self.ny)
+                e1n = np.maximum((self._Y_min - y_pred).reshape(shape).max(axis=0), 0.0)
+                e2n = np.maximum((y_pred - self._Y_max).reshape(shape).max(axis=0), 0.0)
+                eps1, eps2 = float(e1n.max()), float(e2n.max())
+            else:
+                eps1 = max(0.0, float(np.max(self._Y_min - y_pred)))
+                eps2 = max(0.0, float(np.max(y_pred - self._Y_max)))
 
-        pf = np.add(self._pf_ref, U[0])
-        np.maximum(pf, self._pf_min, out=pf)
-        np.minimum(pf, self._pf_max, out=pf)
-        u_applied = np.subtract(pf, self._pf_ref)
+        pf = np.add(self._u_ref, U[0])
+        np.maximum(pf, self._in_min, out=pf)
+        np.minimum(pf, self._in_max, out=pf)
+        u_applied = np.subtract(pf, self._u_ref)
         # Record what is applied: u(k) acts on y(k+1); d(k) likewise.
         X = self._X
         X[1:] = X[:-1]
@@ -1051,4 +1280,6 @@ class ImpulseResponseMPC:
             fallback_reason=reason,
             y_pred=_frozen(y_pred).reshape(self.N, self.ny),
             delta_hat=_frozen(delta),
+            eps1_nodes=None if e1n is None else _frozen(e1n),
+            eps2_nodes=None if e2n is None else _frozen(e2n),
         )

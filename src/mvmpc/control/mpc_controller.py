@@ -1,18 +1,37 @@
 """The paper's intermediate layer as a controller: OPF references, the impulse-response MPC and the
-slack-driven OLTC logic, fed by measurements only."""
+slack-driven OLTC logic, fed by measurements only.
+
+:class:`MPCController` is the paper's layer (power-factor inputs).  :class:`QModeMPCController`
+moves the DGs' reactive powers directly, in both directions, within each DG's capability circle
+at its measured active power.  Both accept an optional forecast of the measured disturbances
+(``forecast_fn``) and either OLTC logic (the paper's ``delta_eps`` rule or the per-node one of
+:class:`~mvmpc.control.oltc.PerNodeSlackOLTCLogic`).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import dataclasses
+import math
+from collections.abc import Callable, Mapping, Sequence
+from numbers import Real
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from mvmpc.control.base import ControlAction, StepCounters
 from mvmpc.control.mpc import ImpulseResponseMPC, MPCConfig, MPCStepResult
-from mvmpc.control.oltc import OLTCConfig, SlackOLTCLogic
+from mvmpc.control.oltc import OLTCConfig, PerNodeSlackOLTCLogic, SlackOLTCLogic
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.signals import Measurement, Setpoints
+
+__all__ = ["OLTC_LOGICS", "MPCController", "QModeMPCController", "disturbance_channels"]
+
+#: Values of the controllers' ``oltc_logic`` argument.
+OLTC_LOGICS = ("paper", "per_node")
+
+#: ``forecast_fn(t_s)`` returns ``d(k+1..k+N)``, shape (N, nd) (see :class:`MPCController`).
+ForecastFn = Callable[[float], ArrayLike]
 
 
 def disturbance_channels(names: Sequence[str]) -> list[tuple[str, str]]:
@@ -44,8 +63,34 @@ class MPCController:
     mpc : MPCConfig, optional
     oltc : OLTCConfig or None
         The slack-driven OLTC logic's settings; None disables the logic.
+    oltc_logic : {"paper", "per_node"}, optional
+        Which logic reads the slacks: ``"paper"`` (:class:`~mvmpc.control.oltc.SlackOLTCLogic`,
+        ``eps2 - eps1``; with per-node slacks it sees their maxima) or ``"per_node"``
+        (:class:`~mvmpc.control.oltc.PerNodeSlackOLTCLogic`, needs
+        ``mpc.slack_mode="per_node"``).  Default: ``"per_node"`` when the MPC has per-node
+        slacks, else ``"paper"``.
+    tap_voltage_step_pu : float, optional
+        Only for the per-node logic: voltage change of one tap (p.u.); then a tap that would push
+        a node inside the band across the opposite bound (by the MPC's prediction) is withheld.
+    forecast_fn : callable ``t_s -> array (N, nd)``, optional
+        Forecast of the measured disturbances, called every step with the measurement time
+        ``t_s``: row ``j`` is ``d`` at ``t_s + (j + 1) T`` in the model's disturbance channels
+        (``model.disturbance_names``) and units (MW / Mvar).  Passed to
+        :meth:`ImpulseResponseMPC.step` (the last row does not affect the prediction).  Default:
+        ``d`` held at its measurement (the paper).  E.g. a known DG schedule.
     name : str
+
+    Attributes
+    ----------
+    mpc : ImpulseResponseMPC
+    logic : SlackOLTCLogic, PerNodeSlackOLTCLogic or None
+    counters : StepCounters
+        ``fallbacks``, ``tap_commands``; with the per-node logic ``extra["oltc_conflicts"]``.
+    last : MPCStepResult or None
     """
+
+    #: Prefix of the model's input names (``<prefix>:<DG>``).
+    input_prefix = "pf_ref"
 
     def __init__(
         self,
@@ -56,12 +101,33 @@ class MPCController:
         *,
         mpc: MPCConfig | None = None,
         oltc: OLTCConfig | None = None,
+        oltc_logic: str | None = None,
+        tap_voltage_step_pu: float | None = None,
+        forecast_fn: ForecastFn | None = None,
         name: str = "mpc",
+    ) -> None:
+        manip = tuple(setup.manipulated_dgs)
+        u_ref = np.array([pf_ref[d] for d in manip], dtype=float)
+        self._build(model, setup, v_ref, u_ref, mpc, oltc, oltc_logic, tap_voltage_step_pu,
+                    forecast_fn, name)
+
+    def _build(
+        self,
+        model: Any,
+        setup: ControlSetup,
+        v_ref: Mapping[str, float],
+        u_ref: np.ndarray,
+        cfg: MPCConfig | None,
+        oltc: OLTCConfig | None,
+        oltc_logic: str | None,
+        tap_voltage_step_pu: float | None,
+        forecast_fn: ForecastFn | None,
+        name: str,
     ) -> None:
         check = getattr(model, "check_compatible", None)
         if check is not None:
             check(output_names=setup.controlled_nodes,
-                  input_names=tuple(f"pf_ref:{d}" for d in setup.manipulated_dgs),
+                  input_names=tuple(f"{self.input_prefix}:{d}" for d in setup.manipulated_dgs),
                   sampling_time_s=setup.sampling_time_s)
         self.name = name
         self.setup = setup
@@ -69,12 +135,35 @@ class MPCController:
         self._nodes = tuple(setup.controlled_nodes)
         self._manip = tuple(setup.manipulated_dgs)
         self._v_ref = np.array([v_ref[n] for n in self._nodes], dtype=float)
-        self._pf_ref = np.array([pf_ref[d] for d in self._manip], dtype=float)
-        self.mpc = ImpulseResponseMPC.from_model(model, mpc, v_ref=self._v_ref,
-                                                 pf_ref=self._pf_ref)
-        self._d_index = disturbance_channels(model.disturbance_names)
+        self._u_ref = u_ref
+        self.mpc = ImpulseResponseMPC.from_model(model, cfg, v_ref=self._v_ref, u_ref=u_ref)
+        self._d_index = disturbance_channels(getattr(model, "disturbance_names", ()))
+        if forecast_fn is not None and not callable(forecast_fn):
+            raise ValueError(f"forecast_fn must be callable t_s -> (N, nd), got {forecast_fn!r}")
+        if forecast_fn is not None and self.mpc.nd == 0:
+            raise ValueError("forecast_fn given but the model has no measured disturbances")
+        self._forecast_fn = forecast_fn
         self._oltc_cfg = oltc
-        self.logic = SlackOLTCLogic(oltc) if oltc is not None else None
+        kind = oltc_logic
+        if kind is None:
+            kind = "per_node" if self.mpc.slack_mode == "per_node" else "paper"
+        if kind not in OLTC_LOGICS:
+            raise ValueError(f"oltc_logic must be one of {OLTC_LOGICS}, got {oltc_logic!r}")
+        if kind == "per_node" and self.mpc.slack_mode != "per_node":
+            raise ValueError(
+                'oltc_logic="per_node" needs per-node slacks: MPCConfig(slack_mode="per_node")'
+            )
+        if tap_voltage_step_pu is not None and kind != "per_node":
+            raise ValueError('tap_voltage_step_pu is used by oltc_logic="per_node" only')
+        self.oltc_logic = kind
+        self.logic: SlackOLTCLogic | PerNodeSlackOLTCLogic | None = None
+        if oltc is not None:
+            self.logic = (
+                PerNodeSlackOLTCLogic(oltc, tap_voltage_step_pu=tap_voltage_step_pu)
+                if kind == "per_node"
+                else SlackOLTCLogic(oltc)
+            )
+        self._margins = tap_voltage_step_pu is not None
         self.counters = StepCounters()
         self.last: MPCStepResult | None = None
 
@@ -87,28 +176,201 @@ class MPCController:
         return np.array([(m.p_mw if kind == "p_mw" else m.q_mvar)[pos[dg]]
                          for kind, dg in self._d_index])
 
-    def initialise(self, m0: Measurement) -> Setpoints:
-        """Fill the MPC's past with the initial steady state (measured pf of manipulated DGs)."""
+    # ----------------------------------------------------------------- hooks of the input kind
+    def _u0(self, m0: Measurement) -> np.ndarray:
+        """The absolute inputs in force at ``m0`` (measured power factor, absorbing)."""
         p, q = m0.dg(self._manip)
         s = np.hypot(p, q)
         pf0 = np.where(s > 1e-9, np.abs(p) / np.where(s > 0, s, 1.0), 1.0)
-        pf0 = np.clip(pf0, self.mpc.config.pf_min, self.mpc.config.pf_max)
-        self.mpc.initialise(u0=pf0 - self._pf_ref, d0=self._d(m0))
+        lo, hi = self.mpc.input_bounds
+        return np.clip(pf0, lo, hi)
+
+    def _update_bounds(self, m: Measurement) -> None:
+        """Per-step input bounds from the measurement (none for power factors)."""
+
+    def _setpoints(self, res: MPCStepResult, tap: int) -> Setpoints:
+        return Setpoints(pf_ref=dict(zip(self._manip, map(float, res.pf), strict=True)),
+                         tap_step=tap)
+
+    # ----------------------------------------------------------------- lifecycle
+    def initialise(self, m0: Measurement) -> Setpoints:
+        """Fill the MPC's past with the initial steady state (measured inputs of the DGs)."""
+        self._update_bounds(m0)
+        self.mpc.initialise(u0=self._u0(m0) - self._u_ref, d0=self._d(m0))
         if self.logic is not None:
             self.logic.reset()
         self.counters = StepCounters()
         return Setpoints()
 
+    def _tap(self, m: Measurement, res: MPCStepResult) -> int:
+        logic = self.logic
+        if logic is None:
+            return 0
+        if isinstance(logic, PerNodeSlackOLTCLogic):
+            kw = {}
+            if self._margins:
+                ylo, yhi = self.mpc.y_bounds
+                kw = {"margin_lo_pu": res.y_pred.min(axis=0) - ylo,
+                      "margin_hi_pu": yhi - res.y_pred.max(axis=0)}
+            tap = int(logic.step(m.t_s, res.eps1_nodes, res.eps2_nodes, m.tap_pos, **kw))
+            self.counters.extra["oltc_conflicts"] = float(logic.n_conflicts)
+        else:
+            tap = int(logic.step(m.t_s, res.eps1, res.eps2, m.tap_pos))
+        self.counters.tap_commands += tap != 0
+        return tap
+
     def step(self, m: Measurement) -> ControlAction:
-        """Measure, solve the QP, apply u(k) as power-factor references (and a tap command)."""
-        res = self.mpc.step(m.vm(self._nodes) - self._v_ref, self._d(m))
+        """Measure, solve the QP, apply u(k) as references (and a tap command)."""
+        self._update_bounds(m)
+        fc = None if self._forecast_fn is None else self._forecast_fn(m.t_s)
+        res = self.mpc.step(m.vm(self._nodes) - self._v_ref, self._d(m), fc)
         self.last = res
-        tap = 0
-        if self.logic is not None:
-            tap = int(self.logic.step(m.t_s, res.eps1, res.eps2, m.tap_pos))
-            self.counters.tap_commands += tap != 0
+        tap = self._tap(m, res)
         self.counters.fallbacks = self.mpc.n_fallbacks
-        sp = Setpoints(pf_ref=dict(zip(self._manip, map(float, res.pf), strict=True)),
-                       tap_step=tap)
-        return ControlAction(setpoints=sp, eps1=res.eps1, eps2=res.eps2,
+        return ControlAction(setpoints=self._setpoints(res, tap), eps1=res.eps1, eps2=res.eps2,
                              qp_status=1.0 if res.fallback else 0.0, qp_time_s=res.solve_time_s)
+
+
+def _positive_finite(value: Any, name: str) -> float:
+    if not isinstance(value, Real) or isinstance(value, bool) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if value <= 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return float(value)
+
+
+class QModeMPCController(MPCController):
+    """The MPC layer moving the DGs' reactive powers directly (both signs), not power factors.
+
+    Inputs are ``q_ref:<DG>``: the DG's reactive power in p.u. of its rating, ``Q / S_rated``,
+    positive injected (the model must be identified with these inputs).  Each step the absolute
+    input bounds are the DG's capability circle at its **measured** active power,
+
+    ``|Q| / S_rated <= q_cap = sqrt(max(0, 1 - (P / S_rated)^2))``,
+
+    clipped at ``>= 0`` (a DG measured above its rating gets ``q_cap = 0``: its Q is pinned at 0),
+    optionally capped by ``q_max_pu`` and by the config's static ``u_min`` / ``u_max``.  Only
+    vectors change (:meth:`ImpulseResponseMPC.set_input_bounds`).  A DG with ``P = 0`` (a PV
+    plant at night) keeps its whole rating for voltage support.
+
+    Parameters
+    ----------
+    model : object
+        As for :class:`MPCController`, inputs ``q_ref:<DG>`` (p.u. of the rating).
+    setup : ControlSetup
+    v_ref : mapping of node to p.u.
+        OPF voltage references.
+    q_ref_mvar : mapping of DG to Mvar
+        OPF reactive-power references of the manipulated DGs (+ injected), e.g.
+        :attr:`mvmpc.control.opf.OPFResult.q_mvar`; converted to p.u. with ``s_rated_mva``.
+    s_rated_mva : mapping of DG to MVA
+        Ratings of the manipulated DGs (> 0).
+    mpc : MPCConfig, optional
+        Tuning.  Without ``u_min`` / ``u_max`` (power-factor fields at their defaults) the
+        static bounds are ``[-1, 1]`` p.u.; given, they must contain 0 (per input) and are
+        intersected with the capability every step.
+    q_max_pu : float or mapping of DG to float, optional
+        A further cap on ``|Q| / S_rated`` (> 0), e.g. a grid code's reactive range; in a
+        mapping, DGs not listed are capped by their circle only.  Default: no cap.
+    oltc, oltc_logic, tap_voltage_step_pu, forecast_fn, name
+        As for :class:`MPCController`.
+
+    Notes
+    -----
+    Sends ``Setpoints(q_ref_mvar={dg: (q_ref_pu + u) * S_rated})``.  The OPF reference may lie
+    outside the capability of the moment (P rose since the OPF); the MPC then applies the
+    nearest feasible input (see :meth:`ImpulseResponseMPC.set_input_bounds`).
+    """
+
+    input_prefix = "q_ref"
+
+    def __init__(
+        self,
+        model: Any,
+        setup: ControlSetup,
+        v_ref: Mapping[str, float],
+        q_ref_mvar: Mapping[str, float],
+        s_rated_mva: Mapping[str, float],
+        *,
+        mpc: MPCConfig | None = None,
+        q_max_pu: float | Mapping[str, float] | None = None,
+        oltc: OLTCConfig | None = None,
+        oltc_logic: str | None = None,
+        tap_voltage_step_pu: float | None = None,
+        forecast_fn: ForecastFn | None = None,
+        name: str = "mpc_q",
+    ) -> None:
+        manip = tuple(setup.manipulated_dgs)
+        missing = [d for d in manip if d not in s_rated_mva]
+        if missing:
+            raise ValueError(f"s_rated_mva has no rating for the manipulated DGs {missing}")
+        self._s_rated = np.array(
+            [_positive_finite(s_rated_mva[d], f"s_rated_mva[{d!r}]") for d in manip]
+        )
+        if q_max_pu is None:
+            self._q_max = None
+        elif isinstance(q_max_pu, Mapping):
+            # DGs not in the mapping are not capped beyond their capability circle
+            self._q_max = np.array(
+                [_positive_finite(q_max_pu[d], f"q_max_pu[{d!r}]") if d in q_max_pu else math.inf
+                 for d in manip]
+            )
+        else:
+            self._q_max = np.full(len(manip), _positive_finite(q_max_pu, "q_max_pu"))
+        cfg = MPCConfig() if mpc is None else mpc
+        if not isinstance(cfg, MPCConfig):
+            raise ValueError(f"mpc must be an MPCConfig, got {type(cfg).__name__}")
+        if cfg.pf_inputs:
+            cfg = dataclasses.replace(cfg, u_min=-1.0, u_max=1.0)
+        lo = np.broadcast_to(np.asarray(cfg.u_min, dtype=float), (len(manip),)).copy()
+        hi = np.broadcast_to(np.asarray(cfg.u_max, dtype=float), (len(manip),)).copy()
+        if np.any(lo > 0.0) or np.any(hi < 0.0):
+            raise ValueError(
+                f"Q-mode u_min / u_max must contain 0 (Q = 0 is always within the capability), "
+                f"got u_min={cfg.u_min!r}, u_max={cfg.u_max!r}"
+            )
+        self._static_lo, self._static_hi = lo, hi
+        missing = [d for d in manip if d not in q_ref_mvar]
+        if missing:
+            raise ValueError(f"q_ref_mvar has no reference for the manipulated DGs {missing}")
+        q_ref_pu = np.array([q_ref_mvar[d] for d in manip], dtype=float) / self._s_rated
+        self._build(model, setup, v_ref, q_ref_pu, cfg, oltc, oltc_logic, tap_voltage_step_pu,
+                    forecast_fn, name)
+
+    @property
+    def s_rated_mva(self) -> dict[str, float]:
+        """Ratings of the manipulated DGs (MVA)."""
+        return dict(zip(self._manip, map(float, self._s_rated), strict=True))
+
+    @property
+    def q_ref_pu(self) -> np.ndarray:
+        """OPF reactive-power references (p.u. of the ratings), copy."""
+        return self._u_ref.copy()
+
+    def q_capability_pu(self, p_mw: ArrayLike) -> np.ndarray:
+        """``q_cap`` (p.u.) of the manipulated DGs at active powers ``p_mw`` (their order).
+
+        ``sqrt(max(0, 1 - (P/S)^2))``, then ``min(., q_max_pu)``.
+        """
+        ratio = np.asarray(p_mw, dtype=float) / self._s_rated
+        if not np.all(np.isfinite(ratio)):
+            raise ValueError(f"measured P of the manipulated DGs must be finite, got {p_mw}")
+        cap = np.sqrt(np.maximum(1.0 - ratio * ratio, 0.0))
+        if self._q_max is not None:
+            np.minimum(cap, self._q_max, out=cap)
+        return cap
+
+    def _update_bounds(self, m: Measurement) -> None:
+        p, _ = m.dg(self._manip)
+        cap = self.q_capability_pu(p)
+        self.mpc.set_input_bounds(np.maximum(-cap, self._static_lo),
+                                  np.minimum(cap, self._static_hi))
+
+    def _u0(self, m0: Measurement) -> np.ndarray:
+        _, q = m0.dg(self._manip)
+        return np.asarray(q, dtype=float) / self._s_rated
+
+    def _setpoints(self, res: MPCStepResult, tap: int) -> Setpoints:
+        q = res.u_abs * self._s_rated
+        return Setpoints(q_ref_mvar=dict(zip(self._manip, map(float, q), strict=True)),
+                         tap_step=tap)

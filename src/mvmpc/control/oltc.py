@@ -34,6 +34,29 @@ only filters solver noise (DAQP primal tolerance 1e-9) and is two orders of magn
 tap step (1.5 % = 0.015 p.u.).  In the paper's pure-quadratic mode (``lam = 0``) the slacks leak
 (about ``sum(multipliers) / (2 mu)``, easily 1e-3 ... 1e-2 p.u.) whenever a bound is active, so a
 much larger threshold would be needed to avoid needless tap moves.
+
+Per-node slacks
+---------------
+With the MPC's ``slack_mode="per_node"`` (one slack pair per controlled node, the paper's future
+work) :class:`PerNodeSlackOLTCLogic` decides from the vectors ``eps1_nodes`` / ``eps2_nodes``
+instead of ``eps2 - eps1``:
+
+* some node's upper slack ``> threshold`` and no node's lower slack ``> threshold``: **lower**
+  the busbar voltage (``+1``);
+* some node's lower slack ``> threshold`` and no node's upper slack ``> threshold``: **raise** it
+  (``-1``);
+* both kinds present (one node too high, another too low): **nothing** -- a tap moves every
+  voltage of the feeders the same way, so it would trade one violation for a worse other; the
+  sample counts as a *conflict* (:attr:`PerNodeSlackOLTCLogic.n_conflicts`,
+  :attr:`PerNodeSlackOLTCLogic.conflict`, :attr:`PerNodeSlackOLTCLogic.conflict_nodes`);
+* none: nothing.
+
+The paper's ``delta_eps`` rule would instead tap whenever ``max eps2 > max eps1`` and push the
+lower-violated node further out.  Optionally (``tap_voltage_step_pu`` and per-node margins passed
+to :meth:`PerNodeSlackOLTCLogic.step`) a tap is also withheld if it would push a node that is
+inside the band now across the opposite bound (margin to that bound below one tap's voltage
+change); that sample is reported as a conflict too.  Dwell time, threshold and end stops are
+exactly those of :class:`SlackOLTCLogic` (same :class:`OLTCConfig`, same timer).
 """
 
 from __future__ import annotations
@@ -43,7 +66,16 @@ from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import Any
 
-__all__ = ["TAP_STEP_LOWER_VOLTAGE", "TAP_STEP_RAISE_VOLTAGE", "OLTCConfig", "SlackOLTCLogic"]
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "TAP_STEP_LOWER_VOLTAGE",
+    "TAP_STEP_RAISE_VOLTAGE",
+    "OLTCConfig",
+    "PerNodeSlackOLTCLogic",
+    "SlackOLTCLogic",
+]
 
 #: Relative tap step that lowers the MV busbar voltage (HV-side tap changer: higher position).
 TAP_STEP_LOWER_VOLTAGE = +1
@@ -94,21 +126,8 @@ class OLTCConfig:
             )
 
 
-class SlackOLTCLogic:
-    """Dwell-timed tap commands from the MPC slacks (Section II.B).
-
-    Parameters
-    ----------
-    config : OLTCConfig, optional
-        Dwell time, threshold and end stops (defaults as documented there).
-
-    Attributes
-    ----------
-    n_switches : int
-        Commands issued since the last :meth:`reset`.
-    last_switch_s : float or None
-        Time of the last command (s).
-    """
+class _DwellTimedLogic:
+    """The dwell timer and end stops shared by the slack-driven logics (module docstring)."""
 
     def __init__(self, config: OLTCConfig | None = None) -> None:
         cfg = OLTCConfig() if config is None else config
@@ -134,6 +153,50 @@ class SlackOLTCLogic:
     def armed_since_s(self) -> float | None:
         """Start of the running dwell timer (s), ``None`` if nothing is armed."""
         return self._since_s
+
+    def _check_time_and_tap(self, t: float, tap_pos: int) -> None:
+        if self._last_t_s is not None and t <= self._last_t_s:
+            raise ValueError(f"t_s must increase, got {t} after {self._last_t_s}")
+        if not _is_int(tap_pos):
+            raise ValueError(f"tap_pos must be an int, got {tap_pos!r}")
+        cfg = self.config
+        if not cfg.tap_min <= tap_pos <= cfg.tap_max:
+            raise ValueError(f"tap_pos {tap_pos} outside [{cfg.tap_min}, {cfg.tap_max}]")
+
+    def _timed(self, t: float, wanted: int, tap_pos: int) -> int:
+        """Advance the dwell timer with the condition ``wanted`` seen at ``t``; the command."""
+        cfg = self.config
+        self._last_t_s = t
+        if wanted == 0:
+            self._direction, self._since_s = 0, None
+            return 0
+        if wanted != self._direction or self._since_s is None:
+            self._direction, self._since_s = wanted, t  # (re)arm
+        if t - self._since_s < cfg.dwell_time_s - _TIME_TOL_S:
+            return 0
+        if not cfg.tap_min <= tap_pos + wanted <= cfg.tap_max:
+            return 0  # end stop: stay armed, no command
+        self._since_s = t  # the dwell timer restarts after a switch
+        self.n_switches += 1
+        self.last_switch_s = t
+        return wanted
+
+
+class SlackOLTCLogic(_DwellTimedLogic):
+    """Dwell-timed tap commands from the MPC slacks (Section II.B).
+
+    Parameters
+    ----------
+    config : OLTCConfig, optional
+        Dwell time, threshold and end stops (defaults as documented there).
+
+    Attributes
+    ----------
+    n_switches : int
+        Commands issued since the last :meth:`reset`.
+    last_switch_s : float or None
+        Time of the last command (s).
+    """
 
     def condition(self, eps1: float, eps2: float) -> int:
         """The tap step the slacks ask for *now*, ignoring dwell time and end stops.
@@ -173,26 +236,166 @@ class SlackOLTCLogic:
         t = float(t_s)
         if not (math.isfinite(t) and math.isfinite(float(eps1)) and math.isfinite(float(eps2))):
             raise ValueError(f"t_s, eps1 and eps2 must be finite, got {t_s}, {eps1}, {eps2}")
-        if self._last_t_s is not None and t <= self._last_t_s:
-            raise ValueError(f"t_s must increase, got {t} after {self._last_t_s}")
-        if not _is_int(tap_pos):
-            raise ValueError(f"tap_pos must be an int, got {tap_pos!r}")
-        cfg = self.config
-        if not cfg.tap_min <= tap_pos <= cfg.tap_max:
-            raise ValueError(f"tap_pos {tap_pos} outside [{cfg.tap_min}, {cfg.tap_max}]")
-        self._last_t_s = t
+        self._check_time_and_tap(t, tap_pos)
+        return self._timed(t, self.condition(eps1, eps2), tap_pos)
 
-        wanted = self.condition(eps1, eps2)
-        if wanted == 0:
-            self._direction, self._since_s = 0, None
-            return 0
-        if wanted != self._direction or self._since_s is None:
-            self._direction, self._since_s = wanted, t  # (re)arm
-        if t - self._since_s < cfg.dwell_time_s - _TIME_TOL_S:
-            return 0
-        if not cfg.tap_min <= tap_pos + wanted <= cfg.tap_max:
-            return 0  # end stop: stay armed, no command
-        self._since_s = t  # the dwell timer restarts after a switch
-        self.n_switches += 1
-        self.last_switch_s = t
-        return wanted
+
+def _node_vector(value: ArrayLike, name: str, n: int | None) -> NDArray[np.float64]:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != 1 or arr.size == 0 or (n is not None and arr.size != n):
+        want = "a non-empty 1-D array" if n is None else f"shape ({n},)"
+        raise ValueError(f"{name} must have {want}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+class PerNodeSlackOLTCLogic(_DwellTimedLogic):
+    """Dwell-timed tap commands from per-node slacks (``slack_mode="per_node"`` MPC).
+
+    Rules in the module docstring ("Per-node slacks"); dwell time, threshold and end stops as
+    :class:`SlackOLTCLogic`.
+
+    Parameters
+    ----------
+    config : OLTCConfig, optional
+        Dwell time, threshold and end stops.
+    tap_voltage_step_pu : float, optional
+        Voltage change of one tap at the controlled nodes (p.u., > 0; 0.015 for Table 3's
+        1.5 % steps).  Used only when :meth:`step` is given the per-node margins: a tap is then
+        withheld if a node without a violation is closer than this to the opposite bound.
+        ``None`` (default): the slack rule alone.
+
+    Attributes
+    ----------
+    n_switches : int
+        Commands issued since the last :meth:`reset`.
+    last_switch_s : float or None
+        Time of the last command (s).
+    n_conflicts : int
+        Samples since the last :meth:`reset` at which a tap was wanted but withheld because
+        nodes need opposite directions (or, with margins, the tap would push a node out).
+    conflict : bool
+        Whether the last sample was such a conflict.
+    conflict_nodes : tuple of int
+        At the last conflict sample: the indices of the nodes that block the tap (the other
+        direction's violated nodes, or those without margin); empty otherwise.
+    """
+
+    def __init__(
+        self, config: OLTCConfig | None = None, *, tap_voltage_step_pu: float | None = None
+    ) -> None:
+        if tap_voltage_step_pu is not None and (
+            not isinstance(tap_voltage_step_pu, Real)
+            or isinstance(tap_voltage_step_pu, bool)
+            or not math.isfinite(tap_voltage_step_pu)
+            or tap_voltage_step_pu <= 0
+        ):
+            raise ValueError(
+                f"tap_voltage_step_pu must be a finite number > 0 or None, got "
+                f"{tap_voltage_step_pu!r}"
+            )
+        self.tap_voltage_step_pu = (
+            None if tap_voltage_step_pu is None else float(tap_voltage_step_pu)
+        )
+        super().__init__(config)
+
+    def reset(self) -> None:
+        """Forget the armed condition, the last switch, the last time and the conflicts."""
+        super().reset()
+        self.n_conflicts = 0
+        self.conflict = False
+        self.conflict_nodes: tuple[int, ...] = ()
+
+    def condition(
+        self,
+        eps1_nodes: ArrayLike,
+        eps2_nodes: ArrayLike,
+        margin_lo_pu: ArrayLike | None = None,
+        margin_hi_pu: ArrayLike | None = None,
+    ) -> tuple[int, tuple[int, ...]]:
+        """The tap step the slacks ask for *now* and the nodes blocking it, if any.
+
+        Parameters
+        ----------
+        eps1_nodes, eps2_nodes : array_like, shape (ny,)
+            Lower / upper slacks per node (p.u., >= 0).
+        margin_lo_pu, margin_hi_pu : array_like, shape (ny,), optional
+            Per node, the predicted distance to the lower / upper bound (p.u., e.g. the minimum
+            over the horizon of ``y_pred - Y_min`` / ``Y_max - y_pred``).  Used only with
+            ``tap_voltage_step_pu``; give both or neither.
+
+        Returns
+        -------
+        (int, tuple of int)
+            ``(+1, ())`` lower the voltage, ``(-1, ())`` raise it, ``(0, ())`` nothing wanted,
+            ``(0, nodes)`` a tap is wanted but ``nodes`` block it (a conflict).
+        """
+        e1 = _node_vector(eps1_nodes, "eps1_nodes", None)
+        e2 = _node_vector(eps2_nodes, "eps2_nodes", e1.size)
+        if (margin_lo_pu is None) != (margin_hi_pu is None):
+            raise ValueError("give both margin_lo_pu and margin_hi_pu, or neither")
+        thr = self.config.threshold_pu
+        hi, lo = e2 > thr, e1 > thr
+        if hi.any() and lo.any():
+            # every node on the other side blocks either direction
+            return 0, tuple(int(i) for i in np.flatnonzero(hi | lo))
+        if not (hi.any() or lo.any()):
+            return 0, ()
+        wanted = TAP_STEP_LOWER_VOLTAGE if hi.any() else TAP_STEP_RAISE_VOLTAGE
+        if self.tap_voltage_step_pu is not None and margin_lo_pu is not None:
+            m_lo = _node_vector(margin_lo_pu, "margin_lo_pu", e1.size)
+            m_hi = _node_vector(margin_hi_pu, "margin_hi_pu", e1.size)
+            # lowering the voltage moves every node towards its lower bound, raising towards the
+            # upper one; the nodes that ask for the tap are exempt (they are outside already)
+            margin = m_lo if wanted == TAP_STEP_LOWER_VOLTAGE else m_hi
+            asking = hi if wanted == TAP_STEP_LOWER_VOLTAGE else lo
+            blocked = (~asking) & (margin < self.tap_voltage_step_pu)
+            if blocked.any():
+                return 0, tuple(int(i) for i in np.flatnonzero(blocked))
+        return wanted, ()
+
+    def step(
+        self,
+        t_s: float,
+        eps1_nodes: ArrayLike,
+        eps2_nodes: ArrayLike,
+        tap_pos: int,
+        *,
+        margin_lo_pu: ArrayLike | None = None,
+        margin_hi_pu: ArrayLike | None = None,
+    ) -> int:
+        """Sample the per-node condition at ``t_s`` and return the tap step to apply now.
+
+        Parameters
+        ----------
+        t_s : float
+            Current time (s); strictly increasing between calls (until :meth:`reset`).
+        eps1_nodes, eps2_nodes : array_like, shape (ny,)
+            The MPC step's per-node slacks (``MPCStepResult.eps1_nodes`` / ``eps2_nodes``).
+        tap_pos : int
+            Current tap position, within ``[tap_min, tap_max]``.
+        margin_lo_pu, margin_hi_pu : array_like, shape (ny,), optional
+            See :meth:`condition`.
+
+        Returns
+        -------
+        int
+            ``+1`` (higher tap, lowers the MV voltage), ``-1`` (raises it) or ``0``.  A conflict
+            counts as "no condition" for the dwell timer (it disarms it).
+
+        Raises
+        ------
+        ValueError
+            On non-finite inputs or wrong shapes, non-increasing time, or a tap position outside
+            the end stops.
+        """
+        t = float(t_s)
+        if not math.isfinite(t):
+            raise ValueError(f"t_s must be finite, got {t_s}")
+        wanted, blocking = self.condition(eps1_nodes, eps2_nodes, margin_lo_pu, margin_hi_pu)
+        self._check_time_and_tap(t, tap_pos)
+        self.conflict = bool(blocking)
+        self.conflict_nodes = blocking
+        self.n_conflicts += self.conflict
+        return self._timed(t, wanted, tap_pos)
