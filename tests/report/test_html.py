@@ -1,10 +1,13 @@
 """The HTML report: written, self-contained, with every section and plot; rendered in Chromium.
 
 The unit tests run on a small synthetic reproduction folder (two runs, written here in the same
-format as ``mvmpc reproduce``) and on a real ``mvmpc simulate`` folder (``examples/minimal.yaml``).
-The browser test opens the synthetic report from disk in headless Chromium (skipped when no
-``chromium`` binary is installed), checks in the rendered DOM that plotly drew every plot and that
-no script error was recorded, and saves a screenshot to ``tests/artifacts/report_screenshot.png``.
+format as ``mvmpc reproduce``), on a real ``mvmpc simulate`` folder (``examples/minimal.yaml``), on
+a synthetic comparison folder (five strategies × two runs, one failed, in the format
+``mvmpc compare`` writes) and on a real one-strategy ``mvmpc compare --quick`` folder.
+The browser tests open the synthetic reports from disk in headless Chromium (skipped when no
+``chromium`` binary is installed), check in the rendered DOM that plotly drew every plot, that the
+KPI table sorts and that no script error was recorded, and save screenshots to
+``tests/artifacts/report_screenshot.png`` and ``tests/artifacts/compare_report_screenshot.png``.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ import pytest
 
 from mvmpc.network import control_setup
 from mvmpc.report.html import (
+    COMPARE_CHARTS,
+    COMPARE_SECTIONS,
     HTML_FILE,
     MAX_POINTS,
     SECTIONS,
@@ -33,6 +38,7 @@ from mvmpc.report.html import (
     write_html_report,
 )
 from mvmpc.report.kpis import run_kpis
+from mvmpc.scenarios.compare import CSV_COLUMNS, TRACE_COLUMNS, compare, verdict
 
 SETUP = control_setup()
 ROOT = Path(__file__).resolve().parents[2]
@@ -302,22 +308,30 @@ def run_chromium(binary: str, profile: Path, args: list[str], timeout_s: float =
     return proc.returncode, out.decode("utf-8", "replace"), err.decode("utf-8", "replace")
 
 
-# clicks the "final tap" header twice and writes the run order after each click into <body>
-SORT_PROBE = """<script>
+def sort_probe(header: str, key_cells: int = 1) -> str:
+    """A script that clicks the KPI table's ``header`` twice and writes the row order after each
+    click (the first ``key_cells`` cells of each row, joined by "/") into ``<body data-sorted>``."""
+    return """<script>
 (function () {
   var table = document.querySelector("table.sortable");
   var heads = Array.prototype.slice.call(table.querySelectorAll("thead th"));
-  var col = heads.findIndex(function (h) { return h.textContent === "final tap"; });
+  var col = heads.findIndex(function (h) { return h.textContent === HEADER; });
   function order() {
-    return Array.prototype.map.call(table.tBodies[0].rows,
-                                    function (r) { return r.cells[0].textContent; }).join(",");
+    return Array.prototype.map.call(table.tBodies[0].rows, function (r) {
+      return Array.prototype.slice.call(r.cells, 0, KEYS)
+        .map(function (c) { return c.textContent; }).join("/");
+    }).join(",");
   }
   heads[col].click();
   var asc = order();
   heads[col].click();
   document.body.setAttribute("data-sorted", "asc:" + asc + ";desc:" + order());
 })();
-</script>"""
+</script>""".replace("HEADER", json.dumps(header)).replace("KEYS", str(key_cells))
+
+
+# clicks the "final tap" header twice and writes the run order after each click into <body>
+SORT_PROBE = sort_probe("final tap")
 
 
 def test_report_renders_in_headless_chromium(repro_dir: Path, tmp_path: Path):
@@ -370,3 +384,302 @@ def test_report_renders_in_headless_chromium(repro_dir: Path, tmp_path: Path):
     with Image.open(shot) as im:
         colours = im.convert("RGB").resize((140, 300)).getcolors(maxcolors=1 << 16)
     assert colours is not None and len(colours) > 50  # drawn, not a blank page
+
+
+# ------------------------------------------------------------------------- comparison folder
+
+CMP_RUNS = ("exp1_7am", "exp2_7am")
+CMP_STRATEGIES = ("no_control", "qu_eu", "relay", "mpc_paper", "mpc_exact")
+CMP_FAILED = ("exp2_7am", "qu_eu")
+CMP_LABELS = {"no_control": "no control (unity pf, fixed tap)", "qu_eu": "Q(U) European linear",
+              "relay": "OLTC relay N02", "mpc_paper": "paper MPC (λ = 0)",
+              "mpc_exact": "exact-penalty MPC (λ = 1000)"}
+
+
+def synthetic_compare_table() -> pd.DataFrame:
+    """``compare.csv`` rows: distinct KPIs per strategy and run; one failed row (NaN KPIs)."""
+    rows = []
+    for j, run in enumerate(CMP_RUNS):
+        for i, s in enumerate(CMP_STRATEGIES):
+            scale = (5 - i) * (1.0 + 0.37 * j)  # the MPCs best, every value distinct
+            row = {c: np.nan for c in CSV_COLUMNS}
+            row.update({
+                "strategy": s, "run": run, "experiment": j + 1, "hour": "7am", "status": "ok",
+                "error": np.nan, "violation_integral_pus": 0.0123456 * scale,
+                "violation_integral_ctrl_pus": 0.01 * scale, "time_outside_s": 10.0 * scale,
+                "time_outside_strict_s": 10.5 * scale, "max_violation_pu": 0.001 * scale,
+                "max_abs_dev_pu": 0.09 + 0.001 * scale, "v_max_pu": 1.1 + 0.001 * scale,
+                "v_min_pu": 0.98, "n18_max_pu": 1.1 + 0.001 * scale, "n18_final_pu": 1.09,
+                "tap_operations": 2 if s in ("relay", "mpc_exact") else 0,
+                "losses_mwh": 0.02 + 0.001 * i, "dg_q_energy_mvarh": 0.1 * i,
+                "slack_time_s": 12.0 if s.startswith("mpc") else np.nan,
+                "step_time_median_us": 3.0 + 10 * i, "osc_reversals": 1 if i == 3 else 0,
+                "pf_tv": 0.01 * i, "fallbacks": 0, "wall_s": 0.5,
+            })
+            if (run, s) == CMP_FAILED:
+                for k in ("violation_integral_pus", "time_outside_s", "max_abs_dev_pu"):
+                    row[k] = np.nan
+                row.update({"status": "failed", "error": "power flow did not converge"})
+            rows.append(row)
+    return pd.DataFrame(rows)[list(CSV_COLUMNS)]
+
+
+def synthetic_traces() -> pd.DataFrame:
+    """``compare_traces.csv``: N18, the worst bus N25 and the tap, 1-s samples over 200 s."""
+    t = np.arange(0.0, 201.0, 1.0)
+    parts = []
+    for run in CMP_RUNS:
+        for i, s in enumerate(CMP_STRATEGIES):
+            parts.append(pd.DataFrame({
+                "run": run, "strategy": s, "t_s": t,
+                "v_n18_pu": 1.1 + 0.01 * np.exp(-t / (20.0 + 10 * i)) - 0.002 * i,
+                "worst_node": "N25", "v_worst_pu": 0.91 - 0.005 * np.sin(t / 30.0) + 0.002 * i,
+                "tap_pos": np.where(t > 40 + 20 * i, -2, -3) if i >= 2 else np.full(t.size, -3),
+            }))
+    return pd.concat(parts, ignore_index=True)[list(TRACE_COLUMNS)]
+
+
+def synthetic_compare_md(table: pd.DataFrame) -> str:
+    lines = verdict(table).lines
+    return "\n".join([
+        "# mvmpc: the MPC against the DSO baselines", "",
+        "Every strategy on the same benchmark plant and disturbances: exp1_7am, exp2_7am.", "",
+        "Strategies:", "", *(f"- `{s}`: {CMP_LABELS[s]}" for s in CMP_STRATEGIES), "",
+        "## Verdict (machine-generated)", "", *lines, "",
+        "## Results", "", "Voltages assessed on all MV buses N02–N32.", "",
+        "| strategy | run |", "|---|---|", "| no_control | exp1_7am |", "",
+        "## Oscillation metric", "", "For each DG a strategy commands, count the reversals.", "",
+    ])
+
+
+@pytest.fixture(scope="module")
+def compare_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A folder in the format ``mvmpc compare`` writes, synthetic, with every file."""
+    out = tmp_path_factory.mktemp("compare")
+    table = synthetic_compare_table()
+    table.to_csv(out / "compare.csv", index=False, float_format="%.10g")
+    (out / "compare.md").write_text(synthetic_compare_md(table), encoding="utf-8")
+    synthetic_traces().to_csv(out / "compare_traces.csv", index=False, float_format="%.7g")
+    v = verdict(table)
+    info = {
+        "started_utc": "2026-01-02T03:04:05+00:00", "finished_utc": "2026-01-02T03:14:05+00:00",
+        "wall_s": 600.0, "versions": {"mvmpc": "0.1.0", "numpy": np.__version__},
+        "quick": True, "hours": ["7am"], "model": "given", "local_dgs": ["DG4", "DG5"],
+        "band_pu": [0.9, 1.1],
+        "runs": [{"name": r, "experiment": j + 1, "hour": "7am", "duration_s": 200.0,
+                  "worst_node": "N25",
+                  "events": [{"type": "LoadScale", "t_s": 20.0, "load": "N32.2", "factor": 1.5}]}
+                 for j, r in enumerate(CMP_RUNS)],
+        "strategies": {s: {"label": CMP_LABELS[s], "class": "MPCController"
+                           if s.startswith("mpc") else "NoControl",
+                           "mpc": {"lam": 0.0 if s == "mpc_paper" else 1000.0,
+                                   "prediction_horizon": 10} if s.startswith("mpc") else None}
+                       for s in CMP_STRATEGIES},
+        "verdict": v.as_dict(), "statement": "\n".join(v.lines),
+    }
+    (out / "compare.json").write_text(json.dumps(info, indent=2), encoding="utf-8")
+    for r in CMP_RUNS:
+        (out / f"kpis_{r}.png").write_bytes(PNG + b"\0" * 64)
+    write_html_report(out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def compare_html(compare_dir: Path) -> str:
+    return (compare_dir / HTML_FILE).read_text(encoding="utf-8")
+
+
+def section(page: str, sid: str) -> str:
+    return page.split(f'<section id="{sid}">', 1)[1].split("\n</section>", 1)[0]
+
+
+def test_compare_report_is_self_contained_with_every_section_and_plot(compare_dir: Path,
+                                                                      compare_html: str):
+    assert_self_contained(compare_html)
+    from plotly.offline import get_plotlyjs
+
+    assert compare_html.count(get_plotlyjs()[:200]) == 1
+    assert "<title>mvmpc: the MPC against the DSO baselines</title>" in compare_html
+    for sid, title in COMPARE_SECTIONS.items():
+        assert f'<section id="{sid}"><h2>{title}</h2>' in compare_html, title
+        assert f'<a href="#{sid}">{title}</a>' in compare_html  # contents
+    assert plot_div_ids(compare_html) == ["plot-kpi-bars",
+                                          *(f"plot-traces-{r}" for r in CMP_RUNS)]
+    assert '<pre id="js-errors"></pre>' in compare_html
+    assert "network" not in COMPARE_SECTIONS and 'id="plot-network"' not in compare_html
+    assert write_html_report(str(compare_dir)) == compare_dir / HTML_FILE
+
+
+def test_compare_verdict_is_the_machine_generated_statement(compare_html: str):
+    v = section(compare_html, "verdict")
+    # mpc_exact beats every baseline, but one baseline run failed: the statement does not hold
+    assert '<div class="verdict fails">' in v
+    assert "<p>Best MPC variant" in v and "<strong>mpc_exact</strong>" in v
+    assert "<p><strong>No</strong>: it is not true that mpc_exact beats" in v
+    assert "<li>exp2_7am: qu_eu failed (power flow did not converge)</li>" in v
+    assert "<h3>What was compared</h3>" in v
+    assert "<li><code>mpc_paper</code>: paper MPC (λ = 0)</li>" in v
+
+
+def test_compare_kpi_table_has_every_row_formatted_and_sortable(compare_html: str):
+    kpis = section(compare_html, "kpis")
+    table = re.search(r'<table class="sortable kpi compare">.*?</table>', kpis, re.S)
+    assert table is not None
+    rows = re.findall(r"<tr(?: class=failed)?><td", table.group(0))
+    assert len(rows) == len(CMP_RUNS) * len(CMP_STRATEGIES)
+    assert table.group(0).count("<tr class=failed>") == 1
+    heads = re.findall(r"<th [^>]*>([^<]*)</th>", table.group(0))
+    assert heads[:2] == ["strategy", "run"]
+    assert "violation integral (p.u.·s)" in heads and "error" in heads
+    # every numeric column of compare.csv that has a value (all of them here)
+    assert len(heads) == len(CSV_COLUMNS)
+    # numbers formatted, the raw value kept as the sort key
+    ref = 0.0123456 * 5  # no_control, exp1_7am
+    assert f'<td class="num" data-sort="{ref!r}">{ref:.4g}</td>' in table.group(0)
+    assert '<td class="num" data-sort="">—</td>' in table.group(0)  # NaN (failed, slack)
+    assert '<td title="paper MPC (λ = 0)">mpc_paper</td>' in table.group(0)
+    assert '<a href="#traces-exp2_7am">exp2_7am</a>' in table.group(0)
+    assert "Voltages assessed on all MV buses" in kpis  # the definitions of compare.md
+    assert "<h3>Oscillation metric</h3>" in kpis
+    assert "| strategy | run |" not in kpis  # the markdown table is replaced by the HTML one
+
+
+def test_compare_bar_charts_and_traces(compare_html: str):
+    charts = section(compare_html, "charts")
+    for _col, title, _spec in COMPARE_CHARTS:
+        assert f"\"text\":\"{title}\"" in charts, title
+    # one bar trace per strategy and KPI panel, grouped; the y axes switch linear/log
+    assert charts.count('"type":"bar","xaxis"') == len(CMP_STRATEGIES) * len(COMPARE_CHARTS)
+    assert '"barmode":"group"' in charts
+    assert '"label":"log"' in charts and '"yaxis6.type":"log"' in charts
+    traces = section(compare_html, "traces")
+    for r in CMP_RUNS:
+        assert f'<section class="run" id="traces-{r}"><h3>{r}</h3>' in traces
+    assert traces.count("N18 voltage |V| (p.u.), all strategies") == len(CMP_RUNS)
+    assert traces.count("N25 voltage |V| (p.u.): the run's worst MV bus") == len(CMP_RUNS)
+    assert traces.count("OLTC tap position") == len(CMP_RUNS)
+    # three panels per strategy and run (N18, N25, tap), plus a band legend entry per run
+    n_scatter = traces.count('"type":"scatter","xaxis"')
+    assert n_scatter == len(CMP_RUNS) * (3 * len(CMP_STRATEGIES) + 1)
+
+
+def test_compare_provenance(compare_html: str):
+    prov = section(compare_html, "provenance")
+    assert "2026-01-02T03:04:05+00:00" in prov and np.__version__ in prov
+    assert "<th>DGs driven by the local laws</th><td>DG4, DG5</td>" in prov
+    assert "LoadScale at 20 s: load=N32.2, factor=1.5" in prov
+    assert "<th>mpc_exact</th><td>exact-penalty MPC (λ = 1000)</td>" in prov
+    assert "&quot;lam&quot;: 1000.0" in prov and "<details><summary>settings" in prov
+    files = section(compare_html, "files")
+    assert '<a href="compare.csv">compare.csv</a>' in files
+    assert '<a href="compare_traces.csv">' in files
+
+
+def test_compare_folder_without_traces_json_or_markdown(compare_dir: Path, tmp_path: Path):
+    # compare.csv and compare.md only (an older compare): static N18 overlays embedded
+    old = tmp_path / "old"
+    old.mkdir()
+    for name in ("compare.csv", "compare.md"):
+        shutil.copy(compare_dir / name, old / name)
+    (old / "n18_exp1_7am.png").write_bytes(PNG + b"\0" * 64)
+    page = write_html_report(old).read_text(encoding="utf-8")
+    assert_self_contained(page)
+    assert plot_div_ids(page) == ["plot-kpi-bars"]
+    assert '<img class="static" alt="exp1_7am: N18, all strategies" src="data:image/png;base64,'\
+        in page
+    assert "No time series of exp2_7am in the folder." in page
+    assert "compare.json is missing" in page and "compare_traces.csv is missing" in page
+    assert "<strong>No</strong>: it is not true" in page
+    # compare.csv and compare.json only: the verdict comes from compare.json
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for name in ("compare.csv", "compare.json"):
+        shutil.copy(compare_dir / name, bare / name)
+    page = write_html_report(bare).read_text(encoding="utf-8")
+    assert "(from <code>compare.json</code>)" in page and "<p>Best MPC variant" in page
+    assert "<title>mvmpc: the MPC against the DSO baselines</title>" in page
+
+
+def test_compare_folder_errors(compare_dir: Path, tmp_path: Path):
+    with pytest.raises(ValueError, match="instant_s"):
+        write_html_report(compare_dir, instant_s=10.0)
+    (tmp_path / "compare.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match=r"compare\.csv.*'strategy'"):
+        write_html_report(tmp_path)
+    (tmp_path / "compare.csv").write_text("strategy,run\n")
+    with pytest.raises(ValueError, match=r"compare\.csv: has no rows"):
+        write_html_report(tmp_path)
+
+
+def test_real_compare_folder_gets_its_report(tmp_path: Path):
+    """`compare` itself saves the traces and compare.json and writes report.html at its end."""
+    labels: list[str] = []
+    res = compare(tmp_path, quick=True, strategies=["no_control"], figures=False,
+                  progress=labels.append)
+    assert labels[-2:] == ["report", "HTML report"]
+    assert res["files"]["html"] == tmp_path / HTML_FILE
+    traces = pd.read_csv(tmp_path / "compare_traces.csv")
+    assert tuple(traces.columns) == TRACE_COLUMNS
+    assert sorted(set(traces.run)) == sorted(CMP_RUNS) and set(traces.strategy) == {"no_control"}
+    assert traces.groupby("run").size().min() >= 200  # 1-s samples over 200 s
+    info = json.loads((tmp_path / "compare.json").read_text())
+    assert info["strategies"]["no_control"]["class"] == "NoControl"
+    assert info["strategies"]["no_control"]["config"] is not None
+    assert [r["name"] for r in info["runs"]] == list(CMP_RUNS) and info["versions"]["mvmpc"]
+    assert info["hours"] == ["7am"] and info["verdict"]["best_mpc"] is None
+    page = (tmp_path / HTML_FILE).read_text(encoding="utf-8")
+    assert_self_contained(page)
+    assert plot_div_ids(page) == ["plot-kpi-bars", *(f"plot-traces-{r}" for r in CMP_RUNS)]
+    assert "No MPC variant was run: nothing to assess." in page
+    assert "N18 voltage |V| (p.u.), all strategies" in page
+
+
+def test_compare_report_renders_in_headless_chromium(compare_dir: Path, tmp_path: Path):
+    binary = chromium_binary()
+    if binary is None:
+        pytest.skip("no chromium binary (apt-get install chromium) for the browser test")
+    header = "violation integral (p.u.·s)"
+    probe = compare_dir / "report_probe.html"
+    page = (compare_dir / HTML_FILE).read_text(encoding="utf-8")
+    probe.write_text(page.replace("</body>", sort_probe(header, 2) + "</body>"),
+                     encoding="utf-8")
+    rc, dom, err = run_chromium(binary, tmp_path / "profile-dom",
+                                ["--dump-dom", probe.resolve().as_uri()])
+    probe.unlink()
+    assert rc == 0, err[-2000:]
+    errors = re.search(r'<pre id="js-errors"([^>]*)>(.*?)</pre>', dom, re.S)
+    assert errors is not None
+    assert 'data-count="0"' in errors.group(1), errors.group(2)[:2000]
+    assert errors.group(2) == ""
+    n_plots = 1 + len(CMP_RUNS)
+    assert len(re.findall(r'class="plotly-graph-div js-plotly-plot"', dom)) == n_plots
+    assert dom.count('class="main-svg"') >= n_plots
+    # plotly drew the bars and the subplot titles of every figure
+    assert dom.count('class="point"') >= len(CMP_STRATEGIES) * len(COMPARE_CHARTS)
+    for text in ("violation integral (p.u.·s)", "DG reactive energy (Mvarh)",
+                 "N18 voltage |V| (p.u.), all strategies", "OLTC tap position"):
+        assert text in dom, text
+    for title in COMPARE_SECTIONS.values():
+        assert f"<h2>{title}</h2>" in dom, title
+    assert "Uncaught" not in err
+    # sorting by the violation integral: ascending, then descending; the failed row (no value)
+    # stays last both times
+    table = synthetic_compare_table()
+    key = [f"{r.strategy}/{r.run}" for r in table.itertuples()]
+    vi = table["violation_integral_pus"].to_numpy()
+    ok = [i for i in np.argsort(vi, kind="stable") if np.isfinite(vi[i])]
+    na = [i for i in range(len(vi)) if not np.isfinite(vi[i])]
+    asc = ",".join(key[i] for i in ok + na)
+    desc = ",".join(key[i] for i in ok[::-1] + na)
+    sorted_rows = re.search(r'data-sorted="([^"]*)"', dom)
+    assert sorted_rows is not None
+    assert sorted_rows.group(1) == f"asc:{asc};desc:{desc}"
+
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shot = ARTIFACTS / "compare_report_screenshot.png"
+    shot.unlink(missing_ok=True)
+    rc, _out, err = run_chromium(binary, tmp_path / "profile-shot",
+                                 [f"--screenshot={shot}", "--window-size=1400,4000",
+                                  (compare_dir / HTML_FILE).resolve().as_uri()])
+    assert rc == 0, err[-2000:]
+    assert shot.read_bytes()[:8] == PNG

@@ -2,8 +2,8 @@
 
 :func:`write_html_report` reads the folder written by ``mvmpc reproduce`` (``summary.json``, one
 folder per run with ``timeseries.csv``, ``report.md``, ``identification.json``, the model file,
-``fig*.png``) or by ``mvmpc simulate`` (``timeseries.csv`` and ``run.json``) and writes
-``report.html`` beside them:
+``fig*.png``), by ``mvmpc compare`` (``compare.csv``; see below) or by ``mvmpc simulate``
+(``timeseries.csv`` and ``run.json``) and writes ``report.html`` beside them:
 
 * a schematic diagram of the network coloured by the bus voltages at a chosen instant (a slider
   picks the instant, a menu the run), the DGs and the OLTC marked, the controlled nodes labelled;
@@ -13,6 +13,14 @@ folder per run with ``timeseries.csv``, ``report.md``, ``identification.json``, 
 * the KPI table, sortable by clicking a column header;
 * the paper's statements beside what the reproduction shows (``report.md``, rendered);
 * what produced it: versions, configuration, seeds, model file.
+
+For a comparison folder (:data:`COMPARE_SECTIONS`) the page has the machine-generated verdict
+(from ``compare.md``, else ``compare.json``), every row of ``compare.csv`` in a sortable table,
+bar charts of the main KPIs (:data:`COMPARE_CHARTS`) per run grouped by strategy, per run the
+N18 voltage, the run's worst MV bus voltage and the tap position of every strategy overlaid on one
+zoomable time axis (from ``compare_traces.csv``; without it the static ``n18_<run>.png`` is
+embedded), and the provenance ``compare.json`` records (versions, date, runs, strategies and their
+settings).
 
 The page opens offline: plotly.js is embedded once in the page (no CDN, no external font, style
 sheet or script); plots are plotly figures, the only hand-written JavaScript records script errors
@@ -24,6 +32,7 @@ change points, which is exact for a zero-order-hold signal drawn as steps.
 
 from __future__ import annotations
 
+import base64
 import hashlib
 import html
 import itertools
@@ -144,7 +153,8 @@ def _load_output(folder: Path) -> _Output:
         return _load_single_run(folder)
     raise ValueError(
         f"{folder} is not an mvmpc output folder: it has neither {SUMMARY_FILE} (written by "
-        f"`mvmpc reproduce`) nor {TIMESERIES_FILE} with {RUN_FILE} (written by `mvmpc simulate`)"
+        f"`mvmpc reproduce`) nor compare.csv (written by `mvmpc compare`) nor {TIMESERIES_FILE} "
+        f"with {RUN_FILE} (written by `mvmpc simulate`)"
     )
 
 
@@ -947,9 +957,10 @@ def _provenance(out: _Output) -> str:
     return "\n".join(parts)
 
 
-def _files(out: _Output) -> str:
+def _files_list(folder: Path, lead: str) -> str:
+    """``lead`` and the folder's files as relative links (a sub-folder: its time series)."""
     items = []
-    for p in sorted(out.folder.iterdir()):
+    for p in sorted(folder.iterdir()):
         if p.name == HTML_FILE:
             continue
         if p.is_dir():
@@ -960,11 +971,15 @@ def _files(out: _Output) -> str:
             continue
         items.append(f'<li><a href="{_esc(p.name)}">{_esc(p.name)}</a> '
                      f"({p.stat().st_size / 1024:.0f} kB)</li>")
+    return lead + "<ul class=\"files\">" + "".join(items) + "</ul>"
+
+
+def _files(out: _Output) -> str:
     figs = [p.name for p in out.folder.glob("fig*.png")]
     lead = ("<p>The static PNG figures (after the paper's Figures 3–12) are kept beside this page; "
             "links below are relative to the folder.</p>" if figs else
             "<p>Links are relative to the folder.</p>")
-    return lead + "<ul class=\"files\">" + "".join(items) + "</ul>"
+    return _files_list(out.folder, lead)
 
 
 def _run_title(run: _Run) -> str:
@@ -1171,6 +1186,15 @@ ul.files { columns: 3; column-gap: 28px; font-size: 13.5px; }
 pre.json { background: #f6f8fa; padding: 10px; font-size: 12.5px; overflow-x: auto;
            max-height: 420px; }
 code { background: #f1f3f4; padding: 0 3px; border-radius: 3px; font-size: 90%; }
+tr.failed td { background: #fdecea; }
+div.verdict { border-left: 5px solid #9aa0a6; background: #f8f9fa; padding: 4px 16px;
+              margin: 8px 0 14px; }
+div.verdict.holds { border-left-color: #1e8e3e; background: #e8f5e9; }
+div.verdict.fails { border-left-color: #c5221f; background: #fdecea; }
+div.verdict p { margin: 8px 0; }
+img.static { max-width: 100%; height: auto; }
+details summary { cursor: pointer; color: var(--accent); }
+table.strategies td { max-width: 640px; }
 #js-errors { color: #b00020; white-space: pre-wrap; }
 #js-errors:empty { display: none; }
 """
@@ -1229,6 +1253,568 @@ document.querySelectorAll("table.sortable").forEach(function (table) {
 """
 
 
+# --------------------------------------------------------------------------------- comparison
+
+COMPARE_CSV = "compare.csv"
+COMPARE_MD = "compare.md"
+COMPARE_JSON = "compare.json"
+COMPARE_TRACES = "compare_traces.csv"
+
+COMPARE_SECTIONS: dict[str, str] = {
+    "verdict": "Verdict",
+    "kpis": "Key performance indicators",
+    "charts": "KPIs per run and strategy",
+    "traces": "Voltages and tap position per run",
+    "provenance": "What produced this report",
+    "files": "Files in this folder",
+}
+"""Section ids and titles of a comparison page (``mvmpc compare``), in order."""
+
+COMPARE_CHARTS: tuple[tuple[str, str, str], ...] = (
+    # column of compare.csv, panel title, hover format
+    ("violation_integral_pus", "violation integral (p.u.·s)", ".4g"),
+    ("time_outside_s", "time outside the band (s)", ".1f"),
+    ("max_abs_dev_pu", "max |V − 1| (p.u.)", ".4f"),
+    ("tap_operations", "tap operations", ".0f"),
+    ("losses_mwh", "network losses (MWh)", ".4f"),
+    ("dg_q_energy_mvarh", "DG reactive energy (Mvarh)", ".3f"),
+)
+"""The KPIs drawn as bar charts on a comparison page, one panel each."""
+
+_COMPARE_COLUMNS: dict[str, tuple[str, str, str]] = {
+    # column: (header, format ("" = text), header tooltip)
+    "strategy": ("strategy", "", "the controller (description: hover the name)"),
+    "run": ("run", "", "operating point × disturbance set"),
+    "experiment": ("exp.", ".0f", "1: Table 1 disturbances; 2: loads N03 and N18 off at 180 s"),
+    "hour": ("hour", "", "operating point"),
+    "status": ("status", "", "ok, or why the run stopped"),
+    "violation_integral_pus": ("violation integral (p.u.·s)", ".4g",
+                               "∫ Σ_MV buses max(0, V − Vmax, Vmin − V) dt"),
+    "violation_integral_ctrl_pus": ("violation integral, controlled nodes (p.u.·s)", ".4g",
+                                    "the same over the eleven controlled nodes only"),
+    "time_outside_s": ("time outside (s)", ".1f",
+                       "time with any MV bus more than 1e-4 p.u. outside the band"),
+    "time_outside_strict_s": ("time outside, strict (s)", ".1f",
+                              "time with any MV bus outside the band (no tolerance)"),
+    "max_violation_pu": ("max violation (p.u.)", ".4f", "largest distance outside the band"),
+    "max_abs_dev_pu": ("max |V − 1| (p.u.)", ".4f", "largest |V − 1| over the MV buses"),
+    "v_max_pu": ("V max (p.u.)", ".4f", "highest MV bus voltage"),
+    "v_min_pu": ("V min (p.u.)", ".4f", "lowest MV bus voltage"),
+    "n18_max_pu": ("N18 max (p.u.)", ".4f", "highest voltage at N18"),
+    "n18_final_pu": ("N18 final (p.u.)", ".4f", "voltage at N18 at the end of the run"),
+    "tap_operations": ("tap operations", ".0f", "executed tap changes"),
+    "losses_mwh": ("losses (MWh)", ".4f", "∫ network losses dt"),
+    "dg_q_energy_mvarh": ("DG Q energy (Mvarh)", ".3f", "∫ Σ_all DGs |Q| dt"),
+    "slack_time_s": ("slack time (s)", ".0f", "time with an MPC slack above 1e-4 p.u."),
+    "step_time_median_us": ("step (µs, median)", ".1f", "median controller wall time per step"),
+    "osc_reversals": ("reversals", ".0f",
+                      "largest number of reversals of a DG's reactive-power command over the "
+                      "last 200 s (oscillation metric)"),
+    "pf_tv": ("pf total variation", ".4f", "Σ_DG Σ_k |pf_k − pf_k−1| over the last 200 s"),
+    "fallbacks": ("fallbacks", ".0f", "controller steps that fell back to the last command"),
+    "wall_s": ("wall (s)", ".2f", "wall time of the run"),
+    "error": ("error", "", "why the run failed"),
+}
+
+_STRATEGY_COLOURS = list(qualitative.D3) + list(qualitative.Dark24)
+
+
+@dataclass
+class _Comparison:
+    """What was read from a folder written by ``mvmpc compare``."""
+
+    folder: Path
+    table: pd.DataFrame
+    runs: list[str]
+    strategies: list[str]
+    md: str | None = None
+    info: dict[str, Any] | None = None
+    traces: pd.DataFrame | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def _read_csv(path: Path, required: Sequence[str], what: str) -> pd.DataFrame:
+    try:
+        df = pd.read_csv(path)
+    except (OSError, ValueError, pd.errors.ParserError) as exc:
+        raise ValueError(f"{path}: cannot read it as CSV ({type(exc).__name__}: {exc})") from exc
+    missing = [c for c in required if c not in df]
+    if missing:
+        raise ValueError(f"{path}: not {what}: it has no column "
+                         + ", ".join(repr(c) for c in missing))
+    return df
+
+
+def _load_comparison(folder: Path) -> _Comparison:
+    csv_path = folder / COMPARE_CSV
+    table = _read_csv(csv_path, ("strategy", "run"), "a comparison table (mvmpc compare)")
+    if table.empty:
+        raise ValueError(f"{csv_path}: has no rows")
+    table["strategy"] = table["strategy"].astype(str)
+    table["run"] = table["run"].astype(str)
+    cmp = _Comparison(folder, table, list(dict.fromkeys(table["run"])),
+                      list(dict.fromkeys(table["strategy"])))
+    md_path = folder / COMPARE_MD
+    if md_path.is_file():
+        cmp.md = md_path.read_text(encoding="utf-8")
+    json_path = folder / COMPARE_JSON
+    if json_path.is_file():
+        cmp.info = _read_json(json_path)
+    else:
+        cmp.notes.append(f"{COMPARE_JSON} is missing (written by mvmpc compare since the HTML "
+                         "report): versions, date and strategy settings are unknown.")
+    traces_path = folder / COMPARE_TRACES
+    if traces_path.is_file():
+        tr = _read_csv(traces_path, ("run", "strategy", "t_s"),
+                       "a trace file of mvmpc compare")
+        tr["run"] = tr["run"].astype(str)
+        tr["strategy"] = tr["strategy"].astype(str)
+        cmp.traces = tr
+    return cmp
+
+
+def _md_parts(text: str) -> tuple[str | None, str, dict[str, str]]:
+    """(``# title``, the text before the first ``##``, {``##`` heading: its text})."""
+    title = None
+    intro: list[str] = []
+    parts: dict[str, list[str]] = {}
+    current = intro
+    for line in text.splitlines():
+        m = re.match(r"^(#{1,2})\s+(.*?)\s*$", line)
+        if m and len(m.group(1)) == 1 and title is None:
+            title = m.group(2)
+        elif m and len(m.group(1)) == 2:
+            current = parts.setdefault(m.group(2), [])
+        else:
+            current.append(line)
+    return title, "\n".join(intro).strip(), {k: "\n".join(v).strip() for k, v in parts.items()}
+
+
+def _verdict_lines(cmp: _Comparison) -> tuple[list[str], str]:
+    """The machine-generated verdict lines and where they come from."""
+    if cmp.md:
+        for heading, body in _md_parts(cmp.md)[2].items():
+            if heading.lower().startswith("verdict"):
+                lines = [ln.strip() for ln in body.splitlines() if ln.strip()]
+                if lines:
+                    return lines, COMPARE_MD
+    info = cmp.info or {}
+    verdict = info.get("verdict") if isinstance(info.get("verdict"), Mapping) else {}
+    lines = verdict.get("lines") or str(info.get("statement") or "").splitlines()
+    return [str(ln).strip() for ln in lines if str(ln).strip()], COMPARE_JSON
+
+
+def _lines_html(lines: Sequence[str]) -> str:
+    """Markdown lines, each its own paragraph; consecutive ``- `` lines one bullet list."""
+    out: list[str] = []
+    items: list[str] = []
+    for line in [*lines, ""]:
+        if re.match(r"^[-*]\s+", line):
+            items.append(re.sub(r"^[-*]\s+", "", line))
+            continue
+        if items:
+            out.append("<ul>" + "".join(f"<li>{_inline_md(i)}</li>" for i in items) + "</ul>")
+            items = []
+        if line:
+            out.append(f"<p>{_inline_md(line)}</p>")
+    return "\n".join(out)
+
+
+def _verdict_section(cmp: _Comparison) -> str:
+    lines, source = _verdict_lines(cmp)
+    if not lines:
+        return (f'<p class="note">No verdict: {COMPARE_MD} has no verdict section and '
+                f"{COMPARE_JSON} no statement.</p>")
+    info = cmp.info or {}
+    holds = (info.get("verdict") or {}).get("holds") if isinstance(info.get("verdict"),
+                                                                   Mapping) else None
+    if holds is None:
+        text = " ".join(lines)
+        holds = True if "**Yes**" in text else False if "**No**" in text else None
+    cls = {True: "holds", False: "fails", None: "open"}[holds]
+    html_ = (f'<p class="caption">Machine-generated by <code>mvmpc compare</code> (from '
+             f"<code>{_esc(source)}</code>).</p>"
+             f'<div class="verdict {cls}">{_lines_html(lines)}</div>')
+    if cmp.md:
+        intro = _md_parts(cmp.md)[1]
+        if intro:
+            html_ += "<h3>What was compared</h3>" + markdown_to_html(intro)
+    return html_
+
+
+def _cell_value(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and math.isnan(x):
+        return None
+    return x
+
+
+def _compare_table(cmp: _Comparison) -> str:
+    table = cmp.table
+    labels = _strategy_labels(cmp)
+    cols = [c for c in table.columns
+            if c in ("strategy", "run")
+            or table[c].map(lambda x: _cell_value(x) not in (None, "")).any()]
+    specs = []
+    for c in cols:
+        label, fmt, tip = _COMPARE_COLUMNS.get(c, (c, "", ""))
+        if c not in _COMPARE_COLUMNS and pd.api.types.is_numeric_dtype(table[c]):
+            fmt = ".4g"
+        specs.append((c, label, fmt, tip))
+    head = "".join(
+        f'<th data-type="{"num" if fmt else "text"}" title="{_esc(tip or "sort by this column")}"'
+        f">{_esc(label)}</th>" for _c, label, fmt, tip in specs)
+    body = []
+    for _, row in table.iterrows():
+        cells = []
+        for c, _label, fmt, _tip in specs:
+            val = _cell_value(row[c])
+            if c == "strategy":
+                tip = labels.get(str(val), "")
+                cells.append(f'<td title="{_esc(tip)}">{_esc(val)}</td>')
+                continue
+            if c == "run":
+                cells.append(f'<td><a href="#traces-{_slug(str(val))}">{_esc(val)}</a></td>')
+                continue
+            if fmt and not isinstance(val, int | float | type(None)):
+                val = pd.to_numeric(val, errors="coerce")
+                val = None if pd.isna(val) else float(val)
+            shown, sort = _fmt(val, fmt) if fmt else (("—", "") if val is None else (str(val),
+                                                                                     ""))
+            cls = ' class="num"' if fmt else ""
+            cells.append(f'<td{cls} data-sort="{_esc(sort)}">{_esc(shown)}</td>')
+        failed = str(row.get("status", "ok")) not in ("ok", "nan")
+        body.append(f'<tr{" class=failed" if failed else ""}>' + "".join(cells) + "</tr>")
+    return (f'<table class="sortable kpi compare"><thead><tr>{head}</tr></thead>'
+            f"<tbody>{''.join(body)}</tbody></table>")
+
+
+def _strategy_labels(cmp: _Comparison) -> dict[str, str]:
+    strategies = (cmp.info or {}).get("strategies")
+    out: dict[str, str] = {}
+    if isinstance(strategies, Mapping):
+        for name, entry in strategies.items():
+            if isinstance(entry, Mapping) and entry.get("label"):
+                out[str(name)] = str(entry["label"])
+    if cmp.md:  # "- `name`: label" in the intro of compare.md
+        for m in re.finditer(r"^[-*]\s+`([^`]+)`:\s*(.+)$", _md_parts(cmp.md)[1], re.M):
+            out.setdefault(m.group(1), m.group(2).strip())
+    return out
+
+
+def _strategy_colours(strategies: Sequence[str]) -> dict[str, str]:
+    return {s: _STRATEGY_COLOURS[i % len(_STRATEGY_COLOURS)] for i, s in enumerate(strategies)}
+
+
+def _kpi_bars_figure(cmp: _Comparison) -> go.Figure | None:
+    """One panel per :data:`COMPARE_CHARTS` KPI: bars per run, grouped by strategy."""
+    charts = [c for c in COMPARE_CHARTS if c[0] in cmp.table]
+    if not charts:
+        return None
+    n_cols = 2 if len(charts) > 1 else 1
+    n_rows = math.ceil(len(charts) / n_cols)
+    row_h, gap = 300, 80
+    total = n_rows * row_h + (n_rows - 1) * gap + 150
+    fig = make_subplots(rows=n_rows, cols=n_cols, subplot_titles=[c[1] for c in charts],
+                        vertical_spacing=gap / total, horizontal_spacing=0.08)
+    colours = _strategy_colours(cmp.strategies)
+    labels = _strategy_labels(cmp)
+    sub = cmp.table.set_index(["run", "strategy"])
+    sub = sub[~sub.index.duplicated(keep="last")]
+    for s in cmp.strategies:
+        for k, (col, title, spec) in enumerate(charts):
+            vals, status = [], []
+            for r in cmp.runs:
+                if (r, s) in sub.index:
+                    v = pd.to_numeric(sub.at[(r, s), col], errors="coerce")
+                    vals.append(None if pd.isna(v) else float(v))
+                    status.append(str(sub.at[(r, s), "status"]) if "status" in sub else "")
+                else:
+                    vals.append(None)
+                    status.append("not run")
+            fig.add_trace(go.Bar(
+                x=cmp.runs, y=vals, name=s, legendgroup=s, showlegend=k == 0,
+                marker_color=colours[s], customdata=[[st, labels.get(s, "")] for st in status],
+                hovertemplate=f"<b>{_esc(s)}</b> %{{customdata[1]}}<br>%{{x}}: "
+                              f"%{{y:{spec}}} — {_esc(title)}<br>status %{{customdata[0]}}"
+                              "<extra></extra>"),
+                row=k // n_cols + 1, col=k % n_cols + 1)
+    axes = [f"yaxis{'' if i == 0 else i + 1}" for i in range(len(charts))]
+    buttons = [{"label": kind, "method": "relayout",
+                "args": [{f"{ax}.type": kind for ax in axes}]} for kind in ("linear", "log")]
+    fig.update_annotations(font_size=13)
+    fig.update_layout(
+        template=_TEMPLATE, height=total, barmode="group", bargap=0.18, bargroupgap=0.04,
+        margin={"l": 60, "r": 200, "t": 90, "b": 50}, hovermode="closest",
+        legend={"title": {"text": "strategy"}, "x": 1.01, "xanchor": "left", "y": 1.0},
+        updatemenus=[{"type": "buttons", "direction": "right", "buttons": buttons,
+                      "x": 0.0, "xanchor": "left", "y": 1.0 + 70 / total, "yanchor": "bottom",
+                      "showactive": True, "active": 0}],
+    )
+    fig.add_annotation(text="y axes:", x=-0.055, y=1.0 + 78 / total, xref="paper",
+                       yref="paper", showarrow=False, xanchor="left", yanchor="bottom")
+    return fig
+
+
+def _band(cmp: _Comparison) -> tuple[float, float]:
+    band = (cmp.info or {}).get("band_pu")
+    if isinstance(band, list | tuple) and len(band) == 2 and all(
+            isinstance(b, int | float) for b in band):
+        return float(band[0]), float(band[1])
+    setup = control_setup()
+    return float(setup.v_min_pu), float(setup.v_max_pu)
+
+
+def _traces_figure(cmp: _Comparison, run: str, frame: pd.DataFrame) -> go.Figure | None:
+    """N18, the run's worst MV bus and the tap position of every strategy, one time axis."""
+    v_min, v_max = _band(cmp)
+    worst = ""
+    if "worst_node" in frame and frame["worst_node"].notna().any():
+        worst = str(frame["worst_node"].dropna().iloc[0])
+    rows: list[tuple[str, str, int]] = []
+    if "v_n18_pu" in frame and frame["v_n18_pu"].notna().any():
+        rows.append(("v_n18_pu", "N18 voltage |V| (p.u.), all strategies; band dash-dotted",
+                     320))
+    if worst and worst != "N18" and "v_worst_pu" in frame and frame["v_worst_pu"].notna().any():
+        rows.append(("v_worst_pu", f"{worst} voltage |V| (p.u.): the run's worst MV bus "
+                                   "(largest violation integral over the strategies)", 320))
+    if "tap_pos" in frame and frame["tap_pos"].notna().any():
+        rows.append(("tap_pos", "OLTC tap position (higher = lower MV busbar voltage)", 170))
+    if not rows:
+        return None
+    gap = 62
+    total = sum(h for _, _, h in rows) + gap * (len(rows) - 1) + 110
+    fig = make_subplots(rows=len(rows), cols=1, shared_xaxes=True,
+                        vertical_spacing=gap / total if len(rows) > 1 else 0.0,
+                        row_heights=[h for _, _, h in rows],
+                        subplot_titles=[title for _, title, _ in rows])
+    colours = _strategy_colours(cmp.strategies)
+    t_all: list[float] = []
+    for r, (col, _title, _h) in enumerate(rows, start=1):
+        plotted = []
+        for s in cmp.strategies:
+            df = frame[frame["strategy"] == s]
+            if df.empty:
+                continue
+            t = df["t_s"].to_numpy(dtype=float)
+            y = df[col].to_numpy(dtype=float)
+            if not np.isfinite(y).any():
+                continue
+            t_all += [float(t[0]), float(t[-1])]
+            mpc = s.startswith("mpc")
+            line = {"color": colours[s], "width": 2.2 if mpc else 1.4,
+                    "dash": "dash" if s.endswith("exact") else None}
+            if col == "tap_pos":
+                fig.add_trace(go.Scatter(
+                    **_held_xy(t, y, dropna=True), name=s, legendgroup=s, showlegend=r == 1,
+                    mode="lines", line=line, hovertemplate=f"{_esc(s)}: tap %{{y:.0f}}"
+                    "<extra></extra>"), row=r, col=1)
+            else:
+                plotted.append(y)
+                fig.add_trace(go.Scatter(
+                    **_xy(t, y), name=s, legendgroup=s, showlegend=r == 1, mode="lines",
+                    line=line, hovertemplate=f"{_esc(s)}: %{{y:.4f}} p.u.<extra></extra>"),
+                    row=r, col=1)
+        if col == "tap_pos":
+            fig.update_yaxes(dtick=1, row=r, col=1)
+        elif plotted:
+            for level in (v_min, v_max):
+                fig.add_hline(y=level, line=_BAND_LINE, row=r, col=1)
+            fig.update_yaxes(range=_near_band_range(plotted, v_min, v_max), row=r, col=1)
+    fig.add_trace(go.Scatter(x=[None], y=[None], mode="lines", name=f"band {v_min:g}–{v_max:g}",
+                             line=_BAND_LINE, legendgroup="band"), row=1, col=1)
+    fig.update_xaxes(showticklabels=True)
+    fig.update_xaxes(title_text="t (s)", row=len(rows), col=1)
+    if t_all:
+        fig.update_xaxes(range=[min(t_all), max(t_all)])
+    fig.update_annotations(font_size=12, xanchor="left", x=0.0)
+    fig.update_layout(template=_TEMPLATE, height=total, hovermode="x unified",
+                      margin={"l": 60, "r": 190, "t": 40, "b": 50}, uirevision=run,
+                      legend={"x": 1.01, "xanchor": "left", "y": 1.0, "font": {"size": 11},
+                              "title": {"text": "strategy"}})
+    return fig
+
+
+def _near_band_range(values: Iterable[np.ndarray], v_min: float, v_max: float) -> list[float]:
+    """The range of the values, widened to a band limit they come within 0.03 p.u. of."""
+    arr = np.concatenate([np.asarray(v, dtype=float).ravel() for v in values])
+    arr = arr[np.isfinite(arr)]
+    lo, hi = (float(arr.min()), float(arr.max())) if arr.size else (v_min, v_max)
+    if hi > v_max - 0.03:
+        hi = max(hi, v_max)
+    if lo < v_min + 0.03:
+        lo = min(lo, v_min)
+    pad = max(0.004, 0.04 * (hi - lo))
+    return [lo - pad, hi + pad]
+
+
+def _png_inline(path: Path, alt: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f'<img class="static" alt="{_esc(alt)}" src="data:image/png;base64,{data}">'
+
+
+def _traces_section(cmp: _Comparison) -> tuple[str, list[str]]:
+    """The per-run overlays (HTML) and the ids of the plots drawn."""
+    parts, ids = [], []
+    if cmp.traces is None:
+        parts.append(f'<p class="note">{COMPARE_TRACES} is missing (written by mvmpc compare '
+                     "since the HTML report): no interactive traces; the static N18 overlays "
+                     "follow where present.</p>")
+    else:
+        parts.append('<p class="caption">Drag to zoom (the panels of a run share the time '
+                     "axis), double-click to reset; click a strategy in the legend to hide it "
+                     "in every panel, double-click to show it alone.</p>")
+    for run in cmp.runs:
+        sid = f"traces-{_slug(run)}"
+        body = ""
+        frame = None if cmp.traces is None else cmp.traces[cmp.traces["run"] == run]
+        fig = None if frame is None or frame.empty else _traces_figure(cmp, run, frame)
+        if fig is not None:
+            div = f"plot-traces-{_slug(run)}"
+            ids.append(div)
+            body = _fig_html(fig, div)
+        else:
+            png = cmp.folder / f"n18_{run}.png"
+            if png.is_file():
+                body = _png_inline(png, f"{run}: N18, all strategies")
+            else:
+                body = f'<p class="note">No time series of {_esc(run)} in the folder.</p>'
+        parts.append(f'<section class="run" id="{sid}"><h3>{_esc(run)}</h3>{body}</section>')
+    return "\n".join(parts), ids
+
+
+def _compare_provenance(cmp: _Comparison) -> str:
+    info = cmp.info or {}
+    parts: list[str] = []
+    writer = [("report written by", f"mvmpc {__version__} (mvmpc.report.html)"),
+              ("plotly (embedded plotly.js)", plotly.__version__)]
+    versions = info.get("versions") if isinstance(info.get("versions"), Mapping) else {}
+    parts.append("<h3>Software</h3>" + _kv_table([*versions.items(), *writer]))
+    keys = (("started (UTC)", "started_utc"), ("finished (UTC)", "finished_utc"),
+            ("wall (s)", "wall_s"), ("quick", "quick"), ("hours (Experiment 1)", "hours"),
+            ("model", "model"), ("DGs driven by the local laws", "local_dgs"),
+            ("voltage band (p.u.)", "band_pu"))
+    rows = [(label, ", ".join(map(str, info[k])) if isinstance(info[k], list) else info[k])
+            for label, k in keys if k in info]
+    if rows:
+        parts.append("<h3>Comparison</h3>" + _kv_table(rows))
+    runs = info.get("runs")
+    if isinstance(runs, list) and runs:
+        body = []
+        for r in runs:
+            if not isinstance(r, Mapping):
+                continue
+            events = "; ".join(
+                f"{e.get('type', 'event')} at {_plain(e.get('t_s'))} s: " + ", ".join(
+                    f"{k}={_plain(v)}" for k, v in e.items() if k not in ("type", "t_s"))
+                for e in r.get("events") or [] if isinstance(e, Mapping))
+            body.append("<tr>" + "".join(f"<td>{_esc(_plain(r.get(k)))}</td>" for k in (
+                "name", "experiment", "hour", "duration_s", "worst_node"))
+                + f"<td>{_esc(events or '—')}</td></tr>")
+        parts.append("<h3>Runs</h3><table class=\"kv\"><thead><tr><th>run</th><th>experiment"
+                     "</th><th>hour</th><th>duration (s)</th><th>worst MV bus</th><th>events"
+                     f"</th></tr></thead><tbody>{''.join(body)}</tbody></table>")
+    strategies = info.get("strategies")
+    labels = _strategy_labels(cmp)
+    rows_s = []
+    for s in cmp.strategies:
+        entry = strategies.get(s) if isinstance(strategies, Mapping) else None
+        settings = {k: v for k, v in (entry or {}).items() if k not in ("label", "class")}
+        detail = (f"<details><summary>settings</summary>{_json_pre(settings)}</details>"
+                  if settings else "—")
+        cls = (entry or {}).get("class", "")
+        rows_s.append(f"<tr><th>{_esc(s)}</th><td>{_esc(labels.get(s, ''))}</td>"
+                      f"<td><code>{_esc(cls)}</code></td><td>{detail}</td></tr>")
+    parts.append("<h3>Strategies</h3><p>As <code>mvmpc compare</code> recorded them (the "
+                 "controller each strategy was built with, in the first run).</p>"
+                 '<table class="kv strategies"><thead><tr><th>strategy</th><th>description</th>'
+                 "<th>controller</th><th>settings</th></tr></thead><tbody>"
+                 + "".join(rows_s) + "</tbody></table>")
+    for note in cmp.notes:
+        parts.append(f'<p class="note">{_esc(note)}</p>')
+    return "\n".join(parts)
+
+
+def _write_compare_report(folder: Path) -> Path:
+    cmp = _load_comparison(folder)
+    md_title, _intro, md_parts = _md_parts(cmp.md) if cmp.md else (None, "", {})
+
+    kpi_caption = ""
+    results = md_parts.get("Results", "")
+    text = "\n".join(ln for ln in results.splitlines() if not ln.lstrip().startswith("|"))
+    if text.strip():
+        kpi_caption = markdown_to_html(text)
+    kpi_html = ('<p class="caption">One row per run × strategy, every column of '
+                f"<code>{COMPARE_CSV}</code>; click a column header to sort, hover it for its "
+                "definition; failed runs are shaded.</p>" + kpi_caption + _compare_table(cmp))
+    osc = md_parts.get("Oscillation metric")
+    if osc:
+        kpi_html += "<h3>Oscillation metric</h3>" + markdown_to_html(osc)
+
+    bars = _kpi_bars_figure(cmp)
+    if bars is not None:
+        charts_html = ('<p class="caption">Per run (operating point), one bar per strategy; '
+                       "the buttons switch the y axes between linear and logarithmic (zero "
+                       "bars vanish on a log axis); click a legend entry to hide a strategy."
+                       "</p>" + _fig_html(bars, "plot-kpi-bars"))
+    else:
+        charts_html = f'<p class="note">{COMPARE_CSV} has none of the charted KPI columns.</p>'
+    traces_html, _ids = _traces_section(cmp)
+
+    sections = {
+        "verdict": _verdict_section(cmp), "kpis": kpi_html, "charts": charts_html,
+        "traces": traces_html, "provenance": _compare_provenance(cmp),
+        "files": _files_list(folder, "<p>The static PNG figures (<code>kpis_*.png</code>, "
+                                     "<code>n18_*.png</code>) and the tables are kept beside "
+                                     "this page; links are relative to the folder.</p>"),
+    }
+    toc_runs = "".join(f'<li><a href="#traces-{_slug(r)}">{_esc(r)}</a></li>' for r in cmp.runs)
+    toc = "".join(
+        f'<li><a href="#{sid}">{_esc(title)}</a>'
+        + (f"<ol>{toc_runs}</ol>" if sid == "traces" and len(cmp.runs) > 1 else "") + "</li>"
+        for sid, title in COMPARE_SECTIONS.items())
+    body = "\n".join(
+        f'<section id="{sid}"><h2>{_esc(COMPARE_SECTIONS[sid])}</h2>\n{content}\n</section>'
+        for sid, content in sections.items())
+    title = md_title or "mvmpc: the MPC against the DSO baselines"
+    sub = (f"<code>mvmpc compare</code>: {len(cmp.strategies)} strategies × {len(cmp.runs)} "
+           f"runs ({_esc(', '.join(cmp.runs))}) from <code>{_esc(folder.resolve())}</code>")
+    path = folder / HTML_FILE
+    path.write_text(_page(title, sub, toc, body), encoding="utf-8")
+    return path
+
+
+def _page(title: str, sub: str, toc: str, body: str) -> str:
+    """The whole HTML document: plotly.js, the error recorder and the sort script inline."""
+    return f"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<meta name="generator" content="mvmpc {_esc(__version__)}, plotly {_esc(plotly.__version__)}">
+<title>{_esc(title)}</title>
+<style>{_CSS}</style>
+<script>{_ERROR_JS}</script>
+<script>window.PlotlyConfig = {{MathJaxConfig: 'local'}};</script>
+<script type="text/javascript">{get_plotlyjs()}</script>
+</head>
+<body>
+<main>
+<header class="page">
+<h1>{_esc(title)}</h1>
+<p class="subtitle">{sub}</p>
+</header>
+<pre id="js-errors"></pre>
+<nav class="toc"><strong>Contents</strong><ol>{toc}</ol></nav>
+{body}
+</main>
+<script>{_SORT_JS}</script>
+</body>
+</html>
+"""
+
+
 def _headline(runs: Sequence[_Run]) -> str:
     names = [r.name for r in runs if r.frame is not None]
     for preferred in ("exp1_7am_paper", "exp1_7am_exact"):
@@ -1244,11 +1830,13 @@ def write_html_report(run_dir: str | Path, *, instant_s: float | None = None) ->
     ----------
     run_dir : str or Path
         A folder written by ``mvmpc reproduce`` (``summary.json``, one sub-folder per run with
-        ``timeseries.csv``, ``report.md``, ...) or by ``mvmpc simulate`` (``timeseries.csv`` and
-        ``run.json``).
+        ``timeseries.csv``, ``report.md``, ...), by ``mvmpc compare`` (``compare.csv``, with
+        ``compare.md``, ``compare.json`` and ``compare_traces.csv`` when present) or by
+        ``mvmpc simulate`` (``timeseries.csv`` and ``run.json``).
     instant_s : float, optional
         Instant (s) at which the network diagram shows the bus voltages first; the slider offers
-        it beside evenly spaced instants. Default: the last sample.
+        it beside evenly spaced instants. Default: the last sample. Not for a comparison (its
+        page has no network diagram).
 
     Returns
     -------
@@ -1260,9 +1848,16 @@ def write_html_report(run_dir: str | Path, *, instant_s: float | None = None) ->
     ------
     ValueError
         If ``run_dir`` is not an mvmpc output folder (the message names the folder and what is
-        missing), a file in it cannot be read, or ``instant_s`` lies outside the runs' time span.
+        missing), a file in it cannot be read, or ``instant_s`` lies outside the runs' time span
+        (or is given for a comparison).
     """
     folder = Path(run_dir)
+    if (folder.is_dir() and not (folder / SUMMARY_FILE).is_file()
+            and (folder / COMPARE_CSV).is_file()):
+        if instant_s is not None:
+            raise ValueError(f"{folder}: a comparison page has no network diagram, so "
+                             "instant_s cannot be used")
+        return _write_compare_report(folder)
     out = _load_output(folder)
     setup = control_setup()
     v_min = float(next((r.kpis["v_min_pu"] for r in out.runs if "v_min_pu" in r.kpis),
@@ -1353,32 +1948,7 @@ def write_html_report(run_dir: str | Path, *, instant_s: float | None = None) ->
         f'<section id="{sid}"><h2>{_esc(SECTIONS[sid])}</h2>\n{content}\n</section>'
         for sid, content in sections.items() if sid != "paper" or out.kind == "reproduce")
 
-    page = f"""<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<meta name="viewport" content="width=device-width, initial-scale=1">
-<meta name="generator" content="mvmpc {_esc(__version__)}, plotly {_esc(plotly.__version__)}">
-<title>{_esc(title)}</title>
-<style>{_CSS}</style>
-<script>{_ERROR_JS}</script>
-<script>window.PlotlyConfig = {{MathJaxConfig: 'local'}};</script>
-<script type="text/javascript">{get_plotlyjs()}</script>
-</head>
-<body>
-<main>
-<header class="page">
-<h1>{_esc(title)}</h1>
-<p class="subtitle">{sub}</p>
-</header>
-<pre id="js-errors"></pre>
-<nav class="toc"><strong>Contents</strong><ol>{toc}</ol></nav>
-{body}
-</main>
-<script>{_SORT_JS}</script>
-</body>
-</html>
-"""
+    page = _page(title, sub, toc, body)
     path = folder / HTML_FILE
     path.write_text(page, encoding="utf-8")
     return path

@@ -3,7 +3,11 @@
 :func:`compare` runs every strategy on Experiment 1 (Table 1) at the four hours and on Experiment 2
 (loads N03 and N18 disconnected at 180 s) at 7am, each on the benchmark plant through
 :func:`mvmpc.scenarios.closed_loop.run_controller`, and writes ``compare.csv``, ``compare.md``,
-one KPI bar chart per run (``kpis_<run>.png``) and one N18 overlay per run (``n18_<run>.png``).
+one KPI bar chart per run (``kpis_<run>.png``), one N18 overlay per run (``n18_<run>.png``),
+``compare_traces.csv`` (per run and strategy the N18 voltage, the run's worst MV bus voltage and
+the tap position, 1-s samples; :data:`TRACE_COLUMNS`), ``compare.json`` (what produced the
+comparison: versions, date, runs, strategies and their settings, the verdict) and
+``report.html`` (:func:`mvmpc.report.html.write_html_report`).
 
 Strategies (:data:`STRATEGIES`)
 -------------------------------
@@ -79,10 +83,12 @@ plus ``violation_integral_ctrl_pus``, ``v_max_pu``, ``v_min_pu``, ``n18_max_pu``
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +129,7 @@ __all__ = [
     "LOCAL_STRATEGIES",
     "MPC_STRATEGIES",
     "STRATEGIES",
+    "TRACE_COLUMNS",
     "CompareRun",
     "StrategyContext",
     "compare",
@@ -170,6 +177,14 @@ CSV_COLUMNS: tuple[str, ...] = (
     "pf_tv", "fallbacks", "wall_s", "error",
 )
 """Columns of ``compare.csv``, in order (definitions: module docstring)."""
+
+TRACE_COLUMNS: tuple[str, ...] = (
+    "run", "strategy", "t_s", "v_n18_pu", "worst_node", "v_worst_pu", "tap_pos",
+)
+"""Columns of ``compare_traces.csv`` (long format, one row per run × strategy × sample).
+
+``worst_node`` is, per run, the MV bus with the largest violation integral summed over the
+strategies (the largest max ``|V − 1|`` when no bus leaves the band); ``v_worst_pu`` its voltage."""
 
 MV_BUSES = tuple(f"N{i:02d}" for i in range(2, 33))
 """Buses whose voltages are assessed: the MV busbar and both feeders (N01 is the 132 kV bus)."""
@@ -727,6 +742,113 @@ def _write_md(path: Path, table: pd.DataFrame, v: Verdict, info: Mapping[str, An
 
 
 # --------------------------------------------------------------------------------------------
+# what the HTML report needs: traces and provenance
+# --------------------------------------------------------------------------------------------
+
+
+def _worst_node(frames: Mapping[str, pd.DataFrame], setup: ControlSetup) -> str | None:
+    """The MV bus with the largest violation integral summed over the strategies (trapezoid on
+    the clipped excursion), or the largest max ``|V − 1|`` when every bus stays in the band."""
+    viol: dict[str, float] = {}
+    dev: dict[str, float] = {}
+    for df in frames.values():
+        if len(df) < 2:
+            continue
+        t = df["t_s"].to_numpy(dtype=float)
+        for b in MV_BUSES:
+            col = f"vm_pu:{b}"
+            if col not in df:
+                continue
+            v = df[col].to_numpy(dtype=float)
+            out = np.maximum(0.0, np.maximum(v - setup.v_max_pu, setup.v_min_pu - v))
+            viol[b] = viol.get(b, 0.0) + _trapz(t, out)
+            d = np.abs(v - 1.0)
+            dev[b] = max(dev.get(b, 0.0), float(np.nanmax(d)) if np.isfinite(d).any() else 0.0)
+    if not dev:
+        return None
+    if max(viol.values()) > 0.0:
+        return max(viol, key=lambda b: viol[b])
+    return max(dev, key=lambda b: dev[b])
+
+
+def _traces(frames: Mapping[str, Mapping[str, pd.DataFrame]], worst: Mapping[str, str | None],
+            ) -> pd.DataFrame:
+    """``compare_traces.csv``: :data:`TRACE_COLUMNS`, one row per run × strategy × sample."""
+    parts = []
+    for run, per in frames.items():
+        w = worst.get(run)
+        for name, df in per.items():
+            n = len(df)
+
+            def col(c: str, df: pd.DataFrame = df, n: int = n) -> np.ndarray:
+                return df[c].to_numpy(dtype=float) if c in df else np.full(n, np.nan)
+
+            parts.append(pd.DataFrame({
+                "run": run, "strategy": name, "t_s": col("t_s"), "v_n18_pu": col("vm_pu:N18"),
+                "worst_node": w or "", "v_worst_pu": col(f"vm_pu:{w}") if w else np.nan,
+                "tap_pos": col("tap_pos"),
+            }))
+    if not parts:
+        return pd.DataFrame(columns=list(TRACE_COLUMNS))
+    return pd.concat(parts, ignore_index=True)[list(TRACE_COLUMNS)]
+
+
+def _plain_json(obj: Any) -> Any:
+    """``obj`` with dataclasses, tuples, numpy scalars and arrays turned into JSON values
+    (non-finite floats become None; anything else unknown becomes its ``str``)."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _plain_json(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, Mapping):
+        return {str(k): _plain_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple | set | frozenset):
+        return [_plain_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain_json(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if obj is None or isinstance(obj, bool | int | float | str):
+        return obj
+    return str(obj)
+
+
+def _settings(controller: Any) -> dict[str, Any]:
+    """The settings a strategy's controller was built with, as compare records them."""
+    out: dict[str, Any] = {"class": type(controller).__name__,
+                           "sampling_time_s": getattr(controller, "sampling_time_s", None)}
+    if isinstance(controller, MPCController):
+        out["mpc"] = _plain_json(controller.mpc.config)
+        oltc = getattr(controller, "_oltc_cfg", None)
+        out["oltc_logic"] = _plain_json(oltc) if oltc is not None else None
+    elif hasattr(controller, "controllers"):
+        out["parts"] = [_settings(c) for c in controller.controllers]
+    elif getattr(controller, "config", None) is not None:
+        out["config"] = _plain_json(controller.config)
+    return out
+
+
+def _versions() -> dict[str, str]:
+    import platform
+
+    import scipy
+
+    from mvmpc import __version__
+
+    out = {"mvmpc": __version__, "python": platform.python_version(),
+           "numpy": np.__version__, "pandas": pd.__version__, "scipy": scipy.__version__}
+    try:
+        import pandapower
+
+        out["pandapower"] = pandapower.__version__
+    except ImportError:  # pragma: no cover - pandapower is a dependency
+        pass
+    return out
+
+
+# --------------------------------------------------------------------------------------------
 # the entry point
 # --------------------------------------------------------------------------------------------
 
@@ -747,8 +869,9 @@ def compare(
     Parameters
     ----------
     out_dir : path
-        Gets ``compare.csv`` (:data:`CSV_COLUMNS`), ``compare.md``, ``kpis_<run>.png`` and
-        ``n18_<run>.png``.
+        Gets ``compare.csv`` (:data:`CSV_COLUMNS`), ``compare.md``, ``kpis_<run>.png``,
+        ``n18_<run>.png``, ``compare_traces.csv`` (:data:`TRACE_COLUMNS`), ``compare.json``
+        and ``report.html``.
     model : ImpulseResponseModel, optional
         For the MPC strategies; default: identified once at 7am
         (``identify_benchmark("7am", method="step", validate=False).model``).
@@ -764,7 +887,7 @@ def compare(
     local_dgs : sequence of str, optional
         DGs the local laws drive; default the MPC's manipulated DGs (DG4-DG8).
     figures : bool
-        Draw the PNGs.
+        Draw the PNGs (``report.html`` is written either way).
 
     Returns
     -------
@@ -773,6 +896,7 @@ def compare(
         ``failures``), ``statement`` (markdown text), ``files`` (paths written), ``wall_s``.
     """
     w0 = time.perf_counter()
+    started = datetime.now(UTC).isoformat(timespec="seconds")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     note = progress or (lambda _label: None)
@@ -799,6 +923,7 @@ def compare(
 
     rows: list[dict[str, Any]] = []
     frames: dict[str, dict[str, pd.DataFrame]] = {}
+    settings: dict[str, dict[str, Any]] = {}
     for run in runs:
         net = nets[run.hour]
         _, ratings = dg_terminals(net)
@@ -807,6 +932,7 @@ def compare(
         for name, factory in factories.items():
             note(f"{run.name} {name}")
             log = _CommandLog(factory(ctx))
+            settings.setdefault(name, _settings(log.inner))
             spec = ClosedLoopSpec(name=f"{run.name}_{name}", hour=run.hour,
                                   duration_s=run.duration_s, events=run.events)
             is_mpc = isinstance(log.inner, MPCController)
@@ -837,10 +963,41 @@ def compare(
             "wall_s": time.perf_counter() - w0}
     md_path = out / "compare.md"
     _write_md(md_path, table, v, info, figs)
+
+    worst = {r.name: _worst_node(frames.get(r.name, {}), setup) for r in runs}
+    traces_path = out / "compare_traces.csv"
+    _traces(frames, worst).to_csv(traces_path, index=False, float_format="%.7g")
+    json_path = out / "compare.json"
+    record = {
+        "started_utc": started,
+        "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "wall_s": time.perf_counter() - w0,
+        "versions": _versions(),
+        "quick": quick,
+        "hours": list(dict.fromkeys(r.hour for r in runs if r.experiment == 1)),
+        "model": model_label,
+        "local_dgs": list(ldgs),
+        "band_pu": [float(setup.v_min_pu), float(setup.v_max_pu)],
+        "runs": [{"name": r.name, "experiment": r.experiment, "hour": r.hour,
+                  "duration_s": r.duration_s, "worst_node": worst.get(r.name),
+                  "events": [{"type": type(e).__name__, **_plain_json(e)} for e in r.events]}
+                 for r in runs],
+        "strategies": {s: {"label": STRATEGY_LABELS.get(s, "custom strategy"),
+                           **settings.get(s, {})} for s in factories},
+        "verdict": v.as_dict(),
+        "statement": "\n".join(v.lines),
+    }
+    json_path.write_text(json.dumps(_plain_json(record), indent=2), encoding="utf-8")
+
+    note("HTML report")
+    from mvmpc.report.html import write_html_report
+
+    html_path = write_html_report(out)
     return {
         "rows": table.to_dict(orient="records"),
         "verdict": v.as_dict(),
         "statement": "\n".join(v.lines),
-        "files": {"csv": csv_path, "md": md_path, "figures": figs},
+        "files": {"csv": csv_path, "md": md_path, "figures": figs, "traces": traces_path,
+                  "json": json_path, "html": html_path},
         "wall_s": time.perf_counter() - w0,
     }
