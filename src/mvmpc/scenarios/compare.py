@@ -25,7 +25,23 @@ Strategies (:data:`STRATEGIES`)
 ``mpc_paper``
     the paper's MPC (``MPCConfig(lam=0.0)``) with the slack-driven OLTC logic, Ts = 75 s;
 ``mpc_exact``
-    the same with mvmpc's default exact-penalty slack (``MPCConfig()``), OLTC logic Ts = 75 s.
+    the same with mvmpc's default exact-penalty slack (``MPCConfig()``), OLTC logic Ts = 75 s;
+``mpc_smooth``
+    ``mpc_exact`` with move suppression (``r_delta`` = :data:`R_DELTA_SMOOTH`), the "simple
+    filtering action" the paper suggests against its oscillations;
+``mpc_per_node``
+    ``mpc_exact`` with one slack pair per controlled node and the per-node OLTC logic (the paper's
+    future work);
+``mpc_scheduled``
+    gain scheduling (the paper's future work): pf models identified at all four hours, the
+    nearest operating point by measured DG active power picked with hysteresis and dwell
+    (:class:`~mvmpc.control.scheduling.ScheduledMPCController`);
+``mpc_q``
+    Q-mode: the inputs are the DGs' reactive powers (p.u. of rating, both directions, within the
+    capability circle at the measured P), model identified in Q at 7am, OPF references over the
+    capability (:class:`~mvmpc.control.mpc_controller.QModeMPCController`);
+``mpc_q_best``
+    Q-mode with move suppression and per-node slacks: the combination of the improvements.
 
 Choices (all stated again in ``compare.md``):
 
@@ -108,9 +124,10 @@ from mvmpc.control.local_laws import (
     dg_terminals,
 )
 from mvmpc.control.mpc import MPCConfig
-from mvmpc.control.mpc_controller import MPCController
+from mvmpc.control.mpc_controller import MPCController, QModeMPCController
 from mvmpc.control.oltc import OLTCConfig
-from mvmpc.control.opf import OPFResult, opf_references
+from mvmpc.control.opf import OPFConfig, OPFResult, opf_references
+from mvmpc.control.scheduling import ScheduledMPCController
 from mvmpc.network import HOURS, benchmark_net, control_setup
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.plant.events import Event
@@ -142,7 +159,15 @@ LOCAL_STRATEGIES: tuple[str, ...] = (
     "no_control", "fixed_pf_0.95", "cosphi_p", "qu_ieee1547", "qu_eu", "relay",
 )
 """The baselines, in table order."""
-MPC_STRATEGIES: tuple[str, ...] = ("mpc_paper", "mpc_exact")
+MPC_STRATEGIES: tuple[str, ...] = (
+    "mpc_paper", "mpc_exact", "mpc_smooth", "mpc_per_node", "mpc_scheduled", "mpc_q",
+    "mpc_q_best",
+)
+#: Move-suppression weight of the smoothed variants (R_delta on pf or Q-per-rating moves).
+R_DELTA_SMOOTH = 1.0
+#: Strategies that need models beyond the 7am pf model.
+_NEEDS_Q_MODEL = ("mpc_q", "mpc_q_best")
+_NEEDS_ALL_HOURS = ("mpc_scheduled",)
 """The MPC variants, in table order."""
 STRATEGIES: tuple[str, ...] = LOCAL_STRATEGIES + MPC_STRATEGIES
 """Every default strategy, in table order."""
@@ -258,6 +283,10 @@ class StrategyContext:
     setup: ControlSetup
     net: Any
     local_dgs: tuple[str, ...]
+    q_model: Any = None
+    q_references: OPFResult | None = None
+    models_by_hour: Mapping[str, Any] | None = None
+    references_by_hour: Mapping[str, OPFResult] | None = None
 
 
 StrategyFactory = Callable[[StrategyContext], Controller]
@@ -267,6 +296,32 @@ def _mpc(ctx: StrategyContext, cfg: MPCConfig, name: str) -> Controller:
     r = ctx.references
     return MPCController(ctx.model, ctx.setup, r.v_ref_pu, r.pf_ref, mpc=cfg,
                          oltc=OLTCConfig(dwell_time_s=EXPERIMENT2_DWELL_TIME_S), name=name)
+
+
+def _ratings(ctx: StrategyContext) -> dict[str, float]:
+    return dict(zip(ctx.net.sgen.name, ctx.net.sgen.sn_mva.astype(float), strict=True))
+
+
+def _mpc_q(ctx: StrategyContext, cfg: MPCConfig, name: str) -> Controller:
+    r = ctx.q_references
+    if ctx.q_model is None or r is None:
+        raise ValueError(f"strategy {name} needs a Q-mode model and Q references")
+    return QModeMPCController(ctx.q_model, ctx.setup, r.v_ref_pu, r.q_mvar, _ratings(ctx), mpc=cfg,
+                              oltc=OLTCConfig(dwell_time_s=EXPERIMENT2_DWELL_TIME_S), name=name)
+
+
+def _mpc_scheduled(ctx: StrategyContext, cfg: MPCConfig, name: str) -> Controller:
+    if ctx.models_by_hour is None or ctx.references_by_hour is None:
+        raise ValueError(f"strategy {name} needs models and references at every hour")
+    p_by_hour = {
+        h: dict(zip(benchmark_net(h).sgen.name, benchmark_net(h).sgen.p_mw.astype(float),
+                    strict=True))
+        for h in ctx.models_by_hour
+    }
+    return ScheduledMPCController(
+        ctx.models_by_hour, p_by_hour, ctx.references_by_hour, ctx.setup, _ratings(ctx),
+        mpc=cfg, oltc=OLTCConfig(dwell_time_s=EXPERIMENT2_DWELL_TIME_S), name=name,
+    )
 
 
 def default_strategies() -> dict[str, StrategyFactory]:
@@ -283,6 +338,13 @@ def default_strategies() -> dict[str, StrategyFactory]:
         "relay": lambda ctx: Combined(NoControl(), VoltageRelay(), name="relay"),
         "mpc_paper": lambda ctx: _mpc(ctx, MPCConfig(lam=0.0), "mpc_paper"),
         "mpc_exact": lambda ctx: _mpc(ctx, MPCConfig(), "mpc_exact"),
+        "mpc_smooth": lambda ctx: _mpc(ctx, MPCConfig(r_delta=R_DELTA_SMOOTH), "mpc_smooth"),
+        "mpc_per_node": lambda ctx: _mpc(ctx, MPCConfig(slack_mode="per_node"), "mpc_per_node"),
+        "mpc_scheduled": lambda ctx: _mpc_scheduled(ctx, MPCConfig(), "mpc_scheduled"),
+        "mpc_q": lambda ctx: _mpc_q(ctx, MPCConfig(u_min=-1.0, u_max=1.0), "mpc_q"),
+        "mpc_q_best": lambda ctx: _mpc_q(
+            ctx, MPCConfig(u_min=-1.0, u_max=1.0, r_delta=R_DELTA_SMOOTH, slack_mode="per_node"),
+            "mpc_q_best"),
     }
 
 
@@ -920,6 +982,25 @@ def compare(
     for h in nets:
         note(f"OPF references at {h}")
         refs[h] = opf_references(benchmark_net(h), setup)
+    q_model = None
+    q_refs: dict[str, OPFResult] = {}
+    if any(s in _NEEDS_Q_MODEL for s in factories):
+        from mvmpc.identification.run import identify_benchmark
+
+        note("Q-mode identification at 7am")
+        q_model = identify_benchmark("7am", method="step", setup=setup, validate=False,
+                                     input_kind="q").model
+        for h in nets:
+            note(f"Q-mode OPF references at {h}")
+            q_refs[h] = opf_references(benchmark_net(h), setup, OPFConfig(q_mode="capability"))
+    models_by_hour = refs_by_hour = None
+    if any(s in _NEEDS_ALL_HOURS for s in factories):
+        from mvmpc.identification.run import identify_all_hours
+
+        note("identification at every hour")
+        models_by_hour = identify_all_hours(method="step", setup=setup)
+        refs_by_hour = {h: refs.get(h) or opf_references(benchmark_net(h), setup)
+                        for h in models_by_hour}
 
     rows: list[dict[str, Any]] = []
     frames: dict[str, dict[str, pd.DataFrame]] = {}
@@ -928,14 +1009,17 @@ def compare(
         net = nets[run.hour]
         _, ratings = dg_terminals(net)
         ctx = StrategyContext(run=run, model=model, references=refs[run.hour], setup=setup,
-                              net=net, local_dgs=ldgs)
+                              net=net, local_dgs=ldgs, q_model=q_model,
+                              q_references=q_refs.get(run.hour), models_by_hour=models_by_hour,
+                              references_by_hour=refs_by_hour)
         for name, factory in factories.items():
             note(f"{run.name} {name}")
             log = _CommandLog(factory(ctx))
             settings.setdefault(name, _settings(log.inner))
             spec = ClosedLoopSpec(name=f"{run.name}_{name}", hour=run.hour,
                                   duration_s=run.duration_s, events=run.events)
-            is_mpc = isinstance(log.inner, MPCController)
+            is_mpc = isinstance(log.inner, MPCController | QModeMPCController |
+                                ScheduledMPCController)
             res = run_controller(spec, log, setup, references=refs[run.hour] if is_mpc else None)
             rows.append(_row(name, run, res, log, setup, ratings))
             frames.setdefault(run.name, {})[name] = res.frame
