@@ -181,6 +181,11 @@ STRATEGY_LABELS: Mapping[str, str] = {
     "relay": "OLTC relay N02 1.00 ± 0.0125 p.u., 30 s; DGs at unity",
     "mpc_paper": "paper MPC (λ = 0) + OLTC logic (Ts 75 s)",
     "mpc_exact": "exact-penalty MPC (λ = 1000) + OLTC logic (Ts 75 s)",
+    "mpc_smooth": "exact-penalty MPC with move suppression (R_Δ = 1) + OLTC logic",
+    "mpc_per_node": "exact-penalty MPC, one slack pair per node + per-node OLTC logic",
+    "mpc_scheduled": "gain-scheduled MPC (pf models at the four hours, nearest by DG P)",
+    "mpc_q": "Q-mode MPC (Q in both directions within capability) + OLTC logic",
+    "mpc_q_best": "Q-mode MPC + move suppression + per-node slacks and OLTC logic",
 }
 
 OSC_WINDOW_S = 200.0
