@@ -164,3 +164,21 @@ def test_verdict_reports_ties_separately():
     v = verdict(_table(vi))
     assert v.holds
     assert any("Ties" in line and "qu_eu" in line for line in v.lines)
+
+
+def test_explain_losses_names_the_winner_and_the_bus():
+    import pandas as pd
+
+    from mvmpc.scenarios.compare import explain_losses
+
+    table = pd.DataFrame([
+        {"strategy": "a", "run": "r", "violation_integral_pus": 1.0, "dg_q_energy_mvarh": 2.0,
+         "losses_mwh": 0.1, "tap_operations": 0},
+        {"strategy": "b", "run": "r", "violation_integral_pus": 0.5, "dg_q_energy_mvarh": 3.0,
+         "losses_mwh": 0.2, "tap_operations": 1},
+    ])
+    frame = pd.DataFrame({"t_s": [0.0, 1.0, 2.0], "vm_pu:N01": [1.0] * 3,
+                          "vm_pu:N14": [1.0, 1.12, 1.05], "vm_pu:N18": [1.09, 1.1, 1.1]})
+    lines = explain_losses(table, {"r": {"a": frame}}, "a")
+    assert "b wins" in lines[0] and "0.0200 p.u. at N14 at t = 1 s" in lines[0]
+    assert explain_losses(table, {}, "b") == []  # b wins everywhere: nothing to explain

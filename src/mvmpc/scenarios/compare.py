@@ -748,6 +748,53 @@ def _md_table(table: pd.DataFrame) -> list[str]:
     return lines
 
 
+def explain_losses(table: pd.DataFrame, frames: Mapping[str, Mapping[str, pd.DataFrame]],
+                   best: str | None) -> list[str]:
+    """Data-driven notes on each run where ``best`` is beaten on the violation integral.
+
+    For each such run: when and where ``best`` reaches its largest violation (MV buses), and the
+    reactive energy, losses and tap operations of ``best`` against the run's winner, so a reader
+    sees what the winner paid for its margin.
+    """
+    if best is None or best not in set(table.strategy):
+        return []
+    out = []
+    for run, grp in table.groupby("run", sort=False):
+        g = grp.set_index("strategy")
+        if best not in g.index:
+            continue
+        winner = g.violation_integral_pus.idxmin()
+        if winner == best or g.violation_integral_pus[winner] >= g.violation_integral_pus[best]:
+            continue
+        df = frames.get(run, {}).get(best)
+        where = ""
+        if df is not None:
+            cols = [c for c in df.columns if c.startswith("vm_pu:N") and c != "vm_pu:N01"]
+            v = df[cols].to_numpy(dtype=float)
+            viol = np.maximum(v - 1.1, 0.0) + np.maximum(0.9 - v, 0.0)
+            i, j = np.unravel_index(int(np.argmax(viol)), viol.shape)
+            where = (f"its largest violation is {viol[i, j]:.4f} p.u. at {cols[j][6:]} at "
+                     f"t = {df.t_s.iloc[i]:.0f} s; ")
+        b, w = g.loc[best], g.loc[winner]
+        out.append(
+            f"- {run}: {winner} wins ({w.violation_integral_pus:.4g} vs "
+            f"{b.violation_integral_pus:.4g} p.u.·s); {where}{winner} used "
+            f"{w.dg_q_energy_mvarh:.3g} Mvarh of DG reactive energy, {w.losses_mwh:.4g} MWh of "
+            f"losses and {int(w.tap_operations)} tap operations, {best} "
+            f"{b.dg_q_energy_mvarh:.3g} Mvarh, {b.losses_mwh:.4g} MWh and "
+            f"{int(b.tap_operations)} tap operations."
+        )
+    if out:
+        out.append(
+            "\nReading: the MPC keeps the voltages at the OPF's loss-minimising references, "
+            "close to 1.1 p.u. where the OPF puts them, and reacts to unmeasured disturbances "
+            "(the Table 1 DG steps) one sample later. A local law or relay that runs with a "
+            "permanent margin avoids the short overshoot after such a step; compare its losses "
+            "and tap operations above with the MPC's to see what the margin costs."
+        )
+    return out
+
+
 def _write_md(path: Path, table: pd.DataFrame, v: Verdict, info: Mapping[str, Any],
               figures: Sequence[Path]) -> None:
     runs = list(dict.fromkeys(table.run))
@@ -1052,6 +1099,11 @@ def compare(
             "wall_s": time.perf_counter() - w0}
     md_path = out / "compare.md"
     _write_md(md_path, table, v, info, figs)
+    why = explain_losses(table, frames, v.best)
+    if why:
+        with md_path.open("a", encoding="utf-8") as fh:
+            fh.write("\n## Where the best MPC variant loses, and why (from the runs)\n\n")
+            fh.write("\n".join(why) + "\n")
 
     worst = {r.name: _worst_node(frames.get(r.name, {}), setup) for r in runs}
     traces_path = out / "compare_traces.csv"
