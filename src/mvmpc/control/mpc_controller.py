@@ -166,6 +166,55 @@ class MPCController:
         self._margins = tap_voltage_step_pu is not None
         self.counters = StepCounters()
         self.last: MPCStepResult | None = None
+        # inputs taken out of the optimisation (comms loss, trip): pinned at their current value
+        self._unavailable: set[str] = set()
+        self._pinned = False
+        lo, hi = self.mpc.input_bounds
+        self._base_bounds = (lo.copy(), hi.copy())
+
+    # ----------------------------------------------------------------- unavailable inputs
+    @property
+    def unavailable_inputs(self) -> frozenset[str]:
+        """Manipulated DGs currently taken out of the optimisation."""
+        return frozenset(self._unavailable)
+
+    def set_input_available(self, dg: str, available: bool) -> None:
+        """Take a manipulated DG out of (``available=False``) or back into the optimisation.
+
+        While unavailable (e.g. its communication link is down) its input is pinned every step
+        at its current value, ``u_min = u_max =`` the input measured now (its power factor or
+        ``Q / S_rated``; the last applied value if that is not finite), through
+        :meth:`ImpulseResponseMPC.set_input_bounds`; the other DGs are optimised knowing it
+        does not move.  Back available, its bounds are the normal ones from the next step.
+        """
+        if dg not in self._manip:
+            raise KeyError(f"{dg!r} is not a manipulated DG; manipulated: {self._manip}")
+        if available:
+            self._unavailable.discard(dg)
+        else:
+            self._unavailable.add(dg)
+
+    def _pin_unavailable(self, m: Measurement) -> None:
+        if not self._unavailable:
+            return
+        lo, hi = self.mpc.input_bounds
+        lo, hi = lo.copy(), hi.copy()
+        u_now = np.asarray(self._u0(m), dtype=float)
+        if self.last is not None:
+            u_now = np.where(np.isfinite(u_now), u_now, self.last.u_abs)
+        u_now = np.clip(np.where(np.isfinite(u_now), u_now, hi), lo, hi)
+        for i, dg in enumerate(self._manip):
+            if dg in self._unavailable:
+                lo[i] = hi[i] = u_now[i]
+        self.mpc.set_input_bounds(lo, hi)
+        self._pinned = True
+
+    def _bounds_for(self, m: Measurement) -> None:
+        if self._pinned:  # restore the configured bounds before the per-step ones and the pins
+            self.mpc.set_input_bounds(*self._base_bounds)
+            self._pinned = False
+        self._update_bounds(m)
+        self._pin_unavailable(m)
 
     def voltage_references(self) -> Mapping[str, float]:
         """OPF voltage references of the controlled nodes (p.u.)."""
@@ -195,6 +244,9 @@ class MPCController:
     # ----------------------------------------------------------------- lifecycle
     def initialise(self, m0: Measurement) -> Setpoints:
         """Fill the MPC's past with the initial steady state (measured inputs of the DGs)."""
+        if self._pinned:
+            self.mpc.set_input_bounds(*self._base_bounds)
+            self._pinned = False
         self._update_bounds(m0)
         self.mpc.initialise(u0=self._u0(m0) - self._u_ref, d0=self._d(m0))
         if self.logic is not None:
@@ -221,7 +273,7 @@ class MPCController:
 
     def step(self, m: Measurement) -> ControlAction:
         """Measure, solve the QP, apply u(k) as references (and a tap command)."""
-        self._update_bounds(m)
+        self._bounds_for(m)
         fc = None if self._forecast_fn is None else self._forecast_fn(m.t_s)
         res = self.mpc.step(m.vm(self._nodes) - self._v_ref, self._d(m), fc)
         self.last = res

@@ -84,3 +84,15 @@ class DGReconnect(Event):
     """Reconnect a tripped DG at its pre-trip state (an idealised resynchronisation)."""
 
     dg: str
+
+
+@dataclass(frozen=True)
+class TapStuck(Event):
+    """The OLTC mechanism jams: from ``t_s`` on every tap command is refused (and counted in
+    ``Plant.stats.taps_stuck``) until a :class:`TapFreed`; a tap operation already under way
+    is not completed."""
+
+
+@dataclass(frozen=True)
+class TapFreed(Event):
+    """The OLTC mechanism works again after a :class:`TapStuck`."""

@@ -54,6 +54,8 @@ from mvmpc.plant.events import (
     LoadScale,
     LoadSet,
     TapCommand,
+    TapFreed,
+    TapStuck,
 )
 from mvmpc.signals import Measurement, Setpoints
 
@@ -82,6 +84,9 @@ class SolverStats:
     network_rebuilds: int = 0
     step_halvings: int = 0
     taps_refused: int = 0
+    #: Tap commands refused because the OLTC was stuck (:class:`~mvmpc.plant.events.TapStuck`;
+    #: also counted in ``taps_refused``).
+    taps_stuck: int = 0
     wall_s: float = 0.0
 
 
@@ -208,6 +213,7 @@ class Plant:
         self._t = 0.0
         self._events: list[Event] = []
         self._pending_tap: tuple[float, int] | None = None
+        self._tap_stuck = False
         self.tap_operations = 0
         self._rebuild()
         self._tune_avrs()
@@ -691,6 +697,10 @@ class Plant:
     def _command_tap(self, step: int) -> None:
         if self._oltc_idx is None:
             raise ValueError("this network has no OLTC")
+        if self._tap_stuck:
+            self.stats.taps_refused += 1
+            self.stats.taps_stuck += 1
+            return
         target = self._tap + step
         if self._pending_tap is not None or not self.tap_min <= target <= self.tap_max:
             self.stats.taps_refused += 1
@@ -711,7 +721,7 @@ class Plant:
                 raise ValueError("DGReference needs exactly one of pf, q_mvar")
             if ev.pf is not None:
                 _check_pf(ev.pf, ev.dg)
-        if isinstance(ev, TapCommand) and self._oltc_idx is None:
+        if isinstance(ev, TapCommand | TapStuck | TapFreed) and self._oltc_idx is None:
             raise ValueError("tap command on a network without OLTC")
 
     def _execute(self, ev: Event) -> None:
@@ -738,6 +748,11 @@ class Plant:
                 self.apply(Setpoints(q_ref_mvar={ev.dg: float(ev.q_mvar)}))
         elif isinstance(ev, TapCommand):
             self._command_tap(ev.step)
+        elif isinstance(ev, TapStuck):
+            self._tap_stuck = True
+            self._pending_tap = None  # the operation under way is not completed
+        elif isinstance(ev, TapFreed):
+            self._tap_stuck = False
         elif isinstance(ev, DGTrip):
             self._u[self._dg(ev.dg), K.U_ONLINE] = 0.0
             self._rebuild()

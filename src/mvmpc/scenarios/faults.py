@@ -1,0 +1,360 @@
+"""Closed-loop runs with faults between the plant and the controller, and their KPIs.
+
+A :class:`FaultSchedule` lists time windows of
+
+* measurement faults of controlled voltages (:class:`MeasurementFault`): ``"nan"`` (missing),
+  ``"frozen"`` (the value of the window's first sample repeated), ``"out_of_range"`` (a value
+  outside the physical range, ``value_pu``), ``"all_lost"`` (every voltage, P and Q NaN);
+* communication losses to DGs (:class:`CommsLoss`): the DG's entries of the controller's
+  setpoints are dropped, so the DG keeps its last reference; after ``dg_timeout_s`` (default
+  30 s) without a reference the DG switches to its own local law (default cos φ(P) of
+  :class:`~mvmpc.control.local_laws.CosPhiP`, evaluated on the DG's true local P) until the
+  link returns; the controller is told at once (``set_dg_available``, if it has one: a lost
+  link is seen from the missing acknowledgements);
+* forced QP failures at given MPC steps (:func:`force_solver_failures`).
+
+Plant-side faults (DG trip / reconnection, OLTC stuck / freed, end stop) are ordinary plant
+events in ``ClosedLoopSpec.events`` (:class:`~mvmpc.plant.events.DGTrip`,
+:class:`~mvmpc.plant.events.TapStuck`, ...).
+
+:func:`run_with_faults` is :func:`mvmpc.scenarios.closed_loop.run_controller` with the
+:class:`FaultyChannel` in both directions; it records the true plant plus the columns
+``fault:<node>`` (1 where the channel corrupted the node's voltage), ``flag:<node>`` (the
+supervisor's guard flag, NaN without a supervisor), ``mode`` (supervisor mode),
+``comms_lost:<DG>`` and ``dg_local:<DG>`` (1 while the DG runs its own law), at control instants.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mvmpc.control.base import Controller
+from mvmpc.control.local_laws import CosPhiP
+from mvmpc.control.opf import OPFResult
+from mvmpc.control.qp import QPResult
+from mvmpc.network import benchmark_net, control_setup
+from mvmpc.network.control_setup import ControlSetup
+from mvmpc.plant import Plant, SimulationError
+from mvmpc.scenarios.closed_loop import MV_BUSES, ClosedLoopSpec
+from mvmpc.scenarios.recorder import TimeSeriesRecorder
+from mvmpc.signals import Measurement, Setpoints
+
+__all__ = [
+    "MEASUREMENT_FAULTS",
+    "CommsLoss",
+    "FaultRunResult",
+    "FaultSchedule",
+    "FaultyChannel",
+    "MeasurementFault",
+    "band_excess",
+    "force_solver_failures",
+    "run_with_faults",
+]
+
+MEASUREMENT_FAULTS = ("nan", "frozen", "out_of_range", "all_lost")
+
+
+def _window(t: float, t0: float, t1: float) -> bool:
+    return t0 - 1e-9 <= t < t1 - 1e-9
+
+
+@dataclass(frozen=True)
+class MeasurementFault:
+    """A measurement fault on ``nodes`` for ``t_start_s <= t < t_end_s`` (see module docs)."""
+
+    kind: str
+    t_start_s: float
+    t_end_s: float
+    nodes: tuple[str, ...] = ()
+    value_pu: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in MEASUREMENT_FAULTS:
+            raise ValueError(f"kind must be one of {MEASUREMENT_FAULTS}, got {self.kind!r}")
+        if not self.t_start_s < self.t_end_s:
+            raise ValueError("MeasurementFault needs t_start_s < t_end_s")
+        if self.kind != "all_lost" and not self.nodes:
+            raise ValueError(f"a {self.kind!r} fault needs nodes")
+
+
+@dataclass(frozen=True)
+class CommsLoss:
+    """The link to ``dg`` is down for ``t_start_s <= t < t_end_s``."""
+
+    dg: str
+    t_start_s: float
+    t_end_s: float
+
+    def __post_init__(self) -> None:
+        if not self.t_start_s < self.t_end_s:
+            raise ValueError("CommsLoss needs t_start_s < t_end_s")
+
+
+@dataclass(frozen=True)
+class FaultSchedule:
+    """The faults of a run (see the module docstring)."""
+
+    measurement: tuple[MeasurementFault, ...] = ()
+    comms: tuple[CommsLoss, ...] = ()
+    dg_timeout_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not self.dg_timeout_s >= 0:
+            raise ValueError("FaultSchedule.dg_timeout_s must be >= 0")
+
+
+class FaultyChannel:
+    """The communication between plant and controller, with the faults of ``schedule``.
+
+    Parameters
+    ----------
+    schedule : FaultSchedule
+    dg_local_law : Controller, optional
+        The DGs' own law after ``dg_timeout_s`` without a reference (stepped on the true
+        measurement, its pf / Q of the DG used).  None: the DG keeps its last reference.
+    """
+
+    def __init__(self, schedule: FaultSchedule, dg_local_law: Controller | None = None) -> None:
+        self.schedule = schedule
+        self.law = dg_local_law
+        self._frozen: dict[tuple[int, str], float] = {}
+
+    def corrupted(self, t_s: float, nodes: Sequence[str]) -> np.ndarray:
+        """1.0 where the channel corrupts the voltage of ``nodes`` at ``t_s``, else 0.0."""
+        out = np.zeros(len(nodes))
+        for f in self.schedule.measurement:
+            if _window(t_s, f.t_start_s, f.t_end_s):
+                for i, n in enumerate(nodes):
+                    if f.kind == "all_lost" or n in f.nodes:
+                        out[i] = 1.0
+        return out
+
+    def measure(self, m: Measurement) -> Measurement:
+        """What the controller receives of the true measurement ``m``."""
+        vm = np.array(m.vm_pu, dtype=float)
+        p, q = m.p_mw, m.q_mvar
+        pos = {b: i for i, b in enumerate(m.bus_names)}
+        for j, f in enumerate(self.schedule.measurement):
+            if not _window(m.t_s, f.t_start_s, f.t_end_s):
+                continue
+            if f.kind == "all_lost":
+                vm[:] = np.nan
+                p, q = np.full_like(p, np.nan), np.full_like(q, np.nan)
+                continue
+            for n in f.nodes:
+                i = pos[n]
+                if f.kind == "nan":
+                    vm[i] = np.nan
+                elif f.kind == "out_of_range":
+                    vm[i] = f.value_pu
+                else:  # frozen at the window's first sample
+                    vm[i] = self._frozen.setdefault((j, n), float(m.vm_pu[i]))
+        return replace(m, vm_pu=vm, p_mw=p, q_mvar=q)
+
+    def lost_since(self, dg: str, t_s: float) -> float | None:
+        """Start of the comms loss to ``dg`` in force at ``t_s`` (None if the link is up)."""
+        for c in self.schedule.comms:
+            if c.dg == dg and _window(t_s, c.t_start_s, c.t_end_s):
+                return c.t_start_s
+        return None
+
+    def send(self, sp: Setpoints, m_true: Measurement) -> tuple[Setpoints, set[str]]:
+        """The setpoints that reach the plant, and the DGs now on their own law."""
+        t = m_true.t_s
+        lost = {d for d in m_true.dg_names if self.lost_since(d, t) is not None}
+        pf = {d: v for d, v in sp.pf_ref.items() if d not in lost}
+        q = {d: v for d, v in sp.q_ref_mvar.items() if d not in lost}
+        p = {d: v for d, v in sp.p_ref_mw.items() if d not in lost}
+        local: set[str] = set()
+        if self.law is not None:
+            act = self.law.step(m_true)  # stepped every time: a local law sees its own P
+            for d in lost:
+                t0 = self.lost_since(d, t)
+                if t0 is not None and t - t0 >= self.schedule.dg_timeout_s - 1e-9:
+                    if d in act.setpoints.pf_ref:
+                        pf[d] = act.setpoints.pf_ref[d]
+                        local.add(d)
+                    elif d in act.setpoints.q_ref_mvar:
+                        q[d] = act.setpoints.q_ref_mvar[d]
+                        local.add(d)
+        return Setpoints(pf_ref=pf, q_ref_mvar=q, p_ref_mw=p, tap_step=sp.tap_step), local
+
+
+def force_solver_failures(controller: Any, steps: Iterable[int]) -> list[int]:
+    """Make the MPC's QP solve fail (a DAQP-like failure, exit flag -99) at the given solve
+    calls (0-based, counted from now over the controller's life); returns the list of the
+    calls that were failed (filled during the run).  ``controller`` is an MPCController or a
+    supervisor wrapping one (``.inner``)."""
+    ctrl = getattr(controller, "inner", controller)
+    solver = ctrl.mpc._solver
+    orig = solver.solve
+    targets = set(int(s) for s in steps)
+    calls = [0]
+    failed: list[int] = []
+
+    def solve() -> QPResult:
+        k = calls[0]
+        calls[0] += 1
+        if k in targets:
+            failed.append(k)
+            return QPResult(x=None, status="forced_failure", exitflag=-99, iterations=0,
+                            solve_time_s=0.0, primal_residual=math.inf, objective=math.nan,
+                            message="forced by force_solver_failures")
+        return orig()
+
+    solver.solve = solve
+    return failed
+
+
+@dataclass(frozen=True)
+class FaultRunResult:
+    """A run with faults: the frame (true plant + flag columns), KPIs and status."""
+
+    spec: ClosedLoopSpec
+    frame: pd.DataFrame
+    kpis: dict[str, float]
+    status: str
+    error: str
+    wall_s: float
+    counters: dict[str, float] = field(default_factory=dict)
+
+
+def band_excess(frame: pd.DataFrame, nodes: Sequence[str], v_min: float = 0.9,
+                v_max: float = 1.1, t_from_s: float = 0.0) -> np.ndarray:
+    """Per sample (t >= t_from_s), the largest excursion (p.u., >= 0) of ``nodes`` out of
+    ``[v_min, v_max]``."""
+    df = frame[frame.t_s >= t_from_s]
+    v = df[[f"vm_pu:{n}" for n in nodes]].to_numpy()
+    return np.maximum(np.maximum(v - v_max, v_min - v), 0.0).max(axis=1)
+
+
+def _kpis(frame: pd.DataFrame, setup: ControlSetup, record_s: float) -> dict[str, float]:
+    ex = band_excess(frame, setup.controlled_nodes, setup.v_min_pu, setup.v_max_pu)
+    v = frame[[f"vm_pu:{n}" for n in setup.controlled_nodes]].to_numpy()
+    return {
+        "max_excess_pu": float(ex.max()) if ex.size else math.nan,
+        "time_out_of_band_s": float((ex > 1e-3).sum() * record_s),
+        "v_max_pu": float(np.nanmax(v)),
+        "v_min_pu": float(np.nanmin(v)),
+    }
+
+
+def run_with_faults(
+    spec: ClosedLoopSpec,
+    controller: Controller,
+    faults: FaultSchedule,
+    setup: ControlSetup | None = None,
+    *,
+    references: OPFResult | None = None,
+    dg_local_law: Controller | None = None,
+    on_step: Callable[[float], None] | None = None,
+) -> FaultRunResult:
+    """:func:`~mvmpc.scenarios.closed_loop.run_controller` with a :class:`FaultyChannel`.
+
+    Parameters
+    ----------
+    dg_local_law : Controller, optional
+        The DGs' own law after a comms timeout; default cos φ(P) of the manipulated DGs
+        (:meth:`CosPhiP.for_net`).
+
+    Returns
+    -------
+    FaultRunResult
+        ``kpis``: ``max_excess_pu`` (largest excursion of a controlled voltage out of the band),
+        ``time_out_of_band_s`` (> 1e-3 p.u. out), ``v_max_pu``, ``v_min_pu``, ``n_fallbacks``,
+        ``tap_operations``, ``taps_refused``, ``taps_stuck`` and the controller's
+        ``counters.extra``.  A simulation failure or a controller's ``ValueError`` (e.g. an
+        unsupervised MPC given a NaN) gives ``status == "failed"``.
+    """
+    setup = setup or control_setup()
+    w0 = time.perf_counter()
+    net = benchmark_net(spec.hour)
+    manip = list(setup.manipulated_dgs)
+    plant = Plant(net, spec.plant, initial_pf=dict.fromkeys(manip, spec.initial_pf))
+    plant.apply(Setpoints(pf_ref={d: 1.0 for d in plant.dg_names if d not in manip}))
+    plant.schedule(spec.events)
+    law = dg_local_law if dg_local_law is not None else CosPhiP.for_net(net, dgs=manip)
+    channel = FaultyChannel(faults, law)
+
+    nodes = list(setup.controlled_nodes)
+    buses = [b for b in MV_BUSES if b in plant.bus_names]
+    v_ref_map = dict(controller.voltage_references())
+    extra = ["eps1", "eps2", "qp_status", "qp_time_s", "step_time_s", "losses_mw"]
+    extra += [f"v_ref:{n}" for n in nodes]
+    n_base = len(extra)
+    extra += [f"fault:{n}" for n in nodes] + [f"flag:{n}" for n in nodes] + ["mode"]
+    extra += [f"comms_lost:{d}" for d in manip] + [f"dg_local:{d}" for d in manip]
+    rec = TimeSeriesRecorder(buses, plant.dg_names, extra)
+    ch = np.full(len(extra), np.nan)
+    ch[6:n_base] = [v_ref_map.get(n, np.nan) for n in nodes]
+    ch_between = ch.copy()
+    i_fault, i_flag = n_base, n_base + len(nodes)
+    i_mode = i_flag + len(nodes)
+    i_comms = i_mode + 1
+    i_local = i_comms + len(manip)
+
+    m0 = plant.measure(buses)
+    plant.apply(controller.initialise(m0))
+    law.initialise(m0)
+    notify = getattr(controller, "set_dg_available", None)
+    available = dict.fromkeys(manip, True)
+    T = float(controller.sampling_time_s)
+    n_ctrl = math.floor(spec.duration_s / T + 1e-9)
+    sub = max(1, round(T / spec.record_s))
+    status, error = "ok", ""
+    try:
+        for k in range(n_ctrl + 1):
+            t_k = k * T
+            m = plant.measure(buses)
+            for d in manip:
+                up = channel.lost_since(d, t_k) is None
+                if up != available[d]:
+                    available[d] = up
+                    if notify is not None:
+                        notify(d, up)
+            ts = time.perf_counter()
+            act = controller.step(channel.measure(m))
+            step_time = time.perf_counter() - ts
+            sp, local = channel.send(act.setpoints, m)
+            ch[0], ch[1], ch[2], ch[3], ch[4] = (act.eps1, act.eps2, act.qp_status,
+                                                 act.qp_time_s, step_time)
+            ch[i_fault:i_flag] = channel.corrupted(t_k, nodes)
+            flags = getattr(controller, "last_flags", None)
+            ch[i_flag:i_mode] = np.nan if flags is None else flags
+            ch[i_mode] = getattr(controller, "mode", math.nan)
+            ch[i_comms:i_local] = [0.0 if available[d] else 1.0 for d in manip]
+            ch[i_local:] = [1.0 if d in local else 0.0 for d in manip]
+            plant.apply(sp)
+            ch[5] = plant.losses_mw()
+            rec.add(m, plant.pf_references(), ch)
+            if k == n_ctrl:
+                break
+            for j in range(1, sub):
+                plant.advance(t_k + j * spec.record_s)
+                ch_between[5] = plant.losses_mw()
+                rec.add(plant.measure(buses), plant.pf_references(), ch_between)
+            plant.advance(t_k + T)
+            if on_step is not None:
+                on_step(t_k + T)
+    except (SimulationError, ValueError) as exc:
+        status, error = "failed", f"{type(exc).__name__}: {exc}"
+    frame = rec.to_frame()
+    counters = getattr(controller, "counters", None)
+    cnt = dict(getattr(counters, "extra", {}) or {})
+    kpis = _kpis(frame, setup, spec.record_s)
+    kpis.update({
+        "n_fallbacks": float(getattr(counters, "fallbacks", 0)),
+        "tap_operations": float(plant.tap_operations),
+        "taps_refused": float(plant.stats.taps_refused),
+        "taps_stuck": float(plant.stats.taps_stuck),
+    })
+    kpis.update(cnt)
+    return FaultRunResult(spec=spec, frame=frame, kpis=kpis, status=status, error=error,
+                          wall_s=time.perf_counter() - w0, counters=cnt)
