@@ -99,9 +99,10 @@ plus ``violation_integral_ctrl_pus``, ``v_max_pu``, ``v_min_pu``, ``n18_max_pu``
 
 from __future__ import annotations
 
-import json
 import math
+import os
 import time
+import traceback
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
@@ -139,6 +140,7 @@ from mvmpc.scenarios.experiments import (
     experiment1_events,
     experiment2_events,
 )
+from mvmpc.scenarios.provenance import file_sha256, provenance, write_json_atomic
 from mvmpc.signals import Measurement, Setpoints
 
 __all__ = [
@@ -962,6 +964,27 @@ def _versions() -> dict[str, str]:
     return out
 
 
+def _table(rows: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
+    """The rows as a frame with exactly :data:`CSV_COLUMNS`."""
+    table = pd.DataFrame(list(rows))
+    for c in CSV_COLUMNS:
+        if c not in table:
+            table[c] = np.nan
+    return table[list(CSV_COLUMNS)]
+
+
+def _write_table_atomic(table: pd.DataFrame, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    table.to_csv(tmp, index=False, float_format="%.10g")
+    os.replace(tmp, path)
+
+
+def write_html_report_(out: Path) -> Path:
+    from mvmpc.report.html import write_html_report
+
+    return write_html_report(out)
+
+
 # --------------------------------------------------------------------------------------------
 # the entry point
 # --------------------------------------------------------------------------------------------
@@ -1007,7 +1030,21 @@ def compare(
     -------
     dict
         ``rows`` (list of dicts, the CSV rows), ``verdict`` (``best_mpc``, ``holds``, ``lines``,
-        ``failures``), ``statement`` (markdown text), ``files`` (paths written), ``wall_s``.
+        ``failures``), ``statement`` (markdown text), ``status``, ``failures`` (runs that
+        raised), ``files`` (paths written), ``wall_s``.
+
+    Notes
+    -----
+    Nothing is lost on an interruption: after every strategy × run its time series is written to
+    ``timeseries/<run>/<strategy>.csv``, its KPI row appended to ``compare_partial.csv`` and
+    ``progress.json`` rewritten atomically (``status`` ``running`` / ``complete`` /
+    ``interrupted`` / ``failed``, ``finished``, ``pending``, ``failed``, ``failures``,
+    ``provenance``). A strategy × run that raises is recorded and skipped; on
+    ``KeyboardInterrupt`` the files above are written for what finished, then the interrupt is
+    re-raised. ``compare.json`` carries the same status and the provenance
+    (:func:`mvmpc.scenarios.provenance.provenance`, with the sha256 of the model saved as
+    ``model_7am.npz`` and the identification seeds); writers that fail are listed in its
+    ``write_errors``.
     """
     w0 = time.perf_counter()
     started = datetime.now(UTC).isoformat(timespec="seconds")
@@ -1019,12 +1056,15 @@ def compare(
     runs = compare_runs(hours, quick=quick)
     ldgs = tuple(local_dgs) if local_dgs is not None else tuple(setup.manipulated_dgs)
 
+    seeds: dict[str, Any] = {}
     needs_model = isinstance(strategies, Mapping) or any(s in MPC_STRATEGIES for s in factories)
     if model is None and needs_model:
         from mvmpc.identification.run import identify_benchmark
 
         note("identification at 7am")
-        model = identify_benchmark("7am", method="step", setup=setup, validate=False).model
+        ident_res = identify_benchmark("7am", method="step", setup=setup, validate=False)
+        model = ident_res.model
+        seeds["pf_7am"] = {k: ident_res.summary().get(k) for k in ("seed", "validation_seed")}
         model_label = "impulse response identified at 7am (step method, M = 90, T = 2 s)"
     else:
         model_label = "given" if model is not None else "none (no MPC strategy)"
@@ -1040,8 +1080,10 @@ def compare(
         from mvmpc.identification.run import identify_benchmark
 
         note("Q-mode identification at 7am")
-        q_model = identify_benchmark("7am", method="step", setup=setup, validate=False,
-                                     input_kind="q").model
+        q_res = identify_benchmark("7am", method="step", setup=setup, validate=False,
+                                   input_kind="q")
+        q_model = q_res.model
+        seeds["q_7am"] = {k: q_res.summary().get(k) for k in ("seed", "validation_seed")}
         for h in nets:
             note(f"Q-mode OPF references at {h}")
             q_refs[h] = opf_references(benchmark_net(h), setup, OPFConfig(q_mode="capability"))
@@ -1054,90 +1096,208 @@ def compare(
         refs_by_hour = {h: refs.get(h) or opf_references(benchmark_net(h), setup)
                         for h in models_by_hour}
 
+    model_files: dict[str, Any] = {}
+    for label, m in (("model_7am.npz", model), ("model_q_7am.npz", q_model)):
+        if m is not None and hasattr(m, "save"):
+            try:
+                m.save(out / label)
+                model_files[label] = {"sha256": file_sha256(out / label)}
+            except Exception as exc:  # a custom model object that cannot be saved
+                model_files[label] = {"error": f"{type(exc).__name__}: {exc}"}
+    prov = provenance(
+        {"quick": quick, "hours": list(hours), "strategies": list(factories),
+         "local_dgs": list(ldgs), "model": model_label, "out_dir": str(out),
+         "runs": [{"name": r.name, "duration_s": r.duration_s} for r in runs],
+         "models_by_hour": sorted(models_by_hour) if models_by_hour else None},
+        model_path=out / "model_7am.npz" if "sha256" in model_files.get("model_7am.npz", {})
+        else None,
+        seed=seeds or None,
+    )
+    prov["model_files"] = model_files
+
+    jobs = [(run, name) for run in runs for name in factories]
+    state: dict[str, Any] = {
+        "status": "running", "started_utc": started, "updated_utc": started,
+        "finished": [], "pending": [f"{r.name}/{n}" for r, n in jobs], "failed": [],
+        "failures": {}, "interrupted_run": None, "write_errors": {}, "provenance": prov,
+    }
     rows: list[dict[str, Any]] = []
     frames: dict[str, dict[str, pd.DataFrame]] = {}
     settings: dict[str, dict[str, Any]] = {}
-    for run in runs:
-        net = nets[run.hour]
-        _, ratings = dg_terminals(net)
-        ctx = StrategyContext(run=run, model=model, references=refs[run.hour], setup=setup,
-                              net=net, local_dgs=ldgs, q_model=q_model,
-                              q_references=q_refs.get(run.hour), models_by_hour=models_by_hour,
-                              references_by_hour=refs_by_hour)
-        for name, factory in factories.items():
+    partial_path = out / "compare_partial.csv"
+
+    def save_progress() -> None:
+        state["updated_utc"] = datetime.now(UTC).isoformat(timespec="seconds")
+        state["wall_s"] = time.perf_counter() - w0
+        write_json_atomic(out / "progress.json", state)
+
+    save_progress()
+    interrupted: BaseException | None = None
+    label = None
+    try:
+        for run, name in jobs:
+            label = f"{run.name}/{name}"
+            net = nets[run.hour]
             note(f"{run.name} {name}")
-            log = _CommandLog(factory(ctx))
-            settings.setdefault(name, _settings(log.inner))
-            spec = ClosedLoopSpec(name=f"{run.name}_{name}", hour=run.hour,
-                                  duration_s=run.duration_s, events=run.events)
-            is_mpc = isinstance(log.inner, MPCController | QModeMPCController |
-                                ScheduledMPCController)
-            res = run_controller(spec, log, setup, references=refs[run.hour] if is_mpc else None)
-            rows.append(_row(name, run, res, log, setup, ratings))
+            try:
+                _, ratings = dg_terminals(net)
+                ctx = StrategyContext(run=run, model=model, references=refs[run.hour],
+                                      setup=setup, net=net, local_dgs=ldgs, q_model=q_model,
+                                      q_references=q_refs.get(run.hour),
+                                      models_by_hour=models_by_hour,
+                                      references_by_hour=refs_by_hour)
+                log = _CommandLog(factories[name](ctx))
+                settings.setdefault(name, _settings(log.inner))
+                spec = ClosedLoopSpec(name=f"{run.name}_{name}", hour=run.hour,
+                                      duration_s=run.duration_s, events=run.events)
+                is_mpc = isinstance(log.inner, MPCController | QModeMPCController |
+                                    ScheduledMPCController)
+                res = run_controller(spec, log, setup,
+                                     references=refs[run.hour] if is_mpc else None)
+                row = _row(name, run, res, log, setup, ratings)
+                ts_dir = out / "timeseries" / run.name
+                ts_dir.mkdir(parents=True, exist_ok=True)
+                tmp = ts_dir / f".{name}.csv.tmp"
+                res.frame.to_csv(tmp, index=False, float_format="%.10g")
+                os.replace(tmp, ts_dir / f"{name}.csv")
+            except Exception as exc:  # a crash in one run: record it, go on with the next
+                state["failed"].append(label)
+                state["failures"][label] = {"error_type": type(exc).__name__,
+                                            "error": str(exc),
+                                            "traceback": traceback.format_exc(limit=20)}
+                state["pending"].remove(label)
+                save_progress()
+                continue
+            rows.append(row)
             frames.setdefault(run.name, {})[name] = res.frame
+            _write_table_atomic(_table(rows), partial_path)
+            state["finished"].append(label)
+            state["pending"].remove(label)
+            save_progress()
+        label = None
+    except KeyboardInterrupt as exc:
+        interrupted = exc
+        state["status"] = "interrupted"
+        state["interrupted_run"] = label
+        state["failures"]["interrupt"] = {
+            "error_type": "KeyboardInterrupt", "run": label,
+            "error": str(exc) or "interrupted by the user (KeyboardInterrupt)"}
+        save_progress()
+    else:
+        state["status"] = "failed" if state["failed"] else "complete"
 
-    table = pd.DataFrame(rows)
-    for c in CSV_COLUMNS:
-        if c not in table:
-            table[c] = np.nan
-    table = table[list(CSV_COLUMNS)]
+    errors = state["write_errors"]
+
+    def guarded(what: str, fn: Callable[[], Any], default: Any = None) -> Any:
+        try:
+            return fn()
+        except Exception as exc:
+            errors[what] = f"{type(exc).__name__}: {exc}"
+            return default
+
+    table = _table(rows)
     csv_path = out / "compare.csv"
-    table.to_csv(csv_path, index=False, float_format="%.10g")
-
-    figs: list[Path] = []
-    if figures:
-        note("figures")
-        for run in runs:
-            figs.append(_plot_kpis(table, run.name, out / f"kpis_{run.name}.png"))
-            figs.append(_plot_n18(frames[run.name], run.name, out / f"n18_{run.name}.png",
-                                  float(setup.v_max_pu)))
-
-    note("report")
-    v = verdict(table)
-    durations = ", ".join(sorted({f"{r.duration_s:g} s" for r in runs}))
-    info = {"model": model_label, "local_dgs": ldgs, "durations": durations,
-            "wall_s": time.perf_counter() - w0}
     md_path = out / "compare.md"
-    _write_md(md_path, table, v, info, figs)
-    why = explain_losses(table, frames, v.best)
-    if why:
-        with md_path.open("a", encoding="utf-8") as fh:
-            fh.write("\n## Where the best MPC variant loses, and why (from the runs)\n\n")
-            fh.write("\n".join(why) + "\n")
-
-    worst = {r.name: _worst_node(frames.get(r.name, {}), setup) for r in runs}
     traces_path = out / "compare_traces.csv"
-    _traces(frames, worst).to_csv(traces_path, index=False, float_format="%.7g")
     json_path = out / "compare.json"
-    record = {
-        "started_utc": started,
-        "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-        "wall_s": time.perf_counter() - w0,
-        "versions": _versions(),
-        "quick": quick,
-        "hours": list(dict.fromkeys(r.hour for r in runs if r.experiment == 1)),
-        "model": model_label,
-        "local_dgs": list(ldgs),
-        "band_pu": [float(setup.v_min_pu), float(setup.v_max_pu)],
-        "runs": [{"name": r.name, "experiment": r.experiment, "hour": r.hour,
-                  "duration_s": r.duration_s, "worst_node": worst.get(r.name),
-                  "events": [{"type": type(e).__name__, **_plain_json(e)} for e in r.events]}
-                 for r in runs],
-        "strategies": {s: {"label": STRATEGY_LABELS.get(s, "custom strategy"),
-                           **settings.get(s, {})} for s in factories},
-        "verdict": v.as_dict(),
-        "statement": "\n".join(v.lines),
-    }
-    json_path.write_text(json.dumps(_plain_json(record), indent=2), encoding="utf-8")
+    html_path = None
+    figs: list[Path] = []
+    v = guarded("verdict", lambda: verdict(table))
+    done_runs = [r for r in runs if r.name in frames]
+    worst: dict[str, str | None] = {}
+    try:
+        _write_table_atomic(table, csv_path)
+        if figures:
+            note("figures")
+            for run in done_runs:
+                f = guarded(f"kpis_{run.name}.png",
+                            lambda run=run: _plot_kpis(table, run.name,
+                                                       out / f"kpis_{run.name}.png"))
+                g = guarded(f"n18_{run.name}.png",
+                            lambda run=run: _plot_n18(frames[run.name], run.name,
+                                                      out / f"n18_{run.name}.png",
+                                                      float(setup.v_max_pu)))
+                figs += [x for x in (f, g) if x is not None]
 
+        note("report")
+        durations = ", ".join(sorted({f"{r.duration_s:g} s" for r in runs}))
+        info = {"model": model_label, "local_dgs": ldgs, "durations": durations,
+                "wall_s": time.perf_counter() - w0}
+
+        def md() -> None:
+            _write_md(md_path, table, v, info, figs)
+            why = explain_losses(table, frames, v.best)
+            with md_path.open("a", encoding="utf-8") as fh:
+                if why:
+                    fh.write("\n## Where the best MPC variant loses, and why (from the runs)\n\n")
+                    fh.write("\n".join(why) + "\n")
+                if state["status"] != "complete":
+                    fh.write(f"\n## Incomplete comparison ({state['status']})\n\n")
+                    fh.write("".join(f"- {k}: {f.get('error_type')}: {f.get('error')}\n"
+                                     for k, f in state["failures"].items()))
+                    if state["pending"]:
+                        fh.write(f"- not run: {', '.join(state['pending'])}\n")
+
+        if v is None:
+            errors["compare.md"] = "no verdict (see 'verdict')"
+        else:
+            guarded("compare.md", md)
+        worst = {r.name: guarded(f"worst node {r.name}",
+                                 lambda r=r: _worst_node(frames.get(r.name, {}), setup))
+                 for r in runs}
+        guarded("compare_traces.csv",
+                lambda: _traces(frames, worst).to_csv(traces_path, index=False,
+                                                      float_format="%.7g"))
+    except KeyboardInterrupt as exc:
+        state["status"] = "interrupted"
+        state["failures"]["interrupt"] = {"error_type": "KeyboardInterrupt", "run": None,
+                                          "stage": "figures and reports",
+                                          "error": str(exc) or "interrupted by the user"}
+        interrupted = interrupted or exc
+
+    def record() -> dict[str, Any]:
+        return {
+            "status": state["status"],
+            "finished": state["finished"], "pending": state["pending"],
+            "failed": state["failed"], "failures": state["failures"],
+            "interrupted_run": state["interrupted_run"],
+            "started_utc": started,
+            "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+            "wall_s": time.perf_counter() - w0,
+            "versions": _versions(),
+            "provenance": prov,
+            "quick": quick,
+            "hours": list(dict.fromkeys(r.hour for r in runs if r.experiment == 1)),
+            "model": model_label,
+            "local_dgs": list(ldgs),
+            "band_pu": [float(setup.v_min_pu), float(setup.v_max_pu)],
+            "runs": [{"name": r.name, "experiment": r.experiment, "hour": r.hour,
+                      "duration_s": r.duration_s, "worst_node": worst.get(r.name),
+                      "events": [{"type": type(e).__name__, **_plain_json(e)}
+                                 for e in r.events]}
+                     for r in runs],
+            "strategies": {s: {"label": STRATEGY_LABELS.get(s, "custom strategy"),
+                               **settings.get(s, {})} for s in factories},
+            "verdict": v.as_dict() if v is not None else None,
+            "statement": "\n".join(v.lines) if v is not None else "",
+            "write_errors": errors,
+        }
+
+    write_json_atomic(json_path, _plain_json(record()))
     note("HTML report")
-    from mvmpc.report.html import write_html_report
-
-    html_path = write_html_report(out)
+    html_path = guarded("report.html", lambda: write_html_report_(out))
+    write_json_atomic(json_path, _plain_json(record()))
+    save_progress()
+    if interrupted is not None:
+        raise interrupted
+    if v is None:  # every run failed: nothing to compare
+        raise RuntimeError(f"compare: no verdict ({errors.get('verdict')}); see {json_path}")
     return {
         "rows": table.to_dict(orient="records"),
         "verdict": v.as_dict(),
         "statement": "\n".join(v.lines),
+        "status": state["status"],
+        "failures": state["failures"],
         "files": {"csv": csv_path, "md": md_path, "figures": figs, "traces": traces_path,
                   "json": json_path, "html": html_path},
         "wall_s": time.perf_counter() - w0,

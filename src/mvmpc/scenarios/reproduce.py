@@ -13,11 +13,13 @@ The paper's figures are drawn from the ``paper`` runs.
 
 from __future__ import annotations
 
-import json
+import os
 import platform
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +39,7 @@ from mvmpc.scenarios.experiments import (
     experiment1_events,
     experiment2_events,
 )
+from mvmpc.scenarios.provenance import provenance, write_json_atomic
 
 CONTROLLERS: dict[str, MPCConfig] = {
     "paper": MPCConfig(lam=0.0),
@@ -115,6 +118,18 @@ def reproduce(
     -------
     dict
         The content of ``summary.json``.
+
+    Notes
+    -----
+    Nothing is lost on an interruption: each run's ``timeseries.csv`` and KPI entry are written
+    as soon as the run finishes, and ``summary.json`` is rewritten atomically after every run
+    with ``status`` (``running``, ``complete``, ``interrupted`` or ``failed``), ``finished``,
+    ``pending``, ``failed``, ``failures`` (per run the error) and ``provenance``
+    (:func:`mvmpc.scenarios.provenance.provenance`: versions, git commit, plan, identification
+    seeds, the model file's sha256). A run that raises is recorded as failed and the next one
+    runs; on ``KeyboardInterrupt`` the figures and reports of the finished runs are still
+    written, then the interrupt is re-raised. Failures of the figure and report writers are
+    recorded in ``write_errors``.
     """
     from mvmpc.report.kpis import run_kpis
 
@@ -124,68 +139,168 @@ def reproduce(
     setup = control_setup()
     note = progress or (lambda _label: None)
     w0 = time.perf_counter()
+    specs = plan.specs()
+    started = datetime.now(UTC).isoformat(timespec="seconds")
 
     note("identification at 7am")
     if model_path is not None:
         model = ImpulseResponseModel.load(model_path)
         ident = {"model_file": str(model_path), "identified": False}
+        model_file = Path(model_path)
     else:
         ident_res = identify_benchmark("7am", method="step", setup=setup, validate=True)
         model = ident_res.model
-        model.save(out / "model_7am.npz")
+        model_file = out / "model_7am.npz"
+        model.save(model_file)
         ident = ident_res.summary()
         ident["model_file"] = "model_7am.npz"
         ident["identified"] = True
-    (out / "identification.json").write_text(json.dumps(ident, indent=2))
-
-    refs: dict[str, OPFResult] = {}
-    for h in sorted({s.hour for s in plan.specs()}, key=HOURS.index):
-        note(f"OPF references at {h}")
-        refs[h] = opf_references(benchmark_net(h), setup)
+    write_json_atomic(out / "identification.json", ident)
+    seeds = {k: ident.get(k) for k in ("seed", "validation_seed")}
+    prov = provenance(
+        {"plan": plan, "specs": [s.name for s in specs], "out_dir": str(out),
+         "model_path": None if model_path is None else str(model_path),
+         "identified": ident["identified"],
+         "mpc": {c: _mpc_dict(CONTROLLERS[c]) for c in plan.controllers}},
+        model_path=model_file, seed=seeds,
+    )
 
     results: dict[str, ClosedLoopResult] = {}
-    summary_runs = {}
-    for spec in plan.specs():
-        note(spec.name)
-        res = run_closed_loop(spec, model, setup, references=refs[spec.hour])
-        results[spec.name] = res
-        run_dir = out / spec.name
-        run_dir.mkdir(exist_ok=True)
-        res.frame.to_csv(run_dir / "timeseries.csv", index=False, float_format="%.10g")
-        k = run_kpis(res.frame, setup)
-        k.update({
-            "status": res.status, "error": res.error, "wall_s": res.wall_s,
-            "hour": spec.hour, "controller": _controller_name(spec.mpc),
-            "oltc_logic": spec.oltc_logic, "fallbacks": res.n_fallbacks,
-            "references": {
-                "status": res.references.status, "message": res.references.message,
-                "v_ref_pu": res.references.v_ref_pu, "pf_ref": res.references.pf_ref,
-            },
-        })
-        summary_runs[spec.name] = k
-
-    summary = {
-        "runs": summary_runs,
+    summary: dict = {
+        "status": "running",
+        "started_utc": started,
+        "finished_utc": None,
+        "finished": [],
+        "pending": [s.name for s in specs],
+        "failed": [],
+        "failures": {},
+        "interrupted_run": None,
+        "runs": {},
         "identification": ident,
         "versions": _versions(),
-        "wall_s": time.perf_counter() - w0,
+        "provenance": prov,
+        "wall_s": 0.0,
         "mpc": {c: _mpc_dict(CONTROLLERS[c]) for c in plan.controllers},
+        "write_errors": {},
     }
-    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
+
+    def save() -> None:
+        summary["wall_s"] = time.perf_counter() - w0
+        write_json_atomic(out / "summary.json", summary)
+
+    save()
+    interrupted: BaseException | None = None
+    current = None
+    try:
+        refs: dict[str, OPFResult] = {}
+        for h in sorted({s.hour for s in specs}, key=HOURS.index):
+            note(f"OPF references at {h}")
+            refs[h] = opf_references(benchmark_net(h), setup)
+
+        for spec in specs:
+            current = spec.name
+            note(spec.name)
+            try:
+                res = run_closed_loop(spec, model, setup, references=refs[spec.hour])
+                run_dir = out / spec.name
+                run_dir.mkdir(exist_ok=True)
+                _write_csv_atomic(res.frame, run_dir / "timeseries.csv")
+                k = run_kpis(res.frame, setup)
+            except Exception as exc:  # a crash in one run: record it, go on with the next
+                summary["failed"].append(spec.name)
+                summary["failures"][spec.name] = {
+                    "error_type": type(exc).__name__, "error": str(exc),
+                    "traceback": traceback.format_exc(limit=20),
+                }
+                summary["pending"].remove(spec.name)
+                save()
+                continue
+            results[spec.name] = res
+            k.update({
+                "status": res.status, "error": res.error, "wall_s": res.wall_s,
+                "hour": spec.hour, "controller": _controller_name(spec.mpc),
+                "oltc_logic": spec.oltc_logic, "fallbacks": res.n_fallbacks,
+                "references": {
+                    "status": res.references.status, "message": res.references.message,
+                    "v_ref_pu": res.references.v_ref_pu, "pf_ref": res.references.pf_ref,
+                },
+            })
+            summary["runs"][spec.name] = k
+            summary["finished"].append(spec.name)
+            summary["pending"].remove(spec.name)
+            save()
+        current = None
+    except KeyboardInterrupt as exc:
+        interrupted = exc
+        summary["status"] = "interrupted"
+        summary["interrupted_run"] = current
+        summary["failures"]["interrupt"] = {
+            "error_type": "KeyboardInterrupt", "run": current,
+            "error": str(exc) or "interrupted by the user (KeyboardInterrupt)",
+        }
+        save()
+    else:
+        summary["status"] = "failed" if summary["failed"] else "complete"
+
+    save()
+    try:
+        _finish(out, summary, results, setup, note, figures)
+    except KeyboardInterrupt as exc:
+        summary["status"] = "interrupted"
+        summary["failures"]["interrupt"] = {"error_type": "KeyboardInterrupt", "run": None,
+                                            "stage": "figures and reports",
+                                            "error": str(exc) or "interrupted by the user"}
+        interrupted = interrupted or exc
+    summary["finished_utc"] = datetime.now(UTC).isoformat(timespec="seconds")
+    save()
+    if interrupted is not None:
+        raise interrupted
+    return summary
+
+
+def _finish(out: Path, summary: dict, results: dict[str, ClosedLoopResult], setup, note,
+            figures: bool) -> None:
+    """Figures, ``report.md`` and ``report.html`` of the finished runs; a writer that fails is
+    recorded in ``summary["write_errors"]`` and does not stop the others."""
+    errors = summary["write_errors"]
+
+    def guarded(label: str, fn) -> None:
+        try:
+            fn()
+        except Exception as exc:
+            errors[label] = f"{type(exc).__name__}: {exc}"
+
     if figures:
         note("figures")
-        from mvmpc.scenarios.reproduce_figures import write_figures
 
-        write_figures(out, results, setup)
+        def figs() -> None:
+            from mvmpc.scenarios.reproduce_figures import write_figures
+
+            write_figures(out, results, setup)
+
+        guarded("figures", figs)
     note("report")
-    from mvmpc.scenarios.reproduce_report import write_report
 
-    write_report(out, summary, results)
+    def md() -> None:
+        from mvmpc.scenarios.reproduce_report import write_report
+
+        write_report(out, summary, results)
+
+    guarded("report.md", md)
     note("HTML report")
-    from mvmpc.report.html import write_html_report
 
-    write_html_report(out)
-    return summary
+    def html() -> None:
+        from mvmpc.report.html import write_html_report
+
+        write_html_report(out)
+
+    guarded("report.html", html)
+
+
+def _write_csv_atomic(frame, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    frame.to_csv(tmp, index=False, float_format="%.10g")
+    os.replace(tmp, path)
 
 
 def _controller_name(cfg: MPCConfig) -> str:
