@@ -17,16 +17,56 @@ class UserError(Exception):
     """An error caused by the user's input; printed without a traceback."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors become :class:`UserError` (one line, exit 2)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        cmd = self.prog.removeprefix("mvmpc").strip()
+        raise UserError(f"{cmd + ': ' if cmd else ''}{message} (see {self.prog} --help)")
+
+
+def _out_dir(path: str, what: str = "--out") -> None:
+    """Create an output folder, or raise UserError naming it."""
+    from pathlib import Path
+
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{what} {path}: cannot create the output folder: "
+                        f"{exc.strerror or type(exc).__name__}") from None
+
+
+def _out_file(path: str, what: str) -> None:
+    """Check that a file can be written at ``path`` (its folder exists), or raise UserError."""
+    from pathlib import Path
+
+    p = Path(path)
+    if p.is_dir():
+        raise UserError(f"{what} {path}: is a folder; give a file name")
+    if not p.parent.is_dir():
+        raise UserError(f"{what} {path}: the folder {str(p.parent)!r} does not exist")
+
+
 def _cmd_network(args: argparse.Namespace) -> int:
     from mvmpc.conventions import q_from_pf
     from mvmpc.network import benchmark_net, control_setup
     from mvmpc.network.summary import run_steady_state
 
     setup = control_setup()
+    if args.plot:
+        _out_file(args.plot, "--plot")
     try:
         net = benchmark_net(args.hour, tap_pos=args.tap)
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    if args.tap is not None:
+        from mvmpc.network.benchmark import OLTC_NAME
+
+        oltc = net.trafo[net.trafo.name == OLTC_NAME]
+        lo, hi = int(oltc.tap_min.iloc[0]), int(oltc.tap_max.iloc[0])
+        if not lo <= args.tap <= hi:
+            raise UserError(f"--tap must be an integer in [{lo}, {hi}] (the OLTC range), "
+                            f"got {args.tap}")
     if args.pf is not None:
         if not 0.0 < args.pf <= 1.0:
             raise UserError(f"--pf must be in (0, 1], got {args.pf}")
@@ -56,6 +96,54 @@ def _cmd_network(args: argparse.Namespace) -> int:
     return 0
 
 
+def _benchmark_model(path: str):
+    """Load ``--model`` and check it fits the benchmark and the paper's MPC; UserError if not.
+
+    The model must be an mvmpc model file, identified on the benchmark network with the
+    controller's sampling time (T = 2 s), for the controlled nodes and manipulated DGs of the
+    benchmark (in order), with measured disturbances ``p_mw:<DG>`` / ``q_mvar:<DG>`` of its DGs,
+    and at least as many coefficients (M) as the prediction horizon (N = 10).
+    """
+    from mvmpc.control.mpc import MPCConfig
+    from mvmpc.control.mpc_controller import MPCController
+    from mvmpc.identification.model import (
+        ImpulseResponseModel,
+        ModelCompatibilityError,
+        ModelFileError,
+    )
+    from mvmpc.identification.run import network_label
+    from mvmpc.network import benchmark_net, control_setup
+
+    try:
+        model = ImpulseResponseModel.load(path)
+    except ModelFileError as exc:
+        raise UserError(str(exc)) from None
+    setup = control_setup()
+    net = benchmark_net("7am")
+    where = f"model file {path!r}"
+    try:
+        model.check_compatible(
+            output_names=setup.controlled_nodes,
+            input_names=tuple(f"{MPCController.input_prefix}:{d}" for d in setup.manipulated_dgs),
+            sampling_time_s=setup.sampling_time_s,
+            network=network_label(net),
+        )
+    except ModelCompatibilityError as exc:
+        raise UserError(f"{where}: {exc} (the benchmark's MPC needs T = "
+                        f"{setup.sampling_time_s:g} s on {network_label(net)!r})") from None
+    horizon = MPCConfig().prediction_horizon
+    if model.M < horizon:
+        raise UserError(f"{where}: M = {model.M} impulse-response coefficients; the paper's MPC "
+                        f"needs M >= the prediction horizon N = {horizon}")
+    dgs = [str(n) for n in net.sgen.name]
+    for name in model.disturbance_names:
+        kind, _, dg = name.partition(":")
+        if kind not in ("p_mw", "q_mvar") or dg not in dgs:
+            raise UserError(f"{where}: disturbance_names: unsupported channel {name!r}; allowed: "
+                            f"p_mw:<DG> or q_mvar:<DG> with DG one of {', '.join(dgs)}")
+    return model
+
+
 def _progress_bar(total: int | None, desc: str):
     from tqdm import tqdm
 
@@ -66,6 +154,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from mvmpc.identification.model import ModelFileError
     from mvmpc.scenarios.reproduce import ReproductionPlan, reproduce, short_plan
 
+    if args.model:
+        _benchmark_model(args.model)
+    _out_dir(args.out)
     plan = short_plan() if args.quick else ReproductionPlan()
     n_stages = 1 + len({s.hour for s in plan.specs()}) + len(plan.specs()) + 3
     bar = _progress_bar(n_stages, "reproduce")
@@ -99,13 +190,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from mvmpc.identification.model import ImpulseResponseModel, ModelFileError
     from mvmpc.scenarios.compare import compare
 
-    try:
-        model = ImpulseResponseModel.load(args.model) if args.model else None
-    except ModelFileError as exc:
-        raise UserError(str(exc)) from None
+    model = _benchmark_model(args.model) if args.model else None
+    _out_dir(args.out)
     bar = _progress_bar(None, "compare")
 
     def note(label: str) -> None:
@@ -138,6 +226,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_identify(args: argparse.Namespace) -> int:
     from mvmpc.identification.run import identify_benchmark
 
+    _out_file(args.out, "--out")
     try:
         res = identify_benchmark(args.hour, method=args.method, validate=not args.no_validate)
     except ValueError as exc:
@@ -156,6 +245,12 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     import json
 
+    if args.json:
+        _out_file(args.json, "--json")
+    if args.repeats < 1:
+        raise UserError(f"--repeats must be an integer >= 1, got {args.repeats}")
+    if args.steps < 1:
+        raise UserError(f"--steps must be an integer >= 1, got {args.steps}")
     if args.what == "plant":
         from mvmpc.bench.plant import bench_plant, format_bench_plant
 
@@ -191,7 +286,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``mvmpc`` command."""
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="mvmpc", description="Model predictive voltage control of MV networks with DG."
     )
     p.add_argument("--version", action="version", version=f"mvmpc {__version__}")
@@ -253,9 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``mvmpc`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    func: Callable[[argparse.Namespace], int] = args.func
     try:
+        args = parser.parse_args(argv)
+        func: Callable[[argparse.Namespace], int] = args.func
         return func(args)
     except UserError as exc:
         print(f"mvmpc: error: {exc}", file=sys.stderr)

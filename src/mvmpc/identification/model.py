@@ -118,6 +118,9 @@ def _names(value: Sequence[str], what: str) -> tuple[str, ...]:
 
 
 def _frozen_array(value: ArrayLike, what: str) -> NDArray[np.float64]:
+    kind = getattr(getattr(value, "dtype", None), "kind", None)
+    if kind is not None and kind not in "fiu":
+        raise ValueError(f"{what} must be a real numeric array, got dtype {value.dtype}")
     try:
         arr = np.array(value, dtype=np.float64, copy=True)
     except (TypeError, ValueError) as exc:
@@ -210,9 +213,11 @@ class ImpulseResponseModel:
         clash = set(ins) & set(dists)
         if clash:
             raise ValueError(f"channels cannot be both input and disturbance: {sorted(clash)}")
+        if isinstance(self.sampling_time_s, bool | np.bool_):
+            raise ValueError(f"sampling_time_s must be a number, got {self.sampling_time_s!r}")
         try:
             t = float(self.sampling_time_s)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ValueError(
                 f"sampling_time_s must be a number, got {self.sampling_time_s!r}"
             ) from None
@@ -464,19 +469,33 @@ class ImpulseResponseModel:
         if not p.is_file():
             raise ModelFileError(f"model file {str(p)!r} does not exist or is not a file")
         try:
-            with np.load(p, allow_pickle=False) as npz:
+            loaded = np.load(p, allow_pickle=False)
+            if not isinstance(loaded, np.lib.npyio.NpzFile):
+                raise ModelFileError(
+                    f"model file {str(p)!r} is a single array, not an .npz archive with the "
+                    f"arrays g, gamma and metadata"
+                )
+            with loaded as npz:
                 files = set(npz.files)
                 missing = [k for k in ("g", "gamma", "metadata") if k not in files]
                 if missing:
                     raise ModelFileError(
                         f"model file {str(p)!r} lacks the array(s) {missing} (has {sorted(files)})"
                     )
-                g = np.array(npz["g"])
-                gamma = np.array(npz["gamma"])
-                meta_arr = npz["metadata"]
+                arrays = {k: npz[k] for k in ("g", "gamma", "metadata")}
+            for k, a in arrays.items():
+                if not isinstance(a, np.ndarray):
+                    raise ModelFileError(
+                        f"model file {str(p)!r}: {k!r} is not a .npy array inside the archive"
+                    )
+            g, gamma = np.array(arrays["g"]), np.array(arrays["gamma"])
+            meta_arr = arrays["metadata"]
         except ModelFileError:
             raise
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        except (
+            OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError, TypeError,
+            NotImplementedError, OverflowError, MemoryError,
+        ) as exc:
             raise ModelFileError(
                 f"model file {str(p)!r} is not a readable .npz file: {type(exc).__name__}: {exc}"
             ) from exc
@@ -488,6 +507,10 @@ class ImpulseResponseModel:
             raise ModelFileError(
                 f"model file {str(p)!r}: metadata is not valid JSON: {exc}"
             ) from exc
+        except RecursionError:
+            raise ModelFileError(
+                f"model file {str(p)!r}: metadata is not valid JSON: nested too deeply"
+            ) from None
         if not isinstance(meta, dict):
             raise ModelFileError(f"model file {str(p)!r}: metadata is not a JSON object")
         if meta.get("format") != FILE_FORMAT:
@@ -496,7 +519,7 @@ class ImpulseResponseModel:
                 f"(format={meta.get('format')!r})"
             )
         version = meta.get("format_version")
-        if version != FILE_FORMAT_VERSION:
+        if version != FILE_FORMAT_VERSION or isinstance(version, bool):
             raise ModelFileError(
                 f"model file {str(p)!r} has format_version {version!r}; this mvmpc reads "
                 f"{FILE_FORMAT_VERSION}"
@@ -506,5 +529,5 @@ class ImpulseResponseModel:
             raise ModelFileError(f"model file {str(p)!r}: metadata lacks the field(s) {missing}")
         try:
             return cls(g=g, gamma=gamma, **{k: meta[k] for k in _META_KEYS})
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError, RecursionError) as exc:
             raise ModelFileError(f"model file {str(p)!r} holds an invalid model: {exc}") from exc

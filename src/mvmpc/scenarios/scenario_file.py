@@ -40,6 +40,7 @@ from pydantic_core import PydanticCustomError
 
 from mvmpc.network.arrays import NetworkModelError
 from mvmpc.network.benchmark import OLTC_NAME, benchmark_net
+from mvmpc.network.io import NetworkFileError, load_net
 from mvmpc.network.tables import HOURS
 from mvmpc.plant import Plant
 from mvmpc.plant.devices import LoadModel, PlantConfig
@@ -672,18 +673,9 @@ def _load_network(spec: ScenarioSpec, base_dir: Path, label: str) -> pp.pandapow
     if not path.is_file():
         _raise(label, [("network.file", f"no such file: {path}")])
     try:
-        net = pp.from_json(str(path))
-    except Exception as exc:  # pandapower raises many kinds for a bad file
-        _raise(label, [("network.file", f"cannot read {path} as a pandapower JSON net: "
-                                        f"{type(exc).__name__}: {exc}")])
-    if not isinstance(net, pp.pandapowerNet):
-        _raise(label, [("network.file", f"{path} does not hold a pandapower net")])
-    if len(net.ext_grid) != 1:
-        _raise(label, [("network.file", f"{path}: need exactly one external grid, "
-                                        f"found {len(net.ext_grid)}")])
-    sg = net.sgen[net.sgen.in_service]
-    if len(sg) and ("sn_mva" not in sg or sg.sn_mva.isna().any() or (sg.sn_mva <= 0).any()):
-        _raise(label, [("network.file", f"{path}: every sgen (DG) needs a positive sn_mva")])
+        net = load_net(path)
+    except NetworkFileError as exc:
+        _raise(label, [("network.file", f"cannot read the network file {exc}")])
     return net
 
 

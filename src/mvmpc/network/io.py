@@ -1,0 +1,256 @@
+"""Reading a pandapower JSON net from a user's file, with validation.
+
+:func:`load_net` reads a file written by :func:`pandapower.to_json` and checks what the plant and
+the controllers need of it; every problem raises :class:`NetworkFileError`, whose message names the
+file, the element (table, row name and index) and the field, and says what is allowed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandapower as pp
+import pandas as pd
+
+__all__ = ["NetworkFileError", "load_net", "validate_net"]
+
+#: Columns every table must have (the pandapower JSON format always writes them).
+_REQUIRED: dict[str, tuple[str, ...]] = {
+    "bus": ("name", "vn_kv"),
+    "ext_grid": ("bus", "vm_pu"),
+    "line": ("from_bus", "to_bus", "length_km", "r_ohm_per_km", "x_ohm_per_km"),
+    "load": ("name", "bus", "p_mw", "q_mvar"),
+    "sgen": ("name", "bus", "p_mw", "q_mvar", "sn_mva"),
+    "trafo": ("hv_bus", "lv_bus", "sn_mva", "vn_hv_kv", "vn_lv_kv", "vk_percent"),
+}
+
+#: (table, column, rule, unit) for the numeric checks; rule ">0", ">=0" or "finite".
+_NUMERIC: tuple[tuple[str, str, str, str], ...] = (
+    ("bus", "vn_kv", ">0", "kV"),
+    ("ext_grid", "vm_pu", ">0", "p.u."),
+    ("line", "length_km", ">0", "km"),
+    ("line", "r_ohm_per_km", ">=0", "ohm/km"),
+    ("line", "x_ohm_per_km", ">=0", "ohm/km"),
+    ("load", "p_mw", "finite", "MW"),
+    ("load", "q_mvar", "finite", "Mvar"),
+    ("sgen", "p_mw", "finite", "MW"),
+    ("sgen", "q_mvar", "finite", "Mvar"),
+    ("sgen", "sn_mva", ">0", "MVA, the DG rating the plant needs"),
+    ("trafo", "sn_mva", ">0", "MVA"),
+    ("trafo", "vn_hv_kv", ">0", "kV"),
+    ("trafo", "vn_lv_kv", ">0", "kV"),
+    ("trafo", "vk_percent", ">0", "%"),
+)
+
+_BUS_REFS: tuple[tuple[str, str], ...] = (
+    ("ext_grid", "bus"),
+    ("line", "from_bus"),
+    ("line", "to_bus"),
+    ("load", "bus"),
+    ("sgen", "bus"),
+    ("trafo", "hv_bus"),
+    ("trafo", "lv_bus"),
+)
+
+_RULE_TEXT = {">0": "must be finite and > 0", ">=0": "must be finite and >= 0",
+              "finite": "must be a finite number"}
+
+
+class NetworkFileError(ValueError):
+    """A network file cannot be used; the message names the file, the element and the field.
+
+    Attributes
+    ----------
+    path : str
+        The file as given.
+    element : str or None
+        The offending element, e.g. ``"line 'L3' (index 3)"`` or ``"ext_grid"``; None for
+        file-level problems (unreadable, malformed JSON, not a pandapower net).
+    field : str or None
+        The offending column, e.g. ``"length_km"``.
+    """
+
+    def __init__(self, message: str, *, path: str, element: str | None = None,
+                 field: str | None = None) -> None:
+        super().__init__(message)
+        self.path = path
+        self.element = element
+        self.field = field
+
+
+def _short(v: Any, n: int = 60) -> str:
+    s = repr(v)
+    return s if len(s) <= n else s[: n - 3] + "..."
+
+
+def _row_label(table: str, df: pd.DataFrame, idx: Any) -> str:
+    name = df.at[idx, "name"] if "name" in df.columns else None
+    if isinstance(name, str) and name:
+        return f"{table} {name!r} (index {idx})"
+    return f"{table} index {idx}"
+
+
+def validate_net(net: Any, label: str = "<net>") -> None:
+    """Check a pandapower net for what mvmpc needs; raise :class:`NetworkFileError` if not.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The net to check.
+    label : str
+        How messages name the source (normally the file).
+
+    Raises
+    ------
+    NetworkFileError
+        Not a pandapower net, a missing table or column, not exactly one external grid, a
+        non-positive line length, negative r/x, a missing or non-positive sgen ``sn_mva``,
+        duplicate or missing bus names, an element at an unknown bus, or NaN/non-numeric values
+        in a required column.
+    """
+
+    def fail(msg: str, element: str | None = None, fld: str | None = None) -> None:
+        where = "" if element is None else f"{element}: "
+        where += "" if fld is None else f"{fld}: "
+        raise NetworkFileError(f"{label}: {where}{msg}", path=label, element=element, field=fld)
+
+    if not isinstance(net, pp.pandapowerNet):
+        fail(f"does not hold a pandapower net (got {type(net).__name__}); write one with "
+             f"pandapower.to_json(net, path)")
+    for table, cols in _REQUIRED.items():
+        df = net.get(table) if hasattr(net, "get") else None
+        if not isinstance(df, pd.DataFrame):
+            fail(f"the net has no {table!r} table (a pandapower DataFrame)", element=table)
+        for c in cols:
+            if c not in df.columns:
+                fail(f"missing column; the {table} table needs the columns {', '.join(cols)}",
+                     element=table, fld=c)
+        if not df.index.is_unique:
+            fail("duplicate row indices", element=table)
+
+    if len(net.ext_grid) != 1:
+        fail(f"need exactly one external grid (the slack), found {len(net.ext_grid)}",
+             element="ext_grid")
+
+    bus = net.bus
+    if len(bus) == 0:
+        fail("the net has no buses", element="bus")
+    seen: dict[str, Any] = {}
+    for idx, name in bus.name.items():
+        if not isinstance(name, str) or not name.strip():
+            fail(f"every bus needs a non-empty name (string), got {_short(name)}",
+                 element=f"bus index {idx}", fld="name")
+        if name in seen:
+            fail(f"duplicate bus name {name!r} (also index {seen[name]}); bus names must be "
+                 f"unique", element=f"bus index {idx}", fld="name")
+        seen[name] = idx
+    for table in ("load", "sgen"):
+        df = net[table]
+        for idx, name in df.name.items():
+            if not isinstance(name, str) or not name.strip():
+                fail(f"every {table} needs a non-empty name (string), got {_short(name)}",
+                     element=f"{table} index {idx}", fld="name")
+        dup = df.name[df.name.duplicated()]
+        if len(dup):
+            fail(f"duplicate {table} name {dup.iloc[0]!r}; names must be unique",
+                 element=f"{table} index {dup.index[0]}", fld="name")
+
+    for table, col, rule, unit in _NUMERIC:
+        df = net[table]
+        if len(df) == 0:
+            continue
+        try:
+            vals = pd.to_numeric(df[col], errors="coerce").astype(float)
+        except (TypeError, ValueError):
+            vals = pd.Series(np.nan, index=df.index)
+        raw = df[col]
+        for idx in df.index:
+            v = vals.at[idx]
+            r = raw.at[idx]
+            if isinstance(r, bool | np.bool_):
+                v = math.nan
+            ok = math.isfinite(v) and (
+                rule == "finite" or (rule == ">0" and v > 0) or (rule == ">=0" and v >= 0)
+            )
+            if not ok:
+                fail(f"{_RULE_TEXT[rule]} ({unit}), got {_short(r)}",
+                     element=_row_label(table, df, idx), fld=col)
+
+    bus_idx = set(bus.index.tolist())
+    for table, col in _BUS_REFS:
+        df = net[table]
+        for idx, b in df[col].items():
+            if not _bus_known(b, bus_idx):
+                fail(f"unknown bus {_short(b)}; must be the index of a row of the bus table "
+                     f"(0..{len(bus) - 1} here)", element=_row_label(table, df, idx), fld=col)
+
+
+def _bus_known(b: Any, bus_idx: set[Any]) -> bool:
+    if isinstance(b, bool | np.bool_):
+        return False
+    if isinstance(b, int | np.integer):
+        return int(b) in bus_idx
+    if isinstance(b, float | np.floating) and math.isfinite(b) and float(b).is_integer():
+        return int(b) in bus_idx
+    return False
+
+
+def load_net(path: str | os.PathLike[str]) -> pp.pandapowerNet:
+    """Read and validate a pandapower JSON net (written by :func:`pandapower.to_json`).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``.json`` file.
+
+    Returns
+    -------
+    pandapowerNet
+
+    Raises
+    ------
+    NetworkFileError
+        If the file is missing or unreadable, not UTF-8, malformed JSON, not a pandapower net, or
+        fails :func:`validate_net`. The message names the file, the element and the field.
+    """
+    label = str(path)
+    p = Path(path)
+
+    def fail(msg: str) -> NetworkFileError:
+        return NetworkFileError(f"{label}: {msg}", path=label)
+
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise fail(f"cannot read the network file: {exc.strerror or type(exc).__name__}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise fail(f"not UTF-8 text (byte {exc.start})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise fail(f"malformed JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise fail("malformed JSON: nested too deeply") from None
+    if not (
+        isinstance(data, dict)
+        and data.get("_class") == "pandapowerNet"
+        and isinstance(data.get("_module"), str)
+        and data["_module"].startswith("pandapower")
+        and isinstance(data.get("_object"), dict)
+    ):
+        raise fail("not a pandapower net: expected the JSON written by pandapower.to_json "
+                   "(an object with _module, _class: pandapowerNet and _object)")
+    try:
+        net = pp.from_json_string(text)
+    except Exception as exc:  # pandapower raises many kinds for a corrupt net
+        raise fail(f"cannot read as a pandapower JSON net: {type(exc).__name__}: "
+                   f"{_short(str(exc), 200)}") from None
+    validate_net(net, label)
+    return net

@@ -1,0 +1,214 @@
+"""Write the corpus of bad input files used by ``tests/test_bad_inputs.py``.
+
+Run ``python tests/bad_inputs/make_corpus.py`` from the repository root to regenerate it. Network
+files are the benchmark net saved with :func:`pandapower.to_json` and corrupted; model files are a
+small valid :class:`~mvmpc.identification.model.ImpulseResponseModel` (M = 12, the benchmark's
+channel names) saved and corrupted; scenario files are written directly. ``cases.json`` lists, for
+each file, the command that reads it and the fragments its error message must contain (the file
+name and the field).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pandapower as pp
+
+from mvmpc.identification.model import FILE_FORMAT, FILE_FORMAT_VERSION, ImpulseResponseModel
+from mvmpc.identification.run import network_label
+from mvmpc.network import benchmark_net, control_setup
+
+HERE = Path(__file__).resolve().parent
+CASES: list[dict] = []
+
+
+def _case(rel: str, command: str, *fragments: str) -> None:
+    CASES.append({"file": rel, "command": command, "expect": list(fragments)})
+
+
+# ------------------------------------------------------------------------------------ networks
+def _networks(out: Path) -> None:
+    out.mkdir(exist_ok=True)
+
+    def save(name: str, edit, *fragments: str) -> None:
+        net = benchmark_net("7am")
+        edit(net)
+        pp.to_json(net, str(out / name))
+        _case(f"networks/{name}", "network", name, *fragments)
+
+    def setv(table: str, idx: int, col: str, value) -> callable:
+        def edit(net):
+            net[table][col] = net[table][col].astype(object)
+            net[table].at[idx, col] = value
+        return edit
+
+    save("line_negative_length.json", setv("line", 3, "length_km", -1.2), "line", "length_km")
+    save("line_zero_length.json", setv("line", 0, "length_km", 0.0), "line", "length_km")
+    save("line_negative_r.json", setv("line", 5, "r_ohm_per_km", -0.2), "r_ohm_per_km")
+    save("line_negative_x.json", setv("line", 7, "x_ohm_per_km", -0.1), "x_ohm_per_km")
+    save("line_length_text.json", setv("line", 2, "length_km", "long"), "length_km")
+    save("sgen_sn_mva_nan.json", setv("sgen", 2, "sn_mva", float("nan")), "sgen", "sn_mva")
+    save("sgen_sn_mva_missing.json", lambda n: n.sgen.drop(columns="sn_mva", inplace=True),
+         "sgen", "sn_mva")
+    save("sgen_unknown_bus.json", setv("sgen", 1, "bus", 999), "sgen", "bus", "unknown bus")
+    save("load_unknown_bus.json", setv("load", 4, "bus", 777), "load", "bus", "unknown bus")
+    save("load_p_nan.json", setv("load", 0, "p_mw", float("nan")), "load", "p_mw")
+    save("bus_duplicate_name.json", setv("bus", 5, "name", "N03"), "bus", "name", "duplicate")
+    save("bus_missing_name.json", setv("bus", 6, "name", None), "bus", "name")
+
+    def two_ext_grids(net):
+        pp.create_ext_grid(net, 1, vm_pu=1.0, name="second")
+
+    save("two_ext_grids.json", two_ext_grids, "ext_grid", "exactly one")
+    save("no_ext_grid.json", lambda n: n.ext_grid.drop(index=n.ext_grid.index, inplace=True),
+         "ext_grid", "exactly one")
+
+    good = pp.to_json(benchmark_net("7am"))
+    (out / "truncated.json").write_text(good[: len(good) // 2], encoding="utf-8")
+    _case("networks/truncated.json", "network", "truncated.json", "malformed JSON")
+    (out / "not_a_net.json").write_text(json.dumps({"bus": [1, 2], "line": []}), encoding="utf-8")
+    _case("networks/not_a_net.json", "network", "not_a_net.json", "not a pandapower net")
+    (out / "list.json").write_text("[1, 2, 3]\n", encoding="utf-8")
+    _case("networks/list.json", "network", "list.json", "not a pandapower net")
+
+
+# ------------------------------------------------------------------------------------ scenarios
+SCENARIOS = {
+    "malformed.yaml": ("hour: 7am\nduration_s: [10\n", "malformed YAML"),
+    "unknown_field.yaml": ("hour: 7am\nduration_s: 10\nspeed: fast\n", "speed"),
+    "duration_text.yaml": ("hour: 7am\nduration_s: ten\n", "duration_s"),
+    "duration_negative.yaml": ("hour: 7am\nduration_s: -5\n", "duration_s"),
+    "unknown_hour.yaml": ("hour: 9am\nduration_s: 10\n", "hour"),
+    "pf_out_of_range.yaml": ("hour: 7am\nduration_s: 10\ninitial: {pf: {DG5: 1.5}}\n",
+                             "initial.pf.DG5"),
+    "unknown_dg.yaml": ("hour: 7am\nduration_s: 10\ninitial: {pf: {DG9: 0.9}}\n",
+                        "initial.pf.DG9"),
+    "unknown_load.yaml": (
+        "hour: 7am\nduration_s: 10\nevents:\n  - {t: 1, type: load_scale, load: N99, factor: 2}\n",
+        "events[0].load",
+    ),
+    "unknown_event_type.yaml": (
+        "hour: 7am\nduration_s: 10\nevents:\n  - {t: 1, type: earthquake}\n", "events[0]",
+    ),
+    "tap_out_of_range.yaml": ("hour: 7am\nduration_s: 10\ninitial: {tap: 9}\n", "initial.tap"),
+    "unknown_bus.yaml": ("hour: 7am\nduration_s: 10\nrecord_buses: [N02, N77]\n",
+                         "record_buses[1]"),
+    "missing_network_file.yaml": ("network: {file: nowhere.json}\nduration_s: 10\n",
+                                  "network.file"),
+    "bad_network_file.yaml": (
+        "network: {file: ../networks/line_negative_length.json}\nduration_s: 10\n",
+        "network.file", "line_negative_length.json", "length_km",
+    ),
+}
+
+
+def _scenarios(out: Path) -> None:
+    out.mkdir(exist_ok=True)
+    for name, (text, *fragments) in SCENARIOS.items():
+        (out / name).write_text(text, encoding="utf-8")
+        _case(f"scenarios/{name}", "simulate", name, *fragments)
+
+
+# ------------------------------------------------------------------------------------ models
+def _valid_model(**changes) -> ImpulseResponseModel:
+    setup = control_setup()
+    m = changes.pop("M", 12)
+    ny, nu = len(setup.controlled_nodes), len(setup.manipulated_dgs)
+    rng = np.random.default_rng(0)
+    kw = dict(
+        g=rng.normal(0.0, 1e-3, (m, ny, nu)),
+        gamma=rng.normal(0.0, 1e-3, (m, ny, 2)),
+        sampling_time_s=setup.sampling_time_s,
+        output_names=setup.controlled_nodes,
+        input_names=[f"pf_ref:{d}" for d in setup.manipulated_dgs],
+        disturbance_names=["p_mw:DG1", "q_mvar:DG1"],
+        operating_point="7am",
+        network=network_label(benchmark_net("7am")),
+        method="step",
+        created="2026-01-01T00:00:00+00:00",
+    )
+    kw.update(changes)
+    return ImpulseResponseModel(**kw)
+
+
+def _raw_npz(path: Path, g, gamma, meta) -> None:
+    meta_s = meta if isinstance(meta, str) else json.dumps(meta)
+    with path.open("wb") as fh:
+        np.savez(fh, g=g, gamma=gamma, metadata=np.array(meta_s))
+
+
+def _models(out: Path) -> None:
+    out.mkdir(exist_ok=True)
+    good = _valid_model()
+    meta = good._metadata()
+    g, gamma = np.array(good.g), np.array(good.gamma)
+
+    def raw(name: str, cmd: str, *fragments: str, g=g, gamma=gamma, meta=meta) -> None:
+        _raw_npz(out / name, g, gamma, meta)
+        _case(f"models/{name}", cmd, name, *fragments)
+
+    raw("g_2d.npz", "reproduce", "g must be 3-D", g=g[:, :, 0])
+    raw("g_nan.npz", "compare", "g must be finite", g=np.where(g > 0, np.nan, g))
+    raw("gamma_inf.npz", "reproduce", "gamma must be finite", gamma=np.full_like(gamma, np.inf))
+    raw("gamma_shape.npz", "reproduce", "gamma must have shape", gamma=gamma[:5])
+    raw("g_complex.npz", "reproduce", "g must be a real numeric array", g=g + 1j)
+    raw("t_zero.npz", "reproduce", "sampling_time_s", meta={**meta, "sampling_time_s": 0.0})
+    raw("t_negative.npz", "compare", "sampling_time_s", meta={**meta, "sampling_time_s": -2.0})
+    raw("t_text.npz", "reproduce", "sampling_time_s", meta={**meta, "sampling_time_s": "2 s"})
+    raw("names_count.npz", "reproduce", "output_names",
+        meta={**meta, "output_names": meta["output_names"][:-1]})
+    raw("missing_field.npz", "reproduce", "network",
+        meta={k: v for k, v in meta.items() if k != "network"})
+    raw("wrong_format.npz", "reproduce", "format", meta={**meta, "format": "other.Model"})
+    raw("metadata_not_json.npz", "reproduce", "metadata", meta="{not json")
+    # compatible files, but not with the benchmark's MPC
+    for name, cmd, change, frag in (
+        ("other_t.npz", "reproduce", {"sampling_time_s": 1.0}, "sampling time"),
+        ("other_network.npz", "compare", {"network": "IEEE 33-bus"}, "network"),
+        ("short_m.npz", "reproduce", {"M": 5}, "M = 5"),
+        ("outputs_reordered.npz", "compare",
+         {"output_names": list(reversed(control_setup().controlled_nodes))}, "output_names"),
+        ("inputs_q.npz", "reproduce",
+         {"input_names": [f"q_ref:{d}" for d in control_setup().manipulated_dgs]},
+         "input_names"),
+        ("bad_disturbance.npz", "reproduce",
+         {"disturbance_names": ["p_mw:DG1", "v_pu:N03"]}, "disturbance_names"),
+    ):
+        _valid_model(**change).save(out / name)
+        _case(f"models/{name}", cmd, name, frag)
+    # not an npz at all
+    (out / "random_bytes.npz").write_bytes(bytes(range(256)) * 4)
+    _case("models/random_bytes.npz", "reproduce", "random_bytes.npz", "not a readable .npz")
+    (out / "empty.npz").write_bytes(b"")
+    _case("models/empty.npz", "compare", "empty.npz", "not a readable .npz")
+    buf = io.BytesIO()
+    _raw_npz(out / "_tmp.npz", g, gamma, meta)
+    data = (out / "_tmp.npz").read_bytes()
+    (out / "_tmp.npz").unlink()
+    (out / "truncated.npz").write_bytes(data[: len(data) // 2])
+    _case("models/truncated.npz", "reproduce", "truncated.npz", "not a readable .npz")
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("g.npy", b"")
+    (out / "missing_arrays.npz").write_bytes(buf.getvalue())
+    _case("models/missing_arrays.npz", "reproduce", "missing_arrays.npz", "gamma", "metadata")
+    with (out / "single_array.npz").open("wb") as fh:
+        np.save(fh, g)
+    _case("models/single_array.npz", "reproduce", "single_array.npz", "single array")
+    assert meta["format"] == FILE_FORMAT and meta["format_version"] == FILE_FORMAT_VERSION
+
+
+def main() -> None:
+    CASES.clear()
+    _networks(HERE / "networks")
+    _scenarios(HERE / "scenarios")
+    _models(HERE / "models")
+    (HERE / "cases.json").write_text(json.dumps(CASES, indent=1) + "\n", encoding="utf-8")
+    print(f"{len(CASES)} bad files written under {HERE}")
+
+
+if __name__ == "__main__":
+    main()

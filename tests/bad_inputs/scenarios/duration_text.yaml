@@ -1,0 +1,2 @@
+hour: 7am
+duration_s: ten

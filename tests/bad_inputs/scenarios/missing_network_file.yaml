@@ -1,0 +1,2 @@
+network: {file: nowhere.json}
+duration_s: 10

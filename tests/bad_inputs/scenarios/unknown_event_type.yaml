@@ -1,0 +1,4 @@
+hour: 7am
+duration_s: 10
+events:
+  - {t: 1, type: earthquake}

@@ -1,0 +1,2 @@
+hour: 9am
+duration_s: 10
