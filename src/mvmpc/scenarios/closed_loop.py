@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 import pandas as pd
 
-from mvmpc.control.base import Controller
+from mvmpc.control.base import ControlAction, Controller
 from mvmpc.control.mpc import MPCConfig
 from mvmpc.control.mpc_controller import MPCController
 from mvmpc.control.oltc import OLTCConfig
@@ -32,7 +33,7 @@ from mvmpc.network.control_setup import ControlSetup
 from mvmpc.plant import Plant, PlantConfig, SimulationError
 from mvmpc.plant.events import Event
 from mvmpc.scenarios.recorder import TimeSeriesRecorder
-from mvmpc.signals import Setpoints
+from mvmpc.signals import Measurement, Setpoints
 
 MV_BUSES = tuple(f"N{i:02d}" for i in range(1, 33))
 
@@ -100,6 +101,9 @@ class ClosedLoopResult:
     wall_s : float
     n_fallbacks : int
         MPC steps whose QP result was not used.
+    tap_operations, taps_refused, taps_stuck : int
+        Tap changes made, tap commands refused (end stop, pending, stuck) and refused while the
+        OLTC was stuck.
     """
 
     spec: ClosedLoopSpec
@@ -110,6 +114,8 @@ class ClosedLoopResult:
     wall_s: float
     n_fallbacks: int
     tap_operations: int
+    taps_refused: int = 0
+    taps_stuck: int = 0
 
 
 def run_closed_loop(
@@ -152,6 +158,35 @@ def run_closed_loop(
     return run_controller(spec, controller, setup, references=refs, on_step=on_step)
 
 
+class LoopHooks(Protocol):
+    """What can sit between the plant and the controller in :func:`run_controller`.
+
+    The default (no hooks) is a perfect channel. :mod:`mvmpc.scenarios.faults` uses hooks to
+    corrupt measurements and drop setpoints, and records its own columns.
+    """
+
+    #: Names of the extra columns recorded at control instants (NaN in between).
+    columns: tuple[str, ...]
+    #: Exceptions that end the run as ``"failed"`` besides :class:`SimulationError`.
+    failures: tuple[type[BaseException], ...]
+
+    def start(self, m0: Measurement, controller: Controller) -> None:
+        """Called once with the first (true) measurement, after the controller's initialise."""
+        ...
+
+    def observe(self, m: Measurement, controller: Controller) -> Measurement:
+        """What the controller sees of the true measurement ``m``."""
+        ...
+
+    def send(self, act: ControlAction, m: Measurement) -> Setpoints:
+        """What reaches the plant of the controller's action (``m`` is the true measurement)."""
+        ...
+
+    def values(self, t_s: float, controller: Controller) -> Sequence[float]:
+        """Values of :attr:`columns` at the control instant ``t_s``."""
+        ...
+
+
 def run_controller(
     spec: ClosedLoopSpec,
     controller: Controller,
@@ -159,12 +194,14 @@ def run_controller(
     *,
     references: OPFResult | None = None,
     on_step: Callable[[float], None] | None = None,
+    hooks: LoopHooks | None = None,
 ) -> ClosedLoopResult:
     """Run ``spec`` on the benchmark plant with any :class:`~mvmpc.control.base.Controller`.
 
     The controller is called every ``controller.sampling_time_s``; its setpoints are held in
     between. Only ``spec.hour``, ``duration_s``, ``events``, ``plant``, ``record_s`` and
     ``initial_pf`` are used here (the MPC fields are the MPC controller's business).
+    ``hooks`` (see :class:`LoopHooks`) may stand between the plant and the controller.
     """
     setup = setup or control_setup()
     w0 = time.perf_counter()
@@ -179,14 +216,20 @@ def run_controller(
     v_ref_map = dict(controller.voltage_references())
     extra = ["eps1", "eps2", "qp_status", "qp_time_s", "step_time_s", "losses_mw"]
     extra += [f"v_ref:{n}" for n in setup.controlled_nodes]
+    n_base = len(extra)
+    extra += list(hooks.columns) if hooks is not None else []
     rec = TimeSeriesRecorder(buses, plant.dg_names, extra)
     ch = np.full(len(extra), np.nan)
-    ch[6:] = [v_ref_map.get(n, np.nan) for n in setup.controlled_nodes]
+    ch[6:n_base] = [v_ref_map.get(n, np.nan) for n in setup.controlled_nodes]
     ch_between = ch.copy()  # controller channels are NaN between control instants
+    failures: tuple[type[BaseException], ...] = (SimulationError,)
+    if hooks is not None:
+        failures += tuple(hooks.failures)
 
     m0 = plant.measure(buses)
-    first = controller.initialise(m0)
-    plant.apply(first)
+    plant.apply(controller.initialise(m0))
+    if hooks is not None:
+        hooks.start(m0, controller)
     T = float(controller.sampling_time_s)
     n_ctrl = math.floor(spec.duration_s / T + 1e-9)
     sub = max(1, round(T / spec.record_s))
@@ -195,12 +238,17 @@ def run_controller(
         for k in range(n_ctrl + 1):
             t_k = k * T
             m = plant.measure(buses)
+            seen = m if hooks is None else hooks.observe(m, controller)
             ts = time.perf_counter()
-            act = controller.step(m)
+            act = controller.step(seen)
             step_time = time.perf_counter() - ts
             ch[0], ch[1], ch[2], ch[3], ch[4] = (act.eps1, act.eps2, act.qp_status,
                                                  act.qp_time_s, step_time)
-            plant.apply(act.setpoints)
+            if hooks is None:
+                plant.apply(act.setpoints)
+            else:
+                plant.apply(hooks.send(act, m))
+                ch[n_base:] = hooks.values(t_k, controller)
             ch[5] = plant.losses_mw()
             rec.add(m, _pf_refs(plant), ch)
             if k == n_ctrl:
@@ -212,14 +260,17 @@ def run_controller(
             plant.advance(t_k + T)
             if on_step is not None:
                 on_step(t_k + T)
-    except SimulationError as exc:
-        status, error = "failed", str(exc)
+    except failures as exc:
+        status = "failed"
+        error = str(exc) if isinstance(exc, SimulationError) else f"{type(exc).__name__}: {exc}"
     counters = getattr(controller, "counters", None)
     return ClosedLoopResult(
         spec=spec, frame=rec.to_frame(), references=references, status=status, error=error,
         wall_s=time.perf_counter() - w0,
         n_fallbacks=int(getattr(counters, "fallbacks", 0)),
         tap_operations=plant.tap_operations,
+        taps_refused=plant.stats.taps_refused,
+        taps_stuck=plant.stats.taps_stuck,
     )
 
 

@@ -27,7 +27,6 @@ supervisor's guard flag, NaN without a supervisor), ``mode`` (supervisor mode),
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -35,15 +34,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mvmpc.control.base import Controller
+from mvmpc.control.base import ControlAction, Controller
 from mvmpc.control.local_laws import CosPhiP
 from mvmpc.control.opf import OPFResult
 from mvmpc.control.qp import QPResult
 from mvmpc.network import benchmark_net, control_setup
 from mvmpc.network.control_setup import ControlSetup
-from mvmpc.plant import Plant, SimulationError
-from mvmpc.scenarios.closed_loop import MV_BUSES, ClosedLoopSpec
-from mvmpc.scenarios.recorder import TimeSeriesRecorder
+from mvmpc.scenarios.closed_loop import ClosedLoopSpec, run_controller
 from mvmpc.signals import Measurement, Setpoints
 
 __all__ = [
@@ -246,6 +243,49 @@ def _kpis(frame: pd.DataFrame, setup: ControlSetup, record_s: float) -> dict[str
     }
 
 
+class _FaultHooks:
+    """:class:`~mvmpc.scenarios.closed_loop.LoopHooks` of a :class:`FaultyChannel`."""
+
+    failures = (ValueError,)
+
+    def __init__(self, channel: FaultyChannel, nodes: Sequence[str], dgs: Sequence[str]) -> None:
+        self.channel = channel
+        self.nodes = list(nodes)
+        self.dgs = list(dgs)
+        self.columns = tuple(
+            [f"fault:{n}" for n in self.nodes] + [f"flag:{n}" for n in self.nodes] + ["mode"]
+            + [f"comms_lost:{d}" for d in self.dgs] + [f"dg_local:{d}" for d in self.dgs]
+        )
+        self.available = dict.fromkeys(self.dgs, True)
+        self.local: set[str] = set()
+
+    def start(self, m0: Measurement, controller: Controller) -> None:
+        self.channel.law.initialise(m0)
+
+    def observe(self, m: Measurement, controller: Controller) -> Measurement:
+        notify = getattr(controller, "set_dg_available", None)
+        for d in self.dgs:
+            up = self.channel.lost_since(d, m.t_s) is None
+            if up != self.available[d]:
+                self.available[d] = up
+                if notify is not None:
+                    notify(d, up)
+        return self.channel.measure(m)
+
+    def send(self, act: ControlAction, m: Measurement) -> Setpoints:
+        sp, self.local = self.channel.send(act.setpoints, m)
+        return sp
+
+    def values(self, t_s: float, controller: Controller) -> list[float]:
+        flags = getattr(controller, "last_flags", None)
+        out = list(self.channel.corrupted(t_s, self.nodes))
+        out += [math.nan] * len(self.nodes) if flags is None else list(flags)
+        out.append(getattr(controller, "mode", math.nan))
+        out += [0.0 if self.available[d] else 1.0 for d in self.dgs]
+        out += [1.0 if d in self.local else 0.0 for d in self.dgs]
+        return out
+
+
 def run_with_faults(
     spec: ClosedLoopSpec,
     controller: Controller,
@@ -274,87 +314,21 @@ def run_with_faults(
         unsupervised MPC given a NaN) gives ``status == "failed"``.
     """
     setup = setup or control_setup()
-    w0 = time.perf_counter()
-    net = benchmark_net(spec.hour)
     manip = list(setup.manipulated_dgs)
-    plant = Plant(net, spec.plant, initial_pf=dict.fromkeys(manip, spec.initial_pf))
-    plant.apply(Setpoints(pf_ref={d: 1.0 for d in plant.dg_names if d not in manip}))
-    plant.schedule(spec.events)
-    law = dg_local_law if dg_local_law is not None else CosPhiP.for_net(net, dgs=manip)
-    channel = FaultyChannel(faults, law)
-
-    nodes = list(setup.controlled_nodes)
-    buses = [b for b in MV_BUSES if b in plant.bus_names]
-    v_ref_map = dict(controller.voltage_references())
-    extra = ["eps1", "eps2", "qp_status", "qp_time_s", "step_time_s", "losses_mw"]
-    extra += [f"v_ref:{n}" for n in nodes]
-    n_base = len(extra)
-    extra += [f"fault:{n}" for n in nodes] + [f"flag:{n}" for n in nodes] + ["mode"]
-    extra += [f"comms_lost:{d}" for d in manip] + [f"dg_local:{d}" for d in manip]
-    rec = TimeSeriesRecorder(buses, plant.dg_names, extra)
-    ch = np.full(len(extra), np.nan)
-    ch[6:n_base] = [v_ref_map.get(n, np.nan) for n in nodes]
-    ch_between = ch.copy()
-    i_fault, i_flag = n_base, n_base + len(nodes)
-    i_mode = i_flag + len(nodes)
-    i_comms = i_mode + 1
-    i_local = i_comms + len(manip)
-
-    m0 = plant.measure(buses)
-    plant.apply(controller.initialise(m0))
-    law.initialise(m0)
-    notify = getattr(controller, "set_dg_available", None)
-    available = dict.fromkeys(manip, True)
-    T = float(controller.sampling_time_s)
-    n_ctrl = math.floor(spec.duration_s / T + 1e-9)
-    sub = max(1, round(T / spec.record_s))
-    status, error = "ok", ""
-    try:
-        for k in range(n_ctrl + 1):
-            t_k = k * T
-            m = plant.measure(buses)
-            for d in manip:
-                up = channel.lost_since(d, t_k) is None
-                if up != available[d]:
-                    available[d] = up
-                    if notify is not None:
-                        notify(d, up)
-            ts = time.perf_counter()
-            act = controller.step(channel.measure(m))
-            step_time = time.perf_counter() - ts
-            sp, local = channel.send(act.setpoints, m)
-            ch[0], ch[1], ch[2], ch[3], ch[4] = (act.eps1, act.eps2, act.qp_status,
-                                                 act.qp_time_s, step_time)
-            ch[i_fault:i_flag] = channel.corrupted(t_k, nodes)
-            flags = getattr(controller, "last_flags", None)
-            ch[i_flag:i_mode] = np.nan if flags is None else flags
-            ch[i_mode] = getattr(controller, "mode", math.nan)
-            ch[i_comms:i_local] = [0.0 if available[d] else 1.0 for d in manip]
-            ch[i_local:] = [1.0 if d in local else 0.0 for d in manip]
-            plant.apply(sp)
-            ch[5] = plant.losses_mw()
-            rec.add(m, plant.pf_references(), ch)
-            if k == n_ctrl:
-                break
-            for j in range(1, sub):
-                plant.advance(t_k + j * spec.record_s)
-                ch_between[5] = plant.losses_mw()
-                rec.add(plant.measure(buses), plant.pf_references(), ch_between)
-            plant.advance(t_k + T)
-            if on_step is not None:
-                on_step(t_k + T)
-    except (SimulationError, ValueError) as exc:
-        status, error = "failed", f"{type(exc).__name__}: {exc}"
-    frame = rec.to_frame()
+    law = (dg_local_law if dg_local_law is not None
+           else CosPhiP.for_net(benchmark_net(spec.hour), dgs=manip))
+    hooks = _FaultHooks(FaultyChannel(faults, law), setup.controlled_nodes, manip)
+    res = run_controller(spec, controller, setup, references=references, on_step=on_step,
+                         hooks=hooks)
     counters = getattr(controller, "counters", None)
     cnt = dict(getattr(counters, "extra", {}) or {})
-    kpis = _kpis(frame, setup, spec.record_s)
+    kpis = _kpis(res.frame, setup, spec.record_s)
     kpis.update({
         "n_fallbacks": float(getattr(counters, "fallbacks", 0)),
-        "tap_operations": float(plant.tap_operations),
-        "taps_refused": float(plant.stats.taps_refused),
-        "taps_stuck": float(plant.stats.taps_stuck),
+        "tap_operations": float(res.tap_operations),
+        "taps_refused": float(res.taps_refused),
+        "taps_stuck": float(res.taps_stuck),
     })
     kpis.update(cnt)
-    return FaultRunResult(spec=spec, frame=frame, kpis=kpis, status=status, error=error,
-                          wall_s=time.perf_counter() - w0, counters=cnt)
+    return FaultRunResult(spec=spec, frame=res.frame, kpis=kpis, status=res.status,
+                          error=res.error, wall_s=res.wall_s, counters=cnt)
