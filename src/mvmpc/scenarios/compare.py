@@ -140,7 +140,7 @@ from mvmpc.scenarios.experiments import (
     experiment1_events,
     experiment2_events,
 )
-from mvmpc.scenarios.provenance import file_sha256, provenance, write_json_atomic
+from mvmpc.scenarios.provenance import file_sha256, package_versions, provenance, write_json_atomic
 from mvmpc.signals import Measurement, Setpoints
 
 __all__ = [
@@ -946,24 +946,6 @@ def _settings(controller: Any) -> dict[str, Any]:
     return out
 
 
-def _versions() -> dict[str, str]:
-    import platform
-
-    import scipy
-
-    from mvmpc import __version__
-
-    out = {"mvmpc": __version__, "python": platform.python_version(),
-           "numpy": np.__version__, "pandas": pd.__version__, "scipy": scipy.__version__}
-    try:
-        import pandapower
-
-        out["pandapower"] = pandapower.__version__
-    except ImportError:  # pragma: no cover - pandapower is a dependency
-        pass
-    return out
-
-
 def _table(rows: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
     """The rows as a frame with exactly :data:`CSV_COLUMNS`."""
     table = pd.DataFrame(list(rows))
@@ -1264,7 +1246,7 @@ def compare(
             "started_utc": started,
             "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"),
             "wall_s": time.perf_counter() - w0,
-            "versions": _versions(),
+            "versions": package_versions(),
             "provenance": prov,
             "quick": quick,
             "hours": list(dict.fromkeys(r.hour for r in runs if r.experiment == 1)),

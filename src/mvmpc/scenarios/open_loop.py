@@ -18,12 +18,10 @@ from __future__ import annotations
 
 import json
 import math
-import platform
 import sys
 import time
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +29,8 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-import mvmpc
 from mvmpc.plant import PLANT_VERSION, SimulationError
+from mvmpc.scenarios.provenance import package_versions
 from mvmpc.scenarios.recorder import TimeSeriesRecorder
 from mvmpc.scenarios.scenario_file import Scenario, ScenarioError, load_scenario
 
@@ -92,16 +90,6 @@ def sample_times(duration_s: float, sample_s: float) -> np.ndarray:
     return t
 
 
-def _versions() -> dict[str, str]:
-    out = {"mvmpc": mvmpc.__version__, "plant": PLANT_VERSION, "python": platform.python_version()}
-    for pkg in ("numpy", "scipy", "pandas", "pandapower", "numba", "pydantic"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:  # pragma: no cover - all are dependencies
-            out[pkg] = "not installed"
-    return out
-
-
 def _write_run_json(path: Path, info: dict[str, Any]) -> None:
     def default(o: Any) -> Any:
         if isinstance(o, np.integer | np.floating):
@@ -150,7 +138,7 @@ def simulate(scenario: Scenario, out_dir: str | Path, progress: bool = True) -> 
     info: dict[str, Any] = {
         "status": "running",
         "message": None,
-        "versions": _versions(),
+        "versions": {**package_versions(), "plant": PLANT_VERSION},
         "scenario_file": None if scenario.path is None else str(scenario.path),
         "scenario_sha256": scenario.sha256,
         "scenario": scenario.content(),

@@ -26,7 +26,7 @@ __all__ = ["file_sha256", "git_commit", "jsonable", "package_versions", "provena
 #: Distributions whose versions are recorded (import name -> distribution name).
 _PACKAGES: dict[str, str] = {
     "numpy": "numpy", "scipy": "scipy", "pandas": "pandas", "pandapower": "pandapower",
-    "numba": "numba", "daqp": "daqp", "plotly": "plotly",
+    "numba": "numba", "daqp": "daqp", "plotly": "plotly", "pydantic": "pydantic",
 }
 
 

@@ -14,7 +14,6 @@ The paper's figures are drawn from the ``paper`` runs.
 from __future__ import annotations
 
 import os
-import platform
 import time
 import traceback
 from collections.abc import Callable
@@ -24,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-from mvmpc import __version__
 from mvmpc.control.mpc import MPCConfig
 from mvmpc.control.oltc import OLTCConfig
 from mvmpc.control.opf import OPFResult, opf_references
@@ -39,7 +37,7 @@ from mvmpc.scenarios.experiments import (
     experiment1_events,
     experiment2_events,
 )
-from mvmpc.scenarios.provenance import provenance, write_json_atomic
+from mvmpc.scenarios.provenance import package_versions, provenance, write_json_atomic
 
 CONTROLLERS: dict[str, MPCConfig] = {
     "paper": MPCConfig(lam=0.0),
@@ -77,18 +75,6 @@ class ReproductionPlan:
                         oltc=OLTCConfig(dwell_time_s=EXPERIMENT2_DWELL_TIME_S),
                     ))
         return out
-
-
-def _versions() -> dict[str, str]:
-    import numba
-    import pandapower
-    import scipy
-
-    return {
-        "mvmpc": __version__, "python": platform.python_version(), "numpy": np.__version__,
-        "scipy": scipy.__version__, "pandapower": pandapower.__version__,
-        "numba": numba.__version__,
-    }
 
 
 def reproduce(
@@ -177,7 +163,7 @@ def reproduce(
         "interrupted_run": None,
         "runs": {},
         "identification": ident,
-        "versions": _versions(),
+        "versions": package_versions(),
         "provenance": prov,
         "wall_s": 0.0,
         "mpc": {c: _mpc_dict(CONTROLLERS[c]) for c in plan.controllers},
