@@ -1,0 +1,560 @@
+"""A quasi-static plant for long (day-long) studies: algebraic network, first-order DG responses.
+
+:class:`QuasiStaticPlant` has the public interface of :class:`mvmpc.plant.Plant` (``measure``,
+``apply``, ``advance``, ``schedule``, ``references``, ``pf_references``, ``load_power``,
+``losses_mw``, ``grid_power``, ``tap_pos``, ``t_s``, ``dg_names``, ``bus_names``, ``stats``,
+``tap_operations``), so the closed loops that drive the RMS plant can drive it by duck typing.
+
+Modelling statement
+-------------------
+* DGs: the state of each DG is its terminal active power P and reactive power Q. P follows its
+  reference through a first-order lag of the prime-mover time constant
+  (``MachineData.prime_mover_t_s``, 1 s); Q follows its reference through a first-order lag of the
+  AVR closed-loop time constant (``MachineData.avr.tau_cl_s``, 2 s). The RMS plant's Q-tracking AVR
+  is tuned to exactly that first-order closed loop (pole-zero cancellation), so this is the
+  consistent reduction of the synchronous machine + AVR. Converter DGs (``dg_models`` =
+  ``"inverter"``) use their own ``tp_s`` / ``tq_s`` (their current limit is not modelled);
+  classical machines (``"sync2"``) are treated like ``"sync5"`` (the quasi-static DG always tracks
+  its Q reference). In pf mode the reference is ``Q_ref = -P tan(acos pf)`` with the DG's present
+  P, as in the RMS plant's AVR. The two lags are integrated exactly (exponential discretisation,
+  closed form of the cascade P -> Q_ref -> Q), so the step only decides where the network is solved.
+* Network: at each internal step (``step_s``, 1 s by default, or the requested interval if shorter;
+  also at every event and tap operation) the algebraic network is solved with the factorised
+  fixed-point power flow (:class:`mvmpc.network.powerflow.FactorisedNetwork`, one factorisation per
+  tap position), warm-started from the previous solution. DGs are PQ injections.
+* Loads: voltage dependent relative to their initial voltage V0, the same :class:`LoadModel` as the
+  RMS plant, with the consumption at the initial power flow as the nominal value (what
+  :class:`~mvmpc.plant.events.LoadScale` scales).
+* OLTC, events, tap refusals and stuck taps: as in the RMS plant (command executed after
+  ``PlantConfig.tap_operating_time_s``). A tripped DG injects nothing and its P, Q freeze.
+* What the reduction leaves out: the electromechanical and flux dynamics. A network change (load
+  step, tap) moves the RMS machines' Q instantaneously before their AVRs pull it back; here Q does
+  not move. In steady state the RMS machine's terminal P is its P reference less the stator loss
+  ``ra I^2``; here it is the reference itself. Hence voltages agree to about 1e-3 p.u. during
+  transients and 1e-5 p.u. once settled on the benchmark (``tests/plant/test_quasi_static.py``).
+
+``PlantConfig.step_s``, ``network_tol_pu``, ``newton_tol`` and ``max_newton`` (RMS integration
+options) are not used; the network tolerance of the power flow is ``tol_pu``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+import pandapower as pp
+from numpy.typing import NDArray
+
+from mvmpc.network.arrays import NetworkArrays, NetworkModelError, network_arrays
+from mvmpc.network.benchmark import OLTC_NAME
+from mvmpc.network.powerflow import FactorisedNetwork
+from mvmpc.plant.devices import PlantConfig
+from mvmpc.plant.events import (
+    DGPowerStep,
+    DGReconnect,
+    DGReference,
+    DGTrip,
+    Event,
+    LoadDisconnect,
+    LoadReconnect,
+    LoadScale,
+    LoadSet,
+    TapCommand,
+    TapFreed,
+    TapStuck,
+)
+from mvmpc.plant.simulator import SimulationError, SolverStats, _check_finite, _check_pf, _kpf
+from mvmpc.signals import Measurement, Setpoints
+
+QS_PLANT_VERSION = "qs-1"
+"""Changes whenever the quasi-static plant's equations change."""
+
+
+class QuasiStaticPlant:
+    """Quasi-static simulation of a pandapower network (same interface as :class:`Plant`).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        As for :class:`~mvmpc.plant.Plant` (not modified; every in-service sgen is a DG with a
+        positive ``sn_mva``).
+    config : PlantConfig, optional
+        Load model, machine data (time constants), DG models and the tap operating time are used.
+    oltc : str, optional
+        Name of the tap-changing transformer (default ``"TR AT/MT"`` if present, else none).
+    initial_pf : mapping of DG name to float, optional
+        Start these DGs in power-factor mode at this (absorbing) power factor.
+    step_s : float
+        Largest interval between two network solutions (s).
+    tol_pu : float
+        Convergence threshold of the fixed-point power flow (largest voltage update, p.u.).
+    max_iter : int
+        Fixed-point iterations per solution before :class:`SimulationError`.
+    """
+
+    def __init__(
+        self,
+        net: pp.pandapowerNet,
+        config: PlantConfig | None = None,
+        *,
+        oltc: str | None = None,
+        initial_pf: dict[str, float] | None = None,
+        step_s: float = 1.0,
+        tol_pu: float = 1e-12,
+        max_iter: int = 100,
+    ) -> None:
+        if not (math.isfinite(step_s) and step_s > 0):
+            raise ValueError(f"step_s must be a positive number of seconds, got {step_s}")
+        self.config = cfg = config or PlantConfig()
+        self.step_s = float(step_s)
+        self._tol = float(tol_pu)
+        self._max_iter = int(max_iter)
+        net = copy.deepcopy(net)
+        sg = net.sgen
+        if "sn_mva" not in sg or sg.sn_mva.isna().any() or (sg.sn_mva <= 0).any():
+            raise NetworkModelError("every sgen needs a positive rating sn_mva (MVA)")
+        if not sg.in_service.all():
+            net.sgen = sg[sg.in_service].copy()
+        initial_pf = dict(initial_pf or {})
+        for name, pf in initial_pf.items():
+            _check_pf(pf, name)
+            if not (net.sgen.name == name).any():
+                raise KeyError(f"unknown DG {name!r}; DGs: {list(net.sgen.name)}")
+        self._net = net
+
+        if oltc is None and (net.trafo.name == OLTC_NAME).any():
+            oltc = OLTC_NAME
+        self._oltc_idx = None
+        if oltc is not None:
+            hit = net.trafo.index[net.trafo.name == oltc]
+            if len(hit) != 1:
+                raise KeyError(f"OLTC transformer {oltc!r} not found (or not unique)")
+            self._oltc_idx = int(hit[0])
+            tr = net.trafo.loc[self._oltc_idx]
+            self.tap_min, self.tap_max = int(tr.tap_min), int(tr.tap_max)
+            self._tap = int(tr.tap_pos)
+        else:
+            self.tap_min = self.tap_max = self._tap = 0
+        self._by_tap: dict[int, tuple[NetworkArrays, FactorisedNetwork]] = {}
+        arr, fac = self._network(self._tap)
+        self.bus_names = arr.bus_names
+        self.dg_names = arr.sgen_names
+        self.load_names = arr.load_names
+        self._bus_pos = {n: i for i, n in enumerate(arr.bus_names)}
+        self._dg_pos = {n: i for i, n in enumerate(arr.sgen_names)}
+        self._load_pos = {n: i for i, n in enumerate(arr.load_names)}
+        if len(self._load_pos) != len(arr.load_names) or len(self._dg_pos) != len(arr.sgen_names):
+            raise NetworkModelError("load and sgen names must be unique")
+        if arr.slack in set(arr.sgen_bus.tolist()) | set(arr.load_bus.tolist()):
+            raise NetworkModelError("loads or DGs at the external-grid bus are not supported")
+        self._base = arr.base_mva
+        self.sn_mva = arr.sgen_sn_mva.astype(float)
+        nd = len(self.dg_names)
+
+        # DG states and references (MW, Mvar)
+        s_dg = arr.sgen_s_pu * self._base
+        self._p = s_dg.real.astype(float).copy()
+        self._q = s_dg.imag.astype(float).copy()
+        self._p_ref = self._p.copy()
+        self._q_ref = self._q.copy()
+        self._kpf = np.zeros(nd)
+        self._qmode = np.zeros(nd, dtype=bool)  # True: pf mode
+        for name, pf in initial_pf.items():
+            i = self._dg_pos[name]
+            self._qmode[i] = True
+            self._kpf[i] = _kpf(pf)
+            self._q[i] = -self._p[i] * self._kpf[i]
+        self._online = np.ones(nd, dtype=bool)
+        unknown = set(cfg.dg_models) - set(self.dg_names)
+        if unknown:
+            raise KeyError(f"dg_models names unknown DGs {sorted(unknown)}")
+        md = cfg.machine_data
+        inv = np.array([cfg.dg_models.get(n, "sync5") == "inverter" for n in self.dg_names],
+                       dtype=bool)
+        self._tp = np.where(inv, md.inverter.tp_s, md.prime_mover_t_s).astype(float)
+        self._tq = np.where(inv, md.inverter.tq_s, md.avr.tau_cl_s).astype(float)
+        self._dg_bus = arr.sgen_bus
+
+        # initial power flow, loads referred to it
+        self._load_bus = arr.load_bus
+        self._load_on = np.ones(len(self.load_names), dtype=bool)
+        s_fixed = np.zeros(len(self.bus_names), dtype=complex)
+        np.add.at(s_fixed, self._dg_bus, (self._p + 1j * self._q) / self._base)
+        v, _, err, ok = fac.solve(arr.v_slack, s_fixed, arr.load_bus, arr.load_s_pu, arr.load_zip,
+                                  tol=self._tol, max_iter=self._max_iter)
+        if not ok:
+            raise SimulationError(
+                f"initial power flow did not converge (last update {err:.2e} p.u.)", 0.0, "network"
+            )
+        vm_load = np.abs(v[arr.load_bus])
+        z_p, i_p, z_q, i_q = arr.load_zip.T
+        p0 = arr.load_s_pu.real * (z_p * vm_load**2 + i_p * vm_load + 1 - z_p - i_p)
+        q0 = arr.load_s_pu.imag * (z_q * vm_load**2 + i_q * vm_load + 1 - z_q - i_q)
+        self._load_nominal = p0 + 1j * q0  # system p.u., at the initial voltage
+        self._load_set = self._load_nominal.copy()
+        self._load_v0 = vm_load
+        self._v = v
+
+        self.stats = SolverStats()
+        self._failure: SimulationError | None = None
+        self._t = 0.0
+        self._events: list[Event] = []
+        self._pending_tap: tuple[float, int] | None = None
+        self._tap_stuck = False
+        self.tap_operations = 0
+        self._loads_changed()
+        self._dirty = True
+        self._solve()
+
+    # ------------------------------------------------------------------ network
+    def _network(self, tap: int) -> tuple[NetworkArrays, FactorisedNetwork]:
+        if tap not in self._by_tap:
+            net = self._net
+            if self._oltc_idx is not None:
+                net = copy.deepcopy(net)
+                net.trafo.loc[self._oltc_idx, "tap_pos"] = tap
+            arr = network_arrays(net)
+            self._by_tap[tap] = (arr, FactorisedNetwork(arr.ybus, arr.slack))
+        return self._by_tap[tap]
+
+    def _loads_changed(self) -> None:
+        """Loads as ZIP fractions of the power-flow kernel (voltage relative to 1 p.u.)."""
+        lm = self.config.load_model
+        s0 = np.where(self._load_on, self._load_set, 0.0)
+        v0 = self._load_v0
+        p_rest, q_rest = 1.0 - lm.z_p - lm.i_p, 1.0 - lm.z_q - lm.i_q
+        # P = a V^2 + b V + c with V in p.u. of nominal: the kernel's s * (z V^2 + i V + 1 - z - i)
+        cols = []
+        for s, z, i, rest, n in ((s0.real, lm.z_p, lm.i_p, p_rest, lm.n_p),
+                                 (s0.imag, lm.z_q, lm.i_q, q_rest, lm.n_q)):
+            a, b = s * z / v0**2, s * i / v0
+            c = s * rest if n == 0 else np.zeros_like(s)
+            tot = a + b + c
+            safe = np.where(tot != 0, tot, 1.0)
+            cols.append((tot, np.where(tot != 0, a / safe, 0.0), np.where(tot != 0, b / safe, 0.0)))
+        (pt, pz, pi), (qt, qz, qi) = cols
+        self._ld_s = (pt + 1j * qt).astype(complex)
+        self._ld_zip = np.column_stack([pz, pi, qz, qi])
+        # constant-power part with a voltage exponent (n != 0): iterated as a fixed injection
+        self._ld_exp = (s0.real * p_rest if lm.n_p != 0 else np.zeros(len(s0)),
+                        s0.imag * q_rest if lm.n_q != 0 else np.zeros(len(s0)))
+        self._has_exp = bool(np.any(self._ld_exp[0]) or np.any(self._ld_exp[1]))
+        self.stats.network_rebuilds += 1
+        self._dirty = True
+
+    def _solve(self) -> None:
+        arr, fac = self._network(self._tap)
+        s_dg = np.where(self._online, self._p + 1j * self._q, 0.0) / self._base
+        s_fixed = np.zeros(len(self.bus_names), dtype=complex)
+        np.add.at(s_fixed, self._dg_bus, s_dg)
+        v = self._v
+        lm = self.config.load_model
+        for _ in range(self._max_iter if self._has_exp else 1):
+            s = s_fixed
+            if self._has_exp:
+                r = np.abs(v[self._load_bus]) / self._load_v0
+                s = s_fixed.copy()
+                np.subtract.at(s, self._load_bus,
+                               self._ld_exp[0] * r**lm.n_p + 1j * self._ld_exp[1] * r**lm.n_q)
+            v_new, it, err, ok = fac.solve(arr.v_slack, s, self._load_bus, self._ld_s,
+                                           self._ld_zip, v0=v, tol=self._tol,
+                                           max_iter=self._max_iter)
+            self.stats.newton_iterations += it
+            if not ok:
+                break
+            change = float(np.max(np.abs(v_new - v)))
+            v = v_new
+            if change < self._tol * 10 or not self._has_exp:
+                break
+        else:
+            ok, err = False, change
+        if not ok:
+            # where the iteration ran away: the largest departure from the last solution
+            dev = np.abs(v_new - self._v)
+            dev = np.where(np.isfinite(dev), dev, np.inf)
+            dev[arr.slack] = -1.0
+            pos = int(np.argmax(dev))
+            b = self.bus_names[pos]
+            exc = SimulationError(
+                f"network solution did not converge at t = {self._t:.3f} s (last update "
+                f"{err:.2e} p.u.; voltage collapse near bus {b}, last |V| there "
+                f"{abs(self._v[pos]):.3f} p.u.)", self._t, b,
+            )
+            self._failure = exc
+            raise exc
+        self._v = v
+        self._dirty = False
+
+    def _voltages(self) -> NDArray[np.complex128]:
+        self._check_alive()
+        if self._dirty:
+            self._solve()
+        return self._v
+
+    def _check_alive(self) -> None:
+        if self._failure is not None:
+            raise SimulationError(
+                f"the simulation has failed earlier: {self._failure}", self._failure.t_s,
+                self._failure.where,
+            )
+
+    # ------------------------------------------------------------------ DG dynamics
+    def _propagate(self, h: float) -> None:
+        """Exact solution of the P and Q lags over ``h`` seconds (online DGs only)."""
+        if h <= 0:
+            return
+        on = self._online
+        tp, tq = self._tp, self._tq
+        ep, eq = np.exp(-h / tp), np.exp(-h / tq)
+        p0, q0, pr = self._p, self._q, self._p_ref
+        d = p0 - pr
+        p1 = pr + d * ep
+        # Q mode: Q -> Q_ref
+        q_qmode = self._q_ref + (q0 - self._q_ref) * eq
+        # pf mode: Q' = (-k P(t) - Q) / tq with P(t) = pr + d exp(-t/tp)
+        k = self._kpf
+        dt = tp - tq
+        close = np.abs(dt) < 1e-9 * tq
+        a = np.where(close, 0.0, -k * d * tp / np.where(close, 1.0, dt))
+        q_far = -k * pr + a * ep + (q0 + k * pr - a) * eq
+        q_close = -k * pr + (q0 + k * pr) * eq - k * d * (h / tq) * eq
+        q_pf = np.where(close, q_close, q_far)
+        q1 = np.where(self._qmode, q_pf, q_qmode)
+        self._p = np.where(on, p1, p0)
+        self._q = np.where(on, q1, q0)
+        self._dirty = True
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def t_s(self) -> float:
+        """Current simulation time (s)."""
+        return self._t
+
+    @property
+    def tap_pos(self) -> int:
+        """Current OLTC position."""
+        return self._tap
+
+    def measure(self, buses: Sequence[str] | None = None) -> Measurement:
+        """Voltages at ``buses`` (all buses by default), DG P and Q, tap and time.
+
+        Raises
+        ------
+        KeyError
+            For an unknown bus name.
+        """
+        v = self._voltages()
+        names = self.bus_names if buses is None else tuple(buses)
+        try:
+            idx = [self._bus_pos[b] for b in names]
+        except KeyError as exc:
+            raise KeyError(f"unknown bus {exc.args[0]!r}") from None
+        return Measurement(
+            t_s=self._t, bus_names=tuple(names), vm_pu=np.abs(v[idx]),
+            dg_names=self.dg_names, p_mw=np.where(self._online, self._p, 0.0),
+            q_mvar=np.where(self._online, self._q, 0.0), tap_pos=self._tap,
+        )
+
+    def grid_power(self) -> complex:
+        """Complex power (MW + j Mvar) the external grid injects into the network now."""
+        v = self._voltages()
+        arr, _ = self._network(self._tap)
+        s = arr.slack
+        i_s = arr.ybus.getrow(s).dot(v)[0]
+        return complex(v[s] * np.conj(i_s) * self._base)
+
+    def losses_mw(self) -> float:
+        """Active losses of lines and transformers (MW): grid + DG injection - load consumption."""
+        p_load, _ = self.load_power()
+        p_dg = float(np.where(self._online, self._p, 0.0).sum())
+        return float(self.grid_power().real + p_dg - p_load.sum())
+
+    def load_power(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Present consumption (P in MW, Q in Mvar) of every load, in ``load_names`` order."""
+        vm = np.abs(self._voltages()[self._load_bus])
+        lm = self.config.load_model
+        r = vm / self._load_v0
+        s0 = np.where(self._load_on, self._load_set, 0.0) * self._base
+        fp = lm.z_p * r**2 + lm.i_p * r + (1 - lm.z_p - lm.i_p) * r**lm.n_p
+        fq = lm.z_q * r**2 + lm.i_q * r + (1 - lm.z_q - lm.i_q) * r**lm.n_q
+        return s0.real * fp, s0.imag * fq
+
+    def references(self) -> dict[str, dict[str, float]]:
+        """Current references per DG: ``p_ref_mw``, and ``pf_ref`` or ``q_ref_mvar``."""
+        out = {}
+        for i, name in enumerate(self.dg_names):
+            r = {"p_ref_mw": float(self._p_ref[i])}
+            if self._qmode[i]:
+                r["pf_ref"] = float(math.cos(math.atan(self._kpf[i])))
+            else:
+                r["q_ref_mvar"] = float(self._q_ref[i])
+            out[name] = r
+        return out
+
+    def pf_references(self) -> NDArray[np.float64]:
+        """Power-factor reference of each DG (``dg_names`` order); NaN for DGs in Q mode."""
+        k = self._kpf
+        return np.where(self._qmode, 1.0 / np.sqrt(1.0 + k * k), np.nan)
+
+    def apply(self, setpoints: Setpoints) -> None:
+        """Send references (zero-order hold until the next call).
+
+        Raises
+        ------
+        KeyError
+            For an unknown DG.
+        ValueError
+            For a non-finite value or a power factor outside (0, 1].
+        """
+        for name, pf in setpoints.pf_ref.items():
+            i = self._dg(name)
+            _check_pf(pf, name)
+            self._qmode[i] = True
+            self._kpf[i] = _kpf(pf)
+        for name, q in setpoints.q_ref_mvar.items():
+            i = self._dg(name)
+            _check_finite(q, f"q_ref_mvar[{name}]")
+            self._qmode[i] = False
+            self._q_ref[i] = q
+        for name, p in setpoints.p_ref_mw.items():
+            i = self._dg(name)
+            _check_finite(p, f"p_ref_mw[{name}]")
+            if p < 0:
+                raise ValueError(f"p_ref_mw[{name}] must be >= 0 MW, got {p}")
+            self._p_ref[i] = p
+        if setpoints.tap_step:
+            self._command_tap(int(setpoints.tap_step))
+
+    def schedule(self, events: Iterable[Event]) -> None:
+        """Queue timed events; ``advance`` executes each at its exact time."""
+        for ev in events:
+            if ev.t_s < self._t - 1e-12:
+                raise ValueError(f"event at t = {ev.t_s} s is in the past (now {self._t} s)")
+            self._validate_event(ev)
+            self._events.append(ev)
+        self._events.sort(key=lambda e: e.t_s)
+
+    def advance(self, t_s: float) -> None:
+        """Go to absolute time ``t_s`` (s), executing queued events and tap operations.
+
+        Raises
+        ------
+        SimulationError
+            If a network solution does not converge; names the time and the bus.
+        """
+        self._check_alive()
+        if not math.isfinite(t_s):
+            raise ValueError(f"advance: time must be finite, got {t_s}")
+        if t_s < self._t - 1e-12:
+            raise ValueError(f"advance: cannot go back in time ({t_s} < {self._t})")
+        w0 = time.perf_counter()
+        try:
+            while True:
+                t_next = min(t_s, self._t + self.step_s)
+                if self._events and self._events[0].t_s <= t_next:
+                    t_next = self._events[0].t_s
+                if self._pending_tap is not None and self._pending_tap[0] <= t_next:
+                    t_next = self._pending_tap[0]
+                if t_next > self._t + 1e-12:
+                    self._propagate(t_next - self._t)
+                    self._t = t_next
+                    self.stats.steps += 1
+                if self._pending_tap is not None and self._pending_tap[0] <= self._t + 1e-12:
+                    self._tap = self._pending_tap[1]
+                    self._pending_tap = None
+                    self.tap_operations += 1
+                    self.stats.network_rebuilds += 1
+                    self._dirty = True
+                while self._events and self._events[0].t_s <= self._t + 1e-12:
+                    self._execute(self._events.pop(0))
+                if self._dirty:
+                    self._solve()
+                if self._t >= t_s - 1e-12:
+                    self._t = max(self._t, float(t_s))
+                    break
+        finally:
+            self.stats.wall_s += time.perf_counter() - w0
+
+    # ------------------------------------------------------------------ internals
+    def _dg(self, name: str) -> int:
+        try:
+            return self._dg_pos[name]
+        except KeyError:
+            raise KeyError(f"unknown DG {name!r}; DGs: {list(self.dg_names)}") from None
+
+    def _load(self, name: str) -> int:
+        try:
+            return self._load_pos[name]
+        except KeyError:
+            raise KeyError(f"unknown load {name!r}; loads: {list(self.load_names)}") from None
+
+    def _command_tap(self, step: int) -> None:
+        if self._oltc_idx is None:
+            raise ValueError("this network has no OLTC")
+        if self._tap_stuck:
+            self.stats.taps_refused += 1
+            self.stats.taps_stuck += 1
+            return
+        target = self._tap + step
+        if self._pending_tap is not None or not self.tap_min <= target <= self.tap_max:
+            self.stats.taps_refused += 1
+            return
+        self._pending_tap = (self._t + self.config.tap_operating_time_s, target)
+
+    def _validate_event(self, ev: Event) -> None:
+        if isinstance(ev, LoadScale | LoadSet | LoadDisconnect | LoadReconnect):
+            self._load(ev.load)
+        if isinstance(ev, DGPowerStep | DGReference | DGTrip | DGReconnect):
+            self._dg(ev.dg)
+        if isinstance(ev, LoadScale):
+            _check_finite(ev.factor, "factor")
+            if ev.factor < 0:
+                raise ValueError(f"load scale factor must be >= 0, got {ev.factor}")
+        if isinstance(ev, DGReference):
+            if (ev.pf is None) == (ev.q_mvar is None):
+                raise ValueError("DGReference needs exactly one of pf, q_mvar")
+            if ev.pf is not None:
+                _check_pf(ev.pf, ev.dg)
+        if isinstance(ev, TapCommand | TapStuck | TapFreed) and self._oltc_idx is None:
+            raise ValueError("tap command on a network without OLTC")
+
+    def _execute(self, ev: Event) -> None:
+        if isinstance(ev, LoadScale):
+            i = self._load(ev.load)
+            self._load_set[i] = self._load_nominal[i] * ev.factor
+            self._loads_changed()
+        elif isinstance(ev, LoadSet):
+            i = self._load(ev.load)
+            self._load_set[i] = complex(ev.p_mw, ev.q_mvar) / self._base
+            self._loads_changed()
+        elif isinstance(ev, LoadDisconnect):
+            self._load_on[self._load(ev.load)] = False
+            self._loads_changed()
+        elif isinstance(ev, LoadReconnect):
+            self._load_on[self._load(ev.load)] = True
+            self._loads_changed()
+        elif isinstance(ev, DGPowerStep):
+            self.apply(Setpoints(p_ref_mw={ev.dg: ev.p_mw}))
+        elif isinstance(ev, DGReference):
+            if ev.pf is not None:
+                self.apply(Setpoints(pf_ref={ev.dg: ev.pf}))
+            else:
+                self.apply(Setpoints(q_ref_mvar={ev.dg: float(ev.q_mvar)}))
+        elif isinstance(ev, TapCommand):
+            self._command_tap(ev.step)
+        elif isinstance(ev, TapStuck):
+            self._tap_stuck = True
+            self._pending_tap = None
+        elif isinstance(ev, TapFreed):
+            self._tap_stuck = False
+        elif isinstance(ev, DGTrip):
+            self._online[self._dg(ev.dg)] = False
+            self._dirty = True
+        elif isinstance(ev, DGReconnect):
+            self._online[self._dg(ev.dg)] = True
+            self._dirty = True
+        else:  # pragma: no cover - all Event subclasses are handled above
+            raise TypeError(f"unknown event {ev!r}")
