@@ -251,7 +251,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise UserError(f"--repeats must be an integer >= 1, got {args.repeats}")
     if args.steps < 1:
         raise UserError(f"--steps must be an integer >= 1, got {args.steps}")
-    if args.what == "plant":
+    if args.what == "scale":
+        from mvmpc.bench.scale import bench_scale, format_bench_scale, plot_bench_scale
+
+        sizes = tuple(int(x) for x in args.sizes.split(","))
+        if any(n < 2 or n % 2 for n in sizes):
+            raise UserError(f"--sizes must be even feeder counts >= 2, got {args.sizes}")
+        result = bench_scale(sizes=sizes)
+        print(format_bench_scale(result))
+        if args.plot:
+            print(f"log-log plot written to {plot_bench_scale(result, args.plot)}")
+    elif args.what == "plant":
         from mvmpc.bench.plant import bench_plant, format_bench_plant
 
         result = bench_plant(include_andes=not args.no_andes, repeats=args.repeats,
@@ -333,7 +343,10 @@ def build_parser() -> argparse.ArgumentParser:
     ide.set_defaults(func=_cmd_identify)
 
     ben = sub.add_parser("bench", help="speed benchmarks against named baselines")
-    ben.add_argument("what", choices=["plant", "control"])
+    ben.add_argument("what", choices=["plant", "control", "scale"])
+    ben.add_argument("--sizes", default="2,8,32",
+                     help="scale: feeder counts of the replicated benchmark (even numbers)")
+    ben.add_argument("--plot", default=None, help="scale: log-log plot file (.png)")
     ben.add_argument("--json", default=None, help="also write the figures to this JSON file")
     ben.add_argument("--repeats", type=int, default=1, help="plant: repetitions (median)")
     ben.add_argument("--no-andes", action="store_true", help="plant: skip the ANDES baseline")
