@@ -42,7 +42,7 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import pandapower as pp
@@ -51,29 +51,19 @@ from numpy.typing import NDArray
 from mvmpc.network.arrays import NetworkArrays, NetworkModelError, network_arrays
 from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.network.powerflow import FactorisedNetwork
+from mvmpc.plant.common import EventHandling, SimulationError, check_finite, check_pf, kpf
 from mvmpc.plant.devices import PlantConfig
 from mvmpc.plant.events import (
-    DGPowerStep,
-    DGReconnect,
-    DGReference,
-    DGTrip,
     Event,
-    LoadDisconnect,
-    LoadReconnect,
-    LoadScale,
-    LoadSet,
-    TapCommand,
-    TapFreed,
-    TapStuck,
 )
-from mvmpc.plant.simulator import SimulationError, SolverStats, _check_finite, _check_pf, _kpf
+from mvmpc.plant.simulator import SolverStats
 from mvmpc.signals import Measurement, Setpoints
 
 QS_PLANT_VERSION = "qs-1"
 """Changes whenever the quasi-static plant's equations change."""
 
 
-class QuasiStaticPlant:
+class QuasiStaticPlant(EventHandling):
     """Quasi-static simulation of a pandapower network (same interface as :class:`Plant`).
 
     Parameters
@@ -120,7 +110,7 @@ class QuasiStaticPlant:
             net.sgen = sg[sg.in_service].copy()
         initial_pf = dict(initial_pf or {})
         for name, pf in initial_pf.items():
-            _check_pf(pf, name)
+            check_pf(pf, name)
             if not (net.sgen.name == name).any():
                 raise KeyError(f"unknown DG {name!r}; DGs: {list(net.sgen.name)}")
         self._net = net
@@ -165,7 +155,7 @@ class QuasiStaticPlant:
         for name, pf in initial_pf.items():
             i = self._dg_pos[name]
             self._qmode[i] = True
-            self._kpf[i] = _kpf(pf)
+            self._kpf[i] = kpf(pf)
             self._q[i] = -self._p[i] * self._kpf[i]
         self._online = np.ones(nd, dtype=bool)
         unknown = set(cfg.dg_models) - set(self.dg_names)
@@ -294,13 +284,6 @@ class QuasiStaticPlant:
             self._solve()
         return self._v
 
-    def _check_alive(self) -> None:
-        if self._failure is not None:
-            raise SimulationError(
-                f"the simulation has failed earlier: {self._failure}", self._failure.t_s,
-                self._failure.where,
-            )
-
     # ------------------------------------------------------------------ DG dynamics
     def _propagate(self, h: float) -> None:
         """Exact solution of the P and Q lags over ``h`` seconds (online DGs only)."""
@@ -411,31 +394,22 @@ class QuasiStaticPlant:
         """
         for name, pf in setpoints.pf_ref.items():
             i = self._dg(name)
-            _check_pf(pf, name)
+            check_pf(pf, name)
             self._qmode[i] = True
-            self._kpf[i] = _kpf(pf)
+            self._kpf[i] = kpf(pf)
         for name, q in setpoints.q_ref_mvar.items():
             i = self._dg(name)
-            _check_finite(q, f"q_ref_mvar[{name}]")
+            check_finite(q, f"q_ref_mvar[{name}]")
             self._qmode[i] = False
             self._q_ref[i] = q
         for name, p in setpoints.p_ref_mw.items():
             i = self._dg(name)
-            _check_finite(p, f"p_ref_mw[{name}]")
+            check_finite(p, f"p_ref_mw[{name}]")
             if p < 0:
                 raise ValueError(f"p_ref_mw[{name}] must be >= 0 MW, got {p}")
             self._p_ref[i] = p
         if setpoints.tap_step:
             self._command_tap(int(setpoints.tap_step))
-
-    def schedule(self, events: Iterable[Event]) -> None:
-        """Queue timed events; ``advance`` executes each at its exact time."""
-        for ev in events:
-            if ev.t_s < self._t - 1e-12:
-                raise ValueError(f"event at t = {ev.t_s} s is in the past (now {self._t} s)")
-            self._validate_event(ev)
-            self._events.append(ev)
-        self._events.sort(key=lambda e: e.t_s)
 
     def advance(self, t_s: float) -> None:
         """Go to absolute time ``t_s`` (s), executing queued events and tap operations.
@@ -479,82 +453,6 @@ class QuasiStaticPlant:
             self.stats.wall_s += time.perf_counter() - w0
 
     # ------------------------------------------------------------------ internals
-    def _dg(self, name: str) -> int:
-        try:
-            return self._dg_pos[name]
-        except KeyError:
-            raise KeyError(f"unknown DG {name!r}; DGs: {list(self.dg_names)}") from None
-
-    def _load(self, name: str) -> int:
-        try:
-            return self._load_pos[name]
-        except KeyError:
-            raise KeyError(f"unknown load {name!r}; loads: {list(self.load_names)}") from None
-
-    def _command_tap(self, step: int) -> None:
-        if self._oltc_idx is None:
-            raise ValueError("this network has no OLTC")
-        if self._tap_stuck:
-            self.stats.taps_refused += 1
-            self.stats.taps_stuck += 1
-            return
-        target = self._tap + step
-        if self._pending_tap is not None or not self.tap_min <= target <= self.tap_max:
-            self.stats.taps_refused += 1
-            return
-        self._pending_tap = (self._t + self.config.tap_operating_time_s, target)
-
-    def _validate_event(self, ev: Event) -> None:
-        if isinstance(ev, LoadScale | LoadSet | LoadDisconnect | LoadReconnect):
-            self._load(ev.load)
-        if isinstance(ev, DGPowerStep | DGReference | DGTrip | DGReconnect):
-            self._dg(ev.dg)
-        if isinstance(ev, LoadScale):
-            _check_finite(ev.factor, "factor")
-            if ev.factor < 0:
-                raise ValueError(f"load scale factor must be >= 0, got {ev.factor}")
-        if isinstance(ev, DGReference):
-            if (ev.pf is None) == (ev.q_mvar is None):
-                raise ValueError("DGReference needs exactly one of pf, q_mvar")
-            if ev.pf is not None:
-                _check_pf(ev.pf, ev.dg)
-        if isinstance(ev, TapCommand | TapStuck | TapFreed) and self._oltc_idx is None:
-            raise ValueError("tap command on a network without OLTC")
-
-    def _execute(self, ev: Event) -> None:
-        if isinstance(ev, LoadScale):
-            i = self._load(ev.load)
-            self._load_set[i] = self._load_nominal[i] * ev.factor
-            self._loads_changed()
-        elif isinstance(ev, LoadSet):
-            i = self._load(ev.load)
-            self._load_set[i] = complex(ev.p_mw, ev.q_mvar) / self._base
-            self._loads_changed()
-        elif isinstance(ev, LoadDisconnect):
-            self._load_on[self._load(ev.load)] = False
-            self._loads_changed()
-        elif isinstance(ev, LoadReconnect):
-            self._load_on[self._load(ev.load)] = True
-            self._loads_changed()
-        elif isinstance(ev, DGPowerStep):
-            self.apply(Setpoints(p_ref_mw={ev.dg: ev.p_mw}))
-        elif isinstance(ev, DGReference):
-            if ev.pf is not None:
-                self.apply(Setpoints(pf_ref={ev.dg: ev.pf}))
-            else:
-                self.apply(Setpoints(q_ref_mvar={ev.dg: float(ev.q_mvar)}))
-        elif isinstance(ev, TapCommand):
-            self._command_tap(ev.step)
-        elif isinstance(ev, TapStuck):
-            self._tap_stuck = True
-            self._pending_tap = None
-        elif isinstance(ev, TapFreed):
-            self._tap_stuck = False
-        elif isinstance(ev, DGTrip):
-            self._online[self._dg(ev.dg)] = False
-            self._dirty = True
-        elif isinstance(ev, DGReconnect):
-            self._online[self._dg(ev.dg)] = True
-            self._dirty = True
-        else:  # pragma: no cover - all Event subclasses are handled above
-            raise TypeError(f"unknown event {ev!r}")
+    def _set_online(self, i: int, online: bool) -> None:
+        self._online[i] = online
+        self._dirty = True

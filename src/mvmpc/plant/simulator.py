@@ -31,7 +31,7 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,20 +42,10 @@ from mvmpc.network.arrays import NetworkArrays, NetworkModelError, network_array
 from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.network.powerflow import FactorisedNetwork
 from mvmpc.plant import kernel as K
+from mvmpc.plant.common import EventHandling, SimulationError, check_finite, check_pf, kpf
 from mvmpc.plant.devices import PlantConfig
 from mvmpc.plant.events import (
-    DGPowerStep,
-    DGReconnect,
-    DGReference,
-    DGTrip,
     Event,
-    LoadDisconnect,
-    LoadReconnect,
-    LoadScale,
-    LoadSet,
-    TapCommand,
-    TapFreed,
-    TapStuck,
 )
 from mvmpc.signals import Measurement, Setpoints
 
@@ -63,15 +53,6 @@ PLANT_VERSION = "rms-1"
 """Changes whenever the plant's equations or data change (stored in identified models)."""
 
 _TYPE_CODE = {"sync5": K.SYNC5, "sync2": K.SYNC2, "inverter": K.INVERTER}
-
-
-class SimulationError(RuntimeError):
-    """The simulation diverged or collapsed; the message names the time and the bus or machine."""
-
-    def __init__(self, message: str, t_s: float, where: str) -> None:
-        super().__init__(message)
-        self.t_s = t_s
-        self.where = where
 
 
 @dataclass
@@ -90,7 +71,7 @@ class SolverStats:
     wall_s: float = 0.0
 
 
-class Plant:
+class Plant(EventHandling):
     """Dynamic RMS simulation of a pandapower network.
 
     Parameters
@@ -124,7 +105,7 @@ class Plant:
             net.sgen = sg[sg.in_service].copy()
         initial_pf = dict(initial_pf or {})
         for name, pf in initial_pf.items():
-            _check_pf(pf, name)
+            check_pf(pf, name)
             m = net.sgen.name == name
             if not m.any():
                 raise KeyError(f"unknown DG {name!r}; DGs: {list(net.sgen.name)}")
@@ -203,7 +184,7 @@ class Plant:
             i = self._dg_pos[name]
             if name in initial_pf:
                 self._u[i, K.U_QMODE] = 1.0
-                self._u[i, K.U_KPF] = _kpf(initial_pf[name])
+                self._u[i, K.U_KPF] = kpf(initial_pf[name])
             else:
                 self._u[i, K.U_QMODE] = 0.0
                 self._u[i, K.U_QREF] = s_dg[i].imag
@@ -540,32 +521,23 @@ class Plant:
         """
         for name, pf in setpoints.pf_ref.items():
             i = self._dg(name)
-            _check_pf(pf, name)
+            check_pf(pf, name)
             self._u[i, K.U_QMODE] = 1.0
-            self._u[i, K.U_KPF] = _kpf(pf)
+            self._u[i, K.U_KPF] = kpf(pf)
         for name, q in setpoints.q_ref_mvar.items():
             i = self._dg(name)
-            _check_finite(q, f"q_ref_mvar[{name}]")
+            check_finite(q, f"q_ref_mvar[{name}]")
             self._u[i, K.U_QMODE] = 0.0
             self._u[i, K.U_QREF] = q / self.sn_mva[i]
         for name, p in setpoints.p_ref_mw.items():
             i = self._dg(name)
-            _check_finite(p, f"p_ref_mw[{name}]")
+            check_finite(p, f"p_ref_mw[{name}]")
             if p < 0:
                 raise ValueError(f"p_ref_mw[{name}] must be >= 0 MW, got {p}")
             self._u[i, K.U_PREF] = p / self.sn_mva[i]
         if setpoints.tap_step:
             self._command_tap(int(setpoints.tap_step))
         self._dirty = True
-
-    def schedule(self, events: Iterable[Event]) -> None:
-        """Queue timed events; ``advance`` executes each at its exact time."""
-        for ev in events:
-            if ev.t_s < self._t - 1e-12:
-                raise ValueError(f"event at t = {ev.t_s} s is in the past (now {self._t} s)")
-            self._validate_event(ev)
-            self._events.append(ev)
-        self._events.sort(key=lambda e: e.t_s)
 
     def advance(self, t_s: float) -> None:
         """Integrate to absolute time ``t_s`` (s), executing queued events and tap operations.
@@ -604,13 +576,6 @@ class Plant:
         self.stats.wall_s += time.perf_counter() - w0
 
     # ------------------------------------------------------------------ internals
-    def _check_alive(self) -> None:
-        if self._failure is not None:
-            raise SimulationError(
-                f"the simulation has failed earlier: {self._failure}", self._failure.t_s,
-                self._failure.where,
-            )
-
     def _integrate_to(self, t1: float) -> None:
         if t1 <= self._t + 1e-12:
             return
@@ -682,96 +647,9 @@ class Plant:
             )
         raise SimulationError(f"non-finite state at t = {t:.3f} s", t, "states")
 
-    def _dg(self, name: str) -> int:
-        try:
-            return self._dg_pos[name]
-        except KeyError:
-            raise KeyError(f"unknown DG {name!r}; DGs: {list(self.dg_names)}") from None
+    def _loads_changed(self) -> None:
+        self._rebuild()
 
-    def _load(self, name: str) -> int:
-        try:
-            return self._load_pos[name]
-        except KeyError:
-            raise KeyError(f"unknown load {name!r}; loads: {list(self.load_names)}") from None
-
-    def _command_tap(self, step: int) -> None:
-        if self._oltc_idx is None:
-            raise ValueError("this network has no OLTC")
-        if self._tap_stuck:
-            self.stats.taps_refused += 1
-            self.stats.taps_stuck += 1
-            return
-        target = self._tap + step
-        if self._pending_tap is not None or not self.tap_min <= target <= self.tap_max:
-            self.stats.taps_refused += 1
-            return
-        self._pending_tap = (self._t + self.config.tap_operating_time_s, target)
-
-    def _validate_event(self, ev: Event) -> None:
-        if isinstance(ev, LoadScale | LoadSet | LoadDisconnect | LoadReconnect):
-            self._load(ev.load)
-        if isinstance(ev, DGPowerStep | DGReference | DGTrip | DGReconnect):
-            self._dg(ev.dg)
-        if isinstance(ev, LoadScale):
-            _check_finite(ev.factor, "factor")
-            if ev.factor < 0:
-                raise ValueError(f"load scale factor must be >= 0, got {ev.factor}")
-        if isinstance(ev, DGReference):
-            if (ev.pf is None) == (ev.q_mvar is None):
-                raise ValueError("DGReference needs exactly one of pf, q_mvar")
-            if ev.pf is not None:
-                _check_pf(ev.pf, ev.dg)
-        if isinstance(ev, TapCommand | TapStuck | TapFreed) and self._oltc_idx is None:
-            raise ValueError("tap command on a network without OLTC")
-
-    def _execute(self, ev: Event) -> None:
-        if isinstance(ev, LoadScale):
-            i = self._load(ev.load)
-            self._load_set[i] = self._load_nominal[i] * ev.factor
-            self._rebuild()
-        elif isinstance(ev, LoadSet):
-            i = self._load(ev.load)
-            self._load_set[i] = complex(ev.p_mw, ev.q_mvar) / self._base
-            self._rebuild()
-        elif isinstance(ev, LoadDisconnect):
-            self._load_on[self._load(ev.load)] = False
-            self._rebuild()
-        elif isinstance(ev, LoadReconnect):
-            self._load_on[self._load(ev.load)] = True
-            self._rebuild()
-        elif isinstance(ev, DGPowerStep):
-            self.apply(Setpoints(p_ref_mw={ev.dg: ev.p_mw}))
-        elif isinstance(ev, DGReference):
-            if ev.pf is not None:
-                self.apply(Setpoints(pf_ref={ev.dg: ev.pf}))
-            else:
-                self.apply(Setpoints(q_ref_mvar={ev.dg: float(ev.q_mvar)}))
-        elif isinstance(ev, TapCommand):
-            self._command_tap(ev.step)
-        elif isinstance(ev, TapStuck):
-            self._tap_stuck = True
-            self._pending_tap = None  # the operation under way is not completed
-        elif isinstance(ev, TapFreed):
-            self._tap_stuck = False
-        elif isinstance(ev, DGTrip):
-            self._u[self._dg(ev.dg), K.U_ONLINE] = 0.0
-            self._rebuild()
-        elif isinstance(ev, DGReconnect):
-            self._u[self._dg(ev.dg), K.U_ONLINE] = 1.0
-            self._rebuild()
-        else:  # pragma: no cover - all Event subclasses are handled above
-            raise TypeError(f"unknown event {ev!r}")
-
-
-def _kpf(pf: float) -> float:
-    return math.tan(math.acos(pf))
-
-
-def _check_pf(pf: float, name: str) -> None:
-    if not (isinstance(pf, int | float) and math.isfinite(pf) and 0.0 < pf <= 1.0):
-        raise ValueError(f"power factor of {name} must be in (0, 1] (absorbing), got {pf!r}")
-
-
-def _check_finite(v: float, what: str) -> None:
-    if not (isinstance(v, int | float) and math.isfinite(v)):
-        raise ValueError(f"{what} must be a finite number, got {v!r}")
+    def _set_online(self, i: int, online: bool) -> None:
+        self._u[i, K.U_ONLINE] = 1.0 if online else 0.0
+        self._rebuild()
