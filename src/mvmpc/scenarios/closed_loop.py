@@ -17,7 +17,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import pandas as pd
@@ -32,6 +32,7 @@ from mvmpc.network import benchmark_net, control_setup
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.plant import Plant, PlantConfig, SimulationError
 from mvmpc.plant.events import Event
+from mvmpc.plant.quasi_static import QuasiStaticPlant
 from mvmpc.scenarios.recorder import TimeSeriesRecorder
 from mvmpc.signals import Measurement, Setpoints
 
@@ -61,6 +62,15 @@ class ClosedLoopSpec:
     initial_pf : float
         Power factor of the manipulated DGs at t = 0 (the paper starts from the nominal condition:
         unity).
+    net : pandapowerNet, optional
+        The network to simulate; default ``benchmark_net(hour)`` (``hour`` is then only a label).
+        Not compared or shown in the repr.
+    plant_kind : {"rms", "quasi_static"}
+        :class:`~mvmpc.plant.Plant` (RMS dynamics) or
+        :class:`~mvmpc.plant.quasi_static.QuasiStaticPlant` (day-long studies).
+    buses : tuple of str, optional
+        Buses whose voltages are measured and recorded; default the benchmark's MV buses N01-N32
+        when the net has them, else every bus of the net.
     """
 
     name: str
@@ -73,8 +83,15 @@ class ClosedLoopSpec:
     plant: PlantConfig = field(default_factory=PlantConfig)
     record_s: float = 1.0
     initial_pf: float = 1.0
+    net: Any = field(default=None, compare=False, repr=False)
+    plant_kind: Literal["rms", "quasi_static"] = "rms"
+    buses: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.plant_kind not in ("rms", "quasi_static"):
+            raise ValueError(
+                f"ClosedLoopSpec.plant_kind must be 'rms' or 'quasi_static', got {self.plant_kind!r}"
+            )
         if not self.duration_s > 0:
             raise ValueError(f"ClosedLoopSpec.duration_s must be > 0, got {self.duration_s}")
         if not 0 < self.record_s:
@@ -150,7 +167,8 @@ def run_closed_loop(
         recorded up to the failure.
     """
     setup = setup or control_setup()
-    refs = references or opf_references(benchmark_net(spec.hour), setup)
+    refs = references or opf_references(
+        spec.net if spec.net is not None else benchmark_net(spec.hour), setup)
     controller = MPCController(
         model, setup, refs.v_ref_pu, refs.pf_ref, mpc=spec.mpc,
         oltc=spec.oltc if spec.oltc_logic else None,
@@ -195,24 +213,37 @@ def run_controller(
     references: OPFResult | None = None,
     on_step: Callable[[float], None] | None = None,
     hooks: LoopHooks | None = None,
+    drive: Callable[[Any, float], None] | None = None,
 ) -> ClosedLoopResult:
-    """Run ``spec`` on the benchmark plant with any :class:`~mvmpc.control.base.Controller`.
+    """Run ``spec`` on its plant with any :class:`~mvmpc.control.base.Controller`.
 
     The controller is called every ``controller.sampling_time_s``; its setpoints are held in
-    between. Only ``spec.hour``, ``duration_s``, ``events``, ``plant``, ``record_s`` and
-    ``initial_pf`` are used here (the MPC fields are the MPC controller's business).
-    ``hooks`` (see :class:`LoopHooks`) may stand between the plant and the controller.
+    between. Only ``spec.hour``, ``duration_s``, ``events``, ``plant``, ``record_s``,
+    ``initial_pf``, ``net``, ``plant_kind`` and ``buses`` are used here (the MPC fields are the
+    MPC controller's business). ``hooks`` (see :class:`LoopHooks`) may stand between the plant and
+    the controller. ``drive(plant, t_s)``, if given, is called at every control instant before the
+    measurement, to move exogenous inputs (load and DG profiles) that are too dense for events;
+    it is the disturbance side and may use any public plant method.
     """
     setup = setup or control_setup()
     w0 = time.perf_counter()
-    net = benchmark_net(spec.hour)
+    net = spec.net if spec.net is not None else benchmark_net(spec.hour)
     manip = list(setup.manipulated_dgs)
-    plant = Plant(net, spec.plant, initial_pf=dict.fromkeys(manip, spec.initial_pf))
+    plant_cls = Plant if spec.plant_kind == "rms" else QuasiStaticPlant
+    plant = plant_cls(net, spec.plant, initial_pf=dict.fromkeys(manip, spec.initial_pf))
     # every DG runs on a power-factor reference (unity for the non-manipulated ones, as in the net)
     plant.apply(Setpoints(pf_ref={d: 1.0 for d in plant.dg_names if d not in manip}))
     plant.schedule(spec.events)
 
-    buses = [b for b in MV_BUSES if b in plant.bus_names]
+    if spec.buses is not None:
+        unknown = [b for b in spec.buses if b not in plant.bus_names]
+        if unknown:
+            raise ValueError(f"ClosedLoopSpec.buses: unknown buses {unknown}")
+        buses = list(spec.buses)
+    else:
+        buses = [b for b in MV_BUSES if b in plant.bus_names]
+        if len(buses) < len(MV_BUSES):
+            buses = list(plant.bus_names)
     v_ref_map = dict(controller.voltage_references())
     extra = ["eps1", "eps2", "qp_status", "qp_time_s", "step_time_s", "losses_mw"]
     extra += [f"v_ref:{n}" for n in setup.controlled_nodes]
@@ -237,6 +268,8 @@ def run_controller(
     try:
         for k in range(n_ctrl + 1):
             t_k = k * T
+            if drive is not None:
+                drive(plant, t_k)
             m = plant.measure(buses)
             seen = m if hooks is None else hooks.observe(m, controller)
             ts = time.perf_counter()
@@ -274,6 +307,6 @@ def run_controller(
     )
 
 
-def _pf_refs(plant: Plant) -> np.ndarray:
+def _pf_refs(plant: Plant | QuasiStaticPlant) -> np.ndarray:
     """The pf reference each DG runs on now (NaN for DGs on a Q reference)."""
     return plant.pf_references()
