@@ -90,7 +90,8 @@ class ClosedLoopSpec:
     def __post_init__(self) -> None:
         if self.plant_kind not in ("rms", "quasi_static"):
             raise ValueError(
-                f"ClosedLoopSpec.plant_kind must be 'rms' or 'quasi_static', got {self.plant_kind!r}"
+                f"ClosedLoopSpec.plant_kind must be 'rms' or 'quasi_static', "
+                f"got {self.plant_kind!r}"
             )
         if not self.duration_s > 0:
             raise ValueError(f"ClosedLoopSpec.duration_s must be > 0, got {self.duration_s}")
