@@ -521,7 +521,6 @@ def plot_bench_scale(result: dict[str, Any], path: str | Path) -> Path:
     ax_t.set_ylabel("time (s)")
     ax_t.set_title("cost against network size")
     ax_t.grid(True, which="both", alpha=0.3)
-    ax_t.legend(fontsize=7)
     for key in ("qp_variables", "qp_rows"):
         y = np.array([r[key] for r in rows], float)
         a = exps.get(key, math.nan)
@@ -531,6 +530,16 @@ def plot_bench_scale(result: dict[str, Any], path: str | Path) -> Path:
     ax_q.set_title("MPC QP size")
     ax_q.grid(True, which="both", alpha=0.3)
     ax_q.legend(fontsize=7)
+    from matplotlib.ticker import FixedLocator, NullFormatter, ScalarFormatter
+
+    for ax in (ax_t, ax_q):
+        # label the measured sizes only: the default minor labels of a short log axis overlap
+        ax.xaxis.set_major_locator(FixedLocator(buses))
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    lo, hi = ax_t.get_ylim()
+    ax_t.set_ylim(lo, hi * 1e3)  # headroom for the legend above the curves
+    ax_t.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out, dpi=110)
