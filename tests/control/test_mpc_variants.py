@@ -725,3 +725,30 @@ def test_constructor_and_bound_validation_name_the_problem():
     pf_mpc.set_input_bounds(0.8, 0.95)  # narrower pf range: the next step respects it
     res = pf_mpc.step(np.full(2, 0.3), np.zeros(1))
     assert np.all(res.pf >= 0.8) and np.all(res.pf <= 0.95)
+
+
+def test_controller_enforces_the_set_up_band_and_horizons():
+    """A set-up with a ±5 % band and N = 6 gives an MPC with that band (not MPCConfig's 0.9-1.1)."""
+    from mvmpc.control.mpc_controller import config_for_setup
+
+    model = _forecast_model()
+    setup = ControlSetup(controlled_nodes=NODES, manipulated_dgs=MANIP,
+                         measured_disturbance_dgs=DIST, impulse_response_length=30,
+                         v_min_pu=0.95, v_max_pu=1.05, prediction_horizon=6, pf_min=0.8)
+    refs = ({"NA": 1.0, "NB": 1.0}, {"DGA": 0.95, "DGB": 0.95})
+    ctrl = MPCController(model, setup, *refs)
+    cfg = ctrl.mpc.config
+    assert (cfg.v_min_pu, cfg.v_max_pu, cfg.prediction_horizon, cfg.pf_min) == (0.95, 1.05, 6, 0.8)
+    # the (absolute) input bounds follow the set-up's pf bounds
+    lo, hi = ctrl.mpc.input_bounds
+    np.testing.assert_allclose(lo, 0.8)
+    np.testing.assert_allclose(hi, 1.0)
+    # a value set on purpose must agree with the set-up
+    with pytest.raises(ValueError, match="v_max_pu"):
+        MPCController(model, setup, *refs, mpc=MPCConfig(v_max_pu=1.08))
+    same = config_for_setup(MPCConfig(v_max_pu=1.05, r_delta=0.3), setup)
+    assert (same.v_max_pu, same.v_min_pu, same.r_delta) == (1.05, 0.95, 0.3)
+    # the paper's set-up leaves MPCConfig's defaults as they are
+    paper = ControlSetup(controlled_nodes=NODES, manipulated_dgs=MANIP,
+                         measured_disturbance_dgs=DIST)
+    assert config_for_setup(None, paper) == MPCConfig()

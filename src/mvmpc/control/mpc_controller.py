@@ -25,7 +25,45 @@ from mvmpc.control.oltc import OLTCConfig, PerNodeSlackOLTCLogic, SlackOLTCLogic
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.signals import Measurement, Setpoints
 
-__all__ = ["OLTC_LOGICS", "MPCController", "QModeMPCController", "disturbance_channels"]
+__all__ = [
+    "OLTC_LOGICS",
+    "MPCController",
+    "QModeMPCController",
+    "config_for_setup",
+    "disturbance_channels",
+]
+
+#: MPCConfig fields that the control set-up also defines (Section III of the paper).
+_SETUP_FIELDS = ("v_min_pu", "v_max_pu", "prediction_horizon", "control_horizon")
+_PF_FIELDS = ("pf_min", "pf_max")
+
+
+def config_for_setup(cfg: MPCConfig | None, setup: ControlSetup, *,
+                     pf_inputs: bool = True) -> MPCConfig:
+    """``cfg`` with the voltage band, N, Nu (and, for power-factor inputs, the pf bounds) of
+    ``setup``, so that the controller enforces the band the set-up and the OPF use.
+
+    A field of ``cfg`` left at its :class:`MPCConfig` default takes the set-up's value; a field
+    set to another value must agree with the set-up. A per-output band (tuple) is kept as given.
+
+    Raises
+    ------
+    ValueError
+        If ``cfg`` sets one of these fields to a value that contradicts ``setup``.
+    """
+    base = MPCConfig()
+    cfg = cfg if cfg is not None else base
+    changes: dict[str, Any] = {}
+    for f in _SETUP_FIELDS + (_PF_FIELDS if pf_inputs else ()):
+        have, want = getattr(cfg, f), getattr(setup, f)
+        if isinstance(have, tuple) or have == want:
+            continue
+        if have == getattr(base, f):
+            changes[f] = want
+        else:
+            raise ValueError(f"MPCConfig.{f} = {have} contradicts the control set-up's {f} = "
+                             f"{want}; leave it at its default or set the same value")
+    return dataclasses.replace(cfg, **changes) if changes else cfg
 
 #: Values of the controllers' ``oltc_logic`` argument.
 OLTC_LOGICS = ("paper", "per_node")
@@ -61,6 +99,9 @@ class MPCController:
     pf_ref : mapping of DG to power factor
         OPF power-factor references of the manipulated DGs (absorbing).
     mpc : MPCConfig, optional
+        Tuning. Its band, N, Nu and pf bounds come from ``setup``
+        (:func:`config_for_setup`): left at their defaults they take the set-up's values, set
+        explicitly they must agree with it.
     oltc : OLTCConfig or None
         The slack-driven OLTC logic's settings; None disables the logic.
     oltc_logic : {"paper", "per_node"}, optional
@@ -136,6 +177,7 @@ class MPCController:
         self._manip = tuple(setup.manipulated_dgs)
         self._v_ref = np.array([v_ref[n] for n in self._nodes], dtype=float)
         self._u_ref = u_ref
+        cfg = config_for_setup(cfg, setup, pf_inputs=self.input_prefix == "pf_ref")
         self.mpc = ImpulseResponseMPC.from_model(model, cfg, v_ref=self._v_ref, u_ref=u_ref)
         self._d_index = disturbance_channels(getattr(model, "disturbance_names", ()))
         if forecast_fn is not None and not callable(forecast_fn):
@@ -219,6 +261,40 @@ class MPCController:
     def voltage_references(self) -> Mapping[str, float]:
         """OPF voltage references of the controlled nodes (p.u.)."""
         return dict(zip(self._nodes, map(float, self._v_ref), strict=True))
+
+    def _ordered(self, values: Mapping[str, float], names: Sequence[str], what: str) -> np.ndarray:
+        missing = [n for n in names if n not in values]
+        if missing:
+            raise ValueError(f"{what} has no value for {missing}")
+        return np.array([float(values[n]) for n in names])
+
+    def _set_reference_arrays(self, v: np.ndarray | None, u: np.ndarray | None) -> None:
+        """New references in the MPC's own units (``u``: the input reference, absolute)."""
+        self.mpc.set_references(v_ref=v, u_ref=u)
+        self._v_ref = self.mpc.v_ref
+        self._u_ref = self.mpc.u_ref
+
+    def set_references(self, v_ref: Mapping[str, float] | None = None,
+                       pf_ref: Mapping[str, float] | None = None) -> None:
+        """Move the OPF references (e.g. along a day); None keeps that part.
+
+        Parameters
+        ----------
+        v_ref : mapping of node to p.u., optional
+            Voltage references of (at least) the controlled nodes.
+        pf_ref : mapping of DG to power factor, optional
+            Absorbing power-factor references of (at least) the manipulated DGs.
+
+        Notes
+        -----
+        :meth:`ImpulseResponseMPC.set_references`: the input history is re-expressed against the
+        new reference (the applied absolute inputs are kept), so a change does not disturb the
+        prediction; a change of the input reference costs a rebuild of the free response
+        (~0.3 ms), so call it at the OPF layer's pace, not every step.
+        """
+        v = None if v_ref is None else self._ordered(v_ref, self._nodes, "v_ref")
+        u = None if pf_ref is None else self._ordered(pf_ref, self._manip, "pf_ref")
+        self._set_reference_arrays(v, u)
 
     def _d(self, m: Measurement) -> np.ndarray:
         pos = {d: i for i, d in enumerate(m.dg_names)}
@@ -388,6 +464,23 @@ class QModeMPCController(MPCController):
         q_ref_pu = np.array([q_ref_mvar[d] for d in manip], dtype=float) / self._s_rated
         self._build(model, setup, v_ref, q_ref_pu, cfg, oltc, oltc_logic, tap_voltage_step_pu,
                     forecast_fn, name)
+
+    def set_references(self, v_ref: Mapping[str, float] | None = None,  # type: ignore[override]
+                       q_ref_mvar: Mapping[str, float] | None = None) -> None:
+        """Move the OPF references; None keeps that part.
+
+        Parameters
+        ----------
+        v_ref : mapping of node to p.u., optional
+            Voltage references of (at least) the controlled nodes.
+        q_ref_mvar : mapping of DG to Mvar, optional
+            Reactive-power references (+ injected) of (at least) the manipulated DGs.
+        """
+        v = None if v_ref is None else self._ordered(v_ref, self._nodes, "v_ref")
+        u = None
+        if q_ref_mvar is not None:
+            u = self._ordered(q_ref_mvar, self._manip, "q_ref_mvar") / self._s_rated
+        self._set_reference_arrays(v, u)
 
     @property
     def s_rated_mva(self) -> dict[str, float]:

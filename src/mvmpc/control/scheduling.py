@@ -428,6 +428,7 @@ class ScheduledMPCController:
         if policy == "blend":  # fail now, not at the first step
             blend_models(self._models, dict.fromkeys(ops, 1.0 / len(ops)))
         self.logic = SlackOLTCLogic(oltc) if oltc is not None else None
+        self._ref_override: tuple[dict[str, float] | None, dict[str, float] | None] = (None, None)
         self._reset_state()
 
     # ------------------------------------------------------------------ state
@@ -515,6 +516,8 @@ class ScheduledMPCController:
             pf_ref = {d: sum(weights[h] * self._refs[h][1][d] for h in ops) for d in manip}
         if self.controller is not None:
             self._fallbacks_before += self.controller.mpc.n_fallbacks
+        v_over, pf_over = self._ref_override
+        v_ref, pf_ref = v_over or v_ref, pf_over or pf_ref
         ctrl = MPCController(model, self.setup, v_ref, pf_ref, mpc=self._mpc_cfg, oltc=None,
                              name=f"{self.name}[{active}]")
         ctrl.initialise(m)  # constant past at the measured pf and P/Q (see the module docstring)
@@ -530,6 +533,36 @@ class ScheduledMPCController:
             weights=MappingProxyType(dict(weights)),
             distances=MappingProxyType(dict(self.distances)),
         ))
+
+    def set_references(self, v_ref: Mapping[str, float] | None = None,
+                       pf_ref: Mapping[str, float] | None = None) -> None:
+        """Override the operating points' OPF references (e.g. references that follow a day).
+
+        From now on every model in use, the current one and those chosen later, tracks these
+        references instead of its operating point's own; None keeps that part (the override
+        given before, or the operating point's references).
+
+        Raises
+        ------
+        ValueError
+            If a controlled node or manipulated DG is missing.
+        """
+        nodes, manip = tuple(self.setup.controlled_nodes), tuple(self.setup.manipulated_dgs)
+        v_over, pf_over = self._ref_override
+        if v_ref is not None:
+            missing = [n for n in nodes if n not in v_ref]
+            if missing:
+                raise ValueError(f"v_ref has no value for {missing}")
+            v_over = {n: float(v_ref[n]) for n in nodes}
+        if pf_ref is not None:
+            missing = [d for d in manip if d not in pf_ref]
+            if missing:
+                raise ValueError(f"pf_ref has no value for {missing}")
+            pf_over = {d: float(pf_ref[d]) for d in manip}
+        self._ref_override = (v_over, pf_over)
+        if self.controller is not None:
+            self.controller.set_references(v_ref=v_over, pf_ref=pf_over)
+            self._v_ref_now = dict(self.controller.voltage_references())
 
     # ------------------------------------------------------------------ Controller protocol
     def initialise(self, m0: Measurement) -> Setpoints:

@@ -1,14 +1,18 @@
 """What both plants (RMS and quasi-static) share: errors, input checks and event handling.
 
 :class:`EventHandling` queues, validates and executes the timed :mod:`mvmpc.plant.events` and the
-OLTC commands the same way for every plant; a plant supplies the state it acts on and two hooks,
-``_loads_changed()`` and ``_set_online(i, online)``.
+OLTC commands the same way for every plant, and sets dense exogenous inputs
+(:meth:`EventHandling.set_exogenous`); a plant supplies the state it acts on and three hooks,
+``_loads_changed()``, ``_set_online(i, online)`` and ``_set_p_refs(p_mw)``.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+
+import numpy as np
+from numpy.typing import ArrayLike
 
 from mvmpc.plant.events import (
     DGPowerStep,
@@ -53,6 +57,24 @@ def check_finite(v: float, what: str) -> None:
         raise ValueError(f"{what} must be a finite number, got {v!r}")
 
 
+def check_vector(values: ArrayLike, n: int, what: str, *, minimum: float = 0.0) -> np.ndarray:
+    """``values`` as a float array of shape ``(n,)``; ValueError naming ``what`` unless every
+    entry is finite and ``>= minimum``."""
+    arr = np.asarray(values, dtype=float)
+    if arr.shape != (n,):
+        raise ValueError(f"{what} must have shape ({n},), got {arr.shape}")
+    # fast path (every 2 s over a day): a finite sum and minimum mean every entry is fine
+    if n == 0 or (math.isfinite(float(arr.sum())) and float(arr.min()) >= minimum):
+        return arr
+    if not np.all(np.isfinite(arr)):
+        bad = np.flatnonzero(~np.isfinite(arr)).tolist()
+        raise ValueError(f"{what} must be finite; non-finite at positions {bad}")
+    if arr.size and float(arr.min()) < minimum:
+        bad = np.flatnonzero(arr < minimum).tolist()
+        raise ValueError(f"{what} must be >= {minimum:g}; below at positions {bad}")
+    return arr
+
+
 class EventHandling:
     """Event queue, validation and execution shared by the plants.
 
@@ -64,6 +86,55 @@ class EventHandling:
 
     def _loads_changed(self) -> None:  # pragma: no cover - provided by the plant
         raise NotImplementedError
+
+    def _set_p_refs(self, p_mw: np.ndarray) -> None:  # pragma: no cover - by the plant
+        raise NotImplementedError
+
+    def set_exogenous(
+        self,
+        load_scale_p: ArrayLike | None = None,
+        load_scale_q: ArrayLike | None = None,
+        dg_p_mw: ArrayLike | None = None,
+    ) -> None:
+        """Set every load's P and Q scale and every DG's active-power reference at once.
+
+        The vectorised form of :class:`~mvmpc.plant.events.LoadScale` (with separate P and Q
+        factors) and of ``apply(Setpoints(p_ref_mw=...))`` for dense exogenous profiles (a day
+        of load and DG curves): effective immediately, held until the next call.
+
+        Parameters
+        ----------
+        load_scale_p, load_scale_q : array_like, shape (n_loads,), optional
+            Factors (>= 0, -) on each load's nominal P / Q, in ``load_names`` order. Nominal is the
+            consumption at the initial power flow, at the initial voltage V0 (what ``LoadScale``
+            scales); the plant's voltage dependence applies on top (``docs/modelling.md``). A
+            disconnected load stays disconnected. None leaves that part unchanged.
+        dg_p_mw : array_like, shape (n_dgs,), optional
+            Active-power reference (MW, >= 0) of every DG, in ``dg_names`` order; each DG follows
+            it with its own dynamics. None leaves the references unchanged.
+
+        Raises
+        ------
+        ValueError
+            For a wrong shape, a non-finite or a negative entry (naming the argument and the
+            positions); nothing is changed then.
+        """
+        self._check_alive()
+        nl, nd = len(self.load_names), len(self.dg_names)
+        sp = None if load_scale_p is None else check_vector(load_scale_p, nl, "load_scale_p")
+        sq = None if load_scale_q is None else check_vector(load_scale_q, nl, "load_scale_q")
+        p = None if dg_p_mw is None else check_vector(dg_p_mw, nd, "dg_p_mw")
+        if sp is not None or sq is not None:
+            nom = self._load_nominal
+            re_ = nom.real * sp if sp is not None else self._load_set.real
+            im_ = nom.imag * sq if sq is not None else self._load_set.imag
+            new = re_ + 1j * im_
+            # a load profile is piecewise constant between samples: skip unchanged updates
+            if not np.array_equal(new, self._load_set):
+                self._load_set = new
+                self._loads_changed()
+        if p is not None:
+            self._set_p_refs(p)
 
     def _set_online(self, i: int, online: bool) -> None:  # pragma: no cover - by the plant
         raise NotImplementedError

@@ -18,10 +18,12 @@ Modelling statement
   its Q reference). In pf mode the reference is ``Q_ref = -P tan(acos pf)`` with the DG's present
   P, as in the RMS plant's AVR. The two lags are integrated exactly (exponential discretisation,
   closed form of the cascade P -> Q_ref -> Q), so the step only decides where the network is solved.
-* Network: at each internal step (``step_s``, 1 s by default, or the requested interval if shorter;
-  also at every event and tap operation) the algebraic network is solved with the factorised
-  fixed-point power flow (:class:`mvmpc.network.powerflow.FactorisedNetwork`, one factorisation per
-  tap position), warm-started from the previous solution. DGs are PQ injections.
+* Network: at each internal step (``step_s``, 2 s by default, or the requested interval if shorter;
+  also at every event and tap operation) the algebraic network is solved with the fixed-point
+  power flow of :class:`mvmpc.network.powerflow.FactorisedNetwork` (same iteration), compiled on a
+  dense ``Z = Y_oo^-1`` kept per tap position, warm-started from the previous solution. DGs are PQ
+  injections. Dense exogenous profiles (a day of load and DG curves) enter through
+  :meth:`set_exogenous`.
 * Loads: voltage dependent relative to their initial voltage V0, the same :class:`LoadModel` as the
   RMS plant, with the consumption at the initial power flow as the nominal value (what
   :class:`~mvmpc.plant.events.LoadScale` scales).
@@ -44,6 +46,7 @@ import math
 import time
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 import pandapower as pp
 from numpy.typing import NDArray
@@ -63,6 +66,83 @@ QS_PLANT_VERSION = "qs-1"
 """Changes whenever the quasi-static plant's equations change."""
 
 
+@numba.njit(cache=True)
+def _fixed_point(
+    z_oo: NDArray[np.complex128],
+    v_noload: NDArray[np.complex128],
+    s_fixed: NDArray[np.complex128],
+    load_pos: NDArray[np.int64],
+    load_s: NDArray[np.complex128],
+    load_zip: NDArray[np.float64],
+    v: NDArray[np.complex128],
+    tol: float,
+    max_iter: int,
+) -> tuple[int, float, bool]:  # pragma: no cover - compiled
+    """The fixed point of :class:`mvmpc.network.powerflow.FactorisedNetwork` on the non-slack
+    buses with a dense ``Z_oo = Y_oo^-1``: ``V <- Z_oo conj(S(V)/V) + V_noload``, in place.
+
+    Same equations and iteration as ``FactorisedNetwork.solve`` (so the same solution), compiled
+    because at the benchmark's size (50 buses) a dense complex mat-vec is a few microseconds while
+    the interpreted sparse version costs ~0.3 ms per solution, the bulk of a day-long run.
+    Returns ``(iterations, last update, converged)``.
+    """
+    n = v.shape[0]
+    nl = load_pos.shape[0]
+    s = np.empty(n, dtype=np.complex128)
+    i_inj = np.empty(n, dtype=np.complex128)
+    v_new = np.empty(n, dtype=np.complex128)
+    err = np.inf
+    for it in range(1, max_iter + 1):
+        for j in range(n):
+            s[j] = s_fixed[j]
+        for k in range(nl):
+            b = load_pos[k]
+            vm = abs(v[b])
+            zp, ip, zq, iq = load_zip[k, 0], load_zip[k, 1], load_zip[k, 2], load_zip[k, 3]
+            pl = load_s[k].real * (zp * vm * vm + ip * vm + 1.0 - zp - ip)
+            ql = load_s[k].imag * (zq * vm * vm + iq * vm + 1.0 - zq - iq)
+            s[b] -= complex(pl, ql)
+        for j in range(n):
+            i_inj[j] = (s[j] / v[j]).conjugate()
+        err = 0.0
+        finite = True
+        for r in range(n):
+            acc = v_noload[r]
+            for c in range(n):
+                acc += z_oo[r, c] * i_inj[c]
+            v_new[r] = acc
+            if not (np.isfinite(acc.real) and np.isfinite(acc.imag)):
+                finite = False
+            d = abs(acc - v[r])
+            if d > err:
+                err = d
+        for r in range(n):
+            v[r] = v_new[r]
+        if not finite:
+            return it, np.inf, False
+        if err < tol:
+            return it, err, True
+    return max_iter, err, False
+
+
+class _TapNetwork:
+    """What the quasi-static plant needs of the network at one tap position (built once)."""
+
+    def __init__(self, arr: NetworkArrays) -> None:
+        self.arr = arr
+        self.fac = FactorisedNetwork(arr.ybus, arr.slack)
+        others = self.fac.others
+        y = arr.ybus.toarray().astype(complex)
+        y_oo = y[np.ix_(others, others)]
+        self.z_oo = np.ascontiguousarray(np.linalg.inv(y_oo))
+        self.v_noload = self.z_oo @ (-y[others, arr.slack] * arr.v_slack)
+        self.others = others
+        # bus position -> position among the non-slack buses (-1 for the slack)
+        self.opos = np.full(len(arr.bus_names), -1, dtype=np.int64)
+        self.opos[others] = np.arange(len(others))
+        self.slack_row = np.ascontiguousarray(y[arr.slack])  # for the grid power
+
+
 class QuasiStaticPlant(EventHandling):
     """Quasi-static simulation of a pandapower network (same interface as :class:`Plant`).
 
@@ -78,7 +158,10 @@ class QuasiStaticPlant(EventHandling):
     initial_pf : mapping of DG name to float, optional
         Start these DGs in power-factor mode at this (absorbing) power factor.
     step_s : float
-        Largest interval between two network solutions (s).
+        Largest interval between two network solutions (s); default 2 s, the controller's T.
+        The trajectories do not depend on it (the DG lags are integrated exactly and the network
+        is algebraic): it only sets how often a voltage collapse is looked for between two
+        measurements.
     tol_pu : float
         Convergence threshold of the fixed-point power flow (largest voltage update, p.u.).
     max_iter : int
@@ -92,7 +175,7 @@ class QuasiStaticPlant(EventHandling):
         *,
         oltc: str | None = None,
         initial_pf: dict[str, float] | None = None,
-        step_s: float = 1.0,
+        step_s: float = 2.0,
         tol_pu: float = 1e-12,
         max_iter: int = 100,
     ) -> None:
@@ -128,8 +211,9 @@ class QuasiStaticPlant(EventHandling):
             self._tap = int(tr.tap_pos)
         else:
             self.tap_min = self.tap_max = self._tap = 0
-        self._by_tap: dict[int, tuple[NetworkArrays, FactorisedNetwork]] = {}
-        arr, fac = self._network(self._tap)
+        self._by_tap: dict[int, _TapNetwork] = {}
+        tn = self._network(self._tap)
+        arr, fac = tn.arr, tn.fac
         self.bus_names = arr.bus_names
         self.dg_names = arr.sgen_names
         self.load_names = arr.load_names
@@ -200,43 +284,68 @@ class QuasiStaticPlant(EventHandling):
         self._solve()
 
     # ------------------------------------------------------------------ network
-    def _network(self, tap: int) -> tuple[NetworkArrays, FactorisedNetwork]:
+    def _network(self, tap: int) -> _TapNetwork:
         if tap not in self._by_tap:
             net = self._net
             if self._oltc_idx is not None:
                 net = copy.deepcopy(net)
                 net.trafo.loc[self._oltc_idx, "tap_pos"] = tap
-            arr = network_arrays(net)
-            self._by_tap[tap] = (arr, FactorisedNetwork(arr.ybus, arr.slack))
+            self._by_tap[tap] = _TapNetwork(network_arrays(net))
         return self._by_tap[tap]
 
-    def _loads_changed(self) -> None:
-        """Loads as ZIP fractions of the power-flow kernel (voltage relative to 1 p.u.)."""
+    def _load_fractions(self) -> None:
+        """Per load, the kernel's ZIP form of the plant's load model (depends on V0 only).
+
+        The plant's ``P = P0 (z (V/V0)^2 + i (V/V0) + rest)`` (V0 the initial voltage) is
+        ``a V^2 + b V + c`` with ``a = P0 z / V0^2``, ``b = P0 i / V0``, ``c = P0 rest``; the
+        power-flow kernel takes ``tot (zf V^2 + if V + 1 - zf - if)`` with ``tot = a + b + c``. The
+        fractions ``zf = a / tot``, ``if = b / tot`` do not depend on ``P0``, so they are computed
+        once and a load change only rescales ``tot`` (the hot path of a day-long profile).
+        """
         lm = self.config.load_model
-        s0 = np.where(self._load_on, self._load_set, 0.0)
         v0 = self._load_v0
-        p_rest, q_rest = 1.0 - lm.z_p - lm.i_p, 1.0 - lm.z_q - lm.i_q
-        # P = a V^2 + b V + c with V in p.u. of nominal: the kernel's s * (z V^2 + i V + 1 - z - i)
         cols = []
-        for s, z, i, rest, n in ((s0.real, lm.z_p, lm.i_p, p_rest, lm.n_p),
-                                 (s0.imag, lm.z_q, lm.i_q, q_rest, lm.n_q)):
-            a, b = s * z / v0**2, s * i / v0
-            c = s * rest if n == 0 else np.zeros_like(s)
+        for z, i, n in ((lm.z_p, lm.i_p, lm.n_p), (lm.z_q, lm.i_q, lm.n_q)):
+            a, b = z / v0**2, i / v0
+            c = np.full_like(v0, 1.0 - z - i) if n == 0 else np.zeros_like(v0)
             tot = a + b + c
             safe = np.where(tot != 0, tot, 1.0)
             cols.append((tot, np.where(tot != 0, a / safe, 0.0), np.where(tot != 0, b / safe, 0.0)))
-        (pt, pz, pi), (qt, qz, qi) = cols
-        self._ld_s = (pt + 1j * qt).astype(complex)
-        self._ld_zip = np.column_stack([pz, pi, qz, qi])
+        (self._ld_fac_p, pz, pi), (self._ld_fac_q, qz, qi) = cols
+        self._ld_zip = np.ascontiguousarray(np.column_stack([pz, pi, qz, qi]))
+
+    def _loads_changed(self) -> None:
+        """Loads as ZIP fractions of the power-flow kernel (voltage relative to 1 p.u.)."""
+        if not hasattr(self, "_ld_fac_p"):
+            self._load_fractions()
+        lm = self.config.load_model
+        s0 = np.where(self._load_on, self._load_set, 0.0)
+        self._ld_s = (s0.real * self._ld_fac_p + 1j * (s0.imag * self._ld_fac_q)).astype(complex)
         # constant-power part with a voltage exponent (n != 0): iterated as a fixed injection
+        p_rest, q_rest = 1.0 - lm.z_p - lm.i_p, 1.0 - lm.z_q - lm.i_q
         self._ld_exp = (s0.real * p_rest if lm.n_p != 0 else np.zeros(len(s0)),
                         s0.imag * q_rest if lm.n_q != 0 else np.zeros(len(s0)))
         self._has_exp = bool(np.any(self._ld_exp[0]) or np.any(self._ld_exp[1]))
         self.stats.network_rebuilds += 1
         self._dirty = True
 
+    def _power_flow(
+        self, tn: _TapNetwork, s_fixed: NDArray[np.complex128], v0: NDArray[np.complex128],
+    ) -> tuple[NDArray[np.complex128], int, float, bool]:
+        """``FactorisedNetwork.solve`` of the loads ``_ld_s``/``_ld_zip`` from ``v0``, compiled."""
+        o = tn.others
+        v = v0.copy()
+        v_o = np.ascontiguousarray(v[o])
+        it, err, ok = _fixed_point(tn.z_oo, tn.v_noload, np.ascontiguousarray(s_fixed[o]),
+                                   tn.opos[self._load_bus], self._ld_s, self._ld_zip, v_o,
+                                   self._tol, self._max_iter)
+        v[o] = v_o
+        v[tn.arr.slack] = tn.arr.v_slack
+        return v, it, err, ok
+
     def _solve(self) -> None:
-        arr, fac = self._network(self._tap)
+        tn = self._network(self._tap)
+        arr = tn.arr
         s_dg = np.where(self._online, self._p + 1j * self._q, 0.0) / self._base
         s_fixed = np.zeros(len(self.bus_names), dtype=complex)
         np.add.at(s_fixed, self._dg_bus, s_dg)
@@ -249,9 +358,7 @@ class QuasiStaticPlant(EventHandling):
                 s = s_fixed.copy()
                 np.subtract.at(s, self._load_bus,
                                self._ld_exp[0] * r**lm.n_p + 1j * self._ld_exp[1] * r**lm.n_q)
-            v_new, it, err, ok = fac.solve(arr.v_slack, s, self._load_bus, self._ld_s,
-                                           self._ld_zip, v0=v, tol=self._tol,
-                                           max_iter=self._max_iter)
+            v_new, it, err, ok = self._power_flow(tn, s, v)
             self.stats.newton_iterations += it
             if not ok:
                 break
@@ -344,9 +451,9 @@ class QuasiStaticPlant(EventHandling):
     def grid_power(self) -> complex:
         """Complex power (MW + j Mvar) the external grid injects into the network now."""
         v = self._voltages()
-        arr, _ = self._network(self._tap)
-        s = arr.slack
-        i_s = arr.ybus.getrow(s).dot(v)[0]
+        tn = self._network(self._tap)
+        s = tn.arr.slack
+        i_s = tn.slack_row @ v
         return complex(v[s] * np.conj(i_s) * self._base)
 
     def losses_mw(self) -> float:
@@ -414,6 +521,12 @@ class QuasiStaticPlant(EventHandling):
     def advance(self, t_s: float) -> None:
         """Go to absolute time ``t_s`` (s), executing queued events and tap operations.
 
+        The network is solved at every internal step, event and tap operation on the way; at
+        ``t_s`` itself, when only the DG lags moved, it is solved by the first call that needs it
+        (``measure``, ``losses_mw``, ...), so inputs changed right after ``advance`` (a day
+        profile's next sample) cost one solution, not two. A collapse is reported with the same
+        time and bus either way (a pending state is also solved at the start of ``advance``).
+
         Raises
         ------
         SimulationError
@@ -426,6 +539,8 @@ class QuasiStaticPlant(EventHandling):
             raise ValueError(f"advance: cannot go back in time ({t_s} < {self._t})")
         w0 = time.perf_counter()
         try:
+            if self._dirty:
+                self._solve()
             while True:
                 t_next = min(t_s, self._t + self.step_s)
                 if self._events and self._events[0].t_s <= t_next:
@@ -436,17 +551,20 @@ class QuasiStaticPlant(EventHandling):
                     self._propagate(t_next - self._t)
                     self._t = t_next
                     self.stats.steps += 1
+                changed = False
                 if self._pending_tap is not None and self._pending_tap[0] <= self._t + 1e-12:
                     self._tap = self._pending_tap[1]
                     self._pending_tap = None
                     self.tap_operations += 1
                     self.stats.network_rebuilds += 1
-                    self._dirty = True
+                    self._dirty = changed = True
                 while self._events and self._events[0].t_s <= self._t + 1e-12:
                     self._execute(self._events.pop(0))
-                if self._dirty:
+                    changed = True
+                final = self._t >= t_s - 1e-12
+                if self._dirty and (changed or not final):
                     self._solve()
-                if self._t >= t_s - 1e-12:
+                if final:
                     self._t = max(self._t, float(t_s))
                     break
         finally:
@@ -456,3 +574,7 @@ class QuasiStaticPlant(EventHandling):
     def _set_online(self, i: int, online: bool) -> None:
         self._online[i] = online
         self._dirty = True
+
+    def _set_p_refs(self, p_mw: NDArray[np.float64]) -> None:
+        """Active-power references of all DGs (MW), validated by ``set_exogenous``."""
+        self._p_ref[:] = p_mw

@@ -650,6 +650,11 @@ class Plant(EventHandling):
     def _loads_changed(self) -> None:
         self._rebuild()
 
+    def _set_p_refs(self, p_mw: NDArray[np.float64]) -> None:
+        """Active-power references of all DGs (MW), validated by ``set_exogenous``."""
+        self._u[:, K.U_PREF] = p_mw / self.sn_mva
+        self._dirty = True
+
     def _set_online(self, i: int, online: bool) -> None:
         self._u[i, K.U_ONLINE] = 1.0 if online else 0.0
         self._rebuild()
