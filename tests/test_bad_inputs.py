@@ -34,7 +34,7 @@ def test_corpus_is_large_and_complete():
     for case in CASES:
         assert (CORPUS / case["file"]).is_file(), case["file"]
     kinds = {c["file"].split("/")[0] for c in CASES}
-    assert kinds == {"networks", "scenarios", "models"}
+    assert kinds == {"networks", "scenarios", "models", "configs"}
 
 
 def _argv(case: dict, tmp_path: Path) -> list[str]:
@@ -48,6 +48,9 @@ def _argv(case: dict, tmp_path: Path) -> list[str]:
         return ["simulate", str(scen), "--out", out, "--no-progress"]
     if cmd == "simulate":
         return ["simulate", path, "--out", out, "--no-progress"]
+    if cmd == "compare-config":  # a control configuration, applied to a good net
+        net = str(CORPUS / "configs" / "net.json")
+        return ["compare", "--net", net, "--config", path, "--out", out, "--quick"]
     return [cmd, "--model", path, "--out", out, "--quick"]
 
 

@@ -3,9 +3,11 @@
 Run ``python tests/bad_inputs/make_corpus.py`` from the repository root to regenerate it. Network
 files are the benchmark net saved with :func:`pandapower.to_json` and corrupted; model files are a
 small valid :class:`~mvmpc.identification.model.ImpulseResponseModel` (M = 12, the benchmark's
-channel names) saved and corrupted; scenario files are written directly. ``cases.json`` lists, for
-each file, the command that reads it and the fragments its error message must contain (the file
-name and the field).
+channel names) saved and corrupted; scenario files are written directly; control configuration
+files (``configs/``, ``mvmpc compare --net configs/net.json --config FILE``) are written directly,
+with ``configs/net.json`` the IEEE 33-bus example net of ``examples/make_nets.py``. ``cases.json``
+lists, for each file, the command that reads it and the fragments its error message must contain
+(the file name and the field).
 """
 
 from __future__ import annotations
@@ -113,6 +115,65 @@ def _scenarios(out: Path) -> None:
         _case(f"scenarios/{name}", "simulate", name, *fragments)
 
 
+# ------------------------------------------------------------------------------------ configs
+_RUN = "runs:\n  - name: r1\n    duration_s: 800\n    events:\n      - {{{event}}}\n"
+CONFIGS = {
+    "malformed.yaml": ("band_pu: [0.95\n", "malformed YAML"),
+    "not_a_mapping.yaml": ("- band_pu\n- 0.95\n", "mapping"),
+    "duplicate_key.yaml": ("pf_min: 0.8\npf_min: 0.7\n", "duplicate key"),
+    "unknown_field.yaml": ("bandwidth: 0.1\n", "bandwidth", "allowed here"),
+    "unknown_nested_field.yaml": ("horizons: {N: 10}\n", "horizons.N"),
+    "band_text.yaml": ("band_pu: [low, 1.05]\n", "band_pu[0]"),
+    "band_nan.yaml": ("band_pu: [.nan, 1.05]\n", "band_pu[0]"),
+    "band_reversed.yaml": ("band_pu: [1.05, 0.95]\n", "band_pu"),
+    "band_three.yaml": ("band_pu: [0.9, 1.0, 1.1]\n", "band_pu", "two voltages"),
+    "pf_out_of_range.yaml": ("pf_min: 1.5\n", "pf_min"),
+    "pf_reversed.yaml": ("pf_min: 0.95\npf_max: 0.9\n", "pf_min"),
+    "horizons.yaml": ("horizons: {prediction_horizon: 100}\n", "horizons",
+                      "impulse_response_length"),
+    "sampling_zero.yaml": ("horizons: {sampling_time_s: 0}\n", "horizons.sampling_time_s"),
+    "unknown_dg.yaml": ("manipulated_dgs: [DG14, DG99]\n", "manipulated_dgs[1]", "DG99"),
+    "empty_dgs.yaml": ("manipulated_dgs: []\n", "manipulated_dgs", "at least one"),
+    "duplicate_dg.yaml": ("manipulated_dgs: [DG14, DG14]\n", "manipulated_dgs", "twice"),
+    "dg_both.yaml": ("manipulated_dgs: [DG14]\nmeasured_disturbance_dgs: [DG14]\n",
+                     "measured_disturbance_dgs[0]", "also manipulated"),
+    "unknown_bus.yaml": ("controlled_buses: [B18, B77]\n", "controlled_buses[1]", "B77"),
+    "empty_buses.yaml": ("controlled_buses: []\n", "controlled_buses"),
+    "slack_bus.yaml": ("controlled_buses: [B1, B18]\n", "controlled_buses[0]", "slack"),
+    "oltc_unknown.yaml": ("oltc: TR9\n", "oltc", "TR9"),
+    "rating_pf_zero.yaml": ("dg_rating: {power_factor: 0}\n", "dg_rating.power_factor"),
+    "scale_negative.yaml": ("operating_point: {loads: -1}\n", "operating_point.loads"),
+    "scale_text.yaml": ("operating_point: {dgs: double}\n", "operating_point.dgs"),
+    "runs_not_list.yaml": ("runs: everything\n", "runs"),
+    "runs_empty.yaml": ("runs: []\n", "runs", "at least one"),
+    "runs_unknown_load.yaml": (_RUN.format(event="t: 10, type: load_scale, load: L99, "
+                                                 "factor: 2"), "runs[0].events[0].load", "L99"),
+    "runs_unknown_dg.yaml": (_RUN.format(event="t: 10, type: dg_power, dg: DG99, p_mw: 1"),
+                             "runs[0].events[0].dg", "DG99"),
+    "runs_event_type.yaml": (_RUN.format(event="t: 10, type: earthquake"),
+                             "runs[0].events[0]", "event type"),
+    "runs_event_late.yaml": (_RUN.format(event="t: 900, type: dg_trip, dg: DG18"),
+                             "runs[0].events[0].t"),
+    "runs_tap_no_oltc.yaml": (_RUN.format(event="t: 10, type: tap, step: 1"),
+                              "runs[0].events[0].step", "no OLTC"),
+    "runs_bad_name.yaml": ("runs:\n  - {name: a/b, duration_s: 10}\n", "runs[0].name"),
+    "runs_duration.yaml": ("runs:\n  - {name: r, duration_s: -3}\n", "runs[0].duration_s"),
+}
+
+
+def _configs(out: Path) -> None:
+    import sys
+
+    out.mkdir(exist_ok=True)
+    sys.path.insert(0, str(HERE.parents[1] / "examples"))
+    from make_nets import case33bw_with_dgs
+
+    pp.to_json(case33bw_with_dgs(), str(out / "net.json"))
+    for name, (text, *fragments) in CONFIGS.items():
+        (out / name).write_text(text, encoding="utf-8")
+        _case(f"configs/{name}", "compare-config", name, *fragments)
+
+
 # ------------------------------------------------------------------------------------ models
 def _valid_model(**changes) -> ImpulseResponseModel:
     setup = control_setup()
@@ -206,6 +267,7 @@ def main() -> None:
     _networks(HERE / "networks")
     _scenarios(HERE / "scenarios")
     _models(HERE / "models")
+    _configs(HERE / "configs")
     (HERE / "cases.json").write_text(json.dumps(CASES, indent=1) + "\n", encoding="utf-8")
     print(f"{len(CASES)} bad files written under {HERE}")
 

@@ -9,6 +9,12 @@ the tap position, 1-s samples; :data:`TRACE_COLUMNS`), ``compare.json`` (what pr
 comparison: versions, date, runs, strategies and their settings, the verdict) and
 ``report.html`` (:func:`mvmpc.report.html.write_html_report`).
 
+``compare(out, net=..., setup=..., runs=...)`` runs the same comparison on a user's pandapower net
+(``mvmpc compare --net FILE.json --config FILE.yaml``, :mod:`mvmpc.scenarios.compare_config`,
+``docs/networks.md``): one operating point ``base``, voltages assessed on its MV buses,
+``worst_<run>.png`` (worst controlled bus) instead of the N18 overlays, and the strategies that do
+not apply (``mpc_scheduled``; ``relay`` without an OLTC) skipped with their reason.
+
 Strategies (:data:`STRATEGIES`)
 -------------------------------
 ``no_control``
@@ -122,14 +128,16 @@ from mvmpc.control.local_laws import (
     FixedPowerFactor,
     NoControl,
     VoltageRelay,
+    VoltageRelayConfig,
     dg_terminals,
 )
 from mvmpc.control.mpc import MPCConfig
 from mvmpc.control.mpc_controller import MPCController, QModeMPCController
 from mvmpc.control.oltc import OLTCConfig
-from mvmpc.control.opf import OPFConfig, OPFResult, opf_references
+from mvmpc.control.opf import OPFConfig, OPFResult, mv_bus_mask, opf_references
 from mvmpc.control.scheduling import ScheduledMPCController
 from mvmpc.network import HOURS, benchmark_net, control_setup
+from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.plant.events import Event
 from mvmpc.scenarios.closed_loop import ClosedLoopResult, ClosedLoopSpec, run_controller
@@ -149,11 +157,13 @@ __all__ = [
     "MPC_STRATEGIES",
     "STRATEGIES",
     "TRACE_COLUMNS",
+    "CommandLog",
     "CompareRun",
     "StrategyContext",
     "compare",
     "compare_runs",
     "default_strategies",
+    "kpi_row",
     "reversals",
 ]
 
@@ -282,6 +292,10 @@ class StrategyContext:
         ``benchmark_net(run.hour)`` (DG terminal buses, ratings, rated powers).
     local_dgs : tuple of str
         DGs the local laws drive.
+    q_model, q_references, models_by_hour, references_by_hour : optional
+        What the Q-mode and gain-scheduled variants need.
+    has_oltc, tap_range, busbar :
+        The OLTC (defaults: the benchmark's).
     """
 
     run: CompareRun
@@ -294,15 +308,47 @@ class StrategyContext:
     q_references: OPFResult | None = None
     models_by_hour: Mapping[str, Any] | None = None
     references_by_hour: Mapping[str, OPFResult] | None = None
+    #: Whether the net has an OLTC (False: the MPC variants run without OLTC logic).
+    has_oltc: bool = True
+    #: End stops of the OLTC (the benchmark's Table 3: -6 ... +6).
+    tap_range: tuple[int, int] = (-6, 6)
+    #: The bus on the OLTC's MV side, regulated by the relay (the benchmark's N02).
+    busbar: str = "N02"
 
 
 StrategyFactory = Callable[[StrategyContext], Controller]
 
 
+def _oltc_logic(ctx: StrategyContext) -> OLTCConfig | None:
+    """The slack-driven OLTC logic of the MPC variants (Ts = 75 s), None without an OLTC."""
+    if not ctx.has_oltc:
+        return None
+    lo, hi = ctx.tap_range
+    return OLTCConfig(dwell_time_s=EXPERIMENT2_DWELL_TIME_S, tap_min=lo, tap_max=hi)
+
+
+def _from_setup(cfg: MPCConfig, setup: ControlSetup, *, pf: bool = True) -> MPCConfig:
+    """``cfg`` with the band, the horizons N, Nu and (pf inputs) the pf bounds of ``setup``:
+    the controller enforces what the set-up (and the OPF) use. For the paper's set-up these are
+    MPCConfig's defaults already."""
+    kw: dict[str, Any] = {"v_min_pu": float(setup.v_min_pu), "v_max_pu": float(setup.v_max_pu),
+                          "prediction_horizon": int(setup.prediction_horizon),
+                          "control_horizon": int(setup.control_horizon)}
+    if pf:
+        kw.update(pf_min=float(setup.pf_min), pf_max=float(setup.pf_max))
+    return replace(cfg, **kw)
+
+
 def _mpc(ctx: StrategyContext, cfg: MPCConfig, name: str) -> Controller:
     r = ctx.references
-    return MPCController(ctx.model, ctx.setup, r.v_ref_pu, r.pf_ref, mpc=cfg,
-                         oltc=OLTCConfig(dwell_time_s=EXPERIMENT2_DWELL_TIME_S), name=name)
+    return MPCController(ctx.model, ctx.setup, r.v_ref_pu, r.pf_ref,
+                         mpc=_from_setup(cfg, ctx.setup), oltc=_oltc_logic(ctx), name=name)
+
+
+def _relay(ctx: StrategyContext) -> Controller:
+    lo, hi = ctx.tap_range
+    cfg = VoltageRelayConfig(bus=ctx.busbar, tap_min=lo, tap_max=hi)
+    return Combined(NoControl(), VoltageRelay(cfg), name="relay")
 
 
 def _ratings(ctx: StrategyContext) -> dict[str, float]:
@@ -313,8 +359,9 @@ def _mpc_q(ctx: StrategyContext, cfg: MPCConfig, name: str) -> Controller:
     r = ctx.q_references
     if ctx.q_model is None or r is None:
         raise ValueError(f"strategy {name} needs a Q-mode model and Q references")
-    return QModeMPCController(ctx.q_model, ctx.setup, r.v_ref_pu, r.q_mvar, _ratings(ctx), mpc=cfg,
-                              oltc=OLTCConfig(dwell_time_s=EXPERIMENT2_DWELL_TIME_S), name=name)
+    return QModeMPCController(ctx.q_model, ctx.setup, r.v_ref_pu, r.q_mvar, _ratings(ctx),
+                              mpc=_from_setup(cfg, ctx.setup, pf=False),
+                              oltc=_oltc_logic(ctx), name=name)
 
 
 def _mpc_scheduled(ctx: StrategyContext, cfg: MPCConfig, name: str) -> Controller:
@@ -327,7 +374,7 @@ def _mpc_scheduled(ctx: StrategyContext, cfg: MPCConfig, name: str) -> Controlle
     }
     return ScheduledMPCController(
         ctx.models_by_hour, p_by_hour, ctx.references_by_hour, ctx.setup, _ratings(ctx),
-        mpc=cfg, oltc=OLTCConfig(dwell_time_s=EXPERIMENT2_DWELL_TIME_S), name=name,
+        mpc=_from_setup(cfg, ctx.setup), oltc=_oltc_logic(ctx), name=name,
     )
 
 
@@ -342,7 +389,7 @@ def default_strategies() -> dict[str, StrategyFactory]:
                                               dgs=ctx.local_dgs, name="qu_ieee1547"),
         "qu_eu": lambda ctx: QU.for_net(ctx.net, curve=QU_EU_LINEAR, dgs=ctx.local_dgs,
                                         name="qu_eu"),
-        "relay": lambda ctx: Combined(NoControl(), VoltageRelay(), name="relay"),
+        "relay": _relay,
         "mpc_paper": lambda ctx: _mpc(ctx, MPCConfig(lam=0.0), "mpc_paper"),
         "mpc_exact": lambda ctx: _mpc(ctx, MPCConfig(), "mpc_exact"),
         "mpc_smooth": lambda ctx: _mpc(ctx, MPCConfig(r_delta=R_DELTA_SMOOTH), "mpc_smooth"),
@@ -377,7 +424,7 @@ def _select(strategies: Sequence[str] | Mapping[str, StrategyFactory] | None,
     return out
 
 
-class _CommandLog:
+class CommandLog:
     """Wraps a controller and logs the reactive-power commands it sends (for the oscillation
     metric): per step, DG → (kind, value) with kind ``"pf"`` or ``"q"`` (Mvar)."""
 
@@ -480,8 +527,10 @@ def _trapz(t: np.ndarray, y: np.ndarray) -> float:
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
 
 
-def _row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: _CommandLog,
-         setup: ControlSetup, ratings: Mapping[str, float]) -> dict[str, Any]:
+def kpi_row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: CommandLog,
+            setup: ControlSetup, ratings: Mapping[str, float], *,
+            buses: Sequence[str] | None = None) -> dict[str, Any]:
+    """One ``compare.csv`` row; voltages assessed on ``buses`` (default :data:`MV_BUSES`)."""
     from mvmpc.report.kpis import integrate_abs, run_kpis
 
     df = res.frame
@@ -493,12 +542,15 @@ def _row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: _CommandLog
     }
     if t.size < 2:
         return row
-    mv = [b for b in MV_BUSES if f"vm_pu:{b}" in df]
-    k_all = run_kpis(df, setup, nodes=mv)
-    k_ctrl = run_kpis(df, setup)
+    mv = [b for b in (MV_BUSES if buses is None else buses) if f"vm_pu:{b}" in df]
+    # a user's bus names do not follow the benchmark's feeder numbering: one group (the
+    # per-feeder KPIs are not part of compare.csv)
+    fmap = None if buses is None else dict.fromkeys([*mv, *setup.controlled_nodes], 1)
+    k_all = run_kpis(df, setup, nodes=mv, feeder_map=fmap)
+    k_ctrl = run_kpis(df, setup, feeder_map=fmap)
     loose = replace(setup, v_min_pu=setup.v_min_pu - OUTSIDE_TOL_PU,
                     v_max_pu=setup.v_max_pu + OUTSIDE_TOL_PU)
-    k_tol = run_kpis(df, loose, nodes=mv)
+    k_tol = run_kpis(df, loose, nodes=mv, feeder_map=fmap)
     vm = df[[f"vm_pu:{b}" for b in mv]].to_numpy(dtype=float)
     row.update({
         "violation_integral_pus": k_all["violation_integral_pus"],
@@ -555,14 +607,18 @@ def _fmt(x: Any, nd: int = 4) -> str:
     return f"{x:.{nd}g}"
 
 
-def verdict(table: pd.DataFrame) -> Verdict:
+def verdict(table: pd.DataFrame, skipped: Mapping[str, str] | None = None) -> Verdict:
     """Does the best MPC variant beat the paper's MPC and every local baseline on the violation
     integral in every run, without oscillating, with no more tap operations than the relay?
 
     The best MPC variant is the one with the smallest violation integral summed over the runs.
     "Beats" is strict; equal integrals (within :data:`TIE_TOL_PUS`, typically both zero) are
-    reported as ties and do not break the statement.
+    reported as ties and do not break the statement. ``skipped`` (strategy -> reason) names
+    strategies that do not apply to the net (no OLTC: no relay; one operating point: no gain
+    scheduling): they are not counted as missing, and without an OLTC the tap-operation condition
+    does not apply.
     """
+    skipped = dict(skipped or {})
     mpcs = [s for s in MPC_STRATEGIES if s in set(table.strategy)]
     if not mpcs:
         return Verdict(None, False, ["No MPC variant was run: nothing to assess."])
@@ -599,7 +655,9 @@ def verdict(table: pd.DataFrame) -> Verdict:
             v.failures.append(
                 f"{r}: {best} oscillates ({int(osc)} reversals of a reactive-power command "
                 f"in the last {OSC_WINDOW_S:g} s; at most {OSC_LIMIT - 1} allowed)")
-    if "relay" in set(table.strategy):
+    if "relay" in skipped:
+        pass  # no OLTC: the condition does not apply (stated below)
+    elif "relay" in set(table.strategy):
         for r in runs:
             a, b = sub.at[(r, best), "tap_operations"], sub.at[(r, "relay"), "tap_operations"]
             if a > b:
@@ -607,7 +665,7 @@ def verdict(table: pd.DataFrame) -> Verdict:
                     f"{r}: {best} makes more tap operations than the relay ({int(a)} vs {int(b)})")
     else:
         v.failures.append("the relay was not run: the tap-operation condition is not assessed")
-    missing = [s for s in STRATEGIES if s not in set(table.strategy)]
+    missing = [s for s in STRATEGIES if s not in set(table.strategy) and s not in skipped]
     if missing:
         v.failures.append(f"not every baseline was run (missing: {', '.join(missing)})")
     failed = table[table.status != "ok"]
@@ -617,6 +675,8 @@ def verdict(table: pd.DataFrame) -> Verdict:
     claim = (f"{best} beats the paper's MPC and every local baseline on the violation integral "
              f"in every run, without oscillations (< {OSC_LIMIT} reversals), with no more tap "
              "operations than the voltage relay")
+    if "relay" in skipped:
+        claim = claim.replace(", with no more tap operations than the voltage relay", "")
     if best == "mpc_paper":
         claim = claim.replace("the paper's MPC and ", "")
     if v.holds:
@@ -635,6 +695,9 @@ def verdict(table: pd.DataFrame) -> Verdict:
     if ties:
         v.lines.append("Ties (equal violation integrals, not counted as beaten): "
                        + "; ".join(ties) + ".")
+    if skipped:
+        v.lines.append("Not run on this net: " + "; ".join(f"{k} ({r})" for k, r in
+                                                          skipped.items()) + ".")
     return v
 
 
@@ -644,7 +707,7 @@ def verdict(table: pd.DataFrame) -> Verdict:
 
 _KPI_PANELS = (
     ("violation_integral_pus", "violation integral (p.u.·s)"),
-    ("time_outside_s", "time outside [0.9, 1.1] (s)"),
+    ("time_outside_s", "time outside the band (s)"),
     ("max_violation_pu", "max violation (p.u.)"),
     ("tap_operations", "tap operations"),
     ("dg_q_energy_mvarh", "DG reactive energy (Mvarh)"),
@@ -691,17 +754,26 @@ def _plot_kpis(table: pd.DataFrame, run: str, path: Path) -> Path:
 
 def _plot_n18(frames: Mapping[str, pd.DataFrame], run: str, path: Path,
               v_max: float) -> Path:
+    return _plot_bus(frames, run, path, v_max, "N18")
+
+
+def _plot_bus(frames: Mapping[str, pd.DataFrame], run: str, path: Path, v_max: float, bus: str,
+              v_min: float | None = None, what: str = "") -> Path:
+    """Voltage of ``bus`` under every strategy, with the band limit(s)."""
     fig = _figure((10.0, 4.2))
     ax = fig.add_subplot(1, 1, 1)
     styles = ["-", "-", "-", "-", "-", "-", "--", "--", ":", ":"]
+    col = f"vm_pu:{bus}"
     for i, ((name, df), c) in enumerate(zip(frames.items(), _colours(len(frames)), strict=True)):
-        if "vm_pu:N18" in df:
-            ax.plot(df["t_s"], df["vm_pu:N18"], color=c, lw=1.3 if i < 6 else 1.8,
+        if col in df:
+            ax.plot(df["t_s"], df[col], color=c, lw=1.3 if i < 6 else 1.8,
                     ls=styles[i % len(styles)], label=name)
     ax.axhline(v_max, color="k", ls="-.", lw=1.1, label=f"Ymax = {v_max:g} p.u.")
+    if v_min is not None:
+        ax.axhline(v_min, color="k", ls=":", lw=1.1, label=f"Ymin = {v_min:g} p.u.")
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("N18 voltage (p.u.)")
-    ax.set_title(f"{run}: N18, all strategies")
+    ax.set_ylabel(f"{bus} voltage (p.u.)")
+    ax.set_title(f"{run}: {bus}{what}, all strategies")
     ax.grid(True, alpha=0.35)
     ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False, fontsize=8)
     fig.tight_layout()
@@ -751,7 +823,8 @@ def _md_table(table: pd.DataFrame) -> list[str]:
 
 
 def explain_losses(table: pd.DataFrame, frames: Mapping[str, Mapping[str, pd.DataFrame]],
-                   best: str | None) -> list[str]:
+                   best: str | None, *, buses: Sequence[str] | None = None,
+                   band: tuple[float, float] = (0.9, 1.1)) -> list[str]:
     """Data-driven notes on each run where ``best`` is beaten on the violation integral.
 
     For each such run: when and where ``best`` reaches its largest violation (MV buses), and the
@@ -771,9 +844,12 @@ def explain_losses(table: pd.DataFrame, frames: Mapping[str, Mapping[str, pd.Dat
         df = frames.get(run, {}).get(best)
         where = ""
         if df is not None:
-            cols = [c for c in df.columns if c.startswith("vm_pu:N") and c != "vm_pu:N01"]
+            if buses is None:
+                cols = [c for c in df.columns if c.startswith("vm_pu:N") and c != "vm_pu:N01"]
+            else:
+                cols = [f"vm_pu:{b}" for b in buses if f"vm_pu:{b}" in df]
             v = df[cols].to_numpy(dtype=float)
-            viol = np.maximum(v - 1.1, 0.0) + np.maximum(0.9 - v, 0.0)
+            viol = np.maximum(v - band[1], 0.0) + np.maximum(band[0] - v, 0.0)
             i, j = np.unravel_index(int(np.argmax(viol)), viol.shape)
             where = (f"its largest violation is {viol[i, j]:.4f} p.u. at {cols[j][6:]} at "
                      f"t = {df.t_s.iloc[i]:.0f} s; ")
@@ -801,26 +877,49 @@ def _write_md(path: Path, table: pd.DataFrame, v: Verdict, info: Mapping[str, An
               figures: Sequence[Path]) -> None:
     runs = list(dict.fromkeys(table.run))
     strategies = list(dict.fromkeys(table.strategy))
+    foreign = info.get("foreign")
+    lo, hi = info.get("band", (0.9, 1.1))
+    if foreign is None:
+        intro = (
+            f"Every strategy on the same benchmark plant and disturbances: {', '.join(runs)} "
+            "(Experiment 1 = Table 1 of the paper at each hour; Experiment 2 = loads N03 and N18 "
+            "disconnected at 180 s, 7am). "
+            f"Durations: {info['durations']}. Model: {info['model']}. OPF references per hour.")
+        setting = (
+            f"Local laws drive {', '.join(info['local_dgs'])} (the MPC's manipulated DGs, so every "
+            "strategy has the same actuators); the other DGs stay at unity power factor. Both MPC "
+            "variants run the slack-driven OLTC logic (Ts = 75 s) in every run, Experiment 1 "
+            "included, so their tap counts compare with the relay's. Every run starts from the "
+            "benchmark's nominal point, tap −3, busbar N02 at 1.034–1.044 p.u.: above the relay's "
+            "band, so the relay lowers the busbar in its first minute at every hour.")
+        where, ctrl_txt = "all MV buses N02–N32", "the eleven controlled nodes"
+    else:
+        intro = (
+            f"Every strategy on the same plant of the user's net {foreign['network']} "
+            f"(one operating point: the net as given, label `base`) and disturbances: "
+            f"{', '.join(runs)} ({foreign['runs']}). Durations: {info['durations']}. "
+            f"Model: {info['model']}. OPF references at the operating point.")
+        setting = (
+            f"Local laws drive {', '.join(info['local_dgs'])} (the MPC's manipulated DGs, so every "
+            "strategy has the same actuators); the other DGs stay at unity power factor. "
+            f"OLTC: {foreign['oltc']}. Controlled buses: {', '.join(foreign['controlled'])}.")
+        where = f"the {len(foreign['buses'])} MV buses of the net (slack excluded)"
+        ctrl_txt = f"the {len(foreign['controlled'])} controlled buses"
     lines = [
         "# mvmpc: the MPC against the DSO baselines",
         "",
-        f"Every strategy on the same benchmark plant and disturbances: {', '.join(runs)} "
-        "(Experiment 1 = Table 1 of the paper at each hour; Experiment 2 = loads N03 and N18 "
-        "disconnected at 180 s, 7am). "
-        f"Durations: {info['durations']}. Model: {info['model']}. OPF references per hour.",
+        intro,
         "",
         "Strategies:",
         "",
     ]
     lines += [f"- `{s}`: {STRATEGY_LABELS.get(s, 'custom strategy')}" for s in strategies]
+    if foreign is not None and foreign.get("skipped"):
+        lines += ["", "Not run on this net:", ""]
+        lines += [f"- `{k}`: {r}" for k, r in foreign["skipped"].items()]
     lines += [
         "",
-        f"Local laws drive {', '.join(info['local_dgs'])} (the MPC's manipulated DGs, so every "
-        "strategy has the same actuators); the other DGs stay at unity power factor. Both MPC "
-        "variants run the slack-driven OLTC logic (Ts = 75 s) in every run, Experiment 1 "
-        "included, so their tap counts compare with the relay's. Every run starts from the "
-        "benchmark's nominal point, tap −3, busbar N02 at 1.034–1.044 p.u.: above the relay's "
-        "band, so the relay lowers the busbar in its first minute at every hour.",
+        setting,
         "",
         "## Verdict (machine-generated)",
         "",
@@ -828,8 +927,9 @@ def _write_md(path: Path, table: pd.DataFrame, v: Verdict, info: Mapping[str, An
         "",
         "## Results",
         "",
-        "Voltages assessed on all MV buses N02–N32. Violation integral: ∫ Σ_buses max(0, V − 1.1, "
-        "0.9 − V) dt. Time outside: time with any MV bus more than 1e-4 p.u. outside [0.9, 1.1] "
+        f"Voltages assessed on {where}. Violation integral: ∫ Σ_buses max(0, V − {hi:g}, "
+        f"{lo:g} − V) dt. Time outside: time with any assessed bus more than 1e-4 p.u. outside "
+        f"[{lo:g}, {hi:g}] "
         "(a voltage held on a bound sits there within solver round-off; `compare.csv` has the "
         "strict figure too). Max viol.: "
         "largest distance outside the band. Losses: ∫ losses_mw dt (trapezoid). DG Q energy: "
@@ -847,7 +947,7 @@ def _write_md(path: Path, table: pd.DataFrame, v: Verdict, info: Mapping[str, An
         f"command falls (rises) more than {OSC_HYSTERESIS:g} from its running extremum. The "
         f"table shows the largest count over the DGs; a run oscillates when it is ≥ {OSC_LIMIT}. "
         "`compare.csv` also has `pf_tv`, the total variation of the pf commands over the same "
-        "window, and the violation integral over the eleven controlled nodes only.",
+        f"window, and the violation integral over {ctrl_txt} only.",
         "",
         "## Figures",
         "",
@@ -862,16 +962,18 @@ def _write_md(path: Path, table: pd.DataFrame, v: Verdict, info: Mapping[str, An
 # --------------------------------------------------------------------------------------------
 
 
-def _worst_node(frames: Mapping[str, pd.DataFrame], setup: ControlSetup) -> str | None:
-    """The MV bus with the largest violation integral summed over the strategies (trapezoid on
-    the clipped excursion), or the largest max ``|V − 1|`` when every bus stays in the band."""
+def _worst_node(frames: Mapping[str, pd.DataFrame], setup: ControlSetup, *,
+                buses: Sequence[str] | None = None) -> str | None:
+    """The bus of ``buses`` (default the MV buses N02-N32) with the largest violation integral
+    summed over the strategies (trapezoid on the clipped excursion), or the largest max
+    ``|V − 1|`` when every bus stays in the band."""
     viol: dict[str, float] = {}
     dev: dict[str, float] = {}
     for df in frames.values():
         if len(df) < 2:
             continue
         t = df["t_s"].to_numpy(dtype=float)
-        for b in MV_BUSES:
+        for b in (MV_BUSES if buses is None else buses):
             col = f"vm_pu:{b}"
             if col not in df:
                 continue
@@ -982,6 +1084,10 @@ def compare(
     quick: bool = False,
     local_dgs: Sequence[str] | None = None,
     figures: bool = True,
+    net: Any = None,
+    setup: ControlSetup | None = None,
+    runs: Sequence[CompareRun] | None = None,
+    source: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run every strategy on every run and write the comparison.
 
@@ -1007,6 +1113,23 @@ def compare(
         DGs the local laws drive; default the MPC's manipulated DGs (DG4-DG8).
     figures : bool
         Draw the PNGs (``report.html`` is written either way).
+    net : pandapowerNet, optional
+        A user's net instead of the benchmark (prepared by
+        :func:`mvmpc.network.user_config.load_control_config`; the OLTC, if any, is the
+        transformer named :data:`~mvmpc.network.benchmark.OLTC_NAME`). One operating point
+        (label ``base``), the model identified on it, voltages assessed on its MV buses (slack
+        excluded), ``worst_<run>.png`` (the worst controlled bus) instead of ``n18_<run>.png``.
+        Strategies that do not apply are skipped with the reason in ``compare.md`` and
+        ``compare.json`` (``skipped``): ``mpc_scheduled`` (needs the benchmark's four hours) and,
+        without an OLTC, ``relay``. ``hours`` is ignored.
+    setup : ControlSetup, optional
+        With ``net``: required (its controlled buses, DGs, band, T, M, N, Nu).
+    runs : sequence of CompareRun, optional
+        With ``net``: the runs (default :func:`mvmpc.scenarios.compare_config.auto_runs`);
+        ``quick`` compresses them to 200 s (:func:`~mvmpc.scenarios.compare_config.quick_runs`).
+    source : mapping, optional
+        What the net and the configuration came from (files, sha256, parsed content, automatic
+        choices), recorded in ``compare.json`` (``network``) and the provenance.
 
     Returns
     -------
@@ -1033,42 +1156,100 @@ def compare(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     note = progress or (lambda _label: None)
-    setup = control_setup()
     factories = _select(strategies)
-    runs = compare_runs(hours, quick=quick)
+    foreign = net is not None
+    skipped: dict[str, str] = {}
+    oltc_ctx: dict[str, Any] = {}
+    if foreign:
+        from mvmpc.scenarios.compare_config import OPERATING_POINT, auto_runs, quick_runs
+
+        if setup is None:
+            raise ValueError("compare(net=...) needs setup=, the net's ControlSetup")
+        if runs is None:
+            runs_full, runs_desc = auto_runs(net, setup)
+        else:
+            runs_full, runs_desc = list(runs), "given"
+        if not runs_full:
+            raise ValueError("compare(net=...): no run to compare")
+        runs = quick_runs(runs_full) if quick else list(runs_full)
+        hours = (OPERATING_POINT,)
+        tr = net.trafo[net.trafo.name == OLTC_NAME]
+        if len(tr) == 1:
+            oltc_ctx = {"has_oltc": True,
+                        "tap_range": (int(tr.tap_min.iloc[0]), int(tr.tap_max.iloc[0])),
+                        "busbar": str(net.bus.at[int(tr.lv_bus.iloc[0]), "name"])}
+        else:
+            oltc_ctx = {"has_oltc": False}
+        for name in list(factories):
+            if name in _NEEDS_ALL_HOURS:
+                skipped[name] = ("gain scheduling needs models at the benchmark's four hours; a "
+                                 "user's net has one operating point")
+            elif name == "relay" and not oltc_ctx["has_oltc"]:
+                skipped[name] = "the net has no OLTC: nothing for a busbar relay to move"
+        factories = {k: f for k, f in factories.items() if k not in skipped}
+        if not factories:
+            raise ValueError(f"no strategy applies to this net ({skipped})")
+        slack = {int(b) for b in net.ext_grid.bus}
+        mv = mv_bus_mask(net)
+        assessed = [str(net.bus.at[i, "name"]) for k, i in enumerate(net.bus.index)
+                    if mv[k] and int(i) not in slack]
+        dg_buses = set(dg_terminals(net)[0].values())
+        want = set(assessed) | set(setup.controlled_nodes) | dg_buses
+        if oltc_ctx.get("busbar"):
+            want.add(oltc_ctx["busbar"])
+        recorded = tuple(str(n) for n in net.bus.name if str(n) in want)
+        worst_buses: Sequence[str] | None = tuple(setup.controlled_nodes)
+    else:
+        setup = control_setup()
+        runs = compare_runs(hours, quick=quick)
+        runs_desc = None
+        assessed = list(MV_BUSES)
+        recorded = None
+        worst_buses = None
     ldgs = tuple(local_dgs) if local_dgs is not None else tuple(setup.manipulated_dgs)
 
     seeds: dict[str, Any] = {}
     needs_model = isinstance(strategies, Mapping) or any(s in MPC_STRATEGIES for s in factories)
-    if model is None and needs_model:
-        from mvmpc.identification.run import identify_benchmark
+    op_model = OPERATING_POINT if foreign else "7am"
+    hz = (f"M = {setup.impulse_response_length}, T = {setup.sampling_time_s:g} s")
 
-        note("identification at 7am")
-        ident_res = identify_benchmark("7am", method="step", setup=setup, validate=False)
+    def identify(input_kind: str) -> Any:
+        from mvmpc.identification.run import identify_benchmark, identify_on_net
+
+        if foreign:
+            return identify_on_net(net, op_model, method="step", setup=setup, validate=False,
+                                   input_kind=input_kind)
+        return identify_benchmark("7am", method="step", setup=setup, validate=False,
+                                  input_kind=input_kind)
+
+    if model is None and needs_model:
+        note(f"identification at {op_model}")
+        ident_res = identify("pf")
         model = ident_res.model
-        seeds["pf_7am"] = {k: ident_res.summary().get(k) for k in ("seed", "validation_seed")}
-        model_label = "impulse response identified at 7am (step method, M = 90, T = 2 s)"
+        seeds[f"pf_{op_model}"] = {k: ident_res.summary().get(k)
+                                   for k in ("seed", "validation_seed")}
+        model_label = f"impulse response identified at {op_model} (step method, {hz})"
     else:
         model_label = "given" if model is not None else "none (no MPC strategy)"
 
-    nets = {h: benchmark_net(h) for h in dict.fromkeys(r.hour for r in runs)}
+    def net_at(h: str) -> Any:
+        return net if foreign else benchmark_net(h)
+
+    nets = {h: net_at(h) for h in dict.fromkeys(r.hour for r in runs)}
     refs: dict[str, OPFResult] = {}
     for h in nets:
         note(f"OPF references at {h}")
-        refs[h] = opf_references(benchmark_net(h), setup)
+        refs[h] = opf_references(net_at(h), setup)
     q_model = None
     q_refs: dict[str, OPFResult] = {}
     if any(s in _NEEDS_Q_MODEL for s in factories):
-        from mvmpc.identification.run import identify_benchmark
-
-        note("Q-mode identification at 7am")
-        q_res = identify_benchmark("7am", method="step", setup=setup, validate=False,
-                                   input_kind="q")
+        note(f"Q-mode identification at {op_model}")
+        q_res = identify("q")
         q_model = q_res.model
-        seeds["q_7am"] = {k: q_res.summary().get(k) for k in ("seed", "validation_seed")}
+        seeds[f"q_{op_model}"] = {k: q_res.summary().get(k) for k in ("seed", "validation_seed")}
         for h in nets:
             note(f"Q-mode OPF references at {h}")
-            q_refs[h] = opf_references(benchmark_net(h), setup, OPFConfig(q_mode="capability"))
+            q_refs[h] = opf_references(net_at(h), setup, OPFConfig(q_mode="capability"))
     models_by_hour = refs_by_hour = None
     if any(s in _NEEDS_ALL_HOURS for s in factories):
         from mvmpc.identification.run import identify_all_hours
@@ -1079,7 +1260,7 @@ def compare(
                         for h in models_by_hour}
 
     model_files: dict[str, Any] = {}
-    for label, m in (("model_7am.npz", model), ("model_q_7am.npz", q_model)):
+    for label, m in ((f"model_{op_model}.npz", model), (f"model_q_{op_model}.npz", q_model)):
         if m is not None and hasattr(m, "save"):
             try:
                 m.save(out / label)
@@ -1090,9 +1271,10 @@ def compare(
         {"quick": quick, "hours": list(hours), "strategies": list(factories),
          "local_dgs": list(ldgs), "model": model_label, "out_dir": str(out),
          "runs": [{"name": r.name, "duration_s": r.duration_s} for r in runs],
-         "models_by_hour": sorted(models_by_hour) if models_by_hour else None},
-        model_path=out / "model_7am.npz" if "sha256" in model_files.get("model_7am.npz", {})
-        else None,
+         "models_by_hour": sorted(models_by_hour) if models_by_hour else None,
+         "network": _plain_json(source) if foreign else "benchmark", "skipped": skipped},
+        model_path=out / f"model_{op_model}.npz"
+        if "sha256" in model_files.get(f"model_{op_model}.npz", {}) else None,
         seed=seeds or None,
     )
     prov["model_files"] = model_files
@@ -1119,24 +1301,26 @@ def compare(
     try:
         for run, name in jobs:
             label = f"{run.name}/{name}"
-            net = nets[run.hour]
+            run_net = nets[run.hour]
             note(f"{run.name} {name}")
             try:
-                _, ratings = dg_terminals(net)
+                _, ratings = dg_terminals(run_net)
                 ctx = StrategyContext(run=run, model=model, references=refs[run.hour],
-                                      setup=setup, net=net, local_dgs=ldgs, q_model=q_model,
+                                      setup=setup, net=run_net, local_dgs=ldgs, q_model=q_model,
                                       q_references=q_refs.get(run.hour),
                                       models_by_hour=models_by_hour,
-                                      references_by_hour=refs_by_hour)
-                log = _CommandLog(factories[name](ctx))
+                                      references_by_hour=refs_by_hour, **oltc_ctx)
+                log = CommandLog(factories[name](ctx))
                 settings.setdefault(name, _settings(log.inner))
                 spec = ClosedLoopSpec(name=f"{run.name}_{name}", hour=run.hour,
-                                      duration_s=run.duration_s, events=run.events)
+                                      duration_s=run.duration_s, events=run.events,
+                                      net=run_net if foreign else None, buses=recorded)
                 is_mpc = isinstance(log.inner, MPCController | QModeMPCController |
                                     ScheduledMPCController)
                 res = run_controller(spec, log, setup,
                                      references=refs[run.hour] if is_mpc else None)
-                row = _row(name, run, res, log, setup, ratings)
+                row = kpi_row(name, run, res, log, setup, ratings,
+                           buses=assessed if foreign else None)
                 ts_dir = out / "timeseries" / run.name
                 ts_dir.mkdir(parents=True, exist_ok=True)
                 tmp = ts_dir / f".{name}.csv.tmp"
@@ -1184,31 +1368,57 @@ def compare(
     json_path = out / "compare.json"
     html_path = None
     figs: list[Path] = []
-    v = guarded("verdict", lambda: verdict(table))
+    v = guarded("verdict", lambda: verdict(table, skipped))
     done_runs = [r for r in runs if r.name in frames]
     worst: dict[str, str | None] = {}
     try:
         _write_table_atomic(table, csv_path)
+        worst = {r.name: guarded(f"worst node {r.name}",
+                                 lambda r=r: _worst_node(frames.get(r.name, {}), setup,
+                                                         buses=worst_buses))
+                 for r in runs}
         if figures:
             note("figures")
             for run in done_runs:
                 f = guarded(f"kpis_{run.name}.png",
                             lambda run=run: _plot_kpis(table, run.name,
                                                        out / f"kpis_{run.name}.png"))
-                g = guarded(f"n18_{run.name}.png",
-                            lambda run=run: _plot_n18(frames[run.name], run.name,
-                                                      out / f"n18_{run.name}.png",
-                                                      float(setup.v_max_pu)))
+                if not foreign:
+                    g = guarded(f"n18_{run.name}.png",
+                                lambda run=run: _plot_n18(frames[run.name], run.name,
+                                                          out / f"n18_{run.name}.png",
+                                                          float(setup.v_max_pu)))
+                elif worst.get(run.name):
+                    g = guarded(f"worst_{run.name}.png",
+                                lambda run=run: _plot_bus(
+                                    frames[run.name], run.name, out / f"worst_{run.name}.png",
+                                    float(setup.v_max_pu), str(worst[run.name]),
+                                    float(setup.v_min_pu), " (worst controlled bus)"))
+                else:
+                    g = None
                 figs += [x for x in (f, g) if x is not None]
 
         note("report")
         durations = ", ".join(sorted({f"{r.duration_s:g} s" for r in runs}))
-        info = {"model": model_label, "local_dgs": ldgs, "durations": durations,
-                "wall_s": time.perf_counter() - w0}
+        info: dict[str, Any] = {"model": model_label, "local_dgs": ldgs, "durations": durations,
+                                "wall_s": time.perf_counter() - w0,
+                                "band": (float(setup.v_min_pu), float(setup.v_max_pu))}
+        if foreign:
+            src = source or {}
+            info["foreign"] = {
+                "network": src.get("net_file") or str(getattr(net, "name", "") or "(in memory)"),
+                "runs": runs_desc, "buses": assessed,
+                "controlled": list(setup.controlled_nodes), "skipped": skipped,
+                "oltc": (f"{src.get('oltc') or OLTC_NAME}, busbar {oltc_ctx['busbar']}, taps "
+                         f"{oltc_ctx['tap_range'][0]}..{oltc_ctx['tap_range'][1]}; the MPC "
+                         "variants run the slack-driven OLTC logic (Ts = 75 s)")
+                if oltc_ctx.get("has_oltc") else "none (tap fixed); the MPC variants run "
+                                                 "without OLTC logic"}
 
         def md() -> None:
             _write_md(md_path, table, v, info, figs)
-            why = explain_losses(table, frames, v.best)
+            why = explain_losses(table, frames, v.best, buses=assessed if foreign else None,
+                                 band=(float(setup.v_min_pu), float(setup.v_max_pu)))
             with md_path.open("a", encoding="utf-8") as fh:
                 if why:
                     fh.write("\n## Where the best MPC variant loses, and why (from the runs)\n\n")
@@ -1224,9 +1434,6 @@ def compare(
             errors["compare.md"] = "no verdict (see 'verdict')"
         else:
             guarded("compare.md", md)
-        worst = {r.name: guarded(f"worst node {r.name}",
-                                 lambda r=r: _worst_node(frames.get(r.name, {}), setup))
-                 for r in runs}
         guarded("compare_traces.csv",
                 lambda: _traces(frames, worst).to_csv(traces_path, index=False,
                                                       float_format="%.7g"))
@@ -1253,6 +1460,12 @@ def compare(
             "model": model_label,
             "local_dgs": list(ldgs),
             "band_pu": [float(setup.v_min_pu), float(setup.v_max_pu)],
+            "network": _plain_json(source) if foreign else "benchmark",
+            "assessed_buses": list(assessed),
+            "controlled_nodes": list(setup.controlled_nodes),
+            "manipulated_dgs": list(setup.manipulated_dgs),
+            "measured_disturbance_dgs": list(setup.measured_disturbance_dgs),
+            "skipped": skipped,
             "runs": [{"name": r.name, "experiment": r.experiment, "hour": r.hour,
                       "duration_s": r.duration_s, "worst_node": worst.get(r.name),
                       "events": [{"type": type(e).__name__, **_plain_json(e)}

@@ -1,0 +1,797 @@
+"""A user's control configuration for any pandapower net: which DGs, which buses, which band.
+
+``mvmpc identify|compare --net NET.json --config CONFIG.yaml`` read the net with
+:func:`read_net` and the YAML file with :func:`load_control_config`, which returns a
+:class:`UserConfig`: the :class:`~mvmpc.network.control_setup.ControlSetup` the identification and
+the controllers use, the *prepared* net (ratings filled in, operating point scaled, the OLTC
+marked for the plant) and a record of every automatic choice with its reason. The format, every
+field's default and unit and the reasons behind the automatic choices are in ``docs/networks.md``.
+
+Layering: this module knows the network and the control set-up only. The ``runs`` section (the
+disturbances to compare, as plant events) is passed through unvalidated as
+:attr:`UserConfig.runs_raw` and validated in :mod:`mvmpc.scenarios.compare_config`, which needs
+the plant's event types.
+
+Every problem raises :class:`ConfigError` (a ``ValueError``) whose message names the file and the
+field (a dotted path such as ``band_pu[1]``) and says what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import math
+import os
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal, NoReturn
+
+import numpy as np
+import pandapower as pp
+import yaml
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
+
+from mvmpc.network.benchmark import OLTC_NAME
+from mvmpc.network.control_setup import ControlSetup
+from mvmpc.network.io import NetworkFileError, load_net, validate_net
+
+__all__ = [
+    "AUTO_MANIPULATED_SHARE",
+    "ConfigError",
+    "ControlConfigSpec",
+    "UserConfig",
+    "control_config_from_mapping",
+    "feeder_ends",
+    "load_control_config",
+    "read_net",
+]
+
+AUTO_MANIPULATED_SHARE = 0.05
+"""``manipulated_dgs: auto`` takes every DG rated at least this share of the largest DG's rating.
+
+A DG rated below 5 % of the largest moves no voltage measurably (its Q range at pf 0.6 is a few
+per cent of the big one's) and would only add ill-conditioned inputs to the QP; it stays at unity
+power factor and, with ``measured_disturbance_dgs: auto``, becomes a measured disturbance."""
+
+DEFAULT_RATING_PF = 0.9
+"""Default of ``dg_rating.power_factor``: an sgen without ``sn_mva`` is rated ``|P| / 0.9``.
+
+0.9 is the rated power factor usual for DG converters and small synchronous units (the paper's
+benchmark uses the same, ``assumptions.toml [dgs]``): at full active power the DG can still run at
+pf 0.9."""
+
+MV_KV_RANGE = (1.0, 36.0)
+"""Nominal voltages (kV, open-closed interval) of the buses counted as MV (as
+:data:`mvmpc.control.opf.MV_KV_RANGE`, which ``network`` may not import)."""
+
+
+class ConfigError(ValueError):
+    """A control configuration cannot be used; the message names the file and the field.
+
+    Attributes
+    ----------
+    path : str
+        The configuration file as given (``"<config>"`` for a mapping).
+    field : str or None
+        Dotted path of the first offending field, None for file-level problems.
+    problems : list of (str, str)
+        Every problem found, as (field, message) pairs.
+    """
+
+    def __init__(self, message: str, *, path: str, field: str | None = None,
+                 problems: list[tuple[str, str]] | None = None) -> None:
+        super().__init__(message)
+        self.path = path
+        self.field = field
+        self.problems = list(problems or ([] if field is None else [(field, message)]))
+
+
+# ----------------------------------------------------------------------------- value types
+def _range(lo: float | None, hi: float | None, *, lo_open: bool = False, hi_open: bool = False,
+           what: str = "") -> AfterValidator:
+    def check(v: float) -> float:
+        bad = ((lo is not None and (v <= lo if lo_open else v < lo))
+               or (hi is not None and (v >= hi if hi_open else v > hi)))
+        if bad:
+            left = "(" if lo_open or lo is None else "["
+            right = ")" if hi_open or hi is None else "]"
+            a = "-inf" if lo is None else f"{lo:g}"
+            b = "inf" if hi is None else f"{hi:g}"
+            raise PydanticCustomError(
+                "out_of_range", "must be in {interval}{extra}, got {value}",
+                {"interval": f"{left}{a}, {b}{right}", "extra": f" {what}" if what else "",
+                 "value": v})
+        return v
+
+    return AfterValidator(check)
+
+
+def _non_empty_unique(v: list[str]) -> list[str]:
+    if not v:
+        raise PydanticCustomError("empty_list", "must name at least one element, or be 'auto'")
+    seen: set[str] = set()
+    for x in v:
+        if x in seen:
+            raise PydanticCustomError("duplicate", "{name} is listed twice", {"name": repr(x)})
+        seen.add(x)
+    return v
+
+
+def _unique(v: list[str]) -> list[str]:
+    return _non_empty_unique(v) if v else v
+
+
+Names = Annotated[list[str], AfterValidator(_non_empty_unique)]
+NamesOrNone = Annotated[list[str], AfterValidator(_unique)]
+VoltagePU = Annotated[float, _range(0.5, 1.5, lo_open=True, hi_open=True, what="p.u.")]
+PowerFactor = Annotated[float, _range(0.0, 1.0, lo_open=True, what="(absorbing power factor)")]
+PositiveSeconds = Annotated[float, _range(0.0, None, lo_open=True, what="s")]
+PositiveInt = Annotated[int, _range(1, None)]
+Scale = Annotated[float, _range(0.0, 10.0, what="(factor)")]
+
+
+class _Model(BaseModel):
+    """Strict types, no unknown fields, no NaN or infinity, immutable."""
+
+    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, frozen=True,
+                              validate_default=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_unknown_fields(cls, data: Any) -> Any:
+        if isinstance(data, Mapping):
+            unknown = [k for k in data if k not in cls.model_fields]
+            if unknown:
+                raise PydanticCustomError(
+                    "unknown_field", "unknown field {name}; allowed here: {allowed}",
+                    {"name": repr(unknown[0]), "allowed": ", ".join(cls.model_fields),
+                     "field": str(unknown[0])})
+        return data
+
+
+class RatingRule(_Model):
+    """How DGs without a rating get one: ``sn_mva = |p_mw| * scaling / power_factor``."""
+
+    power_factor: PowerFactor = DEFAULT_RATING_PF
+
+
+class OperatingPoint(_Model):
+    """What-if scaling of the net's operating point (both factors in [0, 10])."""
+
+    loads: Scale = Field(default=1.0, description="factor on every load's p_mw and q_mvar")
+    dgs: Scale = Field(default=1.0, description="factor on every sgen's p_mw, q_mvar and sn_mva "
+                                                "(installed capacity scaled with the output)")
+
+
+class Horizons(_Model):
+    """Sampling time and horizons of the identification and the MPC (the paper's by default)."""
+
+    sampling_time_s: PositiveSeconds = 2.0
+    impulse_response_length: PositiveInt = 90
+    prediction_horizon: PositiveInt = 10
+    control_horizon: PositiveInt = 2
+
+    @model_validator(mode="after")
+    def _order(self) -> Horizons:
+        if not (self.control_horizon <= self.prediction_horizon
+                <= self.impulse_response_length):
+            raise PydanticCustomError(
+                "horizons", "need control_horizon <= prediction_horizon <= "
+                "impulse_response_length, got {a} <= {b} <= {c}",
+                {"a": self.control_horizon, "b": self.prediction_horizon,
+                 "c": self.impulse_response_length})
+        return self
+
+
+class ControlConfigSpec(_Model):
+    """The content of a control configuration file (``docs/networks.md``)."""
+
+    description: str = ""
+    manipulated_dgs: Literal["auto"] | Names = "auto"
+    measured_disturbance_dgs: Literal["auto"] | NamesOrNone = "auto"
+    controlled_buses: Literal["auto"] | Names = "auto"
+    band_pu: Annotated[list[VoltagePU], Field(min_length=2, max_length=2)] = [0.9, 1.1]
+    pf_min: PowerFactor = 0.6
+    pf_max: PowerFactor = 1.0
+    horizons: Horizons = Field(default_factory=Horizons)
+    dg_rating: RatingRule = Field(default_factory=RatingRule)
+    operating_point: OperatingPoint = Field(default_factory=OperatingPoint)
+    oltc: str | None = "auto"
+    runs: Any = "auto"  # validated by mvmpc.scenarios.compare_config (plant events)
+
+    def cross_field_problems(self) -> list[tuple[str, str]]:
+        """Rules between fields (reported under the first field's name)."""
+        probs = []
+        if not self.band_pu[0] < self.band_pu[1]:
+            probs.append(("band_pu", f"the lower limit {self.band_pu[0]:g} must be below the "
+                                     f"upper {self.band_pu[1]:g}"))
+        if self.pf_min > self.pf_max:
+            probs.append(("pf_min", f"must not exceed pf_max ({self.pf_min:g} > "
+                                    f"{self.pf_max:g})"))
+        return probs
+
+
+# ----------------------------------------------------------------------------- the result
+@dataclass(frozen=True)
+class UserConfig:
+    """A validated configuration applied to a net.
+
+    Attributes
+    ----------
+    setup : ControlSetup
+        Controlled buses, manipulated and measured DGs, band, pf bounds, T, M, N, Nu.
+    net : pandapowerNet
+        The prepared net: missing ratings filled in, the operating point scaled, the chosen OLTC
+        named :data:`~mvmpc.network.benchmark.OLTC_NAME` (the name the plant looks for) and any
+        other transformer of that name renamed so the plant keeps its tap fixed.
+    oltc : str or None
+        The original name of the OLTC transformer, None when the net has none (tap fixed).
+    busbar : str or None
+        The bus on the OLTC's MV side (what a busbar relay regulates).
+    tap_range : tuple of int or None
+        The OLTC's ``(tap_min, tap_max)``.
+    info : dict
+        Every automatic choice and its reason (JSON-ready).
+    spec : ControlConfigSpec
+        The parsed content, defaults filled in.
+    runs_raw : Any
+        The ``runs`` section as read (``"auto"`` by default), for the scenarios layer.
+    path, sha256 : str or None
+        The file and the SHA-256 of its bytes (None for a mapping).
+    """
+
+    setup: ControlSetup
+    net: Any = field(repr=False)
+    oltc: str | None
+    busbar: str | None
+    tap_range: tuple[int, int] | None
+    info: dict[str, Any]
+    spec: ControlConfigSpec
+    runs_raw: Any = "auto"
+    path: str | None = None
+    sha256: str | None = None
+
+    @property
+    def label(self) -> str:
+        """How messages name the configuration."""
+        return self.path or "<config>"
+
+    def content(self) -> dict[str, Any]:
+        """The parsed content (defaults included) as JSON-ready data."""
+        return self.spec.model_dump(mode="json")
+
+
+# ----------------------------------------------------------------------------- YAML
+class _Loader(yaml.SafeLoader):
+    """Safe YAML loader that reads ``1e3`` as a number (YAML 1.2) and refuses duplicate keys."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def _construct_mapping(loader: _Loader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    loader.flatten_mapping(node)
+    out: dict = {}
+    for key_node, value_node in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        try:
+            hash(key)
+        except TypeError:
+            raise yaml.constructor.ConstructorError(
+                None, None, "a mapping key must be a plain value", key_node.start_mark) from None
+        if key in out:
+            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}",
+                                                    key_node.start_mark)
+        out[key] = loader.construct_object(value_node, deep=deep)
+    return out
+
+
+_Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+def parse_yaml(text: str, label: str) -> Any:
+    """Parse YAML text safely; :class:`ConfigError` naming ``label`` if malformed."""
+    try:
+        return yaml.load(text, Loader=_Loader)  # a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{label}: malformed YAML{where}: {problem}", path=label) from None
+    except RecursionError:
+        raise ConfigError(f"{label}: malformed YAML: nested too deeply", path=label) from None
+
+
+# ----------------------------------------------------------------------------- messages
+def _short(v: Any, n: int = 60) -> str:
+    r = repr(v)
+    return r if len(r) <= n else r[: n - 3] + "..."
+
+
+def _dotted(parts: Sequence[Any]) -> str:
+    s = ""
+    for c in parts:
+        if isinstance(c, int):
+            s += f"[{c}]"
+        else:
+            s += ("." if s else "") + str(c)
+    return s or "(top level)"
+
+
+_UNION_TAGS = {"literal['auto']", "list[str]", "str", "none"}
+
+
+def _error_message(err: Mapping[str, Any]) -> tuple[str, str]:
+    """(field, message) of one pydantic error, union-member tags dropped from the location."""
+    loc = [c for c in err["loc"] if not (isinstance(c, str) and (
+        c.lower() in _UNION_TAGS or c.startswith(("function-after", "literal[", "list["))))]
+    typ, ctx, inp = err["type"], err.get("ctx") or {}, err.get("input")
+    if typ == "unknown_field":
+        return _dotted([*loc, ctx["field"]]), f"unknown field; allowed here: {ctx['allowed']}"
+    if typ == "missing":
+        return _dotted(loc), "required field is missing"
+    if typ in ("model_type", "model_attributes_type", "dict_type"):
+        return _dotted(loc), f"must be a mapping (key: value), got {_short(inp)}"
+    if typ in ("out_of_range", "empty_list", "duplicate", "horizons", "band", "pf"):
+        return _dotted(loc), err["msg"]
+    if typ in ("too_short", "too_long") and loc[-1:] == ["band_pu"]:
+        return _dotted(loc), ("must be a list of two voltages [v_min, v_max] (p.u.), got "
+                              f"{_short(inp)}")
+    msg = err["msg"]
+    if msg.startswith("Input should be"):
+        msg = "must be" + msg[len("Input should be"):]
+    hint = " (write numbers without quotes)" if typ in ("float_type", "int_type") and isinstance(
+        inp, str) else ""
+    return _dotted(loc), f"{msg}, got {_short(inp)}{hint}"
+
+
+def _error_messages(errors: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
+    """(field, message) pairs of a validation error, one per field: of the branches of a union
+    (``auto`` or a list) only the one that matches the input's kind is reported."""
+    by_field: dict[str, list[tuple[Mapping[str, Any], str]]] = {}
+    for e in errors:
+        fld, msg = _error_message(e)
+        by_field.setdefault(fld, []).append((e, msg))
+    out = []
+    for fld, items in by_field.items():
+        if len(items) > 1 and any(e["type"] == "literal_error" for e, _ in items):
+            inp = next(e.get("input") for e, _ in items if e["type"] == "literal_error")
+            rest = [(e, m) for e, m in items if e["type"] not in ("literal_error",
+                                                                   "list_type")]
+            if isinstance(inp, list) and rest:
+                items = rest
+            else:
+                items = [(items[0][0], f"must be 'auto' or a list of names, got {_short(inp)}")]
+        out.append((fld, items[0][1]))
+    # item errors of a list ("manipulated_dgs[1]") make the list's own union error redundant
+    return [(f, m) for f, m in out if not any(g.startswith(f + "[") for g, _ in out)] or out
+
+
+def _raise(label: str, problems: list[tuple[str, str]]) -> NoReturn:
+    fld, msg = problems[0]
+    text = f"{label}: {fld}: {msg}"
+    if len(problems) > 1:
+        others = ", ".join(f for f, _ in problems[1:4]) + (", ..." if len(problems) > 4 else "")
+        text += f" (and {len(problems) - 1} more: {others})"
+    raise ConfigError(text, path=label, field=fld, problems=problems)
+
+
+def _allowed(names: Sequence[str], n: int = 40) -> str:
+    return ", ".join(names[:n]) + (f", ... ({len(names)} in all)" if len(names) > n else "")
+
+
+# ----------------------------------------------------------------------------- net reading
+def _fill_ratings(net: pp.pandapowerNet, power_factor: float, label: str) -> list[str]:
+    """Give every sgen without a usable ``sn_mva`` the rating ``|P| * scaling / power_factor``.
+
+    Returns the names of the DGs that got one; :class:`NetworkFileError` for a DG at P = 0
+    (nothing to scale a rating from)."""
+    sg = net.sgen
+    if "sn_mva" not in sg:
+        sg["sn_mva"] = np.nan
+    filled = []
+    for idx in sg.index:
+        raw = sg.at[idx, "sn_mva"]
+        try:
+            sn = float(raw)
+        except (TypeError, ValueError):
+            continue  # not a number: validate_net names it
+        if math.isfinite(sn) or isinstance(raw, bool | np.bool_):
+            continue
+        try:
+            p = abs(float(sg.at[idx, "p_mw"])) * float(sg.at[idx, "scaling"]
+                                                       if "scaling" in sg else 1.0)
+        except (TypeError, ValueError):
+            continue
+        name = sg.at[idx, "name"]
+        if not math.isfinite(p) or p <= 0.0:
+            raise NetworkFileError(
+                f"{label}: sgen {name!r} (index {idx}): sn_mva: missing, and it cannot be "
+                f"derived from p_mw = {sg.at[idx, 'p_mw']!r} (the rule sn_mva = |p_mw| / "
+                f"{power_factor:g} needs p_mw != 0); give the DG a rating in MVA",
+                path=label, element=f"sgen {name!r} (index {idx})", field="sn_mva")
+        sg.at[idx, "sn_mva"] = p / power_factor
+        filled.append(str(name))
+    return filled
+
+
+def read_net(path: str | os.PathLike[str], *, rating_power_factor: float = DEFAULT_RATING_PF,
+             ) -> tuple[pp.pandapowerNet, list[str]]:
+    """Read a pandapower JSON net, rating the sgens that lack ``sn_mva``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    rating_power_factor : float
+        An sgen with a missing (NaN) ``sn_mva`` gets ``|p_mw| * scaling / rating_power_factor``
+        (MVA).
+
+    Returns
+    -------
+    net, filled : pandapowerNet, list of str
+        The validated net and the names of the DGs whose rating was derived.
+
+    Raises
+    ------
+    NetworkFileError
+        As :func:`mvmpc.network.io.load_net`.
+    """
+    label = str(path)
+    try:
+        return load_net(path), []
+    except NetworkFileError as exc:
+        if exc.field != "sn_mva":
+            raise
+    net = pp.from_json(str(path))  # load_net has checked the file and its JSON already
+    filled = _fill_ratings(net, rating_power_factor, label)
+    validate_net(net, label)
+    return net, filled
+
+
+# ----------------------------------------------------------------------------- topology
+def _closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """(lines, transformers) in service and not opened by a switch, as (from, to) bus pairs
+    (transformers as (hv, lv))."""
+    sw = net.switch if "switch" in net and len(net.switch) else None
+
+    def opened(et: str, element: int) -> bool:
+        if sw is None:
+            return False
+        s = sw[(sw.et == et) & (sw.element == element)]
+        return bool(len(s)) and not bool(s.closed.astype(bool).all())
+
+    def in_service(df: Any) -> Any:
+        return df[df.in_service.astype(bool)] if "in_service" in df else df
+
+    buses_on = set(in_service(net.bus).index.tolist())
+    lines = [(int(r.from_bus), int(r.to_bus)) for i, r in in_service(net.line).iterrows()
+             if not opened("l", i)]
+    trafos = [(int(r.hv_bus), int(r.lv_bus)) for i, r in in_service(net.trafo).iterrows()
+              if not opened("t", i)]
+    if sw is not None:
+        bb = sw[(sw.et == "b") & sw.closed.astype(bool)]
+        lines += [(int(r.bus), int(r.element)) for _, r in bb.iterrows()]
+    keep = [(a, b) for a, b in lines if a in buses_on and b in buses_on and a != b]
+    return keep, [(a, b) for a, b in trafos if a in buses_on and b in buses_on]
+
+
+def _mv_buses(net: pp.pandapowerNet) -> set[int]:
+    vn = net.bus.vn_kv.astype(float)
+    return set(net.bus.index[(vn > MV_KV_RANGE[0]) & (vn <= MV_KV_RANGE[1])].tolist())
+
+
+def feeder_ends(net: pp.pandapowerNet) -> list[int]:
+    """Leaf buses of the MV graph: the feeder ends.
+
+    The graph has the MV buses (nominal voltage in (1, 36] kV) and, as edges, the in-service lines
+    and transformers not opened by a switch plus the closed bus-bus switches, between two MV
+    buses. A feeder end is an MV bus with exactly one MV neighbour that is neither the slack bus
+    nor fed by a transformer from a higher voltage (that is a feeder's root, not its end).
+
+    Returns
+    -------
+    list of int
+        Bus indices, ascending.
+    """
+    mv = _mv_buses(net)
+    lines, trafos = _closed_branches(net)
+    slack = {int(b) for b in net.ext_grid.bus}
+    nbr: dict[int, set[int]] = {b: set() for b in mv}
+    roots = set(slack)
+    for a, b in lines + trafos:
+        if a in mv and b in mv:
+            nbr[a].add(b)
+            nbr[b].add(a)
+    for hv, lv in trafos:
+        if lv in mv and hv not in mv and float(net.bus.at[hv, "vn_kv"]) > MV_KV_RANGE[1]:
+            roots.add(lv)
+    return sorted(b for b, n in nbr.items() if len(n) == 1 and b not in roots)
+
+
+def _oltc_candidates(net: pp.pandapowerNet) -> list[int]:
+    """Transformers fed from the slack bus (HV side at the external grid), in service, closed."""
+    slack = {int(b) for b in net.ext_grid.bus}
+    _, trafos = _closed_branches(net)
+    closed = set(trafos)
+    t = net.trafo
+    return [int(i) for i in t.index
+            if int(t.at[i, "hv_bus"]) in slack and (int(t.at[i, "hv_bus"]),
+                                                     int(t.at[i, "lv_bus"])) in closed]
+
+
+def _tap_problem(net: pp.pandapowerNet, idx: int) -> str | None:
+    """Why transformer ``idx`` cannot be the OLTC, None if it can."""
+    t = net.trafo.loc[idx]
+
+    def num(col: str) -> float:
+        try:
+            return float(t[col]) if col in t.index else math.nan
+        except (TypeError, ValueError):
+            return math.nan
+
+    lo, hi, pos, step = num("tap_min"), num("tap_max"), num("tap_pos"), num("tap_step_percent")
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        return "has no tap changer (tap_min < tap_max needed)"
+    if not (math.isfinite(pos) and lo <= pos <= hi):
+        return f"tap_pos {t.get('tap_pos')!r} is not in [{lo:g}, {hi:g}]"
+    if not (math.isfinite(step) and step > 0):
+        return "tap_step_percent must be > 0"
+    if str(t.get("tap_side")) != "hv":
+        return ("the tap changer must sit on the HV winding (tap_side 'hv'): mvmpc's convention "
+                "is that a higher tap position lowers the MV voltage")
+    if not all(float(x).is_integer() for x in (lo, hi, pos)):
+        return "tap_min, tap_max and tap_pos must be integers"
+    return None
+
+
+# ----------------------------------------------------------------------------- entry points
+def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str = "<config>",
+                                net_label: str = "<net>", path: str | None = None,
+                                sha256: str | None = None,
+                                filled_ratings: Sequence[str] = ()) -> UserConfig:
+    """Validate already-parsed configuration content against ``net`` and prepare the net.
+
+    Parameters
+    ----------
+    data : Any
+        The content (normally a mapping read from YAML; None = an empty file = every default).
+    net : pandapowerNet
+        The user's net (already validated, e.g. by :func:`read_net`); not modified.
+    label, net_label : str
+        How messages name the configuration and the net.
+    path, sha256 : str, optional
+        Stored in the result.
+    filled_ratings : sequence of str
+        DGs whose rating :func:`read_net` derived (recorded in ``info``).
+
+    Raises
+    ------
+    ConfigError
+    """
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{label}: the configuration must be a mapping (key: value) at the top "
+                          f"level, got a {type(data).__name__}", path=label)
+    try:
+        spec = ControlConfigSpec.model_validate(data)
+    except ValidationError as exc:
+        _raise(label, _error_messages(exc.errors()))
+    if spec.cross_field_problems():
+        _raise(label, spec.cross_field_problems())
+
+    net = copy.deepcopy(net)
+    filled = list(filled_ratings)
+    try:
+        filled += _fill_ratings(net, spec.dg_rating.power_factor, net_label)
+    except NetworkFileError as exc:
+        _raise(label, [("dg_rating.power_factor", str(exc))])
+    # the operating point first: every choice below (and the reported ratings) sees it
+    op = spec.operating_point
+    if op.loads != 1.0:
+        net.load["p_mw"] = net.load.p_mw.astype(float) * op.loads
+        net.load["q_mvar"] = net.load.q_mvar.astype(float) * op.loads
+    if op.dgs != 1.0:
+        for c in ("p_mw", "q_mvar", "sn_mva"):
+            net.sgen[c] = net.sgen[c].astype(float) * op.dgs
+    if op.dgs == 0.0:
+        _raise(label, [("operating_point.dgs", "must be > 0: a DG with zero rating cannot be "
+                                               "modelled")])
+    sg_on = net.sgen[net.sgen.in_service.astype(bool)] if "in_service" in net.sgen else net.sgen
+    if len(sg_on) == 0:
+        _raise(label, [("manipulated_dgs", f"the net {net_label} has no in-service sgen (DG) "
+                                           "to manipulate")])
+    bus_name = {int(i): str(n) for i, n in net.bus.name.items()}
+    name_to_bus = {v: k for k, v in bus_name.items()}
+    dgs = [str(n) for n in sg_on.name]
+    rating = dict(zip(dgs, sg_on.sn_mva.astype(float), strict=True))
+    dg_bus = dict(zip(dgs, (bus_name[int(b)] for b in sg_on.bus), strict=True))
+    slack = {int(b) for b in net.ext_grid.bus}
+    probs: list[tuple[str, str]] = []
+    info: dict[str, Any] = {"filled_ratings": {d: rating[d] for d in filled if d in rating},
+                            "rating_rule": f"sn_mva = |p_mw| * scaling / "
+                                           f"{spec.dg_rating.power_factor:g}"}
+
+    # elements the plant cannot model at the slack bus
+    for table in ("sgen", "load"):
+        df = net[table]
+        at_slack = df[df.bus.astype(int).isin(slack)]
+        if len(at_slack):
+            probs.append(("(net)", f"{net_label}: {table} {str(at_slack.name.iloc[0])!r} sits at "
+                                   f"the external-grid bus; the plant does not model loads or "
+                                   f"DGs at the slack"))
+
+    # manipulated DGs
+    if spec.manipulated_dgs == "auto":
+        top = max(rating.values())
+        manip = [d for d in dgs if rating[d] >= AUTO_MANIPULATED_SHARE * top]
+        info["manipulated_dgs"] = (
+            f"auto: every DG rated >= {AUTO_MANIPULATED_SHARE:g} x the largest rating "
+            f"({top:.4g} MVA): {', '.join(manip)}")
+    else:
+        manip = list(spec.manipulated_dgs)
+        for i, d in enumerate(manip):
+            if d not in rating:
+                probs.append((f"manipulated_dgs[{i}]", f"unknown DG {d!r}; DGs (in service): "
+                                                       f"{_allowed(dgs)}"))
+    # measured disturbances
+    if spec.measured_disturbance_dgs == "auto":
+        meas = [d for d in dgs if d not in manip]
+        info["measured_disturbance_dgs"] = ("auto: every other in-service DG"
+                                            + (f": {', '.join(meas)}" if meas else ": none"))
+    else:
+        meas = list(spec.measured_disturbance_dgs)
+        for i, d in enumerate(meas):
+            if d not in rating:
+                probs.append((f"measured_disturbance_dgs[{i}]",
+                              f"unknown DG {d!r}; DGs (in service): {_allowed(dgs)}"))
+            elif d in manip:
+                probs.append((f"measured_disturbance_dgs[{i}]",
+                              f"DG {d!r} is also manipulated; a DG is either manipulated or a "
+                              f"measured disturbance"))
+
+    # controlled buses
+    ends = [bus_name[b] for b in feeder_ends(net)]
+    if spec.controlled_buses == "auto":
+        dg_b = {dg_bus[d] for d in manip + meas if d in dg_bus}
+        ctrl = [bus_name[b] for b in sorted(bus_name) if bus_name[b] in dg_b | set(ends)
+                and b not in slack]
+        info["controlled_buses"] = (f"auto: the DG buses and the feeder ends (leaf buses of the "
+                                    f"MV graph: {', '.join(ends) or 'none'}): {', '.join(ctrl)}")
+    else:
+        ctrl = list(spec.controlled_buses)
+        for i, b in enumerate(ctrl):
+            if b not in name_to_bus:
+                probs.append((f"controlled_buses[{i}]",
+                              f"unknown bus {b!r}; buses: {_allowed(list(name_to_bus))}"))
+            elif name_to_bus[b] in slack:
+                probs.append((f"controlled_buses[{i}]",
+                              f"bus {b!r} is the external-grid (slack) bus: its voltage is fixed"))
+    info["feeder_ends"] = ends
+
+    # OLTC
+    oltc_idx: int | None = None
+    cands = _oltc_candidates(net)
+    names = [str(n) for n in net.trafo.name]
+    if spec.oltc == "auto":
+        usable = [i for i in cands if _tap_problem(net, i) is None]
+        if len(usable) > 1:
+            probs.append(("oltc", "several transformers with tap changers feed from the slack ("
+                                  + ", ".join(repr(str(net.trafo.at[i, 'name'])) for i in usable)
+                                  + "); name the one to control, or write oltc: null"))
+        elif usable:
+            oltc_idx = usable[0]
+        if usable:
+            why = (f"auto: {str(net.trafo.at[usable[0], 'name'])!r}, the HV/MV transformer fed "
+                   "from the slack bus with a tap changer")
+        else:
+            reasons = "; ".join(f"{str(net.trafo.at[i, 'name'])!r} {_tap_problem(net, i)}"
+                                for i in cands) or "no transformer is fed from the slack bus"
+            why = f"auto: no usable tap changer ({reasons}): tap fixed"
+        info["oltc"] = why
+    elif spec.oltc is not None:
+        hit = [i for i in net.trafo.index if str(net.trafo.at[i, "name"]) == spec.oltc]
+        if len(hit) != 1:
+            probs.append(("oltc", f"transformer {spec.oltc!r} not found (or not unique); "
+                                  f"transformers: {_allowed(names) or 'none'}"))
+        else:
+            why = _tap_problem(net, int(hit[0]))
+            if why is not None:
+                probs.append(("oltc", f"transformer {spec.oltc!r} {why}"))
+            else:
+                oltc_idx = int(hit[0])
+        info["oltc"] = f"given: {spec.oltc}"
+    else:
+        info["oltc"] = "none (oltc: null): tap fixed"
+    if probs:
+        _raise(label, probs)
+
+    # the setup
+    hz = spec.horizons
+    try:
+        setup = ControlSetup(
+            controlled_nodes=tuple(ctrl), manipulated_dgs=tuple(manip),
+            measured_disturbance_dgs=tuple(meas), sampling_time_s=hz.sampling_time_s,
+            impulse_response_length=hz.impulse_response_length,
+            prediction_horizon=hz.prediction_horizon, control_horizon=hz.control_horizon,
+            v_min_pu=spec.band_pu[0], v_max_pu=spec.band_pu[1], pf_min=spec.pf_min,
+            pf_max=spec.pf_max)
+    except ValueError as exc:  # cross-field rules of ControlSetup not covered above
+        _raise(label, [("(top level)", str(exc))])
+
+    # the prepared net: the OLTC under the name the plant looks for
+    oltc_name = busbar = None
+    tap_range = None
+    for i in net.trafo.index:
+        if str(net.trafo.at[i, "name"]) == OLTC_NAME and i != oltc_idx:
+            net.trafo.at[i, "name"] = f"{OLTC_NAME} (fixed tap, index {i})"
+    if oltc_idx is not None:
+        oltc_name = str(net.trafo.at[oltc_idx, "name"])
+        net.trafo.at[oltc_idx, "name"] = OLTC_NAME
+        if "tap_changer_type" in net.trafo and not isinstance(
+                net.trafo.at[oltc_idx, "tap_changer_type"], str):
+            net.trafo.at[oltc_idx, "tap_changer_type"] = "Ratio"
+        busbar = bus_name[int(net.trafo.at[oltc_idx, "lv_bus"])]
+        tap_range = (int(net.trafo.at[oltc_idx, "tap_min"]), int(net.trafo.at[oltc_idx,
+                                                                               "tap_max"]))
+    info["busbar"] = busbar
+    return UserConfig(setup=setup, net=net, oltc=oltc_name, busbar=busbar, tap_range=tap_range,
+                      info=info, spec=spec, runs_raw=spec.runs, path=path, sha256=sha256)
+
+
+def load_control_config(path: str | os.PathLike[str], net: pp.pandapowerNet | str | os.PathLike,
+                        ) -> UserConfig:
+    """Read a control configuration file and apply it to a net.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The YAML file (``docs/networks.md``).
+    net : pandapowerNet or path
+        The net, or its pandapower JSON file (read with :func:`read_net` and the file's
+        ``dg_rating`` rule).
+
+    Returns
+    -------
+    UserConfig
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, malformed YAML, an unknown, mistyped, NaN or out-of-range field, an empty
+        list, or a name the net does not have; the message names the file and the field.
+    NetworkFileError
+        If ``net`` is a file that cannot be used.
+    """
+    label = str(path)
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{label}: cannot read the configuration file: "
+                          f"{exc.strerror or type(exc).__name__}", path=label) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{label}: not UTF-8 text (byte {exc.start})", path=label) from None
+    data = parse_yaml(text, label)
+    filled: list[str] = []
+    if isinstance(net, str | os.PathLike):
+        pf = DEFAULT_RATING_PF
+        if isinstance(data, Mapping) and isinstance(data.get("dg_rating"), Mapping):
+            cand = data["dg_rating"].get("power_factor", pf)
+            if isinstance(cand, float | int) and not isinstance(cand, bool) and 0 < cand <= 1:
+                pf = float(cand)
+        net_label = str(net)
+        net, filled = read_net(net, rating_power_factor=pf)
+    else:
+        net_label = str(getattr(net, "name", "") or "<net>")
+    return control_config_from_mapping(
+        data, net, label=label, net_label=net_label, path=str(Path(path)),
+        sha256=hashlib.sha256(raw).hexdigest(), filled_ratings=filled)

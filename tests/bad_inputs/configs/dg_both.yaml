@@ -1,0 +1,2 @@
+manipulated_dgs: [DG14]
+measured_disturbance_dgs: [DG14]

@@ -1,0 +1,1 @@
+manipulated_dgs: [DG14, DG14]

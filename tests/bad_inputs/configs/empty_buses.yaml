@@ -1,0 +1,1 @@
+controlled_buses: []

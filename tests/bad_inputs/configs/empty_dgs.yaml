@@ -1,0 +1,1 @@
+manipulated_dgs: []

@@ -1,0 +1,1 @@
+horizons: {prediction_horizon: 100}

@@ -1,0 +1,1 @@
+dg_rating: {power_factor: 0}

@@ -1,0 +1,2 @@
+runs:
+  - {name: a/b, duration_s: 10}

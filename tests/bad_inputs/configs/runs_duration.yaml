@@ -1,0 +1,2 @@
+runs:
+  - {name: r, duration_s: -3}

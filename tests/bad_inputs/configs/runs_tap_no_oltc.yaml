@@ -1,0 +1,5 @@
+runs:
+  - name: r1
+    duration_s: 800
+    events:
+      - {t: 10, type: tap, step: 1}

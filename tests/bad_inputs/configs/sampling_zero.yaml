@@ -1,0 +1,1 @@
+horizons: {sampling_time_s: 0}

@@ -1,0 +1,1 @@
+operating_point: {dgs: double}

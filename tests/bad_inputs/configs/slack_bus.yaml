@@ -1,0 +1,1 @@
+controlled_buses: [B1, B18]

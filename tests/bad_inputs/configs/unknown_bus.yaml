@@ -1,0 +1,1 @@
+controlled_buses: [B18, B77]

@@ -1,0 +1,1 @@
+horizons: {N: 10}
