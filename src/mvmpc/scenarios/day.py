@@ -1,0 +1,885 @@
+"""The 24-hour closed loop: a day of load and generation on the quasi-static plant, every 2 s.
+
+A DSO compares voltage-control strategies over a day, not over a 15-minute disturbance test.
+:func:`run_day` runs one strategy over a :class:`~mvmpc.scenarios.day_profile.DayProfile`
+(43,200 control steps for 24 h at T = 2 s) on the
+:class:`~mvmpc.plant.quasi_static.QuasiStaticPlant` through
+:func:`mvmpc.scenarios.closed_loop.run_controller`; :func:`run_days` runs several and writes the
+results (time series, KPI table, provenance, a figure) as each strategy finishes.
+
+How the day is driven
+---------------------
+* The plant is built on ``benchmark_net("7am")`` with every load and DG set to the profile's
+  values at t = 0 (:func:`day_net`), so the run starts in equilibrium; a load that is off at
+  t = 0 is built at its reference instead (a multiplier of 0 cannot be scaled up).
+* :class:`ProfileDrive` is the ``drive`` callback of ``run_controller``: at every control instant,
+  before the measurement, it sets every load's P and Q scale and every DG's active-power reference
+  from the profile sample of that instant in one call
+  (:meth:`~mvmpc.plant.common.EventHandling.set_exogenous`), held for the 2-s step. The DGs follow
+  their P reference with their own lags (1 s); the loads' voltage dependence applies on top of the
+  profile's value, relative to the initial voltage (``docs/modelling.md``).
+
+Strategies (:data:`DAY_STRATEGIES`)
+-----------------------------------
+The factories of :func:`mvmpc.scenarios.compare.default_strategies` (any of its names works):
+``no_control``, ``cosphi_p``, ``qu_ieee1547`` (local laws on DG4-DG8), ``mpc_paper`` (the paper's
+MPC with its 7am model and the slack-driven OLTC logic), ``mpc_q_best`` (Q-mode MPC with move
+suppression and per-node slacks, 7am Q model) and ``mpc_scheduled`` (pf models at the four hours,
+picked by measured DG power: the natural day-long controller).
+
+OPF references along the day
+----------------------------
+The paper's OPF layer gives references at one operating point. Over a day they must move:
+:class:`DayReferences` interpolates the OPF results of the four hours (``opf_references`` at
+1am, 7am, 1pm, 7pm; power-factor OPF for the pf MPCs, capability OPF for the Q-mode MPC) with the
+same periodic PCHIP as the profile, and :class:`FollowDayReferences` hands them to the MPC every
+:data:`REFERENCE_UPDATE_S` = 60 s (an OPF layer runs on minutes, and a change of the input
+reference costs the MPC a rebuild of its free response). The recorded ``v_ref:<node>`` columns are
+the references in force. The alternative, an OPF on the noisy profile every few minutes, costs
+0.5-1.5 s per solve (50-140 s per OPF mode for 15-minute updates over a day), more than the whole
+closed loop; the interpolation is exact at the four hours.
+
+KPIs (:func:`day_kpis`, all MV buses N02-N32, band 0.9-1.1 p.u.)
+----------------------------------------------------------------
+On the uniform 2-s recording: ``time_outside_s`` (samples with some MV bus outside the band by more
+than 1e-4 p.u., each counting one 2-s interval; ``time_outside_strict_s`` without the tolerance),
+``violation_energy_pus`` (trapezoid of ``sum_buses max(0, V - 1.1, 0.9 - V)``, p.u.·s),
+``max_violation_pu`` (and ``max_violation_settled_pu``, after the first :data:`SETTLE_S` =
+600 s: every strategy starts from unity power factor at t = 0), ``v_max_pu`` / ``v_min_pu`` and
+where and when, ``tap_operations``, ``dg_q_energy_mvarh`` (``∫ sum_DG |Q| dt``), ``losses_mwh``,
+``slack_time_s`` (MPC slack above 1e-4 p.u.), ``fallbacks`` (QP results not used), ``wall_s``
+and ``steps_per_s``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+import traceback
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mvmpc.control.base import ControlAction, Controller
+from mvmpc.control.mpc_controller import MPCController, QModeMPCController
+from mvmpc.control.opf import OPFConfig, OPFResult, opf_references
+from mvmpc.control.scheduling import ScheduledMPCController
+from mvmpc.network import HOURS, benchmark_net, control_setup
+from mvmpc.network.control_setup import ControlSetup
+from mvmpc.scenarios.closed_loop import ClosedLoopResult, ClosedLoopSpec, run_controller
+from mvmpc.scenarios.compare import (
+    MPC_STRATEGIES,
+    STRATEGIES,
+    STRATEGY_LABELS,
+    CompareRun,
+    StrategyContext,
+    default_strategies,
+)
+from mvmpc.scenarios.day_profile import (
+    HOUR_OF_DAY,
+    DayProfile,
+    DayProfileConfig,
+    build_day_profile,
+    periodic_pchip_interpolator,
+)
+from mvmpc.scenarios.provenance import provenance, write_json_atomic
+from mvmpc.signals import Measurement, Setpoints
+
+__all__ = [
+    "DAY_STRATEGIES",
+    "KPI_COLUMNS",
+    "DayContext",
+    "DayReferences",
+    "DayResult",
+    "FollowDayReferences",
+    "ProfileDrive",
+    "day_kpis",
+    "day_net",
+    "plot_day",
+    "prepare_day",
+    "run_day",
+    "run_days",
+]
+
+DAY_STRATEGIES: tuple[str, ...] = (
+    "no_control", "cosphi_p", "qu_ieee1547", "mpc_paper", "mpc_q_best", "mpc_scheduled",
+)
+"""The strategies a DSO would compare over a day (default of :func:`run_days`)."""
+
+REFERENCE_UPDATE_S = 60.0
+"""How often the MPC strategies get the day's interpolated OPF references (s)."""
+
+OUTSIDE_TOL_PU = 1e-4
+"""Excursions beyond the band smaller than this (p.u.) do not count in ``time_outside_s``."""
+
+SETTLE_S = 600.0
+"""Start-up excluded from ``max_violation_settled_pu`` (s)."""
+
+SLACK_THRESHOLD_PU = 1e-4
+"""A slack above this (p.u.) counts as non-zero (the OLTC logic's threshold)."""
+
+MV_BUSES = tuple(f"N{i:02d}" for i in range(2, 33))
+"""Buses whose voltages are assessed (N01 is the 132 kV bus)."""
+
+RECORDED_BUSES = tuple(f"N{i:02d}" for i in range(1, 33))
+"""Buses measured and recorded (the DG terminals, needed by Q(U), are among them)."""
+
+REPORT_SAMPLE_S = 60.0
+"""Sampling of the ``timeseries.csv`` kept for the HTML report (the full 2-s series is parquet)."""
+
+KPI_COLUMNS: tuple[str, ...] = (
+    "strategy", "status", "time_outside_s", "time_outside_strict_s", "violation_energy_pus",
+    "max_violation_pu", "max_violation_settled_pu", "v_max_pu", "v_max_bus", "v_max_hour",
+    "v_min_pu", "v_min_bus", "v_min_hour", "tap_operations", "dg_q_energy_mvarh",
+    "dg_q_energy_manip_mvarh", "losses_mwh", "slack_time_s", "fallbacks", "n_steps", "wall_s",
+    "steps_per_s", "error",
+)
+"""Columns of ``day_kpis.csv``, in order (definitions: module docstring)."""
+
+_NEEDS_Q = ("mpc_q", "mpc_q_best")
+_NEEDS_ALL_HOURS = ("mpc_scheduled",)
+
+
+# --------------------------------------------------------------------------------------------
+# network and drive
+# --------------------------------------------------------------------------------------------
+
+
+def day_net(profile: DayProfile, base_hour: str = "7am") -> Any:
+    """``benchmark_net(base_hour)`` with every load and DG at the profile's t = 0 values.
+
+    Loads get ``P = scale_p[0] * ref_p`` (and Q alike); a load whose value at t = 0 is 0 is built
+    at its reference (the multiplier scales the plant's nominal, which must not be 0). DGs get
+    ``p_mw = dg_p_mw[0]``, ``q_mvar = 0``.
+
+    Raises
+    ------
+    ValueError
+        If the profile's loads or DGs are not those of the benchmark.
+    """
+    net = benchmark_net(base_hour)
+    lp = dict(zip(profile.load_names, profile.load_p_mw()[0], strict=True))
+    lq = dict(zip(profile.load_names, profile.load_q_mvar()[0], strict=True))
+    rp = dict(zip(profile.load_names, profile.load_ref_p_mw, strict=True))
+    rq = dict(zip(profile.load_names, profile.load_ref_q_mvar, strict=True))
+    dg = dict(zip(profile.dg_names, profile.dg_p_mw[0], strict=True))
+    if set(net.load.name) != set(lp) or set(net.sgen.name) != set(dg):
+        raise ValueError("the day profile's loads and DGs must be the benchmark's")
+    net.load["p_mw"] = [lp[n] if lp[n] > 0 else rp[n] for n in net.load.name]
+    net.load["q_mvar"] = [lq[n] if lq[n] > 0 else rq[n] for n in net.load.name]
+    net.sgen["p_mw"] = [float(dg[n]) for n in net.sgen.name]
+    net.sgen["q_mvar"] = 0.0
+    return net
+
+
+class ProfileDrive:
+    """The ``drive(plant, t_s)`` callback that plays a :class:`DayProfile` into a plant.
+
+    Parameters
+    ----------
+    profile : DayProfile
+    net : pandapowerNet
+        The net the plant was built from (its loads' P and Q are the plant's nominal values,
+        the constant-power convention of the net's power flow).
+
+    Notes
+    -----
+    The per-sample arrays are prepared once, in the plant's load and DG order (by name), so each
+    call is one indexing and one :meth:`set_exogenous`.
+    """
+
+    def __init__(self, profile: DayProfile, net: Any) -> None:
+        self.profile = profile
+        lpos = {n: j for j, n in enumerate(profile.load_names)}
+        dpos = {n: j for j, n in enumerate(profile.dg_names)}
+        load_names = [str(n) for n in net.load.name]
+        dg_names = [str(n) for n in net.sgen.name]
+        li = np.array([lpos[n] for n in load_names])
+        di = np.array([dpos[n] for n in dg_names])
+        nom_p = net.load.p_mw.to_numpy(dtype=float)
+        nom_q = net.load.q_mvar.to_numpy(dtype=float)
+        if np.any(nom_p <= 0) or np.any(nom_q <= 0):
+            raise ValueError("every load of the day net needs P > 0 and Q > 0 (its nominal)")
+        self._sp = np.ascontiguousarray(profile.load_p_mw()[:, li] / nom_p)
+        self._sq = np.ascontiguousarray(profile.load_q_mvar()[:, li] / nom_q)
+        self._p = np.ascontiguousarray(profile.dg_p_mw[:, di])
+        self.load_names, self.dg_names = tuple(load_names), tuple(dg_names)
+        self._dt = profile.dt_s
+        self._n = profile.n_samples
+
+    def __call__(self, plant: Any, t_s: float) -> None:
+        """Set the plant's loads and DG P references to the profile sample at ``t_s``."""
+        k = min(round(t_s / self._dt), self._n - 1)
+        plant.set_exogenous(self._sp[k], self._sq[k], self._p[k])
+
+
+# --------------------------------------------------------------------------------------------
+# references along the day
+# --------------------------------------------------------------------------------------------
+
+
+class DayReferences:
+    """OPF references of the four hours, interpolated over the day (periodic PCHIP).
+
+    Parameters
+    ----------
+    by_hour : mapping of hour to OPFResult
+        ``opf_references`` at each of 1am, 7am, 1pm, 7pm.
+    setup : ControlSetup
+    kind : {"pf", "q"}
+        Which input reference the MPC uses: ``pf_ref`` (power factors) or ``q_mvar`` (Mvar).
+
+    Notes
+    -----
+    PCHIP keeps each interpolated reference between its two neighbouring hourly values, so power
+    factors stay in their range and voltages in the range of the hourly optima.
+    """
+
+    def __init__(self, by_hour: Mapping[str, OPFResult], setup: ControlSetup,
+                 kind: str = "pf") -> None:
+        if kind not in ("pf", "q"):
+            raise ValueError(f"kind must be 'pf' or 'q', got {kind!r}")
+        missing = [h for h in HOURS if h not in by_hour]
+        if missing:
+            raise ValueError(f"DayReferences needs the OPF at every hour; missing {missing}")
+        self.kind = kind
+        self.nodes = tuple(setup.controlled_nodes)
+        self.dgs = tuple(setup.manipulated_dgs)
+        self.status = {h: by_hour[h].status for h in HOURS}
+        knots = np.array([HOUR_OF_DAY[h] for h in HOURS])
+        v = np.array([[by_hour[h].v_ref_pu[n] for n in self.nodes] for h in HOURS])
+        u = np.array([[(by_hour[h].pf_ref if kind == "pf" else by_hour[h].q_mvar)[d]
+                       for d in self.dgs] for h in HOURS])
+        self.hourly_v = v
+        self.hourly_u = u
+        self._fv = periodic_pchip_interpolator(knots, v)
+        self._fu = periodic_pchip_interpolator(knots, u)
+
+    def at(self, t_h: float) -> tuple[dict[str, float], dict[str, float]]:
+        """``(v_ref, u_ref)`` at time of day ``t_h`` (h): voltage references per controlled node
+        (p.u.) and input references per manipulated DG (pf or Mvar, by :attr:`kind`)."""
+        v = self._fv([t_h])[0]
+        u = self._fu([t_h])[0]
+        return (dict(zip(self.nodes, map(float, v), strict=True)),
+                dict(zip(self.dgs, map(float, u), strict=True)))
+
+    def v_table(self, t_h: np.ndarray) -> np.ndarray:
+        """Voltage references (p.u.) at times ``t_h`` (h), shape (n, n_nodes)."""
+        return self._fv(t_h)
+
+
+class FollowDayReferences:
+    """A :class:`~mvmpc.control.base.Controller` that moves an MPC's references along the day.
+
+    Wraps an :class:`MPCController`, :class:`QModeMPCController` or
+    :class:`ScheduledMPCController`; every ``update_s`` (and at :meth:`initialise`) it calls the
+    inner controller's ``set_references`` with :meth:`DayReferences.at` of the time of day.
+
+    Parameters
+    ----------
+    inner : controller with ``set_references``
+    references : DayReferences
+        ``kind="q"`` for a :class:`QModeMPCController`, ``"pf"`` otherwise.
+    start_h : float
+        Time of day (h) at t = 0.
+    update_s : float
+        Interval between reference updates (s, > 0).
+    """
+
+    def __init__(self, inner: Any, references: DayReferences, start_h: float,
+                 update_s: float = REFERENCE_UPDATE_S) -> None:
+        if not (math.isfinite(update_s) and update_s > 0):
+            raise ValueError(f"update_s must be > 0 s, got {update_s}")
+        want = "q" if isinstance(inner, QModeMPCController) else "pf"
+        if references.kind != want:
+            raise ValueError(f"{type(inner).__name__} needs {want!r} references, got "
+                             f"{references.kind!r}")
+        self.inner = inner
+        self.references = references
+        self.start_h = float(start_h)
+        self.update_s = float(update_s)
+        self.name = inner.name
+        self.sampling_time_s = float(inner.sampling_time_s)
+        self.n_updates = 0
+        self._next_s = math.inf
+        self._v_now, _ = references.at(self.start_h)
+
+    @property
+    def counters(self) -> Any:
+        """The inner controller's counters."""
+        return getattr(self.inner, "counters", None)
+
+    def _update(self, t_s: float) -> None:
+        v, u = self.references.at(self.start_h + t_s / 3600.0)
+        if self.references.kind == "q":
+            self.inner.set_references(v_ref=v, q_ref_mvar=u)
+        else:
+            self.inner.set_references(v_ref=v, pf_ref=u)
+        self._v_now = v
+        self.n_updates += 1
+        self._next_s = (math.floor(t_s / self.update_s + 1e-9) + 1) * self.update_s
+
+    def initialise(self, m0: Measurement) -> Setpoints:
+        """Initialise the inner controller, then give it the references of ``m0.t_s``."""
+        sp = self.inner.initialise(m0)
+        self.n_updates = 0
+        self._update(m0.t_s)
+        return sp
+
+    def step(self, m: Measurement) -> ControlAction:
+        """Update the references if due, then one step of the inner controller."""
+        if m.t_s >= self._next_s - 1e-9:
+            self._update(m.t_s)
+        return self.inner.step(m)
+
+    def voltage_references(self) -> Mapping[str, float]:
+        """The voltage references in force (p.u.)."""
+        return dict(self._v_now)
+
+
+# --------------------------------------------------------------------------------------------
+# preparation (models, OPFs) and one day
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class DayContext:
+    """Everything the strategies of a day need, prepared once (:func:`prepare_day`).
+
+    Attributes
+    ----------
+    profile : DayProfile
+    setup : ControlSetup
+    net : pandapowerNet
+        :func:`day_net` of the profile.
+    model, q_model : impulse-response models or None
+        pf and Q-mode models identified at 7am.
+    models_by_hour : mapping or None
+        pf models at the four hours (``mpc_scheduled``).
+    opf_pf, opf_q : mapping of hour to OPFResult
+        Power-factor and capability OPFs at the four hours.
+    references_pf, references_q : DayReferences or None
+    seeds : dict
+        Identification seeds.
+    prepare_s : float
+        Wall time of the preparation (s).
+    """
+
+    profile: DayProfile
+    setup: ControlSetup
+    net: Any
+    model: Any = None
+    q_model: Any = None
+    models_by_hour: Mapping[str, Any] | None = None
+    opf_pf: dict[str, OPFResult] = field(default_factory=dict)
+    opf_q: dict[str, OPFResult] = field(default_factory=dict)
+    references_pf: DayReferences | None = None
+    references_q: DayReferences | None = None
+    seeds: dict[str, Any] = field(default_factory=dict)
+    prepare_s: float = 0.0
+
+
+def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES, *,
+                setup: ControlSetup | None = None, model: Any = None,
+                progress: Callable[[str], None] | None = None) -> DayContext:
+    """Identify the models and solve the OPFs the ``strategies`` need (once for the day).
+
+    Parameters
+    ----------
+    profile : DayProfile
+    strategies : sequence of str
+        Names of :data:`mvmpc.scenarios.compare.STRATEGIES`.
+    setup : ControlSetup, optional
+    model : ImpulseResponseModel, optional
+        The 7am pf model; default identified (step method, no validation).
+    progress : callable, optional
+        Called with a short label before each stage.
+    """
+    w0 = time.perf_counter()
+    note = progress or (lambda _label: None)
+    setup = setup or control_setup()
+    unknown = [s for s in strategies if s not in STRATEGIES]
+    if unknown:
+        raise ValueError(f"unknown strategies {unknown}; choose from {list(STRATEGIES)}")
+    ctx = DayContext(profile=profile, setup=setup, net=day_net(profile))
+    mpcs = [s for s in strategies if s in MPC_STRATEGIES]
+    if not mpcs:
+        ctx.prepare_s = time.perf_counter() - w0
+        return ctx
+    from mvmpc.identification.run import identify_all_hours, identify_benchmark
+
+    if model is None and any(s not in _NEEDS_Q + _NEEDS_ALL_HOURS for s in mpcs):
+        note("identification at 7am")
+        res = identify_benchmark("7am", method="step", setup=setup, validate=False)
+        model = res.model
+        ctx.seeds["pf_7am"] = {k: res.summary().get(k) for k in ("seed", "validation_seed")}
+    ctx.model = model
+    for h in HOURS:
+        note(f"OPF references at {h}")
+        ctx.opf_pf[h] = opf_references(benchmark_net(h), setup)
+    ctx.references_pf = DayReferences(ctx.opf_pf, setup, "pf")
+    if any(s in _NEEDS_Q for s in mpcs):
+        note("Q-mode identification at 7am")
+        res = identify_benchmark("7am", method="step", setup=setup, validate=False,
+                                 input_kind="q")
+        ctx.q_model = res.model
+        ctx.seeds["q_7am"] = {k: res.summary().get(k) for k in ("seed", "validation_seed")}
+        for h in HOURS:
+            note(f"Q-mode OPF references at {h}")
+            ctx.opf_q[h] = opf_references(benchmark_net(h), setup,
+                                          OPFConfig(q_mode="capability"))
+        ctx.references_q = DayReferences(ctx.opf_q, setup, "q")
+    if any(s in _NEEDS_ALL_HOURS for s in mpcs):
+        note("identification at every hour")
+        ctx.models_by_hour = identify_all_hours(method="step", setup=setup)
+    ctx.prepare_s = time.perf_counter() - w0
+    return ctx
+
+
+@dataclass(frozen=True)
+class DayResult:
+    """One strategy over the day.
+
+    Attributes
+    ----------
+    strategy : str
+    result : ClosedLoopResult
+        The closed-loop run; its frame has an extra ``hour`` column (time of day, h) and the
+        references in force in ``v_ref:<node>``.
+    kpis : dict
+        :func:`day_kpis` plus ``strategy``, ``status``, ``error``, ``fallbacks``, ``wall_s``,
+        ``steps_per_s``, ``n_steps``.
+    reference_updates : int
+        Reference updates made (0 for strategies without OPF references).
+    """
+
+    strategy: str
+    result: ClosedLoopResult
+    kpis: dict[str, Any]
+    reference_updates: int = 0
+
+    @property
+    def frame(self) -> pd.DataFrame:
+        """The recorded time series (2-s samples)."""
+        return self.result.frame
+
+
+def _strategy_context(ctx: DayContext) -> StrategyContext:
+    run = CompareRun(name="day", experiment=0, hour="7am", duration_s=ctx.profile.duration_s)
+    return StrategyContext(
+        run=run, model=ctx.model, references=ctx.opf_pf.get("7am"), setup=ctx.setup,
+        net=ctx.net, local_dgs=tuple(ctx.setup.manipulated_dgs), q_model=ctx.q_model,
+        q_references=ctx.opf_q.get("7am"), models_by_hour=ctx.models_by_hour,
+        references_by_hour=ctx.opf_pf or None,
+    )
+
+
+def build_controller(strategy: str, ctx: DayContext,
+                     factory: Callable[[StrategyContext], Controller] | None = None,
+                     update_s: float = REFERENCE_UPDATE_S) -> Controller:
+    """The controller of ``strategy`` for the day (MPCs wrapped in :class:`FollowDayReferences`).
+
+    Raises
+    ------
+    ValueError
+        For an unknown strategy or one whose models / references were not prepared.
+    """
+    if factory is None:
+        factories = default_strategies()
+        if strategy not in factories:
+            raise ValueError(f"unknown strategy {strategy!r}; choose from {list(factories)}")
+        factory = factories[strategy]
+    ctrl = factory(_strategy_context(ctx))
+    if isinstance(ctrl, MPCController | ScheduledMPCController):
+        refs = ctx.references_q if isinstance(ctrl, QModeMPCController) else ctx.references_pf
+        if refs is None:
+            raise ValueError(f"strategy {strategy}: OPF references were not prepared")
+        ctrl = FollowDayReferences(ctrl, refs, ctx.profile.start_h, update_s)
+    return ctrl
+
+
+def run_day(strategy: str, ctx: DayContext, *,
+            factory: Callable[[StrategyContext], Controller] | None = None,
+            record_s: float = 2.0, update_s: float = REFERENCE_UPDATE_S,
+            on_step: Callable[[float], None] | None = None) -> DayResult:
+    """Run ``strategy`` over ``ctx.profile`` on the quasi-static plant.
+
+    Parameters
+    ----------
+    strategy : str
+        A name of :data:`mvmpc.scenarios.compare.STRATEGIES` (or a label for ``factory``).
+    ctx : DayContext
+        From :func:`prepare_day` with ``strategy`` among its strategies.
+    factory : callable, optional
+        A custom ``f(StrategyContext) -> Controller``.
+    record_s : float
+        Recording interval (s); 2 s (the control period) keeps a day fast.
+    update_s : float
+        Interval of the MPC reference updates (s).
+    on_step : callable, optional
+        Called with the simulated time after every control step.
+
+    Returns
+    -------
+    DayResult
+        A failing simulation does not raise: ``kpis["status"] == "failed"``.
+    """
+    prof = ctx.profile
+    ctrl = build_controller(strategy, ctx, factory, update_s)
+    spec = ClosedLoopSpec(name=f"day_{strategy}", hour="7am", duration_s=prof.duration_s,
+                          record_s=record_s, net=ctx.net, plant_kind="quasi_static",
+                          buses=RECORDED_BUSES)
+    drive = ProfileDrive(prof, ctx.net)
+    res = run_controller(spec, ctrl, ctx.setup, drive=drive, on_step=on_step)
+    frame = res.frame
+    t = frame["t_s"].to_numpy(dtype=float)
+    frame.insert(1, "hour", np.mod(prof.start_h + t / 3600.0, 24.0))
+    n_upd = 0
+    if isinstance(ctrl, FollowDayReferences):
+        n_upd = ctrl.n_updates
+        # the references in force at each sample: those of the last update instant
+        t_upd = np.floor(t / ctrl.update_s + 1e-9) * ctrl.update_s
+        v = ctrl.references.v_table(prof.start_h + t_upd / 3600.0)
+        for j, node in enumerate(ctrl.references.nodes):
+            col = f"v_ref:{node}"
+            if col in frame:
+                frame[col] = v[:, j]
+    kpis: dict[str, Any] = {"strategy": strategy, "status": res.status, "error": res.error,
+                            "fallbacks": res.n_fallbacks, "wall_s": res.wall_s}
+    kpis.update(day_kpis(frame, ctx.setup))
+    kpis["n_steps"] = math.floor(prof.duration_s / ctrl.sampling_time_s + 1e-9) + 1
+    kpis["steps_per_s"] = kpis["n_steps"] / res.wall_s if res.wall_s > 0 else math.nan
+    kpis["tap_operations"] = int(res.tap_operations)
+    return DayResult(strategy, res, kpis, n_upd)
+
+
+# --------------------------------------------------------------------------------------------
+# KPIs
+# --------------------------------------------------------------------------------------------
+
+
+def _trapz(t: np.ndarray, y: np.ndarray) -> float:
+    if t.size < 2:
+        return 0.0
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+def day_kpis(frame: pd.DataFrame, setup: ControlSetup | None = None,
+             buses: Sequence[str] = MV_BUSES, settle_s: float = SETTLE_S) -> dict[str, Any]:
+    """KPIs of a day's recording (definitions in the module docstring).
+
+    Parameters
+    ----------
+    frame : DataFrame
+        Recorder columns (``t_s``, ``vm_pu:<bus>``, ``q_mvar:<DG>``, ``tap_pos``, ``losses_mw``,
+        ``eps1``/``eps2``); ``hour`` if present gives the time of day of the extremes.
+    setup : ControlSetup, optional
+        The band and the manipulated DGs.
+    buses : sequence of str
+        Buses assessed (those present in the frame).
+    settle_s : float
+        ``max_violation_settled_pu`` ignores the samples before this time (s): every strategy
+        starts from the uncontrolled state (unity power factor) at t = 0.
+    """
+    setup = setup or control_setup()
+    t = frame["t_s"].to_numpy(dtype=float)
+    out: dict[str, Any] = {}
+    if t.size < 2:
+        return out
+    mv = [b for b in buses if f"vm_pu:{b}" in frame]
+    vm = frame[[f"vm_pu:{b}" for b in mv]].to_numpy(dtype=float)
+    lo, hi = float(setup.v_min_pu), float(setup.v_max_pu)
+    exc = np.maximum(0.0, np.maximum(vm - hi, lo - vm))
+    worst = exc.max(axis=1)
+    dt = np.diff(t)
+    hour = frame["hour"].to_numpy(dtype=float) if "hour" in frame else t / 3600.0
+    i_max = np.unravel_index(int(np.argmax(vm)), vm.shape)
+    i_min = np.unravel_index(int(np.argmin(vm)), vm.shape)
+    q_cols = [c for c in frame.columns if c.startswith("q_mvar:")]
+    q_abs = np.abs(frame[q_cols].to_numpy(dtype=float)) if q_cols else np.zeros((t.size, 0))
+    manip = [q_cols.index(f"q_mvar:{d}") for d in setup.manipulated_dgs
+             if f"q_mvar:{d}" in q_cols]
+    out.update({
+        "time_outside_s": float(dt[worst[:-1] > OUTSIDE_TOL_PU].sum()),
+        "time_outside_strict_s": float(dt[worst[:-1] > 0].sum()),
+        "violation_energy_pus": _trapz(t, exc.sum(axis=1)),
+        "max_violation_pu": float(worst.max()),
+        "max_violation_settled_pu": float(worst[t >= settle_s].max(initial=0.0)),
+        "v_max_pu": float(vm[i_max]), "v_max_bus": mv[i_max[1]],
+        "v_max_hour": float(hour[i_max[0]]),
+        "v_min_pu": float(vm[i_min]), "v_min_bus": mv[i_min[1]],
+        "v_min_hour": float(hour[i_min[0]]),
+        "tap_operations": int(np.abs(np.diff(frame["tap_pos"].to_numpy())).sum()),
+        "dg_q_energy_mvarh": _trapz(t, q_abs.sum(axis=1)) / 3600.0,
+        "dg_q_energy_manip_mvarh": _trapz(t, q_abs[:, manip].sum(axis=1)) / 3600.0,
+        "losses_mwh": (_trapz(t, frame["losses_mw"].to_numpy(dtype=float)) / 3600.0
+                       if "losses_mw" in frame else math.nan),
+    })
+    eps = [c for c in ("eps1", "eps2") if c in frame]
+    e = frame[eps].to_numpy(dtype=float) if eps else np.zeros((t.size, 0))
+    if e.size and np.isfinite(e).any():
+        # zero-order hold of the slacks between control instants
+        held = pd.DataFrame(e).ffill().fillna(0.0).to_numpy().max(axis=1)
+        out["slack_time_s"] = float(dt[held[:-1] > SLACK_THRESHOLD_PU].sum())
+    else:
+        out["slack_time_s"] = math.nan
+    return out
+
+
+def outside_by_hour(frame: pd.DataFrame, setup: ControlSetup | None = None) -> list[float]:
+    """Seconds with some MV bus outside the band (beyond 1e-4 p.u.) in each hour of the day."""
+    setup = setup or control_setup()
+    mv = [f"vm_pu:{b}" for b in MV_BUSES if f"vm_pu:{b}" in frame]
+    vm = frame[mv].to_numpy(dtype=float)
+    worst = np.maximum(0.0, np.maximum(vm - setup.v_max_pu, setup.v_min_pu - vm)).max(axis=1)
+    t = frame["t_s"].to_numpy(dtype=float)
+    hour = frame["hour"].to_numpy(dtype=float) if "hour" in frame else t / 3600.0
+    dt = np.diff(t)
+    flag = worst[:-1] > OUTSIDE_TOL_PU
+    return np.bincount(np.floor(hour[:-1]).astype(int) % 24, weights=dt * flag,
+                       minlength=24).tolist()
+
+
+# --------------------------------------------------------------------------------------------
+# figure
+# --------------------------------------------------------------------------------------------
+
+
+def plot_day(frames: Mapping[str, pd.DataFrame], path: str | Path,
+             setup: ControlSetup | None = None) -> Path:
+    """The day per strategy: MV voltage envelope with the band, tap position, DG4-DG8 total Q.
+
+    The envelope is the highest and lowest MV bus voltage per minute (so short peaks survive the
+    drawing).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    setup = setup or control_setup()
+    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True,
+                             gridspec_kw={"height_ratios": [2.2, 1, 1.2]})
+    colours = plt.get_cmap("tab10").colors
+    for i, (name, df) in enumerate(frames.items()):
+        c = colours[i % len(colours)]
+        t = df["t_s"].to_numpy(dtype=float) / 3600.0
+        h0 = float(df["hour"].iloc[0]) if "hour" in df else 0.0
+        x = h0 + t
+        mv = df[[f"vm_pu:{b}" for b in MV_BUSES if f"vm_pu:{b}" in df]].to_numpy(dtype=float)
+        minute = np.floor(t * 60.0).astype(int)
+        starts = np.flatnonzero(np.r_[True, np.diff(minute) > 0])
+        vmax = np.maximum.reduceat(mv.max(axis=1), starts)
+        vmin = np.minimum.reduceat(mv.min(axis=1), starts)
+        axes[0].plot(x[starts], vmax, color=c, lw=0.9, label=name)
+        axes[0].plot(x[starts], vmin, color=c, lw=0.9, ls="--")
+        axes[1].step(x, df["tap_pos"].to_numpy(), where="post", color=c, lw=1.0, label=name)
+        q = df[[f"q_mvar:{d}" for d in setup.manipulated_dgs if f"q_mvar:{d}" in df]]
+        axes[2].plot(x, q.to_numpy(dtype=float).sum(axis=1), color=c, lw=0.8, label=name)
+    for v in (setup.v_min_pu, setup.v_max_pu):
+        axes[0].axhline(v, color="k", ls="-.", lw=1.0)
+    axes[0].set_ylabel("MV voltage (p.u.)\nmax — / min - -")
+    axes[0].legend(fontsize=8, ncol=3, loc="lower center")
+    axes[0].set_title("Day closed loop: MV voltage envelope (N02–N32), tap, reactive power")
+    axes[1].set_ylabel("OLTC tap")
+    axes[2].set_ylabel("Σ Q DG4–DG8 (Mvar)\n(+ injected)")
+    axes[2].set_xlabel("time of day (h)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# the day run with its files
+# --------------------------------------------------------------------------------------------
+
+
+def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _kpi_table(rows: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
+    df = pd.DataFrame(list(rows))
+    for c in KPI_COLUMNS:
+        if c not in df:
+            df[c] = np.nan
+    return df[list(KPI_COLUMNS)]
+
+
+def _report_md(table: pd.DataFrame, info: Mapping[str, Any]) -> str:
+    lines = [f"# A day in closed loop ({info['hours']:g} h from {info['start_h']:g} h, "
+             f"seed {info['seed']})", ""]
+    lines.append("Quasi-static plant, every 2 s, driven by the day profile (periodic PCHIP through "
+                 "the paper's four hours, cloud transients on DG3/DG4, load and wind noise; "
+                 "docs/day.md). KPIs on all MV buses N02–N32, band 0.9–1.1 p.u.")
+    lines.append("")
+    cols = [("strategy", "strategy", "{}"), ("time_outside_s", "outside (s)", "{:.0f}"),
+            ("violation_energy_pus", "violation (p.u.·s)", "{:.3f}"),
+            ("v_max_pu", "V max", "{:.4f}"), ("v_min_pu", "V min", "{:.4f}"),
+            ("tap_operations", "taps", "{:.0f}"), ("dg_q_energy_mvarh", "∫|Q| (Mvarh)", "{:.1f}"),
+            ("losses_mwh", "losses (MWh)", "{:.3f}"), ("fallbacks", "QP fallbacks", "{:.0f}"),
+            ("wall_s", "wall (s)", "{:.1f}")]
+    lines.append("| " + " | ".join(c[1] for c in cols) + " |")
+    lines.append("|" + "|".join("---" if i == 0 else "---:" for i in range(len(cols))) + "|")
+    for _, r in table.iterrows():
+        cells = []
+        for key, _label, fmt in cols:
+            v = r.get(key)
+            cells.append("—" if v is None or (isinstance(v, float) and not math.isfinite(v))
+                         else fmt.format(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def run_days(
+    out_dir: str | Path,
+    strategies: Sequence[str] = DAY_STRATEGIES,
+    config: DayProfileConfig | None = None,
+    *,
+    model: Any = None,
+    progress: Callable[[str], None] | None = None,
+    figures: bool = True,
+) -> dict[str, Any]:
+    """Run every strategy over the day and write the results, each strategy as it finishes.
+
+    Files in ``out_dir``:
+
+    * ``profile.parquet`` (the day profile, :meth:`DayProfile.to_frame`);
+    * per strategy ``<strategy>/timeseries.parquet`` (every 2 s) and ``<strategy>/timeseries.csv``
+      (every :data:`REPORT_SAMPLE_S` s, for ``mvmpc report`` / ``report.html``);
+    * ``day_kpis.csv`` (:data:`KPI_COLUMNS`, rewritten after each strategy);
+    * ``day.json``: status (``running`` / ``complete`` / ``failed`` / ``interrupted``), provenance
+      (:func:`mvmpc.scenarios.provenance.provenance`: versions, commit, configuration, seeds),
+      the profile's construction, the KPIs, time outside per hour of the day, preparation time;
+    * ``summary.json`` + ``report.md`` (the layout ``mvmpc report`` renders: one run per strategy);
+    * ``day.png`` (:func:`plot_day`).
+
+    Returns
+    -------
+    dict
+        ``rows`` (KPI dicts), ``status``, ``failures``, ``files``, ``wall_s``, ``prepare_s``.
+    """
+    w0 = time.perf_counter()
+    started = datetime.now(UTC).isoformat(timespec="seconds")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    note = progress or (lambda _label: None)
+    cfg = config or DayProfileConfig()
+    strategies = list(strategies)
+    if not strategies:
+        raise ValueError("no strategy to run")
+    unknown = [s for s in strategies if s not in STRATEGIES]
+    if unknown:
+        raise ValueError(f"unknown strategies {unknown}; choose from {list(STRATEGIES)}")
+    note("day profile")
+    profile = build_day_profile(cfg)
+    _write_atomic(out / "profile.parquet", lambda p: profile.to_frame().to_parquet(p))
+    ctx = prepare_day(profile, strategies, model=model, progress=note)
+    prov = provenance(
+        {"strategies": strategies, "profile": profile.meta["config"],
+         "record_s": 2.0, "reference_update_s": REFERENCE_UPDATE_S,
+         "plant": "quasi_static", "out_dir": str(out)},
+        seed={"profile": cfg.seed, **ctx.seeds},
+    )
+    state: dict[str, Any] = {
+        "status": "running", "started_utc": started, "finished": [],
+        "pending": list(strategies), "failed": [], "failures": {}, "provenance": prov,
+        "profile": {k: v for k, v in profile.meta.items() if k != "config"},
+        "references": {
+            "pf": ctx.references_pf.status if ctx.references_pf else None,
+            "q": ctx.references_q.status if ctx.references_q else None,
+            "method": "periodic PCHIP of the four hours' OPF references, updated every "
+                      f"{REFERENCE_UPDATE_S:g} s",
+        },
+        "prepare_s": ctx.prepare_s, "kpis": {}, "outside_by_hour_s": {},
+        "labels": {s: STRATEGY_LABELS.get(s, s) for s in strategies},
+    }
+    rows: list[dict[str, Any]] = []
+    frames: dict[str, pd.DataFrame] = {}
+
+    def save() -> None:
+        state["updated_utc"] = datetime.now(UTC).isoformat(timespec="seconds")
+        state["wall_s"] = time.perf_counter() - w0
+        write_json_atomic(out / "day.json", state)
+        write_json_atomic(out / "summary.json", {
+            "kind": "day", "title": "mvmpc day in closed loop",
+            "runs": {r["strategy"]: {k: v for k, v in r.items() if k != "strategy"}
+                     for r in rows},
+            "versions": prov["versions"], "seed": cfg.seed, "wall_s": state["wall_s"],
+        })
+
+    save()
+    interrupted: BaseException | None = None
+    try:
+        for name in strategies:
+            note(f"day {name}")
+            try:
+                res = run_day(name, ctx)
+                folder = out / name
+                folder.mkdir(parents=True, exist_ok=True)
+                _write_atomic(folder / "timeseries.parquet",
+                              lambda p, f=res.frame: f.to_parquet(p, index=False))
+                step = max(1, round(REPORT_SAMPLE_S / profile.dt_s))
+                _write_atomic(folder / "timeseries.csv",
+                              lambda p, f=res.frame.iloc[::step]: f.to_csv(
+                                  p, index=False, float_format="%.8g"))
+            except Exception as exc:  # one strategy's crash is recorded, the others go on
+                state["failed"].append(name)
+                state["failures"][name] = {"error_type": type(exc).__name__, "error": str(exc),
+                                           "traceback": traceback.format_exc(limit=20)}
+                state["pending"].remove(name)
+                save()
+                continue
+            row = dict(res.kpis)
+            row["reference_updates"] = res.reference_updates
+            rows.append(row)
+            frames[name] = res.frame
+            state["kpis"][name] = row
+            state["outside_by_hour_s"][name] = outside_by_hour(res.frame, ctx.setup)
+            _write_atomic(out / "day_kpis.csv",
+                          lambda p: _kpi_table(rows).to_csv(p, index=False, float_format="%.6g"))
+            state["finished"].append(name)
+            state["pending"].remove(name)
+            if res.kpis["status"] != "ok":
+                state["failures"][name] = {"error_type": "SimulationError",
+                                           "error": res.kpis.get("error", "")}
+            save()
+    except KeyboardInterrupt as exc:
+        interrupted = exc
+        state["status"] = "interrupted"
+    else:
+        bad = state["failed"] or [r["strategy"] for r in rows if r["status"] != "ok"]
+        state["status"] = "failed" if bad else "complete"
+    files: dict[str, Any] = {"kpis": out / "day_kpis.csv", "json": out / "day.json",
+                             "profile": out / "profile.parquet"}
+    if rows:
+        table = _kpi_table(rows)
+        (out / "report.md").write_text(_report_md(table, {"hours": cfg.hours,
+                                                           "start_h": cfg.start_h,
+                                                           "seed": cfg.seed}),
+                                       encoding="utf-8")
+        files["report_md"] = out / "report.md"
+        if figures and interrupted is None:
+            try:
+                files["figure"] = plot_day(frames, out / "day.png", ctx.setup)
+            except Exception as exc:  # a broken figure must not lose the results
+                state["failures"]["day.png"] = {"error_type": type(exc).__name__,
+                                                "error": str(exc)}
+    save()
+    if interrupted is not None:
+        raise interrupted
+    return {"rows": rows, "status": state["status"], "failures": state["failures"],
+            "files": files, "wall_s": time.perf_counter() - w0, "prepare_s": ctx.prepare_s}
