@@ -1,0 +1,665 @@
+"""Run a sweep (:mod:`mvmpc.scenarios.sweep_spec`) in parallel on Dask and collect per-run KPIs.
+
+:func:`sweep` expands the spec into scenarios (sample × operating point × strategy), skips those
+that already have an ``ok`` result in the folder, identifies the models it needs once on the
+client (saved in the folder with their sha256, shipped to the workers once), computes the OPF
+references once per operating point, and runs one Dask task per scenario — on a
+:class:`distributed.LocalCluster` (processes, one thread each) by default, on an existing cluster
+with ``scheduler=ADDRESS``, or in this process with ``serial=True``.
+
+The folder
+----------
+``runs/<scenario_id>.parquet``
+    One row per finished scenario, written atomically as soon as its result arrives (nothing
+    finished is lost on an interrupt or a crash of the client).
+``kpis.parquet``
+    The tidy table, one row per scenario of the spec in expansion order (:data:`ID_COLUMNS`, the
+    sampled parameters, ``status``, ``error_type``, ``error``, :data:`KPI_COLUMNS`,
+    :data:`VOLATILE_COLUMNS`); scenarios without a result have status ``pending``. Rewritten at the
+    end and on an interrupt.
+``sweep.json``
+    Status (``running``, ``complete``, ``complete_with_failures``, ``interrupted``), counts, the
+    spec, the failures with their errors, timings, the scheduler and the provenance
+    (:func:`mvmpc.scenarios.provenance.provenance`).
+``model_pf_7am.npz``, ``model_q_7am.npz``
+    The identified models the MPC strategies run on (reused by a re-run; ``force`` re-identifies).
+``report.html``
+    :func:`mvmpc.report.html.write_html_report` (KPI distributions per strategy).
+
+Statuses
+--------
+``ok``; ``failed``: the plant's simulation failed (divergence, voltage collapse: a result of the
+scenario, recorded with the plant's message, ``error_type`` ``SimulationError``); ``error``: the
+task raised (a bug, a worker that died): ``error_type`` and ``error`` hold the exception.
+``failed`` and ``error`` scenarios are retried by a re-run; ``ok`` ones only with ``force``.
+
+Determinism
+-----------
+Each scenario is computed from its own content only (no state shared between tasks, the models and
+references computed once on the client), so every column except :data:`VOLATILE_COLUMNS` (wall-clock
+times, the worker, the finishing time) is the same whatever the number of workers or their order.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+import os
+import socket
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from mvmpc.network.control_setup import ControlSetup
+from mvmpc.scenarios.provenance import file_sha256, provenance, write_json_atomic
+from mvmpc.scenarios.sweep_spec import (
+    MODEL_KINDS,
+    SweepScenario,
+    SweepSpec,
+    expand,
+    load_sweep_spec,
+    model_kind,
+)
+
+__all__ = [
+    "ID_COLUMNS",
+    "KPIS_FILE",
+    "KPI_COLUMNS",
+    "RUNS_DIR",
+    "SWEEP_JSON",
+    "VOLATILE_COLUMNS",
+    "SharedInputs",
+    "SweepResult",
+    "run_scenario",
+    "sweep",
+    "warm_worker",
+]
+
+KPIS_FILE = "kpis.parquet"
+SWEEP_JSON = "sweep.json"
+RUNS_DIR = "runs"
+
+ID_COLUMNS: tuple[str, ...] = (
+    "scenario_id", "sweep", "sample", "hour", "strategy", "seed", "plant", "duration_s",
+)
+"""Columns that say which scenario a row is."""
+
+KPI_COLUMNS: tuple[str, ...] = (
+    "violation_integral_pus", "violation_integral_ctrl_pus", "time_outside_s",
+    "time_outside_strict_s", "max_violation_pu", "max_abs_dev_pu", "v_max_pu", "v_min_pu",
+    "n18_max_pu", "n18_final_pu", "tap_operations", "losses_mwh", "dg_q_energy_mvarh",
+    "slack_time_s", "osc_reversals", "pf_tv", "fallbacks", "sim_end_s",
+)
+"""The KPIs of a run, as :mod:`mvmpc.scenarios.compare` defines them (all MV buses N02-N32), plus
+``sim_end_s``: the simulated time reached (s; shorter than the run when the plant failed)."""
+
+VOLATILE_COLUMNS: tuple[str, ...] = (
+    "wallclock_run_s", "wallclock_step_median_us", "wallclock_task_s", "worker", "finished_utc",
+)
+"""Columns that depend on the machine and the schedule, not on the scenario: wall time of the
+closed loop (s), median controller step (µs), the whole task (s), the worker (host:pid) and when
+the result arrived. Every other column is deterministic."""
+
+STATUS_COLUMNS: tuple[str, ...] = ("status", "error_type", "error")
+
+_LOG = logging.getLogger(__name__)
+
+
+# --------------------------------------------------------------------------------------------
+# the task (runs on a worker)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SharedInputs:
+    """What every task needs besides its scenario, computed once on the client and shipped once.
+
+    Attributes
+    ----------
+    setup : ControlSetup
+    models : dict
+        ``{"pf": model, "q": model}`` (:data:`~mvmpc.scenarios.sweep_spec.MODEL_KINDS`), only
+        those the sweep's strategies need.
+    references, q_references : dict
+        OPF references per hour (pf mode; Q mode over the capability for ``mpc_q*``).
+    factories : mapping, optional
+        Strategy factories that replace the defaults of
+        :func:`mvmpc.scenarios.compare.default_strategies` (tests; they must be picklable).
+    """
+
+    setup: ControlSetup
+    models: dict[str, Any] = field(default_factory=dict)
+    references: dict[str, Any] = field(default_factory=dict)
+    q_references: dict[str, Any] = field(default_factory=dict)
+    factories: Mapping[str, Callable[..., Any]] | None = None
+
+
+@functools.cache
+def _benchmark(hour: str) -> Any:
+    """The benchmark net at ``hour``, built once per process (0.5 s each; the plants deep-copy
+    it, so sharing it between runs is safe)."""
+    from mvmpc.network import benchmark_net
+
+    return benchmark_net(hour)
+
+
+def warm_worker(hours: Sequence[str], plant_kind: str) -> float:
+    """Import the closed loop, build the benchmark nets of ``hours`` and one plant (loading the
+    numba kernels from their cache) in this process; return the wall time (s). Run on every worker
+    before the tasks so that the throughput is not charged with each worker's start-up."""
+    w0 = time.perf_counter()
+    import mvmpc.scenarios.closed_loop
+    import mvmpc.scenarios.compare  # noqa: F401
+    from mvmpc.plant import Plant
+    from mvmpc.plant.quasi_static import QuasiStaticPlant
+
+    for h in hours:
+        _benchmark(h)
+    if hours:
+        (Plant if plant_kind == "rms" else QuasiStaticPlant)(_benchmark(hours[0]))
+    return time.perf_counter() - w0
+
+
+def run_scenario(sc: SweepScenario, shared: SharedInputs) -> dict[str, Any]:
+    """Run one scenario in closed loop and return its KPI row (never raises for a failing run).
+
+    Returns
+    -------
+    dict
+        ``status`` (``ok`` / ``failed`` / ``error``), ``error_type``, ``error``, ``traceback``
+        (for ``error``), :data:`KPI_COLUMNS` and :data:`VOLATILE_COLUMNS` except
+        ``finished_utc``.
+    """
+    w0 = time.perf_counter()
+    row: dict[str, Any]
+    try:
+        from mvmpc.control.local_laws import dg_terminals
+        from mvmpc.scenarios.closed_loop import ClosedLoopSpec, run_controller
+        from mvmpc.scenarios.compare import CommandLog, CompareRun, StrategyContext, kpi_row
+        from mvmpc.scenarios.compare import default_strategies as _defaults
+
+        factories = _defaults()
+        if shared.factories:
+            factories.update(shared.factories)
+        net = _benchmark(sc.hour)
+        _, ratings = dg_terminals(net)
+        run = CompareRun(name=f"sample{sc.sample}_{sc.hour}", experiment=0, hour=sc.hour,
+                         duration_s=sc.duration_s, events=sc.events)
+        refs = shared.references.get(sc.hour)
+        ctx = StrategyContext(
+            run=run, model=shared.models.get("pf"), references=refs, setup=shared.setup,
+            net=net, local_dgs=tuple(shared.setup.manipulated_dgs),
+            q_model=shared.models.get("q"), q_references=shared.q_references.get(sc.hour))
+        log = CommandLog(factories[sc.strategy](ctx))
+        spec = ClosedLoopSpec(name=f"{sc.scenario_id}", hour=sc.hour, duration_s=sc.duration_s,
+                              events=sc.events, record_s=sc.record_s, net=net,
+                              plant_kind=sc.plant)  # type: ignore[arg-type]
+        is_mpc = model_kind(sc.strategy) == "pf"
+        res = run_controller(spec, log, shared.setup, references=refs if is_mpc else None)
+        kpis = kpi_row(sc.strategy, run, res, log, shared.setup, ratings)
+        row = {k: kpis.get(k, math.nan) for k in KPI_COLUMNS}
+        row["sim_end_s"] = float(res.frame["t_s"].iloc[-1]) if len(res.frame) else 0.0
+        row["status"] = res.status
+        row["error_type"] = "SimulationError" if res.status != "ok" else ""
+        row["error"] = res.error
+        row["wallclock_run_s"] = float(kpis.get("wall_s", math.nan))
+        row["wallclock_step_median_us"] = float(kpis.get("step_time_median_us", math.nan))
+    except Exception as exc:  # the task must return: the client records the error, others go on
+        row = {"status": "error", "error_type": type(exc).__name__, "error": str(exc),
+               "traceback": traceback.format_exc(limit=30)}
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    row["wallclock_task_s"] = time.perf_counter() - w0
+    return row
+
+
+# --------------------------------------------------------------------------------------------
+# the folder
+# --------------------------------------------------------------------------------------------
+
+
+def _columns(spec: SweepSpec, param_cols: Sequence[str]) -> list[str]:
+    return [*ID_COLUMNS, *param_cols, *STATUS_COLUMNS, *KPI_COLUMNS, *VOLATILE_COLUMNS]
+
+
+def _full_row(sc: SweepScenario, spec: SweepSpec, result: Mapping[str, Any] | None,
+              ) -> dict[str, Any]:
+    """The tidy row of ``sc``: ids, sampled parameters, then the result (pending if None)."""
+    row: dict[str, Any] = {"scenario_id": sc.scenario_id, "sweep": spec.name,
+                           "sample": sc.sample, "hour": sc.hour, "strategy": sc.strategy,
+                           "seed": spec.seed, "plant": sc.plant, "duration_s": sc.duration_s}
+    row.update(sc.params)
+    res = dict(result or {"status": "pending", "error_type": "", "error": ""})
+    for c in (*STATUS_COLUMNS, *KPI_COLUMNS, *VOLATILE_COLUMNS):
+        v = res.get(c)
+        row[c] = ("" if c in ("status", "error_type", "error", "worker", "finished_utc")
+                  else math.nan) if v is None else v
+    return row
+
+
+def _table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> pd.DataFrame:
+    df = pd.DataFrame(list(rows), columns=list(columns))
+    for c in (*KPI_COLUMNS, "wallclock_run_s", "wallclock_step_median_us", "wallclock_task_s"):
+        df[c] = pd.to_numeric(df[c], errors="coerce").astype(float)
+    for c in ("status", "error_type", "error", "worker", "finished_utc"):
+        df[c] = df[c].fillna("").astype(str)
+    return df
+
+
+def _write_parquet_atomic(df: pd.DataFrame, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        df.to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _read_runs(folder: Path) -> dict[str, dict[str, Any]]:
+    """Every readable ``runs/*.parquet`` row, by scenario id (unreadable files are ignored: their
+    scenarios run again)."""
+    out: dict[str, dict[str, Any]] = {}
+    for p in sorted((folder / RUNS_DIR).glob("*.parquet")):
+        try:
+            df = pd.read_parquet(p)
+        except Exception as exc:  # a foreign or damaged file: re-run that scenario
+            _LOG.warning("ignoring %s: %s", p, exc)
+            continue
+        if len(df) == 1 and "scenario_id" in df:
+            row = {k: (None if isinstance(v, float) and math.isnan(v) else v)
+                   for k, v in df.iloc[0].to_dict().items()}
+            out[str(row["scenario_id"])] = row
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# models and references (on the client)
+# --------------------------------------------------------------------------------------------
+
+
+def _models(spec: SweepSpec, folder: Path, setup: ControlSetup, force: bool,
+            note: Callable[[str], None]) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """The models the strategies need: read from the folder, or identified at 7am and saved."""
+    from mvmpc.identification.model import ImpulseResponseModel, ModelFileError
+
+    kinds = sorted({k for s in spec.strategies if (k := model_kind(s)) is not None})
+    models: dict[str, Any] = {}
+    info: dict[str, dict[str, Any]] = {}
+    for kind in kinds:
+        path = folder / MODEL_KINDS[kind]
+        identified = False
+        seeds = None
+        if path.is_file() and not force:
+            try:
+                models[kind] = ImpulseResponseModel.load(path)
+            except ModelFileError as exc:
+                raise ValueError(f"{path}: the sweep folder's model cannot be read ({exc}); "
+                                 "delete it (it is identified again) or use --force") from None
+        else:
+            from mvmpc.identification.run import identify_benchmark
+
+            note(f"identification at 7am ({kind} inputs)")
+            res = identify_benchmark("7am", method="step", setup=setup, validate=False,
+                                     input_kind=kind)  # type: ignore[arg-type]
+            models[kind] = res.model
+            res.model.save(path)
+            identified = True
+            seeds = {k: res.summary().get(k) for k in ("seed", "validation_seed")}
+        info[kind] = {"file": path.name, "sha256": file_sha256(path),
+                      "identified_now": identified, "seeds": seeds,
+                      "method": "step", "operating_point": "7am"}
+    return models, info
+
+
+def _references(pending: Sequence[SweepScenario], setup: ControlSetup,
+                note: Callable[[str], None]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """OPF references per hour, only for the hours where a pending MPC scenario runs."""
+    from mvmpc.control.opf import OPFConfig, opf_references
+
+    refs: dict[str, Any] = {}
+    q_refs: dict[str, Any] = {}
+    for sc in pending:
+        kind = model_kind(sc.strategy)
+        if kind == "pf" and sc.hour not in refs:
+            note(f"OPF references at {sc.hour}")
+            refs[sc.hour] = opf_references(_benchmark(sc.hour), setup)
+        elif kind == "q" and sc.hour not in q_refs:
+            note(f"Q-mode OPF references at {sc.hour}")
+            q_refs[sc.hour] = opf_references(_benchmark(sc.hour), setup,
+                                             OPFConfig(q_mode="capability"))
+    return refs, q_refs
+
+
+# --------------------------------------------------------------------------------------------
+# the entry point
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SweepResult:
+    """What :func:`sweep` did.
+
+    Attributes
+    ----------
+    status : str
+        ``complete``, ``complete_with_failures`` or ``interrupted`` (then re-raised).
+    table : DataFrame
+        ``kpis.parquet``.
+    counts : dict
+        ``scenarios``, ``ok``, ``failed``, ``error``, ``pending``, ``skipped`` (ok before this
+        call), ``submitted`` (tasks run by this call), ``stale_run_files``.
+    files : dict
+        Paths written.
+    timings : dict
+        Wall times (s): ``setup_s`` (spec, models, references), ``cluster_start_s``,
+        ``first_result_s`` and ``run_s`` (from the first submission), ``total_s``.
+    scheduler : dict
+    """
+
+    status: str
+    table: pd.DataFrame
+    counts: dict[str, int]
+    files: dict[str, Path]
+    timings: dict[str, float]
+    scheduler: dict[str, Any]
+
+    @property
+    def submitted(self) -> int:
+        """Number of scenarios run by this call."""
+        return self.counts["submitted"]
+
+    def scenarios_per_minute(self) -> float:
+        """Throughput of this call: scenarios run per minute of ``run_s``."""
+        run = self.timings.get("run_s", math.nan)
+        return 60.0 * self.submitted / run if run and run > 0 else math.nan
+
+
+ProgressFn = Callable[[int, int, Mapping[str, Any]], None]
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def sweep(
+    spec: SweepSpec | str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    scheduler: str | None = None,
+    n_workers: int | None = None,
+    serial: bool = False,
+    force: bool = False,
+    progress: bool | ProgressFn | None = None,
+    note: Callable[[str], None] | None = None,
+    factories: Mapping[str, Callable[..., Any]] | None = None,
+    report: bool = True,
+) -> SweepResult:
+    """Run every scenario of a sweep that has no ``ok`` result in ``out_dir`` yet.
+
+    Parameters
+    ----------
+    spec : SweepSpec or path
+        The sweep, or its YAML file (:func:`~mvmpc.scenarios.sweep_spec.load_sweep_spec`).
+    out_dir : path
+        The sweep folder (see the module docstring); created if needed.
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://host:8786``); its workers need mvmpc
+        installed. Default: a :class:`distributed.LocalCluster` started for this call.
+    n_workers : int, optional
+        Worker processes of the local cluster (one thread each); default the number of cores.
+    serial : bool
+        Run in this process, one scenario after the other, without Dask (a baseline).
+    force : bool
+        Run every scenario again and identify the models again.
+    progress : bool or callable, optional
+        True: a tqdm bar; a callable ``f(done, total, row)`` is called after each result (an
+        exception it raises, e.g. KeyboardInterrupt, stops the sweep like Ctrl-C).
+    note : callable, optional
+        Called with a short label before each set-up stage.
+    factories : mapping, optional
+        Replacement strategy factories (see :class:`SharedInputs`).
+    report : bool
+        Write ``report.html`` at the end.
+
+    Returns
+    -------
+    SweepResult
+
+    Raises
+    ------
+    SweepSpecError
+        For a bad spec file.
+    ValueError
+        For bad arguments or an unreadable model file in the folder.
+    KeyboardInterrupt
+        Re-raised after ``kpis.parquet`` and ``sweep.json`` are written for what finished.
+    """
+    w0 = time.perf_counter()
+    started = _now()
+    if n_workers is not None and n_workers < 1:
+        raise ValueError(f"n_workers must be >= 1, got {n_workers}")
+    if serial and scheduler is not None:
+        raise ValueError("serial=True runs without Dask: do not give a scheduler address")
+    spec_file: dict[str, Any] | None = None
+    if not isinstance(spec, SweepSpec):
+        spec_file = {"path": str(Path(spec).resolve()), "sha256": None}
+        spec = load_sweep_spec(spec)
+        spec_file["sha256"] = file_sha256(spec_file["path"])
+    from mvmpc.network import control_setup
+
+    if scheduler is not None:  # fail before the set-up if the scheduler is not there
+        _connect(scheduler).close()
+    folder = Path(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / RUNS_DIR).mkdir(exist_ok=True)
+    say = note or (lambda _label: None)
+    setup = control_setup()
+
+    models, model_info = _models(spec, folder, setup, force, say)
+    scenarios = expand(spec, {k: v["sha256"] for k, v in model_info.items()})
+    param_cols = list(scenarios[0].params) if scenarios else []
+    columns = _columns(spec, param_cols)
+    ids = {sc.scenario_id for sc in scenarios}
+    existing = _read_runs(folder)
+    stale = sum(1 for k in existing if k not in ids)
+    done_before = {k for k, r in existing.items() if k in ids and r.get("status") == "ok"}
+    pending = [sc for sc in scenarios if force or sc.scenario_id not in done_before]
+    results: dict[str, dict[str, Any]] = {k: existing[k] for k in ids if k in existing}
+    refs, q_refs = _references(pending, setup, say)
+    shared = SharedInputs(setup=setup, models=models, references=refs, q_references=q_refs,
+                          factories=dict(factories) if factories else None)
+    timings: dict[str, float] = {"setup_s": time.perf_counter() - w0}
+    if serial:
+        sched: dict[str, Any] = {"kind": "serial", "n_workers": 1}
+    elif scheduler is not None:
+        sched = {"kind": "address", "address": scheduler}
+    else:
+        sched = {"kind": "local", "n_workers": n_workers or os.cpu_count() or 1,
+                 "threads_per_worker": 1}
+    prov = provenance(
+        {"spec": spec.model_dump(mode="json"), "spec_file": spec_file, "out_dir": str(folder),
+         "scheduler": sched, "force": force},
+        model_path=folder / MODEL_KINDS["pf"] if "pf" in model_info else None,
+        seed={"sweep": spec.seed, **{f"identification_{k}": v["seeds"]
+                                     for k, v in model_info.items() if v["seeds"]}},
+    )
+    prov["model_files"] = model_info
+    state: dict[str, Any] = {"status": "running", "started_utc": started}
+    failures: list[dict[str, Any]] = []
+
+    def counts() -> dict[str, int]:
+        st = [results.get(sc.scenario_id, {}).get("status") for sc in scenarios]
+        return {"scenarios": len(scenarios), "ok": st.count("ok"), "failed": st.count("failed"),
+                "error": st.count("error"), "pending": sum(s is None for s in st),
+                "skipped": len(scenarios) - len(pending), "submitted": len(pending),
+                "stale_run_files": stale}
+
+    def write_json() -> None:
+        fails = [{"scenario_id": sc.scenario_id, "sample": sc.sample, "hour": sc.hour,
+                  "strategy": sc.strategy, "status": r.get("status"),
+                  "error_type": r.get("error_type"), "error": r.get("error"),
+                  "traceback": r.get("traceback")}
+                 for sc in scenarios
+                 if (r := results.get(sc.scenario_id)) and r.get("status") not in ("ok", None)]
+        failures[:] = fails
+        write_json_atomic(folder / SWEEP_JSON, {
+            "kind": "mvmpc sweep", "name": spec.name, "status": state["status"],
+            "started_utc": started, "updated_utc": _now(), "counts": counts(),
+            "wall_s": time.perf_counter() - w0, "timings": timings, "scheduler": sched,
+            "spec": spec.model_dump(mode="json"), "spec_sha256": spec.content_hash(),
+            "spec_file": spec_file,
+            "columns": {"ids": list(ID_COLUMNS), "params": param_cols,
+                        "status": list(STATUS_COLUMNS), "kpis": list(KPI_COLUMNS),
+                        "volatile": list(VOLATILE_COLUMNS)},
+            "failures": fails[:500], "n_failures": len(fails),
+            "provenance": prov,
+        })
+
+    write_json()
+    bar = None
+    if progress is True:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(pending), desc=f"sweep {spec.name}", unit="run", leave=True,
+                   dynamic_ncols=True)
+    done = 0
+    last_json = time.perf_counter()
+
+    def finished(sc: SweepScenario, row: dict[str, Any]) -> None:
+        nonlocal done, last_json
+        row["finished_utc"] = _now()
+        results[sc.scenario_id] = row
+        full = _full_row(sc, spec, row)
+        _write_parquet_atomic(_table([full], columns), folder / RUNS_DIR /
+                              f"{sc.scenario_id}.parquet")
+        done += 1
+        if done == 1:
+            timings["first_result_s"] = time.perf_counter() - clock["submit"]
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(f"{sc.strategy} {sc.hour} #{sc.sample}: {row['status']}")
+        elif callable(progress):
+            progress(done, len(pending), full)
+        if time.perf_counter() - last_json > 5.0:
+            write_json()
+            last_json = time.perf_counter()
+
+    interrupted: BaseException | None = None
+    # when the first task is handed out (after the cluster start): throughput is counted from here
+    clock = {"submit": time.perf_counter()}
+
+    def mark_submit() -> None:
+        clock["submit"] = time.perf_counter()
+
+    try:
+        if pending and serial:
+            mark_submit()
+            for sc in pending:
+                finished(sc, run_scenario(sc, shared))
+        elif pending:
+            _run_dask(pending, shared, scheduler, sched, timings, finished, mark_submit)
+        state["status"] = "complete"
+    except KeyboardInterrupt as exc:
+        interrupted = exc
+        state["status"] = "interrupted"
+    finally:
+        if bar is not None:
+            bar.close()
+    if pending and done:
+        timings["run_s"] = time.perf_counter() - clock["submit"]
+    c = counts()
+    if state["status"] == "complete" and (c["failed"] or c["error"]):
+        state["status"] = "complete_with_failures"
+    table = _table([_full_row(sc, spec, results.get(sc.scenario_id)) for sc in scenarios],
+                   columns)
+    _write_parquet_atomic(table, folder / KPIS_FILE)
+    files = {"kpis": folder / KPIS_FILE, "json": folder / SWEEP_JSON, "runs": folder / RUNS_DIR}
+    files.update({f"model_{k}": folder / v["file"] for k, v in model_info.items()})
+    timings["total_s"] = time.perf_counter() - w0
+    write_json()
+    if report:
+        try:
+            from mvmpc.report.html import write_html_report
+
+            files["html"] = write_html_report(folder)
+        except Exception as exc:  # the results are safe; say why the page is missing
+            prov["report_error"] = f"{type(exc).__name__}: {exc}"
+            write_json()
+    if interrupted is not None:
+        raise interrupted
+    return SweepResult(status=state["status"], table=table, counts=c, files=files,
+                       timings=timings, scheduler=sched)
+
+
+def _connect(address: str) -> Any:
+    """A :class:`distributed.Client` of the scheduler at ``address``; ValueError if there is
+    none."""
+    from distributed import Client
+
+    try:
+        return Client(address, timeout="20s")
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        raise ValueError(f"--scheduler {address}: cannot connect to a Dask scheduler "
+                         f"({type(exc).__name__}: {exc})") from None
+
+
+def _run_dask(pending: Sequence[SweepScenario], shared: SharedInputs, scheduler: str | None,
+              sched: dict[str, Any], timings: dict[str, float],
+              finished: Callable[[SweepScenario, dict[str, Any]], None],
+              mark_submit: Callable[[], None]) -> None:
+    """Run ``pending`` on Dask: one task per scenario, results handled as they complete."""
+    from distributed import Client, LocalCluster, as_completed
+
+    t0 = time.perf_counter()
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=int(sched["n_workers"]), threads_per_worker=1,
+                               processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
+        client = Client(cluster)
+    else:
+        client = _connect(scheduler)
+        sched["n_workers"] = len(client.scheduler_info().get("workers", {}))
+    timings["cluster_start_s"] = time.perf_counter() - t0
+    futures = []
+    try:
+        t1 = time.perf_counter()
+        hours = list(dict.fromkeys(sc.hour for sc in pending))
+        warm = client.run(warm_worker, hours, pending[0].plant)
+        timings["worker_warmup_s"] = time.perf_counter() - t1
+        timings["worker_warmup_max_s"] = max(warm.values(), default=0.0)
+        shared_f = client.scatter(shared, broadcast=True, hash=False)
+        token = uuid.uuid4().hex[:8]
+        by_key: dict[str, SweepScenario] = {}
+        mark_submit()
+        for sc in pending:
+            key = f"mvmpc-sweep-{sc.scenario_id}-{token}"
+            by_key[key] = sc
+            futures.append(client.submit(run_scenario, sc, shared_f, key=key, pure=False))
+        for fut in as_completed(futures):
+            sc = by_key[fut.key]
+            if fut.status == "finished":
+                row = fut.result()
+            else:  # the task itself could not run (worker died, unpicklable input, ...)
+                exc = fut.exception()
+                row = {"status": "error", "error_type": type(exc).__name__,
+                       "error": str(exc), "traceback": "".join(
+                           traceback.format_exception(exc, limit=30))}
+            fut.release()
+            finished(sc, row)
+    except BaseException:
+        client.cancel(futures)
+        raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+

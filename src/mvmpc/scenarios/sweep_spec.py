@@ -1,0 +1,604 @@
+"""Sweep files: many closed-loop scenarios (Monte Carlo over disturbances, operating points and
+strategies) described in one YAML file, validated at load and expanded deterministically.
+
+A sweep file (format: ``docs/sweeps.md``) names the random seed, the number of Monte Carlo samples,
+the run length, the operating points, the strategies (:data:`SWEEP_STRATEGIES`), the plant, the
+base disturbances shared by every sample and random disturbances whose size and timing are drawn
+per sample::
+
+    name: dg_steps
+    seed: 1
+    n_samples: 20
+    duration_s: 300
+    operating_points: [7am, 1pm]
+    strategies: [qu_eu, mpc_exact]
+    plant: quasi_static
+    base_disturbances: none
+    disturbances:
+      - {kind: dg_step, dg: [DG5, DG8], final_mw: {uniform: [1, 3.5]}, t_s: {uniform: [50, 250]}}
+
+:func:`load_sweep_spec` reads and validates a file (a :class:`SweepSpecError` names the file and
+the dotted field); :func:`expand` turns a :class:`SweepSpec` into :class:`SweepScenario` objects,
+one per (sample, operating point, strategy).
+
+Determinism and pairing
+-----------------------
+The draws of sample ``i`` for random disturbance ``j`` come from
+``numpy.random.default_rng(SeedSequence(seed, spawn_key=(i, j)))`` (the stream
+``SeedSequence(seed).spawn(...)`` would give the i-th child, one level further for ``j``): they
+depend on the seed, the sample index and that disturbance's entry only. Every operating point and
+strategy of a sample sees the same events (a paired comparison); adding samples keeps the earlier
+ones, and adding a disturbance leaves the draws of the others unchanged.
+
+Scenario ids
+------------
+:attr:`SweepScenario.scenario_id` is a hash of everything that decides the run's result: the
+sample index, operating point, strategy, run length, plant, recording interval, the events (type,
+time and values) and the sha256 of the model file the strategy uses (None for the local laws). A
+re-run of a changed file therefore never reuses a result of different content; unchanged scenarios
+keep their ids. Code changes do not change ids (re-run with ``--force`` after upgrading mvmpc).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Annotated, Any, Literal, NoReturn
+
+import numpy as np
+from pydantic import Discriminator, Field, Tag, ValidationError
+
+from mvmpc.plant.events import DGPowerStep, Event, LoadDisconnect, LoadScale
+from mvmpc.scenarios.compare import MPC_STRATEGIES, STRATEGIES
+from mvmpc.scenarios.experiments import experiment1_events, experiment2_events
+from mvmpc.scenarios.scenario_file import (
+    HourName,
+    _error_message,
+    _Model,
+    _parse_yaml,
+    _range,
+)
+
+__all__ = [
+    "DISTURBANCE_KINDS",
+    "EXCLUDED_STRATEGIES",
+    "MODEL_KINDS",
+    "SWEEP_STRATEGIES",
+    "SweepScenario",
+    "SweepSpec",
+    "SweepSpecError",
+    "expand",
+    "load_sweep_spec",
+    "model_kind",
+    "scenario_id",
+    "sweep_spec_from_mapping",
+]
+
+SWEEP_FORMAT = 1
+"""Version of the scenario content hashed into the ids (bump when its meaning changes)."""
+
+EXCLUDED_STRATEGIES: Mapping[str, str] = {
+    "mpc_scheduled": "needs four identified models and builds the benchmark net at every hour "
+                     "for every run (about 4 s of set-up per scenario); run it with mvmpc compare",
+}
+"""Strategies of :data:`mvmpc.scenarios.compare.STRATEGIES` a sweep does not offer, and why."""
+
+SWEEP_STRATEGIES: tuple[str, ...] = tuple(s for s in STRATEGIES if s not in EXCLUDED_STRATEGIES)
+"""Strategies a sweep file may name."""
+
+MODEL_KINDS: Mapping[str, str] = {"pf": "model_pf_7am.npz", "q": "model_q_7am.npz"}
+"""The identified models a sweep may need (input kind -> file name in the sweep folder)."""
+
+_Q_STRATEGIES = ("mpc_q", "mpc_q_best")
+
+
+def model_kind(strategy: str) -> str | None:
+    """The model (``"pf"`` or ``"q"``, identified at 7am) ``strategy`` runs on, None for the local
+    laws."""
+    if strategy in _Q_STRATEGIES:
+        return "q"
+    if strategy in MPC_STRATEGIES:
+        return "pf"
+    return None
+
+
+class SweepSpecError(ValueError):
+    """A sweep file cannot be used; the message names the file, the field and what is allowed.
+
+    Attributes
+    ----------
+    path : str or None
+        The file as given.
+    field : str or None
+        Dotted path of the first offending field (``disturbances[0].t_s``).
+    problems : list of (str, str)
+        Every problem found, as (field, message) pairs.
+    """
+
+    def __init__(self, message: str, *, path: str | None = None, field: str | None = None,
+                 problems: list[tuple[str, str]] | None = None) -> None:
+        super().__init__(message)
+        self.path = path
+        self.field = field
+        self.problems = list(problems or ([] if field is None else [(field, message)]))
+
+
+# ------------------------------------------------------------------------------ distributions
+_Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+class Uniform(_Model):
+    """Uniform on ``[lo, hi]``."""
+
+    uniform: _Pair
+
+    def support(self) -> tuple[float, float]:
+        """Smallest and largest value a draw can take."""
+        return self.uniform[0], self.uniform[1]
+
+    def draw(self, rng: np.random.Generator) -> float:
+        """One draw."""
+        lo, hi = self.uniform
+        return float(rng.uniform(lo, hi))
+
+
+class Normal(_Model):
+    """Normal ``[mean, std]``, clipped to ``[min, max]`` when given (a clipped draw sits on the
+    bound: the distribution has atoms there)."""
+
+    normal: _Pair
+    min: float | None = None
+    max: float | None = None
+
+    def support(self) -> tuple[float, float]:
+        """Smallest and largest value a draw can take."""
+        return (-math.inf if self.min is None else self.min,
+                math.inf if self.max is None else self.max)
+
+    def draw(self, rng: np.random.Generator) -> float:
+        """One draw."""
+        x = float(rng.normal(self.normal[0], self.normal[1]))
+        lo, hi = self.support()
+        return min(max(x, lo), hi)
+
+
+class Choice(_Model):
+    """One of ``values``, each equally likely."""
+
+    choice: list[float]
+
+    def support(self) -> tuple[float, float]:
+        """Smallest and largest value a draw can take."""
+        return (min(self.choice), max(self.choice)) if self.choice else (math.nan, math.nan)
+
+    def draw(self, rng: np.random.Generator) -> float:
+        """One draw."""
+        return float(self.choice[int(rng.integers(len(self.choice)))])
+
+
+def _dist_kind(v: Any) -> str | None:
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, int | float):
+        return "constant"
+    if isinstance(v, Uniform | Normal | Choice):
+        return type(v).__name__.lower()
+    if isinstance(v, Mapping):
+        for k in ("uniform", "normal", "choice"):
+            if k in v:
+                return k
+    return None
+
+
+_DIST_HELP = ("a number, {uniform: [lo, hi]}, {normal: [mean, std], min: a, max: b} or "
+              "{choice: [x1, x2, ...]}")
+
+Distribution = Annotated[
+    Annotated[float, Tag("constant")] | Annotated[Uniform, Tag("uniform")]
+    | Annotated[Normal, Tag("normal")] | Annotated[Choice, Tag("choice")],
+    Discriminator(_dist_kind, custom_error_type="distribution_kind",
+                  custom_error_message=f"must be {_DIST_HELP}"),
+]
+
+
+def _support(d: Any) -> tuple[float, float]:
+    return (float(d), float(d)) if isinstance(d, int | float) else d.support()
+
+
+def _draw(d: Any, rng: np.random.Generator) -> float:
+    return float(d) if isinstance(d, int | float) else d.draw(rng)
+
+
+# ------------------------------------------------------------------------------ disturbances
+Names = str | list[str]
+Probability = Annotated[float, _range(0.0, 1.0)]
+_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,39}$")
+
+
+class _DisturbanceBase(_Model):
+    name: str | None = Field(default=None, description="column prefix (default d<index>)")
+    probability: Probability = Field(default=1.0, description="chance the event happens")
+    t_s: Distribution = Field(description="time of the event (s)")
+
+
+class DGStep(_DisturbanceBase):
+    """A step of one DG's active-power reference to ``final_mw`` (MW); the DG is drawn from
+    ``dg``."""
+
+    kind: Literal["dg_step"]
+    dg: Names
+    final_mw: Distribution
+
+
+class LoadScaleDist(_DisturbanceBase):
+    """A load's P and Q set to ``factor`` times their nominal values; the load is drawn from
+    ``load``."""
+
+    kind: Literal["load_scale"]
+    load: Names
+    factor: Distribution
+
+
+class LoadDisconnectDist(_DisturbanceBase):
+    """A load disconnected; the load is drawn from ``load``."""
+
+    kind: Literal["load_disconnect"]
+    load: Names
+
+
+Disturbance = Annotated[DGStep | LoadScaleDist | LoadDisconnectDist,
+                        Field(discriminator="kind")]
+DISTURBANCE_KINDS: tuple[str, ...] = ("dg_step", "load_scale", "load_disconnect")
+"""The ``kind`` values a random disturbance may have."""
+
+BaseDisturbances = Literal["none", "experiment1", "experiment2"]
+
+
+class SweepSpec(_Model):
+    """The content of a sweep file (``docs/sweeps.md``)."""
+
+    name: str
+    description: str = ""
+    seed: Annotated[int, _range(0, None)]
+    n_samples: Annotated[int, _range(1, 100_000)]
+    duration_s: Annotated[float, _range(0.0, 86_400.0, lo_open=True, what="s")]
+    operating_points: list[HourName]
+    strategies: list[str]
+    plant: Literal["rms", "quasi_static"] = "rms"
+    record_s: Annotated[float, _range(0.0, 2.0, lo_open=True, what="s")] = 1.0
+    base_disturbances: BaseDisturbances = "none"
+    disturbances: list[Disturbance] = Field(default_factory=list)
+
+    def column_prefixes(self) -> list[str]:
+        """Prefix of each random disturbance's parameter columns (its ``name`` or ``d<j>``)."""
+        return [d.name or f"d{j}" for j, d in enumerate(self.disturbances)]
+
+    def content_hash(self) -> str:
+        """sha256 of the validated content (defaults filled in)."""
+        return _hash(self.model_dump(mode="json"))
+
+
+
+# ------------------------------------------------------------------------------ error messages
+_DIST_FIELDS = {"t_s", "final_mw", "factor"}
+_TAGS = {"constant", "uniform", "normal", "choice", *DISTURBANCE_KINDS}
+
+
+def _strip(loc: Sequence[Any]) -> list[Any]:
+    """Drop the union tags pydantic puts into error locations."""
+    out: list[Any] = []
+    for comp in loc:
+        after_union = ((len(out) == 2 and out[0] == "disturbances" and isinstance(out[1], int))
+                       or (len(out) == 3 and out[-1] in _DIST_FIELDS))
+        if isinstance(comp, str) and comp in _TAGS and after_union:
+            continue
+        out.append(comp)
+    return out
+
+
+def _problem(err: Any) -> tuple[str, str]:
+    err = dict(err)
+    err["loc"] = tuple(_strip(err["loc"]))
+    typ = err["type"]
+    if typ in ("union_tag_not_found", "union_tag_invalid"):
+        f, _ = _error_message({**err, "type": "missing"})
+        what = (f"unknown kind {err.get('ctx', {}).get('tag')!r}"
+                if typ == "union_tag_invalid" else "missing kind")
+        return f"{f}.kind", f"{what}; allowed: {', '.join(DISTURBANCE_KINDS)}"
+    if typ in ("too_short", "too_long"):
+        f, _ = _error_message({**err, "type": "missing"})
+        return f, f"must be two numbers [a, b], got {err.get('input')!r}"[:200]
+    if typ == "distribution_kind":
+        f, _ = _error_message({**err, "type": "missing"})
+        return f, f"must be {_DIST_HELP}, got {err.get('input')!r}"[:200]
+    return _error_message(err)
+
+
+def _raise(label: str, problems: list[tuple[str, str]]) -> NoReturn:
+    fld, msg = problems[0]
+    text = f"{label}: {fld}: {msg}"
+    if len(problems) > 1:
+        others = ", ".join(f for f, _ in problems[1:4]) + (", ..." if len(problems) > 4 else "")
+        text += f" (and {len(problems) - 1} more: {others})"
+    raise SweepSpecError(text, path=label, field=fld, problems=problems)
+
+
+# ------------------------------------------------------------------------------ content checks
+@cache
+def _benchmark_names() -> tuple[tuple[str, ...], tuple[str, ...], dict[str, float]]:
+    """(DG names, load names, DG ratings in MVA) of the benchmark (the same at every hour)."""
+    from mvmpc.network import benchmark_net
+
+    net = benchmark_net("7am")
+    dgs = tuple(str(n) for n in net.sgen.name)
+    loads = tuple(str(n) for n in net.load.name)
+    ratings = dict(zip(dgs, net.sgen.sn_mva.astype(float), strict=True))
+    return dgs, loads, ratings
+
+
+def _interval(lo: float, hi: float) -> str:
+    return f"[{lo:g}, {hi:g}]"
+
+
+def _check_dist(d: Any, where: str, lo: float, hi: float, unit: str,
+                probs: list[tuple[str, str]]) -> None:
+    if isinstance(d, Uniform) and d.uniform[0] > d.uniform[1]:
+        probs.append((f"{where}.uniform", f"needs lo <= hi, got {list(d.uniform)}"))
+        return
+    if isinstance(d, Normal):
+        if not d.normal[1] >= 0:
+            probs.append((f"{where}.normal", f"the standard deviation must be >= 0, got "
+                          f"{d.normal[1]:g}"))
+            return
+        if d.min is not None and d.max is not None and d.min > d.max:
+            probs.append((where, f"needs min <= max, got min {d.min:g}, max {d.max:g}"))
+            return
+    if isinstance(d, Choice) and not d.choice:
+        probs.append((f"{where}.choice", "needs at least one value"))
+        return
+    a, b = _support(d)
+    if a < lo or b > hi:
+        hint = " (give normal's min and max)" if isinstance(d, Normal) else ""
+        probs.append((where, f"values must lie in {_interval(lo, hi)}{unit}, but the distribution "
+                             f"reaches {_interval(a, b)}{hint}"))
+
+
+def _check_names(value: Names, where: str, known: Sequence[str], what: str,
+                 probs: list[tuple[str, str]]) -> list[str]:
+    names = [value] if isinstance(value, str) else list(value)
+    if not names:
+        probs.append((where, f"needs at least one {what} name"))
+    for k, n in enumerate(names):
+        if n not in known:
+            fld = where if isinstance(value, str) else f"{where}[{k}]"
+            probs.append((fld, f"unknown {what} {n!r}; the benchmark has {', '.join(known)}"))
+    if len(set(names)) < len(names):
+        probs.append((where, f"lists a {what} twice"))
+    return names
+
+
+def _content_problems(spec: SweepSpec) -> list[tuple[str, str]]:
+    probs: list[tuple[str, str]] = []
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,79}", spec.name):
+        probs.append(("name", "must be 1-80 letters, digits, '_', '.' or '-' (it names files), "
+                              f"got {spec.name!r}"))
+    if not spec.operating_points:
+        probs.append(("operating_points", "needs at least one of 1am, 7am, 1pm, 7pm"))
+    if len(set(spec.operating_points)) < len(spec.operating_points):
+        probs.append(("operating_points", "lists an operating point twice"))
+    if not spec.strategies:
+        probs.append(("strategies", f"needs at least one of {', '.join(SWEEP_STRATEGIES)}"))
+    for k, s in enumerate(spec.strategies):
+        if s in EXCLUDED_STRATEGIES:
+            probs.append((f"strategies[{k}]", f"{s!r} is not offered in sweeps: "
+                                              f"{EXCLUDED_STRATEGIES[s]}"))
+        elif s not in SWEEP_STRATEGIES:
+            probs.append((f"strategies[{k}]", f"unknown strategy {s!r}; allowed: "
+                                              f"{', '.join(SWEEP_STRATEGIES)}"))
+    if len(set(spec.strategies)) < len(spec.strategies):
+        probs.append(("strategies", "lists a strategy twice"))
+    dgs, loads, ratings = _benchmark_names()
+    prefixes = spec.column_prefixes()
+    for j, d in enumerate(spec.disturbances):
+        where = f"disturbances[{j}]"
+        if d.name is not None and not _NAME_RE.fullmatch(d.name):
+            probs.append((f"{where}.name", "must start with a letter and hold only letters, "
+                                           f"digits and '_' (at most 40), got {d.name!r}"))
+        elif prefixes.count(prefixes[j]) > 1:
+            probs.append((f"{where}.name", f"the column prefix {prefixes[j]!r} is used twice"))
+        _check_dist(d.t_s, f"{where}.t_s", 0.0, spec.duration_s, " s (the run)", probs)
+        if isinstance(d, DGStep):
+            names = _check_names(d.dg, f"{where}.dg", dgs, "DG", probs)
+            rated = [ratings[n] for n in names if n in ratings]
+            top = min(rated) if rated else math.inf
+            _check_dist(d.final_mw, f"{where}.final_mw", 0.0, top,
+                        " MW (0 to the smallest rating of the DGs listed)", probs)
+        else:
+            _check_names(d.load, f"{where}.load", loads, "load", probs)
+            if isinstance(d, LoadScaleDist):
+                _check_dist(d.factor, f"{where}.factor", 0.0, math.inf, "", probs)
+    return probs
+
+
+# ------------------------------------------------------------------------------ entry points
+def sweep_spec_from_mapping(data: Any, *, label: str = "<sweep>") -> SweepSpec:
+    """Validate already-parsed sweep content.
+
+    Raises
+    ------
+    SweepSpecError
+        Naming ``label`` and the first offending field.
+    """
+    if data is None:
+        raise SweepSpecError(f"{label}: the file is empty; a sweep needs name, seed, n_samples, "
+                             "duration_s, operating_points and strategies", path=label)
+    if not isinstance(data, Mapping):
+        raise SweepSpecError(f"{label}: the sweep must be a mapping (key: value) at the top "
+                             f"level, got a {type(data).__name__}", path=label)
+    try:
+        spec = SweepSpec.model_validate(data)
+    except ValidationError as exc:
+        _raise(label, [_problem(e) for e in exc.errors()])
+    probs = _content_problems(spec)
+    if probs:
+        _raise(label, probs)
+    return spec
+
+
+def load_sweep_spec(path: str | Path) -> SweepSpec:
+    """Read and validate a sweep file (YAML, ``docs/sweeps.md``).
+
+    Raises
+    ------
+    SweepSpecError
+        For an unreadable file, malformed YAML, a missing, unknown or mistyped field, a value or
+        distribution out of range, or a name the benchmark does not have; the message names the
+        file and the field.
+    """
+    from mvmpc.scenarios.scenario_file import ScenarioError
+
+    label = str(path)
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise SweepSpecError(f"{label}: cannot read the sweep file: "
+                             f"{exc.strerror or type(exc).__name__}", path=label) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SweepSpecError(f"{label}: not UTF-8 text (byte {exc.start})", path=label) from None
+    try:
+        data = _parse_yaml(text, label)
+    except ScenarioError as exc:
+        raise SweepSpecError(str(exc), path=label) from None
+    return sweep_spec_from_mapping(data, label=label)
+
+
+# ------------------------------------------------------------------------------ expansion
+@dataclass(frozen=True)
+class SweepScenario:
+    """One closed-loop run of a sweep.
+
+    Attributes
+    ----------
+    scenario_id : str
+        16 hex digits of :func:`scenario_id` (stable across re-runs of the same content).
+    sample : int
+        Monte Carlo sample index (0-based); every strategy and operating point of a sample sees
+        the same events.
+    hour, strategy : str
+    duration_s, record_s : float
+    plant : {"rms", "quasi_static"}
+    events : tuple of Event
+        Base disturbances then the active random ones, sorted by time (stable).
+    params : dict
+        The sampled parameters, ``<prefix>_active`` / ``_dg`` or ``_load`` / ``_final_mw`` or
+        ``_factor`` / ``_t_s`` per random disturbance (drawn even when inactive).
+    model_sha256 : str or None
+        sha256 of the model file the strategy runs on (None for the local laws).
+    """
+
+    scenario_id: str
+    sample: int
+    hour: str
+    strategy: str
+    duration_s: float
+    record_s: float
+    plant: str
+    events: tuple[Event, ...]
+    params: dict[str, Any] = field(default_factory=dict, compare=False)
+    model_sha256: str | None = None
+
+
+def _hash(obj: Any) -> str:
+    text = json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _event_dict(e: Event) -> dict[str, Any]:
+    return {"type": type(e).__name__, **{k: getattr(e, k) for k in e.__dataclass_fields__}}
+
+
+def scenario_id(*, sample: int, hour: str, strategy: str, duration_s: float, record_s: float,
+                plant: str, events: Sequence[Event], model_sha256: str | None) -> str:
+    """16 hex digits of the sha256 of the scenario's content (see the module docstring)."""
+    content = {"format": SWEEP_FORMAT, "sample": sample, "hour": hour, "strategy": strategy,
+               "duration_s": float(duration_s), "record_s": float(record_s), "plant": plant,
+               "events": [_event_dict(e) for e in events], "model_sha256": model_sha256}
+    return _hash(content)[:16]
+
+
+def _base_events(spec: SweepSpec) -> list[Event]:
+    evs: list[Event] = {"none": list, "experiment1": experiment1_events,
+                        "experiment2": experiment2_events}[spec.base_disturbances]()
+    # the paper's events past the end of a shorter run would never happen: leave them out
+    return [e for e in evs if e.t_s <= spec.duration_s]
+
+
+def sample_events(spec: SweepSpec, sample: int) -> tuple[list[Event], dict[str, Any]]:
+    """The random events of ``sample`` and its sampled parameters (see the module docstring)."""
+    events: list[Event] = []
+    params: dict[str, Any] = {}
+    for j, (d, pre) in enumerate(zip(spec.disturbances, spec.column_prefixes(), strict=True)):
+        rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(sample, j)))
+        active = bool(rng.random() < d.probability)
+        names = [d.dg] if isinstance(getattr(d, "dg", None), str) else getattr(d, "dg", None)
+        if names is None:
+            names = [d.load] if isinstance(d.load, str) else d.load
+        who = str(names[int(rng.integers(len(names)))])
+        if isinstance(d, DGStep):
+            value = _draw(d.final_mw, rng)
+            t = _draw(d.t_s, rng)
+            params.update({f"{pre}_active": active, f"{pre}_dg": who,
+                           f"{pre}_final_mw": value, f"{pre}_t_s": t})
+            ev: Event = DGPowerStep(t, who, value)
+        elif isinstance(d, LoadScaleDist):
+            value = _draw(d.factor, rng)
+            t = _draw(d.t_s, rng)
+            params.update({f"{pre}_active": active, f"{pre}_load": who,
+                           f"{pre}_factor": value, f"{pre}_t_s": t})
+            ev = LoadScale(t, who, value)
+        else:
+            t = _draw(d.t_s, rng)
+            params.update({f"{pre}_active": active, f"{pre}_load": who, f"{pre}_t_s": t})
+            ev = LoadDisconnect(t, who)
+        if active:
+            events.append(ev)
+    return events, params
+
+
+def expand(spec: SweepSpec, model_sha256: Mapping[str, str] | None = None) -> list[SweepScenario]:
+    """Every scenario of ``spec``: samples outermost, then operating points, then strategies (the
+    order of the file).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    model_sha256 : mapping, optional
+        ``{"pf": sha, "q": sha}`` of the model files (:data:`MODEL_KINDS`); enters the ids of the
+        MPC strategies.
+    """
+    shas = dict(model_sha256 or {})
+    base = _base_events(spec)
+    out: list[SweepScenario] = []
+    for i in range(spec.n_samples):
+        rand, params = sample_events(spec, i)
+        events = tuple(sorted(base + rand, key=lambda e: e.t_s))
+        for hour in spec.operating_points:
+            for strategy in spec.strategies:
+                kind = model_kind(strategy)
+                sha = shas.get(kind) if kind is not None else None
+                sid = scenario_id(sample=i, hour=hour, strategy=strategy,
+                                  duration_s=spec.duration_s, record_s=spec.record_s,
+                                  plant=spec.plant, events=events, model_sha256=sha)
+                out.append(SweepScenario(
+                    scenario_id=sid, sample=i, hour=hour, strategy=strategy,
+                    duration_s=spec.duration_s, record_s=spec.record_s, plant=spec.plant,
+                    events=events, params=dict(params), model_sha256=sha))
+    return out
