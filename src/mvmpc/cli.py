@@ -96,8 +96,11 @@ def _cmd_network(args: argparse.Namespace) -> int:
     return 0
 
 
-def _benchmark_model(path: str):
+def _benchmark_model(path: str, setup=None, net=None):
     """Load ``--model`` and check it fits the benchmark and the paper's MPC; UserError if not.
+
+    With ``setup`` and ``net`` (a user's net, ``--net``/``--config``) the model is checked
+    against those instead: their controlled buses, manipulated DGs, T, N and measured DGs.
 
     The model must be an mvmpc model file, identified on the benchmark network with the
     controller's sampling time (T = 2 s), for the controlled nodes and manipulated DGs of the
@@ -118,8 +121,10 @@ def _benchmark_model(path: str):
         model = ImpulseResponseModel.load(path)
     except ModelFileError as exc:
         raise UserError(str(exc)) from None
-    setup = control_setup()
-    net = benchmark_net("7am")
+    user = setup is not None
+    setup = setup or control_setup()
+    net = net if net is not None else benchmark_net("7am")
+    what = "this net's MPC (--net/--config)" if user else "the benchmark's MPC"
     where = f"model file {path!r}"
     try:
         model.check_compatible(
@@ -129,13 +134,13 @@ def _benchmark_model(path: str):
             network=network_label(net),
         )
     except ModelCompatibilityError as exc:
-        raise UserError(f"{where}: {exc} (the benchmark's MPC needs T = "
+        raise UserError(f"{where}: {exc} ({what} needs T = "
                         f"{setup.sampling_time_s:g} s on {network_label(net)!r})") from None
-    horizon = MPCConfig().prediction_horizon
+    horizon = setup.prediction_horizon if user else MPCConfig().prediction_horizon
     if model.M < horizon:
         raise UserError(f"{where}: M = {model.M} impulse-response coefficients; the paper's MPC "
                         f"needs M >= the prediction horizon N = {horizon}")
-    dgs = [str(n) for n in net.sgen.name]
+    dgs = list(setup.measured_disturbance_dgs) if user else [str(n) for n in net.sgen.name]
     for name in model.disturbance_names:
         kind, _, dg = name.partition(":")
         if kind not in ("p_mw", "q_mvar") or dg not in dgs:
@@ -189,10 +194,30 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
 
 
+def _user_net(args: argparse.Namespace):
+    """``--net`` / ``--config`` as a CompareConfig, None for the benchmark; UserError if bad."""
+    if args.config and not args.net:
+        raise UserError("--config needs --net (the pandapower JSON net it configures)")
+    if not args.net:
+        return None
+    from mvmpc.network.io import NetworkFileError
+    from mvmpc.network.user_config import ConfigError
+    from mvmpc.scenarios.compare_config import load_compare_config
+
+    try:
+        return load_compare_config(args.config, args.net)
+    except (ConfigError, NetworkFileError) as exc:
+        raise UserError(str(exc)) from None
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from mvmpc.scenarios.compare import compare
 
-    model = _benchmark_model(args.model) if args.model else None
+    cc = _user_net(args)
+    if cc is None:
+        model = _benchmark_model(args.model) if args.model else None
+    else:
+        model = _benchmark_model(args.model, cc.setup, cc.net) if args.model else None
     _out_dir(args.out)
     bar = _progress_bar(None, "compare")
 
@@ -201,15 +226,68 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         bar.update(1)
 
     try:
-        result = compare(args.out, model=model, quick=args.quick, progress=note)
+        if cc is None:
+            result = compare(args.out, model=model, quick=args.quick, progress=note)
+        else:
+            result = compare(args.out, model=model, quick=args.quick, progress=note,
+                             net=cc.net, setup=cc.setup, runs=cc.runs, source=cc.source())
     except ValueError as exc:
         bar.close()
         raise UserError(str(exc)) from None
     bar.close()
     print(result["statement"])
-    print(f"results in {args.out}/ (compare.md, compare.csv, kpis_*.png, n18_*.png) after "
-          f"{result['wall_s']:.0f} s")
+    figs = "n18_*.png" if cc is None else "worst_*.png"
+    print(f"results in {args.out}/ (compare.md, compare.csv, kpis_*.png, {figs}, report.html) "
+          f"after {result['wall_s']:.0f} s")
     return 0
+
+
+def _cmd_day(args: argparse.Namespace) -> int:
+    from mvmpc.scenarios.compare import STRATEGIES
+    from mvmpc.scenarios.day import DAY_STRATEGIES, run_days
+    from mvmpc.scenarios.day_profile import DayProfileConfig
+
+    names = DAY_STRATEGIES
+    if args.strategies:
+        names = tuple(s.strip() for s in args.strategies.split(",") if s.strip())
+        unknown = [s for s in names if s not in STRATEGIES]
+        if unknown or not names:
+            raise UserError(f"--strategies: unknown {unknown or args.strategies!r}; choose from "
+                            f"{', '.join(STRATEGIES)}")
+    try:
+        cfg = DayProfileConfig(seed=args.seed, hours=args.hours_of_day, start_h=args.start_h)
+    except ValueError as exc:
+        raise UserError(f"--seed/--hours-of-day/--start-h: {exc}") from None
+    _out_dir(args.out)
+    bar = _progress_bar(None, "day")
+
+    def note(label: str) -> None:
+        bar.set_postfix_str(label)
+        bar.update(1)
+
+    try:
+        result = run_days(args.out, names, cfg, progress=note)
+    except ValueError as exc:
+        bar.close()
+        raise UserError(str(exc)) from None
+    bar.close()
+    try:
+        from mvmpc.report.html import write_html_report
+
+        write_html_report(args.out)
+    except Exception as exc:  # the results are written; a failed page is reported, not fatal
+        print(f"mvmpc day: report.html not written: {type(exc).__name__}: {exc}",
+              file=sys.stderr)
+    for r in result["rows"]:
+        print(f"{r['strategy']:<14s} {r['status']:<6s} outside {r['time_outside_s']:7.0f} s  "
+              f"violation {r['violation_energy_pus']:9.3f} p.u.s  V {r['v_min_pu']:.4f}-"
+              f"{r['v_max_pu']:.4f}  taps {r['tap_operations']:3d}  "
+              f"wall {r['wall_s']:5.1f} s")
+    for name, f in result["failures"].items():
+        print(f"{name} FAILED: {f.get('error')}", file=sys.stderr)
+    print(f"results in {args.out}/ (day_kpis.csv, day.json, day.png, report.html, one folder "
+          f"per strategy) after {result['wall_s']:.0f} s")
+    return 1 if result["status"] != "complete" else 0
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -223,16 +301,58 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_identify(args: argparse.Namespace) -> int:
-    from mvmpc.identification.run import identify_benchmark
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from mvmpc.scenarios.sweep import sweep
+    from mvmpc.scenarios.sweep_spec import SweepSpecError, load_sweep_spec
 
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers must be an integer >= 1, got {args.workers}")
+    if args.workers is not None and args.scheduler:
+        raise UserError("--workers and --scheduler exclude each other (the cluster at "
+                        "--scheduler brings its own workers)")
+    try:
+        load_sweep_spec(args.spec)
+    except SweepSpecError as exc:
+        raise UserError(str(exc)) from None
+    _out_dir(args.out)
+    try:
+        res = sweep(args.spec, args.out, scheduler=args.scheduler, n_workers=args.workers,
+                    force=args.force, progress=not args.no_progress,
+                    note=lambda label: print(f"sweep: {label}", file=sys.stderr))
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    except KeyboardInterrupt:
+        print(f"mvmpc: sweep interrupted; finished runs are kept in {args.out}/ "
+              "(kpis.parquet, runs/); run the same command again to finish", file=sys.stderr)
+        return 130
+    c = res.counts
+    print(f"{c['scenarios']} scenarios: {c['ok']} ok, {c['failed']} failed (plant), "
+          f"{c['error']} errors; {c['skipped']} already done, {c['submitted']} run in "
+          f"{res.timings['total_s']:.0f} s; results in {args.out}/ (kpis.parquet, sweep.json, "
+          "report.html)")
+    return 1 if c["error"] else 0
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from mvmpc.identification.run import identify_benchmark, identify_on_net
+
+    cc = _user_net(args)
+    if cc is not None and args.hour is not None:
+        raise UserError("--hour is for the benchmark; a --net has one operating point (the net "
+                        "as given)")
+    hour = args.hour or "7am"
     _out_file(args.out, "--out")
     try:
-        res = identify_benchmark(args.hour, method=args.method, validate=not args.no_validate)
+        if cc is None:
+            res = identify_benchmark(hour, method=args.method, validate=not args.no_validate)
+        else:
+            hour = "base"
+            res = identify_on_net(cc.net, hour, method=args.method, setup=cc.setup,
+                                  validate=not args.no_validate)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     path = res.model.save(args.out)
-    print(f"{res.model.method} model at {args.hour}: M = {res.model.M}, T = "
+    print(f"{res.model.method} model at {hour}: M = {res.model.M}, T = "
           f"{res.model.sampling_time_s} s, {res.model.ny} outputs, {res.model.nu} inputs, "
           f"{res.model.nd} measured disturbances ({res.wall_s:.1f} s) -> {path}")
     if res.validation is not None:
@@ -251,7 +371,22 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise UserError(f"--repeats must be an integer >= 1, got {args.repeats}")
     if args.steps < 1:
         raise UserError(f"--steps must be an integer >= 1, got {args.steps}")
-    if args.what == "scale":
+    if args.what == "day":
+        from mvmpc.bench.day import bench_day, format_bench_day
+
+        if not 0 < args.hours <= 48:
+            raise UserError(f"--hours must be in (0, 48], got {args.hours}")
+        result = bench_day(hours=args.hours,
+                           progress=lambda label: print(f"bench day: {label}", file=sys.stderr))
+        print(format_bench_day(result))
+    elif args.what == "sweep":
+        from mvmpc.bench.sweep import bench_sweep, format_bench_sweep
+
+        if args.samples < 1:
+            raise UserError(f"--samples must be an integer >= 1, got {args.samples}")
+        result = bench_sweep(n_samples=args.samples)
+        print(format_bench_sweep(result))
+    elif args.what == "scale":
         from mvmpc.bench.scale import bench_scale, format_bench_scale, plot_bench_scale
 
         sizes = tuple(int(x) for x in args.sizes.split(","))
@@ -326,24 +461,61 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_ = sub.add_parser("compare", help="the MPC against local laws and an OLTC relay")
     cmp_.add_argument("--out", required=True, help="output folder")
     cmp_.add_argument("--model", default=None, help="reuse an identified model (.npz)")
-    cmp_.add_argument("--quick", action="store_true", help="7am only, 200 s (a smoke run)")
+    cmp_.add_argument("--quick", action="store_true",
+                      help="7am only, 200 s (a smoke run); with --net: every run compressed "
+                           "to 200 s")
+    cmp_.add_argument("--net", default=None, metavar="FILE.json",
+                      help="a pandapower JSON net instead of the benchmark (docs/networks.md)")
+    cmp_.add_argument("--config", default=None, metavar="FILE.yaml",
+                      help="with --net: controlled buses, DGs, band, runs (default: automatic)")
     cmp_.set_defaults(func=_cmd_compare)
 
+    day = sub.add_parser("day", help="24 hours in closed loop on the quasi-static plant, "
+                                     "every strategy (docs/day.md)")
+    day.add_argument("--out", required=True, help="output folder")
+    day.add_argument("--strategies", default=None,
+                     help="comma-separated strategies (default: no_control, cosphi_p, "
+                          "qu_ieee1547, mpc_paper, mpc_q_best, mpc_scheduled)")
+    day.add_argument("--seed", type=int, default=0, help="seed of the profile noise")
+    day.add_argument("--hours-of-day", type=float, default=24.0,
+                     help="length of the run (h, default 24)")
+    day.add_argument("--start-h", type=float, default=0.0,
+                     help="time of day at the start (h, default 0 = midnight)")
+    day.set_defaults(func=_cmd_day)
+
     rpt = sub.add_parser("report", help="write DIR/report.html (self-contained, opens offline)")
-    rpt.add_argument("dir", help="output folder of reproduce or simulate")
+    rpt.add_argument("dir", help="output folder of reproduce, compare, simulate, day or sweep")
     rpt.add_argument("--instant", type=float, default=None,
                      help="time (s) at which the network diagram is coloured (default: the end)")
     rpt.set_defaults(func=_cmd_report)
 
+    swp = sub.add_parser("sweep", help="many closed-loop scenarios in parallel (Dask)")
+    swp.add_argument("spec", help="sweep file (YAML, see docs/sweeps.md)")
+    swp.add_argument("--out", required=True, help="sweep folder (re-runs skip finished runs)")
+    swp.add_argument("--workers", type=int, default=None,
+                     help="worker processes of the local Dask cluster (default: the cores)")
+    swp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="use the Dask scheduler at ADDRESS instead of a local cluster")
+    swp.add_argument("--force", action="store_true",
+                     help="run every scenario again and re-identify the models")
+    swp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    swp.set_defaults(func=_cmd_sweep)
+
     ide = sub.add_parser("identify", help="identify the impulse-response model on the plant")
-    ide.add_argument("--hour", default="7am", choices=["1am", "7am", "1pm", "7pm"])
+    ide.add_argument("--hour", default=None, choices=["1am", "7am", "1pm", "7pm"],
+                     help="benchmark operating point (default 7am)")
+    ide.add_argument("--net", default=None, metavar="FILE.json",
+                     help="a pandapower JSON net instead of the benchmark (docs/networks.md)")
+    ide.add_argument("--config", default=None, metavar="FILE.yaml",
+                     help="with --net: controlled buses, DGs, T, M (default: automatic)")
     ide.add_argument("--method", default="step", choices=["step", "fir"])
     ide.add_argument("--out", required=True, help="model file to write (.npz)")
     ide.add_argument("--no-validate", action="store_true", help="skip the held-out experiment")
     ide.set_defaults(func=_cmd_identify)
 
     ben = sub.add_parser("bench", help="speed benchmarks against named baselines")
-    ben.add_argument("what", choices=["plant", "control", "scale"])
+    ben.add_argument("what", choices=["plant", "control", "scale", "sweep", "day"])
+    ben.add_argument("--hours", type=float, default=24.0, help="day: length of the day (h)")
     ben.add_argument("--sizes", default="2,8,32",
                      help="scale: feeder counts of the replicated benchmark (even numbers)")
     ben.add_argument("--plot", default=None, help="scale: log-log plot file (.png)")
@@ -351,6 +523,8 @@ def build_parser() -> argparse.ArgumentParser:
     ben.add_argument("--repeats", type=int, default=1, help="plant: repetitions (median)")
     ben.add_argument("--no-andes", action="store_true", help="plant: skip the ANDES baseline")
     ben.add_argument("--steps", type=int, default=600, help="control: MPC steps to time")
+    ben.add_argument("--samples", type=int, default=12,
+                     help="sweep: Monte Carlo samples (x 2 strategies) per mode")
     ben.add_argument("--cvxpy-solver", default="CLARABEL",
                      help="control: solver behind the cvxpy baseline (CLARABEL is accurate here; "
                           "OSQP is faster but inaccurate at these tolerances)")

@@ -1853,6 +1853,11 @@ def write_html_report(run_dir: str | Path, *, instant_s: float | None = None) ->
     """
     folder = Path(run_dir)
     if (folder.is_dir() and not (folder / SUMMARY_FILE).is_file()
+            and ((folder / "sweep.json").is_file() or (folder / "kpis.parquet").is_file())):
+        from mvmpc.report.sweep_html import write_sweep_report  # a sweep folder (mvmpc sweep)
+
+        return write_sweep_report(folder, instant_s=instant_s)
+    if (folder.is_dir() and not (folder / SUMMARY_FILE).is_file()
             and (folder / COMPARE_CSV).is_file()):
         if instant_s is not None:
             raise ValueError(f"{folder}: a comparison page has no network diagram, so "
@@ -1931,7 +1936,8 @@ def write_html_report(run_dir: str | Path, *, instant_s: float | None = None) ->
                          f"{body}</section>")
 
     if out.kind == "reproduce":
-        title = "mvmpc reproduction of Farina et al."
+        # a summary.json may name itself (``mvmpc day`` writes this layout too)
+        title = str((out.summary or {}).get("title") or "mvmpc reproduction of Farina et al.")
         sub = (f"MPC of voltage profiles in MV networks with distributed generation — "
                f"{len(out.runs)} closed-loop runs from <code>{_esc(folder.resolve())}</code>")
     else:
