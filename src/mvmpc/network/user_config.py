@@ -22,7 +22,6 @@ import copy
 import hashlib
 import math
 import os
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,13 +29,14 @@ from typing import Annotated, Any, Literal, NoReturn
 
 import numpy as np
 import pandapower as pp
-import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
 from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.network.io import NetworkFileError, load_net, validate_net
+from mvmpc.yaml_files import parse_yaml as _parse_yaml
+from mvmpc.yaml_files import read_yaml_file
 
 __all__ = [
     "AUTO_MANIPULATED_SHARE",
@@ -265,49 +265,13 @@ class UserConfig:
 
 
 # ----------------------------------------------------------------------------- YAML
-class _Loader(yaml.SafeLoader):
-    """Safe YAML loader that reads ``1e3`` as a number (YAML 1.2) and refuses duplicate keys."""
-
-
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
-
-
-def _construct_mapping(loader: _Loader, node: yaml.MappingNode, deep: bool = False) -> dict:
-    loader.flatten_mapping(node)
-    out: dict = {}
-    for key_node, value_node in node.value:
-        key = loader.construct_object(key_node, deep=True)
-        try:
-            hash(key)
-        except TypeError:
-            raise yaml.constructor.ConstructorError(
-                None, None, "a mapping key must be a plain value", key_node.start_mark) from None
-        if key in out:
-            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}",
-                                                    key_node.start_mark)
-        out[key] = loader.construct_object(value_node, deep=deep)
-    return out
-
-
-_Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+def _config_error(message: str, label: str) -> ConfigError:
+    return ConfigError(message, path=label)
 
 
 def parse_yaml(text: str, label: str) -> Any:
     """Parse YAML text safely; :class:`ConfigError` naming ``label`` if malformed."""
-    try:
-        return yaml.load(text, Loader=_Loader)  # a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{label}: malformed YAML{where}: {problem}", path=label) from None
-    except RecursionError:
-        raise ConfigError(f"{label}: malformed YAML: nested too deeply", path=label) from None
-
+    return _parse_yaml(text, label, _config_error)
 
 # ----------------------------------------------------------------------------- messages
 def _short(v: Any, n: int = 60) -> str:
@@ -771,16 +735,7 @@ def load_control_config(path: str | os.PathLike[str], net: pp.pandapowerNet | st
         If ``net`` is a file that cannot be used.
     """
     label = str(path)
-    try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"{label}: cannot read the configuration file: "
-                          f"{exc.strerror or type(exc).__name__}", path=label) from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{label}: not UTF-8 text (byte {exc.start})", path=label) from None
-    data = parse_yaml(text, label)
+    data, raw = read_yaml_file(path, "configuration file", _config_error)
     filled: list[str] = []
     if isinstance(net, str | os.PathLike):
         pf = DEFAULT_RATING_PF

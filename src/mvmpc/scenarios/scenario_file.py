@@ -17,7 +17,6 @@ from __future__ import annotations
 import copy
 import hashlib
 import math
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cache
@@ -25,7 +24,6 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, NoReturn
 
 import pandapower as pp
-import yaml
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -56,6 +54,7 @@ from mvmpc.plant.events import (
     LoadSet,
     TapCommand,
 )
+from mvmpc.yaml_files import read_yaml_file
 
 __all__ = [
     "EVENT_TYPES",
@@ -516,50 +515,8 @@ class Scenario:
         return "<scenario>" if self.path is None else str(self.path)
 
 
-# ----------------------------------------------------------------------------- YAML reading
-class _Loader(yaml.SafeLoader):
-    """Safe YAML loader that reads ``1e3`` as a number (YAML 1.2) and refuses duplicate keys."""
-
-
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
-
-
-def _construct_mapping(loader: _Loader, node: yaml.MappingNode, deep: bool = False) -> dict:
-    loader.flatten_mapping(node)
-    out: dict = {}
-    for key_node, value_node in node.value:
-        key = loader.construct_object(key_node, deep=True)
-        try:
-            hash(key)
-        except TypeError:
-            raise yaml.constructor.ConstructorError(
-                None, None, "a mapping key must be a plain value", key_node.start_mark
-            ) from None
-        if key in out:
-            raise yaml.constructor.ConstructorError(
-                None, None, f"duplicate key {key!r}", key_node.start_mark
-            )
-        out[key] = loader.construct_object(value_node, deep=deep)
-    return out
-
-
-_Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
-
-
-def _parse_yaml(text: str, label: str) -> Any:
-    try:
-        return yaml.load(text, Loader=_Loader)  # a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ScenarioError(f"{label}: malformed YAML{where}: {problem}", path=label) from None
-    except RecursionError:
-        raise ScenarioError(f"{label}: malformed YAML: nested too deeply", path=label) from None
+def _scenario_error(message: str, label: str) -> ScenarioError:
+    return ScenarioError(message, path=label)
 
 
 # ----------------------------------------------------------------------------- error messages
@@ -827,17 +784,7 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     label = str(path)
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
-        raise ScenarioError(f"{label}: cannot read the scenario file: {reason}",
-                            path=label) from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(f"{label}: not UTF-8 text (byte {exc.start})", path=label) from None
-    data = _parse_yaml(text, label)
+    data, raw = read_yaml_file(p, "scenario file", _scenario_error)
     return scenario_from_mapping(
         data, base_dir=p.resolve().parent, label=label, path=p.resolve(),
         sha256=hashlib.sha256(raw).hexdigest(),

@@ -61,9 +61,9 @@ from mvmpc.scenarios.scenario_file import (
     HourName,
     _error_message,
     _Model,
-    _parse_yaml,
     _range,
 )
+from mvmpc.yaml_files import read_yaml_file
 
 __all__ = [
     "DISTURBANCE_KINDS",
@@ -461,22 +461,10 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         distribution out of range, or a name the benchmark does not have; the message names the
         file and the field.
     """
-    from mvmpc.scenarios.scenario_file import ScenarioError
 
     label = str(path)
-    try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise SweepSpecError(f"{label}: cannot read the sweep file: "
-                             f"{exc.strerror or type(exc).__name__}", path=label) from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise SweepSpecError(f"{label}: not UTF-8 text (byte {exc.start})", path=label) from None
-    try:
-        data = _parse_yaml(text, label)
-    except ScenarioError as exc:
-        raise SweepSpecError(str(exc), path=label) from None
+    data, _ = read_yaml_file(path, "sweep file",
+                             lambda message, lab: SweepSpecError(message, path=lab))
     return sweep_spec_from_mapping(data, label=label)
 
 
