@@ -157,7 +157,7 @@ def _progress_bar(total: int | None, desc: str):
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from mvmpc.identification.model import ModelFileError
-    from mvmpc.scenarios.reproduce import ReproductionPlan, reproduce, short_plan
+    from mvmpc.studies.reproduce import ReproductionPlan, reproduce, short_plan
 
     if args.model:
         _benchmark_model(args.model)
@@ -202,7 +202,7 @@ def _user_net(args: argparse.Namespace):
         return None
     from mvmpc.network.io import NetworkFileError
     from mvmpc.network.user_config import ConfigError
-    from mvmpc.scenarios.compare_config import load_compare_config
+    from mvmpc.studies.compare_config import load_compare_config
 
     try:
         return load_compare_config(args.config, args.net)
@@ -211,7 +211,7 @@ def _user_net(args: argparse.Namespace):
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from mvmpc.scenarios.compare import compare
+    from mvmpc.studies.compare import compare
 
     cc = _user_net(args)
     if cc is None:
@@ -243,9 +243,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_day(args: argparse.Namespace) -> int:
-    from mvmpc.scenarios.compare import STRATEGIES
-    from mvmpc.scenarios.day import DAY_STRATEGIES, run_days
     from mvmpc.scenarios.day_profile import DayProfileConfig
+    from mvmpc.studies.compare import STRATEGIES
+    from mvmpc.studies.day import DAY_STRATEGIES, run_days
 
     names = DAY_STRATEGIES
     if args.strategies:
@@ -302,8 +302,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from mvmpc.scenarios.sweep import sweep
-    from mvmpc.scenarios.sweep_spec import SweepSpecError, load_sweep_spec
+    from mvmpc.studies.sweep import sweep
+    from mvmpc.studies.sweep_spec import SweepSpecError, load_sweep_spec
 
     if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers must be an integer >= 1, got {args.workers}")

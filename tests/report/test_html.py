@@ -38,7 +38,7 @@ from mvmpc.report.html import (
     write_html_report,
 )
 from mvmpc.report.kpis import run_kpis
-from mvmpc.scenarios.compare import CSV_COLUMNS, TRACE_COLUMNS, compare, verdict
+from mvmpc.studies.compare import CSV_COLUMNS, TRACE_COLUMNS, compare, verdict
 
 SETUP = control_setup()
 ROOT = Path(__file__).resolve().parents[2]

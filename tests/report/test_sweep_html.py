@@ -14,7 +14,7 @@ import pytest
 from mvmpc.cli import main
 from mvmpc.report.html import HTML_FILE, write_html_report
 from mvmpc.report.sweep_html import HOUR_CHARTS, SWEEP_CHARTS, SWEEP_SECTIONS
-from mvmpc.scenarios.sweep import ID_COLUMNS, KPI_COLUMNS, KPIS_FILE, SWEEP_JSON
+from mvmpc.studies.sweep import ID_COLUMNS, KPI_COLUMNS, KPIS_FILE, SWEEP_JSON
 
 STRATEGIES = ["qu_eu", "mpc_exact", "no_control"]
 HOURS = ["7am", "1pm"]

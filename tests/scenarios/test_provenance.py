@@ -8,10 +8,10 @@ import json
 import pandas as pd
 import pytest
 
-import mvmpc.scenarios.reproduce as rep
+import mvmpc.studies.reproduce as rep
 from mvmpc.identification.run import identify_benchmark
 from mvmpc.scenarios.provenance import provenance, write_json_atomic
-from mvmpc.scenarios.reproduce import ReproductionPlan, reproduce
+from mvmpc.studies.reproduce import ReproductionPlan, reproduce
 
 # wall-clock columns of the recording and wall-time KPIs: the only things allowed to differ
 WALL_COLUMNS = ("qp_time_s", "step_time_s")
@@ -125,7 +125,7 @@ def test_a_crash_in_one_run_does_not_stop_the_others(tmp_path, model_file, monke
 
 
 def test_compare_records_progress_crashes_and_interrupts(tmp_path, monkeypatch):
-    import mvmpc.scenarios.compare as cmp
+    import mvmpc.studies.compare as cmp
 
     real = cmp.run_controller
     calls = []

@@ -5,9 +5,9 @@ with seed 0, 43,200 control steps for 24 h at T = 2 s):
 
 1. **plant alone** (the baseline): the :class:`~mvmpc.plant.quasi_static.QuasiStaticPlant` built
    as :func:`~mvmpc.scenarios.closed_loop.run_controller` builds it, driven by the profile
-   (:class:`~mvmpc.scenarios.day.ProfileDrive`) and measured at the 32 MV buses every 2 s, no
+   (:class:`~mvmpc.studies.day.ProfileDrive`) and measured at the 32 MV buses every 2 s, no
    controller, no recording: the least any closed loop on this plant can cost.
-2. **closed loop** per strategy: :func:`mvmpc.scenarios.day.run_day` (plant, drive, controller,
+2. **closed loop** per strategy: :func:`mvmpc.studies.day.run_day` (plant, drive, controller,
    reference updates, losses, recording every 2 s, frame built at the end, KPIs excluded), its
    ``ClosedLoopResult.wall_s``; reported in seconds, steps per second and as the ratio to (1).
    The target of issue 6 is under 60 s for the MPC strategies.
@@ -31,10 +31,10 @@ from mvmpc.network import control_setup
 from mvmpc.plant import Plant
 from mvmpc.plant.quasi_static import QuasiStaticPlant
 from mvmpc.scenarios.closed_loop import ClosedLoopSpec
-from mvmpc.scenarios.day import RECORDED_BUSES, ProfileDrive, prepare_day, run_day
 from mvmpc.scenarios.day_profile import DayProfileConfig, build_day_profile
 from mvmpc.scenarios.provenance import package_versions
 from mvmpc.signals import Setpoints
+from mvmpc.studies.day import RECORDED_BUSES, ProfileDrive, prepare_day, run_day
 
 __all__ = ["BENCH_DAY_STRATEGIES", "bench_day", "format_bench_day"]
 
@@ -84,7 +84,7 @@ def bench_day(
     hours : float
         Length of the day (h, from midnight).
     strategies : sequence of str
-        Strategies to time (names of :data:`mvmpc.scenarios.compare.STRATEGIES`).
+        Strategies to time (names of :data:`mvmpc.studies.compare.STRATEGIES`).
     seed : int
         Profile seed.
     rms_slice_s : float or None

@@ -7,9 +7,9 @@ sample, a local law and the exact-penalty MPC) once per mode, each into its own 
 and copied into the other folders, so no mode pays for identification. Per mode it reports:
 
 * ``warmup_s``: the workers' start-up before the first task (imports, benchmark nets, numba
-  kernels loaded from their cache; :func:`~mvmpc.scenarios.sweep.warm_worker`);
+  kernels loaded from their cache; :func:`~mvmpc.studies.sweep.warm_worker`);
 * ``run_s``: from the first task handed out to the last result (the steady-state throughput);
-* ``total_s``: the whole :func:`~mvmpc.scenarios.sweep.sweep` call (spec, OPF references, cluster
+* ``total_s``: the whole :func:`~mvmpc.studies.sweep.sweep` call (spec, OPF references, cluster
   start, run, writing the folder and ``report.html``);
 * scenarios per minute over both, and the ratio of each mode's ``run_s`` throughput to the
   1-worker Dask run's (the named baseline, measured in the same process);
@@ -30,8 +30,8 @@ from typing import Any
 
 import pandas as pd
 
-from mvmpc.scenarios.sweep import KPIS_FILE, VOLATILE_COLUMNS, sweep
-from mvmpc.scenarios.sweep_spec import MODEL_KINDS, SweepSpec, sweep_spec_from_mapping
+from mvmpc.studies.sweep import KPIS_FILE, VOLATILE_COLUMNS, sweep
+from mvmpc.studies.sweep_spec import MODEL_KINDS, SweepSpec, sweep_spec_from_mapping
 
 __all__ = ["bench_spec", "bench_sweep", "format_bench_sweep"]
 

@@ -9,7 +9,7 @@ field's default and unit and the reasons behind the automatic choices are in ``d
 
 Layering: this module knows the network and the control set-up only. The ``runs`` section (the
 disturbances to compare, as plant events) is passed through unvalidated as
-:attr:`UserConfig.runs_raw` and validated in :mod:`mvmpc.scenarios.compare_config`, which needs
+:attr:`UserConfig.runs_raw` and validated in :mod:`mvmpc.studies.compare_config`, which needs
 the plant's event types.
 
 Every problem raises :class:`ConfigError` (a ``ValueError``) whose message names the file and the
@@ -200,7 +200,7 @@ class ControlConfigSpec(_Model):
     dg_rating: RatingRule = Field(default_factory=RatingRule)
     operating_point: OperatingPoint = Field(default_factory=OperatingPoint)
     oltc: str | None = "auto"
-    runs: Any = "auto"  # validated by mvmpc.scenarios.compare_config (plant events)
+    runs: Any = "auto"  # validated by mvmpc.studies.compare_config (plant events)
 
     def cross_field_problems(self) -> list[tuple[str, str]]:
         """Rules between fields (reported under the first field's name)."""

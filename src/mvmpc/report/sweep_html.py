@@ -43,7 +43,7 @@ from mvmpc.report.html import (
     _page,
     _strategy_colours,
 )
-from mvmpc.scenarios.sweep import (
+from mvmpc.scenarios.sweep_layout import (
     ID_COLUMNS,
     KPIS_FILE,
     RUNS_DIR,

@@ -21,7 +21,7 @@ How the day is driven
 
 Strategies (:data:`DAY_STRATEGIES`)
 -----------------------------------
-The factories of :func:`mvmpc.scenarios.compare.default_strategies` (any of its names works):
+The factories of :func:`mvmpc.studies.compare.default_strategies` (any of its names works):
 ``no_control``, ``cosphi_p``, ``qu_ieee1547`` (local laws on DG4-DG8), ``mpc_paper`` (the paper's
 MPC with its 7am model and the slack-driven OLTC logic), ``mpc_q_best`` (Q-mode MPC with move
 suppression and per-node slacks, 7am Q model) and ``mpc_scheduled`` (pf models at the four hours,
@@ -73,14 +73,6 @@ from mvmpc.control.scheduling import ScheduledMPCController
 from mvmpc.network import HOURS, benchmark_net, control_setup
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.scenarios.closed_loop import ClosedLoopResult, ClosedLoopSpec, run_controller
-from mvmpc.scenarios.compare import (
-    MPC_STRATEGIES,
-    STRATEGIES,
-    STRATEGY_LABELS,
-    CompareRun,
-    StrategyContext,
-    default_strategies,
-)
 from mvmpc.scenarios.day_profile import (
     HOUR_OF_DAY,
     DayProfile,
@@ -90,6 +82,14 @@ from mvmpc.scenarios.day_profile import (
 )
 from mvmpc.scenarios.provenance import provenance, write_json_atomic
 from mvmpc.signals import Measurement, Setpoints
+from mvmpc.studies.compare import (
+    MPC_STRATEGIES,
+    STRATEGIES,
+    STRATEGY_LABELS,
+    CompareRun,
+    StrategyContext,
+    default_strategies,
+)
 
 __all__ = [
     "DAY_STRATEGIES",
@@ -394,7 +394,7 @@ def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES,
     ----------
     profile : DayProfile
     strategies : sequence of str
-        Names of :data:`mvmpc.scenarios.compare.STRATEGIES`.
+        Names of :data:`mvmpc.studies.compare.STRATEGIES`.
     setup : ControlSetup, optional
     model : ImpulseResponseModel, optional
         The 7am pf model; default identified (step method, no validation).
@@ -513,7 +513,7 @@ def run_day(strategy: str, ctx: DayContext, *,
     Parameters
     ----------
     strategy : str
-        A name of :data:`mvmpc.scenarios.compare.STRATEGIES` (or a label for ``factory``).
+        A name of :data:`mvmpc.studies.compare.STRATEGIES` (or a label for ``factory``).
     ctx : DayContext
         From :func:`prepare_day` with ``strategy`` among its strategies.
     factory : callable, optional

@@ -1,4 +1,4 @@
-"""Run a sweep (:mod:`mvmpc.scenarios.sweep_spec`) in parallel on Dask and collect per-run KPIs.
+"""Run a sweep (:mod:`mvmpc.studies.sweep_spec`) in parallel on Dask and collect per-run KPIs.
 
 :func:`sweep` expands the spec into scenarios (sample × operating point × strategy), skips those
 that already have an ``ok`` result in the folder, identifies the models it needs once on the
@@ -60,7 +60,16 @@ import pandas as pd
 
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.scenarios.provenance import file_sha256, provenance, write_json_atomic
-from mvmpc.scenarios.sweep_spec import (
+from mvmpc.scenarios.sweep_layout import (
+    ID_COLUMNS,
+    KPI_COLUMNS,
+    KPIS_FILE,
+    RUNS_DIR,
+    STATUS_COLUMNS,
+    SWEEP_JSON,
+    VOLATILE_COLUMNS,
+)
+from mvmpc.studies.sweep_spec import (
     MODEL_KINDS,
     SweepScenario,
     SweepSpec,
@@ -83,32 +92,6 @@ __all__ = [
     "warm_worker",
 ]
 
-KPIS_FILE = "kpis.parquet"
-SWEEP_JSON = "sweep.json"
-RUNS_DIR = "runs"
-
-ID_COLUMNS: tuple[str, ...] = (
-    "scenario_id", "sweep", "sample", "hour", "strategy", "seed", "plant", "duration_s",
-)
-"""Columns that say which scenario a row is."""
-
-KPI_COLUMNS: tuple[str, ...] = (
-    "violation_integral_pus", "violation_integral_ctrl_pus", "time_outside_s",
-    "time_outside_strict_s", "max_violation_pu", "max_abs_dev_pu", "v_max_pu", "v_min_pu",
-    "n18_max_pu", "n18_final_pu", "tap_operations", "losses_mwh", "dg_q_energy_mvarh",
-    "slack_time_s", "osc_reversals", "pf_tv", "fallbacks", "sim_end_s",
-)
-"""The KPIs of a run, as :mod:`mvmpc.scenarios.compare` defines them (all MV buses N02-N32), plus
-``sim_end_s``: the simulated time reached (s; shorter than the run when the plant failed)."""
-
-VOLATILE_COLUMNS: tuple[str, ...] = (
-    "wallclock_run_s", "wallclock_step_median_us", "wallclock_task_s", "worker", "finished_utc",
-)
-"""Columns that depend on the machine and the schedule, not on the scenario: wall time of the
-closed loop (s), median controller step (µs), the whole task (s), the worker (host:pid) and when
-the result arrived. Every other column is deterministic."""
-
-STATUS_COLUMNS: tuple[str, ...] = ("status", "error_type", "error")
 
 _LOG = logging.getLogger(__name__)
 
@@ -126,13 +109,13 @@ class SharedInputs:
     ----------
     setup : ControlSetup
     models : dict
-        ``{"pf": model, "q": model}`` (:data:`~mvmpc.scenarios.sweep_spec.MODEL_KINDS`), only
+        ``{"pf": model, "q": model}`` (:data:`~mvmpc.studies.sweep_spec.MODEL_KINDS`), only
         those the sweep's strategies need.
     references, q_references : dict
         OPF references per hour (pf mode; Q mode over the capability for ``mpc_q*``).
     factories : mapping, optional
         Strategy factories that replace the defaults of
-        :func:`mvmpc.scenarios.compare.default_strategies` (tests; they must be picklable).
+        :func:`mvmpc.studies.compare.default_strategies` (tests; they must be picklable).
     """
 
     setup: ControlSetup
@@ -157,7 +140,7 @@ def warm_worker(hours: Sequence[str], plant_kind: str) -> float:
     before the tasks so that the throughput is not charged with each worker's start-up."""
     w0 = time.perf_counter()
     import mvmpc.scenarios.closed_loop
-    import mvmpc.scenarios.compare  # noqa: F401
+    import mvmpc.studies.compare  # noqa: F401
     from mvmpc.plant import Plant
     from mvmpc.plant.quasi_static import QuasiStaticPlant
 
@@ -183,8 +166,8 @@ def run_scenario(sc: SweepScenario, shared: SharedInputs) -> dict[str, Any]:
     try:
         from mvmpc.control.local_laws import dg_terminals
         from mvmpc.scenarios.closed_loop import ClosedLoopSpec, run_controller
-        from mvmpc.scenarios.compare import CommandLog, CompareRun, StrategyContext, kpi_row
-        from mvmpc.scenarios.compare import default_strategies as _defaults
+        from mvmpc.studies.compare import CommandLog, CompareRun, StrategyContext, kpi_row
+        from mvmpc.studies.compare import default_strategies as _defaults
 
         factories = _defaults()
         if shared.factories:
@@ -407,7 +390,7 @@ def sweep(
     Parameters
     ----------
     spec : SweepSpec or path
-        The sweep, or its YAML file (:func:`~mvmpc.scenarios.sweep_spec.load_sweep_spec`).
+        The sweep, or its YAML file (:func:`~mvmpc.studies.sweep_spec.load_sweep_spec`).
     out_dir : path
         The sweep folder (see the module docstring); created if needed.
     scheduler : str, optional

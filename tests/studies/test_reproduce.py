@@ -7,7 +7,7 @@ import pytest
 
 from mvmpc.cli import main
 from mvmpc.control.oltc import OLTCConfig
-from mvmpc.scenarios.reproduce import ReproductionPlan
+from mvmpc.studies.reproduce import ReproductionPlan
 
 
 @pytest.mark.slow

@@ -9,7 +9,7 @@ import pytest
 
 from mvmpc.plant.events import DGPowerStep, LoadDisconnect, LoadScale
 from mvmpc.scenarios.experiments import experiment1_events
-from mvmpc.scenarios.sweep_spec import (
+from mvmpc.studies.sweep_spec import (
     SWEEP_STRATEGIES,
     SweepSpecError,
     expand,

@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from mvmpc.cli import main
-from mvmpc.scenarios.sweep import (
+from mvmpc.studies.sweep import (
     KPI_COLUMNS,
     KPIS_FILE,
     RUNS_DIR,
@@ -21,7 +21,7 @@ from mvmpc.scenarios.sweep import (
     VOLATILE_COLUMNS,
     sweep,
 )
-from mvmpc.scenarios.sweep_spec import expand, sweep_spec_from_mapping
+from mvmpc.studies.sweep_spec import expand, sweep_spec_from_mapping
 
 pytestmark = pytest.mark.slow
 

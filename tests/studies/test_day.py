@@ -12,14 +12,14 @@ import pytest
 
 from mvmpc.cli import main
 from mvmpc.network import control_setup
-from mvmpc.scenarios.day import (
+from mvmpc.scenarios.day_profile import DayProfileConfig, build_day_profile
+from mvmpc.studies.day import (
     DayReferences,
     FollowDayReferences,
     day_kpis,
     prepare_day,
     run_day,
 )
-from mvmpc.scenarios.day_profile import DayProfileConfig, build_day_profile
 
 SETUP = control_setup()
 NODES, DGS = tuple(SETUP.controlled_nodes), tuple(SETUP.manipulated_dgs)

@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from mvmpc.cli import main
-from mvmpc.scenarios.compare_config import (
+from mvmpc.studies.compare_config import (
     auto_runs,
     compare_config_from_mapping,
     load_compare_config,

@@ -55,7 +55,6 @@ import numpy as np
 from pydantic import Discriminator, Field, Tag, ValidationError
 
 from mvmpc.plant.events import DGPowerStep, Event, LoadDisconnect, LoadScale
-from mvmpc.scenarios.compare import MPC_STRATEGIES, STRATEGIES
 from mvmpc.scenarios.experiments import experiment1_events, experiment2_events
 from mvmpc.scenarios.scenario_file import (
     HourName,
@@ -63,6 +62,7 @@ from mvmpc.scenarios.scenario_file import (
     _Model,
     _range,
 )
+from mvmpc.studies.compare import MPC_STRATEGIES, STRATEGIES
 from mvmpc.yaml_files import read_yaml_file
 
 __all__ = [
@@ -87,7 +87,7 @@ EXCLUDED_STRATEGIES: Mapping[str, str] = {
     "mpc_scheduled": "needs four identified models and builds the benchmark net at every hour "
                      "for every run (about 4 s of set-up per scenario); run it with mvmpc compare",
 }
-"""Strategies of :data:`mvmpc.scenarios.compare.STRATEGIES` a sweep does not offer, and why."""
+"""Strategies of :data:`mvmpc.studies.compare.STRATEGIES` a sweep does not offer, and why."""
 
 SWEEP_STRATEGIES: tuple[str, ...] = tuple(s for s in STRATEGIES if s not in EXCLUDED_STRATEGIES)
 """Strategies a sweep file may name."""

@@ -1,4 +1,4 @@
-"""The strategy comparison (mvmpc.scenarios.compare): files, columns, strategies, physics."""
+"""The strategy comparison (mvmpc.studies.compare): files, columns, strategies, physics."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mvmpc.scenarios.compare import (
+from mvmpc.studies.compare import (
     CSV_COLUMNS,
     LOCAL_STRATEGIES,
     MPC_STRATEGIES,
@@ -169,7 +169,7 @@ def test_verdict_reports_ties_separately():
 def test_explain_losses_names_the_winner_and_the_bus():
     import pandas as pd
 
-    from mvmpc.scenarios.compare import explain_losses
+    from mvmpc.studies.compare import explain_losses
 
     table = pd.DataFrame([
         {"strategy": "a", "run": "r", "violation_integral_pus": 1.0, "dg_q_energy_mvarh": 2.0,

@@ -260,7 +260,7 @@ def _finish(out: Path, summary: dict, results: dict[str, ClosedLoopResult], setu
         note("figures")
 
         def figs() -> None:
-            from mvmpc.scenarios.reproduce_figures import write_figures
+            from mvmpc.studies.reproduce_figures import write_figures
 
             write_figures(out, results, setup)
 
@@ -268,7 +268,7 @@ def _finish(out: Path, summary: dict, results: dict[str, ClosedLoopResult], setu
     note("report")
 
     def md() -> None:
-        from mvmpc.scenarios.reproduce_report import write_report
+        from mvmpc.studies.reproduce_report import write_report
 
         write_report(out, summary, results)
 

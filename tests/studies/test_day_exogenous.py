@@ -11,8 +11,8 @@ import pytest
 from mvmpc.network import benchmark_net
 from mvmpc.plant import LoadModel, Plant, PlantConfig
 from mvmpc.plant.quasi_static import QuasiStaticPlant
-from mvmpc.scenarios.day import ProfileDrive, day_net
 from mvmpc.scenarios.day_profile import DayProfileConfig, build_day_profile
+from mvmpc.studies.day import ProfileDrive, day_net
 
 CONST_POWER = PlantConfig(load_model=LoadModel(z_p=0.0, i_p=0.0, z_q=0.0, i_q=0.0))
 

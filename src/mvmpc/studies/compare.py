@@ -10,7 +10,7 @@ comparison: versions, date, runs, strategies and their settings, the verdict) an
 ``report.html`` (:func:`mvmpc.report.html.write_html_report`).
 
 ``compare(out, net=..., setup=..., runs=...)`` runs the same comparison on a user's pandapower net
-(``mvmpc compare --net FILE.json --config FILE.yaml``, :mod:`mvmpc.scenarios.compare_config`,
+(``mvmpc compare --net FILE.json --config FILE.yaml``, :mod:`mvmpc.studies.compare_config`,
 ``docs/networks.md``): one operating point ``base``, voltages assessed on its MV buses,
 ``worst_<run>.png`` (worst controlled bus) instead of the N18 overlays, and the strategies that do
 not apply (``mpc_scheduled``; ``relay`` without an OLTC) skipped with their reason.
@@ -1125,8 +1125,8 @@ def compare(
     setup : ControlSetup, optional
         With ``net``: required (its controlled buses, DGs, band, T, M, N, Nu).
     runs : sequence of CompareRun, optional
-        With ``net``: the runs (default :func:`mvmpc.scenarios.compare_config.auto_runs`);
-        ``quick`` compresses them to 200 s (:func:`~mvmpc.scenarios.compare_config.quick_runs`).
+        With ``net``: the runs (default :func:`mvmpc.studies.compare_config.auto_runs`);
+        ``quick`` compresses them to 200 s (:func:`~mvmpc.studies.compare_config.quick_runs`).
     source : mapping, optional
         What the net and the configuration came from (files, sha256, parsed content, automatic
         choices), recorded in ``compare.json`` (``network``) and the provenance.
@@ -1161,7 +1161,7 @@ def compare(
     skipped: dict[str, str] = {}
     oltc_ctx: dict[str, Any] = {}
     if foreign:
-        from mvmpc.scenarios.compare_config import OPERATING_POINT, auto_runs, quick_runs
+        from mvmpc.studies.compare_config import OPERATING_POINT, auto_runs, quick_runs
 
         if setup is None:
             raise ValueError("compare(net=...) needs setup=, the net's ControlSetup")

@@ -2,7 +2,7 @@
 
 :func:`load_compare_config` reads a net and a configuration file
 (:func:`mvmpc.network.user_config.load_control_config`) and turns the file's ``runs`` into
-:class:`~mvmpc.scenarios.compare.CompareRun` objects: a list of ``{name, duration_s, events}``
+:class:`~mvmpc.studies.compare.CompareRun` objects: a list of ``{name, duration_s, events}``
 whose events use the event syntax of the scenario files (``docs/scenarios.md``,
 :data:`mvmpc.scenarios.scenario_file.EventSpec`), or ``auto`` for :func:`auto_runs`, a Table-1-like
 sequence derived from the net. Problems raise :class:`~mvmpc.network.user_config.ConfigError`
@@ -34,8 +34,8 @@ from mvmpc.network.user_config import (
     read_net,
 )
 from mvmpc.plant.events import DGPowerStep, Event, LoadScale
-from mvmpc.scenarios.compare import CompareRun
 from mvmpc.scenarios.scenario_file import EVENT_TYPES, DGReferenceSpec, EventSpec, TapSpec
+from mvmpc.studies.compare import CompareRun
 
 __all__ = [
     "AUTO_DURATION_S",
