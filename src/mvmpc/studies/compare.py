@@ -865,10 +865,10 @@ def explain_losses(table: pd.DataFrame, frames: Mapping[str, Mapping[str, pd.Dat
     if out:
         out.append(
             "\nReading: the MPC keeps the voltages at the OPF's loss-minimising references, "
-            "close to 1.1 p.u. where the OPF puts them, and reacts to unmeasured disturbances "
-            "(the Table 1 DG steps) one sample later. A local law or relay that runs with a "
-            "permanent margin avoids the short overshoot after such a step; compare its losses "
-            "and tap operations above with the MPC's to see what the margin costs."
+            f"close to the upper limit {band[1]:g} p.u. where the OPF puts them, and reacts to "
+            "unmeasured disturbances (DG steps) one sample later. A local law or relay that "
+            "runs with a permanent margin avoids the short overshoot after such a step; compare "
+            "its losses and tap operations above with the MPC's to see what the margin costs."
         )
     return out
 
