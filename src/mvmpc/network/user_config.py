@@ -29,12 +29,24 @@ from typing import Annotated, Any, Literal, NoReturn
 
 import numpy as np
 import pandapower as pp
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, model_validator
 from pydantic_core import PydanticCustomError
 
 from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.network.io import NetworkFileError, load_net, validate_net
+from mvmpc.user_input import (
+    InputFileError,
+    StrictModel,
+    field_path,
+    in_range,
+    name_list,
+    pydantic_problem,
+    raise_problems,
+    short,
+    unique_names,
+    validate_mapping,
+)
 from mvmpc.yaml_files import parse_yaml as _parse_yaml
 from mvmpc.yaml_files import read_yaml_file
 
@@ -68,97 +80,33 @@ MV_KV_RANGE = (1.0, 36.0)
 :data:`mvmpc.control.opf.MV_KV_RANGE`, which ``network`` may not import)."""
 
 
-class ConfigError(ValueError):
+class ConfigError(InputFileError):
     """A control configuration cannot be used; the message names the file and the field.
 
-    Attributes
-    ----------
-    path : str
-        The configuration file as given (``"<config>"`` for a mapping).
-    field : str or None
-        Dotted path of the first offending field, None for file-level problems.
-    problems : list of (str, str)
-        Every problem found, as (field, message) pairs.
+    ``path`` is the configuration file as given (``"<config>"`` for a mapping), ``field`` the
+    dotted path of the first offending field (None for file-level problems), ``problems`` every
+    (field, message) pair found (see :class:`~mvmpc.user_input.InputFileError`).
     """
-
-    def __init__(self, message: str, *, path: str, field: str | None = None,
-                 problems: list[tuple[str, str]] | None = None) -> None:
-        super().__init__(message)
-        self.path = path
-        self.field = field
-        self.problems = list(problems or ([] if field is None else [(field, message)]))
 
 
 # ----------------------------------------------------------------------------- value types
-def _range(lo: float | None, hi: float | None, *, lo_open: bool = False, hi_open: bool = False,
-           what: str = "") -> AfterValidator:
-    def check(v: float) -> float:
-        bad = ((lo is not None and (v <= lo if lo_open else v < lo))
-               or (hi is not None and (v >= hi if hi_open else v > hi)))
-        if bad:
-            left = "(" if lo_open or lo is None else "["
-            right = ")" if hi_open or hi is None else "]"
-            a = "-inf" if lo is None else f"{lo:g}"
-            b = "inf" if hi is None else f"{hi:g}"
-            raise PydanticCustomError(
-                "out_of_range", "must be in {interval}{extra}, got {value}",
-                {"interval": f"{left}{a}, {b}{right}", "extra": f" {what}" if what else "",
-                 "value": v})
-        return v
-
-    return AfterValidator(check)
+Names = Annotated[list[str], unique_names(
+    empty_message="must name at least one element, or be 'auto'")]
+NamesOrNone = Annotated[list[str], unique_names(allow_empty=True)]
+VoltagePU = Annotated[float, in_range(0.5, 1.5, lo_open=True, hi_open=True, what="p.u.")]
+PowerFactor = Annotated[float, in_range(0.0, 1.0, lo_open=True, what="(absorbing power factor)")]
+PositiveSeconds = Annotated[float, in_range(0.0, None, lo_open=True, what="s")]
+PositiveInt = Annotated[int, in_range(1, None)]
+Scale = Annotated[float, in_range(0.0, 10.0, what="(factor)")]
 
 
-def _non_empty_unique(v: list[str]) -> list[str]:
-    if not v:
-        raise PydanticCustomError("empty_list", "must name at least one element, or be 'auto'")
-    seen: set[str] = set()
-    for x in v:
-        if x in seen:
-            raise PydanticCustomError("duplicate", "{name} is listed twice", {"name": repr(x)})
-        seen.add(x)
-    return v
-
-
-def _unique(v: list[str]) -> list[str]:
-    return _non_empty_unique(v) if v else v
-
-
-Names = Annotated[list[str], AfterValidator(_non_empty_unique)]
-NamesOrNone = Annotated[list[str], AfterValidator(_unique)]
-VoltagePU = Annotated[float, _range(0.5, 1.5, lo_open=True, hi_open=True, what="p.u.")]
-PowerFactor = Annotated[float, _range(0.0, 1.0, lo_open=True, what="(absorbing power factor)")]
-PositiveSeconds = Annotated[float, _range(0.0, None, lo_open=True, what="s")]
-PositiveInt = Annotated[int, _range(1, None)]
-Scale = Annotated[float, _range(0.0, 10.0, what="(factor)")]
-
-
-class _Model(BaseModel):
-    """Strict types, no unknown fields, no NaN or infinity, immutable."""
-
-    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, frozen=True,
-                              validate_default=True)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _no_unknown_fields(cls, data: Any) -> Any:
-        if isinstance(data, Mapping):
-            unknown = [k for k in data if k not in cls.model_fields]
-            if unknown:
-                raise PydanticCustomError(
-                    "unknown_field", "unknown field {name}; allowed here: {allowed}",
-                    {"name": repr(unknown[0]), "allowed": ", ".join(cls.model_fields),
-                     "field": str(unknown[0])})
-        return data
-
-
-class RatingRule(_Model):
+class RatingRule(StrictModel):
     """How DGs without a rating get one: ``sn_mva = |p_mw| * scaling / power_factor``."""
 
     power_factor: PowerFactor = DEFAULT_RATING_PF
 
 
-class OperatingPoint(_Model):
+class OperatingPoint(StrictModel):
     """What-if scaling of the net's operating point (both factors in [0, 10])."""
 
     loads: Scale = Field(default=1.0, description="factor on every load's p_mw and q_mvar")
@@ -166,7 +114,7 @@ class OperatingPoint(_Model):
                                                 "(installed capacity scaled with the output)")
 
 
-class Horizons(_Model):
+class Horizons(StrictModel):
     """Sampling time and horizons of the identification and the MPC (the paper's by default)."""
 
     sampling_time_s: PositiveSeconds = 2.0
@@ -186,14 +134,16 @@ class Horizons(_Model):
         return self
 
 
-class ControlConfigSpec(_Model):
+class ControlConfigSpec(StrictModel):
     """The content of a control configuration file (``docs/networks.md``)."""
 
     description: str = ""
     manipulated_dgs: Literal["auto"] | Names = "auto"
     measured_disturbance_dgs: Literal["auto"] | NamesOrNone = "auto"
     controlled_buses: Literal["auto"] | Names = "auto"
-    band_pu: Annotated[list[VoltagePU], Field(min_length=2, max_length=2)] = [0.9, 1.1]
+    # Field(default=...): ruff does not see through StrictModel that pydantic copies the list
+    band_pu: Annotated[list[VoltagePU], Field(min_length=2, max_length=2)] = Field(
+        default=[0.9, 1.1])
     pf_min: PowerFactor = 0.6
     pf_max: PowerFactor = 1.0
     horizons: Horizons = Field(default_factory=Horizons)
@@ -265,55 +215,27 @@ class UserConfig:
 
 
 # ----------------------------------------------------------------------------- YAML
-def _config_error(message: str, label: str) -> ConfigError:
-    return ConfigError(message, path=label)
-
-
 def parse_yaml(text: str, label: str) -> Any:
     """Parse YAML text safely; :class:`ConfigError` naming ``label`` if malformed."""
-    return _parse_yaml(text, label, _config_error)
+    return _parse_yaml(text, label, ConfigError.for_file)
 
 # ----------------------------------------------------------------------------- messages
-def _short(v: Any, n: int = 60) -> str:
-    r = repr(v)
-    return r if len(r) <= n else r[: n - 3] + "..."
-
-
-def _dotted(parts: Sequence[Any]) -> str:
-    s = ""
-    for c in parts:
-        if isinstance(c, int):
-            s += f"[{c}]"
-        else:
-            s += ("." if s else "") + str(c)
-    return s or "(top level)"
-
-
 _UNION_TAGS = {"literal['auto']", "list[str]", "str", "none"}
+
+
+def _strip(loc: Sequence[Any]) -> list[Any]:
+    """Drop the union-member tags (``auto`` or a list of names) from an error location."""
+    return [c for c in loc if not (isinstance(c, str) and (
+        c.lower() in _UNION_TAGS or c.startswith(("function-after", "literal[", "list["))))]
 
 
 def _error_message(err: Mapping[str, Any]) -> tuple[str, str]:
     """(field, message) of one pydantic error, union-member tags dropped from the location."""
-    loc = [c for c in err["loc"] if not (isinstance(c, str) and (
-        c.lower() in _UNION_TAGS or c.startswith(("function-after", "literal[", "list["))))]
-    typ, ctx, inp = err["type"], err.get("ctx") or {}, err.get("input")
-    if typ == "unknown_field":
-        return _dotted([*loc, ctx["field"]]), f"unknown field; allowed here: {ctx['allowed']}"
-    if typ == "missing":
-        return _dotted(loc), "required field is missing"
-    if typ in ("model_type", "model_attributes_type", "dict_type"):
-        return _dotted(loc), f"must be a mapping (key: value), got {_short(inp)}"
-    if typ in ("out_of_range", "empty_list", "duplicate", "horizons", "band", "pf"):
-        return _dotted(loc), err["msg"]
-    if typ in ("too_short", "too_long") and loc[-1:] == ["band_pu"]:
-        return _dotted(loc), ("must be a list of two voltages [v_min, v_max] (p.u.), got "
-                              f"{_short(inp)}")
-    msg = err["msg"]
-    if msg.startswith("Input should be"):
-        msg = "must be" + msg[len("Input should be"):]
-    hint = " (write numbers without quotes)" if typ in ("float_type", "int_type") and isinstance(
-        inp, str) else ""
-    return _dotted(loc), f"{msg}, got {_short(inp)}{hint}"
+    loc = _strip(err["loc"])
+    if err["type"] in ("too_short", "too_long") and loc[-1:] == ["band_pu"]:
+        return field_path(loc), ("must be a list of two voltages [v_min, v_max] (p.u.), got "
+                                 f"{short(err.get('input'))}")
+    return pydantic_problem(err, strip=_strip, passthrough=("horizons", "band", "pf"))
 
 
 def _error_messages(errors: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
@@ -332,23 +254,14 @@ def _error_messages(errors: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]
             if isinstance(inp, list) and rest:
                 items = rest
             else:
-                items = [(items[0][0], f"must be 'auto' or a list of names, got {_short(inp)}")]
+                items = [(items[0][0], f"must be 'auto' or a list of names, got {short(inp)}")]
         out.append((fld, items[0][1]))
     # item errors of a list ("manipulated_dgs[1]") make the list's own union error redundant
     return [(f, m) for f, m in out if not any(g.startswith(f + "[") for g, _ in out)] or out
 
 
 def _raise(label: str, problems: list[tuple[str, str]]) -> NoReturn:
-    fld, msg = problems[0]
-    text = f"{label}: {fld}: {msg}"
-    if len(problems) > 1:
-        others = ", ".join(f for f, _ in problems[1:4]) + (", ..." if len(problems) > 4 else "")
-        text += f" (and {len(problems) - 1} more: {others})"
-    raise ConfigError(text, path=label, field=fld, problems=problems)
-
-
-def _allowed(names: Sequence[str], n: int = 40) -> str:
-    return ", ".join(names[:n]) + (f", ... ({len(names)} in all)" if len(names) > n else "")
+    raise_problems(ConfigError, label, problems)
 
 
 # ----------------------------------------------------------------------------- net reading
@@ -541,13 +454,8 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
     """
     if data is None:
         data = {}
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{label}: the configuration must be a mapping (key: value) at the top "
-                          f"level, got a {type(data).__name__}", path=label)
-    try:
-        spec = ControlConfigSpec.model_validate(data)
-    except ValidationError as exc:
-        _raise(label, _error_messages(exc.errors()))
+    spec = validate_mapping(ControlConfigSpec, data, error=ConfigError, label=label,
+                            what="configuration", problems=_error_messages)
     if spec.cross_field_problems():
         _raise(label, spec.cross_field_problems())
 
@@ -604,7 +512,7 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
         for i, d in enumerate(manip):
             if d not in rating:
                 probs.append((f"manipulated_dgs[{i}]", f"unknown DG {d!r}; DGs (in service): "
-                                                       f"{_allowed(dgs)}"))
+                                                       f"{name_list(dgs)}"))
     # measured disturbances
     if spec.measured_disturbance_dgs == "auto":
         meas = [d for d in dgs if d not in manip]
@@ -615,7 +523,7 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
         for i, d in enumerate(meas):
             if d not in rating:
                 probs.append((f"measured_disturbance_dgs[{i}]",
-                              f"unknown DG {d!r}; DGs (in service): {_allowed(dgs)}"))
+                              f"unknown DG {d!r}; DGs (in service): {name_list(dgs)}"))
             elif d in manip:
                 probs.append((f"measured_disturbance_dgs[{i}]",
                               f"DG {d!r} is also manipulated; a DG is either manipulated or a "
@@ -634,7 +542,7 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
         for i, b in enumerate(ctrl):
             if b not in name_to_bus:
                 probs.append((f"controlled_buses[{i}]",
-                              f"unknown bus {b!r}; buses: {_allowed(list(name_to_bus))}"))
+                              f"unknown bus {b!r}; buses: {name_list(list(name_to_bus))}"))
             elif name_to_bus[b] in slack:
                 probs.append((f"controlled_buses[{i}]",
                               f"bus {b!r} is the external-grid (slack) bus: its voltage is fixed"))
@@ -664,7 +572,7 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
         hit = [i for i in net.trafo.index if str(net.trafo.at[i, "name"]) == spec.oltc]
         if len(hit) != 1:
             probs.append(("oltc", f"transformer {spec.oltc!r} not found (or not unique); "
-                                  f"transformers: {_allowed(names) or 'none'}"))
+                                  f"transformers: {name_list(names) or 'none'}"))
         else:
             why = _tap_problem(net, int(hit[0]))
             if why is not None:
@@ -735,7 +643,7 @@ def load_control_config(path: str | os.PathLike[str], net: pp.pandapowerNet | st
         If ``net`` is a file that cannot be used.
     """
     label = str(path)
-    data, raw = read_yaml_file(path, "configuration file", _config_error)
+    data, raw = read_yaml_file(path, "configuration file", ConfigError.for_file)
     filled: list[str] = []
     if isinstance(net, str | os.PathLike):
         pf = DEFAULT_RATING_PF

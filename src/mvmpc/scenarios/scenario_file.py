@@ -24,16 +24,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, NoReturn
 
 import pandapower as pp
-from pydantic import (
-    AfterValidator,
-    BaseModel,
-    ConfigDict,
-    Discriminator,
-    Field,
-    Tag,
-    ValidationError,
-    model_validator,
-)
+from pydantic import Discriminator, Field, Tag, model_validator
 from pydantic_core import PydanticCustomError
 
 from mvmpc.network.arrays import NetworkModelError
@@ -54,6 +45,18 @@ from mvmpc.plant.events import (
     LoadSet,
     TapCommand,
 )
+from mvmpc.user_input import (
+    InputFileError,
+    StrictModel,
+    field_path,
+    in_range,
+    name_list,
+    pydantic_problem,
+    raise_problems,
+    short,
+    strip_union_tags,
+    validate_mapping,
+)
 from mvmpc.yaml_files import read_yaml_file
 
 __all__ = [
@@ -66,71 +69,21 @@ __all__ = [
 ]
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputFileError):
     """A scenario file cannot be used; the message names the file, the field and what is allowed.
 
-    Attributes
-    ----------
-    path : str or None
-        The scenario file as given (None for a scenario built from a mapping).
-    field : str or None
-        Dotted path of the first offending field (``events[2].factor``), None for file-level
-        problems (unreadable, malformed YAML).
-    problems : list of (str, str)
-        Every problem found, as (field, message) pairs; the message shows the first one.
+    ``path`` is the scenario file as given (None for a scenario built from a mapping), ``field``
+    the dotted path of the first offending field (``events[2].factor``), ``problems`` every
+    (field, message) pair found (see :class:`~mvmpc.user_input.InputFileError`).
     """
-
-    def __init__(
-        self,
-        message: str,
-        *,
-        path: str | None = None,
-        field: str | None = None,
-        problems: list[tuple[str, str]] | None = None,
-    ) -> None:
-        super().__init__(message)
-        self.path = path
-        self.field = field
-        self.problems = list(problems or ([] if field is None else [(field, message)]))
 
 
 # ----------------------------------------------------------------------------- value types
-def _range(
-    lo: float | None,
-    hi: float | None,
-    *,
-    lo_open: bool = False,
-    hi_open: bool = False,
-    what: str = "",
-) -> AfterValidator:
-    """A validator that explains the allowed interval in interval notation."""
-
-    def check(v: float) -> float:
-        bad = (
-            (lo is not None and (v <= lo if lo_open else v < lo))
-            or (hi is not None and (v >= hi if hi_open else v > hi))
-        )
-        if bad:
-            left = "(" if lo_open or lo is None else "["
-            right = ")" if hi_open or hi is None else "]"
-            a = "-inf" if lo is None else f"{lo:g}"
-            b = "inf" if hi is None else f"{hi:g}"
-            extra = f" {what}" if what else ""
-            raise PydanticCustomError(
-                "out_of_range",
-                "must be in {interval}{extra}, got {value}",
-                {"interval": f"{left}{a}, {b}{right}", "extra": extra, "value": v},
-            )
-        return v
-
-    return AfterValidator(check)
-
-
-Seconds = Annotated[float, _range(0.0, None, what="s")]
-PositiveSeconds = Annotated[float, _range(0.0, None, lo_open=True, what="s")]
-PowerFactor = Annotated[float, _range(0.0, 1.0, lo_open=True, what="(absorbing power factor)")]
-NonNegativeMW = Annotated[float, _range(0.0, None, what="MW")]
-Fraction = Annotated[float, _range(0.0, 1.0)]
+Seconds = Annotated[float, in_range(0.0, None, what="s")]
+PositiveSeconds = Annotated[float, in_range(0.0, None, lo_open=True, what="s")]
+PowerFactor = Annotated[float, in_range(0.0, 1.0, lo_open=True, what="(absorbing power factor)")]
+NonNegativeMW = Annotated[float, in_range(0.0, None, what="MW")]
+Fraction = Annotated[float, in_range(0.0, 1.0)]
 
 DGModelName = Literal["sync5", "sync2", "inverter"]
 HourName = Literal["1am", "7am", "1pm", "7pm"]
@@ -140,30 +93,8 @@ _PLANT_DEFAULTS = PlantConfig()
 _LOAD_DEFAULTS = LoadModel()
 
 
-class _Model(BaseModel):
-    """Base of every file model: strict types, no unknown fields, immutable."""
-
-    model_config = ConfigDict(
-        strict=True, extra="forbid", allow_inf_nan=False, frozen=True, validate_default=True
-    )
-
-    @model_validator(mode="before")
-    @classmethod
-    def _no_unknown_fields(cls, data: Any) -> Any:
-        if isinstance(data, Mapping):
-            unknown = [k for k in data if k not in cls.model_fields]
-            if unknown:
-                allowed = ", ".join(cls.model_fields)
-                raise PydanticCustomError(
-                    "unknown_field",
-                    "unknown field {name}; allowed here: {allowed}",
-                    {"name": repr(unknown[0]), "allowed": allowed, "field": str(unknown[0])},
-                )
-        return data
-
-
 # ----------------------------------------------------------------------------- network
-class NetworkFile(_Model):
+class NetworkFile(StrictModel):
     """A pandapower net stored as JSON (``pandapower.to_json``)."""
 
     file: str = Field(description="path of the JSON net, relative to the scenario file's folder")
@@ -194,7 +125,7 @@ NetworkSpec = Annotated[
 
 
 # ----------------------------------------------------------------------------- plant options
-class ZipLoad(_Model):
+class ZipLoad(StrictModel):
     """ZIP load model: shares of constant impedance (z) and current (i); the rest constant power."""
 
     z_p: Fraction = _LOAD_DEFAULTS.z_p
@@ -218,14 +149,14 @@ class ZipLoad(_Model):
         return LoadModel(z_p=self.z_p, i_p=self.i_p, z_q=self.z_q, i_q=self.i_q)
 
 
-class Exponents(_Model):
+class Exponents(StrictModel):
     """Exponents of the exponential load model ``P = P0 (V/V0)^n_p``, ``Q = Q0 (V/V0)^n_q``."""
 
     n_p: float
     n_q: float
 
 
-class ExponentialLoad(_Model):
+class ExponentialLoad(StrictModel):
     """Exponential load model."""
 
     exponential: Exponents
@@ -255,10 +186,10 @@ LoadModelSpec = Annotated[
 ]
 
 
-class PlantOptions(_Model):
+class PlantOptions(StrictModel):
     """Numerical and modelling options of the plant (:class:`mvmpc.plant.PlantConfig`)."""
 
-    step_s: Annotated[float, _range(0.0, 0.5, lo_open=True, what="s")] = _PLANT_DEFAULTS.step_s
+    step_s: Annotated[float, in_range(0.0, 0.5, lo_open=True, what="s")] = _PLANT_DEFAULTS.step_s
     load_model: LoadModelSpec = Field(default_factory=ZipLoad)
     dg_models: dict[str, DGModelName] = Field(default_factory=dict)
     tap_operating_time_s: Seconds = _PLANT_DEFAULTS.tap_operating_time_s
@@ -273,7 +204,7 @@ class PlantOptions(_Model):
         )
 
 
-class Initial(_Model):
+class Initial(StrictModel):
     """Initial operating point: OLTC position and the DGs that start in power-factor mode."""
 
     tap: int | None = Field(default=None, description="OLTC position (default: the net's)")
@@ -283,7 +214,7 @@ class Initial(_Model):
 
 
 # ----------------------------------------------------------------------------- events
-class _EventBase(_Model):
+class _EventBase(StrictModel):
     t: Seconds = Field(description="time of the event (s), within [0, duration_s]")
 
 
@@ -292,7 +223,7 @@ class LoadScaleSpec(_EventBase):
 
     type: Literal["load_scale"]
     load: str
-    factor: Annotated[float, _range(0.0, None)]
+    factor: Annotated[float, in_range(0.0, None)]
 
     def to_event(self) -> Event:
         """The plant event."""
@@ -409,14 +340,14 @@ EventSpec = Annotated[
 
 
 # ----------------------------------------------------------------------------- the file
-class ScenarioSpec(_Model):
+class ScenarioSpec(StrictModel):
     """The content of a scenario file (see ``docs/scenarios.md``)."""
 
     description: str = ""
     network: NetworkSpec = "benchmark"
     hour: HourName | None = None
     duration_s: PositiveSeconds
-    sample_s: Annotated[float, _range(0.0, 1.0, lo_open=True, what="s")] = 1.0
+    sample_s: Annotated[float, in_range(0.0, 1.0, lo_open=True, what="s")] = 1.0
     record_buses: list[str] | None = None
     plant: PlantOptions = Field(default_factory=PlantOptions)
     initial: Initial = Field(default_factory=Initial)
@@ -515,10 +446,6 @@ class Scenario:
         return "<scenario>" if self.path is None else str(self.path)
 
 
-def _scenario_error(message: str, label: str) -> ScenarioError:
-    return ScenarioError(message, path=label)
-
-
 # ----------------------------------------------------------------------------- error messages
 _UNION_PREFIXES: tuple[tuple[Any, ...], ...] = (
     ("network",), ("plant", "load_model"), ("events", int),
@@ -528,85 +455,25 @@ _TAGS = {"benchmark", "file", "zip", "exponential", *EVENT_TYPES}
 
 def _strip_tags(loc: tuple[Any, ...]) -> list[Any]:
     """Drop the union-member tags pydantic inserts into error locations."""
-    out: list[Any] = []
-    stripped_at = -1
-    for comp in loc:
-        if (
-            isinstance(comp, str) and comp in _TAGS and stripped_at != len(out)
-            and _matches_union_prefix(out)
-        ):
-            stripped_at = len(out)
-            continue
-        out.append(comp)
-    return out
-
-
-def _matches_union_prefix(prefix: list[Any]) -> bool:
-    for pat in _UNION_PREFIXES:
-        if len(pat) == len(prefix) and all(
-            (p is int and isinstance(c, int)) or p == c for p, c in zip(pat, prefix, strict=True)
-        ):
-            return True
-    return False
-
-
-def _dotted(parts: list[Any]) -> str:
-    s = ""
-    for c in parts:
-        if isinstance(c, int):
-            s += f"[{c}]"
-        elif c == "[key]":
-            s += " (key)"
-        else:
-            s += ("." if s else "") + str(c)
-    return s or "(top level)"
-
-
-def _short(v: Any, n: int = 60) -> str:
-    r = repr(v)
-    return r if len(r) <= n else r[: n - 3] + "..."
+    return strip_union_tags(loc, _TAGS, _UNION_PREFIXES)
 
 
 def _error_message(err: Any) -> tuple[str, str]:
     """(field, message) of one pydantic error."""
-    parts = _strip_tags(tuple(err["loc"]))
     typ, ctx, inp = err["type"], err.get("ctx") or {}, err.get("input")
-    if typ == "unknown_field":
-        parts.append(ctx["field"])
-        return _dotted(parts), f"unknown field; allowed here: {ctx['allowed']}"
-    if typ == "missing":
-        return _dotted(parts), "required field is missing"
-    if typ == "union_tag_not_found":
-        parts.append("type")
-        return _dotted(parts), f"missing event type; allowed: {', '.join(EVENT_TYPES)}"
-    if typ == "union_tag_invalid":
-        parts.append("type")
-        return (
-            _dotted(parts),
-            f"unknown event type {_short(ctx.get('tag'))}; allowed: {', '.join(EVENT_TYPES)}",
-        )
-    if typ in ("model_type", "model_attributes_type", "dict_type"):
-        return _dotted(parts), f"must be a mapping (key: value), got {_short(inp)}"
-    if typ == "literal_error" and parts == ["network"]:
-        return "network", f"must be 'benchmark' or a mapping {{file: net.json}}, got {_short(inp)}"
-    if typ in ("out_of_range", "zip_shares", "network_kind", "load_model_kind"):
-        return _dotted(parts), err["msg"]
-    msg = err["msg"]
-    if msg.startswith("Input should be"):
-        msg = "must be" + msg[len("Input should be"):]
-    hint = ""
-    if typ in ("float_type", "int_type") and isinstance(inp, str):
-        hint = " (write numbers without quotes)"
-    return _dotted(parts), f"{msg}, got {_short(inp)}{hint}"
+    if typ in ("union_tag_not_found", "union_tag_invalid"):
+        fld = [*_strip_tags(tuple(err["loc"])), "type"]
+        what = ("missing event type" if typ == "union_tag_not_found"
+                else f"unknown event type {short(ctx.get('tag'))}")
+        return field_path(fld), f"{what}; allowed: {', '.join(EVENT_TYPES)}"
+    if typ == "literal_error" and _strip_tags(tuple(err["loc"])) == ["network"]:
+        return "network", f"must be 'benchmark' or a mapping {{file: net.json}}, got {short(inp)}"
+    return pydantic_problem(err, strip=_strip_tags,
+                            passthrough=("zip_shares", "network_kind", "load_model_kind"))
 
 
 def _raise(label: str, problems: list[tuple[str, str]]) -> NoReturn:
-    fld, msg = problems[0]
-    text = f"{label}: {fld}: {msg}"
-    if len(problems) > 1:
-        others = ", ".join(f for f, _ in problems[1:4]) + (", ..." if len(problems) > 4 else "")
-        text += f" (and {len(problems) - 1} more: {others})"
-    raise ScenarioError(text, path=label, field=fld, problems=problems)
+    raise_problems(ScenarioError, label, problems)
 
 
 # ----------------------------------------------------------------------------- network checks
@@ -647,10 +514,6 @@ def _names(table: Any) -> list[str]:
     return [str(n) for n in t.name]
 
 
-def _allowed(names: list[str], n: int = 40) -> str:
-    return ", ".join(names[:n]) + (f", ... ({len(names)} in all)" if len(names) > n else "")
-
-
 def _network_problems(spec: ScenarioSpec, net: pp.pandapowerNet) -> list[tuple[str, str]]:
     """Names, OLTC range and event times, checked against the network and the run length."""
     probs: list[tuple[str, str]] = []
@@ -663,7 +526,7 @@ def _network_problems(spec: ScenarioSpec, net: pp.pandapowerNet) -> list[tuple[s
         hit = net.trafo[net.trafo.name == oltc]
         if len(hit) != 1:
             probs.append(("network.oltc", f"transformer {oltc!r} not found (or not unique); "
-                                          f"transformers: {_allowed(_names(net.trafo))}"))
+                                          f"transformers: {name_list(_names(net.trafo))}"))
         else:
             lo, hi = hit.tap_min.iloc[0], hit.tap_max.iloc[0]
             if math.isfinite(lo) and math.isfinite(hi):
@@ -680,13 +543,14 @@ def _network_problems(spec: ScenarioSpec, net: pp.pandapowerNet) -> list[tuple[s
                 probs.append((f"record_buses[{i}]", f"bus {b!r} is listed twice"))
             seen.add(b)
             if b not in bus_set:
-                probs.append((f"record_buses[{i}]", f"unknown bus {b!r}; buses: {_allowed(buses)}"))
+                probs.append((f"record_buses[{i}]",
+                              f"unknown bus {b!r}; buses: {name_list(buses)}"))
     for name in spec.plant.dg_models:
         if name not in dg_set:
-            probs.append((f"plant.dg_models.{name}", f"unknown DG; DGs: {_allowed(dgs)}"))
+            probs.append((f"plant.dg_models.{name}", f"unknown DG; DGs: {name_list(dgs)}"))
     for name in spec.initial.pf:
         if name not in dg_set:
-            probs.append((f"initial.pf.{name}", f"unknown DG; DGs: {_allowed(dgs)}"))
+            probs.append((f"initial.pf.{name}", f"unknown DG; DGs: {name_list(dgs)}"))
     tap = spec.initial.tap
     if tap is not None:
         if tap_range is None and oltc is None:
@@ -701,9 +565,9 @@ def _network_problems(spec: ScenarioSpec, net: pp.pandapowerNet) -> list[tuple[s
             probs.append((f"{f}.t", f"must be in [0, {spec.duration_s:g}] s (the run), "
                                     f"got {ev.t:g}"))
         if hasattr(ev, "load") and ev.load not in load_set:
-            probs.append((f"{f}.load", f"unknown load {ev.load!r}; loads: {_allowed(loads)}"))
+            probs.append((f"{f}.load", f"unknown load {ev.load!r}; loads: {name_list(loads)}"))
         if hasattr(ev, "dg") and ev.dg not in dg_set:
-            probs.append((f"{f}.dg", f"unknown DG {ev.dg!r}; DGs: {_allowed(dgs)}"))
+            probs.append((f"{f}.dg", f"unknown DG {ev.dg!r}; DGs: {name_list(dgs)}"))
         if isinstance(ev, DGReferenceSpec) and (ev.pf is None) == (ev.q_mvar is None):
             probs.append((f"{f}.pf", "give exactly one of pf (absorbing, in (0, 1]) or "
                                      "q_mvar (Mvar, + injected)"))
@@ -747,15 +611,9 @@ def scenario_from_mapping(
     if data is None:
         raise ScenarioError(f"{label}: the file is empty; a scenario needs at least "
                             f"'hour' and 'duration_s'", path=label)
-    if not isinstance(data, Mapping):
-        raise ScenarioError(
-            f"{label}: the scenario must be a mapping (key: value) at the top level, got a "
-            f"{type(data).__name__}", path=label,
-        )
-    try:
-        spec = ScenarioSpec.model_validate(data)
-    except ValidationError as exc:
-        _raise(label, [_error_message(e) for e in exc.errors()])
+    spec = validate_mapping(ScenarioSpec, data, error=ScenarioError, label=label,
+                            what="scenario",
+                            problems=lambda errors: [_error_message(e) for e in errors])
     base = Path(base_dir)
     net = _load_network(spec, base, label)
     probs = _network_problems(spec, net)
@@ -784,7 +642,7 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     label = str(path)
     p = Path(path)
-    data, raw = read_yaml_file(p, "scenario file", _scenario_error)
+    data, raw = read_yaml_file(p, "scenario file", ScenarioError.for_file)
     return scenario_from_mapping(
         data, base_dir=p.resolve().parent, label=label, path=p.resolve(),
         sha256=hashlib.sha256(raw).hexdigest(),

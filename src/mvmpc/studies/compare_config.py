@@ -26,16 +26,19 @@ from mvmpc.network.control_setup import ControlSetup
 from mvmpc.network.user_config import (
     ConfigError,
     UserConfig,
-    _error_message,
-    _Model,
-    _raise,
-    _range,
     load_control_config,
     read_net,
 )
 from mvmpc.plant.events import DGPowerStep, Event, LoadScale
 from mvmpc.scenarios.scenario_file import EVENT_TYPES, DGReferenceSpec, EventSpec, TapSpec
 from mvmpc.studies.compare import CompareRun
+from mvmpc.user_input import (
+    StrictModel,
+    in_range,
+    pydantic_problem,
+    raise_problems,
+    strip_union_tags,
+)
 
 __all__ = [
     "AUTO_DURATION_S",
@@ -61,15 +64,29 @@ OPERATING_POINT = "base"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,39}$")
 
 
-class RunSpec(_Model):
+class RunSpec(StrictModel):
     """One run of the ``runs`` list."""
 
     name: Annotated[str, Field(pattern=_NAME.pattern)]
-    duration_s: Annotated[float, _range(0.0, 86400.0, lo_open=True, what="s")]
+    duration_s: Annotated[float, in_range(0.0, 86400.0, lo_open=True, what="s")]
     events: list[EventSpec] = Field(default_factory=list)
 
 
 _RUNS = TypeAdapter(list[RunSpec])
+#: Where pydantic writes the event type (the union member) into the location of a run's error.
+_EVENT_UNIONS = ((int, "events", int),)
+
+
+def _run_problem(err: Any) -> tuple[str, str]:
+    """(field, message) of one pydantic error of the ``runs`` list, the field under ``runs``."""
+    fld, msg = pydantic_problem(
+        err, strip=lambda loc: strip_union_tags(loc, EVENT_TYPES, _EVENT_UNIONS))
+    if err["type"] in ("union_tag_invalid", "union_tag_not_found"):
+        msg = f"unknown or missing event type; allowed: {', '.join(EVENT_TYPES)}"
+    if err["type"] == "string_pattern_mismatch":
+        msg = ("must be 1-40 characters, letters, digits, '_', '-' or '.', starting "
+               f"with a letter or digit (it names files), got {err.get('input')!r}")
+    return f"runs{fld if fld.startswith('[') else '.' + fld}", msg
 
 
 @dataclass(frozen=True)
@@ -235,23 +252,15 @@ def runs_from_config(user: UserConfig) -> tuple[list[CompareRun], str]:
     if raw == "auto":
         return auto_runs(user.net, user.setup)
     if not isinstance(raw, list):
-        _raise(label, [("runs", f"must be 'auto' or a list of {{name, duration_s, events}}, "
-                                f"got {type(raw).__name__}")])
+        raise_problems(ConfigError, label, [
+            ("runs", f"must be 'auto' or a list of {{name, duration_s, events}}, got "
+                     f"{type(raw).__name__}")])
     if not raw:
-        _raise(label, [("runs", "must name at least one run, or be 'auto'")])
+        raise_problems(ConfigError, label, [("runs", "must name at least one run, or be 'auto'")])
     try:
         specs = _RUNS.validate_python(raw)
     except ValidationError as exc:
-        probs = []
-        for e in exc.errors():
-            fld, msg = _error_message(e)
-            if e["type"] in ("union_tag_invalid", "union_tag_not_found"):
-                msg = f"unknown or missing event type; allowed: {', '.join(EVENT_TYPES)}"
-            if e["type"] == "string_pattern_mismatch":
-                msg = ("must be 1-40 characters, letters, digits, '_', '-' or '.', starting "
-                       f"with a letter or digit (it names files), got {e.get('input')!r}")
-            probs.append((f"runs{fld if fld.startswith('[') else '.' + fld}", msg))
-        _raise(label, probs)
+        raise_problems(ConfigError, label, [_run_problem(e) for e in exc.errors()])
     probs = []
     seen: set[str] = set()
     for i, r in enumerate(specs):
@@ -260,7 +269,7 @@ def runs_from_config(user: UserConfig) -> tuple[list[CompareRun], str]:
         seen.add(r.name)
         probs += _event_problems(i, r, user.net, user.oltc is not None, user.tap_range)
     if probs:
-        _raise(label, probs)
+        raise_problems(ConfigError, label, probs)
     runs = [CompareRun(r.name, 1, OPERATING_POINT, r.duration_s,
                        tuple(sorted((e.to_event() for e in r.events), key=lambda e: e.t_s)))
             for r in specs]

@@ -49,20 +49,26 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
-from typing import Annotated, Any, Literal, NoReturn
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import Discriminator, Field, Tag, ValidationError
+from pydantic import Discriminator, Field, Tag
 
 from mvmpc.plant.events import DGPowerStep, Event, LoadDisconnect, LoadScale
 from mvmpc.scenarios.experiments import experiment1_events, experiment2_events
-from mvmpc.scenarios.scenario_file import (
-    HourName,
-    _error_message,
-    _Model,
-    _range,
-)
+from mvmpc.scenarios.scenario_file import HourName
 from mvmpc.studies.compare import MPC_STRATEGIES, STRATEGIES
+from mvmpc.user_input import (
+    InputFileError,
+    StrictModel,
+    field_path,
+    in_range,
+    pydantic_problem,
+    raise_problems,
+    short,
+    strip_union_tags,
+    validate_mapping,
+)
 from mvmpc.yaml_files import read_yaml_file
 
 __all__ = [
@@ -108,32 +114,20 @@ def model_kind(strategy: str) -> str | None:
     return None
 
 
-class SweepSpecError(ValueError):
+class SweepSpecError(InputFileError):
     """A sweep file cannot be used; the message names the file, the field and what is allowed.
 
-    Attributes
-    ----------
-    path : str or None
-        The file as given.
-    field : str or None
-        Dotted path of the first offending field (``disturbances[0].t_s``).
-    problems : list of (str, str)
-        Every problem found, as (field, message) pairs.
+    ``path`` is the file as given, ``field`` the dotted path of the first offending field
+    (``disturbances[0].t_s``), ``problems`` every (field, message) pair found (see
+    :class:`~mvmpc.user_input.InputFileError`).
     """
-
-    def __init__(self, message: str, *, path: str | None = None, field: str | None = None,
-                 problems: list[tuple[str, str]] | None = None) -> None:
-        super().__init__(message)
-        self.path = path
-        self.field = field
-        self.problems = list(problems or ([] if field is None else [(field, message)]))
 
 
 # ------------------------------------------------------------------------------ distributions
 _Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 
-class Uniform(_Model):
+class Uniform(StrictModel):
     """Uniform on ``[lo, hi]``."""
 
     uniform: _Pair
@@ -148,7 +142,7 @@ class Uniform(_Model):
         return float(rng.uniform(lo, hi))
 
 
-class Normal(_Model):
+class Normal(StrictModel):
     """Normal ``[mean, std]``, clipped to ``[min, max]`` when given (a clipped draw sits on the
     bound: the distribution has atoms there)."""
 
@@ -168,7 +162,7 @@ class Normal(_Model):
         return min(max(x, lo), hi)
 
 
-class Choice(_Model):
+class Choice(StrictModel):
     """One of ``values``, each equally likely."""
 
     choice: list[float]
@@ -217,11 +211,11 @@ def _draw(d: Any, rng: np.random.Generator) -> float:
 
 # ------------------------------------------------------------------------------ disturbances
 Names = str | list[str]
-Probability = Annotated[float, _range(0.0, 1.0)]
+Probability = Annotated[float, in_range(0.0, 1.0)]
 _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,39}$")
 
 
-class _DisturbanceBase(_Model):
+class _DisturbanceBase(StrictModel):
     name: str | None = Field(default=None, description="column prefix (default d<index>)")
     probability: Probability = Field(default=1.0, description="chance the event happens")
     t_s: Distribution = Field(description="time of the event (s)")
@@ -260,18 +254,18 @@ DISTURBANCE_KINDS: tuple[str, ...] = ("dg_step", "load_scale", "load_disconnect"
 BaseDisturbances = Literal["none", "experiment1", "experiment2"]
 
 
-class SweepSpec(_Model):
+class SweepSpec(StrictModel):
     """The content of a sweep file (``docs/sweeps.md``)."""
 
     name: str
     description: str = ""
-    seed: Annotated[int, _range(0, None)]
-    n_samples: Annotated[int, _range(1, 100_000)]
-    duration_s: Annotated[float, _range(0.0, 86_400.0, lo_open=True, what="s")]
+    seed: Annotated[int, in_range(0, None)]
+    n_samples: Annotated[int, in_range(1, 100_000)]
+    duration_s: Annotated[float, in_range(0.0, 86_400.0, lo_open=True, what="s")]
     operating_points: list[HourName]
     strategies: list[str]
     plant: Literal["rms", "quasi_static"] = "rms"
-    record_s: Annotated[float, _range(0.0, 2.0, lo_open=True, what="s")] = 1.0
+    record_s: Annotated[float, in_range(0.0, 2.0, lo_open=True, what="s")] = 1.0
     base_disturbances: BaseDisturbances = "none"
     disturbances: list[Disturbance] = Field(default_factory=list)
 
@@ -290,43 +284,56 @@ _DIST_FIELDS = {"t_s", "final_mw", "factor"}
 _TAGS = {"constant", "uniform", "normal", "choice", *DISTURBANCE_KINDS}
 
 
+#: Where the unions are: a disturbance (its kind) and its distributions.
+_UNIONS = (("disturbances", int), *(("disturbances", int, f) for f in _DIST_FIELDS))
+#: The names of a disturbance (``Names``: one name or a list) and the tags of the two branches.
+_NAME_FIELDS = {"dg": "DG", "load": "load"}
+_NAME_UNIONS = tuple(("disturbances", int, f) for f in _NAME_FIELDS)
+_NAME_TAGS = ("str", "list[str]")
+
+
 def _strip(loc: Sequence[Any]) -> list[Any]:
     """Drop the union tags pydantic puts into error locations."""
-    out: list[Any] = []
-    for comp in loc:
-        after_union = ((len(out) == 2 and out[0] == "disturbances" and isinstance(out[1], int))
-                       or (len(out) == 3 and out[-1] in _DIST_FIELDS))
-        if isinstance(comp, str) and comp in _TAGS and after_union:
-            continue
-        out.append(comp)
-    return out
+    return strip_union_tags(loc, {*_TAGS, *_NAME_TAGS}, (*_UNIONS, *_NAME_UNIONS))
 
 
-def _problem(err: Any) -> tuple[str, str]:
-    err = dict(err)
-    err["loc"] = tuple(_strip(err["loc"]))
+def _names_branch(loc: Sequence[Any]) -> tuple[str, str] | None:
+    """(field, branch tag) when the error comes from one branch of a ``Names`` field."""
+    kept = strip_union_tags(loc, _TAGS, _UNIONS)
+    if len(kept) > 3 and kept[0] == "disturbances" and kept[2] in _NAME_FIELDS \
+            and kept[3] in _NAME_TAGS:
+        return kept[2], kept[3]
+    return None
+
+
+def _problems(errors: list[Any]) -> list[tuple[str, str]]:
+    probs = [p for p in map(_problem, errors) if p is not None]
+    # never none at all (defensive: the branches of a Names field always leave one)
+    return probs or [pydantic_problem(e, strip=_strip) for e in errors]
+
+
+def _problem(err: Any) -> tuple[str, str] | None:
+    """(field, message) of one pydantic error; None for an error another one already explains
+    (of the two branches of a ``Names`` field only the one matching the input's kind speaks)."""
     typ = err["type"]
+    f = field_path(_strip(err["loc"]))
+    branch = _names_branch(err["loc"])
+    if branch is not None:
+        inp = err.get("input")
+        if branch[1] == "str" and not isinstance(inp, list):
+            what = _NAME_FIELDS[branch[0]]
+            return f, f"must be a {what} name or a list of {what} names, got {short(inp)}"
+        if branch[1] == "str" or typ == "list_type":
+            return None  # a list: its item errors say which; not a list: the str branch says
     if typ in ("union_tag_not_found", "union_tag_invalid"):
-        f, _ = _error_message({**err, "type": "missing"})
         what = (f"unknown kind {err.get('ctx', {}).get('tag')!r}"
                 if typ == "union_tag_invalid" else "missing kind")
         return f"{f}.kind", f"{what}; allowed: {', '.join(DISTURBANCE_KINDS)}"
     if typ in ("too_short", "too_long"):
-        f, _ = _error_message({**err, "type": "missing"})
         return f, f"must be two numbers [a, b], got {err.get('input')!r}"[:200]
     if typ == "distribution_kind":
-        f, _ = _error_message({**err, "type": "missing"})
         return f, f"must be {_DIST_HELP}, got {err.get('input')!r}"[:200]
-    return _error_message(err)
-
-
-def _raise(label: str, problems: list[tuple[str, str]]) -> NoReturn:
-    fld, msg = problems[0]
-    text = f"{label}: {fld}: {msg}"
-    if len(problems) > 1:
-        others = ", ".join(f for f, _ in problems[1:4]) + (", ..." if len(problems) > 4 else "")
-        text += f" (and {len(problems) - 1} more: {others})"
-    raise SweepSpecError(text, path=label, field=fld, problems=problems)
+    return pydantic_problem(err, strip=_strip)
 
 
 # ------------------------------------------------------------------------------ content checks
@@ -438,16 +445,11 @@ def sweep_spec_from_mapping(data: Any, *, label: str = "<sweep>") -> SweepSpec:
     if data is None:
         raise SweepSpecError(f"{label}: the file is empty; a sweep needs name, seed, n_samples, "
                              "duration_s, operating_points and strategies", path=label)
-    if not isinstance(data, Mapping):
-        raise SweepSpecError(f"{label}: the sweep must be a mapping (key: value) at the top "
-                             f"level, got a {type(data).__name__}", path=label)
-    try:
-        spec = SweepSpec.model_validate(data)
-    except ValidationError as exc:
-        _raise(label, [_problem(e) for e in exc.errors()])
+    spec = validate_mapping(SweepSpec, data, error=SweepSpecError, label=label, what="sweep",
+                            problems=_problems)
     probs = _content_problems(spec)
     if probs:
-        _raise(label, probs)
+        raise_problems(SweepSpecError, label, probs)
     return spec
 
 
@@ -463,8 +465,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     """
 
     label = str(path)
-    data, _ = read_yaml_file(path, "sweep file",
-                             lambda message, lab: SweepSpecError(message, path=lab))
+    data, _ = read_yaml_file(path, "sweep file", SweepSpecError.for_file)
     return sweep_spec_from_mapping(data, label=label)
 
 
