@@ -1,18 +1,24 @@
-"""What both plants (RMS and quasi-static) share: errors, input checks and event handling.
+"""What both plants (RMS and quasi-static) share: errors, input checks, event handling and the
+public read/command interface.
 
 :class:`EventHandling` queues, validates and executes the timed :mod:`mvmpc.plant.events` and the
 OLTC commands the same way for every plant, and sets dense exogenous inputs
 (:meth:`EventHandling.set_exogenous`); a plant supplies the state it acts on and three hooks,
 ``_loads_changed()``, ``_set_online(i, online)`` and ``_set_p_refs(p_mw)``.
+
+:class:`PlantBase` adds what a controller or a recorder calls (``t_s``, ``tap_pos``, ``measure``,
+``apply``, ``references``, ``pf_references``, ``load_power``, ``losses_mw``) on top of a few
+state hooks each plant implements: ``_bus_voltages()``, ``_dg_output_mw()``, ``_dg_refs()``,
+``_set_dg_pf(i, kpf)``, ``_set_dg_q(i, q_mvar)``, ``_set_dg_p(i, p_mw)`` and ``grid_power()``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from mvmpc.plant.events import (
     DGPowerStep,
@@ -28,7 +34,7 @@ from mvmpc.plant.events import (
     TapFreed,
     TapStuck,
 )
-from mvmpc.signals import Setpoints
+from mvmpc.signals import Measurement, Setpoints
 
 
 class SimulationError(RuntimeError):
@@ -83,6 +89,15 @@ class EventHandling:
     ``_tap_stuck``, ``_pending_tap``, ``stats``, ``config``, ``_load_set``, ``_load_nominal``,
     ``_load_on``, ``_base``, ``apply()``, and the hooks below.
     """
+
+    def _init_run_state(self) -> None:
+        """Time 0, no queued events, no pending or stuck tap, no failure."""
+        self._failure: SimulationError | None = None
+        self._t = 0.0
+        self._events: list[Event] = []
+        self._pending_tap: tuple[float, int] | None = None
+        self._tap_stuck = False
+        self.tap_operations = 0
 
     def _loads_changed(self) -> None:  # pragma: no cover - provided by the plant
         raise NotImplementedError
@@ -227,3 +242,138 @@ class EventHandling:
             self._set_online(self._dg(ev.dg), isinstance(ev, DGReconnect))
         else:  # pragma: no cover - all Event subclasses are handled above
             raise TypeError(f"unknown event {ev!r}")
+
+
+class PlantBase(EventHandling):
+    """The public interface both plants share, over per-plant state hooks (see the module doc).
+
+    Attributes a plant sets: ``bus_names``, ``dg_names``, ``sn_mva`` (MVA per DG), ``config``
+    (:class:`~mvmpc.plant.devices.PlantConfig`), ``_t`` (s), ``_tap``, ``_bus_pos``, ``_base``
+    (MVA), ``_load_bus``, ``_load_v0``, ``_load_on``, ``_load_set`` (system p.u.).
+    """
+
+    # ------------------------------------------------------------------ hooks
+    def _bus_voltages(self) -> NDArray[np.complex128]:  # pragma: no cover - by the plant
+        """Complex bus voltages (p.u.) now, in ``bus_names`` order."""
+        raise NotImplementedError
+
+    def _dg_output_mw(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Terminal P (MW) and Q (Mvar, + injected) of every DG now."""  # pragma: no cover
+        raise NotImplementedError
+
+    def _dg_refs(self) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64],
+                                NDArray[np.float64]]:  # pragma: no cover - by the plant
+        """P references (MW), pf-mode flags, tan φ of the pf references, Q references (Mvar)."""
+        raise NotImplementedError
+
+    def _set_dg_pf(self, i: int, k: float) -> None:  # pragma: no cover - by the plant
+        """DG ``i`` to pf mode with ``k = tan(acos pf)`` (absorbing)."""
+        raise NotImplementedError
+
+    def _set_dg_q(self, i: int, q_mvar: float) -> None:  # pragma: no cover - by the plant
+        """DG ``i`` to Q mode with reference ``q_mvar`` (Mvar, + injected)."""
+        raise NotImplementedError
+
+    def _set_dg_p(self, i: int, p_mw: float) -> None:  # pragma: no cover - by the plant
+        """Active-power reference of DG ``i`` (MW)."""
+        raise NotImplementedError
+
+    def _refs_changed(self) -> None:
+        """Called once after :meth:`apply` changed references."""
+
+    def grid_power(self) -> complex:  # pragma: no cover - by the plant
+        """Complex power (MW + j Mvar) the external grid injects into the network now."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def t_s(self) -> float:
+        """Current simulation time (s)."""
+        return self._t
+
+    @property
+    def tap_pos(self) -> int:
+        """Current OLTC position."""
+        return self._tap
+
+    def measure(self, buses: Sequence[str] | None = None) -> Measurement:
+        """Voltages at ``buses`` (all buses by default), DG P and Q, tap and time.
+
+        Raises
+        ------
+        KeyError
+            For an unknown bus name.
+        """
+        v = self._bus_voltages()
+        names = self.bus_names if buses is None else tuple(buses)
+        try:
+            idx = [self._bus_pos[b] for b in names]
+        except KeyError as exc:
+            raise KeyError(f"unknown bus {exc.args[0]!r}") from None
+        p, q = self._dg_output_mw()
+        return Measurement(
+            t_s=self._t, bus_names=tuple(names), vm_pu=np.abs(v[idx]),
+            dg_names=self.dg_names, p_mw=p, q_mvar=q, tap_pos=self._tap,
+        )
+
+    def losses_mw(self) -> float:
+        """Active losses of lines and transformers (MW): grid + DG injection - load consumption."""
+        p_load, _ = self.load_power()
+        p_dg, _ = self._dg_output_mw()
+        return float(self.grid_power().real + p_dg.sum() - p_load.sum())
+
+    def load_power(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Present consumption (P in MW, Q in Mvar) of every load, in ``load_names`` order."""
+        vm = np.abs(self._bus_voltages()[self._load_bus])
+        lm = self.config.load_model
+        r = vm / self._load_v0
+        s0 = np.where(self._load_on, self._load_set, 0.0) * self._base
+        fp = lm.z_p * r**2 + lm.i_p * r + (1 - lm.z_p - lm.i_p) * r**lm.n_p
+        fq = lm.z_q * r**2 + lm.i_q * r + (1 - lm.z_q - lm.i_q) * r**lm.n_q
+        return s0.real * fp, s0.imag * fq
+
+    def references(self) -> dict[str, dict[str, float]]:
+        """Current references per DG: ``p_ref_mw``, and ``pf_ref`` or ``q_ref_mvar``."""
+        p_ref, pf_mode, k, q_ref = self._dg_refs()
+        out = {}
+        for i, name in enumerate(self.dg_names):
+            r = {"p_ref_mw": float(p_ref[i])}
+            if pf_mode[i]:
+                r["pf_ref"] = float(math.cos(math.atan(k[i])))
+            else:
+                r["q_ref_mvar"] = float(q_ref[i])
+            out[name] = r
+        return out
+
+    def pf_references(self) -> NDArray[np.float64]:
+        """Power-factor reference of each DG (``dg_names`` order); NaN for DGs in Q mode."""
+        _, pf_mode, k, _ = self._dg_refs()
+        return np.where(pf_mode, 1.0 / np.sqrt(1.0 + k * k), np.nan)
+
+    def apply(self, setpoints: Setpoints) -> None:
+        """Send references (zero-order hold until the next call).
+
+        Raises
+        ------
+        KeyError
+            For an unknown DG.
+        ValueError
+            For a non-finite value or a power factor outside (0, 1].
+        """
+        for name, pf in setpoints.pf_ref.items():
+            i = self._dg(name)
+            check_pf(pf, name)
+            self._set_dg_pf(i, kpf(pf))
+        for name, q in setpoints.q_ref_mvar.items():
+            i = self._dg(name)
+            check_finite(q, f"q_ref_mvar[{name}]")
+            self._set_dg_q(i, q)
+        for name, p in setpoints.p_ref_mw.items():
+            i = self._dg(name)
+            check_finite(p, f"p_ref_mw[{name}]")
+            if p < 0:
+                raise ValueError(f"p_ref_mw[{name}] must be >= 0 MW, got {p}")
+            self._set_dg_p(i, p)
+        if setpoints.tap_step:
+            self._command_tap(int(setpoints.tap_step))
+        self._refs_changed()

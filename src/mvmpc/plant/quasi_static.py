@@ -44,7 +44,6 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections.abc import Sequence
 
 import numba
 import numpy as np
@@ -54,13 +53,9 @@ from numpy.typing import NDArray
 from mvmpc.network.arrays import NetworkArrays, NetworkModelError, network_arrays
 from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.network.powerflow import FactorisedNetwork
-from mvmpc.plant.common import EventHandling, SimulationError, check_finite, check_pf, kpf
+from mvmpc.plant.common import PlantBase, SimulationError, check_pf, kpf
 from mvmpc.plant.devices import PlantConfig
-from mvmpc.plant.events import (
-    Event,
-)
 from mvmpc.plant.simulator import SolverStats
-from mvmpc.signals import Measurement, Setpoints
 
 QS_PLANT_VERSION = "qs-1"
 """Changes whenever the quasi-static plant's equations change."""
@@ -143,7 +138,7 @@ class _TapNetwork:
         self.slack_row = np.ascontiguousarray(y[arr.slack])  # for the grid power
 
 
-class QuasiStaticPlant(EventHandling):
+class QuasiStaticPlant(PlantBase):
     """Quasi-static simulation of a pandapower network (same interface as :class:`Plant`).
 
     Parameters
@@ -273,12 +268,7 @@ class QuasiStaticPlant(EventHandling):
         self._v = v
 
         self.stats = SolverStats()
-        self._failure: SimulationError | None = None
-        self._t = 0.0
-        self._events: list[Event] = []
-        self._pending_tap: tuple[float, int] | None = None
-        self._tap_stuck = False
-        self.tap_operations = 0
+        self._init_run_state()
         self._loads_changed()
         self._dirty = True
         self._solve()
@@ -385,7 +375,7 @@ class QuasiStaticPlant(EventHandling):
         self._v = v
         self._dirty = False
 
-    def _voltages(self) -> NDArray[np.complex128]:
+    def _bus_voltages(self) -> NDArray[np.complex128]:
         self._check_alive()
         if self._dirty:
             self._solve()
@@ -418,105 +408,32 @@ class QuasiStaticPlant(EventHandling):
         self._dirty = True
 
     # ------------------------------------------------------------------ public API
-    @property
-    def t_s(self) -> float:
-        """Current simulation time (s)."""
-        return self._t
+    # ------------------------------------------------------------------ PlantBase hooks
+    def _dg_output_mw(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return np.where(self._online, self._p, 0.0), np.where(self._online, self._q, 0.0)
 
-    @property
-    def tap_pos(self) -> int:
-        """Current OLTC position."""
-        return self._tap
+    def _dg_refs(self) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64],
+                                NDArray[np.float64]]:
+        return self._p_ref, self._qmode, self._kpf, self._q_ref
 
-    def measure(self, buses: Sequence[str] | None = None) -> Measurement:
-        """Voltages at ``buses`` (all buses by default), DG P and Q, tap and time.
+    def _set_dg_pf(self, i: int, k: float) -> None:
+        self._qmode[i] = True
+        self._kpf[i] = k
 
-        Raises
-        ------
-        KeyError
-            For an unknown bus name.
-        """
-        v = self._voltages()
-        names = self.bus_names if buses is None else tuple(buses)
-        try:
-            idx = [self._bus_pos[b] for b in names]
-        except KeyError as exc:
-            raise KeyError(f"unknown bus {exc.args[0]!r}") from None
-        return Measurement(
-            t_s=self._t, bus_names=tuple(names), vm_pu=np.abs(v[idx]),
-            dg_names=self.dg_names, p_mw=np.where(self._online, self._p, 0.0),
-            q_mvar=np.where(self._online, self._q, 0.0), tap_pos=self._tap,
-        )
+    def _set_dg_q(self, i: int, q_mvar: float) -> None:
+        self._qmode[i] = False
+        self._q_ref[i] = q_mvar
+
+    def _set_dg_p(self, i: int, p_mw: float) -> None:
+        self._p_ref[i] = p_mw
 
     def grid_power(self) -> complex:
         """Complex power (MW + j Mvar) the external grid injects into the network now."""
-        v = self._voltages()
+        v = self._bus_voltages()
         tn = self._network(self._tap)
         s = tn.arr.slack
         i_s = tn.slack_row @ v
         return complex(v[s] * np.conj(i_s) * self._base)
-
-    def losses_mw(self) -> float:
-        """Active losses of lines and transformers (MW): grid + DG injection - load consumption."""
-        p_load, _ = self.load_power()
-        p_dg = float(np.where(self._online, self._p, 0.0).sum())
-        return float(self.grid_power().real + p_dg - p_load.sum())
-
-    def load_power(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Present consumption (P in MW, Q in Mvar) of every load, in ``load_names`` order."""
-        vm = np.abs(self._voltages()[self._load_bus])
-        lm = self.config.load_model
-        r = vm / self._load_v0
-        s0 = np.where(self._load_on, self._load_set, 0.0) * self._base
-        fp = lm.z_p * r**2 + lm.i_p * r + (1 - lm.z_p - lm.i_p) * r**lm.n_p
-        fq = lm.z_q * r**2 + lm.i_q * r + (1 - lm.z_q - lm.i_q) * r**lm.n_q
-        return s0.real * fp, s0.imag * fq
-
-    def references(self) -> dict[str, dict[str, float]]:
-        """Current references per DG: ``p_ref_mw``, and ``pf_ref`` or ``q_ref_mvar``."""
-        out = {}
-        for i, name in enumerate(self.dg_names):
-            r = {"p_ref_mw": float(self._p_ref[i])}
-            if self._qmode[i]:
-                r["pf_ref"] = float(math.cos(math.atan(self._kpf[i])))
-            else:
-                r["q_ref_mvar"] = float(self._q_ref[i])
-            out[name] = r
-        return out
-
-    def pf_references(self) -> NDArray[np.float64]:
-        """Power-factor reference of each DG (``dg_names`` order); NaN for DGs in Q mode."""
-        k = self._kpf
-        return np.where(self._qmode, 1.0 / np.sqrt(1.0 + k * k), np.nan)
-
-    def apply(self, setpoints: Setpoints) -> None:
-        """Send references (zero-order hold until the next call).
-
-        Raises
-        ------
-        KeyError
-            For an unknown DG.
-        ValueError
-            For a non-finite value or a power factor outside (0, 1].
-        """
-        for name, pf in setpoints.pf_ref.items():
-            i = self._dg(name)
-            check_pf(pf, name)
-            self._qmode[i] = True
-            self._kpf[i] = kpf(pf)
-        for name, q in setpoints.q_ref_mvar.items():
-            i = self._dg(name)
-            check_finite(q, f"q_ref_mvar[{name}]")
-            self._qmode[i] = False
-            self._q_ref[i] = q
-        for name, p in setpoints.p_ref_mw.items():
-            i = self._dg(name)
-            check_finite(p, f"p_ref_mw[{name}]")
-            if p < 0:
-                raise ValueError(f"p_ref_mw[{name}] must be >= 0 MW, got {p}")
-            self._p_ref[i] = p
-        if setpoints.tap_step:
-            self._command_tap(int(setpoints.tap_step))
 
     def advance(self, t_s: float) -> None:
         """Go to absolute time ``t_s`` (s), executing queued events and tap operations.

@@ -31,7 +31,6 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,12 +41,8 @@ from mvmpc.network.arrays import NetworkArrays, NetworkModelError, network_array
 from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.network.powerflow import FactorisedNetwork
 from mvmpc.plant import kernel as K
-from mvmpc.plant.common import EventHandling, SimulationError, check_finite, check_pf, kpf
+from mvmpc.plant.common import PlantBase, SimulationError, check_pf, kpf
 from mvmpc.plant.devices import PlantConfig
-from mvmpc.plant.events import (
-    Event,
-)
-from mvmpc.signals import Measurement, Setpoints
 
 PLANT_VERSION = "rms-1"
 """Changes whenever the plant's equations or data change (stored in identified models)."""
@@ -71,7 +66,7 @@ class SolverStats:
     wall_s: float = 0.0
 
 
-class Plant(EventHandling):
+class Plant(PlantBase):
     """Dynamic RMS simulation of a pandapower network.
 
     Parameters
@@ -190,12 +185,7 @@ class Plant(EventHandling):
                 self._u[i, K.U_QREF] = s_dg[i].imag
 
         self.stats = SolverStats()
-        self._failure: SimulationError | None = None
-        self._t = 0.0
-        self._events: list[Event] = []
-        self._pending_tap: tuple[float, int] | None = None
-        self._tap_stuck = False
-        self.tap_operations = 0
+        self._init_run_state()
         self._rebuild()
         self._tune_avrs()
         self._dirty = True
@@ -425,35 +415,29 @@ class Plant(EventHandling):
             )
 
     # ------------------------------------------------------------------ public API
-    @property
-    def t_s(self) -> float:
-        """Current simulation time (s)."""
-        return self._t
+    # ------------------------------------------------------------------ PlantBase hooks
+    def _dg_output_mw(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return self._aux[:, K.A_P] * self.sn_mva, self._aux[:, K.A_Q] * self.sn_mva
 
-    @property
-    def tap_pos(self) -> int:
-        """Current OLTC position."""
-        return self._tap
+    def _dg_refs(self) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64],
+                                NDArray[np.float64]]:
+        u = self._u
+        return (u[:, K.U_PREF] * self.sn_mva, u[:, K.U_QMODE] > 0.5, u[:, K.U_KPF],
+                u[:, K.U_QREF] * self.sn_mva)
 
-    def measure(self, buses: Sequence[str] | None = None) -> Measurement:
-        """Voltages at ``buses`` (all buses by default), DG P and Q, tap and time.
+    def _set_dg_pf(self, i: int, k: float) -> None:
+        self._u[i, K.U_QMODE] = 1.0
+        self._u[i, K.U_KPF] = k
 
-        Raises
-        ------
-        KeyError
-            For an unknown bus name.
-        """
-        v = self._bus_voltages()
-        names = self.bus_names if buses is None else tuple(buses)
-        try:
-            idx = [self._bus_pos[b] for b in names]
-        except KeyError as exc:
-            raise KeyError(f"unknown bus {exc.args[0]!r}") from None
-        return Measurement(
-            t_s=self._t, bus_names=tuple(names), vm_pu=np.abs(v[idx]),
-            dg_names=self.dg_names, p_mw=self._aux[:, K.A_P] * self.sn_mva,
-            q_mvar=self._aux[:, K.A_Q] * self.sn_mva, tap_pos=self._tap,
-        )
+    def _set_dg_q(self, i: int, q_mvar: float) -> None:
+        self._u[i, K.U_QMODE] = 0.0
+        self._u[i, K.U_QREF] = q_mvar / self.sn_mva[i]
+
+    def _set_dg_p(self, i: int, p_mw: float) -> None:
+        self._u[i, K.U_PREF] = p_mw / self.sn_mva[i]
+
+    def _refs_changed(self) -> None:
+        self._dirty = True
 
     def _bus_voltages(self) -> NDArray[np.complex128]:
         self._check_alive()
@@ -474,70 +458,8 @@ class Plant(EventHandling):
         i_s = arr.ybus.getrow(s).dot(v)[0]
         return complex(v[s] * np.conj(i_s) * self._base)
 
-    def losses_mw(self) -> float:
-        """Active losses of lines and transformers (MW): grid + DG injection - load consumption."""
-        p_load, _ = self.load_power()
-        return float(self.grid_power().real + self._aux[:, K.A_P] @ self.sn_mva - p_load.sum())
-
-    def load_power(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Present consumption (P in MW, Q in Mvar) of every load, in ``load_names`` order."""
-        vm = self.measure().vm_pu[self._load_bus]
-        lm = self.config.load_model
-        r = vm / self._load_v0
-        s0 = np.where(self._load_on, self._load_set, 0.0) * self._base
-        fp = lm.z_p * r**2 + lm.i_p * r + (1 - lm.z_p - lm.i_p) * r**lm.n_p
-        fq = lm.z_q * r**2 + lm.i_q * r + (1 - lm.z_q - lm.i_q) * r**lm.n_q
-        return s0.real * fp, s0.imag * fq
-
     def _slack_pos(self) -> int:
         return self._arrays(self._tap).slack
-
-    def references(self) -> dict[str, dict[str, float]]:
-        """Current references per DG: ``p_ref_mw``, and ``pf_ref`` or ``q_ref_mvar``."""
-        out = {}
-        for i, name in enumerate(self.dg_names):
-            r = {"p_ref_mw": float(self._u[i, K.U_PREF] * self.sn_mva[i])}
-            if self._u[i, K.U_QMODE] > 0.5:
-                r["pf_ref"] = float(math.cos(math.atan(self._u[i, K.U_KPF])))
-            else:
-                r["q_ref_mvar"] = float(self._u[i, K.U_QREF] * self.sn_mva[i])
-            out[name] = r
-        return out
-
-    def pf_references(self) -> NDArray[np.float64]:
-        """Power-factor reference of each DG (``dg_names`` order); NaN for DGs in Q mode."""
-        kpf = self._u[:, K.U_KPF]
-        return np.where(self._u[:, K.U_QMODE] > 0.5, 1.0 / np.sqrt(1.0 + kpf * kpf), np.nan)
-
-    def apply(self, setpoints: Setpoints) -> None:
-        """Send references (zero-order hold until the next call).
-
-        Raises
-        ------
-        KeyError
-            For an unknown DG.
-        ValueError
-            For a non-finite value or a power factor outside (0, 1].
-        """
-        for name, pf in setpoints.pf_ref.items():
-            i = self._dg(name)
-            check_pf(pf, name)
-            self._u[i, K.U_QMODE] = 1.0
-            self._u[i, K.U_KPF] = kpf(pf)
-        for name, q in setpoints.q_ref_mvar.items():
-            i = self._dg(name)
-            check_finite(q, f"q_ref_mvar[{name}]")
-            self._u[i, K.U_QMODE] = 0.0
-            self._u[i, K.U_QREF] = q / self.sn_mva[i]
-        for name, p in setpoints.p_ref_mw.items():
-            i = self._dg(name)
-            check_finite(p, f"p_ref_mw[{name}]")
-            if p < 0:
-                raise ValueError(f"p_ref_mw[{name}] must be >= 0 MW, got {p}")
-            self._u[i, K.U_PREF] = p / self.sn_mva[i]
-        if setpoints.tap_step:
-            self._command_tap(int(setpoints.tap_step))
-        self._dirty = True
 
     def advance(self, t_s: float) -> None:
         """Integrate to absolute time ``t_s`` (s), executing queued events and tap operations.
