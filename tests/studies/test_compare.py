@@ -182,3 +182,13 @@ def test_explain_losses_names_the_winner_and_the_bus():
     lines = explain_losses(table, {"r": {"a": frame}}, "a")
     assert "b wins" in lines[0] and "0.0200 p.u. at N14 at t = 1 s" in lines[0]
     assert explain_losses(table, {}, "b") == []  # b wins everywhere: nothing to explain
+
+
+def test_strategy_labels_drop_the_oltc_logic_on_a_net_without_oltc():
+    from mvmpc.studies.compare import MPC_STRATEGIES, STRATEGY_LABELS, strategy_label
+
+    for s in MPC_STRATEGIES:
+        assert strategy_label(s) == STRATEGY_LABELS[s]
+        assert "OLTC" not in strategy_label(s, has_oltc=False), s
+    assert strategy_label("mpc_paper", has_oltc=False) == "paper MPC (λ = 0)"
+    assert strategy_label("not_a_strategy") == "custom strategy"

@@ -339,6 +339,17 @@ def _from_setup(cfg: MPCConfig, setup: ControlSetup, *, pf: bool = True) -> MPCC
     return replace(cfg, **kw)
 
 
+def strategy_label(name: str, *, has_oltc: bool = True) -> str:
+    """Human-readable label of a strategy; without an OLTC its "+ OLTC logic" part is dropped
+    (the logic has nothing to move)."""
+    label = STRATEGY_LABELS.get(name, "custom strategy")
+    if not has_oltc:
+        for part in (" + per-node OLTC logic", " + OLTC logic (Ts 75 s)", " + OLTC logic",
+                     " and OLTC logic"):
+            label = label.replace(part, "")
+    return label
+
+
 def _mpc(ctx: StrategyContext, cfg: MPCConfig, name: str) -> Controller:
     r = ctx.references
     return MPCController(ctx.model, ctx.setup, r.v_ref_pu, r.pf_ref,
@@ -913,7 +924,8 @@ def _write_md(path: Path, table: pd.DataFrame, v: Verdict, info: Mapping[str, An
         "Strategies:",
         "",
     ]
-    lines += [f"- `{s}`: {STRATEGY_LABELS.get(s, 'custom strategy')}" for s in strategies]
+    no_oltc = foreign is not None and not foreign.get("has_oltc", True)
+    lines += [f"- `{s}`: {strategy_label(s, has_oltc=not no_oltc)}" for s in strategies]
     if foreign is not None and foreign.get("skipped"):
         lines += ["", "Not run on this net:", ""]
         lines += [f"- `{k}`: {r}" for k, r in foreign["skipped"].items()]
@@ -1409,6 +1421,7 @@ def compare(
                 "network": src.get("net_file") or str(getattr(net, "name", "") or "(in memory)"),
                 "runs": runs_desc, "buses": assessed,
                 "controlled": list(setup.controlled_nodes), "skipped": skipped,
+                "has_oltc": bool(oltc_ctx.get("has_oltc")),
                 "oltc": (f"{src.get('oltc') or OLTC_NAME}, busbar {oltc_ctx['busbar']}, taps "
                          f"{oltc_ctx['tap_range'][0]}..{oltc_ctx['tap_range'][1]}; the MPC "
                          "variants run the slack-driven OLTC logic (Ts = 75 s)")
@@ -1471,7 +1484,7 @@ def compare(
                       "events": [{"type": type(e).__name__, **_plain_json(e)}
                                  for e in r.events]}
                      for r in runs],
-            "strategies": {s: {"label": STRATEGY_LABELS.get(s, "custom strategy"),
+            "strategies": {s: {"label": strategy_label(s, has_oltc=oltc_ctx.get("has_oltc", True)),
                                **settings.get(s, {})} for s in factories},
             "verdict": v.as_dict() if v is not None else None,
             "statement": "\n".join(v.lines) if v is not None else "",
