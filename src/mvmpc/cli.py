@@ -310,6 +310,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.workers is not None and args.scheduler:
         raise UserError("--workers and --scheduler exclude each other (the cluster at "
                         "--scheduler brings its own workers)")
+    if not (args.connect_timeout > 0 and args.connect_timeout < float("inf")):
+        raise UserError(f"--connect-timeout must be a number of seconds > 0, "
+                        f"got {args.connect_timeout:g}")
     try:
         load_sweep_spec(args.spec)
     except SweepSpecError as exc:
@@ -318,6 +321,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     try:
         res = sweep(args.spec, args.out, scheduler=args.scheduler, n_workers=args.workers,
                     force=args.force, progress=not args.no_progress,
+                    connect_timeout_s=args.connect_timeout,
                     note=lambda label: print(f"sweep: {label}", file=sys.stderr))
     except ValueError as exc:
         raise UserError(str(exc)) from None
@@ -496,6 +500,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="worker processes of the local Dask cluster (default: the cores)")
     swp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                      help="use the Dask scheduler at ADDRESS instead of a local cluster")
+    swp.add_argument("--connect-timeout", type=float, default=20.0, metavar="S",
+                     help="--scheduler: give up if no scheduler answers within S seconds "
+                          "(default 20)")
     swp.add_argument("--force", action="store_true",
                      help="run every scenario again and re-identify the models")
     swp.add_argument("--no-progress", action="store_true", help="no progress bar")

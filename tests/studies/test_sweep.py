@@ -165,10 +165,18 @@ LOCAL = {"name": "t_local", "seed": 5, "n_samples": 3, "duration_s": 40.0,
                            "final_mw": {"uniform": [1.0, 3.0]}, "t_s": {"uniform": [5, 30]}}]}
 
 
-def test_interrupted_sweep_resumes_to_the_uninterrupted_table(tmp_path):
-    spec = sweep_spec_from_mapping(LOCAL)
-    full = sweep(spec, tmp_path / "full", serial=True, report=False)
+@pytest.fixture(scope="module")
+def local_full(tmp_path_factory):
+    """The uninterrupted serial run of LOCAL (the reference of the resumed runs)."""
+    full = sweep(sweep_spec_from_mapping(LOCAL), tmp_path_factory.mktemp("full"), serial=True,
+                 report=False)
     assert full.counts["ok"] == 12
+    return full
+
+
+def test_interrupted_sweep_resumes_to_the_uninterrupted_table(tmp_path, local_full):
+    spec = sweep_spec_from_mapping(LOCAL)
+    full = local_full
 
     def stop_after_five(done, total, row):
         if done == 5:
@@ -222,3 +230,116 @@ def test_exception_in_a_task_is_recorded_and_the_others_finish(tmp_path):
     assert all("deliberate failure" in f["traceback"] for f in info["failures"])
     html = (tmp_path / "e" / "report.html").read_text(encoding="utf-8")
     assert "deliberate failure in the factory" in html
+
+
+def _workers_alive() -> list:
+    """This process's descendants other than multiprocessing's resource tracker (started once by
+    the first spawned process and kept for the life of the interpreter, cluster or not)."""
+    psutil = pytest.importorskip("psutil")
+    out = []
+    for p in psutil.Process().children(recursive=True):
+        try:
+            if "resource_tracker" not in " ".join(p.cmdline()):
+                out.append(p)
+        except psutil.NoSuchProcess:
+            pass
+    return out
+
+
+def test_ctrl_c_on_dask_cancels_the_rest_and_resumes_to_the_uninterrupted_table(
+        tmp_path, local_full, monkeypatch):
+    import distributed
+
+    spec = sweep_spec_from_mapping(LOCAL)
+    assert _workers_alive() == []
+    submitted: list[str] = []
+    cancelled: list = []
+    real_submit, real_cancel = distributed.Client.submit, distributed.Client.cancel
+
+    def submit(self, *args, **kwargs):
+        submitted.append(args[1].scenario_id)  # run_scenario(sc, shared)
+        return real_submit(self, *args, **kwargs)
+
+    def cancel(self, futures, *args, **kwargs):
+        cancelled.extend(futures)
+        return real_cancel(self, futures, *args, **kwargs)
+
+    monkeypatch.setattr(distributed.Client, "submit", submit)
+    monkeypatch.setattr(distributed.Client, "cancel", cancel)
+
+    def ctrl_c_after_the_first(done, total, row):
+        if done == 1:
+            raise KeyboardInterrupt
+
+    d = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        sweep(spec, d, n_workers=1, progress=ctrl_c_after_the_first, report=False)
+    # every submitted future was cancelled, the cluster and its worker processes are gone
+    assert len(submitted) == 12
+    assert len(cancelled) == 12 and all(f.status == "cancelled" for f in cancelled)
+    assert _workers_alive() == []
+    part = pd.read_parquet(d / KPIS_FILE)
+    assert list(part.scenario_id) == list(local_full.table.scenario_id)
+    assert (part.status == "ok").sum() == 1 and (part.status == "pending").sum() == 11
+    ok_id = part.scenario_id[part.status == "ok"].item()
+    assert [p.stem for p in (d / RUNS_DIR).glob("*.parquet")] == [ok_id]
+    info = json.loads((d / SWEEP_JSON).read_text())
+    assert info["status"] == "interrupted"
+    assert info["counts"]["ok"] == 1 and info["counts"]["pending"] == 11
+    # the finished row is the uninterrupted run's row
+    ref = deterministic(local_full.table).set_index("scenario_id")
+    got = deterministic(part).set_index("scenario_id")
+    pd.testing.assert_series_equal(got.loc[ok_id], ref.loc[ok_id])
+    # the re-run (Dask again) submits exactly the pending scenarios and ends at the full table
+    submitted.clear()
+    res = sweep(spec, d, n_workers=1, report=False)
+    assert sorted(submitted) == sorted(part.scenario_id[part.status == "pending"])
+    assert res.status == "complete" and res.counts["skipped"] == 1
+    assert res.counts["submitted"] == 11
+    pd.testing.assert_frame_equal(deterministic(res.table), deterministic(local_full.table))
+    assert json.loads((d / SWEEP_JSON).read_text())["status"] == "complete"
+    assert _workers_alive() == []
+
+
+def _silent_listener():
+    """A TCP server that accepts connections (the kernel's backlog) but never answers."""
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    s.listen(8)
+    return s
+
+
+@pytest.mark.parametrize("target", ["refused", "silent"])
+def test_unreachable_scheduler_is_one_line_and_exit_2(target, tmp_path, capsys):
+    spec = Path(__file__).resolve().parents[2] / "examples" / "sweep" / "small.yaml"
+    listener = _silent_listener() if target == "silent" else None
+    try:
+        # port 1 (tcpmux) is closed here: the connection is refused and retried until the timeout;
+        # the silent server accepts it and never answers the handshake
+        address = ("tcp://127.0.0.1:1" if listener is None
+                   else f"tcp://127.0.0.1:{listener.getsockname()[1]}")
+        out = tmp_path / "o"
+        code = main(["sweep", str(spec), "--out", str(out), "--scheduler", address,
+                     "--connect-timeout", "1.5", "--no-progress"])
+    finally:
+        if listener is not None:
+            listener.close()
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"mvmpc: error: --scheduler {address}: ")
+    assert "within 1.5 s" in lines[0]
+    assert not any(out.rglob("*"))  # nothing written: the check comes before the set-up
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan"])
+def test_bad_connect_timeout(value, tmp_path, capsys):
+    spec = Path(__file__).resolve().parents[2] / "examples" / "sweep" / "small.yaml"
+    code = main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--scheduler",
+                 "tcp://127.0.0.1:1", "--connect-timeout", value])
+    err = capsys.readouterr().err
+    assert code == 2 and "--connect-timeout must be" in err and len(err.strip().splitlines()) == 1

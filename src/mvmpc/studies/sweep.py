@@ -384,6 +384,7 @@ def sweep(
     note: Callable[[str], None] | None = None,
     factories: Mapping[str, Callable[..., Any]] | None = None,
     report: bool = True,
+    connect_timeout_s: float = 20.0,
 ) -> SweepResult:
     """Run every scenario of a sweep that has no ``ok`` result in ``out_dir`` yet.
 
@@ -411,6 +412,9 @@ def sweep(
         Replacement strategy factories (see :class:`SharedInputs`).
     report : bool
         Write ``report.html`` at the end.
+    connect_timeout_s : float
+        How long (s) to wait for the scheduler at ``scheduler`` to answer, the whole handshake
+        included (a server that accepts the connection but never answers counts as none).
 
     Returns
     -------
@@ -421,7 +425,8 @@ def sweep(
     SweepSpecError
         For a bad spec file.
     ValueError
-        For bad arguments or an unreadable model file in the folder.
+        For bad arguments, an unreadable model file in the folder, or no Dask scheduler
+        answering at ``scheduler`` within ``connect_timeout_s``.
     KeyboardInterrupt
         Re-raised after ``kpis.parquet`` and ``sweep.json`` are written for what finished.
     """
@@ -431,6 +436,10 @@ def sweep(
         raise ValueError(f"n_workers must be >= 1, got {n_workers}")
     if serial and scheduler is not None:
         raise ValueError("serial=True runs without Dask: do not give a scheduler address")
+    if not (isinstance(connect_timeout_s, int | float) and math.isfinite(connect_timeout_s)
+            and connect_timeout_s > 0):
+        raise ValueError(f"connect_timeout_s must be a finite number > 0 (s), "
+                         f"got {connect_timeout_s!r}")
     spec_file: dict[str, Any] | None = None
     if not isinstance(spec, SweepSpec):
         spec_file = {"path": str(Path(spec).resolve()), "sha256": None}
@@ -439,7 +448,7 @@ def sweep(
     from mvmpc.network import control_setup
 
     if scheduler is not None:  # fail before the set-up if the scheduler is not there
-        _connect(scheduler).close()
+        _connect(scheduler, connect_timeout_s).close()
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / RUNS_DIR).mkdir(exist_ok=True)
@@ -548,7 +557,8 @@ def sweep(
             for sc in pending:
                 finished(sc, run_scenario(sc, shared))
         elif pending:
-            _run_dask(pending, shared, scheduler, sched, timings, finished, mark_submit)
+            _run_dask(pending, shared, scheduler, sched, timings, finished, mark_submit,
+                      connect_timeout_s)
         state["status"] = "complete"
     except KeyboardInterrupt as exc:
         interrupted = exc
@@ -582,38 +592,78 @@ def sweep(
                        timings=timings, scheduler=sched)
 
 
-def _connect(address: str) -> Any:
-    """A :class:`distributed.Client` of the scheduler at ``address``; ValueError if there is
-    none."""
+def _probe_scheduler(address: str, timeout_s: float) -> dict[str, Any]:
+    """The ``identity`` of the Dask server at ``address``, asked under a hard deadline.
+
+    ``Client(address, timeout=...)`` bounds the TCP connection only: a server that accepts it but
+    is not Dask (an HTTP server, say) keeps it waiting for ever, and a foreign reply can be read
+    as a frame length of exabytes (MemoryError). Asking in a fresh event loop of a helper thread
+    (the caller may run a loop of its own) with ``asyncio.wait_for`` bounds every case.
+    """
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
+
+    from distributed.core import rpc
+
+    async def ask() -> dict[str, Any]:
+        async with rpc(address, timeout=timeout_s) as r:
+            return await r.identity()
+
+    async def bounded() -> dict[str, Any]:
+        return await asyncio.wait_for(ask(), timeout_s)
+
+    with ThreadPoolExecutor(1, thread_name_prefix="mvmpc-probe") as pool:
+        return pool.submit(asyncio.run, bounded()).result()
+
+
+def _connect(address: str, timeout_s: float = 20.0) -> Any:
+    """A :class:`distributed.Client` of the scheduler at ``address``; ValueError (naming the
+    address) if no Dask scheduler answers within ``timeout_s`` (s)."""
     from distributed import Client
 
+    def fail(exc: BaseException | str) -> ValueError:
+        why = exc if isinstance(exc, str) else f"{type(exc).__name__}: {str(exc) or 'no answer'}"
+        return ValueError(f"--scheduler {address}: cannot connect to a Dask scheduler within "
+                          f"{timeout_s:g} s ({why})")
+
+    try:  # any failure here means "no usable scheduler at that address": a user error
+        info = _probe_scheduler(address, timeout_s)
+    except Exception as exc:
+        raise fail(exc) from None
+    kind = info.get("type") if isinstance(info, dict) else None
+    if kind != "Scheduler":
+        raise fail(f"the server there is a {kind or 'non-Dask service'}, not a scheduler")
     try:
-        return Client(address, timeout="20s")
-    except (OSError, TimeoutError, ValueError, TypeError) as exc:
-        raise ValueError(f"--scheduler {address}: cannot connect to a Dask scheduler "
-                         f"({type(exc).__name__}: {exc})") from None
+        return Client(address, timeout=f"{timeout_s}s")
+    except Exception as exc:
+        raise fail(exc) from None
 
 
 def _run_dask(pending: Sequence[SweepScenario], shared: SharedInputs, scheduler: str | None,
               sched: dict[str, Any], timings: dict[str, float],
               finished: Callable[[SweepScenario, dict[str, Any]], None],
-              mark_submit: Callable[[], None]) -> None:
-    """Run ``pending`` on Dask: one task per scenario, results handled as they complete."""
+              mark_submit: Callable[[], None], connect_timeout_s: float = 20.0) -> None:
+    """Run ``pending`` on Dask: one task per scenario, results handled as they complete.
+
+    Whatever stops it (Ctrl-C, an exception of ``finished``), the submitted futures are
+    cancelled and the client and the local cluster (its worker processes) are closed.
+    """
     from distributed import Client, LocalCluster, as_completed
 
     t0 = time.perf_counter()
     cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(n_workers=int(sched["n_workers"]), threads_per_worker=1,
-                               processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
-        client = Client(cluster)
-    else:
-        client = _connect(scheduler)
-        sched["n_workers"] = len(client.scheduler_info().get("workers", {}))
-    timings["cluster_start_s"] = time.perf_counter() - t0
+    client = None
     futures = []
-    try:
+    try:  # the cluster is closed even if Ctrl-C comes while the client starts
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=int(sched["n_workers"]), threads_per_worker=1,
+                                   processes=True, dashboard_address=None,
+                                   silence_logs=logging.ERROR)
+            client = Client(cluster)
+        else:
+            client = _connect(scheduler, connect_timeout_s)
+            sched["n_workers"] = len(client.scheduler_info().get("workers", {}))
+        timings["cluster_start_s"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         hours = list(dict.fromkeys(sc.hour for sc in pending))
         warm = client.run(warm_worker, hours, pending[0].plant)
@@ -639,10 +689,12 @@ def _run_dask(pending: Sequence[SweepScenario], shared: SharedInputs, scheduler:
             fut.release()
             finished(sc, row)
     except BaseException:
-        client.cancel(futures)
+        if client is not None and futures:
+            client.cancel(futures)
         raise
     finally:
-        client.close()
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
 
