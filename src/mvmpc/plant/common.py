@@ -15,11 +15,14 @@ state hooks each plant implements: ``_bus_voltages()``, ``_dg_output_mw()``, ``_
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mvmpc.network.arrays import NetworkModelError
+from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.plant.events import (
     DGPowerStep,
     DGReconnect,
@@ -79,6 +82,38 @@ def check_vector(values: ArrayLike, n: int, what: str, *, minimum: float = 0.0) 
         bad = np.flatnonzero(arr < minimum).tolist()
         raise ValueError(f"{what} must be >= {minimum:g}; below at positions {bad}")
     return arr
+
+
+def checked_dg_net(net: Any, initial_pf: Mapping[str, float] | None) -> dict[str, float]:
+    """Check the DGs of ``net`` (a copy the plant owns; modified) and the initial power factors.
+
+    Every sgen needs a positive rating ``sn_mva`` (MVA); out-of-service sgens are dropped.
+
+    Returns
+    -------
+    dict
+        ``initial_pf`` as a plain dict (DG name -> absorbing pf in (0, 1]).
+
+    Raises
+    ------
+    NetworkModelError
+        For a missing or non-positive rating.
+    KeyError
+        For an unknown DG in ``initial_pf``.
+    ValueError
+        For a power factor outside (0, 1].
+    """
+    sg = net.sgen
+    if "sn_mva" not in sg or sg.sn_mva.isna().any() or (sg.sn_mva <= 0).any():
+        raise NetworkModelError("every sgen needs a positive rating sn_mva (MVA)")
+    if not sg.in_service.all():
+        net.sgen = sg[sg.in_service].copy()
+    out = dict(initial_pf or {})
+    for name, pf in out.items():
+        check_pf(pf, name)
+        if not (net.sgen.name == name).any():
+            raise KeyError(f"unknown DG {name!r}; DGs: {list(net.sgen.name)}")
+    return out
 
 
 class EventHandling:
@@ -251,6 +286,29 @@ class PlantBase(EventHandling):
     (:class:`~mvmpc.plant.devices.PlantConfig`), ``_t`` (s), ``_tap``, ``_bus_pos``, ``_base``
     (MVA), ``_load_bus``, ``_load_v0``, ``_load_on``, ``_load_set`` (system p.u.).
     """
+
+    def _attach_oltc(self, net: Any, oltc: str | None) -> None:
+        """Find the tap-changing transformer (default: the one named ``OLTC_NAME``, if any) and
+        set ``_oltc_idx``, ``tap_min``, ``tap_max`` and the present ``_tap``.
+
+        Raises
+        ------
+        KeyError
+            If ``oltc`` names no transformer, or more than one.
+        """
+        if oltc is None and (net.trafo.name == OLTC_NAME).any():
+            oltc = OLTC_NAME
+        self._oltc_idx: int | None = None
+        if oltc is not None:
+            hit = net.trafo.index[net.trafo.name == oltc]
+            if len(hit) != 1:
+                raise KeyError(f"OLTC transformer {oltc!r} not found (or not unique)")
+            self._oltc_idx = int(hit[0])
+            tr = net.trafo.loc[self._oltc_idx]
+            self.tap_min, self.tap_max = int(tr.tap_min), int(tr.tap_max)
+            self._tap = int(tr.tap_pos)
+        else:
+            self.tap_min = self.tap_max = self._tap = 0
 
     # ------------------------------------------------------------------ hooks
     def _bus_voltages(self) -> NDArray[np.complex128]:  # pragma: no cover - by the plant

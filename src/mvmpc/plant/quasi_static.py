@@ -51,9 +51,8 @@ import pandapower as pp
 from numpy.typing import NDArray
 
 from mvmpc.network.arrays import NetworkArrays, NetworkModelError, network_arrays
-from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.network.powerflow import FactorisedNetwork
-from mvmpc.plant.common import PlantBase, SimulationError, check_pf, kpf
+from mvmpc.plant.common import PlantBase, SimulationError, checked_dg_net, kpf
 from mvmpc.plant.devices import PlantConfig
 from mvmpc.plant.simulator import SolverStats
 
@@ -181,31 +180,10 @@ class QuasiStaticPlant(PlantBase):
         self._tol = float(tol_pu)
         self._max_iter = int(max_iter)
         net = copy.deepcopy(net)
-        sg = net.sgen
-        if "sn_mva" not in sg or sg.sn_mva.isna().any() or (sg.sn_mva <= 0).any():
-            raise NetworkModelError("every sgen needs a positive rating sn_mva (MVA)")
-        if not sg.in_service.all():
-            net.sgen = sg[sg.in_service].copy()
-        initial_pf = dict(initial_pf or {})
-        for name, pf in initial_pf.items():
-            check_pf(pf, name)
-            if not (net.sgen.name == name).any():
-                raise KeyError(f"unknown DG {name!r}; DGs: {list(net.sgen.name)}")
+        initial_pf = checked_dg_net(net, initial_pf)
         self._net = net
 
-        if oltc is None and (net.trafo.name == OLTC_NAME).any():
-            oltc = OLTC_NAME
-        self._oltc_idx = None
-        if oltc is not None:
-            hit = net.trafo.index[net.trafo.name == oltc]
-            if len(hit) != 1:
-                raise KeyError(f"OLTC transformer {oltc!r} not found (or not unique)")
-            self._oltc_idx = int(hit[0])
-            tr = net.trafo.loc[self._oltc_idx]
-            self.tap_min, self.tap_max = int(tr.tap_min), int(tr.tap_max)
-            self._tap = int(tr.tap_pos)
-        else:
-            self.tap_min = self.tap_max = self._tap = 0
+        self._attach_oltc(net, oltc)
         self._by_tap: dict[int, _TapNetwork] = {}
         tn = self._network(self._tap)
         arr, fac = tn.arr, tn.fac

@@ -38,10 +38,9 @@ import pandapower as pp
 from numpy.typing import NDArray
 
 from mvmpc.network.arrays import NetworkArrays, NetworkModelError, network_arrays
-from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.network.powerflow import FactorisedNetwork
 from mvmpc.plant import kernel as K
-from mvmpc.plant.common import PlantBase, SimulationError, check_pf, kpf
+from mvmpc.plant.common import PlantBase, SimulationError, checked_dg_net, kpf
 from mvmpc.plant.devices import PlantConfig
 
 PLANT_VERSION = "rms-1"
@@ -93,35 +92,15 @@ class Plant(PlantBase):
     ) -> None:
         self.config = cfg = config or PlantConfig()
         net = copy.deepcopy(net)
-        sg = net.sgen
-        if "sn_mva" not in sg or sg.sn_mva.isna().any() or (sg.sn_mva <= 0).any():
-            raise NetworkModelError("every sgen needs a positive rating sn_mva (MVA)")
-        if not sg.in_service.all():
-            net.sgen = sg[sg.in_service].copy()
-        initial_pf = dict(initial_pf or {})
+        initial_pf = checked_dg_net(net, initial_pf)
         for name, pf in initial_pf.items():
-            check_pf(pf, name)
             m = net.sgen.name == name
-            if not m.any():
-                raise KeyError(f"unknown DG {name!r}; DGs: {list(net.sgen.name)}")
             p = net.sgen.loc[m, "p_mw"] * net.sgen.loc[m, "scaling"]
             net.sgen.loc[m, "q_mvar"] = -p * math.tan(math.acos(pf)) / net.sgen.loc[m, "scaling"]
         self._net = net
 
         # OLTC and per-tap admittance matrices (built lazily, cached)
-        if oltc is None and (net.trafo.name == OLTC_NAME).any():
-            oltc = OLTC_NAME
-        self._oltc_idx = None
-        if oltc is not None:
-            hit = net.trafo.index[net.trafo.name == oltc]
-            if len(hit) != 1:
-                raise KeyError(f"OLTC transformer {oltc!r} not found (or not unique)")
-            self._oltc_idx = int(hit[0])
-            tr = net.trafo.loc[self._oltc_idx]
-            self.tap_min, self.tap_max = int(tr.tap_min), int(tr.tap_max)
-            self._tap = int(tr.tap_pos)
-        else:
-            self.tap_min = self.tap_max = self._tap = 0
+        self._attach_oltc(net, oltc)
         self._arrays_by_tap: dict[int, NetworkArrays] = {}
         arr = self._arrays(self._tap)
         self.bus_names = arr.bus_names
