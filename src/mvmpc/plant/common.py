@@ -287,6 +287,28 @@ class PlantBase(EventHandling):
     (MVA), ``_load_bus``, ``_load_v0``, ``_load_on``, ``_load_set`` (system p.u.).
     """
 
+    def _index_network(self, arr: Any) -> None:
+        """Names, name -> position maps, system base (MVA) and DG ratings (MVA) from the network
+        arrays (:class:`~mvmpc.network.arrays.NetworkArrays`) of the initial tap.
+
+        Raises
+        ------
+        NetworkModelError
+            For duplicate load or sgen names, or a load or DG at the external-grid bus.
+        """
+        self.bus_names = arr.bus_names
+        self.dg_names = arr.sgen_names
+        self.load_names = arr.load_names
+        self._bus_pos = {n: i for i, n in enumerate(arr.bus_names)}
+        self._dg_pos = {n: i for i, n in enumerate(arr.sgen_names)}
+        self._load_pos = {n: i for i, n in enumerate(arr.load_names)}
+        if len(self._load_pos) != len(arr.load_names) or len(self._dg_pos) != len(arr.sgen_names):
+            raise NetworkModelError("load and sgen names must be unique")
+        if arr.slack in set(arr.sgen_bus.tolist()) | set(arr.load_bus.tolist()):
+            raise NetworkModelError("loads or DGs at the external-grid bus are not supported")
+        self._base = arr.base_mva
+        self.sn_mva = arr.sgen_sn_mva.astype(float)
+
     def _attach_oltc(self, net: Any, oltc: str | None) -> None:
         """Find the tap-changing transformer (default: the one named ``OLTC_NAME``, if any) and
         set ``_oltc_idx``, ``tap_min``, ``tap_max`` and the present ``_tap``.

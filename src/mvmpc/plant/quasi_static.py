@@ -50,7 +50,7 @@ import numpy as np
 import pandapower as pp
 from numpy.typing import NDArray
 
-from mvmpc.network.arrays import NetworkArrays, NetworkModelError, network_arrays
+from mvmpc.network.arrays import NetworkArrays, network_arrays
 from mvmpc.network.powerflow import FactorisedNetwork
 from mvmpc.plant.common import PlantBase, SimulationError, checked_dg_net, kpf
 from mvmpc.plant.devices import PlantConfig
@@ -187,18 +187,7 @@ class QuasiStaticPlant(PlantBase):
         self._by_tap: dict[int, _TapNetwork] = {}
         tn = self._network(self._tap)
         arr, fac = tn.arr, tn.fac
-        self.bus_names = arr.bus_names
-        self.dg_names = arr.sgen_names
-        self.load_names = arr.load_names
-        self._bus_pos = {n: i for i, n in enumerate(arr.bus_names)}
-        self._dg_pos = {n: i for i, n in enumerate(arr.sgen_names)}
-        self._load_pos = {n: i for i, n in enumerate(arr.load_names)}
-        if len(self._load_pos) != len(arr.load_names) or len(self._dg_pos) != len(arr.sgen_names):
-            raise NetworkModelError("load and sgen names must be unique")
-        if arr.slack in set(arr.sgen_bus.tolist()) | set(arr.load_bus.tolist()):
-            raise NetworkModelError("loads or DGs at the external-grid bus are not supported")
-        self._base = arr.base_mva
-        self.sn_mva = arr.sgen_sn_mva.astype(float)
+        self._index_network(arr)
         nd = len(self.dg_names)
 
         # DG states and references (MW, Mvar)

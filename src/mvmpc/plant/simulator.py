@@ -103,18 +103,7 @@ class Plant(PlantBase):
         self._attach_oltc(net, oltc)
         self._arrays_by_tap: dict[int, NetworkArrays] = {}
         arr = self._arrays(self._tap)
-        self.bus_names = arr.bus_names
-        self.dg_names = arr.sgen_names
-        self.load_names = arr.load_names
-        self._bus_pos = {n: i for i, n in enumerate(arr.bus_names)}
-        self._dg_pos = {n: i for i, n in enumerate(arr.sgen_names)}
-        self._load_pos = {n: i for i, n in enumerate(arr.load_names)}
-        if len(self._load_pos) != len(arr.load_names) or len(self._dg_pos) != len(arr.sgen_names):
-            raise NetworkModelError("load and sgen names must be unique")
-        if arr.slack in set(arr.sgen_bus.tolist()) | set(arr.load_bus.tolist()):
-            raise NetworkModelError("loads or DGs at the external-grid bus are not supported")
-        self._base = arr.base_mva
-        self.sn_mva = arr.sgen_sn_mva.astype(float)
+        self._index_network(arr)
 
         # initial power flow (loads as in the net, DGs as PQ injections)
         fac = FactorisedNetwork(arr.ybus, arr.slack)
