@@ -17,8 +17,9 @@ operating_point:
 
 band_pu: [0.95, 1.05]      # the MV share of the +-10 % EN 50160 band when LV hangs off MV
 
-# auto: every DG rated >= 5 % of the largest: only the 3 MW wind farm (the PV units are
-# 0.02-0.08 MW); the PVs are measured disturbances.
+# auto: by voltage sensitivity and rating (docs/networks.md): only the 3 MW wind farm moves a
+# voltage by 1 mV with its reactive range among the largest (the PV units are 0.02-0.08 MW);
+# the PVs are measured disturbances.
 manipulated_dgs: auto
 measured_disturbance_dgs: auto
 # auto: the DG buses plus the feeder ends (Bus 6, Bus 7, Bus 11, Bus 14).

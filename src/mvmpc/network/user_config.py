@@ -33,6 +33,7 @@ from pydantic_core import PydanticCustomError
 
 from mvmpc.network.benchmark import OLTC_FLAG, OLTC_NAME
 from mvmpc.network.control_setup import ControlSetup
+from mvmpc.network.dg_choice import DGRoles, auto_dg_roles
 from mvmpc.network.io import NetworkFileError
 from mvmpc.network.sources import (
     DEFAULT_RATING_PF,
@@ -40,6 +41,11 @@ from mvmpc.network.sources import (
     check_initial_power_flow,
     fill_ratings,
     load_source,
+)
+from mvmpc.network.topology import (
+    feeder_ends,
+    oltc_candidates,
+    supplied_buses,
 )
 from mvmpc.user_input import (
     InputFileError,
@@ -57,12 +63,13 @@ from mvmpc.yaml_files import parse_yaml as _parse_yaml
 from mvmpc.yaml_files import read_yaml_file
 
 __all__ = [
-    "AUTO_MANIPULATED_SHARE",
     "DEFAULT_RATING_PF",
     "ConfigError",
     "ControlConfigSpec",
+    "DGRoles",
     "OLTCChoice",
     "UserConfig",
+    "auto_dg_roles",
     "auto_manipulated_dgs",
     "control_config_from_mapping",
     "feeder_ends",
@@ -71,18 +78,6 @@ __all__ = [
     "read_net_source",
     "supplied_buses",
 ]
-
-AUTO_MANIPULATED_SHARE = 0.05
-"""``manipulated_dgs: auto`` takes every DG rated at least this share of the largest DG's rating.
-
-A DG rated below 5 % of the largest moves no voltage measurably (its Q range at pf 0.6 is a few
-per cent of the big one's) and would only add ill-conditioned inputs to the QP; it stays at unity
-power factor and, with ``measured_disturbance_dgs: auto``, becomes a measured disturbance."""
-
-MV_KV_RANGE = (1.0, 36.0)
-"""Nominal voltages (kV, open-closed interval) of the buses counted as MV (as
-:data:`mvmpc.control.opf.MV_KV_RANGE`, which ``network`` may not import)."""
-
 
 class ConfigError(InputFileError):
     """A control configuration cannot be used; the message names the file and the field.
@@ -344,109 +339,6 @@ def read_net(path: str | os.PathLike[str], *, rating_power_factor: float = DEFAU
     return src.net, list(src.filled_ratings)
 
 
-# ----------------------------------------------------------------------------- topology
-def _closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
-    """(lines, transformers) in service and not opened by a switch, as (from, to) bus pairs
-    (transformers as (hv, lv))."""
-    sw = net.switch if "switch" in net and len(net.switch) else None
-
-    def opened(et: str, element: int) -> bool:
-        if sw is None:
-            return False
-        s = sw[(sw.et == et) & (sw.element == element)]
-        return bool(len(s)) and not bool(s.closed.astype(bool).all())
-
-    def in_service(df: Any) -> Any:
-        return df[df.in_service.astype(bool)] if "in_service" in df else df
-
-    buses_on = set(in_service(net.bus).index.tolist())
-    lines = [(int(r.from_bus), int(r.to_bus)) for i, r in in_service(net.line).iterrows()
-             if not opened("l", i)]
-    trafos = [(int(r.hv_bus), int(r.lv_bus)) for i, r in in_service(net.trafo).iterrows()
-              if not opened("t", i)]
-    if sw is not None:
-        bb = sw[(sw.et == "b") & sw.closed.astype(bool)]
-        lines += [(int(r.bus), int(r.element)) for _, r in bb.iterrows()]
-    keep = [(a, b) for a, b in lines if a in buses_on and b in buses_on and a != b]
-    return keep, [(a, b) for a, b in trafos if a in buses_on and b in buses_on]
-
-
-def _mv_buses(net: pp.pandapowerNet) -> set[int]:
-    vn = net.bus.vn_kv.astype(float)
-    return set(net.bus.index[(vn > MV_KV_RANGE[0]) & (vn <= MV_KV_RANGE[1])].tolist())
-
-
-def feeder_ends(net: pp.pandapowerNet) -> list[int]:
-    """Leaf buses of the MV graph: the feeder ends.
-
-    The graph has the MV buses (nominal voltage in (1, 36] kV) and, as edges, the in-service lines
-    and transformers not opened by a switch plus the closed bus-bus switches, between two MV
-    buses. A feeder end is an MV bus with exactly one MV neighbour that is neither the slack bus
-    nor fed by a transformer from a higher voltage (that is a feeder's root, not its end).
-
-    Returns
-    -------
-    list of int
-        Bus indices, ascending.
-    """
-    mv = _mv_buses(net)
-    lines, trafos = _closed_branches(net)
-    slack = {int(b) for b in net.ext_grid.bus}
-    nbr: dict[int, set[int]] = {b: set() for b in mv}
-    roots = set(slack)
-    for a, b in lines + trafos:
-        if a in mv and b in mv:
-            nbr[a].add(b)
-            nbr[b].add(a)
-    for hv, lv in trafos:
-        if lv in mv and hv not in mv and float(net.bus.at[hv, "vn_kv"]) > MV_KV_RANGE[1]:
-            roots.add(lv)
-    return sorted(b for b, n in nbr.items() if len(n) == 1 and b not in roots)
-
-
-def supplied_buses(net: pp.pandapowerNet, trafos: Sequence[int]) -> dict[int, set[int]]:
-    """The buses each HV/MV transformer of ``trafos`` supplies (trafo index -> bus indices).
-
-    In the graph of in-service buses joined by in-service lines and transformers not opened by
-    a switch and closed bus-bus switches, without the transformers fed from an external grid
-    and without the external grids' buses: the part its MV side is in (its substation's
-    feeders). Two transformers whose MV sides meet share one part.
-    """
-    lines, trafo_edges = _closed_branches(net)
-    slack = {int(b) for b in net.ext_grid.bus}
-    subst = {(int(net.trafo.at[i, "hv_bus"]), int(net.trafo.at[i, "lv_bus"]))
-             for i in _oltc_candidates(net)}
-    nbr: dict[int, set[int]] = {}
-    for a, b in lines + [e for e in trafo_edges if e not in subst]:
-        if a in slack or b in slack:
-            continue
-        nbr.setdefault(a, set()).add(b)
-        nbr.setdefault(b, set()).add(a)
-    out: dict[int, set[int]] = {}
-    for i in trafos:
-        start = int(net.trafo.at[i, "lv_bus"])
-        seen = {start}
-        todo = [start]
-        while todo:
-            for b in nbr.get(todo.pop(), ()):
-                if b not in seen:
-                    seen.add(b)
-                    todo.append(b)
-        out[int(i)] = seen
-    return out
-
-
-def _oltc_candidates(net: pp.pandapowerNet) -> list[int]:
-    """Transformers fed from a slack bus (HV side at an external grid), in service, closed."""
-    slack = {int(b) for b in net.ext_grid.bus}
-    _, trafos = _closed_branches(net)
-    closed = set(trafos)
-    t = net.trafo
-    return [int(i) for i in t.index
-            if int(t.at[i, "hv_bus"]) in slack and (int(t.at[i, "hv_bus"]),
-                                                     int(t.at[i, "lv_bus"])) in closed]
-
-
 def _tap_problem(net: pp.pandapowerNet, idx: int) -> str | None:
     """Why transformer ``idx`` cannot be the OLTC, None if it can."""
     t = net.trafo.loc[idx]
@@ -477,28 +369,17 @@ def auto_manipulated_dgs(net: pp.pandapowerNet, dgs: Sequence[str],
                          rating: Mapping[str, float]) -> tuple[list[str], str]:
     """The rule behind ``manipulated_dgs: auto``: the DGs the MPC sets, and why.
 
-    The one place the automatic choice is made (the hook for a choice by voltage sensitivity,
-    :mod:`mvmpc.network.sensitivity`, which replaces this rating rule: on SimBench it picks 92
-    of 102 DGs, each then identified by a plant experiment).
-
-    Parameters
-    ----------
-    net : pandapowerNet
-        The prepared net at its operating point (ratings filled, ``operating_point`` applied).
-    dgs : sequence of str
-        The in-service DGs, in table order.
-    rating : mapping of str to float
-        Their ratings (MVA).
+    The one place the automatic choice is made (:func:`auto_dg_roles`, the rule in
+    :mod:`mvmpc.network.dg_choice`): by voltage sensitivity and rating, at most
+    :data:`~mvmpc.network.dg_choice.MAX_CHOSEN`.
 
     Returns
     -------
     manipulated, reason : list of str, str
         In ``dgs`` order; the reason is recorded in ``compare.json`` (``network.auto``).
     """
-    top = max(rating.values())
-    manip = [d for d in dgs if rating[d] >= AUTO_MANIPULATED_SHARE * top]
-    return manip, (f"auto: every DG rated >= {AUTO_MANIPULATED_SHARE:g} x the largest rating "
-                   f"({top:.4g} MVA): {', '.join(manip)}")
+    roles = auto_dg_roles(net, dgs, rating, measured_auto=False)
+    return roles.manipulated, roles.manipulated_reason
 
 
 # ----------------------------------------------------------------------------- entry points
@@ -587,20 +468,25 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
                                    f"the external-grid bus; the plant does not model loads or "
                                    f"DGs at the slack"))
 
-    # manipulated DGs
+    # manipulated DGs and measured disturbances (the automatic rule: auto_dg_roles)
+    roles: DGRoles | None = None
     if spec.manipulated_dgs == "auto":
-        manip, info["manipulated_dgs"] = auto_manipulated_dgs(net, dgs, rating)
+        roles = auto_dg_roles(net, dgs, rating,
+                              measured_auto=spec.measured_disturbance_dgs == "auto")
+        manip = roles.manipulated
+        info["manipulated_dgs"] = roles.manipulated_reason
     else:
         manip = list(spec.manipulated_dgs)
         for i, d in enumerate(manip):
             if d not in rating:
                 probs.append((f"manipulated_dgs[{i}]", f"unknown DG {d!r}; DGs (in service): "
                                                        f"{name_list(dgs)}"))
-    # measured disturbances
     if spec.measured_disturbance_dgs == "auto":
-        meas = [d for d in dgs if d not in manip]
-        info["measured_disturbance_dgs"] = ("auto: every other in-service DG"
-                                            + (f": {', '.join(meas)}" if meas else ": none"))
+        if roles is None:
+            roles = auto_dg_roles(net, dgs, rating,
+                                  manipulated=[d for d in manip if d in rating])
+        meas = list(roles.measured or [])
+        info["measured_disturbance_dgs"] = roles.measured_reason
     else:
         meas = list(spec.measured_disturbance_dgs)
         for i, d in enumerate(meas):
@@ -612,6 +498,8 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
                               f"DG {d!r} is also manipulated; a DG is either manipulated or a "
                               f"measured disturbance"))
 
+    if roles is not None:
+        info["dg_choice"] = roles.reasons
     # controlled buses
     ends = [bus_name[b] for b in feeder_ends(net)]
     if spec.controlled_buses == "auto":
@@ -633,7 +521,7 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
 
     # OLTCs: one per substation with a usable tap changer
     oltc_idxs: list[int] = []
-    cands = _oltc_candidates(net)
+    cands = oltc_candidates(net)
     names = [str(n) for n in net.trafo.name]
 
     def tname(i: int) -> str:

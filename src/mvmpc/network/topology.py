@@ -1,0 +1,153 @@
+"""Topology of a pandapower net as the control set-up sees it: feeders, ends, substations.
+
+The graph is the in-service buses joined by the in-service lines and transformers no switch
+opens, plus the closed bus-bus switches. :func:`feeder_ends` gives the automatic controlled
+buses their ends, :func:`oltc_candidates` the transformers fed from a slack (the substations),
+:func:`supplied_buses` the feeders each substation transformer supplies and
+:func:`network_parts` the parts of the net once the slack buses are taken out (one per
+substation).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import pandapower as pp
+
+__all__ = ["MV_KV_RANGE", "closed_branches", "feeder_ends", "mv_buses", "network_parts",
+           "oltc_candidates", "supplied_buses"]
+
+MV_KV_RANGE = (1.0, 36.0)
+"""Nominal voltages (kV, open-closed interval) of the buses counted as MV (as
+:data:`mvmpc.control.opf.MV_KV_RANGE`, which ``network`` may not import)."""
+
+
+def closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """(lines, transformers) in service and not opened by a switch, as (from, to) bus pairs
+    (transformers as (hv, lv))."""
+    sw = net.switch if "switch" in net and len(net.switch) else None
+
+    def opened(et: str, element: int) -> bool:
+        if sw is None:
+            return False
+        s = sw[(sw.et == et) & (sw.element == element)]
+        return bool(len(s)) and not bool(s.closed.astype(bool).all())
+
+    def in_service(df: Any) -> Any:
+        return df[df.in_service.astype(bool)] if "in_service" in df else df
+
+    buses_on = set(in_service(net.bus).index.tolist())
+    lines = [(int(r.from_bus), int(r.to_bus)) for i, r in in_service(net.line).iterrows()
+             if not opened("l", i)]
+    trafos = [(int(r.hv_bus), int(r.lv_bus)) for i, r in in_service(net.trafo).iterrows()
+              if not opened("t", i)]
+    if sw is not None:
+        bb = sw[(sw.et == "b") & sw.closed.astype(bool)]
+        lines += [(int(r.bus), int(r.element)) for _, r in bb.iterrows()]
+    keep = [(a, b) for a, b in lines if a in buses_on and b in buses_on and a != b]
+    return keep, [(a, b) for a, b in trafos if a in buses_on and b in buses_on]
+
+
+def mv_buses(net: pp.pandapowerNet) -> set[int]:
+    vn = net.bus.vn_kv.astype(float)
+    return set(net.bus.index[(vn > MV_KV_RANGE[0]) & (vn <= MV_KV_RANGE[1])].tolist())
+
+
+def feeder_ends(net: pp.pandapowerNet) -> list[int]:
+    """Leaf buses of the MV graph: the feeder ends.
+
+    The graph has the MV buses (nominal voltage in (1, 36] kV) and, as edges, the in-service lines
+    and transformers not opened by a switch plus the closed bus-bus switches, between two MV
+    buses. A feeder end is an MV bus with exactly one MV neighbour that is neither the slack bus
+    nor fed by a transformer from a higher voltage (that is a feeder's root, not its end).
+
+    Returns
+    -------
+    list of int
+        Bus indices, ascending.
+    """
+    mv = mv_buses(net)
+    lines, trafos = closed_branches(net)
+    slack = {int(b) for b in net.ext_grid.bus}
+    nbr: dict[int, set[int]] = {b: set() for b in mv}
+    roots = set(slack)
+    for a, b in lines + trafos:
+        if a in mv and b in mv:
+            nbr[a].add(b)
+            nbr[b].add(a)
+    for hv, lv in trafos:
+        if lv in mv and hv not in mv and float(net.bus.at[hv, "vn_kv"]) > MV_KV_RANGE[1]:
+            roots.add(lv)
+    return sorted(b for b, n in nbr.items() if len(n) == 1 and b not in roots)
+
+
+def supplied_buses(net: pp.pandapowerNet, trafos: Sequence[int]) -> dict[int, set[int]]:
+    """The buses each HV/MV transformer of ``trafos`` supplies (trafo index -> bus indices).
+
+    In the graph of in-service buses joined by in-service lines and transformers not opened by
+    a switch and closed bus-bus switches, without the transformers fed from an external grid
+    and without the external grids' buses: the part its MV side is in (its substation's
+    feeders). Two transformers whose MV sides meet share one part.
+    """
+    lines, trafo_edges = closed_branches(net)
+    slack = {int(b) for b in net.ext_grid.bus}
+    subst = {(int(net.trafo.at[i, "hv_bus"]), int(net.trafo.at[i, "lv_bus"]))
+             for i in oltc_candidates(net)}
+    nbr: dict[int, set[int]] = {}
+    for a, b in lines + [e for e in trafo_edges if e not in subst]:
+        if a in slack or b in slack:
+            continue
+        nbr.setdefault(a, set()).add(b)
+        nbr.setdefault(b, set()).add(a)
+    out: dict[int, set[int]] = {}
+    for i in trafos:
+        start = int(net.trafo.at[i, "lv_bus"])
+        seen = {start}
+        todo = [start]
+        while todo:
+            for b in nbr.get(todo.pop(), ()):
+                if b not in seen:
+                    seen.add(b)
+                    todo.append(b)
+        out[int(i)] = seen
+    return out
+
+
+def oltc_candidates(net: pp.pandapowerNet) -> list[int]:
+    """Transformers fed from a slack bus (HV side at an external grid), in service, closed."""
+    slack = {int(b) for b in net.ext_grid.bus}
+    _, trafos = closed_branches(net)
+    closed = set(trafos)
+    t = net.trafo
+    return [int(i) for i in t.index
+            if int(t.at[i, "hv_bus"]) in slack and (int(t.at[i, "hv_bus"]),
+                                                     int(t.at[i, "lv_bus"])) in closed]
+
+
+def network_parts(net: pp.pandapowerNet) -> dict[str, int]:
+    """The part of the net (numbered from 0, table order of the first bus) every bus belongs to
+    once the external grids' buses are taken out: one part per substation's feeders."""
+    slack = {int(b) for b in net.ext_grid.bus}
+    lines, trafos = closed_branches(net)
+    nbr: dict[int, set[int]] = {}
+    for a, b in lines + trafos:
+        if a not in slack and b not in slack:
+            nbr.setdefault(a, set()).add(b)
+            nbr.setdefault(b, set()).add(a)
+    part: dict[str, int] = {}
+    k = 0
+    for start in net.bus.index:
+        name = str(net.bus.at[start, "name"])
+        if int(start) in slack or name in part:
+            continue
+        todo, seen = [int(start)], {int(start)}
+        while todo:
+            for b in nbr.get(todo.pop(), ()):
+                if b not in seen:
+                    seen.add(b)
+                    todo.append(b)
+        for b in seen:
+            part[str(net.bus.at[b, "name"])] = k
+        k += 1
+    return part
