@@ -79,6 +79,15 @@ def _cvxpy_solution(model, cfg, y, past_moves, u_prev, lo, hi, band, violated):
                     cons.append(expr[i] <= vmax - m + e_hi[g, i])
                 elif violated[i] < 0:
                     cons.append(expr[i] >= vmin + m - e_lo[g, i])
+                # recovery: a linear price on the shortfall from a target as deep inside the
+                # tightened band as the violation is outside the band, or d if that is deeper
+                d = cfg.recovery_depth_pu
+                if violated[i] > 0:
+                    target = vmax - m - max(y[i] - vmax, d)
+                    cost += cfg.recovery_weight * cp.pos(expr[i] - target)
+                elif violated[i] < 0:
+                    target = vmin + m + max(vmin - y[i], d)
+                    cost += cfg.recovery_weight * cp.pos(target - expr[i])
             continue
         cons += [expr <= vmax - m + e_hi[g], expr >= vmin + m - e_lo[g]]
         if t == N:
@@ -115,6 +124,33 @@ def test_qp_equals_an_independent_cvxpy_formulation(seed):
     # and the engine's own prediction is superposition of the step response
     direct = _predict(model, mpc.times, y, moves, applied[-1], res.plan)
     np.testing.assert_allclose(res.y_pred, direct, atol=1e-10)
+
+
+def test_recovery_pulls_harder_than_just_enough():
+    model = _random_model(3, scale=8.0)
+    lo, hi = np.full(2, -1.0), np.full(2, 1.0)
+    y = np.array([1.115, 1.0, 1.0])
+    firm, gentle = (VoltageMPC(model, VoltageMPCConfig(prediction_horizon=6, recovery_weight=w))
+                    for w in (1e3, 0.0))
+    for m in (firm, gentle):
+        m.initialise(np.zeros(2))
+    a, b = firm.step(y, lo, hi), gentle.step(y, lo, hi)
+    m = firm.config.margin_pu
+    assert firm.config.recovery_depth_pu == pytest.approx(2 * m)
+    # as far inside the tightened band half a sample on as it is outside now, no further
+    assert a.y_pred[0, 0] == pytest.approx(1.1 - m - 0.015, abs=1e-6)
+    assert b.y_pred[0, 0] == pytest.approx(1.1 - m, abs=1e-6)
+    # a violation smaller than the depth floor is pulled to the floor
+    for mm in (firm, gentle):
+        mm.initialise(np.zeros(2))
+    small = np.array([1.101, 1.0, 1.0])
+    assert firm.step(small, lo, hi).y_pred[0, 0] == pytest.approx(1.1 - 3 * m, abs=1e-6)
+
+
+def test_recovery_depth_is_validated():
+    with pytest.raises(ValueError, match="recovery_depth_pu"):
+        VoltageMPCConfig(recovery_depth_pu=-0.01)
+    assert VoltageMPCConfig(margin_pu=0.01).recovery_depth_pu == pytest.approx(0.02)
 
 
 def test_a_new_model_takes_over_the_history():

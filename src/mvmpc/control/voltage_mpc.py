@@ -95,6 +95,11 @@ class VoltageMPCConfig:
     r_delta : float, default 1.0
         Weight of ``|Δu|^2`` per move (1/p.u.^2): equal to ``r_q``, so a move costs what holding
         it for one sample costs; damps the response to model error (no limit cycles).
+    r_l : float, default 0.0
+        Linear weight of ``|Q|`` per DG and predicted sample, per p.u. of the *average* rating
+        of the manipulated DGs (``input_scale``): the reactive energy in Mvar, the quantity a
+        DSO pays for, rather than a quadratic in each DG's own rating, which spreads reactive
+        power over all DGs where one well-placed DG would do. 0: no linear term.
     q_v : float, default 0.0
         Weight of ``(y - v_ref)^2`` (1/p.u.^2): tracking of the OPF layer's voltage references
         (clipped into the tightened band). 0: no tracking.
@@ -115,6 +120,21 @@ class VoltageMPCConfig:
         violation is removed first whenever the DGs can remove it.
     margin_pu : float, default :data:`DEFAULT_MARGIN_PU`
         Safety margin inside the band (p.u.), ``>= 0``.
+    recovery_weight : float, default 1e3
+        Recovery from a violation, firmly: for a node measured outside the band by ``v``, the
+        predicted voltage half-way to the first sample is pulled to ``max(v, d)`` inside the
+        tightened band (``d = recovery_depth_pu``) with this linear weight (1/p.u.) on the
+        shortfall. It outweighs the reactive power's cost (a violation is removed as fast as the
+        DGs can, not just enough to be back by the next sample) and stays a tenth of the exact
+        penalty ``lam`` (no other node is pushed out for it). Needs ``intersample``; 0: recover
+        just enough.
+    recovery_depth_pu : float or None, default None
+        The least depth ``d`` (p.u.) of the recovery target inside the tightened band; None:
+        ``2 margin_pu``. A target beyond the measurement uncertainty removes a violation as
+        small as the noise firmly; a target no deeper than that (or than the violation's own
+        size) keeps the pull where the linearisation holds. Measured (docs/controller.md):
+        ``margin_pu`` leaves CIGRE MV's recovery slower than cos φ(P)'s; an unbounded pull
+        swings N27 below the band on the quasi-static benchmark at 7am.
     intersample : bool, default True
         Recovery from a violation: for a node measured outside the band, also constrain its
         voltage half-way to the first sample (``t = T/2``). With T = 2 s and a 2-s DG response
@@ -133,12 +153,15 @@ class VoltageMPCConfig:
     control_horizon: int = 2
     r_q: float = 1.0
     r_delta: float = 1.0
+    r_l: float = 0.0
     q_v: float = 0.0
     comfort_fraction: float = 0.5
     q_comfort: float | None = None
     lam: float = 1e4
     mu: float = 1e4
+    recovery_weight: float = 1e3
     margin_pu: float = DEFAULT_MARGIN_PU
+    recovery_depth_pu: float | None = None
     intersample: bool = True
     eps_max_pu: float = 1.0
     primal_tol: float = 1e-9
@@ -151,7 +174,9 @@ class VoltageMPCConfig:
                 raise ValueError(f"VoltageMPCConfig.{name} must be an int >= 1, got {v!r}")
         if self.control_horizon > self.prediction_horizon:
             raise ValueError("VoltageMPCConfig.control_horizon must not exceed prediction_horizon")
-        for name, strict in (("r_q", True), ("r_delta", False), ("q_v", False), ("lam", False),
+        for name, strict in (("r_q", True), ("r_delta", False), ("r_l", False), ("q_v", False),
+                             ("lam", False),
+                             ("recovery_weight", False),
                              ("mu", True), ("margin_pu", False), ("eps_max_pu", True),
                              ("primal_tol", True)):
             object.__setattr__(self, name, _real(getattr(self, name), name, strict=strict))
@@ -161,6 +186,8 @@ class VoltageMPCConfig:
         object.__setattr__(self, "comfort_fraction", f)
         if self.q_comfort is not None:
             object.__setattr__(self, "q_comfort", _real(self.q_comfort, "q_comfort"))
+        depth = 2.0 * self.margin_pu if self.recovery_depth_pu is None else self.recovery_depth_pu
+        object.__setattr__(self, "recovery_depth_pu", _real(depth, "recovery_depth_pu"))
         if not isinstance(self.intersample, bool):
             raise ValueError(f"VoltageMPCConfig.intersample must be a bool, "
                              f"got {self.intersample!r}")
@@ -215,6 +242,9 @@ class VoltageMPC:
         The band (p.u.); the margin is applied inside it.
     v_ref_pu : float or array_like, shape (ny,), optional
         Voltage references for ``q_v > 0`` (clipped into the tightened band).
+    input_scale : array_like, shape (nu,), optional
+        Each input's unit relative to the others for the linear term ``r_l`` (the DG's rating
+        over the average rating: 1 p.u. of a large DG is more Mvar); default ones.
 
     Attributes
     ----------
@@ -224,9 +254,14 @@ class VoltageMPC:
 
     def __init__(self, model: ReactiveResponseModel, config: VoltageMPCConfig | None = None, *,
                  v_min_pu: ArrayLike = 0.9, v_max_pu: ArrayLike = 1.1,
-                 v_ref_pu: ArrayLike | None = None) -> None:
+                 v_ref_pu: ArrayLike | None = None,
+                 input_scale: ArrayLike | None = None) -> None:
         self.config = cfg = config or VoltageMPCConfig()
         self.ny, self.nu = len(model.output_names), len(model.input_names)
+        sc = np.ones(self.nu) if input_scale is None else np.asarray(input_scale, dtype=float)
+        if sc.shape != (self.nu,) or not (np.all(np.isfinite(sc)) and np.all(sc > 0)):
+            raise ValueError(f"input_scale needs {self.nu} finite values > 0")
+        self._l1_scale = sc
         N, Nu = cfg.prediction_horizon, cfg.control_horizon
         self.times = np.array(([0.5] if cfg.intersample else []) + list(range(1, N + 1)),
                               dtype=float)
@@ -266,7 +301,7 @@ class VoltageMPC:
         if self.config.q_comfort is not None:
             self._q_c = np.full(self.ny, self.config.q_comfort)
         elif f < 1.0:
-            self._q_c = self.config.r_q / ((1.0 - f) * half) ** 2
+            self._q_c = (self.config.r_q + self.config.r_l) / ((1.0 - f) * half) ** 2
         else:
             self._q_c = np.zeros(self.ny)
         if hasattr(self, "_solver"):
@@ -298,25 +333,25 @@ class VoltageMPC:
         ny, nu, R = self.ny, self.nu, self._R
         Nu = cfg.control_horizon
         self.model = model
+        # every value of the step response needed, on the half-sample grid
+        twice = np.round(2.0 * self.times).astype(np.int64)  # prediction times, in half samples
+        grid = model.half_grid(int(twice.max()) + 2 * model.M + 2)
         # forced response: Y = Psi_mv @ moves, moves = D U - E u_prev
         psi_mv = np.zeros((R * ny, Nu * nu))
         for m in range(Nu):
-            psi_mv[:, m * nu:(m + 1) * nu] = model.at(self.times - m).reshape(R * ny, nu)
+            k = np.maximum(twice - 2 * m, 0)
+            psi_mv[:, m * nu:(m + 1) * nu] = grid[k].reshape(R * ny, nu)
         D = np.eye(Nu * nu) - np.eye(Nu * nu, k=-nu)
         self._psi_u = psi_mv @ D
         self._c_prev = -psi_mv[:, :nu]  # Y += c_prev @ u_prev (the first move's offset)
-        # free response of past moves: only those that still move the output
+        # free response of past moves l = 1..M: s(t + l) - s(l); only those still moving it
+        ls = np.arange(1, model.M + 1)
+        rest = grid[twice[None, :] + 2 * ls[:, None]] - grid[2 * ls][:, None]  # (M, R, ny, nu)
         gmax = float(np.max(np.abs(model.gain))) or 1.0
-        L = model.M
-        for l_ in range(1, model.M + 1):
-            rest = model.at(self.times + l_) - model.at(np.full(R, float(l_)))
-            if float(np.max(np.abs(rest))) <= _DROP_TOL * gmax:
-                L = l_ - 1
-                break
-        W = np.zeros((R * ny, max(L, 0) * nu))
-        for l_ in range(1, L + 1):
-            blk = model.at(self.times + l_) - model.at(np.full(R, float(l_)))
-            W[:, (l_ - 1) * nu:l_ * nu] = blk.reshape(R * ny, nu)
+        big = np.max(np.abs(rest).reshape(model.M, -1), axis=1) > _DROP_TOL * gmax
+        L = int(np.nonzero(big)[0].max()) + 1 if big.any() else 0
+        # W[(r, i), (l, j)] = rest[l, r, i, j]: newest move first, as the history
+        W = rest[:L].transpose(1, 2, 0, 3).reshape(R * ny, L * nu)
         self._W = np.asfortranarray(W)
         self._L = L
         keep = min(L, self._hist.shape[0])
@@ -334,9 +369,15 @@ class VoltageMPC:
         ng = 2 if np.any(~self._early) else 1
         ne = ng * ny
         nc = ny if np.any(self._q_c > 0) else 0  # operating-band excursions, per side
-        n = nU + 2 * ne + 2 * nc
+        nt = nU if cfg.r_l > 0 else 0  # |u| of the planned inputs, for the reactive energy
+        # recovery shortfalls (above / below the recovery target half a sample on), per node
+        nr = ny if (cfg.intersample and cfg.recovery_weight > 0) else 0
+        n = nU + 2 * ne + 2 * nc + nt + 2 * nr
         nY = R * ny
         self._ng, self._ne, self._nc, self._nU, self._n, self._nY = ng, ne, nc, nU, n, nY
+        t0 = nU + 2 * ne + 2 * nc
+        q0 = t0 + nt
+        self._nr, self._q0 = nr, q0
         D = np.eye(nU) - np.eye(nU, k=-nu)
         wr = np.repeat(self._wm, nu) * cfg.r_q
         H = np.zeros((n, n))
@@ -350,7 +391,7 @@ class VoltageMPC:
         H[idx, idx] = 2.0 * cfg.mu
         if nc:  # priced per sample like the inputs: the end of the horizon stands for the
             # N - Nu + 1 samples the last planned input is in force (the steady state)
-            idc = np.arange(nU + 2 * ne, n)
+            idc = np.arange(nU + 2 * ne, t0)
             H[idc, idc] = 2.0 * self._wm[-1] * np.tile(self._q_c, 2)
         self._f_prev = -2.0 * cfg.r_delta * D.T[:, :nu]  # f_U += f_prev @ u_prev (moves)
         self._qv = qv
@@ -359,7 +400,7 @@ class VoltageMPC:
         S = np.zeros((nY, ne))
         rows = np.arange(nY)
         S[rows, np.repeat(group, ny) * ny + np.tile(np.arange(ny), R)] = 1.0
-        nA = 2 * nY + 2 * nc
+        nA = 2 * nY + 2 * nc + 2 * nt + 2 * nr
         A = np.zeros((nA, n))
         A[:nY, :nU] = self._psi_u
         A[:nY, nU:nU + ne] = S  # Psi U + eps_lo >= y_min - F
@@ -370,19 +411,45 @@ class VoltageMPC:
             c0 = nU + 2 * ne
             A[2 * nY:2 * nY + nc, :nU] = last
             A[2 * nY:2 * nY + nc, c0:c0 + nc] = np.eye(nc)
-            A[2 * nY + nc:, :nU] = last
-            A[2 * nY + nc:, c0 + nc:] = -np.eye(nc)
+            A[2 * nY + nc:2 * nY + 2 * nc, :nU] = last
+            A[2 * nY + nc:2 * nY + 2 * nc, c0 + nc:t0] = -np.eye(nc)
+        if nt:  # t >= u and t >= -u: t = |u| at the optimum (t is priced)
+            r0 = 2 * nY + 2 * nc
+            A[r0:r0 + nt, :nU] = -np.eye(nU)
+            A[r0:r0 + nt, t0:q0] = np.eye(nt)
+            A[r0 + nt:r0 + 2 * nt, :nU] = np.eye(nU)
+            A[r0 + nt:r0 + 2 * nt, t0:q0] = np.eye(nt)
+        if nr:  # psi_half U - s_hi <= target_hi - F,  psi_half U + s_lo >= target_lo - F
+            r0 = 2 * nY + 2 * nc + 2 * nt
+            half = self._psi_u[:ny]
+            A[r0:r0 + nr, :nU] = half
+            A[r0:r0 + nr, q0:q0 + nr] = -np.eye(nr)
+            A[r0 + nr:, :nU] = half
+            A[r0 + nr:, q0 + nr:] = np.eye(nr)
+            self._rec_rows = n + r0
         f = np.zeros(n)
         f[nU:nU + 2 * ne] = cfg.lam
+        if nt:
+            f[t0:q0] = cfg.r_l * np.repeat(self._wm, nu) * np.tile(self._l1_scale, Nu)
+        if nr:
+            f[q0:] = cfg.recovery_weight
         bl = np.full(n + nA, -np.inf)
         bu = np.full(n + nA, np.inf)
         bl[:nU], bu[:nU] = -1.0, 1.0
-        bl[nU:n], bu[nU:n] = 0.0, cfg.eps_max_pu
+        bl[nU:t0], bu[nU:t0] = 0.0, cfg.eps_max_pu
+        bl[t0:q0], bu[t0:q0] = 0.0, 1.0
+        bl[q0:n], bu[q0:n] = 0.0, cfg.eps_max_pu
         bl[n:n + nY] = 0.0
         bu[n + nY:n + 2 * nY] = 0.0
         if nc:
             bl[n + 2 * nY:n + 2 * nY + nc] = 0.0
-            bu[n + 2 * nY + nc:] = 0.0
+            bu[n + 2 * nY + nc:n + 2 * nY + 2 * nc] = 0.0
+        if nt:
+            bl[n + 2 * nY + 2 * nc:n + 2 * nY + 2 * nc + 2 * nt] = 0.0
+        if nr:  # released until a node is outside the band (step sets the targets)
+            r0 = n + 2 * nY + 2 * nc + 2 * nt
+            bu[r0:r0 + nr] = 1.0
+            bl[r0 + nr:] = -1.0
         self._solver = DAQPSolver(0.5 * (H + H.T), f, A, bl, bu, primal_tol=cfg.primal_tol,
                                   iter_limit=cfg.qp_iter_limit)
         self._qf, self._qbl, self._qbu = self._solver.vectors
@@ -451,16 +518,29 @@ class VoltageMPC:
         nU, n, nY = self._nU, self._n, self._nY
         fU = self._qf[:nU]
         np.dot(self._f_prev, self._u_prev, out=fU)
+        low = high = None
+        if cfg.intersample:
+            low, high = y < self._v_min_band, y > self._v_max_band
+            if self._nr:
+                # recovery targets half a sample on: as far inside the tightened band as the
+                # node is outside the band now (released for nodes inside the band)
+                F_half = F[:self.ny]
+                r0, nr = self._rec_rows, self._nr
+                m, d = self.config.margin_pu, self.config.recovery_depth_pu
+                vmin, vmax = self._v_min_band, self._v_max_band
+                hi_t = np.where(high, vmax - m - np.maximum(y - vmax, d), 2.0)
+                lo_t = np.where(low, vmin + m + np.maximum(vmin - y, d), 0.0)
+                np.subtract(hi_t, F_half, out=self._qbu[r0:r0 + nr])
+                np.subtract(lo_t, F_half, out=self._qbl[r0 + nr:r0 + 2 * nr])
         if cfg.q_v > 0:
             fU += 2.0 * self._psi_u.T @ (self._qv * (F - np.tile(self._v_ref, self._R)))
         self._qbl[:nU].reshape(cfg.control_horizon, self.nu)[:] = lo
         self._qbu[:nU].reshape(cfg.control_horizon, self.nu)[:] = hi
         np.subtract(self._y_min_rows, F, out=self._qbl[n:n + nY])
         np.subtract(self._y_max_rows, F, out=self._qbu[n + nY:n + 2 * nY])
-        if cfg.intersample:  # rows 0..ny-1 are t = T/2: only for nodes outside the band now
+        if low is not None:  # rows 0..ny-1 are t = T/2: only for nodes outside the band now
             # (a released row keeps a bound 1 p.u. away: DAQP returns NaN for rows free on both
             # sides)
-            low, high = y < self._v_min_band, y > self._v_max_band
             rows_lo = self._qbl[n:n + self.ny]
             rows_hi = self._qbu[n + nY:n + nY + self.ny]
             rows_lo[~low] -= 1.0
@@ -469,7 +549,7 @@ class VoltageMPC:
         if nc:
             FN = F[(self._R - 1) * self.ny:]
             np.subtract(self._c_min, FN, out=self._qbl[n + 2 * nY:n + 2 * nY + nc])
-            np.subtract(self._c_max, FN, out=self._qbu[n + 2 * nY + nc:])
+            np.subtract(self._c_max, FN, out=self._qbu[n + 2 * nY + nc:n + 2 * nY + 2 * nc])
         self._solver.update()
         res: QPResult = self._solver.solve()
         Nu, nu, ny, ne = cfg.control_horizon, self.nu, self.ny, self._ne

@@ -32,9 +32,14 @@ Norton admittances and the loads' impedance part inside the sparse matrix ``Ynet
 injections at the buses ``J`` that carry a device. It is solved by a warm-started fixed-point
 iteration (one sparse LU solve per iteration, :mod:`mvmpc.plant.sparse_lu`) at every evaluation of
 the right-hand side. The DAE is thus an ODE in the device states, integrated with the implicit
-trapezoidal rule and a Newton iteration on the iteration matrix ``I - h/2 J``, kept in factored
-form (per-device blocks and one sparse LU of the network: :func:`newton_direction`) and rarely
-refreshed. Every cost here grows with the number of buses and devices, not with its square.
+trapezoidal rule and a simplified Newton iteration on the iteration matrix ``I - h/2 J``, kept in
+factored form (per-device blocks and one sparse LU of the network: :func:`newton_direction`),
+refreshed when the iteration's contraction rate shows it outdated and moved with the power-factor
+references (:func:`reference_block_update`); :func:`integrate` predicts each step to second order
+and, on small networks, moves the network's warm start with the DGs' source currents
+(:func:`network_response`). Every cost here grows with the number of buses and devices, not with
+its square (the warm start's response, DGs x buses, is used only where it is cheaper than the
+network solutions it saves: :mod:`mvmpc.plant.simulator`).
 """
 
 from __future__ import annotations
@@ -82,6 +87,25 @@ NONFINITE = 4
 
 WB = 2.0 * math.pi * 50.0
 
+# The entry points called from Python release the GIL (``nogil=True``): independent plants can
+# integrate in threads at once (the identification runs its held-out experiment beside the step
+# experiments). They share nothing but read-only arrays.
+
+# integrator memory between calls of :func:`integrate` (a float array of length NHIST)
+H_PREV_OK, H_PREV_H, H_REFRESH, H_SINCE = range(4)
+NHIST = 4
+
+THETA_REFRESH = 1e-2
+"""Contraction rate of the simplified Newton iteration (an update over the previous one) above
+which :func:`integrate` asks for a new iteration matrix. With the matrix moved along with the
+power-factor references (:func:`reference_block_update`) the rate stays near 1e-4; 1e-2 (the
+order of Hairer & Wanner's RADAU5 threshold, *Solving ODEs II*, IV.8, 1e-3) refreshes a handful of
+times per 800-s run, and the iteration counts are within 2 % of refreshing at 1e-3 (measured on the
+reproduction's twelve runs)."""
+MIN_STEPS_BETWEEN_REFRESHES = 25
+"""Steps (0.5 s at h = 0.02 s) an iteration matrix is kept at least, so that a rate that stays high
+for reasons other than an outdated matrix cannot make every step pay for a new one."""
+
 
 @njit(cache=True)
 def _nonlinear_currents(vj, ityp, par, u, x, jdg, ld_j, ld_s0, ld_par, inj):
@@ -100,9 +124,15 @@ def _load_current(v, s0, lp):
     """Current (system p.u., injected) of one load's non-impedance part at voltage ``v``."""
     vm = abs(v)
     r = vm / lp[L_V0]
-    p = s0.real * (lp[L_IP] * r + lp[L_PP] * r ** lp[L_EP])
-    q = s0.imag * (lp[L_IQ] * r + lp[L_PQ] * r ** lp[L_EQ])
-    return -(p - 1j * q) / np.conj(v)
+    # the exponential part only where it has a share (pow dominates this loop's cost; the
+    # default loads have none: constant-current P, constant-impedance Q)
+    fp = lp[L_IP] * r
+    if lp[L_PP] != 0.0:
+        fp += lp[L_PP] * r ** lp[L_EP]
+    fq = lp[L_IQ] * r
+    if lp[L_PQ] != 0.0:
+        fq += lp[L_PQ] * r ** lp[L_EQ]
+    return -(s0.real * fp - 1j * s0.imag * fq) / np.conj(v)
 
 
 @njit(cache=True)
@@ -125,18 +155,24 @@ def _inverter_current(v, x, par, i):
 
 
 @njit(cache=True)
+def _machine_source(typ, xi, pi, ymi):
+    """Norton current (system p.u.) of one online synchronous machine (0 for an inverter)."""
+    if typ == SYNC5:
+        e = (xi[X_EDS] + 1j * xi[X_EQS]) * np.exp(1j * (xi[X_DELTA] - 0.5 * math.pi))
+        return e * ymi
+    if typ == SYNC2:
+        return pi[P_EMAG] * np.exp(1j * xi[X_DELTA]) * ymi
+    return 0.0j
+
+
+@njit(cache=True)
 def _source_currents_into(x, ityp, par, u, jdg, ymach, src):
     """Norton currents (system p.u.) of the synchronous machines at buses J, into ``src``."""
     src[:] = 0.0
     for i in range(ityp.shape[0]):
         if u[i, U_ONLINE] < 0.5:
             continue
-        typ = ityp[i]
-        if typ == SYNC5:
-            e = (x[i, X_EDS] + 1j * x[i, X_EQS]) * np.exp(1j * (x[i, X_DELTA] - 0.5 * math.pi))
-            src[jdg[i]] += e * ymach[i]
-        elif typ == SYNC2:
-            src[jdg[i]] += par[i, P_EMAG] * np.exp(1j * x[i, X_DELTA]) * ymach[i]
+        src[jdg[i]] += _machine_source(ityp[i], x[i], par[i], ymach[i])
 
 
 @njit(cache=True)
@@ -154,16 +190,12 @@ def _device_current(i, ityp, x, par, u, ymach, v):
     inverter's current; 0 offline."""
     if u[i, U_ONLINE] < 0.5:
         return 0.0j
-    typ = ityp[i]
-    if typ == INVERTER:
+    if ityp[i] == INVERTER:
         return _inverter_current(v, x, par, i)
-    if typ == SYNC5:
-        e = (x[i, X_EDS] + 1j * x[i, X_EQS]) * np.exp(1j * (x[i, X_DELTA] - 0.5 * math.pi))
-        return e * ymach[i]
-    return par[i, P_EMAG] * np.exp(1j * x[i, X_DELTA]) * ymach[i]
+    return _machine_source(ityp[i], x[i], par[i], ymach[i])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def injection_currents(x, ityp, par, u, jdg, ymach, ld_j, ld_s0, ld_par, vj):
     """Total current injection (system p.u.) at buses J for states ``x`` and voltages ``vj``."""
     nj = vj.shape[0]
@@ -172,7 +204,7 @@ def injection_currents(x, ityp, par, u, jdg, ymach, ld_j, ld_s0, ld_par, vj):
     return _source_currents(x, ityp, par, u, jdg, ymach, nj) + inj
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def bus_voltages(net, tot):
     """Voltages at the non-slack buses (system p.u.) for the injections ``tot`` at buses J:
     ``V_o = Ynet_oo^-1 (b_o + E_J tot)``."""
@@ -183,7 +215,7 @@ def bus_voltages(net, tot):
     return lu_solve(lu, rhs_)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def solve_network(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, tol, max_iter):
     """Voltages at buses J for device states ``x`` (warm start and result in ``vj``).
 
@@ -295,7 +327,7 @@ def _device_rhs(i, ityp, x, par, u, ymach, v, dx, aux):
         dx[i, X_Q] = (qref - x[i, X_Q]) / par[i, P_TQ]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rhs(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, dx, aux, net_tol):
     """Right-hand side ``dx = f(x)``; fills ``aux`` (P, Q, Efd, Te, |V| per DG). Returns status."""
     it = solve_network(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, net_tol, 200)
@@ -310,7 +342,7 @@ def rhs(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, dx, aux, net_
     return OK
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def local_blocks(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, net_tol, eps):
     """The device parts of the Jacobian of the DAE, by forward differences device by device.
 
@@ -327,6 +359,8 @@ def local_blocks(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, net_
     iv : (nd, 2, 2)    ``dI_i/dV_i`` (inverters; 0 for machines, whose admittance is in Ynet)
     qx : (nd, NX), qv : (nd, 2)  derivatives of each DG's Q output (machine base)
     lv : (n_load_j, 2, 2)  ``dI_load/dV`` of the loads' non-impedance part
+    px : (nd, NX), pv : (nd, 2)  derivatives of each DG's P output (machine base): what a change
+        of a power-factor reference scales in the AVR rows (:func:`reference_block_update`)
     """
     nd = x.shape[0]
     vwork = vj.copy()
@@ -339,6 +373,8 @@ def local_blocks(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, net_
     iv = np.zeros((nd, 2, 2))
     qx = np.zeros((nd, NX))
     qv = np.zeros((nd, 2))
+    px = np.zeros((nd, NX))
+    pv = np.zeros((nd, 2))
     xs = x.copy()
     f1 = np.zeros((nd, NX))
     a1 = np.zeros((nd, NAUX))
@@ -356,6 +392,7 @@ def local_blocks(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, net_
             ix[i, 0, k] = (c1 - c0).real / hk
             ix[i, 1, k] = (c1 - c0).imag / hk
             qx[i, k] = (a1[i, A_Q] - aux0[i, A_Q]) / hk
+            px[i, k] = (a1[i, A_P] - aux0[i, A_P]) / hk
         hv = eps * max(1.0, abs(v))
         for m in range(2):
             dv = hv if m == 0 else 1j * hv
@@ -366,6 +403,7 @@ def local_blocks(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, net_
             iv[i, 0, m] = (c1 - c0).real / hv
             iv[i, 1, m] = (c1 - c0).imag / hv
             qv[i, m] = (a1[i, A_Q] - aux0[i, A_Q]) / hv
+            pv[i, m] = (a1[i, A_P] - aux0[i, A_P]) / hv
     nl = ld_j.shape[0]
     lv = np.zeros((nl, 2, 2))
     for k in range(nl):
@@ -377,10 +415,39 @@ def local_blocks(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, net_
             c1 = _load_current(v + dv, ld_s0[k], ld_par[k])
             lv[k, 0, m] = (c1 - c0).real / hv
             lv[k, 1, m] = (c1 - c0).imag / hv
-    return fx, fv, ix, iv, qx, qv, lv
+    return fx, fv, ix, iv, qx, qv, lv, px, pv
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
+def reference_block_update(fx, fv, px, pv, ityp, par, dkpf):
+    """Move the device blocks ``fx``, ``fv`` (in place, :func:`local_blocks`) to new
+    power-factor references: ``dkpf[i]`` is the change of DG ``i``'s effective ``kpf`` (0 in Q
+    mode) since they were evaluated.
+
+    In pf mode ``Qref = -kpf P``: the AVR integrator (``Ki (Qref - Q)``) and, through the field
+    voltage ``xi + Kp (Qref - Q)``, ``e'q`` depend on ``kpf`` linearly, through ``dP/dx_i`` and
+    ``dP/dV_i`` (``px``, ``pv``); an inverter's ``q`` row through its own ``p``. Exact while the
+    field voltage is within its limits (otherwise the Newton iteration's rate shows it and the
+    matrix is refreshed).
+    """
+    for i in range(ityp.shape[0]):
+        d = dkpf[i]
+        if d == 0.0:
+            continue
+        if ityp[i] == SYNC5:
+            cxi = par[i, P_KI] * d
+            ceq = par[i, P_KP] / par[i, P_TD0T] * d
+            for c in range(NX):
+                fx[i, X_XI, c] -= cxi * px[i, c]
+                fx[i, X_EQT, c] -= ceq * px[i, c]
+            for m in range(2):
+                fv[i, X_XI, m] -= cxi * pv[i, m]
+                fv[i, X_EQT, m] -= ceq * pv[i, m]
+        elif ityp[i] == INVERTER:
+            fx[i, X_Q, X_P] -= d / par[i, P_TQ]
+
+
+@njit(cache=True, nogil=True)
 def newton_direction(nm, g, d):
     """``d = M^-1 g`` for the iteration matrix ``M = I - h/2 J`` of the trapezoidal rule.
 
@@ -416,31 +483,163 @@ def newton_direction(nm, g, d):
             d[i, a] += bmat[i, a, 0] * w0 + bmat[i, a, 1] * w1
 
 
+@njit(cache=True, nogil=True)
+def network_response(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, net_tol, eps):
+    """Linear response of the voltages at buses J to each DG's injection, for warm starts.
+
+    ``resp[i, 0, :]`` and ``resp[i, 1, :]``: change of ``V_J`` (system p.u.) per unit real and
+    per unit imaginary change of a synchronous machine's Norton current (system p.u.), or per
+    unit change of an inverter's ``p`` and ``q`` state. It includes the voltage dependence of the
+    loads and inverters (the network is linear in the Norton currents otherwise), so
+    ``V_J(x') ~ V_J(x) + resp . (I_src(x') - I_src(x))`` holds to second order in the voltage
+    change whatever the angles do (:func:`_predict_voltages`). By forward differences of
+    :func:`solve_network` (two solutions per DG, from the warm start ``vj``); zero for offline
+    DGs.
+    """
+    nd = x.shape[0]
+    nj = vj.shape[0]
+    resp = np.zeros((nd, 2, nj), dtype=np.complex128)
+    v0 = vj.copy()
+    solve_network(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, v0, net_tol, 200)
+    vw = np.empty(nj, dtype=np.complex128)
+    dv = np.empty((2, nj), dtype=np.complex128)
+    dc = np.zeros(2, dtype=np.complex128)
+    xp = x.copy()
+    pp = par.copy()
+    for i in range(nd):
+        if u[i, U_ONLINE] < 0.5:
+            continue
+        c0 = _machine_source(ityp[i], x[i], par[i], ymach[i])
+        for m in range(2):
+            # two perturbations whose source changes are independent over the reals
+            if ityp[i] == INVERTER:
+                k = X_P if m == 0 else X_Q
+                hh = eps * max(1.0, abs(x[i, k]))
+                xp[i, k] += hh
+            elif ityp[i] == SYNC5:
+                k = X_EDS if m == 0 else X_EQS
+                hh = eps * max(1.0, abs(x[i, k]))
+                xp[i, k] += hh
+            elif m == 0:  # SYNC2: the EMF magnitude, then the angle
+                hh = eps * max(1.0, abs(par[i, P_EMAG]))
+                pp[i, P_EMAG] += hh
+            else:
+                hh = eps
+                xp[i, X_DELTA] += hh
+            vw[:] = v0
+            solve_network(xp, ityp, pp, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vw, net_tol,
+                          200)
+            if ityp[i] == INVERTER:
+                dc[m] = hh if m == 0 else 1j * hh  # coordinates: (dp, dq) as (re, im)
+            else:
+                dc[m] = _machine_source(ityp[i], xp[i], pp[i], ymach[i]) - c0
+            for a in range(nj):
+                dv[m, a] = vw[a] - v0[a]
+            xp[i, :] = x[i, :]
+            pp[i, :] = par[i, :]
+        # dv_m = Re(dc_m) resp0 + Im(dc_m) resp1: a 2x2 real system per DG
+        a11, a12 = dc[0].real, dc[0].imag
+        a21, a22 = dc[1].real, dc[1].imag
+        det = a11 * a22 - a12 * a21
+        if det == 0.0 or not math.isfinite(det):
+            continue
+        for a in range(nj):
+            resp[i, 0, a] = (a22 * dv[0, a] - a12 * dv[1, a]) / det
+            resp[i, 1, a] = (-a21 * dv[0, a] + a11 * dv[1, a]) / det
+    return resp
+
+
+PREDICT_MIN_MOVE = 1e-12
+"""State change (p.u., rad) below which :func:`_predict_voltages` leaves a DG out: its effect on
+the voltages is far below the network tolerance, and a resting plant pays nothing."""
+
+
 @njit(cache=True)
+def _predict_voltages(resp, x_new, x_old, src_old, vj, ityp, par, u, ymach):
+    """Move ``vj``, the network solution at states ``x_old``, towards the one at ``x_new``
+    (:func:`network_response`): the warm start of the next network solution.
+
+    ``src_old[i]`` is machine ``i``'s Norton current at ``x_old`` (updated to ``x_new`` for the
+    machines that moved), so each call evaluates every moving machine's source once.
+    """
+    nj = vj.shape[0]
+    if resp.shape[2] != nj:
+        return
+    for i in range(x_new.shape[0]):
+        if u[i, U_ONLINE] < 0.5:
+            continue
+        if ityp[i] == INVERTER:
+            c0 = x_new[i, X_P] - x_old[i, X_P]
+            c1 = x_new[i, X_Q] - x_old[i, X_Q]
+            if max(abs(c0), abs(c1)) < PREDICT_MIN_MOVE:
+                continue
+        else:
+            moved = abs(x_new[i, X_DELTA] - x_old[i, X_DELTA])
+            if ityp[i] == SYNC5:
+                moved = max(moved, abs(x_new[i, X_EDS] - x_old[i, X_EDS]),
+                            abs(x_new[i, X_EQS] - x_old[i, X_EQS]))
+            if moved < PREDICT_MIN_MOVE:
+                continue
+            c = _machine_source(ityp[i], x_new[i], par[i], ymach[i])
+            dc = c - src_old[i]
+            src_old[i] = c
+            c0 = dc.real
+            c1 = dc.imag
+        for a in range(nj):
+            vj[a] += c0 * resp[i, 0, a] + c1 * resp[i, 1, a]
+
+
+@njit(cache=True, nogil=True)
 def integrate(x, t0, t1, h, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, nm,
-              f_n, aux, net_tol, newton_tol, max_newton):
+              f_n, aux, net_tol, newton_tol, max_newton, resp, f_prev, hist):
     """Trapezoidal integration of ``x`` from ``t0`` to ``t1`` with steps of at most ``h``.
 
     ``nm`` is the iteration matrix ``I - h/2 J`` for the step ``h`` in the factored form of
     :func:`newton_direction`; ``f_n`` holds ``f(x)`` at ``t0`` on entry and at the reached time
     on exit. Returns ``(status, t_reached, worst_dg, newton_iterations, steps)``; on a failed
     step ``x`` is left at the last accepted point.
+
+    Each step solves the trapezoidal equations ``x1 - x0 - h/2 (f(x0) + f(x1)) = 0`` by simplified
+    Newton iterations on ``nm`` until an update is below ``newton_tol``, every evaluation of
+    ``f`` with its network solved to ``net_tol`` (the same tests as ever); what makes a step
+    cheap:
+
+    * predictor: second-order extrapolation ``x0 + h (f0 + h/(2 h_prev) (f0 - f_prev))`` when
+      the previous step is continuous with this one (``hist[H_PREV_OK]``: no event, reference
+      or network change in between; set here, cleared by the caller), explicit Euler otherwise;
+    * the network's warm start is moved with the DGs' source currents (``resp``,
+      :func:`network_response`; an empty array: warm start from the last solution).
+
+    When an iteration contracts by less than :data:`THETA_REFRESH` (update over the previous
+    update) the call sets ``hist[H_REFRESH]`` and returns early (status ``OK``, ``t_reached <
+    t1``), for the caller to refresh ``nm`` and go on.
     """
     nd = x.shape[0]
     t = t0
     total_newton = 0
     steps = 0
     xk = x.copy()
+    xv = x.copy()  # the states at which vj is the network solution
+    src_v = np.zeros(nd, dtype=np.complex128)  # the machines' sources at xv
+    for i in range(nd):
+        src_v[i] = _machine_source(ityp[i], x[i], par[i], ymach[i])
     fk = np.zeros((nd, NX))
     g = np.zeros((nd, NX))
     dk = np.zeros((nd, NX))
     while t < t1 - 1e-12:
         hs = min(h, t1 - t)
         scale = hs / h  # a shorter last step: M ~ I - hs/2 J, corrected below by simple scaling
-        xk[:, :] = x + hs * f_n
+        second_order = hist[H_PREV_OK] > 0.5 and hist[H_PREV_H] >= 0.5 * hs
+        r2 = 0.5 * hs / hist[H_PREV_H] if second_order else 0.0
+        for a in range(nd):
+            for b in range(NX):
+                xk[a, b] = x[a, b] + hs * (f_n[a, b] + r2 * (f_n[a, b] - f_prev[a, b]))
         ok = False
         worst = 0
-        for _ in range(max_newton):
+        d_prev = 0.0
+        for it in range(max_newton):
+            _predict_voltages(resp, xk, xv, src_v, vj, ityp, par, u, ymach)
+            xv[:, :] = xk
             st = rhs(xk, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, fk, aux,
                      net_tol)
             total_newton += 1
@@ -464,8 +663,14 @@ def integrate(x, t0, t1, h, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, 
             if dmax < newton_tol:
                 ok = True
                 break
+            if (it > 0 and dmax > THETA_REFRESH * d_prev and scale == 1.0
+                    and hist[H_SINCE] >= MIN_STEPS_BETWEEN_REFRESHES):
+                hist[H_REFRESH] = 1.0  # contraction rate dmax / d_prev too slow
+            d_prev = dmax
         if not ok:
             return NEWTON_FAILED, t, worst, total_newton, steps
+        _predict_voltages(resp, xk, xv, src_v, vj, ityp, par, u, ymach)
+        xv[:, :] = xk
         st = rhs(xk, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, fk, aux,
                  net_tol)
         if st != OK:
@@ -474,8 +679,14 @@ def integrate(x, t0, t1, h, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, 
             if ityp[i] != INVERTER and u[i, U_ONLINE] > 0.5 and abs(xk[i, X_OMEGA] - 1.0) > 0.05:
                 x[:, :] = xk
                 return LOST_SYNC, t + hs, i, total_newton, steps
+        f_prev[:, :] = f_n
         x[:, :] = xk
         f_n[:, :] = fk
+        hist[H_PREV_OK] = 1.0
+        hist[H_PREV_H] = hs
+        hist[H_SINCE] += 1.0
         t += hs
         steps += 1
+        if hist[H_REFRESH] > 0.5:
+            break
     return OK, t, 0, total_newton, steps

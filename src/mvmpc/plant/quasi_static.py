@@ -407,17 +407,10 @@ class QuasiStaticPlant(PlantBase):
     def _set_dg_p(self, i: int, p_mw: float) -> None:
         self._p_ref[i] = p_mw
 
-    def grid_powers(self) -> NDArray[np.complex128]:
-        """Complex power (MW + j Mvar) each external grid injects now (``ext_grid`` order)."""
-        v = self._bus_voltages()
+    def _grid_powers_at(self, v: NDArray[np.complex128]) -> NDArray[np.complex128]:
         tn = self._network(self._tap_key())
         i_s = tn.slack_rows @ v
         return v[tn.slacks] * np.conj(i_s) * self._base
-
-    def grid_power(self) -> complex:
-        """Complex power (MW + j Mvar) the external grids inject into the network now (their
-        sum on a net with several substations)."""
-        return complex(np.sum(self.grid_powers()))
 
     def advance(self, t_s: float) -> None:
         """Go to absolute time ``t_s`` (s), executing queued events and tap operations.

@@ -49,6 +49,14 @@ from mvmpc.plant.devices import PlantConfig
 from mvmpc.plant.sparse_lu import SparseLU
 
 PLANT_VERSION = "rms-1"
+
+WARM_START_MAX_COST = 4.0
+"""The network's warm start is moved with the DGs' source currents
+(:func:`~mvmpc.plant.kernel.network_response`) when one move, ``2 n_dg n_J`` products, costs at
+most this many fixed-point sweeps of the network (a sweep: one solve with the sparse LU, about
+its number of entries); it saves two to four sweeps per evaluation. On the benchmark it is used,
+on nets with a hundred DGs and more (mv_oberrhein, SimBench, ``bench scale``) the dense response
+would cost more than it saves and the warm start is the last solution."""
 """Changes whenever the plant's equations or data change (stored in identified models)."""
 
 _TYPE_CODE = {"sync5": K.SYNC5, "sync2": K.SYNC2, "inverter": K.INVERTER}
@@ -61,6 +69,8 @@ class SolverStats:
     steps: int = 0
     newton_iterations: int = 0
     jacobian_updates: int = 0
+    #: Iteration matrices moved to new power-factor references without a new Jacobian.
+    reference_updates: int = 0
     network_rebuilds: int = 0
     step_halvings: int = 0
     taps_refused: int = 0
@@ -160,6 +170,10 @@ class Plant(PlantBase):
                 self._u[i, K.U_QREF] = s_dg[i].imag
 
         self.stats = SolverStats()
+        # integrator memory (kernel.integrate): previous derivative, predictor/stopping state
+        self._f_prev = np.zeros_like(self._x)
+        self._hist = np.zeros(K.NHIST)
+        self._blocks: tuple | None = None  # device blocks of the iteration matrix
         self._init_run_state()
         self._rebuild()
         self._tune_avrs()
@@ -299,6 +313,7 @@ class Plant(PlantBase):
         self._netk = (lu.arrays, b_o, np.ascontiguousarray(opos[self._j_buses]), scratch)
         self._y_oo = y_oo
         self._y_real = None  # its real form, built by the first iteration matrix
+        self._s_pat = None  # the iteration matrix's network pattern (_s_pattern)
         self._others = others
         self._opos = opos
         self._slacks = slacks
@@ -324,6 +339,8 @@ class Plant(PlantBase):
         self._aux = np.zeros((len(self.dg_names), K.NAUX))
         self._f = np.zeros_like(self._x)
         self._minv = None
+        self._blocks = None
+        self._resp = np.zeros((len(self.dg_names), 2, 0), dtype=complex)  # with the next minv
         self._dirty = True
         self.stats.network_rebuilds += 1
 
@@ -337,6 +354,13 @@ class Plant(PlantBase):
         if st != K.OK:
             self._raise(st, self._t, 0)
         self._dirty = False
+        # a discontinuity (event, reference, network): the integrator's last step is no longer
+        # one of this right-hand side, so the next predictor is explicit Euler
+        self._hist[K.H_PREV_OK] = 0.0
+
+    def _effective_kpf(self) -> NDArray[np.float64]:
+        """``kpf`` of each DG in pf mode, 0 in Q mode: how ``Qref`` depends on ``P``."""
+        return np.where(self._u[:, K.U_QMODE] > 0.5, self._u[:, K.U_KPF], 0.0)
 
     def _local_blocks(self) -> tuple:
         """The devices' parts of the Jacobian at the present state
@@ -356,6 +380,32 @@ class Plant(PlantBase):
             self._y_real = sparse.coo_matrix((vals, (rows, cols)), shape=(n2, n2))
         return self._y_real
 
+    def _s_pattern(self) -> tuple[sparse.csc_matrix, NDArray[np.int64], NDArray[np.int64]]:
+        """The real network matrix with explicit entries at every device block (the pattern of
+        the iteration matrix's network part ``S``, built once per network), and the positions
+        in its ``data`` of the DGs' and the loads' 2x2 blocks (``_device_bus_blocks`` order):
+        a new ``S`` is its data with the blocks subtracted, no sparse arithmetic."""
+        if self._s_pat is None:
+            y = self._network_real()
+            dg = self._device_bus_blocks(np.zeros((len(self._jdg), 2, 2)),
+                                         self._netk[2][self._jdg])
+            ld = self._device_bus_blocks(np.zeros((len(self._ld_j), 2, 2)),
+                                         self._netk[2][self._ld_j])
+            base = sparse.coo_matrix((np.concatenate([y.data, dg.data, ld.data]), (
+                np.concatenate([y.row, dg.row, ld.row]),
+                np.concatenate([y.col, dg.col, ld.col]))), shape=y.shape).tocsc()
+            base.sort_indices()
+            marker = sparse.csc_matrix((np.arange(1, base.nnz + 1, dtype=float),
+                                        base.indices, base.indptr), shape=base.shape)
+
+            def where(m: sparse.coo_matrix) -> NDArray[np.int64]:
+                if not m.nnz:
+                    return np.zeros(0, dtype=np.int64)
+                return np.asarray(marker[m.row, m.col]).ravel().astype(np.int64) - 1
+
+            self._s_pat = (base, where(dg), where(ld))
+        return self._s_pat
+
     def _device_bus_blocks(self, blocks: NDArray[np.float64], buses: NDArray[np.int64]
                            ) -> sparse.coo_matrix:
         """2x2 ``blocks`` (one per device) on the diagonal of the real network matrix at the
@@ -369,24 +419,78 @@ class Plant(PlantBase):
     def _iteration_matrix(self, h: float) -> tuple:
         """``I - h/2 J`` at the present state in the factored form of
         :func:`mvmpc.plant.kernel.newton_direction`: per-DG blocks and one sparse LU."""
-        fx, fv, ix, iv, _, _, lv = self._local_blocks()
+        return self._factor_iteration_matrix(self._local_blocks(), h)
+
+    def _factor_iteration_matrix(self, blocks: tuple, h: float) -> tuple:
+        """``I - h/2 J`` for the device blocks ``blocks`` (:meth:`_local_blocks`), factored."""
+        fx, fv, ix, iv, _, _, lv, _, _ = blocks
         c = 0.5 * h
         ainv = np.linalg.inv(np.eye(K.NX)[None] - c * fx)
         bmat = c * (ainv @ fv)
         cmat = ix @ ainv
         dgo = self._netk[2][self._jdg]
-        s_mat = self._network_real() - self._device_bus_blocks(iv + ix @ bmat, dgo)
+        base, pos_dg, pos_ld = self._s_pattern()
+        data = base.data.copy()
+        np.subtract.at(data, pos_dg, (iv + ix @ bmat).ravel())
         if len(self._ld_j):
-            s_mat = s_mat - self._device_bus_blocks(lv, self._netk[2][self._ld_j])
-        s_lu = SparseLU.factor(s_mat)
+            np.subtract.at(data, pos_ld, lv.ravel())
+        s_lu = SparseLU.factor(sparse.csc_matrix((data, base.indices, base.indptr),
+                                                 shape=base.shape))
         n2 = s_lu.n
         scratch = (np.zeros(n2), np.zeros(n2), np.zeros(n2))
         return (np.ascontiguousarray(ainv), np.ascontiguousarray(bmat),
                 np.ascontiguousarray(cmat), s_lu.arrays, np.ascontiguousarray(dgo), scratch)
 
     def _update_jacobian(self) -> None:
-        self._minv = self._iteration_matrix(self.config.step_s)
+        """New iteration matrix (device blocks and its sparse LU) and, where it pays, the
+        network response at the present state."""
+        blocks = self._local_blocks()
+        self._blocks = blocks
+        self._jac_kpf = self._effective_kpf()
+        self._set_iteration_matrix()
+        self._resp = self._network_response()
+        self._hist[K.H_REFRESH] = 0.0
+        self._hist[K.H_SINCE] = 0.0
         self.stats.jacobian_updates += 1
+
+    def _set_iteration_matrix(self) -> None:
+        self._minv = self._factor_iteration_matrix(self._blocks, self.config.step_s)
+
+    def _network_response(self) -> NDArray[np.complex128]:
+        """The warm start's response of the voltages at buses J to the DGs' sources
+        (:func:`~mvmpc.plant.kernel.network_response`), or an empty one (warm start from the
+        last solution) when moving the warm start would cost more than the fixed-point sweeps
+        it saves: every use costs ``2 n_dg n_J`` products, a sweep about the sparse LU's entries
+        (:data:`WARM_START_MAX_COST`)."""
+        nd, nj = len(self.dg_names), len(self._j_buses)
+        if 2 * nd * nj > WARM_START_MAX_COST * self._net_lu.nnz:
+            return np.zeros((nd, 2, 0), dtype=complex)
+        # forward differences of the network solution: a step of 1e-5 and a tolerance well
+        # below it keep the response accurate to ~1e-7 (the network is linear in the sources
+        # but for the loads' voltage dependence)
+        tol = self.config.network_tol_pu
+        return K.network_response(self._x, *self._kargs(), self._vj.copy(), min(tol, 1e-13),
+                                  1e-5)
+
+    def _follow_references(self) -> None:
+        """Move the iteration matrix to the present power-factor references.
+
+        A controller changes the references every few seconds; the devices' AVR rows depend on
+        them linearly (:func:`~mvmpc.plant.kernel.reference_block_update`), so the matrix
+        follows them for the cost of one sparse factorisation instead of new finite
+        differences, and the Newton iteration keeps converging in one or two iterations.
+        """
+        if self._blocks is None:
+            return
+        kpf_now = self._effective_kpf()
+        d = kpf_now - self._jac_kpf
+        if not np.any(d):
+            return
+        fx, fv, _, _, _, _, _, px, pv = self._blocks
+        K.reference_block_update(fx, fv, px, pv, self._ityp, self._par, d)
+        self._jac_kpf = kpf_now
+        self._set_iteration_matrix()
+        self.stats.reference_updates += 1
 
     def _avr_keep(self) -> NDArray[np.bool_]:
         """States that move with the AVRs open, per DG and state column (``(nd, NX)``)."""
@@ -416,7 +520,7 @@ class Plant(PlantBase):
         self._par[:, K.P_KP] = 0.0
         self._par[:, K.P_KI] = 0.0
         self._eval()
-        fx, fv, ix, iv, qx, qv, lv = self._local_blocks()
+        fx, fv, ix, iv, qx, qv, lv, _, _ = self._local_blocks()
         keep = self._avr_keep()
         nd = len(self.dg_names)
         idx = np.full((nd, K.NX), -1, dtype=np.int64)
@@ -531,22 +635,18 @@ class Plant(PlantBase):
         v[self._slacks] = self._v_slacks
         return v
 
-    def grid_powers(self) -> NDArray[np.complex128]:
-        """Complex power (MW + j Mvar) each external grid injects now (``ext_grid`` order)."""
-        v = self._bus_voltages()
+    def _grid_powers_at(self, v: NDArray[np.complex128]) -> NDArray[np.complex128]:
         key = self._tap_key()
         arr = self._arrays(key)
-        # the slacks' rows of Ybus, extracted once per tap (called at every recorded sample)
+        # the slacks' rows of Ybus (columns, values), extracted once per tap: called at every
+        # recorded sample, where a sparse row product costs more than the rest
         rows = self._slack_rows.get(key)
         if rows is None:
-            rows = self._slack_rows[key] = arr.ybus[arr.slacks]
-        i_s = rows @ v
-        return v[arr.slacks] * np.conj(i_s) * self._base
-
-    def grid_power(self) -> complex:
-        """Complex power (MW + j Mvar) the external grids inject into the network now (their
-        sum on a net with several substations)."""
-        return complex(np.sum(self.grid_powers()))
+            rows = self._slack_rows[key] = [
+                (r.indices.copy(), r.data.copy())
+                for r in (arr.ybus.getrow(int(b)).tocsr() for b in arr.slacks)]
+        i_s = np.array([(vals * v[cols]).sum() for cols, vals in rows], dtype=complex)
+        return v[np.asarray(arr.slacks)] * np.conj(i_s) * self._base
 
     def advance(self, t_s: float) -> None:
         """Integrate to absolute time ``t_s`` (s), executing queued events and tap operations.
@@ -590,6 +690,8 @@ class Plant(PlantBase):
             self._eval()
         if self._minv is None:
             self._update_jacobian()
+        else:
+            self._follow_references()
         cfg = self.config
         h = cfg.step_s
         halvings = 0
@@ -600,11 +702,20 @@ class Plant(PlantBase):
                 self._x, float(self._t), float(t1), float(h), *self._kargs(), self._vj, minv,
                 self._f, self._aux,
                 cfg.network_tol_pu, cfg.newton_tol, cfg.max_newton,
+                self._resp, self._f_prev, self._hist,
             )
             self.stats.newton_iterations += nit
             self.stats.steps += steps
             self._t = t_reached
             if st == K.OK:
+                if self._hist[K.H_REFRESH] > 0.5:
+                    # the kernel saw the Newton rate degrade: a new matrix, then go on
+                    if halvings:
+                        self._hist[K.H_REFRESH] = 0.0
+                    else:
+                        self._update_jacobian()
+                        minv = self._minv
+                    continue
                 break
             if st == K.NEWTON_FAILED:
                 # refresh the iteration matrix, then halve the step, before giving up
@@ -617,7 +728,7 @@ class Plant(PlantBase):
                     halvings += 1
                     self.stats.step_halvings += 1
                     h *= 0.5
-                    minv = self._iteration_matrix(h)
+                    minv = self._factor_iteration_matrix(self._local_blocks(), h)
                     continue
             self._raise(st, t_reached, worst)
         if halvings or refreshed:

@@ -72,20 +72,14 @@ class SparseLU:
                            options={"SymmetricMode": True})
         except RuntimeError as exc:  # "Factor is exactly singular"
             raise ValueError(f"SparseLU: singular matrix ({exc})") from None
-        low = sparse.tril(lu.L, k=-1, format="csc")
-        up = sparse.triu(lu.U, k=1, format="csc")
+        lp, li, lx = _strict_part(lu.L, lower=True)
+        up, ui, ux = _strict_part(lu.U, lower=False)
         diag = lu.U.diagonal()
         if not np.all(np.isfinite(diag)) or np.any(diag == 0):
             raise ValueError("SparseLU: singular matrix (zero pivot)")
-        low.sort_indices()
-        up.sort_indices()
-        arrays = (
-            low.indptr.astype(np.int64), low.indices.astype(np.int64),
-            np.ascontiguousarray(low.data), up.indptr.astype(np.int64),
-            up.indices.astype(np.int64), np.ascontiguousarray(up.data),
-            np.ascontiguousarray(diag), lu.perm_r.astype(np.int64), lu.perm_c.astype(np.int64),
-        )
-        return cls(arrays, n, int(low.nnz + up.nnz + n))
+        arrays = (lp, li, lx, up, ui, ux, np.ascontiguousarray(diag),
+                  lu.perm_r.astype(np.int64), lu.perm_c.astype(np.int64))
+        return cls(arrays, n, int(len(lx) + len(ux) + n))
 
     def solve(self, b: NDArray) -> NDArray:
         """``A^-1 b`` for a vector or for the columns of a matrix ``b`` (shape ``(n, k)``)."""
@@ -103,6 +97,19 @@ class SparseLU:
             lu_solve_into(self.arrays, np.ascontiguousarray(b[:, k], dtype=dtype), work, col)
             out[:, k] = col
         return out
+
+
+def _strict_part(m: sparse.spmatrix, *, lower: bool) -> tuple[NDArray, NDArray, NDArray]:
+    """The strictly lower (or upper) part of a square matrix in compressed-column form with
+    sorted row indices, as ``(indptr, indices, data)`` (int64, int64, contiguous): what
+    ``sparse.tril(m, -1)`` / ``sparse.triu(m, 1)`` give, without their conversions."""
+    c = sparse.csc_matrix(m)
+    c.sort_indices()
+    col = np.repeat(np.arange(c.shape[1]), np.diff(c.indptr))
+    keep = c.indices > col if lower else c.indices < col
+    ptr = np.zeros(c.shape[1] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(col[keep], minlength=c.shape[1]), out=ptr[1:])
+    return (ptr, c.indices[keep].astype(np.int64), np.ascontiguousarray(c.data[keep]))
 
 
 @njit(cache=True)

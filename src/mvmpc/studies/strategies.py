@@ -215,16 +215,17 @@ class ContextItem:
     Attributes
     ----------
     provide : callable
-        ``f(net, setup) -> value`` (module-level, so that it pickles).
+        ``f(net, setup, plant_kind) -> value`` (module-level, so that it pickles); ``plant_kind``
+        is the plant the run uses (``"rms"`` or ``"quasi_static"``).
     what : str
         What the value is, with its unit and source.
     """
 
-    provide: Callable[[Any, ControlSetup], Any]
+    provide: Callable[[Any, ControlSetup, str], Any]
     what: str
 
 
-def _tau_cl_s(net: Any, setup: ControlSetup) -> float:
+def _tau_cl_s(net: Any, setup: ControlSetup, plant_kind: str) -> float:
     return float(STUDY_PLANT.machine_data.avr.tau_cl_s)
 
 
@@ -236,12 +237,12 @@ def _load_exponents(plant: PlantConfig) -> tuple[float, float]:
     return kp, kq
 
 
-def _linearisation(net: Any, setup: ControlSetup) -> NetworkLinearisation:
+def _linearisation(net: Any, setup: ControlSetup, plant_kind: str) -> NetworkLinearisation:
     return NetworkLinearisation(net, oltc=oltc_names(net) or None,
                                 load_exponents=_load_exponents(STUDY_PLANT))
 
 
-def _dg_dynamics(net: Any, setup: ControlSetup) -> DGDynamics:
+def _dg_dynamics(net: Any, setup: ControlSetup, plant_kind: str) -> DGDynamics:
     md = STUDY_PLANT.machine_data
     on = net.sgen[net.sgen.in_service.astype(bool)]
     names = [str(n) for n in on.name]
@@ -252,10 +253,12 @@ def _dg_dynamics(net: Any, setup: ControlSetup) -> DGDynamics:
         k = np.where(inverter, 0.0, dyn.dq_dv_mvar_per_pu)
         tau = np.where(inverter, md.inverter.tq_s, dyn.tau_s)
         dyn = DGDynamics(dyn.dg_names, dyn.s_rated_mva, tau, k)
+    if plant_kind == "quasi_static":  # its DGs' Q are independent first-order lags, no machine
+        dyn = dyn.without_coupling()
     return dyn
 
 
-def _reactive_limits(net: Any, setup: ControlSetup) -> ReactiveLimits:
+def _reactive_limits(net: Any, setup: ControlSetup, plant_kind: str) -> ReactiveLimits:
     return ReactiveLimits(q_min_pu=float(STUDY_PLANT.machine_data.avr.q_min_pu))
 
 
@@ -531,10 +534,12 @@ _ENTRIES: tuple[StrategyEntry, ...] = (
                   _Q_MPC),
     StrategyEntry("mpc", partial(_voltage_mpc, name="mpc"),
                   "mvmpc MPC: reactive power on the network's sensitivities, margin, "
-                  "operating band, coordinated OLTC", "mpc", _MVMPC),
+                  "operating band + OLTC logic", "mpc", _MVMPC),
+    # an option of ``mpc`` (the issue's "compare both" models: docs/compare.md), not a peer:
+    # not run unless named
     StrategyEntry("mpc_fir", partial(_voltage_mpc, name="mpc_fir", identified=True),
                   "mvmpc MPC on the identified Q-mode impulse response instead", "mpc",
-                  Needs(q_model=True, items=_MVMPC.items)),
+                  Needs(q_model=True, items=_MVMPC.items), default=False),
     StrategyEntry("ofo", _ofo, "online feedback optimization (projected primal-dual) on the "
                                "same sensitivities", "ofo", _MVMPC),
 )
@@ -656,12 +661,14 @@ class StudyInputs:
 def build_context(entry: StrategyEntry, *, run: CompareRun, setup: ControlSetup, net: Any,
                   local_dgs: Sequence[str], inputs: StudyInputs,
                   oltc: OLTCInfo | Sequence[OLTCInfo] | None = None,
-                  reference_hour: str | None = None) -> StrategyContext:
+                  reference_hour: str | None = None,
+                  plant_kind: str = "rms") -> StrategyContext:
     """The :class:`StrategyContext` of ``entry`` for ``run`` on ``net``.
 
     ``oltc``: the net's OLTC, or every OLTC of a net with several substations (default the
     benchmark's). ``reference_hour`` picks the references (default ``run.hour``); the context
-    items the entry declares are computed here from ``net`` and ``setup``.
+    items the entry declares are computed here from ``net``, ``setup`` and ``plant_kind``
+    (the run's plant, ``"rms"`` or ``"quasi_static"``).
     """
     hour = reference_hour or run.hour
     many: tuple[OLTCInfo, ...] = ()
@@ -672,7 +679,8 @@ def build_context(entry: StrategyEntry, *, run: CompareRun, setup: ControlSetup,
         o = many[0] if many else OLTCInfo(has_oltc=False)
         if len(many) == 1 and many[0].name is None:
             many = ()
-    items = {name: CONTEXT_ITEMS[name].provide(net, setup) for name in entry.needs.items}
+    items = {name: CONTEXT_ITEMS[name].provide(net, setup, plant_kind)
+             for name in entry.needs.items}
     return StrategyContext(
         run=run, model=inputs.model, references=inputs.references.get(hour), setup=setup,
         net=net, local_dgs=tuple(local_dgs), q_model=inputs.q_model,
