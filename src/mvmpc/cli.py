@@ -245,7 +245,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             result = compare(args.out, **kw)
         else:
             result = compare(args.out, net=cc.net, setup=cc.setup, runs=cc.runs,
-                             source=cc.source(), **kw)
+                             source=cc.source(), other_dgs=cc.user.spec.other_dgs, **kw)
     except ValueError as exc:
         bar.close()
         raise UserError(str(exc)) from None

@@ -149,6 +149,8 @@ class ControlConfigSpec(StrictModel):
     dg_rating: RatingRule = Field(default_factory=RatingRule)
     operating_point: OperatingPoint = Field(default_factory=OperatingPoint)
     oltc: str | Names | None = "auto"
+    # as mvmpc.studies.strategies.OTHER_DG_LAWS (network may not import studies)
+    other_dgs: Literal["unity", "fixed_pf", "cosphi_p", "qu_ieee1547", "qu_eu"] = "unity"
     runs: Any = "auto"  # validated by mvmpc.studies.compare_config (plant events)
 
     def cross_field_problems(self) -> list[tuple[str, str]]:
@@ -500,6 +502,11 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
 
     if roles is not None:
         info["dg_choice"] = roles.reasons
+    n_other = len([d for d in dgs if d not in set(manip)])
+    info["other_dgs"] = (
+        f"{spec.other_dgs}: the {n_other} DGs not manipulated "
+        + ("stay at unity power factor in every strategy" if spec.other_dgs == "unity" else
+           f"follow the local law {spec.other_dgs} in every strategy"))
     # controlled buses
     ends = [bus_name[b] for b in feeder_ends(net)]
     if spec.controlled_buses == "auto":

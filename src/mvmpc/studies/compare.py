@@ -162,6 +162,7 @@ from mvmpc.studies.parallel import Outcome, check_picklable, check_workers, run_
 from mvmpc.studies.strategies import (
     LOCAL_STRATEGIES,
     MPC_STRATEGIES,
+    OTHER_DG_LAWS,
     R_DELTA_SMOOTH,
     STRATEGIES,
     STRATEGY_LABELS,
@@ -178,6 +179,7 @@ from mvmpc.studies.strategies import (
     select_strategies,
     strategy_label,
     unmet_needs,
+    with_other_dgs,
 )
 from mvmpc.studies.verdict import (
     PARETO_OBJECTIVES,
@@ -430,6 +432,7 @@ class _Shared:
     foreign: bool
     recorded: tuple[str, ...] | None
     assessed: list[str]
+    other_dgs: str = "unity"
 
 
 def _run_job(job: tuple[CompareRun, str], shared: _Shared) -> dict[str, Any]:
@@ -440,7 +443,7 @@ def _run_job(job: tuple[CompareRun, str], shared: _Shared) -> dict[str, Any]:
     _, ratings = dg_terminals(run_net)
     ctx = build_context(entry, run=run, setup=shared.setup, net=run_net,
                         local_dgs=shared.local_dgs, inputs=shared.inputs, oltc=shared.oltc)
-    log = CommandLog(entry.factory(ctx))
+    log = CommandLog(with_other_dgs(entry.factory(ctx), ctx, shared.other_dgs))
     spec = ClosedLoopSpec(name=f"{run.name}_{name}", hour=run.hour, duration_s=run.duration_s,
                           events=run.events, net=run_net if shared.foreign else None,
                           buses=shared.recorded, plant=STUDY_PLANT)
@@ -512,6 +515,7 @@ class _Call:
     quick: bool
     workers: int
     source: Mapping[str, Any] | None
+    other_dgs: str = "unity"
     inputs: StudyInputs = field(default_factory=StudyInputs)
     model_label: str = ""
     ledger: RunLedger | None = None
@@ -548,7 +552,7 @@ def _execute(c: _Call) -> None:
     nets = {h: study.net_at(h) for h in dict.fromkeys(r.hour for r in study.runs)}
     shared = _Shared(entries=c.entries, setup=study.setup, nets=nets, local_dgs=c.ldgs,
                      inputs=c.inputs, oltc=study.oltc_arg(), foreign=study.foreign,
-                     recorded=study.recorded, assessed=study.assessed)
+                     recorded=study.recorded, assessed=study.assessed, other_dgs=c.other_dgs)
     if c.workers > 1:
         check_picklable(shared, "compare(workers > 1): the strategies' factories and inputs")
     order = {f"{r.name}/{n}": i for i, (r, n) in enumerate(jobs)}
@@ -762,6 +766,7 @@ def compare(
     source: Mapping[str, Any] | None = None,
     workers: int = 1,
     candidate: str | None = None,
+    other_dgs: str = "unity",
 ) -> dict[str, Any]:
     """Run every strategy on every run and write the comparison.
 
@@ -811,6 +816,10 @@ def compare(
         Results are the same either way, wall-clock columns excepted.
     candidate : str, optional
         The strategy the verdict is about (default: :func:`mvmpc.studies.verdict.pick_candidate`).
+    other_dgs : str
+        What the DGs outside the set-up's manipulated ones do in every strategy
+        (:data:`~mvmpc.studies.strategies.OTHER_DG_LAWS`, applied by
+        :func:`~mvmpc.studies.strategies.with_other_dgs`): ``"unity"`` (default) or a local law.
 
     Returns
     -------
@@ -838,6 +847,9 @@ def compare(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     entries = select_strategies(strategies)
+    if other_dgs not in OTHER_DG_LAWS:
+        raise ValueError(f"other_dgs: unknown law {other_dgs!r}; choose from "
+                         f"{', '.join(OTHER_DG_LAWS)}")
     if net is not None:
         study = _user_study(net, setup, runs, quick)
     else:
@@ -848,7 +860,7 @@ def compare(
     if not entries:
         raise ValueError(f"no strategy applies to this net ({skipped})")
     c = _Call(out=out, note=progress or (lambda _label: None), study=study, entries=entries,
-              skipped=skipped, quick=quick, workers=workers, source=source,
+              skipped=skipped, quick=quick, workers=workers, source=source, other_dgs=other_dgs,
               ldgs=tuple(local_dgs) if local_dgs is not None else study.setup.manipulated_dgs)
     c.inputs, seeds, c.model_label = _prepare(entries, study, model, c.note)
     labels = [f"{r.name}/{n}" for r in study.runs for n in entries]

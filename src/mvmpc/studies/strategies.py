@@ -68,6 +68,7 @@ __all__ = [
     "CONTEXT_ITEMS",
     "LOCAL_STRATEGIES",
     "MPC_STRATEGIES",
+    "OTHER_DG_LAWS",
     "REGISTRY",
     "R_DELTA_SMOOTH",
     "STRATEGIES",
@@ -85,6 +86,7 @@ __all__ = [
     "select_strategies",
     "strategy_label",
     "unmet_needs",
+    "with_other_dgs",
 ]
 
 #: Move-suppression weight of the smoothed variants (R_delta on pf or Q-per-rating moves).
@@ -623,6 +625,41 @@ def select_strategies(
     if not out:
         raise ValueError("no strategy to compare")
     return out
+
+
+OTHER_DG_LAWS: tuple[str, ...] = ("unity", "fixed_pf", "cosphi_p", "qu_ieee1547", "qu_eu")
+"""What the DGs no strategy sets (every in-service DG but the manipulated ones) do in every
+strategy of a user's net (``other_dgs`` in its configuration): stay at unity power factor, or
+follow one of the local laws of the registry (``fixed_pf_0.95``, ``cosphi_p``, ``qu_ieee1547``,
+``qu_eu``), as grid codes ask of small units."""
+
+
+def with_other_dgs(controller: Controller, ctx: StrategyContext, law: str) -> Controller:
+    """``controller`` with the DGs it does not set following ``law`` (:data:`OTHER_DG_LAWS`).
+
+    The other DGs are the in-service DGs of ``ctx.net`` outside ``ctx.setup.manipulated_dgs``;
+    their law runs after the strategy at its sampling time (:class:`Combined`: it wins on
+    them, the strategy keeps its own DGs and the OLTC), under the strategy's name.
+    ``"unity"`` (or no other DG) returns ``controller`` itself.
+    """
+    if law not in OTHER_DG_LAWS:
+        raise ValueError(f"other_dgs: unknown law {law!r}; choose from "
+                         f"{', '.join(OTHER_DG_LAWS)}")
+    on = ctx.net.sgen[ctx.net.sgen.in_service.astype(bool)]
+    manip = set(ctx.setup.manipulated_dgs)
+    others = tuple(str(n) for n in on.name if str(n) not in manip)
+    if law == "unity" or not others:
+        return controller
+    t_s = float(controller.sampling_time_s)
+    name = f"other_dgs_{law}"
+    if law == "fixed_pf":
+        extra: Controller = FixedPowerFactor(pf=0.95, dgs=others, name=name, sampling_time_s=t_s)
+    elif law == "cosphi_p":
+        extra = CosPhiP.for_net(ctx.net, dgs=others, name=name, sampling_time_s=t_s)
+    else:
+        curve = QU_IEEE1547_CAT_B if law == "qu_ieee1547" else QU_EU_LINEAR
+        extra = QU.for_net(ctx.net, curve=curve, dgs=others, name=name, sampling_time_s=t_s)
+    return Combined(controller, extra, name=controller.name)
 
 
 def unmet_needs(entry: StrategyEntry, unavailable: Mapping[str, str]) -> str | None:
