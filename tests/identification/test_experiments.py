@@ -322,3 +322,18 @@ def test_no_early_stop_while_the_plant_still_moves(make_plant, config) -> None:
 def test_settled_samples_validation(config) -> None:
     with pytest.raises(ValueError, match="settled_samples"):
         dataclasses.replace(config, settled_samples=-1)
+
+
+def test_threaded_step_experiments_are_the_serial_ones(make_plant, config, monkeypatch) -> None:
+    import mvmpc.identification.experiments as E
+
+    cfg = dataclasses.replace(config, noise_in_steps=True, noise_std_vm_pu=1e-4)
+    monkeypatch.setattr(E, "EXPERIMENT_THREADS", 1)
+    serial, free_s = step_experiments(make_plant, cfg)
+    monkeypatch.setattr(E, "EXPERIMENT_THREADS", 3)
+    threaded, free_t = step_experiments(make_plant, cfg)
+    assert list(serial) == list(threaded)
+    for name, rec in serial.items():
+        np.testing.assert_array_equal(rec.y, threaded[name].y)
+        np.testing.assert_array_equal(rec.d, threaded[name].d)
+    np.testing.assert_array_equal(free_s.y, free_t.y)

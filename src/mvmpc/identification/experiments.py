@@ -32,7 +32,9 @@ deconvolution (least squares) of the measured ``d`` record, not from the referen
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal, Protocol, runtime_checkable
@@ -751,6 +753,11 @@ class StepIdentification:
     step_sizes: Mapping[str, float]
 
 
+EXPERIMENT_THREADS = min(4, os.cpu_count() or 1)
+"""Threads the step experiments of :func:`step_experiments` run in (each on its own plant copy;
+same records as one after the other)."""
+
+
 def step_experiments(
     make_plant: Callable[[], PlantLike], config: IdentificationConfig
 ) -> tuple[dict[str, ExperimentRecord], ExperimentRecord | None]:
@@ -777,25 +784,38 @@ def step_experiments(
     frac = (cfg.p_step_frac, cfg.q_step_frac)
     settle = cfg.settled_samples
 
-    free_raw = None
-    if cfg.subtract_free_response:
-        free_raw = _add_noise(_run(make_plant, cfg, zeros_u, off, off, *frac, settle), cfg, rng)
-    records: dict[str, ExperimentRecord] = {}
+    # every experiment as (channel, disturbance column or -1 for an input, input deviations,
+    # P levels, Q levels), in the serial order; the free response first
+    plan: list[tuple[str, int, Any, Any, Any]] = []
     for j, name in enumerate(cfg.input_names):
         u = zeros_u.copy()
         u[k0:, j] = cfg.input_step
-        raw = _add_noise(_run(make_plant, cfg, u, off, off, *frac, settle), cfg, rng)
-        records[name] = _record(raw, cfg, f"step:{name}", free_raw, name, cfg.input_step)
+        plan.append((name, -1, u, off, off))
     for j in range(ndg):
         for which in ("p", "q"):
             on = off.copy()
             on[k0:, j] = True
             p_on, q_on = (on, off) if which == "p" else (off, on)
-            raw = _add_noise(_run(make_plant, cfg, zeros_u, p_on, q_on, *frac, settle), cfg, rng)
             col = 2 * j + (0 if which == "p" else 1)
-            name = cfg.disturbance_names[col]
-            size = float(raw.d_ref[-1, col])
-            records[name] = _record(raw, cfg, f"step:{name}", free_raw, name, size)
+            plan.append((cfg.disturbance_names[col], col, zeros_u, p_on, q_on))
+    runs = ([(zeros_u, off, off)] if cfg.subtract_free_response else []) + [
+        (u, p_on, q_on) for _, _, u, p_on, q_on in plan]
+    # independent simulations, each on its own plant (made here, in the serial order), in
+    # threads (the plant's kernels release the GIL); the noise is drawn afterwards in the serial
+    # order, so the records are the serial ones
+    with ThreadPoolExecutor(max_workers=max(1, min(EXPERIMENT_THREADS, len(runs))),
+                            thread_name_prefix="mvmpc-step") as pool:
+        futures = []
+        for u, p_on, q_on in runs:
+            plant = make_plant()
+            futures.append(pool.submit(_run, lambda p=plant: p, cfg, u, p_on, q_on, *frac,
+                                       settle))
+        raws = [_add_noise(f.result(), cfg, rng) for f in futures]
+    free_raw = raws.pop(0) if cfg.subtract_free_response else None
+    records: dict[str, ExperimentRecord] = {}
+    for (name, col, _, _, _), raw in zip(plan, raws, strict=True):
+        size = cfg.input_step if col < 0 else float(raw.d_ref[-1, col])
+        records[name] = _record(raw, cfg, f"step:{name}", free_raw, name, size)
     free = _record(free_raw, cfg, "free") if free_raw is not None else None
     return records, free
 
