@@ -141,6 +141,7 @@ CONFIGS = {
     "empty_buses.yaml": ("controlled_buses: []\n", "controlled_buses"),
     "slack_bus.yaml": ("controlled_buses: [B1, B18]\n", "controlled_buses[0]", "slack"),
     "oltc_unknown.yaml": ("oltc: TR9\n", "oltc", "TR9"),
+    "other_dgs_unknown.yaml": ("other_dgs: droop\n", "other_dgs", "cosphi_p"),
     "rating_pf_zero.yaml": ("dg_rating: {power_factor: 0}\n", "dg_rating.power_factor"),
     "scale_negative.yaml": ("operating_point: {loads: -1}\n", "operating_point.loads"),
     "scale_text.yaml": ("operating_point: {dgs: double}\n", "operating_point.dgs"),
