@@ -424,10 +424,7 @@ class Plant(PlantBase):
     def _factor_iteration_matrix(self, blocks: tuple, h: float) -> tuple:
         """``I - h/2 J`` for the device blocks ``blocks`` (:meth:`_local_blocks`), factored."""
         fx, fv, ix, iv, _, _, lv, _, _ = blocks
-        c = 0.5 * h
-        ainv = np.linalg.inv(np.eye(K.NX)[None] - c * fx)
-        bmat = c * (ainv @ fv)
-        cmat = ix @ ainv
+        ainv, bmat, cmat = self._device_part(fx, fv, ix, h)
         dgo = self._netk[2][self._jdg]
         base, pos_dg, pos_ld = self._s_pattern()
         data = base.data.copy()
@@ -438,8 +435,7 @@ class Plant(PlantBase):
                                                  shape=base.shape))
         n2 = s_lu.n
         scratch = (np.zeros(n2), np.zeros(n2), np.zeros(n2))
-        return (np.ascontiguousarray(ainv), np.ascontiguousarray(bmat),
-                np.ascontiguousarray(cmat), s_lu.arrays, np.ascontiguousarray(dgo), scratch)
+        return (ainv, bmat, cmat, s_lu.arrays, np.ascontiguousarray(dgo), scratch)
 
     def _update_jacobian(self) -> None:
         """New iteration matrix (device blocks and its sparse LU) and, where it pays, the
@@ -476,21 +472,37 @@ class Plant(PlantBase):
         """Move the iteration matrix to the present power-factor references.
 
         A controller changes the references every few seconds; the devices' AVR rows depend on
-        them linearly (:func:`~mvmpc.plant.kernel.reference_block_update`), so the matrix
-        follows them for the cost of one sparse factorisation instead of new finite
-        differences, and the Newton iteration keeps converging in one or two iterations.
+        them linearly (:func:`~mvmpc.plant.kernel.reference_block_update`), so the per-DG
+        blocks of the matrix (``A_i^-1``, ``B_i``, ``C_i``) follow them for the cost of a few
+        7x7 inverses, and the Newton iteration keeps converging in one or two iterations. The
+        network part ``S`` (one sparse LU) is kept from the last full matrix: it moves only
+        through the DGs' 2x2 terminal blocks, and refactorising it at every reference change
+        cost more than it saved (same iteration counts to 0.01 % on the benchmark's busy
+        references). The iteration is a simplified Newton one either way: the matrix changes
+        the rate, never the converged result (the same stopping tests), and a rate that
+        degrades refreshes the whole matrix (:data:`~mvmpc.plant.kernel.THETA_REFRESH`).
         """
-        if self._blocks is None:
+        if self._blocks is None or self._minv is None:
             return
         kpf_now = self._effective_kpf()
         d = kpf_now - self._jac_kpf
         if not np.any(d):
             return
-        fx, fv, _, _, _, _, _, px, pv = self._blocks
+        fx, fv, ix, _, _, _, _, px, pv = self._blocks
         K.reference_block_update(fx, fv, px, pv, self._ityp, self._par, d)
         self._jac_kpf = kpf_now
-        self._set_iteration_matrix()
+        self._minv = self._device_part(fx, fv, ix, self.config.step_s) + self._minv[3:]
         self.stats.reference_updates += 1
+
+    @staticmethod
+    def _device_part(fx: NDArray[np.float64], fv: NDArray[np.float64],
+                     ix: NDArray[np.float64], h: float) -> tuple:
+        """The per-DG blocks ``(A^-1, B, C)`` of the factored iteration matrix for step ``h``
+        (:func:`mvmpc.plant.kernel.newton_direction`)."""
+        c = 0.5 * h
+        ainv = np.linalg.inv(np.eye(K.NX)[None] - c * fx)
+        return (np.ascontiguousarray(ainv), np.ascontiguousarray(c * (ainv @ fv)),
+                np.ascontiguousarray(ix @ ainv))
 
     def _avr_keep(self) -> NDArray[np.bool_]:
         """States that move with the AVRs open, per DG and state column (``(nd, NX)``)."""
