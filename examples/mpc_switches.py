@@ -40,6 +40,8 @@ VARIANTS: dict[str, tuple[str, dict, dict]] = {
     "shallow_recovery": ("recovery target one margin deep (recovery_depth_pu 0.005)",
                          {"recovery_depth_pu": 0.005}, {}),
     "no_intersample": ("no half-sample rows (intersample off)", {"intersample": False}, {}),
+    "fixed_operating_band": ("operating band the middle half of the band, whatever the DGs can "
+                             "do (operating_band fixed)", {"operating_band": "fixed"}, {}),
     "no_operating_band": ("no operating band (comfort_fraction 1)", {"comfort_fraction": 1.0},
                           {}),
     "no_margin": ("no safety margin (margin_pu 0)", {"margin_pu": 0.0}, {}),

@@ -110,6 +110,17 @@ class VoltageMPCConfig:
         band where that is cheap, which leaves room for the next unmeasured disturbance (a DG's
         active-power step), and inside the (tightened) statutory band always. 1: no operating
         band.
+    operating_band : {"step_reserve", "fixed"}, default "step_reserve"
+        Where the operating band lies. ``"step_reserve"``: every step,
+        :class:`~mvmpc.control.voltage_mpc_controller.VoltageMPCController` sets it to the band
+        less each node's reserve for the largest credible active-power step of one DG (any DG of
+        the net, manipulated or not: its P up to its rating, or down to zero, through the
+        measured point's ``d|V|/dP``), at least ``margin_pu`` and at most the band's middle. A
+        node is then held back from the tightened limit only as far as one DG's step could
+        carry it across the statutory limit before the next sample; a DG already at its
+        rating asks for no reserve. ``"fixed"``: the middle ``comfort_fraction`` of the band,
+        whatever the DGs can do. A :class:`VoltageMPC` used on its own keeps the fixed band
+        until :meth:`VoltageMPC.set_operating_band` is called.
     q_comfort : float or None, default None
         Weight of the operating-band excursion (1/p.u.^2); None: ``r_q / ((1 - f) h)^2`` with
         ``h`` the band's half-width and ``f = comfort_fraction``: a node at the statutory limit
@@ -157,6 +168,7 @@ class VoltageMPCConfig:
     q_v: float = 0.0
     comfort_fraction: float = 0.5
     q_comfort: float | None = None
+    operating_band: str = "step_reserve"
     lam: float = 1e4
     mu: float = 1e4
     recovery_weight: float = 1e3
@@ -186,6 +198,9 @@ class VoltageMPCConfig:
         object.__setattr__(self, "comfort_fraction", f)
         if self.q_comfort is not None:
             object.__setattr__(self, "q_comfort", _real(self.q_comfort, "q_comfort"))
+        if self.operating_band not in ("step_reserve", "fixed"):
+            raise ValueError(f"VoltageMPCConfig.operating_band must be 'step_reserve' or "
+                             f"'fixed', got {self.operating_band!r}")
         depth = 2.0 * self.margin_pu if self.recovery_depth_pu is None else self.recovery_depth_pu
         object.__setattr__(self, "recovery_depth_pu", _real(depth, "recovery_depth_pu"))
         if not isinstance(self.intersample, bool):
@@ -306,6 +321,18 @@ class VoltageMPC:
             self._q_c = np.zeros(self.ny)
         if hasattr(self, "_solver"):
             self._build_qp()
+
+    def set_operating_band(self, c_min_pu: ArrayLike, c_max_pu: ArrayLike) -> None:
+        """The operating band of the next steps (p.u., per node), e.g. the band less each
+        node's reserve for a credible disturbance; its cost ``q_comfort`` is unchanged."""
+        self._c_min = np.broadcast_to(np.asarray(c_min_pu, dtype=float), (self.ny,)).copy()
+        self._c_max = np.broadcast_to(np.asarray(c_max_pu, dtype=float), (self.ny,)).copy()
+
+    @property
+    def operating_band(self) -> tuple[FloatArray, FloatArray]:
+        """``(c_min, c_max)`` per node (p.u., copies): where an end-of-horizon voltage costs
+        nothing."""
+        return self._c_min.copy(), self._c_max.copy()
 
     def set_references(self, v_ref_pu: ArrayLike) -> None:
         """New voltage references (p.u.), clipped into the tightened band."""

@@ -1,0 +1,84 @@
+"""mvmpc's MPC controller: the operating band it sets each step is the band less every node's
+reserve for one DG's credible active-power step, against pandapower's power flow."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pandapower as pp
+import pytest
+
+from mvmpc.control.voltage_mpc import VoltageMPCConfig
+from mvmpc.control.voltage_mpc_controller import VoltageMPCController
+from mvmpc.network import benchmark_net, control_setup
+from mvmpc.network.sensitivity import NetworkLinearisation
+from mvmpc.signals import Measurement
+
+SETUP = control_setup()
+
+
+def _measurement(lin: NetworkLinearisation, vm: np.ndarray) -> Measurement:
+    return Measurement(t_s=0.0, bus_names=SETUP.controlled_nodes, vm_pu=vm,
+                       dg_names=lin.dg_names, p_mw=lin.dg_p_mw.copy(),
+                       q_mvar=lin.dg_q_mvar.copy(), tap_pos=None)
+
+
+@pytest.fixture(scope="module")
+def case():
+    net = benchmark_net("7am")
+    pp.runpp(net)
+    # pandapower's own load model (constant P and Q) in both the linearisation and the reference
+    lin = NetworkLinearisation(net)
+    bus_of = dict(zip(net.bus.name, net.bus.index, strict=True))
+    rows = [bus_of[n] for n in SETUP.controlled_nodes]
+    vm0 = net.res_bus.vm_pu.loc[rows].to_numpy()
+    return net, lin, rows, vm0
+
+
+def _rise(net, rows, vm0, dg: str, p_mw: float) -> np.ndarray:
+    """Voltage change at the controlled nodes when ``dg`` moves to ``p_mw`` (pandapower)."""
+    n = copy.deepcopy(net)
+    n.sgen.loc[n.sgen.name == dg, "p_mw"] = p_mw
+    pp.runpp(n)
+    return n.res_bus.vm_pu.loc[rows].to_numpy() - vm0
+
+
+def test_operating_band_is_the_band_less_the_largest_credible_dg_step(case):
+    net, lin, rows, vm0 = case
+    ctl = VoltageMPCController(lin, SETUP)
+    ctl.initialise(_measurement(lin, vm0))
+    ctl.step(_measurement(lin, vm0))
+    c_min, c_max = ctl.mpc.operating_band
+    up = np.zeros(len(rows))
+    down = np.zeros(len(rows))
+    full_up = np.zeros(len(rows))
+    delta = 1e-3  # MW: finite differences of pandapower's power flow
+    for name, p, s in zip(lin.dg_names, lin.dg_p_mw, lin.dg_sn_mva, strict=True):
+        slope = _rise(net, rows, vm0, name, p + delta) / delta
+        up = np.maximum(up, slope * (s - p))      # P up to the rating
+        down = np.maximum(down, slope * p)        # P down to zero
+        full_up = np.maximum(full_up, _rise(net, rows, vm0, name, s))
+    m = ctl.config.margin_pu
+    half = 0.5 * (SETUP.v_max_pu - SETUP.v_min_pu)
+    np.testing.assert_allclose(SETUP.v_max_pu - c_max, np.clip(up, m, half), rtol=2e-3)
+    np.testing.assert_allclose(c_min - SETUP.v_min_pu, np.clip(down, m, half), rtol=2e-3)
+    assert np.max(up) > 2 * m  # the reserve, not the margin, sets the band somewhere
+    # on the safe side: a whole step to the rating raises no node by more than its reserve
+    # (the voltage rises ever less per MW as the DG's P grows)
+    assert np.all(full_up <= SETUP.v_max_pu - c_max + 1e-6)
+
+
+def test_fixed_operating_band_is_the_middle_of_the_band(case):
+    _net, lin, _rows, vm0 = case
+    ctl = VoltageMPCController(lin, SETUP, config=VoltageMPCConfig(operating_band="fixed"))
+    ctl.initialise(_measurement(lin, vm0))
+    ctl.step(_measurement(lin, vm0))
+    c_min, c_max = ctl.mpc.operating_band
+    np.testing.assert_allclose(c_min, 0.95)
+    np.testing.assert_allclose(c_max, 1.05)
+
+
+def test_unknown_operating_band_is_refused():
+    with pytest.raises(ValueError, match="operating_band"):
+        VoltageMPCConfig(operating_band="wide")
