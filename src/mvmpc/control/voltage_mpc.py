@@ -53,6 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mvmpc.control.qp import DAQPSolver, QPResult, _all_finite
 from mvmpc.control.response_model import ReactiveResponseModel
+from mvmpc.control.voltage_mpc_kernels import assemble_step, finish_step, step_reserve
 
 __all__ = ["DEFAULT_MARGIN_PU", "VoltageMPC", "VoltageMPCConfig", "VoltageMPCStep"]
 
@@ -328,6 +329,22 @@ class VoltageMPC:
         self._c_min = np.broadcast_to(np.asarray(c_min_pu, dtype=float), (self.ny,)).copy()
         self._c_max = np.broadcast_to(np.asarray(c_max_pu, dtype=float), (self.ny,)).copy()
 
+    def set_step_reserve(self, dv_dp: FloatArray, s_rated_mva: FloatArray,
+                         p_mw: FloatArray) -> None:
+        """The operating band of the next steps: the band less each node's reserve for one
+        DG's credible active-power step (``operating_band="step_reserve"``).
+
+        Parameters
+        ----------
+        dv_dp : ndarray, shape (ny, nd)
+            ``d|V_i|/dP_j`` of the controlled nodes (p.u./MW, injected), negative entries
+            replaced by 0 (a step that lowers a node does not need a reserve above).
+        s_rated_mva, p_mw : ndarray, shape (nd,)
+            Every DG's rating (MVA) and measured active power (MW; non-finite: 0).
+        """
+        step_reserve(dv_dp, s_rated_mva, p_mw, self.config.margin_pu,
+                     self._v_min_band, self._v_max_band, self._c_min, self._c_max)
+
     @property
     def operating_band(self) -> tuple[FloatArray, FloatArray]:
         """``(c_min, c_max)`` per node (p.u., copies): where an end-of-horizon voltage costs
@@ -454,6 +471,7 @@ class VoltageMPC:
             A[r0 + nr:, :nU] = half
             A[r0 + nr:, q0 + nr:] = np.eye(nr)
             self._rec_rows = n + r0
+        self._rec_row0 = n + 2 * nY + 2 * nc + 2 * nt  # unused without recovery rows
         f = np.zeros(n)
         f[nU:nU + 2 * ne] = cfg.lam
         if nt:
@@ -481,6 +499,7 @@ class VoltageMPC:
                                   iter_limit=cfg.qp_iter_limit)
         self._qf, self._qbl, self._qbu = self._solver.vectors
         self._F = np.empty(nY)
+        self._no_offset = np.zeros(nY)
         self._y_min_rows = np.tile(self._y_min, R)
         self._y_max_rows = np.tile(self._y_max, R)
 
@@ -540,58 +559,36 @@ class VoltageMPC:
                 _all_finite(lo) and _all_finite(hi)) or (lo > hi).any():
             raise ValueError("input bounds must be finite with u_lo <= u_hi")
         F = self._F
-        self._free_into(F, y, offset)
-        F += self._c_prev @ self._u_prev
-        nU, n, nY = self._nU, self._n, self._nY
-        fU = self._qf[:nU]
-        np.dot(self._f_prev, self._u_prev, out=fU)
-        low = high = None
-        if cfg.intersample:
-            low, high = y < self._v_min_band, y > self._v_max_band
-            if self._nr:
-                # recovery targets half a sample on: as far inside the tightened band as the
-                # node is outside the band now (released for nodes inside the band)
-                F_half = F[:self.ny]
-                r0, nr = self._rec_rows, self._nr
-                m, d = self.config.margin_pu, self.config.recovery_depth_pu
-                vmin, vmax = self._v_min_band, self._v_max_band
-                hi_t = np.where(high, vmax - m - np.maximum(y - vmax, d), 2.0)
-                lo_t = np.where(low, vmin + m + np.maximum(vmin - y, d), 0.0)
-                np.subtract(hi_t, F_half, out=self._qbu[r0:r0 + nr])
-                np.subtract(lo_t, F_half, out=self._qbl[r0 + nr:r0 + 2 * nr])
+        nU, n, nY, ny = self._nU, self._n, self._nY, self.ny
+        if offset is None:
+            off, has_off = self._no_offset, False
+        else:
+            off = np.ascontiguousarray(offset, dtype=float).reshape(nY)
+            has_off = True
+        assemble_step(y, F, self._W, self._hist_flat, self._c_prev, self._u_prev, self._f_prev,
+                      self._qf, self._qbl, self._qbu, self._y_min_rows, self._y_max_rows, lo, hi,
+                      off, has_off, n, nY, ny, cfg.control_horizon, self.nu, cfg.intersample,
+                      self._nr, self._rec_row0, self._v_min_band, self._v_max_band,
+                      cfg.margin_pu, cfg.recovery_depth_pu, self._nc, self._c_min, self._c_max)
         if cfg.q_v > 0:
-            fU += 2.0 * self._psi_u.T @ (self._qv * (F - np.tile(self._v_ref, self._R)))
-        self._qbl[:nU].reshape(cfg.control_horizon, self.nu)[:] = lo
-        self._qbu[:nU].reshape(cfg.control_horizon, self.nu)[:] = hi
-        np.subtract(self._y_min_rows, F, out=self._qbl[n:n + nY])
-        np.subtract(self._y_max_rows, F, out=self._qbu[n + nY:n + 2 * nY])
-        if low is not None:  # rows 0..ny-1 are t = T/2: only for nodes outside the band now
-            # (a released row keeps a bound 1 p.u. away: DAQP returns NaN for rows free on both
-            # sides)
-            rows_lo = self._qbl[n:n + self.ny]
-            rows_hi = self._qbu[n + nY:n + nY + self.ny]
-            rows_lo[~low] -= 1.0
-            rows_hi[~high] += 1.0
-        nc = self._nc
-        if nc:
-            FN = F[(self._R - 1) * self.ny:]
-            np.subtract(self._c_min, FN, out=self._qbl[n + 2 * nY:n + 2 * nY + nc])
-            np.subtract(self._c_max, FN, out=self._qbu[n + 2 * nY + nc:n + 2 * nY + 2 * nc])
+            self._qf[:nU] += 2.0 * self._psi_u.T @ (self._qv * (F - np.tile(self._v_ref,
+                                                                            self._R)))
         self._solver.update()
         res: QPResult = self._solver.solve()
-        Nu, nu, ny, ne = cfg.control_horizon, self.nu, self.ny, self._ne
+        Nu, nu, ne = cfg.control_horizon, self.nu, self._ne
         if res.found and res.primal_residual <= 1e-6:
-            x = res.x
-            plan = np.clip(x[:nU].reshape(Nu, nu), lo, hi)
-            eps = np.maximum(x[nU:nU + 2 * ne], 0.0)
+            plan = np.empty((Nu, nu))
+            Y = np.empty((self._R, ny))
+            e_lo, e_hi, e_lo_late, e_hi_late = np.empty((4, ny))
+            finish_step(res.x, F, self._psi_u, lo, hi, Nu, nu, ny, self._ng, ne, plan,
+                        Y.reshape(nY), e_lo, e_hi, e_lo_late, e_hi_late)
             fallback = False
         else:
             plan = np.tile(np.clip(self._u_prev, lo, hi), (Nu, 1))
-            eps = None
             fallback = True
             self.n_fallbacks += 1
-        Y = (F + self._psi_u @ plan.ravel()).reshape(self._R, ny)  # F is a buffer: Y is new
-        if eps is None:  # the violation the applied plan is predicted to need
+            Y = (F + self._psi_u @ plan.ravel()).reshape(self._R, ny)  # F is a buffer
+            # the violation the applied plan is predicted to need
             eps_lo_t = np.maximum(self._y_min[None, :] - Y, 0.0)
             eps_hi_t = np.maximum(Y - self._y_max[None, :], 0.0)
             e_lo = eps_lo_t.max(axis=0)
@@ -599,11 +596,6 @@ class VoltageMPC:
             late = ~self._early
             e_lo_late = eps_lo_t[late].max(axis=0) if late.any() else np.zeros(ny)
             e_hi_late = eps_hi_t[late].max(axis=0) if late.any() else np.zeros(ny)
-        else:
-            g_lo = eps[:ne].reshape(self._ng, ny)
-            g_hi = eps[ne:2 * ne].reshape(self._ng, ny)
-            e_lo, e_hi = g_lo.max(axis=0), g_hi.max(axis=0)
-            e_lo_late, e_hi_late = g_lo[-1], g_hi[-1]
         u_now = plan[0].copy()
         if self._L:
             self._hist[1:] = self._hist[:-1]

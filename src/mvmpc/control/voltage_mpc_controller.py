@@ -165,7 +165,7 @@ class VoltageMPCController:
         st = self._st
         sens = self._relin.update(m.t_s, p, q, m.tap_pos)
         rows = sens.rows(self._nodes)
-        self._dv_dp = np.maximum(sens.dv_dp[rows], 0.0)
+        self._dv_dp = np.ascontiguousarray(np.maximum(sens.dv_dp[rows], 0.0))
         st.tap_effect = {}
         if sens.dv_dtap is not None:
             st.tap_effect[+1] = sens.dv_dtap[rows]
@@ -200,20 +200,6 @@ class VoltageMPCController:
         t_exec = t_c + self._tap.config.operating_time_s
         after = (t + self.mpc.times * self.sampling_time_s) >= t_exec - 1e-9
         return after[:, None] * dv[None, :]
-
-    def _reserve(self, p: np.ndarray) -> None:
-        """Operating band = band less each node's reserve for the largest credible step of one
-        DG's P (up to its rating, or down to zero), at least the margin."""
-        pp_ = np.where(np.isfinite(p), p, 0.0)
-        up = np.maximum(self._s_all - pp_, 0.0)
-        down = np.maximum(pp_, 0.0)
-        r_hi = (self._dv_dp * up).max(axis=1)
-        r_lo = (self._dv_dp * down).max(axis=1)
-        m = self.config.margin_pu
-        v_lo, v_hi = float(self.setup.v_min_pu), float(self.setup.v_max_pu)
-        mid = 0.5 * (v_lo + v_hi)
-        self.mpc.set_operating_band(np.minimum(v_lo + np.maximum(r_lo, m), mid),
-                                    np.maximum(v_hi - np.maximum(r_hi, m), mid))
 
     # ------------------------------------------------------------------ Controller protocol
     def voltage_references(self) -> Mapping[str, float]:
@@ -268,7 +254,7 @@ class VoltageMPCController:
         pm = p[self._manip_cols]
         lo, hi = q_bounds_pu(pm, self._s, self.limits)
         if self.config.operating_band == "step_reserve":
-            self._reserve(p)
+            self.mpc.set_step_reserve(self._dv_dp, self._s_all, p)
         res = self.mpc.step(y, lo, hi, self._offset(m.t_s))
         st.last = res
         tap = 0

@@ -1,0 +1,131 @@
+"""Compiled per-step arithmetic of :class:`~mvmpc.control.voltage_mpc.VoltageMPC`: the free
+response, the QP's changing vectors, and the decision's bookkeeping.
+
+One call each instead of some thirty small numpy operations per control step (their call
+overhead, not their arithmetic, was most of a step's time at the benchmark's size). Everything
+works in place on the arrays the engine prepared when it built its QP; the layout of those
+arrays (variables ``[U, eps_lo, eps_hi, c_lo, c_hi, t, s_hi, s_lo]``, rows
+``[simple bounds, Y >= y_min, Y <= y_max, band rows, |u| rows, recovery rows]``) is the one
+:meth:`VoltageMPC._build_qp` writes. Units: p.u. of voltage and of each DG's rating.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def assemble_step(y, F, W, hist, c_prev, u_prev, f_prev, qf, qbl, qbu, y_min_rows, y_max_rows,
+                  lo, hi, offset, has_offset, n, nY, ny, Nu, nu, intersample, nr, rec_row,
+                  v_min_band, v_max_band, margin, depth, nc, c_min, c_max):  # pragma: no cover
+    """Write the step's free response ``F`` and the QP's ``f`` (first ``Nu nu`` entries) and
+    bounds into the solver's buffers.
+
+    ``F = tile(y) + W hist + offset + c_prev u_prev``; ``f_U = f_prev u_prev``; input bounds
+    ``lo, hi`` on every planned input; output rows ``y_min - F`` / ``y_max - F``, the half-sample
+    rows released (1 p.u. away) for nodes inside the band; recovery targets half a sample on
+    for nodes outside it; the operating band's rows at the end of the horizon.
+    """
+    R = nY // ny
+    nh = hist.shape[0]
+    for r in range(R):
+        for i in range(ny):
+            k = r * ny + i
+            acc = y[i]
+            for j in range(nh):
+                acc += W[k, j] * hist[j]
+            if has_offset:
+                acc += offset[k]
+            for j in range(nu):
+                acc += c_prev[k, j] * u_prev[j]
+            F[k] = acc
+    nU = Nu * nu
+    for a in range(nU):
+        acc = 0.0
+        for j in range(nu):
+            acc += f_prev[a, j] * u_prev[j]
+        qf[a] = acc
+    for m in range(Nu):
+        for j in range(nu):
+            qbl[m * nu + j] = lo[j]
+            qbu[m * nu + j] = hi[j]
+    for k in range(nY):
+        qbl[n + k] = y_min_rows[k] - F[k]
+        qbu[n + nY + k] = y_max_rows[k] - F[k]
+    if intersample:
+        for i in range(ny):
+            low = y[i] < v_min_band[i]
+            high = y[i] > v_max_band[i]
+            if not low:
+                qbl[n + i] -= 1.0
+            if not high:
+                qbu[n + nY + i] += 1.0
+            if nr > 0:
+                if high:
+                    hi_t = v_max_band[i] - margin - max(y[i] - v_max_band[i], depth)
+                else:
+                    hi_t = 2.0
+                if low:
+                    lo_t = v_min_band[i] + margin + max(v_min_band[i] - y[i], depth)
+                else:
+                    lo_t = 0.0
+                qbu[rec_row + i] = hi_t - F[i]
+                qbl[rec_row + nr + i] = lo_t - F[i]
+    if nc > 0:
+        base = (R - 1) * ny
+        for i in range(nc):
+            qbl[n + 2 * nY + i] = c_min[i] - F[base + i]
+            qbu[n + 2 * nY + nc + i] = c_max[i] - F[base + i]
+
+
+@njit(cache=True, nogil=True)
+def finish_step(x, F, psi_u, lo, hi, Nu, nu, ny, ng, ne, plan, Y, eps_lo, eps_hi, eps_lo_late,
+                eps_hi_late):  # pragma: no cover
+    """From the QP's solution ``x``: the plan clipped to the bounds, the predicted outputs
+    ``Y = F + psi_u plan`` (flat, ``R ny``) and the largest slack per node, overall and in the
+    later group; all written into the given arrays."""
+    nU = Nu * nu
+    for m in range(Nu):
+        for j in range(nu):
+            plan[m, j] = min(max(x[m * nu + j], lo[j]), hi[j])
+    nY = F.shape[0]
+    for k in range(nY):
+        acc = F[k]
+        for a in range(nU):
+            acc += psi_u[k, a] * plan[a // nu, a % nu]
+        Y[k] = acc
+    for i in range(ny):
+        a_lo = 0.0
+        a_hi = 0.0
+        for g in range(ng):
+            v_lo = max(x[nU + g * ny + i], 0.0)
+            v_hi = max(x[nU + ne + g * ny + i], 0.0)
+            a_lo = max(a_lo, v_lo)
+            a_hi = max(a_hi, v_hi)
+        eps_lo[i] = a_lo
+        eps_hi[i] = a_hi
+        eps_lo_late[i] = max(x[nU + (ng - 1) * ny + i], 0.0)
+        eps_hi_late[i] = max(x[nU + ne + (ng - 1) * ny + i], 0.0)
+
+
+@njit(cache=True, nogil=True)
+def step_reserve(dv_dp, s_rated, p, margin, v_min, v_max, c_min, c_max):  # pragma: no cover
+    """The operating band ``[c_min, c_max]`` (written in place): the band ``[v_min, v_max]``
+    (per node)
+    less each node's reserve for one DG's credible active-power step, ``max_j dV_i/dP_j (S_j -
+    P_j)`` above and ``max_j dV_i/dP_j P_j`` below (``dv_dp`` >= 0, p.u./MW; a non-finite P
+    counts as 0 MW), at least ``margin`` and at most half the band."""
+    ny, nd = dv_dp.shape
+    for i in range(ny):
+        mid = 0.5 * (v_min[i] + v_max[i])
+        r_hi = margin
+        r_lo = margin
+        for j in range(nd):
+            pj = p[j] if np.isfinite(p[j]) else 0.0
+            up = max(s_rated[j] - pj, 0.0)
+            down = max(pj, 0.0)
+            r_hi = max(r_hi, dv_dp[i, j] * up)
+            r_lo = max(r_lo, dv_dp[i, j] * down)
+        c_max[i] = max(v_max[i] - r_hi, mid)
+        c_min[i] = min(v_min[i] + r_lo, mid)
