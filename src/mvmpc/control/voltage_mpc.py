@@ -396,7 +396,7 @@ class VoltageMPC:
         L = int(np.nonzero(big)[0].max()) + 1 if big.any() else 0
         # W[(r, i), (l, j)] = rest[l, r, i, j]: newest move first, as the history
         W = rest[:L].transpose(1, 2, 0, 3).reshape(R * ny, L * nu)
-        self._W = np.asfortranarray(W)
+        self._W = np.ascontiguousarray(W)  # rows, as the compiled kernel reads them
         self._L = L
         keep = min(L, self._hist.shape[0])
         hist = np.zeros((L, nu))

@@ -15,7 +15,12 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+# reassociation lets the compiler vectorise the free response's sums (the result differs from a
+# left-to-right sum in the last bits only); no assumption about NaN or infinity
+_SUMS = {"reassoc", "contract"}
+
+
+@njit(cache=True, nogil=True, fastmath=_SUMS)
 def assemble_step(y, F, W, hist, c_prev, u_prev, f_prev, qf, qbl, qbu, y_min_rows, y_max_rows,
                   lo, hi, offset, has_offset, n, nY, ny, Nu, nu, intersample, nr, rec_row,
                   v_min_band, v_max_band, margin, depth, nc, c_min, c_max):  # pragma: no cover
@@ -79,7 +84,7 @@ def assemble_step(y, F, W, hist, c_prev, u_prev, f_prev, qf, qbl, qbu, y_min_row
             qbu[n + 2 * nY + nc + i] = c_max[i] - F[base + i]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_SUMS)
 def finish_step(x, F, psi_u, lo, hi, Nu, nu, ny, ng, ne, plan, Y, eps_lo, eps_hi, eps_lo_late,
                 eps_hi_late):  # pragma: no cover
     """From the QP's solution ``x``: the plan clipped to the bounds, the predicted outputs
