@@ -14,7 +14,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-
 # reassociation lets the compiler vectorise the free response's sums (the result differs from a
 # left-to-right sum in the last bits only); no assumption about NaN or infinity
 _SUMS = {"reassoc", "contract"}
