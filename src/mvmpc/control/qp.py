@@ -358,8 +358,14 @@ class DAQPSolver:
             message=message,
         )
 
-    def solve(self) -> QPResult:
+    def solve(self, objective: bool = True) -> QPResult:
         """Solve the current QP; never raises on solver failure.
+
+        Parameters
+        ----------
+        objective : bool, default True
+            Evaluate the objective at the solution (``QPResult.objective``; NaN when False,
+            which saves a matrix-vector product per solve).
 
         Returns
         -------
@@ -390,7 +396,7 @@ class DAQPSolver:
                 iterations=int(info["iterations"]),
                 solve_time_s=dt,
                 primal_residual=self._primal_residual(x),
-                objective=self._objective(x),
+                objective=self._objective(x) if objective else float("nan"),
                 lam=_fresh(info["lam"]),
             )
         return QPResult(

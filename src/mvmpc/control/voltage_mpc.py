@@ -495,9 +495,24 @@ class VoltageMPC:
             r0 = n + 2 * nY + 2 * nc + 2 * nt
             bu[r0:r0 + nr] = 1.0
             bl[r0 + nr:] = -1.0
-        self._solver = DAQPSolver(0.5 * (H + H.T), f, A, bl, bu, primal_tol=cfg.primal_tol,
+        H = 0.5 * (H + H.T)
+        self._solver = DAQPSolver(H, f, A, bl, bu, primal_tol=cfg.primal_tol,
                                   iter_limit=cfg.qp_iter_limit)
         self._qf, self._qbl, self._qbu = self._solver.vectors
+        # the same QP without the half-sample and recovery rows and the recovery variables, for
+        # the steps with every node inside the band: there those rows are released and the
+        # recovery variables are zero, so both QPs have the same solution, and the smaller one
+        # takes DAQP less than half the time
+        self._lean: tuple[DAQPSolver, NDArray[np.int64]] | None = None
+        if nr:
+            keep = np.ones(nA, dtype=bool)
+            keep[:ny] = keep[nY:nY + ny] = False
+            keep[2 * nY + 2 * nc + 2 * nt:] = False
+            rows = np.nonzero(keep)[0]
+            bidx = np.concatenate([np.arange(q0), n + rows])
+            lean = DAQPSolver(H[:q0, :q0], f[:q0], A[rows][:, :q0], bl[bidx], bu[bidx],
+                              primal_tol=cfg.primal_tol, iter_limit=cfg.qp_iter_limit)
+            self._lean = (lean, bidx)
         self._F = np.empty(nY)
         self._no_offset = np.zeros(nY)
         self._y_min_rows = np.tile(self._y_min, R)
@@ -565,7 +580,7 @@ class VoltageMPC:
         else:
             off = np.ascontiguousarray(offset, dtype=float).reshape(nY)
             has_off = True
-        assemble_step(y, F, self._W, self._hist_flat, self._c_prev, self._u_prev, self._f_prev,
+        outside = assemble_step(y, F, self._W, self._hist_flat, self._c_prev, self._u_prev, self._f_prev,
                       self._qf, self._qbl, self._qbu, self._y_min_rows, self._y_max_rows, lo, hi,
                       off, has_off, n, nY, ny, cfg.control_horizon, self.nu, cfg.intersample,
                       self._nr, self._rec_row0, self._v_min_band, self._v_max_band,
@@ -573,8 +588,16 @@ class VoltageMPC:
         if cfg.q_v > 0:
             self._qf[:nU] += 2.0 * self._psi_u.T @ (self._qv * (F - np.tile(self._v_ref,
                                                                             self._R)))
-        self._solver.update()
-        res: QPResult = self._solver.solve()
+        if self._lean is not None and outside == 0:
+            solver, bidx = self._lean
+            lf, lbl, lbu = solver.vectors
+            lf[:] = self._qf[:lf.size]
+            np.take(self._qbl, bidx, out=lbl)
+            np.take(self._qbu, bidx, out=lbu)
+        else:
+            solver = self._solver
+        solver.update()
+        res: QPResult = solver.solve(objective=False)
         Nu, nu, ne = cfg.control_horizon, self.nu, self._ne
         if res.found and res.primal_residual <= 1e-6:
             plan = np.empty((Nu, nu))

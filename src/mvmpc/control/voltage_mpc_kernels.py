@@ -30,7 +30,10 @@ def assemble_step(y, F, W, hist, c_prev, u_prev, f_prev, qf, qbl, qbu, y_min_row
     ``lo, hi`` on every planned input; output rows ``y_min - F`` / ``y_max - F``, the half-sample
     rows released (1 p.u. away) for nodes inside the band; recovery targets half a sample on
     for nodes outside it; the operating band's rows at the end of the horizon.
+
+    Returns the number of nodes measured outside the band (0 without ``intersample``).
     """
+    outside = 0
     R = nY // ny
     nh = hist.shape[0]
     for r in range(R):
@@ -61,6 +64,8 @@ def assemble_step(y, F, W, hist, c_prev, u_prev, f_prev, qf, qbl, qbu, y_min_row
         for i in range(ny):
             low = y[i] < v_min_band[i]
             high = y[i] > v_max_band[i]
+            if low or high:
+                outside += 1
             if not low:
                 qbl[n + i] -= 1.0
             if not high:
@@ -81,6 +86,7 @@ def assemble_step(y, F, W, hist, c_prev, u_prev, f_prev, qf, qbl, qbu, y_min_row
         for i in range(nc):
             qbl[n + 2 * nY + i] = c_min[i] - F[base + i]
             qbu[n + 2 * nY + nc + i] = c_max[i] - F[base + i]
+    return outside
 
 
 @njit(cache=True, nogil=True, fastmath=_SUMS)
