@@ -580,11 +580,12 @@ class VoltageMPC:
         else:
             off = np.ascontiguousarray(offset, dtype=float).reshape(nY)
             has_off = True
-        outside = assemble_step(y, F, self._W, self._hist_flat, self._c_prev, self._u_prev, self._f_prev,
-                      self._qf, self._qbl, self._qbu, self._y_min_rows, self._y_max_rows, lo, hi,
-                      off, has_off, n, nY, ny, cfg.control_horizon, self.nu, cfg.intersample,
-                      self._nr, self._rec_row0, self._v_min_band, self._v_max_band,
-                      cfg.margin_pu, cfg.recovery_depth_pu, self._nc, self._c_min, self._c_max)
+        outside = assemble_step(
+            y, F, self._W, self._hist_flat, self._c_prev, self._u_prev, self._f_prev, self._qf,
+            self._qbl, self._qbu, self._y_min_rows, self._y_max_rows, lo, hi, off, has_off, n, nY,
+            ny, cfg.control_horizon, self.nu, cfg.intersample, self._nr, self._rec_row0,
+            self._v_min_band, self._v_max_band, cfg.margin_pu, cfg.recovery_depth_pu, self._nc,
+            self._c_min, self._c_max)
         if cfg.q_v > 0:
             self._qf[:nU] += 2.0 * self._psi_u.T @ (self._qv * (F - np.tile(self._v_ref,
                                                                             self._R)))
