@@ -78,6 +78,25 @@ def test_update_changes_only_vectors_and_agrees_with_fresh_solve():
         np.testing.assert_allclose(res.x, fresh.x, atol=1e-9)
 
 
+def test_a_new_constraint_matrix_agrees_with_quadprog_and_keeps_the_vectors():
+    rng = np.random.default_rng(7)
+    H, f, A, lo, hi, ms = random_qp(rng, n=5, m=12, n_simple=3)
+    solver = DAQPSolver(H, f, A, lo, hi)
+    solver.solve()
+    for _ in range(10):
+        A2 = A + 0.2 * rng.normal(size=A.shape)
+        solver.set_constraint_matrix(A2)
+        res = solver.solve()
+        assert res.found
+        np.testing.assert_allclose(res.x, quadprog_reference(H, f, A2, lo, hi, ms), atol=1e-7)
+        assert res.primal_residual <= 1e-9  # against the new rows
+        np.testing.assert_array_equal(solver.problem.A, A2)
+    with pytest.raises(ValueError, match="shape"):
+        solver.set_constraint_matrix(A[:-1])
+    with pytest.raises(ValueError, match="finite"):
+        solver.set_constraint_matrix(np.full_like(A, np.nan))
+
+
 def test_primal_tolerance_is_tight():
     rng = np.random.default_rng(0)
     H, f, A, lo, hi, _ = random_qp(rng)

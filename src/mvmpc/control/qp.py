@@ -287,6 +287,16 @@ class DAQPSolver:
         return self._f, self._bl, self._bu
 
     @property
+    def H(self) -> NDArray[np.float64]:
+        """The Hessian in use (the solver's own array: read, do not write)."""
+        return self._H
+
+    @property
+    def problem_shape(self) -> tuple[int, int]:
+        """``(variables, general constraint rows)``."""
+        return self.n, self._A.shape[0]
+
+    @property
     def problem(self) -> QPProblem:
         """A copy of the currently set-up QP."""
         return QPProblem(
@@ -297,6 +307,25 @@ class DAQPSolver:
             bupper=self._bu.copy(),
             n_simple=self.n_simple,
         )
+
+    def set_constraint_matrix(self, A: ArrayLike) -> None:
+        """Replace the general constraints' matrix (same shape), keeping ``H``, the vectors and
+        DAQP's working set: cheaper than a new set-up (DAQP refreshes only ``A R^-1``).
+
+        Raises
+        ------
+        ValueError
+            If ``A`` has another shape or a non-finite entry, or DAQP refuses it.
+        """
+        a = np.asarray(A, dtype=float)
+        if a.shape != self._A.shape or not np.all(np.isfinite(a)):
+            raise ValueError(f"A must be finite with shape {self._A.shape}")
+        self._A[...] = a
+        self._C[self.n_simple:, :] = a
+        flag = int(self._model.update(A=self._A))
+        if flag < 0:
+            raise ValueError(f"DAQP update of A failed with exitflag {flag} "
+                             f"({DAQP_EXIT_STATUS.get(flag, 'unknown')})")
 
     def update(
         self,

@@ -368,8 +368,10 @@ class VoltageMPC:
     def set_model(self, model: ReactiveResponseModel) -> None:
         """Use ``model`` from the next step on; the move history is kept (same input units).
 
-        Rebuilds the prediction matrices and the QP workspace (about a millisecond at the
-        benchmark's size): call it when the operating point has moved, not every step.
+        Rebuilds the prediction matrices; the QPs keep their Hessian factorisation and working
+        set and take the new constraint matrix (a new set-up only if the costs changed). About
+        a millisecond at the benchmark's size: call it when the operating point has moved, not
+        every step.
         """
         if (len(model.output_names), len(model.input_names)) != (self.ny, self.nu):
             raise ValueError("a new model must have the same outputs and inputs")
@@ -496,6 +498,24 @@ class VoltageMPC:
             bu[r0:r0 + nr] = 1.0
             bl[r0 + nr:] = -1.0
         H = 0.5 * (H + H.T)
+        self._F = np.empty(nY)
+        self._no_offset = np.zeros(nY)
+        self._y_min_rows = np.tile(self._y_min, R)
+        self._y_max_rows = np.tile(self._y_max, R)
+        keep = np.ones(nA, dtype=bool)  # the lean QP's rows (below)
+        keep[:ny] = keep[nY:nY + ny] = False
+        keep[2 * nY + 2 * nc + 2 * nt:] = False
+        rows = np.nonzero(keep)[0]
+        old = getattr(self, "_solver", None)
+        if (old is not None and old.problem_shape == (n, A.shape[0]) and np.array_equal(old.H, H)
+                and np.array_equal(old.vectors[0][nU:], f[nU:])
+                and (self._lean is None) == (nr == 0)):
+            # a new model at the same structure and costs (a refresh): only A changes, and
+            # DAQP keeps its factorisation of H and its working set
+            old.set_constraint_matrix(A)
+            if self._lean is not None:
+                self._lean[0].set_constraint_matrix(A[rows][:, :q0])
+            return
         self._solver = DAQPSolver(H, f, A, bl, bu, primal_tol=cfg.primal_tol,
                                   iter_limit=cfg.qp_iter_limit)
         self._qf, self._qbl, self._qbu = self._solver.vectors
@@ -505,18 +525,10 @@ class VoltageMPC:
         # takes DAQP less than half the time
         self._lean: tuple[DAQPSolver, NDArray[np.int64]] | None = None
         if nr:
-            keep = np.ones(nA, dtype=bool)
-            keep[:ny] = keep[nY:nY + ny] = False
-            keep[2 * nY + 2 * nc + 2 * nt:] = False
-            rows = np.nonzero(keep)[0]
             bidx = np.concatenate([np.arange(q0), n + rows])
             lean = DAQPSolver(H[:q0, :q0], f[:q0], A[rows][:, :q0], bl[bidx], bu[bidx],
                               primal_tol=cfg.primal_tol, iter_limit=cfg.qp_iter_limit)
             self._lean = (lean, bidx)
-        self._F = np.empty(nY)
-        self._no_offset = np.zeros(nY)
-        self._y_min_rows = np.tile(self._y_min, R)
-        self._y_max_rows = np.tile(self._y_max, R)
 
     # ------------------------------------------------------------------ lifecycle
     def initialise(self, u0: ArrayLike) -> None:
