@@ -1,5 +1,6 @@
 """mvmpc's MPC controller: the operating band it sets each step is the band less every node's
-reserve for one DG's credible active-power step, against pandapower's power flow."""
+reserve for one DG's credible active-power step or one load's disconnection, against
+pandapower's power flow."""
 
 from __future__ import annotations
 
@@ -36,15 +37,16 @@ def case():
     return net, lin, rows, vm0
 
 
-def _rise(net, rows, vm0, dg: str, p_mw: float) -> np.ndarray:
-    """Voltage change at the controlled nodes when ``dg`` moves to ``p_mw`` (pandapower)."""
+def _rise(net, rows, vm0, dg: str, p_mw: float, table: str = "sgen") -> np.ndarray:
+    """Voltage change at the controlled nodes when ``dg`` (or a load) moves to ``p_mw``
+    (pandapower)."""
     n = copy.deepcopy(net)
-    n.sgen.loc[n.sgen.name == dg, "p_mw"] = p_mw
+    getattr(n, table).loc[getattr(n, table).name == dg, "p_mw"] = p_mw
     pp.runpp(n)
     return n.res_bus.vm_pu.loc[rows].to_numpy() - vm0
 
 
-def test_operating_band_is_the_band_less_the_largest_credible_dg_step(case):
+def test_operating_band_is_the_band_less_the_largest_credible_step(case):
     net, lin, rows, vm0 = case
     ctl = VoltageMPCController(lin, SETUP)
     ctl.initialise(_measurement(lin, vm0))
@@ -59,6 +61,10 @@ def test_operating_band_is_the_band_less_the_largest_credible_dg_step(case):
         up = np.maximum(up, slope * (s - p))      # P up to the rating
         down = np.maximum(down, slope * p)        # P down to zero
         full_up = np.maximum(full_up, _rise(net, rows, vm0, name, s))
+    for name, p in zip(net.load.name, net.load.p_mw, strict=True):  # a load disconnecting
+        if p > 0:
+            slope = -_rise(net, rows, vm0, name, p + delta, "load") / delta
+            up = np.maximum(up, slope * p)
     m = ctl.config.margin_pu
     half = 0.5 * (SETUP.v_max_pu - SETUP.v_min_pu)
     np.testing.assert_allclose(SETUP.v_max_pu - c_max, np.clip(up, m, half), rtol=2e-3)

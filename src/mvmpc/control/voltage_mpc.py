@@ -116,7 +116,8 @@ class VoltageMPCConfig:
         :class:`~mvmpc.control.voltage_mpc_controller.VoltageMPCController` sets it to the band
         less each node's reserve for the largest credible active-power step of one DG (any DG of
         the net, manipulated or not: its P up to its rating, or down to zero, through the
-        measured point's ``d|V|/dP``), at least ``margin_pu`` and at most the band's middle. A
+        measured point's ``d|V|/dP``) or of one load disconnecting (its estimated consumption),
+        at least ``margin_pu`` and at most the band's middle. A
         node is then held back from the tightened limit only as far as one DG's step could
         carry it across the statutory limit before the next sample; a DG already at its
         rating asks for no reserve. ``"fixed"``: the middle ``comfort_fraction`` of the band,
@@ -330,7 +331,7 @@ class VoltageMPC:
         self._c_max = np.broadcast_to(np.asarray(c_max_pu, dtype=float), (self.ny,)).copy()
 
     def set_step_reserve(self, dv_dp: FloatArray, s_rated_mva: FloatArray,
-                         p_mw: FloatArray) -> None:
+                         p_mw: FloatArray, other_hi: FloatArray | None = None) -> None:
         """The operating band of the next steps: the band less each node's reserve for one
         DG's credible active-power step (``operating_band="step_reserve"``).
 
@@ -341,8 +342,13 @@ class VoltageMPC:
             replaced by 0 (a step that lowers a node does not need a reserve above).
         s_rated_mva, p_mw : ndarray, shape (nd,)
             Every DG's rating (MVA) and measured active power (MW; non-finite: 0).
+        other_hi : ndarray, shape (ny,), optional
+            The reserve above for the other credible steps (p.u.), e.g. the largest load
+            disconnecting; default none.
         """
-        step_reserve(dv_dp, s_rated_mva, p_mw, self.config.margin_pu,
+        if other_hi is None:
+            other_hi = np.zeros(self.ny)
+        step_reserve(dv_dp, s_rated_mva, p_mw, other_hi, self.config.margin_pu,
                      self._v_min_band, self._v_max_band, self._c_min, self._c_max)
 
     @property

@@ -166,6 +166,12 @@ class VoltageMPCController:
         sens = self._relin.update(m.t_s, p, q, m.tap_pos)
         rows = sens.rows(self._nodes)
         self._dv_dp = np.ascontiguousarray(np.maximum(sens.dv_dp[rows], 0.0))
+        # a load disconnecting: its consumption injected at its bus (the loads are not
+        # measured: the linearisation's estimate, fixed until the next refresh)
+        self._load_reserve = np.zeros(len(rows))
+        if sens.dv_dp_load is not None and sens.dv_dp_load.shape[1]:
+            rise = np.maximum(sens.dv_dp_load[rows], 0.0) * np.maximum(sens.load_p_mw, 0.0)
+            self._load_reserve = np.ascontiguousarray(rise.max(axis=1))
         st.tap_effect = {}
         if sens.dv_dtap is not None:
             st.tap_effect[+1] = sens.dv_dtap[rows]
@@ -254,7 +260,7 @@ class VoltageMPCController:
         pm = p[self._manip_cols]
         lo, hi = q_bounds_pu(pm, self._s, self.limits)
         if self.config.operating_band == "step_reserve":
-            self.mpc.set_step_reserve(self._dv_dp, self._s_all, p)
+            self.mpc.set_step_reserve(self._dv_dp, self._s_all, p, self._load_reserve)
         res = self.mpc.step(y, lo, hi, self._offset(m.t_s))
         st.last = res
         tap = 0

@@ -120,16 +120,18 @@ def finish_step(x, F, psi_u, lo, hi, Nu, nu, ny, ng, ne, plan, Y, eps_lo, eps_hi
 
 
 @njit(cache=True, nogil=True)
-def step_reserve(dv_dp, s_rated, p, margin, v_min, v_max, c_min, c_max):  # pragma: no cover
+def step_reserve(dv_dp, s_rated, p, r_other_hi, margin, v_min, v_max, c_min,
+                 c_max):  # pragma: no cover
     """The operating band ``[c_min, c_max]`` (written in place): the band ``[v_min, v_max]``
     (per node)
     less each node's reserve for one DG's credible active-power step, ``max_j dV_i/dP_j (S_j -
     P_j)`` above and ``max_j dV_i/dP_j P_j`` below (``dv_dp`` >= 0, p.u./MW; a non-finite P
-    counts as 0 MW), at least ``margin`` and at most half the band."""
+    counts as 0 MW), and above at least ``r_other_hi`` (the reserve for the other credible
+    steps, e.g. a load disconnecting); at least ``margin`` and at most half the band."""
     ny, nd = dv_dp.shape
     for i in range(ny):
         mid = 0.5 * (v_min[i] + v_max[i])
-        r_hi = margin
+        r_hi = max(margin, r_other_hi[i])
         r_lo = margin
         for j in range(nd):
             pj = p[j] if np.isfinite(p[j]) else 0.0

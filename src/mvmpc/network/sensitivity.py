@@ -189,6 +189,13 @@ class VoltageSensitivities:
         Tap position of the operating point.
     dg_buses : tuple of str
         Terminal bus of each DG (``dg_names`` order); empty when not known.
+    load_names : tuple of str
+        The loads of ``dv_dp_load``'s columns; empty when not computed.
+    dv_dp_load : ndarray, shape (nb, nload), or None
+        ``d|V_i| / dP`` injected at each load's bus (p.u. per MW): minus the effect of the
+        load's own consumption growing.
+    load_p_mw : ndarray, shape (nload,), or None
+        Each load's active consumption at the operating point (MW, at its voltage).
     """
 
     bus_names: tuple[str, ...]
@@ -200,6 +207,9 @@ class VoltageSensitivities:
     dv_dtap_down: FloatArray | None = None
     tap_pos: int | None = None
     dg_buses: tuple[str, ...] = ()
+    load_names: tuple[str, ...] = ()
+    dv_dp_load: FloatArray | None = None
+    load_p_mw: FloatArray | None = None
     _rows: Mapping[str, int] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -370,19 +380,24 @@ class NetworkLinearisation:
         arr, _ = self._prepared(t)
         v = self.solve(p_mw, q_mvar, tap=t, load_scale=load_scale)
         ls = arr.load_s_pu * load_scale
+        vml = np.abs(v[arr.load_bus])
+        zp, ip, zq, iq = arr.load_zip.T  # the consumption at the point, by the net's ZIP
+        pc = ls.real * (zp * vml**2 + ip * vml + 1.0 - zp - ip)
+        # DG terminals, then the load buses (an injection there: a load disconnecting)
+        inj = np.concatenate([arr.sgen_bus, arr.load_bus])
         if self.load_exponents is None:
-            dvp, dvq = injection_sensitivities(arr.ybus, arr.slack, v, arr.sgen_bus,
+            dvp, dvq = injection_sensitivities(arr.ybus, arr.slack, v, inj,
                                                load_bus=arr.load_bus, load_s=ls,
                                                load_zip=arr.load_zip)
         else:
-            vml = np.abs(v[arr.load_bus])
-            zp, ip, zq, iq = arr.load_zip.T  # the consumption at the point, by the net's ZIP
-            pc = ls.real * (zp * vml**2 + ip * vml + 1.0 - zp - ip)
             qc = ls.imag * (zq * vml**2 + iq * vml + 1.0 - zq - iq)
             kp, kq = self.load_exponents
-            dvp, dvq = injection_sensitivities(arr.ybus, arr.slack, v, arr.sgen_bus,
+            dvp, dvq = injection_sensitivities(arr.ybus, arr.slack, v, inj,
                                                load_bus=arr.load_bus,
                                                load_dsdv=(kp * pc + 1j * kq * qc) / vml)
+        nd = len(arr.sgen_bus)
+        dvp_load = dvp[:, nd:]
+        dvp, dvq = dvp[:, :nd], dvq[:, :nd]
         up = down = None
         if with_tap and t is not None and self._tap_range is not None:
             lo, hi = self._tap_range
@@ -397,4 +412,6 @@ class NetworkLinearisation:
         return VoltageSensitivities(
             bus_names=arr.bus_names, dg_names=arr.sgen_names, vm_pu=np.abs(v),
             dv_dp=dvp / base, dv_dq=dvq / base, dv_dtap=up, dv_dtap_down=down, tap_pos=t,
-            dg_buses=tuple(arr.bus_names[b] for b in arr.sgen_bus))
+            dg_buses=tuple(arr.bus_names[b] for b in arr.sgen_bus),
+            load_names=tuple(arr.load_names), dv_dp_load=dvp_load / base,
+            load_p_mw=pc * base)
