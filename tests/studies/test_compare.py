@@ -196,6 +196,6 @@ def test_strategy_labels_drop_the_oltc_logic_on_a_net_without_oltc():
     for s in MPC_STRATEGIES:
         assert strategy_label(s) == STRATEGY_LABELS[s]
         assert "OLTC" not in strategy_label(s, has_oltc=False), s
-    assert strategy_label("mpc", has_oltc=False).endswith("operating band")
+    assert strategy_label("mpc", has_oltc=False).endswith("step reserve")
     assert strategy_label("mpc_paper", has_oltc=False) == "paper MPC (λ = 0)"
     assert strategy_label("not_a_strategy") == "custom strategy"

@@ -490,7 +490,7 @@ _ENTRIES: tuple[StrategyEntry, ...] = (
                   _Q_MPC),
     StrategyEntry("mpc", partial(_voltage_mpc, name="mpc"),
                   "mvmpc MPC: reactive power on the network's sensitivities, margin, "
-                  "operating band + OLTC logic", "mpc", _MVMPC),
+                  "step reserve + OLTC logic", "mpc", _MVMPC),
     # an option of ``mpc`` (the "compare both" models: docs/compare.md), not a peer:
     # not run unless named
     StrategyEntry("mpc_fir", partial(_voltage_mpc, name="mpc_fir", identified=True),
