@@ -140,3 +140,42 @@ def load_example_script(name: str) -> ModuleType:
 def make_nets() -> ModuleType:
     """``examples/make_nets.py`` (the builders of the checked-in example nets)."""
     return load_example_script("make_nets")
+
+
+@pytest.fixture(scope="session")
+def synthetic_frame() -> Callable[..., Any]:
+    """``synthetic_frame(t_end=300.0, tap_moves=False)``: a closed-loop run in the recorder's
+    format (every bus N01..N32, 8 DGs, 1-s samples, the paper's controlled nodes' references),
+    for the writers of figures and reports."""
+    return _synthetic_frame
+
+
+def _synthetic_frame(t_end: float = 300.0, tap_moves: bool = False) -> Any:
+    """See the ``synthetic_frame`` fixture."""
+    import numpy as np
+    import pandas as pd
+
+    from mvmpc.network import control_setup
+
+    t = np.arange(0.0, t_end + 1.0, 1.0)
+    ctrl = t % 2 == 0
+    d: dict[str, np.ndarray] = {"t_s": t}
+    for k in range(1, 33):
+        d[f"vm_pu:N{k:02d}"] = 1.0 + 0.003 * (k % 12) + 0.004 * np.exp(-t / 60.0)
+    d["vm_pu:N18"] = 1.095 + 0.012 * np.exp(-t / 40.0)
+    for k in range(1, 9):
+        d[f"p_mw:DG{k}"] = np.full_like(t, 0.5 + 0.5 * k)
+    for k in range(1, 9):
+        d[f"q_mvar:DG{k}"] = -0.1 * k * (1.0 - np.exp(-t / 30.0)) if k >= 4 else np.zeros_like(t)
+    for k in range(1, 9):
+        pf = np.where(ctrl, 0.9 + 0.05 * np.cos(t / 50.0 + k), np.nan)
+        d[f"pf_ref:DG{k}"] = pd.Series(pf).ffill().to_numpy() if k >= 4 else np.ones_like(t)
+    d["tap_pos"] = np.where((t > 150) & tap_moves, -2, -3)
+    d["eps1"] = np.where(ctrl, 0.0, np.nan)
+    d["eps2"] = np.where(ctrl, np.maximum(0.0, d["vm_pu:N18"] - 1.1), np.nan)
+    d["qp_status"] = np.where(ctrl, 0.0, np.nan)
+    d["qp_time_s"] = np.where(ctrl, 2e-5, np.nan)
+    d["step_time_s"] = np.full_like(t, 1e-4)
+    for i, n in enumerate(control_setup().controlled_nodes):
+        d[f"v_ref:{n}"] = np.full_like(t, 1.0 + 0.009 * i)
+    return pd.DataFrame(d)

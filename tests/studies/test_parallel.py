@@ -7,8 +7,10 @@ import multiprocessing
 import operator
 import time
 
+import numpy as np
 import pandas as pd
 import pytest
+from PIL import Image
 
 from mvmpc.identification.run import identify_benchmark
 from mvmpc.studies.compare import compare
@@ -102,11 +104,18 @@ def test_reproduce_on_two_workers_equals_the_serial_run(tmp_path, model_7am):
     model_7am.save(tmp_path / "model.npz")
     plan = ReproductionPlan(hours=("7am", "1pm"), controllers=("paper",),
                             experiment1_duration_s=60.0, experiment2=False)
-    a = reproduce(tmp_path / "serial", plan=plan, model_path=tmp_path / "model.npz",
-                  figures=False)
-    b = reproduce(tmp_path / "two", plan=plan, model_path=tmp_path / "model.npz",
-                  figures=False, workers=2)
+    a = reproduce(tmp_path / "serial", plan=plan, model_path=tmp_path / "model.npz")
+    # with workers, the figures are drawn in a thread of this process while the runs go on
+    b = reproduce(tmp_path / "two", plan=plan, model_path=tmp_path / "model.npz", workers=2)
     assert a["status"] == b["status"] == "complete"
+    assert a["write_errors"] == b["write_errors"] == {}
+    figs = sorted(p.name for p in (tmp_path / "serial").glob("fig*.png"))
+    assert figs == sorted(p.name for p in (tmp_path / "two").glob("fig*.png"))
+    assert figs == ["fig03_exp1_7am_voltages.png", "fig04_exp1_7am_pf.png",
+                    "fig05_exp1_1pm_voltages.png", "fig06_exp1_1pm_pf.png"]
+    for f in figs:
+        with Image.open(tmp_path / "serial" / f) as ia, Image.open(tmp_path / "two" / f) as ib:
+            assert np.array_equal(np.asarray(ia), np.asarray(ib)), f
     assert list(a["runs"]) == list(b["runs"]) == ["exp1_7am_paper", "exp1_1pm_paper"]
     assert _strip(a["runs"]) == _strip(b["runs"])
     for name in a["runs"]:

@@ -47,3 +47,58 @@ def test_plan_covers_the_paper():
     paper = next(s for s in specs if s.name == "exp1_7am_paper").mpc
     assert (paper.prediction_horizon, paper.control_horizon, paper.q, paper.r, paper.mu1,
             paper.mu2, paper.lam) == (10, 2, 10.0, 0.1, 1000.0, 1000.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def finished_runs(tmp_path_factory, synthetic_frame):
+    """Seven finished runs (Experiments 1 and 2 of the paper's MPC, the exact MPC's 7am run, as
+    synthetic frames) and the figures the serial writer draws of them after the runs."""
+    import types
+
+    from mvmpc.network import control_setup
+    from mvmpc.studies.reproduce_figures import write_figures
+
+    names = [s.name for s in ReproductionPlan().specs()][:7]
+    results = {n: types.SimpleNamespace(frame=synthetic_frame(t_end=120.0,
+                                                              tap_moves="oltc" in n))
+               for n in names}
+    return results, write_figures(tmp_path_factory.mktemp("after"), results, control_setup())
+
+
+@pytest.mark.parametrize("background", [True, False])
+def test_figures_drawn_during_the_runs_are_those_drawn_after(tmp_path, finished_runs,
+                                                             background):
+    import numpy as np
+    from PIL import Image
+
+    from mvmpc.network import control_setup
+    from mvmpc.studies.reproduce_figures import FigureWriter
+
+    results, serial = finished_runs
+    writer = FigureWriter(tmp_path, control_setup(), background=background)
+    for n, res in results.items():
+        writer.add(n, res)
+    during = writer.finish()
+    # 8 + 2 figures of the paper's MPC, 2 of the exact one's 7am run; none for unfinished runs
+    assert sorted(p.name for p in during) == sorted(p.name for p in serial)
+    assert len(serial) == 12
+    for a, b in zip(sorted(serial), sorted(during), strict=True):
+        with Image.open(a) as ia, Image.open(b) as ib:
+            assert ia.size == ib.size
+            assert np.array_equal(np.asarray(ia), np.asarray(ib))
+
+
+@pytest.mark.parametrize("background", [True, False])
+def test_a_failing_figure_does_not_stop_the_others(tmp_path, synthetic_frame, background):
+    import types
+
+    from mvmpc.network import control_setup
+    from mvmpc.studies.reproduce_figures import FigureWriter
+
+    writer = FigureWriter(tmp_path, control_setup(), background=background)
+    broken = synthetic_frame(t_end=60.0).drop(columns=["t_s"])
+    writer.add("exp1_7am_paper", types.SimpleNamespace(frame=broken))
+    writer.add("exp1_1pm_paper", types.SimpleNamespace(frame=synthetic_frame(t_end=60.0)))
+    with pytest.raises(Exception):  # noqa: B017 - whatever the plotting code raises
+        writer.finish()
+    assert (tmp_path / "fig05_exp1_1pm_voltages.png").stat().st_size > 500

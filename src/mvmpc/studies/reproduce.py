@@ -161,43 +161,55 @@ def reproduce(
     summary = ledger.state
     results: dict[str, ClosedLoopResult] = {}
     ledger.save()
-    with ledger.interruptible():
-        refs: dict[str, OPFResult] = {}
-        for h in sorted({s.hour for s in specs}, key=HOURS.index):
-            note(f"OPF references at {h}")
-            refs[h] = opf_references(benchmark_net(h), setup)
+    writer = None
+    if figures:
+        from mvmpc.studies.reproduce_figures import FigureWriter
 
-        def start(spec: ClosedLoopSpec) -> None:
-            ledger.start(spec.name)
-            note(spec.name)
+        # with worker processes this process is idle during the runs: it draws their figures
+        writer = FigureWriter(out, setup, background=workers > 1)
+    try:
+        with ledger.interruptible():
+            refs: dict[str, OPFResult] = {}
+            for h in sorted({s.hour for s in specs}, key=HOURS.index):
+                note(f"OPF references at {h}")
+                refs[h] = opf_references(benchmark_net(h), setup)
 
-        def done(spec: ClosedLoopSpec, outcome: Outcome) -> None:
-            if workers > 1:
+            def start(spec: ClosedLoopSpec) -> None:
+                ledger.start(spec.name)
                 note(spec.name)
-            if not outcome.ok:
-                ledger.fail(spec.name, record=outcome.record())
-                return
-            with ledger.job(spec.name):
-                res = outcome.value
-                run_dir = out / spec.name
-                run_dir.mkdir(exist_ok=True)
-                write_csv_atomic(res.frame, run_dir / "timeseries.csv")
-                summary["runs"][spec.name] = _run_summary(spec, res, setup)
-                results[spec.name] = res
 
-        def interrupted(running: list[ClosedLoopSpec]) -> None:
-            ledger.current = ", ".join(s.name for s in running) or None
+            def done(spec: ClosedLoopSpec, outcome: Outcome) -> None:
+                if workers > 1:
+                    note(spec.name)
+                if not outcome.ok:
+                    ledger.fail(spec.name, record=outcome.record())
+                    return
+                with ledger.job(spec.name):
+                    res = outcome.value
+                    run_dir = out / spec.name
+                    run_dir.mkdir(exist_ok=True)
+                    write_csv_atomic(res.frame, run_dir / "timeseries.csv")
+                    summary["runs"][spec.name] = _run_summary(spec, res, setup)
+                    results[spec.name] = res
+                    if writer is not None:
+                        writer.add(spec.name, res)
 
-        run_jobs(_run_spec, specs, _Shared(model, setup, refs), workers=workers,
-                 on_start=start, on_done=done, on_interrupt=interrupted)
-        # the runs' order in summary.json is the plan's, whatever order they finished in
-        summary["runs"] = {s.name: summary["runs"][s.name] for s in specs
-                           if s.name in summary["runs"]}
-        ledger.close()
-    ledger.save()
-    with ledger.interruptible("figures and reports"):
-        _finish(out, summary, {s.name: results[s.name] for s in specs if s.name in results},
-                setup, note, figures)
+            def interrupted(running: list[ClosedLoopSpec]) -> None:
+                ledger.current = ", ".join(s.name for s in running) or None
+
+            run_jobs(_run_spec, specs, _Shared(model, setup, refs), workers=workers,
+                     on_start=start, on_done=done, on_interrupt=interrupted)
+            # the runs' order in summary.json is the plan's, whatever order they finished in
+            summary["runs"] = {s.name: summary["runs"][s.name] for s in specs
+                               if s.name in summary["runs"]}
+            ledger.close()
+        ledger.save()
+        with ledger.interruptible("figures and reports"):
+            _finish(out, summary, {s.name: results[s.name] for s in specs if s.name in results},
+                    setup, note, writer)
+    finally:
+        if writer is not None:  # stops its thread whatever happened above
+            writer.close()
     summary["finished_utc"] = now_utc()
     ledger.save()
     ledger.reraise()
@@ -237,9 +249,11 @@ def _run_summary(spec: ClosedLoopSpec, res: ClosedLoopResult, setup: Any) -> dic
 
 
 def _finish(out: Path, summary: dict, results: dict[str, ClosedLoopResult], setup, note,
-            figures: bool) -> None:
-    """Figures, ``report.md`` and ``report.html`` of the finished runs; a writer that fails is
-    recorded in ``summary["write_errors"]`` and does not stop the others."""
+            figures: Any) -> None:
+    """Figures (``figures``: the :class:`~mvmpc.studies.reproduce_figures.FigureWriter` of the
+    runs, or None), ``report.md`` and ``report.html`` of the
+    finished runs; a writer that fails is recorded in ``summary["write_errors"]`` and does not
+    stop the others."""
     errors = summary["write_errors"]
 
     def guarded(label: str, fn) -> None:
@@ -248,15 +262,9 @@ def _finish(out: Path, summary: dict, results: dict[str, ClosedLoopResult], setu
         except Exception as exc:  # a broken figure or report must not lose the results
             errors[label] = f"{type(exc).__name__}: {exc}"
 
-    if figures:
-        note("figures")
-
-        def figs() -> None:
-            from mvmpc.studies.reproduce_figures import write_figures
-
-            write_figures(out, results, setup)
-
-        guarded("figures", figs)
+    if figures is not None:
+        note("figures")  # all of them, or what is left to draw after the last run
+        guarded("figures", figures.finish)
     note("report")
 
     def md() -> None:

@@ -1,7 +1,16 @@
-"""The paper's Figures 3-12 from a reproduction's runs (PNG files in the output folder)."""
+"""The paper's Figures 3-12 from a reproduction's runs (PNG files in the output folder).
+
+:func:`write_figures` draws them after the runs; :class:`FigureWriter` draws each one in a
+background thread as soon as the runs it shows have finished (what :func:`mvmpc.studies.reproduce.
+reproduce` uses when its runs are on worker processes), with the same files as a result.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 from mvmpc.network.control_setup import ControlSetup
@@ -12,35 +21,154 @@ from mvmpc.scenarios.closed_loop import ClosedLoopResult
 FIGURES_EXP1 = {"7am": (3, 4), "1pm": (5, 6), "7pm": (7, 8), "1am": (9, 10)}
 FIGURES_EXP2 = {1: 11, 2: 12}
 
+_Results = Mapping[str, ClosedLoopResult]
 
-def write_figures(
-    out: Path, results: dict[str, ClosedLoopResult], setup: ControlSetup
-) -> list[Path]:
-    """Write every figure that the runs in ``results`` allow; returns the files written."""
-    written = []
+
+@dataclass(frozen=True)
+class _Figure:
+    """One figure file: the runs it shows (``runs``) and how it is drawn from them."""
+
+    runs: tuple[str, ...]
+    kind: str  # "voltages", "pf" or "oltc"
+    path: Path
+    title: str
+    feeder: int = 0
+
+    def ready(self, results: _Results) -> bool:
+        """Every run the figure shows has finished."""
+        return all(r in results for r in self.runs)
+
+    def draw(self, results: _Results, setup: ControlSetup) -> Path:
+        """Write the PNG file; returns its path."""
+        frames = [results[r].frame for r in self.runs]
+        if self.kind == "voltages":
+            return plot_voltages(frames[0], self.path, self.title, setup)
+        if self.kind == "pf":
+            return plot_pf_refs(frames[0], self.path, self.title, setup)
+        return plot_oltc_comparison(frames[0], frames[1], self.path, self.feeder, self.title,
+                                    setup, events=[(180.0, "loads N03, N18 off")])
+
+
+def _figures(out: Path) -> list[_Figure]:
+    """Every figure of a reproduction, in file order."""
+    figs: list[_Figure] = []
     for controller in ("paper", "exact"):
         suffix = "" if controller == "paper" else "_exact"
         label = "paper's MPC" if controller == "paper" else "MPC with exact slack penalty"
         for hour, (fv, fp) in FIGURES_EXP1.items():
-            res = results.get(f"exp1_{hour}_{controller}")
-            if res is None:
-                continue
-            written.append(plot_voltages(
-                res.frame, out / f"fig{fv:02d}_exp1_{hour}_voltages{suffix}.png",
-                f"Experiment 1, {hour} ({label}, 7am model): voltages", setup,
-            ))
-            written.append(plot_pf_refs(
-                res.frame, out / f"fig{fp:02d}_exp1_{hour}_pf{suffix}.png",
-                f"Experiment 1, {hour} ({label}): power-factor references", setup,
-            ))
-        without = results.get(f"exp2_no_oltc_{controller}")
-        with_ = results.get(f"exp2_oltc_{controller}")
-        if without is not None and with_ is not None:
-            for feeder, fig in FIGURES_EXP2.items():
-                written.append(plot_oltc_comparison(
-                    without.frame, with_.frame,
-                    out / f"fig{fig:02d}_exp2_feeder{feeder}{suffix}.png", feeder,
-                    f"Experiment 2, feeder {feeder} ({label}): without / with OLTC control",
-                    setup, events=[(180.0, "loads N03, N18 off")],
-                ))
-    return written
+            run = (f"exp1_{hour}_{controller}",)
+            figs.append(_Figure(run, "voltages",
+                                out / f"fig{fv:02d}_exp1_{hour}_voltages{suffix}.png",
+                                f"Experiment 1, {hour} ({label}, 7am model): voltages"))
+            figs.append(_Figure(run, "pf", out / f"fig{fp:02d}_exp1_{hour}_pf{suffix}.png",
+                                f"Experiment 1, {hour} ({label}): power-factor references"))
+        pair = (f"exp2_no_oltc_{controller}", f"exp2_oltc_{controller}")
+        for feeder, fig in FIGURES_EXP2.items():
+            figs.append(_Figure(
+                pair, "oltc", out / f"fig{fig:02d}_exp2_feeder{feeder}{suffix}.png",
+                f"Experiment 2, feeder {feeder} ({label}): without / with OLTC control",
+                feeder))
+    return figs
+
+
+def write_figures(out: Path, results: _Results, setup: ControlSetup) -> list[Path]:
+    """Write every figure that the runs in ``results`` allow.
+
+    Parameters
+    ----------
+    out : Path
+        Output folder (exists).
+    results : mapping of str to ClosedLoopResult
+        The finished runs by name (:meth:`~mvmpc.studies.reproduce.ReproductionPlan.specs`).
+    setup : ControlSetup
+        Controlled nodes and DGs of the figures.
+
+    Returns
+    -------
+    list of Path
+        The files written, in file order.
+    """
+    return [f.draw(results, setup) for f in _figures(out) if f.ready(results)]
+
+
+class FigureWriter:
+    """The figures of :func:`write_figures`, queued as the runs finish; with ``background``,
+    each is drawn in one background thread as soon as the runs it shows have finished.
+
+    A thread pays only while this process is idle: with the runs on worker processes
+    (``reproduce(..., workers=2)``) the main thread waits for them and the figures are drawn in
+    the meantime. With the runs in this process it gains nothing — matplotlib holds the GIL
+    while it draws and so does most of the closed loop's Python step: measured, the runs slowed
+    down by what the figures stage saved (docs/benchmarks.md) — so there the figures are drawn
+    by :meth:`finish`, after the runs.
+
+    Every matplotlib call of the writer happens in one thread, through the object API
+    (:mod:`mvmpc.report.figures`: a ``Figure`` with its own Agg canvas, no pyplot state); the
+    files are those :func:`write_figures` writes for the same runs.
+
+    Parameters
+    ----------
+    out : Path
+        Output folder (exists).
+    setup : ControlSetup
+        Controlled nodes and DGs of the figures.
+    background : bool
+        Draw in a background thread while the runs go on (else in :meth:`finish`).
+    """
+
+    def __init__(self, out: Path, setup: ControlSetup, *, background: bool = True) -> None:
+        self._setup = setup
+        self._pending = _figures(Path(out))
+        self._results: dict[str, ClosedLoopResult] = {}
+        self._pool = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="mvmpc-figures")
+                      if background else None)
+        self._futures: list[Future[Path]] = []
+        self._ready: list[tuple[_Figure, dict[str, ClosedLoopResult]]] = []
+
+    def add(self, name: str, result: ClosedLoopResult) -> None:
+        """A run has finished: queue the figures that now have all their runs."""
+        self._results[name] = result
+        snapshot = dict(self._results)
+        ready = [f for f in self._pending if f.ready(snapshot)]
+        self._pending = [f for f in self._pending if not f.ready(snapshot)]
+        for f in ready:
+            if self._pool is not None:
+                self._futures.append(self._pool.submit(f.draw, snapshot, self._setup))
+            else:
+                self._ready.append((f, snapshot))
+
+    def finish(self) -> list[Path]:
+        """Draw (or wait for) every queued figure and stop the thread.
+
+        Returns
+        -------
+        list of Path
+            The files written, in the order the figures were queued.
+
+        Raises
+        ------
+        Exception
+            The first figure's error, once every other figure is drawn.
+        """
+        try:
+            paths: list[Path] = []
+            error: Exception | None = None
+            draws = ([fut.result for fut in self._futures] if self._pool is not None else
+                     [partial(f.draw, results, self._setup) for f, results in self._ready])
+            for draw in draws:
+                try:
+                    paths.append(draw())
+                except Exception as exc:  # keep drawing the others
+                    error = error or exc
+            if error is not None:
+                raise error
+            return paths
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Stop the thread without drawing what is still queued (the figure being drawn is
+        finished). Idempotent; :meth:`finish` calls it."""
+        self._ready = []
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
