@@ -4,12 +4,21 @@
   PATH or at ``$MVMPC_CHROMIUM``; the test is skipped without one.
 * ``plotly_figures``: the plotly figures of an HTML page, decoded from their JSON (what plotly
   writes depends on whether orjson is installed: compare values, never bytes).
+* ``synthetic_frame``: a closed-loop run's time series in the recorder's format, for the
+  figure and report writers.
 * ``MVMPC_NO_SKIP=1`` (set by ``.ci/run``) turns every skip into a failure, so a CI run cannot
   pass with the browser test or a solver cross-check silently left out.
+* The suite runs on two xdist workers, each test file on one of them (pyproject.toml's
+  ``addopts``): a module fixture is computed once; session fixtures and the content caches
+  once per worker. No test may rely on another file's tests having run.
+* SimBench's CSV database is read once per test process (:func:`_simbench_read_once`): every
+  ``simbench.get_simbench_net(code)`` returns a deep copy of the first read of ``code``.
 """
 
 from __future__ import annotations
 
+import copy
+import functools
 import importlib.util
 import json
 import os
@@ -17,7 +26,7 @@ import re
 import shutil
 import signal
 import subprocess
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -47,6 +56,35 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[Any]):
         report.outcome = "failed"
         report.longrepr = (f"{item.nodeid} was skipped ({reason}) but {NO_SKIP_ENV}=1 requires "
                            "every test to run: install what it needs (README, 'Tests')")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _simbench_read_once() -> Iterator[None]:
+    """``simbench.get_simbench_net(code)`` reads the whole CSV database, profiles included
+    (7-9 s here, for a net that deep-copies in 0.02 s): in this test process each code is read
+    once and every call gets a deep copy of that read, the same tables as a fresh read.
+    Calls with other arguments go to simbench unchanged."""
+    try:
+        import simbench
+    except ImportError:  # the tests that need it fail or skip on their own
+        yield
+        return
+    real = simbench.get_simbench_net
+    read: dict[str, Any] = {}
+
+    @functools.wraps(real)
+    def get_simbench_net(sb_code_info, *args, **kwargs):
+        if args or kwargs or not isinstance(sb_code_info, str):
+            return real(sb_code_info, *args, **kwargs)
+        if sb_code_info not in read:
+            read[sb_code_info] = real(sb_code_info)
+        return copy.deepcopy(read[sb_code_info])
+
+    simbench.get_simbench_net = get_simbench_net
+    try:
+        yield
+    finally:
+        simbench.get_simbench_net = real
 
 
 def chromium_binary() -> str | None:
