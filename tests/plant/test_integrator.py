@@ -1,5 +1,5 @@
-"""The integrator's shortcuts against what they stand for: the iteration matrix moved to new
-power-factor references against a finite-difference Jacobian at those references, the network
+"""The integrator's shortcuts against what they stand for: the iteration matrix's device blocks
+moved to new power-factor references against finite differences at those references, the network
 warm start against the network solution, and a run with references changing every 2 s against
 the same run with the Newton iteration converged far tighter."""
 
@@ -20,26 +20,25 @@ def _plant(config=None):
     return Plant(benchmark_net("1pm"), config, initial_pf=dict.fromkeys(MANIPULATED, 0.95))
 
 
-def test_reference_update_of_the_jacobian_equals_a_new_jacobian():
+def test_reference_update_of_the_device_blocks_equals_new_blocks():
     plant = _plant()
-    plant.advance(1.0)  # the plant builds its Jacobian and network response
-    jac0, dp = K.jacobian(plant._x, *plant._kargs(), plant._vj.copy(),
-                          plant.config.network_tol_pu, 1e-7)
+    plant.advance(1.0)  # the plant builds its iteration matrix and network response
+    fx0, fv0, _, _, _, _, _, px, pv = plant._local_blocks()
     kpf0 = plant._effective_kpf()
     plant.apply(Setpoints(pf_ref={d: pf for d, pf in zip(MANIPULATED, (0.9, 0.8, 1.0, 0.85, 0.7),
                                                           strict=True)}))
     dkpf = plant._effective_kpf() - kpf0
     assert np.count_nonzero(dkpf) == len(MANIPULATED)
-    moved = jac0.copy()
-    K.reference_jacobian_update(moved, dp, plant._ityp, plant._par, dkpf)
-    fresh, _ = K.jacobian(plant._x, *plant._kargs(), plant._vj.copy(),
-                          plant.config.network_tol_pu, 1e-7)
-    scale = np.abs(fresh).max()
-    change = np.abs(fresh - jac0).max()
-    # the references moved the matrix visibly; the update reproduces the new one to the
-    # finite differences' own accuracy
-    assert change > 1e-3 * scale
-    assert np.abs(moved - fresh).max() < 1e-3 * change
+    fx, fv = fx0.copy(), fv0.copy()
+    K.reference_block_update(fx, fv, px, pv, plant._ityp, plant._par, dkpf)
+    fresh_x, fresh_v = plant._local_blocks()[:2]
+    for moved, old, fresh in ((fx, fx0, fresh_x), (fv, fv0, fresh_v)):
+        scale = np.abs(fresh).max()
+        change = np.abs(fresh - old).max()
+        # the references moved the blocks visibly; the update reproduces the new ones to the
+        # finite differences' own accuracy
+        assert change > 1e-3 * scale
+        assert np.abs(moved - fresh).max() < 1e-3 * change
 
 
 def test_network_warm_start_is_second_order_in_the_voltage_change():
@@ -48,7 +47,7 @@ def test_network_warm_start_is_second_order_in_the_voltage_change():
     x0 = plant._x.copy()
     v0 = plant._vj.copy()
     args = plant._kargs()
-    ityp, par, u, _, _, _, ymach = args[:7]
+    ityp, par, u, _, _, ymach = args[:6]
     errors = []
     for size in (1e-2, 1e-3):
         x1 = x0.copy()

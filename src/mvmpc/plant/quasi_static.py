@@ -20,8 +20,9 @@ Modelling statement
   closed form of the cascade P -> Q_ref -> Q), so the step only decides where the network is solved.
 * Network: at each internal step (``step_s``, 2 s by default, or the requested interval if shorter;
   also at every event and tap operation) the algebraic network is solved with the fixed-point
-  power flow of :class:`mvmpc.network.powerflow.FactorisedNetwork` (same iteration), compiled on a
-  dense ``Z = Y_oo^-1`` kept per tap position, warm-started from the previous solution. DGs are PQ
+  power flow of :class:`mvmpc.network.powerflow.FactorisedNetwork` (same iteration), compiled on
+  the sparse LU factors of ``Y_oo`` kept per tap position, warm-started from the previous
+  solution. DGs are PQ
   injections. Dense exogenous profiles (a day of load and DG curves) enter through
   :meth:`set_exogenous`.
 * Loads: voltage dependent relative to their initial voltage V0, the same :class:`LoadModel` as the
@@ -44,11 +45,13 @@ from __future__ import annotations
 import copy
 import math
 import time
+from collections.abc import Sequence
 
 import numba
 import numpy as np
 import pandapower as pp
 from numpy.typing import NDArray
+from scipy import sparse
 
 from mvmpc.network.arrays import NetworkArrays
 from mvmpc.network.content import shared_network_arrays
@@ -56,6 +59,7 @@ from mvmpc.network.powerflow import FactorisedNetwork
 from mvmpc.plant.common import PlantBase, SimulationError, checked_dg_net, kpf
 from mvmpc.plant.devices import PlantConfig
 from mvmpc.plant.simulator import SolverStats
+from mvmpc.plant.sparse_lu import SparseLU, lu_solve_into
 
 QS_PLANT_VERSION = "qs-1"
 """Changes whenever the quasi-static plant's equations change."""
@@ -63,7 +67,7 @@ QS_PLANT_VERSION = "qs-1"
 
 @numba.njit(cache=True)
 def _fixed_point(
-    z_oo: NDArray[np.complex128],
+    lu: tuple,
     v_noload: NDArray[np.complex128],
     s_fixed: NDArray[np.complex128],
     load_pos: NDArray[np.int64],
@@ -74,17 +78,20 @@ def _fixed_point(
     max_iter: int,
 ) -> tuple[int, float, bool]:  # pragma: no cover - compiled
     """The fixed point of :class:`mvmpc.network.powerflow.FactorisedNetwork` on the non-slack
-    buses with a dense ``Z_oo = Y_oo^-1``: ``V <- Z_oo conj(S(V)/V) + V_noload``, in place.
+    buses, ``V <- Y_oo^-1 conj(S(V)/V) + V_noload``, in place, with the sparse LU factors ``lu``
+    of ``Y_oo`` (:class:`mvmpc.plant.sparse_lu.SparseLU`).
 
-    Same equations and iteration as ``FactorisedNetwork.solve`` (so the same solution), compiled
-    because at the benchmark's size (50 buses) a dense complex mat-vec is a few microseconds while
-    the interpreted sparse version costs ~0.3 ms per solution, the bulk of a day-long run.
+    Same equations and iteration as ``FactorisedNetwork.solve`` (so the same solution),
+    compiled: an interpreted sparse solve costs ~0.3 ms per solution at the benchmark's size,
+    the bulk of a day-long run, the compiled one a few microseconds, and it grows with the
+    number of buses (a dense ``Y_oo^-1`` grows with its square).
     Returns ``(iterations, last update, converged)``.
     """
     n = v.shape[0]
     nl = load_pos.shape[0]
     s = np.empty(n, dtype=np.complex128)
     i_inj = np.empty(n, dtype=np.complex128)
+    work = np.empty(n, dtype=np.complex128)
     v_new = np.empty(n, dtype=np.complex128)
     err = np.inf
     for it in range(1, max_iter + 1):
@@ -99,12 +106,11 @@ def _fixed_point(
             s[b] -= complex(pl, ql)
         for j in range(n):
             i_inj[j] = (s[j] / v[j]).conjugate()
+        lu_solve_into(lu, i_inj, work, v_new)
         err = 0.0
         finite = True
         for r in range(n):
-            acc = v_noload[r]
-            for c in range(n):
-                acc += z_oo[r, c] * i_inj[c]
+            acc = v_noload[r] + v_new[r]
             v_new[r] = acc
             if not (np.isfinite(acc.real) and np.isfinite(acc.imag)):
                 finite = False
@@ -125,17 +131,20 @@ class _TapNetwork:
 
     def __init__(self, arr: NetworkArrays) -> None:
         self.arr = arr
-        self.fac = FactorisedNetwork(arr.ybus, arr.slack)
+        self.fac = FactorisedNetwork(arr.ybus, arr.slacks)
         others = self.fac.others
-        y = arr.ybus.toarray().astype(complex)
-        y_oo = y[np.ix_(others, others)]
-        self.z_oo = np.ascontiguousarray(np.linalg.inv(y_oo))
-        self.v_noload = self.z_oo @ (-y[others, arr.slack] * arr.v_slack)
+        slacks = np.asarray(arr.slacks, dtype=np.int64)
+        y = sparse.csr_matrix(arr.ybus, dtype=complex)
+        y_o = y[others]
+        self.lu = SparseLU.factor(y_o[:, others])
+        self.v_noload = self.lu.solve(-(y_o[:, slacks] @ np.asarray(arr.v_slacks)))
         self.others = others
-        # bus position -> position among the non-slack buses (-1 for the slack)
+        self.slacks = slacks
+        self.v_slacks = np.asarray(arr.v_slacks, dtype=complex)
+        # bus position -> position among the non-slack buses (-1 for a slack)
         self.opos = np.full(len(arr.bus_names), -1, dtype=np.int64)
         self.opos[others] = np.arange(len(others))
-        self.slack_row = np.ascontiguousarray(y[arr.slack])  # for the grid power
+        self.slack_rows = y[slacks]  # for the grid power
 
 
 class QuasiStaticPlant(PlantBase):
@@ -148,8 +157,8 @@ class QuasiStaticPlant(PlantBase):
         positive ``sn_mva``).
     config : PlantConfig, optional
         Load model, machine data (time constants), DG models and the tap operating time are used.
-    oltc : str, optional
-        Name of the tap-changing transformer (default ``"TR AT/MT"`` if present, else none).
+    oltc : str or sequence of str, optional
+        Name(s) of the tap-changing transformer(s), as for :class:`~mvmpc.plant.Plant`.
     initial_pf : mapping of DG name to float, optional
         Start these DGs in power-factor mode at this (absorbing) power factor.
     step_s : float
@@ -168,7 +177,7 @@ class QuasiStaticPlant(PlantBase):
         net: pp.pandapowerNet,
         config: PlantConfig | None = None,
         *,
-        oltc: str | None = None,
+        oltc: str | Sequence[str] | None = None,
         initial_pf: dict[str, float] | None = None,
         step_s: float = 2.0,
         tol_pu: float = 1e-12,
@@ -185,8 +194,8 @@ class QuasiStaticPlant(PlantBase):
         self._net = net
 
         self._attach_oltc(net, oltc)
-        self._by_tap: dict[int, _TapNetwork] = {}
-        tn = self._network(self._tap)
+        self._by_tap: dict[tuple[int, ...], _TapNetwork] = {}
+        tn = self._network(self._tap_key())
         arr, fac = tn.arr, tn.fac
         self._index_network(arr)
         nd = len(self.dg_names)
@@ -223,7 +232,7 @@ class QuasiStaticPlant(PlantBase):
         self._load_on = np.ones(len(self.load_names), dtype=bool)
         s_fixed = np.zeros(len(self.bus_names), dtype=complex)
         np.add.at(s_fixed, self._dg_bus, (self._p + 1j * self._q) / self._base)
-        v, _, err, ok = fac.solve(arr.v_slack, s_fixed, arr.load_bus, arr.load_s_pu, arr.load_zip,
+        v, _, err, ok = fac.solve(arr.v_slacks, s_fixed, arr.load_bus, arr.load_s_pu, arr.load_zip,
                                   tol=self._tol, max_iter=self._max_iter)
         if not ok:
             raise SimulationError(
@@ -245,14 +254,11 @@ class QuasiStaticPlant(PlantBase):
         self._solve()
 
     # ------------------------------------------------------------------ network
-    def _network(self, tap: int) -> _TapNetwork:
-        if tap not in self._by_tap:
-            net = self._net
-            if self._oltc_idx is not None:
-                net = copy.deepcopy(net)
-                net.trafo.loc[self._oltc_idx, "tap_pos"] = tap
-            self._by_tap[tap] = _TapNetwork(shared_network_arrays(net))  # read-only, by content
-        return self._by_tap[tap]
+    def _network(self, taps: tuple[int, ...]) -> _TapNetwork:
+        if taps not in self._by_tap:
+            # read-only, by content
+            self._by_tap[taps] = _TapNetwork(shared_network_arrays(self._net_at_taps(taps)))
+        return self._by_tap[taps]
 
     def _load_fractions(self) -> None:
         """Per load, the kernel's ZIP form of the plant's load model (depends on V0 only).
@@ -297,15 +303,15 @@ class QuasiStaticPlant(PlantBase):
         o = tn.others
         v = v0.copy()
         v_o = np.ascontiguousarray(v[o])
-        it, err, ok = _fixed_point(tn.z_oo, tn.v_noload, np.ascontiguousarray(s_fixed[o]),
+        it, err, ok = _fixed_point(tn.lu.arrays, tn.v_noload, np.ascontiguousarray(s_fixed[o]),
                                    tn.opos[self._load_bus], self._ld_s, self._ld_zip, v_o,
                                    self._tol, self._max_iter)
         v[o] = v_o
-        v[tn.arr.slack] = tn.arr.v_slack
+        v[tn.slacks] = tn.v_slacks
         return v, it, err, ok
 
     def _solve(self) -> None:
-        tn = self._network(self._tap)
+        tn = self._network(self._tap_key())
         arr = tn.arr
         s_dg = np.where(self._online, self._p + 1j * self._q, 0.0) / self._base
         s_fixed = np.zeros(len(self.bus_names), dtype=complex)
@@ -333,7 +339,7 @@ class QuasiStaticPlant(PlantBase):
             # where the iteration ran away: the largest departure from the last solution
             dev = np.abs(v_new - self._v)
             dev = np.where(np.isfinite(dev), dev, np.inf)
-            dev[arr.slack] = -1.0
+            dev[arr.slacks] = -1.0
             pos = int(np.argmax(dev))
             b = self.bus_names[pos]
             exc = SimulationError(
@@ -401,11 +407,10 @@ class QuasiStaticPlant(PlantBase):
     def _set_dg_p(self, i: int, p_mw: float) -> None:
         self._p_ref[i] = p_mw
 
-    def _grid_power_at(self, v: NDArray[np.complex128]) -> complex:
-        tn = self._network(self._tap)
-        s = tn.arr.slack
-        i_s = tn.slack_row @ v
-        return complex(v[s] * np.conj(i_s) * self._base)
+    def _grid_powers_at(self, v: NDArray[np.complex128]) -> NDArray[np.complex128]:
+        tn = self._network(self._tap_key())
+        i_s = tn.slack_rows @ v
+        return v[tn.slacks] * np.conj(i_s) * self._base
 
     def advance(self, t_s: float) -> None:
         """Go to absolute time ``t_s`` (s), executing queued events and tap operations.
@@ -434,17 +439,15 @@ class QuasiStaticPlant(PlantBase):
                 t_next = min(t_s, self._t + self.step_s)
                 if self._events and self._events[0].t_s <= t_next:
                     t_next = self._events[0].t_s
-                if self._pending_tap is not None and self._pending_tap[0] <= t_next:
-                    t_next = self._pending_tap[0]
+                t_tap = self._next_tap_time()
+                if t_tap is not None and t_tap <= t_next:
+                    t_next = t_tap
                 if t_next > self._t + 1e-12:
                     self._propagate(t_next - self._t)
                     self._t = t_next
                     self.stats.steps += 1
                 changed = False
-                if self._pending_tap is not None and self._pending_tap[0] <= self._t + 1e-12:
-                    self._tap = self._pending_tap[1]
-                    self._pending_tap = None
-                    self.tap_operations += 1
+                if self._complete_taps():
                     self.stats.network_rebuilds += 1
                     self._dirty = changed = True
                 while self._events and self._events[0].t_s <= self._t + 1e-12:

@@ -31,12 +31,14 @@ from __future__ import annotations
 import copy
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pandapower as pp
 from numpy.typing import NDArray
+from scipy import sparse
 
 from mvmpc.network.arrays import NetworkArrays, NetworkModelError
 from mvmpc.network.content import shared_network_arrays
@@ -44,8 +46,17 @@ from mvmpc.network.powerflow import FactorisedNetwork
 from mvmpc.plant import kernel as K
 from mvmpc.plant.common import PlantBase, SimulationError, checked_dg_net, kpf
 from mvmpc.plant.devices import PlantConfig
+from mvmpc.plant.sparse_lu import SparseLU
 
 PLANT_VERSION = "rms-1"
+
+WARM_START_MAX_COST = 4.0
+"""The network's warm start is moved with the DGs' source currents
+(:func:`~mvmpc.plant.kernel.network_response`) when one move, ``2 n_dg n_J`` products, costs at
+most this many fixed-point sweeps of the network (a sweep: one solve with the sparse LU, about
+its number of entries); it saves two to four sweeps per evaluation. On the benchmark it is used,
+on nets with a hundred DGs and more (mv_oberrhein, SimBench, ``bench scale``) the dense response
+would cost more than it saves and the warm start is the last solution."""
 """Changes whenever the plant's equations or data change (stored in identified models)."""
 
 _TYPE_CODE = {"sync5": K.SYNC5, "sync2": K.SYNC2, "inverter": K.INVERTER}
@@ -78,8 +89,9 @@ class Plant(PlantBase):
         Buses, lines, transformers, loads, static generators (the DGs) and one external grid. Not
         modified. Every in-service sgen becomes a dynamic DG; it needs ``sn_mva`` (its rating).
     config : PlantConfig, optional
-    oltc : str, optional
-        Name of the tap-changing transformer (default ``"TR AT/MT"`` if present, else none).
+    oltc : str or sequence of str, optional
+        Name(s) of the tap-changing transformer(s), one per HV/MV substation (default: those
+        :func:`mvmpc.network.benchmark.oltc_names` marks, ``"TR AT/MT"`` if present, else none).
     initial_pf : mapping of DG name to float, optional
         Start these DGs in power-factor mode at this (absorbing) power factor. The net's ``q_mvar``
         is overridden with ``-P tan(acos(pf))`` before the initial power flow. Other DGs start in Q
@@ -91,7 +103,7 @@ class Plant(PlantBase):
         net: pp.pandapowerNet,
         config: PlantConfig | None = None,
         *,
-        oltc: str | None = None,
+        oltc: str | Sequence[str] | None = None,
         initial_pf: dict[str, float] | None = None,
     ) -> None:
         self.config = cfg = config or PlantConfig()
@@ -105,16 +117,16 @@ class Plant(PlantBase):
 
         # OLTC and per-tap admittance matrices (built lazily, cached)
         self._attach_oltc(net, oltc)
-        self._arrays_by_tap: dict[int, NetworkArrays] = {}
-        self._slack_rows: dict[int, Any] = {}
-        arr = self._arrays(self._tap)
+        self._arrays_by_tap: dict[tuple[int, ...], NetworkArrays] = {}
+        self._slack_rows: dict[tuple[int, ...], Any] = {}
+        arr = self._arrays(self._tap_key())
         self._index_network(arr)
 
         # initial power flow (loads as in the net, DGs as PQ injections)
-        fac = FactorisedNetwork(arr.ybus, arr.slack)
+        fac = FactorisedNetwork(arr.ybus, arr.slacks)
         s_fixed = np.zeros(len(arr.bus_names), dtype=complex)
         np.add.at(s_fixed, arr.sgen_bus, arr.sgen_s_pu)
-        v, _, err, ok = fac.solve(arr.v_slack, s_fixed, arr.load_bus, arr.load_s_pu, arr.load_zip)
+        v, _, err, ok = fac.solve(arr.v_slacks, s_fixed, arr.load_bus, arr.load_s_pu, arr.load_zip)
         if not ok:
             raise SimulationError(
                 f"initial power flow did not converge (last update {err:.2e} p.u.)", 0.0, "network"
@@ -161,7 +173,7 @@ class Plant(PlantBase):
         # integrator memory (kernel.integrate): previous derivative, predictor/stopping state
         self._f_prev = np.zeros_like(self._x)
         self._hist = np.zeros(K.NHIST)
-        self._jac: NDArray[np.float64] | None = None
+        self._blocks: tuple | None = None  # device blocks of the iteration matrix
         self._init_run_state()
         self._rebuild()
         self._tune_avrs()
@@ -186,14 +198,11 @@ class Plant(PlantBase):
         return new
 
     # ------------------------------------------------------------------ set-up helpers
-    def _arrays(self, tap: int) -> NetworkArrays:
-        if tap not in self._arrays_by_tap:
-            net = self._net
-            if self._oltc_idx is not None:
-                net = copy.deepcopy(net)
-                net.trafo.loc[self._oltc_idx, "tap_pos"] = tap
-            self._arrays_by_tap[tap] = shared_network_arrays(net)  # read-only, cached by content
-        return self._arrays_by_tap[tap]
+    def _arrays(self, taps: tuple[int, ...]) -> NetworkArrays:
+        if taps not in self._arrays_by_tap:
+            # read-only, cached by content
+            self._arrays_by_tap[taps] = shared_network_arrays(self._net_at_taps(taps))
+        return self._arrays_by_tap[taps]
 
     def _fill_parameters(self) -> None:
         md = self.config.machine_data
@@ -263,39 +272,52 @@ class Plant(PlantBase):
             u[i, K.U_PREF] = te
 
     def _rebuild(self) -> None:
-        """Rebuild the network matrices after a tap, load or DG status change."""
-        arr = self._arrays(self._tap)
+        """Rebuild the network matrices after a tap, load or DG status change.
+
+        The network matrix ``Ynet_oo`` of the non-slack buses (the net's admittance matrix plus
+        the loads' impedance part and the online machines' Norton admittances) is factorised
+        sparsely once here; every network solution is then one sparse solve per fixed-point
+        iteration (:func:`mvmpc.plant.kernel.solve_network`).
+        """
+        arr = self._arrays(self._tap_key())
         lm = self.config.load_model
         n = len(arr.bus_names)
-        slack = arr.slack
-        y = arr.ybus.toarray().astype(complex)
+        slacks = np.asarray(arr.slacks, dtype=np.int64)
+        v_slacks = np.asarray(arr.v_slacks, dtype=complex)
         on = self._load_on
         s0 = np.where(on, self._load_set, 0.0)
         v0 = self._load_v0
         y_load = (s0.real * lm.z_p - 1j * s0.imag * lm.z_q) / v0**2
-        np.add.at(y, (self._load_bus, self._load_bus), y_load)
         online = self._u[:, K.U_ONLINE] > 0.5
-        np.add.at(y, (self._dg_bus[online], self._dg_bus[online]), self._ymach[online])
-        others = np.array([i for i in range(n) if i != slack])
+        diag = np.zeros(n, dtype=complex)
+        np.add.at(diag, self._load_bus, y_load)
+        np.add.at(diag, self._dg_bus[online], self._ymach[online])
+        y = (sparse.csr_matrix(arr.ybus, dtype=complex) + sparse.diags(diag)).tocsr()
+        others = np.setdiff1d(np.arange(n), slacks)
+        y_o = y[others]
+        y_oo = y_o[:, others].tocsc()
+        b_o = np.ascontiguousarray(-(y_o[:, slacks] @ v_slacks), dtype=complex)
+        lu = SparseLU.factor(y_oo)
         nl_load = (abs(1.0 - lm.z_p) > 0) | (abs(1.0 - lm.z_q) > 0)
         j_buses = sorted(set(self._dg_bus.tolist()) | (set(self._load_bus.tolist()) if nl_load
                                                        else set()))
         self._j_buses = np.array(j_buses, dtype=np.int64)
         jpos = {b: k for k, b in enumerate(j_buses)}
-        opos = {b: k for k, b in enumerate(others)}
-        y_oo = y[np.ix_(others, others)]
-        e = np.zeros((len(others), len(j_buses)), dtype=complex)
-        for k, b in enumerate(j_buses):
-            e[opos[b], k] = 1.0
-        rhs = np.column_stack([e, -y[others, slack] * arr.v_slack])
-        sol = np.linalg.solve(y_oo, rhs)
-        self._z_oj = np.ascontiguousarray(sol[:, :-1])
-        self._vb_o = sol[:, -1].copy()
-        jrows = np.array([opos[b] for b in j_buses], dtype=np.int64)
-        self._zjj = np.ascontiguousarray(self._z_oj[jrows])
-        self._vbj = self._vb_o[jrows].copy()
+        opos = np.full(n, -1, dtype=np.int64)
+        opos[others] = np.arange(len(others))
+        self._net_lu = lu
+        nj, no = len(j_buses), len(others)
+        scratch = (np.zeros(nj, dtype=complex), np.zeros(nj, dtype=complex),
+                   np.zeros(no, dtype=complex), np.zeros(no, dtype=complex),
+                   np.zeros(no, dtype=complex))
+        self._netk = (lu.arrays, b_o, np.ascontiguousarray(opos[self._j_buses]), scratch)
+        self._y_oo = y_oo
+        self._y_real = None  # its real form, built by the first iteration matrix
+        self._s_pat = None  # the iteration matrix's network pattern (_s_pattern)
         self._others = others
-        self._v_slack = arr.v_slack
+        self._opos = opos
+        self._slacks = slacks
+        self._v_slacks = v_slacks
         self._jdg = np.array([jpos[b] for b in self._dg_bus], dtype=np.int64)
         if nl_load:
             self._ld_j = np.array([jpos[b] for b in self._load_bus], dtype=np.int64)
@@ -317,12 +339,13 @@ class Plant(PlantBase):
         self._aux = np.zeros((len(self.dg_names), K.NAUX))
         self._f = np.zeros_like(self._x)
         self._minv = None
+        self._blocks = None
         self._resp = np.zeros((len(self.dg_names), 2, 0), dtype=complex)  # with the next minv
         self._dirty = True
         self.stats.network_rebuilds += 1
 
     def _kargs(self) -> tuple:
-        return (self._ityp, self._par, self._u, self._zjj, self._vbj, self._jdg, self._ymach,
+        return (self._ityp, self._par, self._u, self._netk, self._jdg, self._ymach,
                 self._ld_j, self._ld_s0, self._ld_par)
 
     def _eval(self) -> None:
@@ -339,90 +362,216 @@ class Plant(PlantBase):
         """``kpf`` of each DG in pf mode, 0 in Q mode: how ``Qref`` depends on ``P``."""
         return np.where(self._u[:, K.U_QMODE] > 0.5, self._u[:, K.U_KPF], 0.0)
 
+    def _local_blocks(self) -> tuple:
+        """The devices' parts of the Jacobian at the present state
+        (:func:`mvmpc.plant.kernel.local_blocks`)."""
+        return K.local_blocks(self._x, *self._kargs(), self._vj, self.config.network_tol_pu,
+                              1e-7)
+
+    def _network_real(self) -> sparse.coo_matrix:
+        """``Ynet_oo`` as a real matrix on ``(Re V, Im V)`` pairs, bus by bus."""
+        if self._y_real is None:
+            y = self._y_oo.tocoo()
+            r, c, d = y.row, y.col, y.data
+            rows = np.concatenate([2 * r, 2 * r, 2 * r + 1, 2 * r + 1])
+            cols = np.concatenate([2 * c, 2 * c + 1, 2 * c, 2 * c + 1])
+            vals = np.concatenate([d.real, -d.imag, d.imag, d.real])
+            n2 = 2 * y.shape[0]
+            self._y_real = sparse.coo_matrix((vals, (rows, cols)), shape=(n2, n2))
+        return self._y_real
+
+    def _s_pattern(self) -> tuple[sparse.csc_matrix, NDArray[np.int64], NDArray[np.int64]]:
+        """The real network matrix with explicit entries at every device block (the pattern of
+        the iteration matrix's network part ``S``, built once per network), and the positions
+        in its ``data`` of the DGs' and the loads' 2x2 blocks (``_device_bus_blocks`` order):
+        a new ``S`` is its data with the blocks subtracted, no sparse arithmetic."""
+        if self._s_pat is None:
+            y = self._network_real()
+            dg = self._device_bus_blocks(np.zeros((len(self._jdg), 2, 2)),
+                                         self._netk[2][self._jdg])
+            ld = self._device_bus_blocks(np.zeros((len(self._ld_j), 2, 2)),
+                                         self._netk[2][self._ld_j])
+            base = sparse.coo_matrix((np.concatenate([y.data, dg.data, ld.data]), (
+                np.concatenate([y.row, dg.row, ld.row]),
+                np.concatenate([y.col, dg.col, ld.col]))), shape=y.shape).tocsc()
+            base.sort_indices()
+            marker = sparse.csc_matrix((np.arange(1, base.nnz + 1, dtype=float),
+                                        base.indices, base.indptr), shape=base.shape)
+
+            def where(m: sparse.coo_matrix) -> NDArray[np.int64]:
+                if not m.nnz:
+                    return np.zeros(0, dtype=np.int64)
+                return np.asarray(marker[m.row, m.col]).ravel().astype(np.int64) - 1
+
+            self._s_pat = (base, where(dg), where(ld))
+        return self._s_pat
+
+    def _device_bus_blocks(self, blocks: NDArray[np.float64], buses: NDArray[np.int64]
+                           ) -> sparse.coo_matrix:
+        """2x2 ``blocks`` (one per device) on the diagonal of the real network matrix at the
+        devices' buses (positions among the non-slack buses); blocks at one bus add up."""
+        n2 = 2 * len(self._others)
+        two = np.arange(2)
+        rows = np.broadcast_to(2 * buses[:, None, None] + two[None, :, None], blocks.shape)
+        cols = np.broadcast_to(2 * buses[:, None, None] + two[None, None, :], blocks.shape)
+        return sparse.coo_matrix((blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(n2, n2))
+
+    def _iteration_matrix(self, h: float) -> tuple:
+        """``I - h/2 J`` at the present state in the factored form of
+        :func:`mvmpc.plant.kernel.newton_direction`: per-DG blocks and one sparse LU."""
+        return self._factor_iteration_matrix(self._local_blocks(), h)
+
+    def _factor_iteration_matrix(self, blocks: tuple, h: float) -> tuple:
+        """``I - h/2 J`` for the device blocks ``blocks`` (:meth:`_local_blocks`), factored."""
+        fx, fv, ix, iv, _, _, lv, _, _ = blocks
+        c = 0.5 * h
+        ainv = np.linalg.inv(np.eye(K.NX)[None] - c * fx)
+        bmat = c * (ainv @ fv)
+        cmat = ix @ ainv
+        dgo = self._netk[2][self._jdg]
+        base, pos_dg, pos_ld = self._s_pattern()
+        data = base.data.copy()
+        np.subtract.at(data, pos_dg, (iv + ix @ bmat).ravel())
+        if len(self._ld_j):
+            np.subtract.at(data, pos_ld, lv.ravel())
+        s_lu = SparseLU.factor(sparse.csc_matrix((data, base.indices, base.indptr),
+                                                 shape=base.shape))
+        n2 = s_lu.n
+        scratch = (np.zeros(n2), np.zeros(n2), np.zeros(n2))
+        return (np.ascontiguousarray(ainv), np.ascontiguousarray(bmat),
+                np.ascontiguousarray(cmat), s_lu.arrays, np.ascontiguousarray(dgo), scratch)
+
     def _update_jacobian(self) -> None:
-        """New Jacobian, iteration matrix and network response at the present state."""
-        tol = self.config.network_tol_pu
-        self._jac, self._dpdx = K.jacobian(self._x, *self._kargs(), self._vj.copy(), tol, 1e-7)
+        """New iteration matrix (device blocks and its sparse LU) and, where it pays, the
+        network response at the present state."""
+        blocks = self._local_blocks()
+        self._blocks = blocks
         self._jac_kpf = self._effective_kpf()
         self._set_iteration_matrix()
-        # forward differences of the network solution: a step of 1e-5 and a tolerance well
-        # below it keep the response accurate to ~1e-7 (the network is linear in the sources
-        # but for the loads' voltage dependence)
-        self._resp = K.network_response(self._x, *self._kargs(), self._vj.copy(),
-                                        min(tol, 1e-13), 1e-5)
+        self._resp = self._network_response()
         self._hist[K.H_REFRESH] = 0.0
         self._hist[K.H_SINCE] = 0.0
         self.stats.jacobian_updates += 1
 
     def _set_iteration_matrix(self) -> None:
-        h = self.config.step_s
-        n = self._jac.shape[0]
-        self._minv = np.ascontiguousarray(np.linalg.inv(np.eye(n) - 0.5 * h * self._jac))
+        self._minv = self._factor_iteration_matrix(self._blocks, self.config.step_s)
+
+    def _network_response(self) -> NDArray[np.complex128]:
+        """The warm start's response of the voltages at buses J to the DGs' sources
+        (:func:`~mvmpc.plant.kernel.network_response`), or an empty one (warm start from the
+        last solution) when moving the warm start would cost more than the fixed-point sweeps
+        it saves: every use costs ``2 n_dg n_J`` products, a sweep about the sparse LU's entries
+        (:data:`WARM_START_MAX_COST`)."""
+        nd, nj = len(self.dg_names), len(self._j_buses)
+        if 2 * nd * nj > WARM_START_MAX_COST * self._net_lu.nnz:
+            return np.zeros((nd, 2, 0), dtype=complex)
+        # forward differences of the network solution: a step of 1e-5 and a tolerance well
+        # below it keep the response accurate to ~1e-7 (the network is linear in the sources
+        # but for the loads' voltage dependence)
+        tol = self.config.network_tol_pu
+        return K.network_response(self._x, *self._kargs(), self._vj.copy(), min(tol, 1e-13),
+                                  1e-5)
 
     def _follow_references(self) -> None:
         """Move the iteration matrix to the present power-factor references.
 
-        A controller changes the references every few seconds; the Jacobian's AVR rows depend on
-        them linearly (:func:`~mvmpc.plant.kernel.reference_jacobian_update`), so the matrix
-        follows them for the cost of one inverse instead of a finite-difference Jacobian, and
-        the Newton iteration keeps converging in one or two iterations.
+        A controller changes the references every few seconds; the devices' AVR rows depend on
+        them linearly (:func:`~mvmpc.plant.kernel.reference_block_update`), so the matrix
+        follows them for the cost of one sparse factorisation instead of new finite
+        differences, and the Newton iteration keeps converging in one or two iterations.
         """
-        if self._jac is None:
+        if self._blocks is None:
             return
         kpf_now = self._effective_kpf()
         d = kpf_now - self._jac_kpf
         if not np.any(d):
             return
-        K.reference_jacobian_update(self._jac, self._dpdx, self._ityp, self._par, d)
+        fx, fv, _, _, _, _, _, px, pv = self._blocks
+        K.reference_block_update(fx, fv, px, pv, self._ityp, self._par, d)
         self._jac_kpf = kpf_now
         self._set_iteration_matrix()
         self.stats.reference_updates += 1
 
+    def _avr_keep(self) -> NDArray[np.bool_]:
+        """States that move with the AVRs open, per DG and state column (``(nd, NX)``)."""
+        keep = np.zeros((len(self.dg_names), K.NX), dtype=bool)
+        for i, typ in enumerate(self._ityp):
+            if typ == K.SYNC5:
+                keep[i] = True
+                keep[i, K.X_XI] = False  # Efd = xi, held
+            elif typ == K.INVERTER:
+                keep[i, [K.X_P, K.X_Q]] = True
+            else:
+                keep[i, [K.X_DELTA, K.X_OMEGA, K.X_PM]] = True
+        return keep
+
     def _tune_avrs(self) -> None:
-        """PI gains of every synchronous machine's AVR (the tuning rule in the module docstring)."""
+        """PI gains of every synchronous machine's AVR (the tuning rule in the module docstring).
+
+        The static gain ``dQ_i/dEfd_i`` (every other state settled, every AVR open) solves the
+        linearised steady state of all devices and the network at once: one sparse system
+        ``[f_x, f_V; G_x, G_V] [dx; dV] = -[f_x, G_x] e_xi`` (the kept states and the real bus
+        voltages), factorised once, one right-hand side per machine.
+        """
         sync5 = np.flatnonzero(self._ityp == K.SYNC5)
         if not len(sync5):
             return
-        # Open the AVRs (Efd = xi) and linearise: the columns of xi give dQ/dEfd.
         par_save = self._par.copy()
         self._par[:, K.P_KP] = 0.0
         self._par[:, K.P_KI] = 0.0
         self._eval()
-        q0 = self._aux[:, K.A_Q].copy()
-        jac, _ = K.jacobian(self._x, *self._kargs(), self._vj.copy(),
-                            self.config.network_tol_pu, 1e-7)
+        fx, fv, ix, iv, qx, qv, lv, _, _ = self._local_blocks()
+        keep = self._avr_keep()
         nd = len(self.dg_names)
-        keep = np.array([k for k in range(nd * K.NX) if k % K.NX != K.X_XI or
-                         self._ityp[k // K.NX] != K.SYNC5])
-        keep = np.array([k for k in keep if self._ityp[k // K.NX] != K.INVERTER or
-                         k % K.NX in (K.X_P, K.X_Q)])
-        keep = np.array([k for k in keep if self._ityp[k // K.NX] != K.SYNC2 or
-                         k % K.NX in (K.X_DELTA, K.X_OMEGA, K.X_PM)])
-        j_rr = jac[np.ix_(keep, keep)]
-        # dQ/dx by finite differences of the algebraic output
-        eps = 1e-6
-        dq = np.zeros((nd, nd * K.NX))
-        for col in range(nd * K.NX):
-            xs = self._x.copy()
-            xs[col // K.NX, col % K.NX] += eps
-            vj = self._vj.copy()
-            aux = np.zeros_like(self._aux)
-            f = np.zeros_like(self._f)
-            K.rhs(xs, *self._kargs(), vj, f, aux, self.config.network_tol_pu)
-            dq[:, col] = (aux[:, K.A_Q] - q0) / eps
+        idx = np.full((nd, K.NX), -1, dtype=np.int64)
+        idx[keep] = np.arange(int(keep.sum()))
+        ns = int(keep.sum())
+        dgo = self._netk[2][self._jdg]
+        rows: list[NDArray] = []
+        cols: list[NDArray] = []
+        vals: list[NDArray] = []
+        for i in range(nd):
+            ks = np.flatnonzero(keep[i])
+            ri = idx[i, ks]
+            vcols = ns + 2 * dgo[i] + np.arange(2)
+            vrows = vcols
+            # device rows: f_x on the kept states, f_V on the terminal voltage
+            rows += [np.repeat(ri, len(ks)), np.repeat(ri, 2)]
+            cols += [np.tile(ri, len(ks)), np.tile(vcols, len(ks))]
+            vals += [fx[i][np.ix_(ks, ks)].ravel(), fv[i][ks].ravel()]
+            # network rows: G_x = -dI/dx
+            rows.append(np.repeat(vrows, len(ks)))
+            cols.append(np.tile(ri, 2))
+            vals.append(-ix[i][:, ks].ravel())
+        aug = sparse.coo_matrix((np.concatenate(vals), (np.concatenate(rows),
+                                                         np.concatenate(cols))),
+                                shape=(ns + 2 * len(self._others),) * 2).tocsr()
+        g_v = self._network_real() - self._device_bus_blocks(iv, dgo)
+        if len(self._ld_j):
+            g_v = g_v - self._device_bus_blocks(lv, self._netk[2][self._ld_j])
+        aug = aug + sparse.block_diag([sparse.csr_matrix((ns, ns)), g_v])
+        lu = SparseLU.factor(aug)
         md = self.config.machine_data
         zth = self._thevenin_reactance_pu()
-        for i in sync5:
-            col = i * K.NX + K.X_XI
-            dxr = -np.linalg.solve(j_rr, jac[keep, col])
-            gain = dq[i, col] + dq[i, keep] @ dxr
-            if not gain > 1e-6:
-                raise NetworkModelError(f"{self.dg_names[i]}: non-positive field-to-Q gain {gain}")
-            xth = zth[i]
-            t_eff = md.sync5.td0_t * (md.sync5.xd_t + xth) / (md.sync5.xd + xth)
-            ki = 1.0 / (gain * md.avr.tau_cl_s)
-            par_save[i, K.P_KI] = ki
-            par_save[i, K.P_KP] = ki * t_eff
+        for chunk in np.array_split(sync5, max(1, len(sync5) // 64)):
+            rhs_ = np.zeros((aug.shape[0], len(chunk)))
+            for c, i in enumerate(chunk):
+                ks = np.flatnonzero(keep[i])
+                rhs_[idx[i, ks], c] = -fx[i, ks, K.X_XI]
+                rhs_[ns + 2 * dgo[i] + np.arange(2), c] = ix[i, :, K.X_XI]
+            sol = lu.solve(rhs_)
+            for c, i in enumerate(chunk):
+                ks = np.flatnonzero(keep[i])
+                gain = (qx[i, K.X_XI] + qx[i, ks] @ sol[idx[i, ks], c]
+                        + qv[i] @ sol[ns + 2 * dgo[i] + np.arange(2), c])
+                if not gain > 1e-6:
+                    raise NetworkModelError(
+                        f"{self.dg_names[i]}: non-positive field-to-Q gain {gain}")
+                xth = zth[i]
+                t_eff = md.sync5.td0_t * (md.sync5.xd_t + xth) / (md.sync5.xd + xth)
+                ki = 1.0 / (gain * md.avr.tau_cl_s)
+                par_save[i, K.P_KI] = ki
+                par_save[i, K.P_KP] = ki * t_eff
         self._par[:, :] = par_save
         self.avr_gains = {
             self.dg_names[i]: (float(self._par[i, K.P_KP]), float(self._par[i, K.P_KI]))
@@ -432,12 +581,13 @@ class Plant(PlantBase):
 
     def _thevenin_reactance_pu(self) -> NDArray[np.float64]:
         """Network Thevenin reactance at each DG bus without its own machine (machine base)."""
-        out = np.zeros(len(self.dg_names))
-        for i in range(len(self.dg_names)):
-            zii = self._zjj[self._jdg[i], self._jdg[i]]
-            y_net = 1.0 / zii - self._ymach[i]
-            out[i] = float((1.0 / y_net).imag) * self._par[i, K.P_SM]
-        return out
+        dgo = self._netk[2][self._jdg]
+        buses, inv = np.unique(dgo, return_inverse=True)
+        e = np.zeros((len(self._others), len(buses)), dtype=complex)
+        e[buses, np.arange(len(buses))] = 1.0
+        zii = self._net_lu.solve(e)[buses, np.arange(len(buses))][inv]
+        y_net = 1.0 / zii - self._ymach
+        return (1.0 / y_net).imag * self._par[:, K.P_SM]
 
     def _check_equilibrium(self) -> None:
         self._eval()
@@ -481,25 +631,22 @@ class Plant(PlantBase):
         tot = K.injection_currents(self._x, self._ityp, self._par, self._u, self._jdg,
                                    self._ymach, self._ld_j, self._ld_s0, self._ld_par, self._vj)
         v = np.empty(len(self.bus_names), dtype=complex)
-        v[self._others] = self._vb_o + self._z_oj @ tot
-        v[self._slack_pos()] = self._v_slack
+        v[self._others] = K.bus_voltages(self._netk, tot)
+        v[self._slacks] = self._v_slacks
         return v
 
-    def _grid_power_at(self, v: NDArray[np.complex128]) -> complex:
-        arr = self._arrays(self._tap)
-        s = arr.slack
-        # the slack's row of Ybus (columns, values), extracted once per tap: called at every
+    def _grid_powers_at(self, v: NDArray[np.complex128]) -> NDArray[np.complex128]:
+        key = self._tap_key()
+        arr = self._arrays(key)
+        # the slacks' rows of Ybus (columns, values), extracted once per tap: called at every
         # recorded sample, where a sparse row product costs more than the rest
-        row = self._slack_rows.get(self._tap)
-        if row is None:
-            r = arr.ybus.getrow(s).tocsr()
-            row = self._slack_rows[self._tap] = (r.indices.copy(), r.data.copy())
-        cols, vals = row
-        i_s = (vals * v[cols]).sum()
-        return complex(v[s] * np.conj(i_s) * self._base)
-
-    def _slack_pos(self) -> int:
-        return self._arrays(self._tap).slack
+        rows = self._slack_rows.get(key)
+        if rows is None:
+            rows = self._slack_rows[key] = [
+                (r.indices.copy(), r.data.copy())
+                for r in (arr.ybus.getrow(int(b)).tocsr() for b in arr.slacks)]
+        i_s = np.array([(vals * v[cols]).sum() for cols, vals in rows], dtype=complex)
+        return v[np.asarray(arr.slacks)] * np.conj(i_s) * self._base
 
     def advance(self, t_s: float) -> None:
         """Integrate to absolute time ``t_s`` (s), executing queued events and tap operations.
@@ -519,13 +666,11 @@ class Plant(PlantBase):
             t_next = t_s
             if self._events and self._events[0].t_s <= t_next:
                 t_next = self._events[0].t_s
-            if self._pending_tap is not None and self._pending_tap[0] <= t_next:
-                t_next = self._pending_tap[0]
+            t_tap = self._next_tap_time()
+            if t_tap is not None and t_tap <= t_next:
+                t_next = t_tap
             self._integrate_to(t_next)
-            if self._pending_tap is not None and self._pending_tap[0] <= self._t + 1e-12:
-                self._tap = self._pending_tap[1]
-                self._pending_tap = None
-                self.tap_operations += 1
+            if self._complete_taps():
                 self._rebuild()
             fired = False
             while self._events and self._events[0].t_s <= self._t + 1e-12:
@@ -583,9 +728,7 @@ class Plant(PlantBase):
                     halvings += 1
                     self.stats.step_halvings += 1
                     h *= 0.5
-                    jac, _ = K.jacobian(self._x, *self._kargs(), self._vj.copy(),
-                                        cfg.network_tol_pu, 1e-7)
-                    minv = np.linalg.inv(np.eye(jac.shape[0]) - 0.5 * h * jac)
+                    minv = self._factor_iteration_matrix(self._local_blocks(), h)
                     continue
             self._raise(st, t_reached, worst)
         if halvings or refreshed:

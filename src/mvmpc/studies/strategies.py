@@ -57,7 +57,7 @@ from mvmpc.control.scheduling import ScheduledMPCController
 from mvmpc.control.tap_coordination import TapCoordinationConfig
 from mvmpc.control.voltage_mpc_controller import VoltageMPCController
 from mvmpc.network import benchmark_net
-from mvmpc.network.benchmark import OLTC_NAME
+from mvmpc.network.benchmark import oltc_names
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.network.sensitivity import NetworkLinearisation
 from mvmpc.plant import PlantConfig
@@ -68,6 +68,7 @@ __all__ = [
     "CONTEXT_ITEMS",
     "LOCAL_STRATEGIES",
     "MPC_STRATEGIES",
+    "OTHER_DG_LAWS",
     "REGISTRY",
     "R_DELTA_SMOOTH",
     "STRATEGIES",
@@ -85,6 +86,7 @@ __all__ = [
     "select_strategies",
     "strategy_label",
     "unmet_needs",
+    "with_other_dgs",
 ]
 
 #: Move-suppression weight of the smoothed variants (R_delta on pf or Q-per-rating moves).
@@ -127,7 +129,11 @@ class CompareRun:
 
 @dataclass(frozen=True)
 class OLTCInfo:
-    """The net's OLTC as the strategies see it (defaults: the benchmark's, Table 3)."""
+    """One OLTC of the net as the strategies see it (defaults: the benchmark's, Table 3).
+
+    A net with several HV/MV substations has one per tap-changing transformer
+    (:attr:`StrategyContext.oltcs`), each named and with the controlled nodes it supplies.
+    """
 
     #: Whether the net has an OLTC (False: the MPC variants run without OLTC logic).
     has_oltc: bool = True
@@ -135,6 +141,13 @@ class OLTCInfo:
     tap_range: tuple[int, int] = (-6, 6)
     #: The bus on the OLTC's MV side, regulated by the relay (the benchmark's N02).
     busbar: str = "N02"
+    #: The transformer's name in the plant's net on a net with several OLTCs (controllers
+    #: command ``Setpoints.tap_steps[name]``); None: the net's only OLTC (``tap_step``).
+    name: str | None = None
+    #: The controlled nodes its substation supplies (empty: every controlled node).
+    nodes: tuple[str, ...] = ()
+    #: Its name as the user's net gives it (for reports; None: ``name`` or the benchmark's).
+    transformer: str | None = None
 
 
 @dataclass(frozen=True)
@@ -156,7 +169,10 @@ class StrategyContext:
     q_model, q_references, models_by_hour, references_by_hour : optional
         What the Q-mode and gain-scheduled variants need.
     has_oltc, tap_range, busbar :
-        The OLTC (:class:`OLTCInfo`; defaults: the benchmark's).
+        The (first) OLTC (:class:`OLTCInfo`; defaults: the benchmark's).
+    oltcs : tuple of OLTCInfo
+        Every OLTC, one per HV/MV substation (empty: the one of ``has_oltc``, ``tap_range``,
+        ``busbar``, or none).
     items : mapping
         The :data:`CONTEXT_ITEMS` the entry declared (``Needs.items``), by name.
     """
@@ -175,6 +191,13 @@ class StrategyContext:
     tap_range: tuple[int, int] = (-6, 6)
     busbar: str = "N02"
     items: Mapping[str, Any] = field(default_factory=dict)
+    oltcs: tuple[OLTCInfo, ...] = ()
+
+    def oltc_list(self) -> tuple[OLTCInfo, ...]:
+        """Every OLTC the strategies may move (none without one)."""
+        if not self.has_oltc:
+            return ()
+        return self.oltcs or (OLTCInfo(True, self.tap_range, self.busbar),)
 
     def item(self, name: str) -> Any:
         """The context item ``name``; ValueError when the entry did not declare it."""
@@ -217,8 +240,8 @@ def _load_exponents(plant: PlantConfig) -> tuple[float, float]:
 
 
 def _linearisation(net: Any, setup: ControlSetup, plant_kind: str) -> NetworkLinearisation:
-    oltc = OLTC_NAME if OLTC_NAME in set(net.trafo.name) else None
-    return NetworkLinearisation(net, oltc=oltc, load_exponents=_load_exponents(STUDY_PLANT))
+    return NetworkLinearisation(net, oltc=oltc_names(net) or None,
+                                load_exponents=_load_exponents(STUDY_PLANT))
 
 
 def _dg_dynamics(net: Any, setup: ControlSetup, plant_kind: str) -> DGDynamics:
@@ -344,12 +367,25 @@ class StrategyEntry:
 # --------------------------------------------------------------------------------------------
 
 
-def _oltc_logic(ctx: StrategyContext) -> OLTCConfig | None:
-    """The slack-driven OLTC logic of the MPC variants (Ts = 75 s), None without an OLTC."""
-    if not ctx.has_oltc:
+def _oltc_logic(ctx: StrategyContext) -> OLTCConfig | list[OLTCConfig] | None:
+    """The slack-driven OLTC logic of the MPC variants (Ts = 75 s), None without an OLTC; one
+    per OLTC, each on the nodes its substation supplies, on a net with several."""
+    oltcs = ctx.oltc_list()
+    if not oltcs:
         return None
-    lo, hi = ctx.tap_range
-    return OLTCConfig(dwell_time_s=EXPERIMENT2_DWELL_TIME_S, tap_min=lo, tap_max=hi)
+    cfgs = [OLTCConfig(dwell_time_s=EXPERIMENT2_DWELL_TIME_S, tap_min=o.tap_range[0],
+                       tap_max=o.tap_range[1], oltc=o.name,
+                       nodes=_own_nodes(o, ctx.setup))
+            for o in oltcs]
+    return cfgs[0] if len(cfgs) == 1 and cfgs[0].oltc is None else cfgs
+
+
+def _own_nodes(o: OLTCInfo, setup: ControlSetup) -> tuple[str, ...] | None:
+    """The controlled nodes an OLTC supplies (None: all, the net's only OLTC)."""
+    if not o.nodes:
+        return None
+    own = tuple(n for n in setup.controlled_nodes if n in set(o.nodes))
+    return own or None
 
 
 def _from_setup(cfg: MPCConfig, setup: ControlSetup, *, pf: bool = True) -> MPCConfig:
@@ -385,9 +421,13 @@ def _qu(ctx: StrategyContext, curve: QUCurve, name: str) -> Controller:
 
 
 def _relay(ctx: StrategyContext) -> Controller:
-    lo, hi = ctx.tap_range
-    cfg = VoltageRelayConfig(bus=ctx.busbar, tap_min=lo, tap_max=hi)
-    return Combined(NoControl(), VoltageRelay(cfg), name="relay")
+    relays = [VoltageRelay(VoltageRelayConfig(bus=o.busbar, tap_min=o.tap_range[0],
+                                              tap_max=o.tap_range[1], oltc=o.name),
+                           name="relay" if o.name is None else f"relay {o.busbar}")
+              for o in ctx.oltc_list()]
+    if not relays:  # pragma: no cover - the registry needs an OLTC for the relay
+        raise ValueError("strategy relay needs an OLTC")
+    return Combined(NoControl(), *relays, name="relay")
 
 
 def _mpc(ctx: StrategyContext, cfg: MPCConfig, name: str) -> Controller:
@@ -420,16 +460,22 @@ def _mpc_scheduled(ctx: StrategyContext, cfg: MPCConfig, name: str) -> Controlle
     )
 
 
-def _tap_coordination(ctx: StrategyContext) -> TapCoordinationConfig | None:
+def _tap_coordination(ctx: StrategyContext
+                      ) -> TapCoordinationConfig | list[TapCoordinationConfig] | None:
     """mvmpc's MPC coordinates the OLTC with the relay baseline's busbar settings and the
-    paper's dwell time for its slack rule; None without an OLTC."""
-    if not ctx.has_oltc:
+    paper's dwell time for its slack rule; None without an OLTC. One coordinator per OLTC on a
+    net with several substations, each with its busbar and the nodes it supplies."""
+    cfgs = []
+    for o in ctx.oltc_list():
+        lo, hi = o.tap_range
+        cfgs.append(TapCoordinationConfig(
+            busbar=VoltageRelayConfig(bus=o.busbar, tap_min=lo, tap_max=hi, oltc=o.name),
+            dwell_time_s=EXPERIMENT2_DWELL_TIME_S,
+            operating_time_s=float(STUDY_PLANT.tap_operating_time_s), tap_min=lo, tap_max=hi,
+            oltc=o.name, nodes=_own_nodes(o, ctx.setup)))
+    if not cfgs:
         return None
-    lo, hi = ctx.tap_range
-    return TapCoordinationConfig(
-        busbar=VoltageRelayConfig(bus=ctx.busbar, tap_min=lo, tap_max=hi),
-        dwell_time_s=EXPERIMENT2_DWELL_TIME_S,
-        operating_time_s=float(STUDY_PLANT.tap_operating_time_s), tap_min=lo, tap_max=hi)
+    return cfgs[0] if len(cfgs) == 1 and cfgs[0].oltc is None else cfgs
 
 
 def _voltage_mpc(ctx: StrategyContext, name: str, identified: bool = False) -> Controller:
@@ -522,11 +568,17 @@ def default_strategies() -> dict[str, StrategyFactory]:
     return {n: REGISTRY[n].factory for n in STRATEGIES}
 
 
-def strategy_label(name: str, *, has_oltc: bool = True) -> str:
+def strategy_label(name: str, *, has_oltc: bool = True,
+                   busbars: Sequence[str] | None = None) -> str:
     """Human-readable label of a strategy; without an OLTC its "+ OLTC logic" part is dropped
-    (the logic has nothing to move)."""
+    (the logic has nothing to move); ``busbars`` (the net's OLTC busbars) replace the
+    benchmark's N02 in the relay's label."""
     entry = REGISTRY.get(name)
     label = entry.label if entry is not None else "custom strategy"
+    if busbars and name == "relay":
+        many = len(busbars) > 1
+        label = label.replace("OLTC relay N02", ("OLTC relays " if many else "OLTC relay ")
+                              + ", ".join(busbars) + (" (one per substation)" if many else ""))
     if not has_oltc:
         for part in (" + per-node OLTC logic", " + OLTC logic (Ts 75 s)", " + OLTC logic",
                      " and OLTC logic"):
@@ -575,6 +627,41 @@ def select_strategies(
     return out
 
 
+OTHER_DG_LAWS: tuple[str, ...] = ("unity", "fixed_pf", "cosphi_p", "qu_ieee1547", "qu_eu")
+"""What the DGs no strategy sets (every in-service DG but the manipulated ones) do in every
+strategy of a user's net (``other_dgs`` in its configuration): stay at unity power factor, or
+follow one of the local laws of the registry (``fixed_pf_0.95``, ``cosphi_p``, ``qu_ieee1547``,
+``qu_eu``), as grid codes ask of small units."""
+
+
+def with_other_dgs(controller: Controller, ctx: StrategyContext, law: str) -> Controller:
+    """``controller`` with the DGs it does not set following ``law`` (:data:`OTHER_DG_LAWS`).
+
+    The other DGs are the in-service DGs of ``ctx.net`` outside ``ctx.setup.manipulated_dgs``;
+    their law runs after the strategy at its sampling time (:class:`Combined`: it wins on
+    them, the strategy keeps its own DGs and the OLTC), under the strategy's name.
+    ``"unity"`` (or no other DG) returns ``controller`` itself.
+    """
+    if law not in OTHER_DG_LAWS:
+        raise ValueError(f"other_dgs: unknown law {law!r}; choose from "
+                         f"{', '.join(OTHER_DG_LAWS)}")
+    on = ctx.net.sgen[ctx.net.sgen.in_service.astype(bool)]
+    manip = set(ctx.setup.manipulated_dgs)
+    others = tuple(str(n) for n in on.name if str(n) not in manip)
+    if law == "unity" or not others:
+        return controller
+    t_s = float(controller.sampling_time_s)
+    name = f"other_dgs_{law}"
+    if law == "fixed_pf":
+        extra: Controller = FixedPowerFactor(pf=0.95, dgs=others, name=name, sampling_time_s=t_s)
+    elif law == "cosphi_p":
+        extra = CosPhiP.for_net(ctx.net, dgs=others, name=name, sampling_time_s=t_s)
+    else:
+        curve = QU_IEEE1547_CAT_B if law == "qu_ieee1547" else QU_EU_LINEAR
+        extra = QU.for_net(ctx.net, curve=curve, dgs=others, name=name, sampling_time_s=t_s)
+    return Combined(controller, extra, name=controller.name)
+
+
 def unmet_needs(entry: StrategyEntry, unavailable: Mapping[str, str]) -> str | None:
     """Why ``entry`` cannot run where ``unavailable`` (need name -> why it is missing) holds,
     or None when every need of it is met."""
@@ -610,15 +697,25 @@ class StudyInputs:
 
 def build_context(entry: StrategyEntry, *, run: CompareRun, setup: ControlSetup, net: Any,
                   local_dgs: Sequence[str], inputs: StudyInputs,
-                  oltc: OLTCInfo | None = None, reference_hour: str | None = None,
+                  oltc: OLTCInfo | Sequence[OLTCInfo] | None = None,
+                  reference_hour: str | None = None,
                   plant_kind: str = "rms") -> StrategyContext:
     """The :class:`StrategyContext` of ``entry`` for ``run`` on ``net``.
 
-    ``reference_hour`` picks the references (default ``run.hour``); the context items the entry
-    declares are computed here from ``net`` and ``setup``.
+    ``oltc``: the net's OLTC, or every OLTC of a net with several substations (default the
+    benchmark's). ``reference_hour`` picks the references (default ``run.hour``); the context
+    items the entry declares are computed here from ``net``, ``setup`` and ``plant_kind``
+    (the run's plant, ``"rms"`` or ``"quasi_static"``).
     """
     hour = reference_hour or run.hour
-    o = oltc or OLTCInfo()
+    many: tuple[OLTCInfo, ...] = ()
+    if isinstance(oltc, OLTCInfo) or oltc is None:
+        o = oltc or OLTCInfo()
+    else:
+        many = tuple(oltc)
+        o = many[0] if many else OLTCInfo(has_oltc=False)
+        if len(many) == 1 and many[0].name is None:
+            many = ()
     items = {name: CONTEXT_ITEMS[name].provide(net, setup, plant_kind)
              for name in entry.needs.items}
     return StrategyContext(
@@ -626,5 +723,5 @@ def build_context(entry: StrategyEntry, *, run: CompareRun, setup: ControlSetup,
         net=net, local_dgs=tuple(local_dgs), q_model=inputs.q_model,
         q_references=inputs.q_references.get(hour), models_by_hour=inputs.models_by_hour,
         references_by_hour=inputs.references_by_hour, has_oltc=o.has_oltc,
-        tap_range=o.tap_range, busbar=o.busbar, items=items,
+        tap_range=o.tap_range, busbar=o.busbar, items=items, oltcs=many,
     )
