@@ -53,6 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mvmpc.control.qp import DAQPSolver, QPResult, _all_finite
 from mvmpc.control.response_model import ReactiveResponseModel
+from mvmpc.control.voltage_mpc_kernels import assemble_step, finish_step, step_reserve
 
 __all__ = ["DEFAULT_MARGIN_PU", "VoltageMPC", "VoltageMPCConfig", "VoltageMPCStep"]
 
@@ -110,6 +111,18 @@ class VoltageMPCConfig:
         band where that is cheap, which leaves room for the next unmeasured disturbance (a DG's
         active-power step), and inside the (tightened) statutory band always. 1: no operating
         band.
+    operating_band : {"step_reserve", "fixed"}, default "step_reserve"
+        Where the operating band lies. ``"step_reserve"``: every step,
+        :class:`~mvmpc.control.voltage_mpc_controller.VoltageMPCController` sets it to the band
+        less each node's reserve for the largest credible active-power step of one DG (any DG of
+        the net, manipulated or not: its P up to its rating, or down to zero, through the
+        measured point's ``d|V|/dP``) or of one load disconnecting (its estimated consumption),
+        at least ``margin_pu`` and at most the band's middle. A
+        node is then held back from the tightened limit only as far as one DG's step could
+        carry it across the statutory limit before the next sample; a DG already at its
+        rating asks for no reserve. ``"fixed"``: the middle ``comfort_fraction`` of the band,
+        whatever the DGs can do. A :class:`VoltageMPC` used on its own keeps the fixed band
+        until :meth:`VoltageMPC.set_operating_band` is called.
     q_comfort : float or None, default None
         Weight of the operating-band excursion (1/p.u.^2); None: ``r_q / ((1 - f) h)^2`` with
         ``h`` the band's half-width and ``f = comfort_fraction``: a node at the statutory limit
@@ -157,6 +170,7 @@ class VoltageMPCConfig:
     q_v: float = 0.0
     comfort_fraction: float = 0.5
     q_comfort: float | None = None
+    operating_band: str = "step_reserve"
     lam: float = 1e4
     mu: float = 1e4
     recovery_weight: float = 1e3
@@ -186,6 +200,9 @@ class VoltageMPCConfig:
         object.__setattr__(self, "comfort_fraction", f)
         if self.q_comfort is not None:
             object.__setattr__(self, "q_comfort", _real(self.q_comfort, "q_comfort"))
+        if self.operating_band not in ("step_reserve", "fixed"):
+            raise ValueError(f"VoltageMPCConfig.operating_band must be 'step_reserve' or "
+                             f"'fixed', got {self.operating_band!r}")
         depth = 2.0 * self.margin_pu if self.recovery_depth_pu is None else self.recovery_depth_pu
         object.__setattr__(self, "recovery_depth_pu", _real(depth, "recovery_depth_pu"))
         if not isinstance(self.intersample, bool):
@@ -307,6 +324,39 @@ class VoltageMPC:
         if hasattr(self, "_solver"):
             self._build_qp()
 
+    def set_operating_band(self, c_min_pu: ArrayLike, c_max_pu: ArrayLike) -> None:
+        """The operating band of the next steps (p.u., per node), e.g. the band less each
+        node's reserve for a credible disturbance; its cost ``q_comfort`` is unchanged."""
+        self._c_min = np.broadcast_to(np.asarray(c_min_pu, dtype=float), (self.ny,)).copy()
+        self._c_max = np.broadcast_to(np.asarray(c_max_pu, dtype=float), (self.ny,)).copy()
+
+    def set_step_reserve(self, dv_dp: FloatArray, s_rated_mva: FloatArray,
+                         p_mw: FloatArray, other_hi: FloatArray | None = None) -> None:
+        """The operating band of the next steps: the band less each node's reserve for one
+        DG's credible active-power step (``operating_band="step_reserve"``).
+
+        Parameters
+        ----------
+        dv_dp : ndarray, shape (ny, nd)
+            ``d|V_i|/dP_j`` of the controlled nodes (p.u./MW, injected), negative entries
+            replaced by 0 (a step that lowers a node does not need a reserve above).
+        s_rated_mva, p_mw : ndarray, shape (nd,)
+            Every DG's rating (MVA) and measured active power (MW; non-finite: 0).
+        other_hi : ndarray, shape (ny,), optional
+            The reserve above for the other credible steps (p.u.), e.g. the largest load
+            disconnecting; default none.
+        """
+        if other_hi is None:
+            other_hi = np.zeros(self.ny)
+        step_reserve(dv_dp, s_rated_mva, p_mw, other_hi, self.config.margin_pu,
+                     self._v_min_band, self._v_max_band, self._c_min, self._c_max)
+
+    @property
+    def operating_band(self) -> tuple[FloatArray, FloatArray]:
+        """``(c_min, c_max)`` per node (p.u., copies): where an end-of-horizon voltage costs
+        nothing."""
+        return self._c_min.copy(), self._c_max.copy()
+
     def set_references(self, v_ref_pu: ArrayLike) -> None:
         """New voltage references (p.u.), clipped into the tightened band."""
         self._v_ref = np.clip(self._ref_vector(v_ref_pu), self._y_min, self._y_max)
@@ -324,8 +374,10 @@ class VoltageMPC:
     def set_model(self, model: ReactiveResponseModel) -> None:
         """Use ``model`` from the next step on; the move history is kept (same input units).
 
-        Rebuilds the prediction matrices and the QP workspace (about a millisecond at the
-        benchmark's size): call it when the operating point has moved, not every step.
+        Rebuilds the prediction matrices; the QPs keep their Hessian factorisation and working
+        set and take the new constraint matrix (a new set-up only if the costs changed). About
+        a millisecond at the benchmark's size: call it when the operating point has moved, not
+        every step.
         """
         if (len(model.output_names), len(model.input_names)) != (self.ny, self.nu):
             raise ValueError("a new model must have the same outputs and inputs")
@@ -352,7 +404,7 @@ class VoltageMPC:
         L = int(np.nonzero(big)[0].max()) + 1 if big.any() else 0
         # W[(r, i), (l, j)] = rest[l, r, i, j]: newest move first, as the history
         W = rest[:L].transpose(1, 2, 0, 3).reshape(R * ny, L * nu)
-        self._W = np.asfortranarray(W)
+        self._W = np.ascontiguousarray(W)  # rows, as the compiled kernel reads them
         self._L = L
         keep = min(L, self._hist.shape[0])
         hist = np.zeros((L, nu))
@@ -427,6 +479,7 @@ class VoltageMPC:
             A[r0 + nr:, :nU] = half
             A[r0 + nr:, q0 + nr:] = np.eye(nr)
             self._rec_rows = n + r0
+        self._rec_row0 = n + 2 * nY + 2 * nc + 2 * nt  # unused without recovery rows
         f = np.zeros(n)
         f[nU:nU + 2 * ne] = cfg.lam
         if nt:
@@ -450,12 +503,38 @@ class VoltageMPC:
             r0 = n + 2 * nY + 2 * nc + 2 * nt
             bu[r0:r0 + nr] = 1.0
             bl[r0 + nr:] = -1.0
-        self._solver = DAQPSolver(0.5 * (H + H.T), f, A, bl, bu, primal_tol=cfg.primal_tol,
-                                  iter_limit=cfg.qp_iter_limit)
-        self._qf, self._qbl, self._qbu = self._solver.vectors
+        H = 0.5 * (H + H.T)
         self._F = np.empty(nY)
+        self._no_offset = np.zeros(nY)
         self._y_min_rows = np.tile(self._y_min, R)
         self._y_max_rows = np.tile(self._y_max, R)
+        keep = np.ones(nA, dtype=bool)  # the lean QP's rows (below)
+        keep[:ny] = keep[nY:nY + ny] = False
+        keep[2 * nY + 2 * nc + 2 * nt:] = False
+        rows = np.nonzero(keep)[0]
+        old = getattr(self, "_solver", None)
+        if (old is not None and old.problem_shape == (n, A.shape[0]) and np.array_equal(old.H, H)
+                and np.array_equal(old.vectors[0][nU:], f[nU:])
+                and (self._lean is None) == (nr == 0)):
+            # a new model at the same structure and costs (a refresh): only A changes, and
+            # DAQP keeps its factorisation of H and its working set
+            old.set_constraint_matrix(A)
+            if self._lean is not None:
+                self._lean[0].set_constraint_matrix(A[rows][:, :q0])
+            return
+        self._solver = DAQPSolver(H, f, A, bl, bu, primal_tol=cfg.primal_tol,
+                                  iter_limit=cfg.qp_iter_limit)
+        self._qf, self._qbl, self._qbu = self._solver.vectors
+        # the same QP without the half-sample and recovery rows and the recovery variables, for
+        # the steps with every node inside the band: there those rows are released and the
+        # recovery variables are zero, so both QPs have the same solution, and the smaller one
+        # takes DAQP less than half the time
+        self._lean: tuple[DAQPSolver, NDArray[np.int64]] | None = None
+        if nr:
+            bidx = np.concatenate([np.arange(q0), n + rows])
+            lean = DAQPSolver(H[:q0, :q0], f[:q0], A[rows][:, :q0], bl[bidx], bu[bidx],
+                              primal_tol=cfg.primal_tol, iter_limit=cfg.qp_iter_limit)
+            self._lean = (lean, bidx)
 
     # ------------------------------------------------------------------ lifecycle
     def initialise(self, u0: ArrayLike) -> None:
@@ -513,58 +592,45 @@ class VoltageMPC:
                 _all_finite(lo) and _all_finite(hi)) or (lo > hi).any():
             raise ValueError("input bounds must be finite with u_lo <= u_hi")
         F = self._F
-        self._free_into(F, y, offset)
-        F += self._c_prev @ self._u_prev
-        nU, n, nY = self._nU, self._n, self._nY
-        fU = self._qf[:nU]
-        np.dot(self._f_prev, self._u_prev, out=fU)
-        low = high = None
-        if cfg.intersample:
-            low, high = y < self._v_min_band, y > self._v_max_band
-            if self._nr:
-                # recovery targets half a sample on: as far inside the tightened band as the
-                # node is outside the band now (released for nodes inside the band)
-                F_half = F[:self.ny]
-                r0, nr = self._rec_rows, self._nr
-                m, d = self.config.margin_pu, self.config.recovery_depth_pu
-                vmin, vmax = self._v_min_band, self._v_max_band
-                hi_t = np.where(high, vmax - m - np.maximum(y - vmax, d), 2.0)
-                lo_t = np.where(low, vmin + m + np.maximum(vmin - y, d), 0.0)
-                np.subtract(hi_t, F_half, out=self._qbu[r0:r0 + nr])
-                np.subtract(lo_t, F_half, out=self._qbl[r0 + nr:r0 + 2 * nr])
+        nU, n, nY, ny = self._nU, self._n, self._nY, self.ny
+        if offset is None:
+            off, has_off = self._no_offset, False
+        else:
+            off = np.ascontiguousarray(offset, dtype=float).reshape(nY)
+            has_off = True
+        outside = assemble_step(
+            y, F, self._W, self._hist_flat, self._c_prev, self._u_prev, self._f_prev, self._qf,
+            self._qbl, self._qbu, self._y_min_rows, self._y_max_rows, lo, hi, off, has_off, n, nY,
+            ny, cfg.control_horizon, self.nu, cfg.intersample, self._nr, self._rec_row0,
+            self._v_min_band, self._v_max_band, cfg.margin_pu, cfg.recovery_depth_pu, self._nc,
+            self._c_min, self._c_max)
         if cfg.q_v > 0:
-            fU += 2.0 * self._psi_u.T @ (self._qv * (F - np.tile(self._v_ref, self._R)))
-        self._qbl[:nU].reshape(cfg.control_horizon, self.nu)[:] = lo
-        self._qbu[:nU].reshape(cfg.control_horizon, self.nu)[:] = hi
-        np.subtract(self._y_min_rows, F, out=self._qbl[n:n + nY])
-        np.subtract(self._y_max_rows, F, out=self._qbu[n + nY:n + 2 * nY])
-        if low is not None:  # rows 0..ny-1 are t = T/2: only for nodes outside the band now
-            # (a released row keeps a bound 1 p.u. away: DAQP returns NaN for rows free on both
-            # sides)
-            rows_lo = self._qbl[n:n + self.ny]
-            rows_hi = self._qbu[n + nY:n + nY + self.ny]
-            rows_lo[~low] -= 1.0
-            rows_hi[~high] += 1.0
-        nc = self._nc
-        if nc:
-            FN = F[(self._R - 1) * self.ny:]
-            np.subtract(self._c_min, FN, out=self._qbl[n + 2 * nY:n + 2 * nY + nc])
-            np.subtract(self._c_max, FN, out=self._qbu[n + 2 * nY + nc:n + 2 * nY + 2 * nc])
-        self._solver.update()
-        res: QPResult = self._solver.solve()
-        Nu, nu, ny, ne = cfg.control_horizon, self.nu, self.ny, self._ne
+            self._qf[:nU] += 2.0 * self._psi_u.T @ (self._qv * (F - np.tile(self._v_ref,
+                                                                            self._R)))
+        if self._lean is not None and outside == 0:
+            solver, bidx = self._lean
+            lf, lbl, lbu = solver.vectors
+            lf[:] = self._qf[:lf.size]
+            np.take(self._qbl, bidx, out=lbl)
+            np.take(self._qbu, bidx, out=lbu)
+        else:
+            solver = self._solver
+        solver.update()
+        res: QPResult = solver.solve(objective=False)
+        Nu, nu, ne = cfg.control_horizon, self.nu, self._ne
         if res.found and res.primal_residual <= 1e-6:
-            x = res.x
-            plan = np.clip(x[:nU].reshape(Nu, nu), lo, hi)
-            eps = np.maximum(x[nU:nU + 2 * ne], 0.0)
+            plan = np.empty((Nu, nu))
+            Y = np.empty((self._R, ny))
+            e_lo, e_hi, e_lo_late, e_hi_late = np.empty((4, ny))
+            finish_step(res.x, F, self._psi_u, lo, hi, Nu, nu, ny, self._ng, ne, plan,
+                        Y.reshape(nY), e_lo, e_hi, e_lo_late, e_hi_late)
             fallback = False
         else:
             plan = np.tile(np.clip(self._u_prev, lo, hi), (Nu, 1))
-            eps = None
             fallback = True
             self.n_fallbacks += 1
-        Y = (F + self._psi_u @ plan.ravel()).reshape(self._R, ny)  # F is a buffer: Y is new
-        if eps is None:  # the violation the applied plan is predicted to need
+            Y = (F + self._psi_u @ plan.ravel()).reshape(self._R, ny)  # F is a buffer
+            # the violation the applied plan is predicted to need
             eps_lo_t = np.maximum(self._y_min[None, :] - Y, 0.0)
             eps_hi_t = np.maximum(Y - self._y_max[None, :], 0.0)
             e_lo = eps_lo_t.max(axis=0)
@@ -572,11 +638,6 @@ class VoltageMPC:
             late = ~self._early
             e_lo_late = eps_lo_t[late].max(axis=0) if late.any() else np.zeros(ny)
             e_hi_late = eps_hi_t[late].max(axis=0) if late.any() else np.zeros(ny)
-        else:
-            g_lo = eps[:ne].reshape(self._ng, ny)
-            g_hi = eps[ne:2 * ne].reshape(self._ng, ny)
-            e_lo, e_hi = g_lo.max(axis=0), g_hi.max(axis=0)
-            e_lo_late, e_hi_late = g_lo[-1], g_hi[-1]
         u_now = plan[0].copy()
         if self._L:
             self._hist[1:] = self._hist[:-1]

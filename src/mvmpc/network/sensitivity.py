@@ -190,6 +190,13 @@ class VoltageSensitivities:
         Tap position of the (first) OLTC at the operating point.
     dg_buses : tuple of str
         Terminal bus of each DG (``dg_names`` order); empty when not known.
+    load_names : tuple of str
+        The loads of ``dv_dp_load``'s columns; empty when not computed.
+    dv_dp_load : ndarray, shape (nb, nload), or None
+        ``d|V_i| / dP`` injected at each load's bus (p.u. per MW): minus the effect of the
+        load's own consumption growing.
+    load_p_mw : ndarray, shape (nload,), or None
+        Each load's active consumption at the operating point (MW, at its voltage).
     dv_dtaps, dv_dtaps_down : mapping of str to ndarray or None
         ``dv_dtap`` / ``dv_dtap_down`` of every OLTC, by transformer name (one HV/MV
         substation each): a step of one substation's tap moves the feeders it supplies.
@@ -206,6 +213,9 @@ class VoltageSensitivities:
     dv_dtap_down: FloatArray | None = None
     tap_pos: int | None = None
     dg_buses: tuple[str, ...] = ()
+    load_names: tuple[str, ...] = ()
+    dv_dp_load: FloatArray | None = None
+    load_p_mw: FloatArray | None = None
     dv_dtaps: Mapping[str, FloatArray | None] = field(default_factory=dict)
     dv_dtaps_down: Mapping[str, FloatArray | None] = field(default_factory=dict)
     tap_positions: Mapping[str, int] = field(default_factory=dict)
@@ -414,19 +424,24 @@ class NetworkLinearisation:
         arr, _ = self._prepared(key)
         v = self._solve_key(key, p_mw, q_mvar, load_scale, None)
         ls = arr.load_s_pu * load_scale
+        vml = np.abs(v[arr.load_bus])
+        zp, ip, zq, iq = arr.load_zip.T  # the consumption at the point, by the net's ZIP
+        pc = ls.real * (zp * vml**2 + ip * vml + 1.0 - zp - ip)
+        # DG terminals, then the load buses (an injection there: a load disconnecting)
+        inj = np.concatenate([arr.sgen_bus, arr.load_bus])
         if self.load_exponents is None:
-            dvp, dvq = injection_sensitivities(arr.ybus, arr.slacks, v, arr.sgen_bus,
+            dvp, dvq = injection_sensitivities(arr.ybus, arr.slacks, v, inj,
                                                load_bus=arr.load_bus, load_s=ls,
                                                load_zip=arr.load_zip)
         else:
-            vml = np.abs(v[arr.load_bus])
-            zp, ip, zq, iq = arr.load_zip.T  # the consumption at the point, by the net's ZIP
-            pc = ls.real * (zp * vml**2 + ip * vml + 1.0 - zp - ip)
             qc = ls.imag * (zq * vml**2 + iq * vml + 1.0 - zq - iq)
             kp, kq = self.load_exponents
-            dvp, dvq = injection_sensitivities(arr.ybus, arr.slacks, v, arr.sgen_bus,
+            dvp, dvq = injection_sensitivities(arr.ybus, arr.slacks, v, inj,
                                                load_bus=arr.load_bus,
                                                load_dsdv=(kp * pc + 1j * kq * qc) / vml)
+        nd = len(arr.sgen_bus)
+        dvp_load = dvp[:, nd:]
+        dvp, dvq = dvp[:, :nd], dvq[:, :nd]
         ups: dict[str, FloatArray | None] = {}
         downs: dict[str, FloatArray | None] = {}
         if with_tap and key is not None:
@@ -447,4 +462,6 @@ class NetworkLinearisation:
             dv_dtap_down=downs.get(first), tap_pos=None if key is None else key[0],
             dg_buses=tuple(arr.bus_names[b] for b in arr.sgen_bus),
             dv_dtaps=ups, dv_dtaps_down=downs,
-            tap_positions={} if key is None else dict(zip(self.oltc_names, key, strict=True)))
+            tap_positions={} if key is None else dict(zip(self.oltc_names, key, strict=True)),
+            load_names=tuple(arr.load_names), dv_dp_load=dvp_load / base,
+            load_p_mw=pc * base)
