@@ -124,10 +124,13 @@ class MeasuredPoint:
         return p, q
 
 
-def measured_taps(m: Measurement) -> int | dict[str, int]:
+def measured_taps(m: Measurement) -> int | dict[str, int] | None:
     """The tap positions a measurement reports: every OLTC's by name when the plant gives
-    them (several substations), else the one ``tap_pos``."""
-    return dict(m.tap_positions) if m.tap_positions else int(m.tap_pos)
+    them (several substations), else the one ``tap_pos`` (None: no tap reported, a net
+    without an OLTC)."""
+    if m.tap_positions:
+        return dict(m.tap_positions)
+    return None if m.tap_pos is None else int(m.tap_pos)
 
 
 class Relinearisation:
