@@ -33,8 +33,8 @@ def test_bench_reproduce_short_plan():
         assert math.isclose(sum(p["groups"].values()), p["total_s"], rel_tol=1e-9)
     assert cold["process_s"] > cold["total_s"] + cold["import_s"] > 0
     # the caches leave results alone: the three passes give the same KPIs, to the issue's 1e-9
-    # (a fresh process and one that has run other work first were seen to differ by 1e-10:
-    # solver iterations that stop within their tolerances from different warm starts)
+    # (under xdist, a fresh process and a worker that had run other test files first differed
+    # by 1.1e-10 once; not reproduced in isolation, origin not found)
     assert set(res["kpi_max_abs_diff"]) == {"first_vs_warm", "cold_load_vs_warm"}
     assert max(res["kpi_max_abs_diff"].values()) <= 1e-9
     run = res["runs"]["exp1_7am_paper"]
