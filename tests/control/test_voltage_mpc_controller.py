@@ -88,3 +88,15 @@ def test_fixed_operating_band_is_the_middle_of_the_band(case):
 def test_unknown_operating_band_is_refused():
     with pytest.raises(ValueError, match="operating_band"):
         VoltageMPCConfig(operating_band="wide")
+
+
+def test_a_measurement_without_a_tap_linearises_at_the_nets_own_position(case):
+    net, _lin, _rows, vm0 = case
+    from mvmpc.network.benchmark import OLTC_NAME
+
+    lin = NetworkLinearisation(net, oltc=OLTC_NAME)
+    ctl = VoltageMPCController(lin, SETUP)
+    ctl.initialise(_measurement(lin, vm0))  # tap_pos None
+    ctl.step(_measurement(lin, vm0))
+    own = int(net.trafo.tap_pos[net.trafo.name == OLTC_NAME].iloc[0])
+    assert ctl.sensitivities.tap_pos == own

@@ -169,18 +169,21 @@ class Relinearisation:
         self._t = -math.inf
         self._tap: dict[str, int] | None = None
 
-    def _taps(self, tap_pos: int | Mapping[str, int]) -> dict[str, int] | None:
+    def _taps(self, tap_pos: int | Mapping[str, int] | None) -> dict[str, int] | None:
         """The positions of the network's OLTCs in a measured ``tap_pos`` (one position: the
-        first OLTC's; a mapping: by name, an OLTC it omits at the network's own position)."""
+        first OLTC's; a mapping: by name, an OLTC it omits at the network's own position;
+        None, no tap reported: every OLTC at the network's own position)."""
         names = tuple(getattr(self.network, "oltc_names", ()))
         if not names or self.network.tap_range is None:
             return None
+        if tap_pos is None:
+            return {}
         if isinstance(tap_pos, Mapping):
             return {n: int(tap_pos[n]) for n in names if n in tap_pos}
         return {names[0]: int(tap_pos)}
 
     def due(self, t_s: float, p_mw: FloatArray, q_mvar: FloatArray,
-            tap_pos: int | Mapping[str, int]) -> bool:
+            tap_pos: int | Mapping[str, int] | None) -> bool:
         """Whether the operating point has moved since the last linearisation."""
         if self._p is None or self._q is None or self._taps(tap_pos) != self._tap:
             return True
@@ -190,7 +193,7 @@ class Relinearisation:
         return bool(np.any(np.abs(p_mw - self._p) > th) or np.any(np.abs(q_mvar - self._q) > th))
 
     def update(self, t_s: float, p_mw: FloatArray, q_mvar: FloatArray,
-               tap_pos: int | Mapping[str, int]) -> VoltageSensitivities:
+               tap_pos: int | Mapping[str, int] | None) -> VoltageSensitivities:
         """Linearise at the measured point now (``tap_pos``: one position, the first OLTC's,
         or every OLTC's by name: :func:`measured_taps`)."""
         tap = self._taps(tap_pos)
