@@ -24,7 +24,7 @@ def test_bench_reproduce_short_plan():
     res = bench_reproduce(cold=("load",), quick=True)
     cold = res["cold"]["load"]
     assert "error" not in cold, cold.get("error")
-    for p in (cold, res["first"], res["warm"]):
+    for p in (cold, res["first"], res["warm"], res["warm_figure_thread"]):
         assert [row[0] for row in p["stages"]] == STAGES
         assert p["status"] == "complete"
         # the stages tile the reproduce call
@@ -32,8 +32,9 @@ def test_bench_reproduce_short_plan():
         assert sum(row[2] for row in p["stages"]) == pytest.approx(p["cpu_s"], rel=1e-9)
         assert math.isclose(sum(p["groups"].values()), p["total_s"], rel_tol=1e-9)
     assert cold["process_s"] > cold["total_s"] + cold["import_s"] > 0
-    # the caches leave results alone: the three passes give the same KPIs
-    assert res["kpi_max_abs_diff"] == {"first_vs_warm": 0.0, "cold_load_vs_warm": 0.0}
+    # the caches and the figure thread leave results alone: the passes give the same KPIs
+    assert res["kpi_max_abs_diff"] == {"first_vs_warm": 0.0, "figure_thread_vs_warm": 0.0,
+                                       "cold_load_vs_warm": 0.0}
     run = res["runs"]["exp1_7am_paper"]
     assert run["ratio"] == pytest.approx(run["closed_s"] / run["open_loop_s"])
     assert run["stage_s"] >= run["closed_s"]  # the stage adds the CSV and the KPIs
@@ -43,8 +44,8 @@ def test_bench_reproduce_short_plan():
     b = res["benchmark_net"]
     assert 0 < b["cached_median_s"] <= b["cached_max_s"] and b["build_s"] > 0
     text = format_bench_reproduce(res)
-    for word in ("cold load", "warm pass", "exp1_7am_paper", "open-loop plant", "KPIs",
-                 "benchmark_net"):
+    for word in ("cold load", "warm pass", "fig. thread", "exp1_7am_paper", "open-loop plant",
+                 "KPIs", "benchmark_net"):
         assert word in text
 
 

@@ -12,7 +12,9 @@ What is timed, on the full :class:`~mvmpc.studies.reproduce.ReproductionPlan` (i
    outside (interpreter start and imports included), ``import_s`` the import of mvmpc inside it.
 2. **in this process**: a first pass, then a second (**warm**) pass: everything imported and
    compiled, the content-keyed caches filled by the first pass (benchmark nets, network arrays,
-   OPF results).
+   OPF results); then a third pass like the warm one with the figures drawn in a background
+   thread during the runs (``figure_thread=True``; the default draws them after the runs),
+   which shows what that thread gains in one process (the runs and matplotlib share the GIL).
 
 Each pass reports the wall time of every stage, from the reproduction's own progress labels
 (``identification at 7am``, ``OPF references at <hour>``, one per run, ``figures``, ``report``,
@@ -77,8 +79,9 @@ def _plan(quick: bool) -> Any:
     return short_plan() if quick else ReproductionPlan()
 
 
-def time_reproduction(out_dir: str | Path, plan: Any = None) -> dict[str, Any]:
-    """One reproduction into ``out_dir``, timed stage by stage.
+def time_reproduction(out_dir: str | Path, plan: Any = None, **kwargs: Any) -> dict[str, Any]:
+    """One reproduction into ``out_dir``, timed stage by stage (``kwargs`` go to
+    :func:`~mvmpc.studies.reproduce.reproduce`).
 
     Returns
     -------
@@ -96,7 +99,7 @@ def time_reproduction(out_dir: str | Path, plan: Any = None) -> dict[str, Any]:
 
     marks: list[tuple[str, float, float]] = []
     mark("start")
-    summary = reproduce(out_dir, plan=plan, progress=mark)
+    summary = reproduce(out_dir, plan=plan, progress=mark, **kwargs)
     mark("end")
     stages = [[label, marks[i + 1][1] - t, marks[i + 1][2] - c]
               for i, (label, t, c) in enumerate(marks[:-1])]
@@ -229,7 +232,8 @@ def bench_reproduce(
     -------
     dict
         ``cold`` (per mode: ``process_s``, ``import_s``, ``stages``, ``groups``, ``total_s``),
-        ``first`` and ``warm`` (the in-process passes: ``stages``, ``groups``, ``total_s``),
+        ``first``, ``warm`` and ``warm_figure_thread`` (the in-process passes: ``stages``,
+        ``groups``, ``total_s``),
         ``runs`` (per run: ``closed_s`` of the warm pass, ``open_loop_s``, ``ratio``),
         ``split`` (one run: ``wall_s``, ``plant_wall_s``, ``other_s``, ``open_loop_s``, and CPU
         times), ``benchmark_net`` (a cached call against the build),
@@ -251,10 +255,11 @@ def bench_reproduce(
         result["cold"][mode] = c
 
     passes = {}
-    for name in ("first", "warm"):
-        log(f"{name} pass in this process")
+    for name in ("first", "warm", "warm_figure_thread"):
+        log(f"{name.replace('_', ' ')} pass in this process")
         with tempfile.TemporaryDirectory(prefix="mvmpc-bench-") as tmp:
-            p = time_reproduction(Path(tmp) / "out", _plan(quick))
+            p = time_reproduction(Path(tmp) / "out", _plan(quick),
+                                  figure_thread=name == "warm_figure_thread")
         p["groups"] = _stage_groups(p["stages"])
         p["cpu_groups"] = _stage_groups(p["stages"], 2)
         passes[name] = p
@@ -284,7 +289,9 @@ def bench_reproduce(
     log("one closed-loop run split into plant integration and the rest")
     result["split"] = _split_run(next(s for s in specs if s.name.startswith("exp1_7am")), setup)
 
-    diffs = {"first_vs_warm": kpi_max_abs_diff(passes["first"]["kpis"], passes["warm"]["kpis"])}
+    diffs = {"first_vs_warm": kpi_max_abs_diff(passes["first"]["kpis"], passes["warm"]["kpis"]),
+             "figure_thread_vs_warm": kpi_max_abs_diff(passes["warm_figure_thread"]["kpis"],
+                                                       passes["warm"]["kpis"])}
     for mode, c in result["cold"].items():
         if "kpis" in c:
             diffs[f"cold_{mode}_vs_warm"] = kpi_max_abs_diff(c["kpis"], passes["warm"]["kpis"])
@@ -341,7 +348,8 @@ def format_bench_reproduce(r: dict[str, Any]) -> str:
     """A plain-text table of :func:`bench_reproduce`'s result."""
     lines = []
     cols = [("cold " + m, c) for m, c in r["cold"].items()] + [
-        ("first pass", r["first"]), ("warm pass", r["warm"])]
+        ("first pass", r["first"]), ("warm pass", r["warm"])] + (
+        [("fig. thread", r["warm_figure_thread"])] if "warm_figure_thread" in r else [])
     labels = [row[0] for row in r["warm"]["stages"]]
     head = f"{'stage':28s}" + "".join(f"{name:>14s}" for name, _ in cols)
     lines += ["mvmpc reproduce, stage wall times (s):", head]

@@ -85,6 +85,7 @@ def reproduce(
     progress: Callable[[str], None] | None = None,
     figures: bool = True,
     workers: int = 1,
+    figure_thread: bool | None = None,
 ) -> dict:
     """Run the reproduction and write everything under ``out_dir``.
 
@@ -105,6 +106,11 @@ def reproduce(
         Local processes for the closed-loop runs (1: in this process, one after the other;
         :mod:`mvmpc.studies.parallel`). The KPIs are the same either way, wall-clock times
         excepted.
+    figure_thread : bool, optional
+        Draw each run's figures in a background thread as soon as it has finished
+        (:class:`~mvmpc.studies.reproduce_figures.FigureWriter`); default: only with
+        ``workers`` > 1, when this process is idle during the runs (in-process runs and figures
+        share the GIL: ``mvmpc bench reproduce`` measures both ways). Same files either way.
 
     Returns
     -------
@@ -166,7 +172,8 @@ def reproduce(
         from mvmpc.studies.reproduce_figures import FigureWriter
 
         # with worker processes this process is idle during the runs: it draws their figures
-        writer = FigureWriter(out, setup, background=workers > 1)
+        writer = FigureWriter(out, setup, background=workers > 1 if figure_thread is None
+                              else figure_thread)
     try:
         with ledger.interruptible():
             refs: dict[str, OPFResult] = {}
