@@ -139,19 +139,7 @@ def reproduce(
     specs = plan.specs()
 
     note("identification at 7am")
-    if model_path is not None:
-        model = ImpulseResponseModel.load(model_path)
-        ident = {"model_file": str(model_path), "identified": False}
-        model_file = Path(model_path)
-    else:
-        ident_res = identify_benchmark("7am", method="step", setup=setup, validate=True)
-        model = ident_res.model
-        model_file = out / "model_7am.npz"
-        model.save(model_file)
-        ident = ident_res.summary()
-        ident["model_file"] = "model_7am.npz"
-        ident["identified"] = True
-    write_json_atomic(out / "identification.json", ident)
+    model, ident, model_file = _model(out, model_path, setup)
     seeds = {k: ident.get(k) for k in ("seed", "validation_seed")}
     mpc = {c: _mpc_dict(CONTROLLERS[c]) for c in plan.controllers}
     prov = provenance(
@@ -221,6 +209,26 @@ def reproduce(
     ledger.save()
     ledger.reraise()
     return summary
+
+
+def _model(out: Path, model_path: str | Path | None, setup: Any,
+           ) -> tuple[ImpulseResponseModel, dict, Path]:
+    """The 7am model (loaded from ``model_path``, else identified and saved in ``out``), its
+    ``identification.json`` entry (written) and its file."""
+    if model_path is not None:
+        model = ImpulseResponseModel.load(model_path)
+        ident = {"model_file": str(model_path), "identified": False}
+        model_file = Path(model_path)
+    else:
+        ident_res = identify_benchmark("7am", method="step", setup=setup, validate=True)
+        model = ident_res.model
+        model_file = out / "model_7am.npz"
+        model.save(model_file)
+        ident = ident_res.summary()
+        ident["model_file"] = "model_7am.npz"
+        ident["identified"] = True
+    write_json_atomic(out / "identification.json", ident)
+    return model, ident, model_file
 
 
 @dataclass(frozen=True)
