@@ -10,11 +10,11 @@ import warnings
 import numpy as np
 import pandapower as pp
 import pandapower.networks as pn
+import pandas as pd
 import pytest
 import simbench
 
 from mvmpc.network.arrays import network_arrays
-from mvmpc.network.io import NetworkFileError
 from mvmpc.network.powerflow import solve_power_flow
 from mvmpc.network.sources import load_source, parse_net_spec
 
@@ -127,9 +127,33 @@ def test_study_case_is_simbench_own_rule():
                                                           .iloc[0])
 
 
+@pytest.mark.parametrize("scenario", ["load", "generation"])
+def test_mv_oberrhein_source_is_pandapowers_builder(scenario):
+    """mvmpc reads mv_oberrhein without the builder's closing power flow: same tables."""
+    from mvmpc.network.content import net_fingerprint
+    from mvmpc.network.sources import _mv_oberrhein
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = pn.mv_oberrhein(scenario=scenario)
+    own = _mv_oberrhein(scenario)
+    for key in ("bus", "line", "trafo", "load", "sgen", "ext_grid", "switch"):
+        pd.testing.assert_frame_equal(own[key], ref[key], check_exact=True)
+    assert net_fingerprint(own) == net_fingerprint(ref)
+
+
 def test_mv_oberrhein_as_shipped():
-    with pytest.raises(NetworkFileError, match=r"pandapower:mv_oberrhein:sub0"):
-        load_source("pandapower:mv_oberrhein")
+    # both substations: every external grid a slack, the power flow is pandapower's
+    both = load_source("pandapower:mv_oberrhein")
+    assert len(both.net.ext_grid) == 2 and len(both.net.bus) == 179
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        whole = pn.mv_oberrhein()
+    ref = _vm_by_name(_runpp(whole))
+    arr = network_arrays(both.net)
+    assert len(arr.slacks) == 2
+    own = dict(zip(arr.bus_names, solve_power_flow(arr).vm_pu, strict=True))
+    assert max(abs(own[n] - ref[n]) for n in own) < 1e-6
     with warnings.catch_warnings():  # pandapower's own builder warns about its old data
         warnings.simplefilter("ignore")
         parts = pn.mv_oberrhein(separation_by_sub=True)

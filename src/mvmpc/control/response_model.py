@@ -238,20 +238,22 @@ class ReactiveResponseModel:
         q_ref[cols, np.arange(len(dgs))] = dynamics.s_rated_mva[cols]
         t = 0.5 * T * np.arange(2 * M + 1)
         # q(t) = (I - exp(-A t)) q_ref, by the eigenvalues of A (a few, real, > 0 for these
-        # stable, well-damped responses), the matrix exponential when A is defective
+        # stable, well-damped responses), the matrix exponential when A is defective; either
+        # way only the manipulated DGs' columns (n x nu per time, not n x n: on a net with 150
+        # DGs the full matrix power cost seconds per linearisation)
         lam, vec = np.linalg.eig(A)
         if np.linalg.cond(vec) < 1e8:
             proj = np.linalg.solve(vec, q_ref)  # (n, nu) in the eigenbasis
             decay = np.exp(-np.outer(t, lam))  # (K, n)
-            q = q_ref[None] - np.real(np.einsum("ij,kj,jl->kil", vec, decay, proj))
+            q = q_ref[None] - np.real(vec @ (decay[:, :, None] * proj[None]))
         else:
             e_half = expm(-A * (0.5 * T))
             q = np.empty((t.size, n, len(dgs)))
-            dec = np.eye(n)
+            decayed = q_ref.copy()
             for k in range(t.size):
-                q[k] = q_ref - dec @ q_ref
-                dec = e_half @ dec
-        resp = np.einsum("ij,kjl->kil", out, q)
+                q[k] = q_ref - decayed
+                decayed = e_half @ decayed
+        resp = out @ q
         resp[0] = 0.0
         return cls(tuple(nodes), dgs, T, resp[0::2], resp[1::2], "sensitivity")
 

@@ -31,8 +31,9 @@ import pandapower as pp
 from pydantic import Field, model_validator
 from pydantic_core import PydanticCustomError
 
-from mvmpc.network.benchmark import OLTC_NAME
+from mvmpc.network.benchmark import OLTC_FLAG, OLTC_NAME
 from mvmpc.network.control_setup import ControlSetup
+from mvmpc.network.dg_choice import DGRoles, auto_dg_roles
 from mvmpc.network.io import NetworkFileError
 from mvmpc.network.sources import (
     DEFAULT_RATING_PF,
@@ -40,6 +41,11 @@ from mvmpc.network.sources import (
     check_initial_power_flow,
     fill_ratings,
     load_source,
+)
+from mvmpc.network.topology import (
+    feeder_ends,
+    oltc_candidates,
+    supplied_buses,
 )
 from mvmpc.user_input import (
     InputFileError,
@@ -57,30 +63,21 @@ from mvmpc.yaml_files import parse_yaml as _parse_yaml
 from mvmpc.yaml_files import read_yaml_file
 
 __all__ = [
-    "AUTO_MANIPULATED_SHARE",
     "DEFAULT_RATING_PF",
     "ConfigError",
     "ControlConfigSpec",
+    "DGRoles",
+    "OLTCChoice",
     "UserConfig",
+    "auto_dg_roles",
     "auto_manipulated_dgs",
     "control_config_from_mapping",
     "feeder_ends",
     "load_control_config",
     "read_net",
     "read_net_source",
+    "supplied_buses",
 ]
-
-AUTO_MANIPULATED_SHARE = 0.05
-"""``manipulated_dgs: auto`` takes every DG rated at least this share of the largest DG's rating.
-
-A DG rated below 5 % of the largest moves no voltage measurably (its Q range at pf 0.6 is a few
-per cent of the big one's) and would only add ill-conditioned inputs to the QP; it stays at unity
-power factor and, with ``measured_disturbance_dgs: auto``, becomes a measured disturbance."""
-
-MV_KV_RANGE = (1.0, 36.0)
-"""Nominal voltages (kV, open-closed interval) of the buses counted as MV (as
-:data:`mvmpc.control.opf.MV_KV_RANGE`, which ``network`` may not import)."""
-
 
 class ConfigError(InputFileError):
     """A control configuration cannot be used; the message names the file and the field.
@@ -151,7 +148,9 @@ class ControlConfigSpec(StrictModel):
     horizons: Horizons = Field(default_factory=Horizons)
     dg_rating: RatingRule = Field(default_factory=RatingRule)
     operating_point: OperatingPoint = Field(default_factory=OperatingPoint)
-    oltc: str | None = "auto"
+    oltc: str | Names | None = "auto"
+    # as mvmpc.studies.strategies.OTHER_DG_LAWS (network may not import studies)
+    other_dgs: Literal["unity", "fixed_pf", "cosphi_p", "qu_ieee1547", "qu_eu"] = "unity"
     runs: Any = "auto"  # validated by mvmpc.studies.compare_config (plant events)
 
     def cross_field_problems(self) -> list[tuple[str, str]]:
@@ -168,6 +167,33 @@ class ControlConfigSpec(StrictModel):
 
 # ----------------------------------------------------------------------------- the result
 @dataclass(frozen=True)
+class OLTCChoice:
+    """One tap-changing HV/MV transformer the study controls (one per substation).
+
+    Attributes
+    ----------
+    name : str
+        Its name in the prepared net, the one the plants and controllers use
+        (:data:`~mvmpc.network.benchmark.OLTC_NAME` when the net has one OLTC).
+    transformer : str
+        Its name in the net as given.
+    busbar : str
+        The bus on its MV side (what a busbar relay regulates).
+    tap_range : tuple of int
+        ``(tap_min, tap_max)``.
+    buses : tuple of str
+        The buses it supplies: those its MV side reaches without passing another substation's
+        transformer or an external grid (its feeders), in table order.
+    """
+
+    name: str
+    transformer: str
+    busbar: str
+    tap_range: tuple[int, int]
+    buses: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class UserConfig:
     """A validated configuration applied to a net.
 
@@ -180,11 +206,12 @@ class UserConfig:
         named :data:`~mvmpc.network.benchmark.OLTC_NAME` (the name the plant looks for) and any
         other transformer of that name renamed so the plant keeps its tap fixed.
     oltc : str or None
-        The original name of the OLTC transformer, None when the net has none (tap fixed).
+        The original name of the (first) OLTC transformer, None when the net has none (tap
+        fixed).
     busbar : str or None
-        The bus on the OLTC's MV side (what a busbar relay regulates).
+        The bus on the (first) OLTC's MV side (what a busbar relay regulates).
     tap_range : tuple of int or None
-        The OLTC's ``(tap_min, tap_max)``.
+        The (first) OLTC's ``(tap_min, tap_max)``.
     info : dict
         Every automatic choice and its reason (JSON-ready).
     spec : ControlConfigSpec
@@ -193,6 +220,8 @@ class UserConfig:
         The ``runs`` section as read (``"auto"`` by default), for the scenarios layer.
     path, sha256 : str or None
         The file and the SHA-256 of its bytes (None for a mapping).
+    oltcs : tuple of OLTCChoice
+        Every OLTC, one per substation with a usable tap changer (the first is ``oltc``).
     """
 
     setup: ControlSetup
@@ -205,6 +234,7 @@ class UserConfig:
     runs_raw: Any = "auto"
     path: str | None = None
     sha256: str | None = None
+    oltcs: tuple[OLTCChoice, ...] = ()
 
     @property
     def label(self) -> str:
@@ -311,77 +341,6 @@ def read_net(path: str | os.PathLike[str], *, rating_power_factor: float = DEFAU
     return src.net, list(src.filled_ratings)
 
 
-# ----------------------------------------------------------------------------- topology
-def _closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
-    """(lines, transformers) in service and not opened by a switch, as (from, to) bus pairs
-    (transformers as (hv, lv))."""
-    sw = net.switch if "switch" in net and len(net.switch) else None
-
-    def opened(et: str, element: int) -> bool:
-        if sw is None:
-            return False
-        s = sw[(sw.et == et) & (sw.element == element)]
-        return bool(len(s)) and not bool(s.closed.astype(bool).all())
-
-    def in_service(df: Any) -> Any:
-        return df[df.in_service.astype(bool)] if "in_service" in df else df
-
-    buses_on = set(in_service(net.bus).index.tolist())
-    lines = [(int(r.from_bus), int(r.to_bus)) for i, r in in_service(net.line).iterrows()
-             if not opened("l", i)]
-    trafos = [(int(r.hv_bus), int(r.lv_bus)) for i, r in in_service(net.trafo).iterrows()
-              if not opened("t", i)]
-    if sw is not None:
-        bb = sw[(sw.et == "b") & sw.closed.astype(bool)]
-        lines += [(int(r.bus), int(r.element)) for _, r in bb.iterrows()]
-    keep = [(a, b) for a, b in lines if a in buses_on and b in buses_on and a != b]
-    return keep, [(a, b) for a, b in trafos if a in buses_on and b in buses_on]
-
-
-def _mv_buses(net: pp.pandapowerNet) -> set[int]:
-    vn = net.bus.vn_kv.astype(float)
-    return set(net.bus.index[(vn > MV_KV_RANGE[0]) & (vn <= MV_KV_RANGE[1])].tolist())
-
-
-def feeder_ends(net: pp.pandapowerNet) -> list[int]:
-    """Leaf buses of the MV graph: the feeder ends.
-
-    The graph has the MV buses (nominal voltage in (1, 36] kV) and, as edges, the in-service lines
-    and transformers not opened by a switch plus the closed bus-bus switches, between two MV
-    buses. A feeder end is an MV bus with exactly one MV neighbour that is neither the slack bus
-    nor fed by a transformer from a higher voltage (that is a feeder's root, not its end).
-
-    Returns
-    -------
-    list of int
-        Bus indices, ascending.
-    """
-    mv = _mv_buses(net)
-    lines, trafos = _closed_branches(net)
-    slack = {int(b) for b in net.ext_grid.bus}
-    nbr: dict[int, set[int]] = {b: set() for b in mv}
-    roots = set(slack)
-    for a, b in lines + trafos:
-        if a in mv and b in mv:
-            nbr[a].add(b)
-            nbr[b].add(a)
-    for hv, lv in trafos:
-        if lv in mv and hv not in mv and float(net.bus.at[hv, "vn_kv"]) > MV_KV_RANGE[1]:
-            roots.add(lv)
-    return sorted(b for b, n in nbr.items() if len(n) == 1 and b not in roots)
-
-
-def _oltc_candidates(net: pp.pandapowerNet) -> list[int]:
-    """Transformers fed from the slack bus (HV side at the external grid), in service, closed."""
-    slack = {int(b) for b in net.ext_grid.bus}
-    _, trafos = _closed_branches(net)
-    closed = set(trafos)
-    t = net.trafo
-    return [int(i) for i in t.index
-            if int(t.at[i, "hv_bus"]) in slack and (int(t.at[i, "hv_bus"]),
-                                                     int(t.at[i, "lv_bus"])) in closed]
-
-
 def _tap_problem(net: pp.pandapowerNet, idx: int) -> str | None:
     """Why transformer ``idx`` cannot be the OLTC, None if it can."""
     t = net.trafo.loc[idx]
@@ -412,28 +371,17 @@ def auto_manipulated_dgs(net: pp.pandapowerNet, dgs: Sequence[str],
                          rating: Mapping[str, float]) -> tuple[list[str], str]:
     """The rule behind ``manipulated_dgs: auto``: the DGs the MPC sets, and why.
 
-    The one place the automatic choice is made (the hook for a choice by voltage sensitivity,
-    :mod:`mvmpc.network.sensitivity`, which replaces this rating rule: on SimBench it picks 92
-    of 102 DGs, each then identified by a plant experiment).
-
-    Parameters
-    ----------
-    net : pandapowerNet
-        The prepared net at its operating point (ratings filled, ``operating_point`` applied).
-    dgs : sequence of str
-        The in-service DGs, in table order.
-    rating : mapping of str to float
-        Their ratings (MVA).
+    The one place the automatic choice is made (:func:`auto_dg_roles`, the rule in
+    :mod:`mvmpc.network.dg_choice`): by voltage sensitivity and rating, at most
+    :data:`~mvmpc.network.dg_choice.MAX_CHOSEN`.
 
     Returns
     -------
     manipulated, reason : list of str, str
         In ``dgs`` order; the reason is recorded in ``compare.json`` (``network.auto``).
     """
-    top = max(rating.values())
-    manip = [d for d in dgs if rating[d] >= AUTO_MANIPULATED_SHARE * top]
-    return manip, (f"auto: every DG rated >= {AUTO_MANIPULATED_SHARE:g} x the largest rating "
-                   f"({top:.4g} MVA): {', '.join(manip)}")
+    roles = auto_dg_roles(net, dgs, rating, measured_auto=False)
+    return roles.manipulated, roles.manipulated_reason
 
 
 # ----------------------------------------------------------------------------- entry points
@@ -522,20 +470,25 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
                                    f"the external-grid bus; the plant does not model loads or "
                                    f"DGs at the slack"))
 
-    # manipulated DGs
+    # manipulated DGs and measured disturbances (the automatic rule: auto_dg_roles)
+    roles: DGRoles | None = None
     if spec.manipulated_dgs == "auto":
-        manip, info["manipulated_dgs"] = auto_manipulated_dgs(net, dgs, rating)
+        roles = auto_dg_roles(net, dgs, rating,
+                              measured_auto=spec.measured_disturbance_dgs == "auto")
+        manip = roles.manipulated
+        info["manipulated_dgs"] = roles.manipulated_reason
     else:
         manip = list(spec.manipulated_dgs)
         for i, d in enumerate(manip):
             if d not in rating:
                 probs.append((f"manipulated_dgs[{i}]", f"unknown DG {d!r}; DGs (in service): "
                                                        f"{name_list(dgs)}"))
-    # measured disturbances
     if spec.measured_disturbance_dgs == "auto":
-        meas = [d for d in dgs if d not in manip]
-        info["measured_disturbance_dgs"] = ("auto: every other in-service DG"
-                                            + (f": {', '.join(meas)}" if meas else ": none"))
+        if roles is None:
+            roles = auto_dg_roles(net, dgs, rating,
+                                  manipulated=[d for d in manip if d in rating])
+        meas = list(roles.measured or [])
+        info["measured_disturbance_dgs"] = roles.measured_reason
     else:
         meas = list(spec.measured_disturbance_dgs)
         for i, d in enumerate(meas):
@@ -547,6 +500,13 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
                               f"DG {d!r} is also manipulated; a DG is either manipulated or a "
                               f"measured disturbance"))
 
+    if roles is not None:
+        info["dg_choice"] = roles.reasons
+    n_other = len([d for d in dgs if d not in set(manip)])
+    info["other_dgs"] = (
+        f"{spec.other_dgs}: the {n_other} DGs not manipulated "
+        + ("stay at unity power factor in every strategy" if spec.other_dgs == "unity" else
+           f"follow the local law {spec.other_dgs} in every strategy"))
     # controlled buses
     ends = [bus_name[b] for b in feeder_ends(net)]
     if spec.controlled_buses == "auto":
@@ -566,38 +526,63 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
                               f"bus {b!r} is the external-grid (slack) bus: its voltage is fixed"))
     info["feeder_ends"] = ends
 
-    # OLTC
-    oltc_idx: int | None = None
-    cands = _oltc_candidates(net)
+    # OLTCs: one per substation with a usable tap changer
+    oltc_idxs: list[int] = []
+    cands = oltc_candidates(net)
     names = [str(n) for n in net.trafo.name]
+
+    def tname(i: int) -> str:
+        return repr(str(net.trafo.at[i, "name"]))
+
     if spec.oltc == "auto":
         usable = [i for i in cands if _tap_problem(net, i) is None]
-        if len(usable) > 1:
-            probs.append(("oltc", "several transformers with tap changers feed from the slack ("
-                                  + ", ".join(repr(str(net.trafo.at[i, 'name'])) for i in usable)
-                                  + "); name the one to control, or write oltc: null"))
-        elif usable:
-            oltc_idx = usable[0]
-        if usable:
-            why = (f"auto: {str(net.trafo.at[usable[0], 'name'])!r}, the HV/MV transformer fed "
-                   "from the slack bus with a tap changer")
+        parts = supplied_buses(net, usable)
+        clash = [(a, b) for k, a in enumerate(usable) for b in usable[k + 1:]
+                 if parts[a] & parts[b]]
+        if clash:
+            a, b = clash[0]
+            probs.append(("oltc", f"transformers {tname(a)} and {tname(b)} with tap changers "
+                                  "feed the same MV part from the slack (tapping one against "
+                                  "the other drives a circulating current); name the one to "
+                                  "control, or write oltc: null"))
         else:
-            reasons = "; ".join(f"{str(net.trafo.at[i, 'name'])!r} {_tap_problem(net, i)}"
+            oltc_idxs = usable
+        fixed = [i for i in cands if i not in usable]
+        if usable:
+            why = ("auto: " + ", ".join(tname(i) for i in usable)
+                   + (", the HV/MV transformer fed from the slack bus with a tap changer"
+                      if len(usable) == 1 else
+                      f": the {len(usable)} HV/MV transformers fed from the slack buses with a "
+                      "tap changer, one OLTC per substation"))
+            if fixed:
+                why += "; tap fixed at " + "; ".join(f"{tname(i)} ({_tap_problem(net, i)})"
+                                                     for i in fixed)
+        else:
+            reasons = "; ".join(f"{tname(i)} {_tap_problem(net, i)}"
                                 for i in cands) or "no transformer is fed from the slack bus"
             why = f"auto: no usable tap changer ({reasons}): tap fixed"
         info["oltc"] = why
     elif spec.oltc is not None:
-        hit = [i for i in net.trafo.index if str(net.trafo.at[i, "name"]) == spec.oltc]
-        if len(hit) != 1:
-            probs.append(("oltc", f"transformer {spec.oltc!r} not found (or not unique); "
-                                  f"transformers: {name_list(names) or 'none'}"))
-        else:
+        given = [spec.oltc] if isinstance(spec.oltc, str) else list(spec.oltc)
+        for k, want in enumerate(given):
+            fld = "oltc" if isinstance(spec.oltc, str) else f"oltc[{k}]"
+            hit = [i for i in net.trafo.index if str(net.trafo.at[i, "name"]) == want]
+            if len(hit) != 1:
+                probs.append((fld, f"transformer {want!r} not found (or not unique); "
+                                   f"transformers: {name_list(names) or 'none'}"))
+                continue
             why = _tap_problem(net, int(hit[0]))
             if why is not None:
-                probs.append(("oltc", f"transformer {spec.oltc!r} {why}"))
+                probs.append((fld, f"transformer {want!r} {why}"))
             else:
-                oltc_idx = int(hit[0])
-        info["oltc"] = f"given: {spec.oltc}"
+                oltc_idxs.append(int(hit[0]))
+        parts = supplied_buses(net, oltc_idxs)
+        for k, a in enumerate(oltc_idxs):
+            for b in oltc_idxs[k + 1:]:
+                if parts[a] & parts[b]:
+                    probs.append(("oltc", f"transformers {tname(a)} and {tname(b)} feed the "
+                                          "same MV part: name one OLTC per substation"))
+        info["oltc"] = f"given: {', '.join(given)}"
     else:
         info["oltc"] = "none (oltc: null): tap fixed"
     if probs:
@@ -616,24 +601,38 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
     except ValueError as exc:  # cross-field rules of ControlSetup not covered above
         _raise(label, [("(top level)", str(exc))])
 
-    # the prepared net: the OLTC under the name the plant looks for
-    oltc_name = busbar = None
-    tap_range = None
+    # the prepared net: one OLTC under the name the plant looks for; several flagged
+    oltc_idxs = sorted(oltc_idxs)
     for i in net.trafo.index:
-        if str(net.trafo.at[i, "name"]) == OLTC_NAME and i != oltc_idx:
+        if str(net.trafo.at[i, "name"]) == OLTC_NAME and i not in oltc_idxs:
             net.trafo.at[i, "name"] = f"{OLTC_NAME} (fixed tap, index {i})"
-    if oltc_idx is not None:
-        oltc_name = str(net.trafo.at[oltc_idx, "name"])
-        net.trafo.at[oltc_idx, "name"] = OLTC_NAME
+    parts = supplied_buses(net, oltc_idxs)
+    choices: list[OLTCChoice] = []
+    for i in oltc_idxs:
+        original = str(net.trafo.at[i, "name"])
+        if len(oltc_idxs) == 1:
+            net.trafo.at[i, "name"] = OLTC_NAME
         if "tap_changer_type" in net.trafo and not isinstance(
-                net.trafo.at[oltc_idx, "tap_changer_type"], str):
-            net.trafo.at[oltc_idx, "tap_changer_type"] = "Ratio"
-        busbar = bus_name[int(net.trafo.at[oltc_idx, "lv_bus"])]
-        tap_range = (int(net.trafo.at[oltc_idx, "tap_min"]), int(net.trafo.at[oltc_idx,
-                                                                               "tap_max"]))
-    info["busbar"] = busbar
-    return UserConfig(setup=setup, net=net, oltc=oltc_name, busbar=busbar, tap_range=tap_range,
-                      info=info, spec=spec, runs_raw=spec.runs, path=path, sha256=sha256)
+                net.trafo.at[i, "tap_changer_type"], str):
+            net.trafo.at[i, "tap_changer_type"] = "Ratio"
+        choices.append(OLTCChoice(
+            name=str(net.trafo.at[i, "name"]), transformer=original,
+            busbar=bus_name[int(net.trafo.at[i, "lv_bus"])],
+            tap_range=(int(net.trafo.at[i, "tap_min"]), int(net.trafo.at[i, "tap_max"])),
+            buses=tuple(bus_name[b] for b in sorted(parts[i]))))
+    if len(oltc_idxs) > 1:
+        net.trafo[OLTC_FLAG] = [int(i) in oltc_idxs for i in net.trafo.index]
+    first = choices[0] if choices else None
+    info["busbar"] = None if first is None else first.busbar
+    info["oltcs"] = [{"name": c.name, "transformer": c.transformer, "busbar": c.busbar,
+                      "tap_range": list(c.tap_range), "buses_supplied": len(c.buses),
+                      "controlled_buses": [b for b in ctrl if b in set(c.buses)]}
+                     for c in choices]
+    return UserConfig(setup=setup, net=net, oltc=None if first is None else first.transformer,
+                      busbar=None if first is None else first.busbar,
+                      tap_range=None if first is None else first.tap_range, info=info,
+                      spec=spec, runs_raw=spec.runs, path=path, sha256=sha256,
+                      oltcs=tuple(choices))
 
 
 def load_control_config(path: str | os.PathLike[str] | None,
