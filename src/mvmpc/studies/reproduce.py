@@ -85,6 +85,7 @@ def reproduce(
     progress: Callable[[str], None] | None = None,
     figures: bool = True,
     workers: int = 1,
+    figure_thread: bool | None = None,
 ) -> dict:
     """Run the reproduction and write everything under ``out_dir``.
 
@@ -105,6 +106,11 @@ def reproduce(
         Local processes for the closed-loop runs (1: in this process, one after the other;
         :mod:`mvmpc.studies.parallel`). The KPIs are the same either way, wall-clock times
         excepted.
+    figure_thread : bool, optional
+        Draw each run's figures in a background thread as soon as it has finished
+        (:class:`~mvmpc.studies.reproduce_figures.FigureWriter`); default: only with
+        ``workers`` > 1, when this process is idle during the runs (in-process runs and figures
+        share the GIL: ``mvmpc bench reproduce`` measures both ways). Same files either way.
 
     Returns
     -------
@@ -133,19 +139,7 @@ def reproduce(
     specs = plan.specs()
 
     note("identification at 7am")
-    if model_path is not None:
-        model = ImpulseResponseModel.load(model_path)
-        ident = {"model_file": str(model_path), "identified": False}
-        model_file = Path(model_path)
-    else:
-        ident_res = identify_benchmark("7am", method="step", setup=setup, validate=True)
-        model = ident_res.model
-        model_file = out / "model_7am.npz"
-        model.save(model_file)
-        ident = ident_res.summary()
-        ident["model_file"] = "model_7am.npz"
-        ident["identified"] = True
-    write_json_atomic(out / "identification.json", ident)
+    model, ident, model_file = _model(out, model_path, setup)
     seeds = {k: ident.get(k) for k in ("seed", "validation_seed")}
     mpc = {c: _mpc_dict(CONTROLLERS[c]) for c in plan.controllers}
     prov = provenance(
@@ -166,7 +160,8 @@ def reproduce(
         from mvmpc.studies.reproduce_figures import FigureWriter
 
         # with worker processes this process is idle during the runs: it draws their figures
-        writer = FigureWriter(out, setup, background=workers > 1)
+        writer = FigureWriter(out, setup, background=workers > 1 if figure_thread is None
+                              else figure_thread)
     try:
         with ledger.interruptible():
             refs: dict[str, OPFResult] = {}
@@ -214,6 +209,26 @@ def reproduce(
     ledger.save()
     ledger.reraise()
     return summary
+
+
+def _model(out: Path, model_path: str | Path | None, setup: Any,
+           ) -> tuple[ImpulseResponseModel, dict, Path]:
+    """The 7am model (loaded from ``model_path``, else identified and saved in ``out``), its
+    ``identification.json`` entry (written) and its file."""
+    if model_path is not None:
+        model = ImpulseResponseModel.load(model_path)
+        ident = {"model_file": str(model_path), "identified": False}
+        model_file = Path(model_path)
+    else:
+        ident_res = identify_benchmark("7am", method="step", setup=setup, validate=True)
+        model = ident_res.model
+        model_file = out / "model_7am.npz"
+        model.save(model_file)
+        ident = ident_res.summary()
+        ident["model_file"] = "model_7am.npz"
+        ident["identified"] = True
+    write_json_atomic(out / "identification.json", ident)
+    return model, ident, model_file
 
 
 @dataclass(frozen=True)
