@@ -1,0 +1,428 @@
+"""Every parameter of the public API is documented (after python-control's docstring test).
+
+For every module of ``mvmpc`` (found by walking ``mvmpc.__path__``; a module that fails to
+import fails :func:`test_module_imports`) and every name of its ``__all__`` defined in that
+module:
+
+* a function's parameters must appear in its docstring's numpydoc ``Parameters`` (or
+  ``Other Parameters``) section;
+* a class's ``__init__`` parameters must appear in the class docstring's ``Parameters`` or
+  ``Attributes`` section (a dataclass's fields are documented under ``Attributes``), or in the
+  ``Parameters`` section of ``__init__``'s own docstring;
+* each public method's (also static and class methods') parameters must appear in the method
+  docstring's ``Parameters`` section.
+
+``self``/``cls``, ``*args``/``**kwargs`` and names starting with ``_`` are exempt. The numpydoc
+sections are parsed here (numpydoc is not a dependency): an entry is a line at the section's
+indentation, ``name : type`` or ``name``, or a group ``a, b : float``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import pkgutil
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import pytest
+
+import mvmpc
+
+#: Callables whose parameters are not all documented yet, as ``module:qualname``. This is debt
+#: to shrink: document the parameters and remove the entry (the test fails for an entry that has
+#: become documented, so the list cannot go stale).
+KNOWN_UNDOCUMENTED: set[str] = {
+    "mvmpc.bench.andes_peer:andes_system_from_net",
+    "mvmpc.bench.andes_peer:reference_pf",
+    "mvmpc.bench.andes_peer:run_andes_load_step",
+    "mvmpc.bench.andes_peer:time_andes_experiment1",
+    "mvmpc.bench.controllers:bench_controllers",
+    "mvmpc.bench.day:format_bench_day",
+    "mvmpc.bench.parallel:bench_parallel",
+    "mvmpc.bench.parallel:format_bench_parallel",
+    "mvmpc.bench.plant:format_bench_plant",
+    "mvmpc.bench.plant:pandapower_quasi_static",
+    "mvmpc.bench.plant:time_mvmpc_plant",
+    "mvmpc.bench.reproduce:format_bench_reproduce",
+    "mvmpc.bench.reproduce:kpi_max_abs_diff",
+    "mvmpc.bench.reproduce:time_open_loop",
+    "mvmpc.bench.reproduce:time_reproduction",
+    "mvmpc.bench.scale:format_bench_scale",
+    "mvmpc.bench.scale:growth_exponents",
+    "mvmpc.bench.scale:plot_bench_scale",
+    "mvmpc.bench.scale:random_scaled_fir_model",
+    "mvmpc.bench.screen:bench_screen",
+    "mvmpc.bench.screen:format_bench_screen",
+    "mvmpc.bench.sweep:bench_spec",
+    "mvmpc.bench.sweep:bench_sweep",
+    "mvmpc.bench.sweep:format_bench_sweep",
+    "mvmpc.control.faults:MeasurementGuard",
+    "mvmpc.control.faults:MeasurementGuard.check",
+    "mvmpc.control.faults:SupervisedController.initialise",
+    "mvmpc.control.faults:SupervisedController.set_dg_available",
+    "mvmpc.control.faults:SupervisedController.step",
+    "mvmpc.control.local_laws:QU.for_net",
+    "mvmpc.control.local_laws:QU.target_pu",
+    "mvmpc.control.local_laws:QU.initialise",
+    "mvmpc.control.local_laws:QU.step",
+    "mvmpc.control.local_laws:Combined.initialise",
+    "mvmpc.control.local_laws:Combined.step",
+    "mvmpc.control.local_laws:CosPhiP.for_net",
+    "mvmpc.control.local_laws:CosPhiP.power_factor",
+    "mvmpc.control.local_laws:CosPhiP.initialise",
+    "mvmpc.control.local_laws:CosPhiP.step",
+    "mvmpc.control.local_laws:FixedPowerFactor.initialise",
+    "mvmpc.control.local_laws:FixedPowerFactor.step",
+    "mvmpc.control.local_laws:NoControl.initialise",
+    "mvmpc.control.local_laws:NoControl.step",
+    "mvmpc.control.local_laws:VoltageRelay.condition",
+    "mvmpc.control.local_laws:VoltageRelay.initialise",
+    "mvmpc.control.local_laws:VoltageRelay.step",
+    "mvmpc.control.local_laws:dg_rated_power_mw",
+    "mvmpc.control.local_laws:merge_setpoints",
+    "mvmpc.control.mpc:ImpulseResponseMPC.predict",
+    "mvmpc.control.mpc_controller:MPCController.set_input_available",
+    "mvmpc.control.mpc_controller:MPCController.initialise",
+    "mvmpc.control.mpc_controller:MPCController.step",
+    "mvmpc.control.mpc_controller:QModeMPCController.q_capability_pu",
+    "mvmpc.control.mpc_controller:config_for_setup",
+    "mvmpc.control.mpc_controller:disturbance_channels",
+    "mvmpc.control.ofo:OFOController.initialise",
+    "mvmpc.control.ofo:OFOController.step",
+    "mvmpc.control.ofo:ofo_static_optimum",
+    "mvmpc.control.oltc:SlackOLTCLogic.condition",
+    "mvmpc.control.operating_point:MeasuredPoint.voltages",
+    "mvmpc.control.operating_point:MeasuredPoint.dg_powers",
+    "mvmpc.control.operating_point:Relinearisation.due",
+    "mvmpc.control.operating_point:Relinearisation.update",
+    "mvmpc.control.opf:mv_bus_mask",
+    "mvmpc.control.qp:DAQPSolver.set_constraint_matrix",
+    "mvmpc.control.qp:DAQPSolver.update",
+    "mvmpc.control.qp:QPProblem.objective",
+    "mvmpc.control.reactive:dg_commands",
+    "mvmpc.control.response_model:DGDynamics.synchronous",
+    "mvmpc.control.response_model:ReactiveResponseModel.half_grid",
+    "mvmpc.control.response_model:ReactiveResponseModel.at",
+    "mvmpc.control.response_model:ReactiveResponseModel.from_impulse_response",
+    "mvmpc.control.scheduling:ScheduledMPCController.operating_point_vector",
+    "mvmpc.control.scheduling:ScheduledMPCController.distances_to",
+    "mvmpc.control.scheduling:ScheduledMPCController.set_references",
+    "mvmpc.control.scheduling:ScheduledMPCController.initialise",
+    "mvmpc.control.scheduling:ScheduledMPCController.step",
+    "mvmpc.control.tap_coordination:TapCoordinator.reset",
+    "mvmpc.control.voltage_mpc:VoltageMPC.set_band",
+    "mvmpc.control.voltage_mpc:VoltageMPC.set_operating_band",
+    "mvmpc.control.voltage_mpc:VoltageMPC.set_references",
+    "mvmpc.control.voltage_mpc:VoltageMPC.set_model",
+    "mvmpc.control.voltage_mpc:VoltageMPC.initialise",
+    "mvmpc.control.voltage_mpc:VoltageMPC.free_response",
+    "mvmpc.control.voltage_mpc:VoltageMPC.record_applied",
+    "mvmpc.control.voltage_mpc_controller:VoltageMPCController.set_references",
+    "mvmpc.control.voltage_mpc_controller:VoltageMPCController.initialise",
+    "mvmpc.control.voltage_mpc_controller:VoltageMPCController.step",
+    "mvmpc.identification.experiments:FIRIdentification",
+    "mvmpc.identification.experiments:PlantLike.measure",
+    "mvmpc.identification.experiments:PlantLike.apply",
+    "mvmpc.identification.experiments:PlantLike.advance",
+    "mvmpc.identification.experiments:evaluate",
+    "mvmpc.identification.experiments:identify_fir",
+    "mvmpc.identification.experiments:prbs_experiment",
+    "mvmpc.identification.experiments:step_experiments",
+    "mvmpc.identification.experiments:validate_model",
+    "mvmpc.identification.fir:FIRRegressor.to_model",
+    "mvmpc.identification.model:ImpulseResponseModel.check_compatible",
+    "mvmpc.identification.model:ImpulseResponseModel.equals",
+    "mvmpc.network.content:ByContent",
+    "mvmpc.network.content:net_fingerprint",
+    "mvmpc.network.content:shared_network_arrays",
+    "mvmpc.network.dg_choice:choose_dgs",
+    "mvmpc.network.io:NetworkFileError",
+    "mvmpc.network.prepare:apply_study_case",
+    "mvmpc.network.prepare:check_connected",
+    "mvmpc.network.prepare:study_case_factors",
+    "mvmpc.network.sensitivity:NetworkLinearisation.solve",
+    "mvmpc.network.sensitivity:VoltageSensitivities.rows",
+    "mvmpc.network.sensitivity:VoltageSensitivities.columns",
+    "mvmpc.network.sources:parse_net_spec",
+    "mvmpc.network.topology:closed_branches",
+    "mvmpc.network.topology:feeder_ends",
+    "mvmpc.network.topology:mv_buses",
+    "mvmpc.network.topology:network_parts",
+    "mvmpc.network.topology:oltc_candidates",
+    "mvmpc.network.topology:supplied_buses",
+    "mvmpc.network.user_config:auto_manipulated_dgs",
+    "mvmpc.network.user_config:read_net",
+    "mvmpc.plant.sparse_lu:SparseLU.factor",
+    "mvmpc.plant.sparse_lu:SparseLU.solve",
+    "mvmpc.report.pareto:front_frame",
+    "mvmpc.report.pareto:pareto_figure",
+    "mvmpc.report.pareto:pareto_table_html",
+    "mvmpc.report.pareto:plot_pareto_png",
+    "mvmpc.report.sweep_html:write_sweep_report",
+    "mvmpc.scenarios.day_profile:DayProfile.index",
+    "mvmpc.scenarios.day_profile:DayProfile.to_csv",
+    "mvmpc.scenarios.day_profile:cloud_events",
+    "mvmpc.scenarios.day_profile:cloud_index",
+    "mvmpc.scenarios.day_profile:ou_noise",
+    "mvmpc.scenarios.day_profile:periodic_pchip_interpolator",
+    "mvmpc.scenarios.faults:CommsLoss",
+    "mvmpc.scenarios.faults:FaultRunResult",
+    "mvmpc.scenarios.faults:FaultSchedule",
+    "mvmpc.scenarios.faults:FaultyChannel.corrupted",
+    "mvmpc.scenarios.faults:FaultyChannel.measure",
+    "mvmpc.scenarios.faults:FaultyChannel.lost_since",
+    "mvmpc.scenarios.faults:FaultyChannel.send",
+    "mvmpc.scenarios.faults:MeasurementFault",
+    "mvmpc.scenarios.faults:band_excess",
+    "mvmpc.scenarios.faults:force_solver_failures",
+    "mvmpc.scenarios.faults:run_with_faults",
+    "mvmpc.scenarios.open_loop:sample_times",
+    "mvmpc.scenarios.provenance:file_sha256",
+    "mvmpc.scenarios.provenance:git_commit",
+    "mvmpc.scenarios.provenance:jsonable",
+    "mvmpc.scenarios.provenance:write_json_atomic",
+    "mvmpc.scenarios.provenance:write_text_atomic",
+    "mvmpc.scenarios.simbench_profiles:DayOnGrid.initial_net",
+    "mvmpc.scenarios.simbench_profiles:YearProfiles.day_start",
+    "mvmpc.scenarios.simbench_profiles:YearProfiles.scaled",
+    "mvmpc.studies.compare:compare_runs",
+    "mvmpc.studies.compare_config:auto_runs",
+    "mvmpc.studies.compare_config:compare_config_from_mapping",
+    "mvmpc.studies.compare_config:load_compare_config",
+    "mvmpc.studies.compare_config:quick_runs",
+    "mvmpc.studies.compare_config:runs_from_config",
+    "mvmpc.studies.compare_figures:figure",
+    "mvmpc.studies.compare_figures:plot_bus",
+    "mvmpc.studies.compare_figures:plot_kpis",
+    "mvmpc.studies.compare_figures:plot_n18",
+    "mvmpc.studies.compare_kpis:CommandLog",
+    "mvmpc.studies.compare_kpis:CommandLog.initialise",
+    "mvmpc.studies.compare_kpis:CommandLog.step",
+    "mvmpc.studies.compare_kpis:CommandLog.command_series",
+    "mvmpc.studies.compare_kpis:kpi_row",
+    "mvmpc.studies.compare_kpis:reversals",
+    "mvmpc.studies.compare_kpis:trapz",
+    "mvmpc.studies.compare_summary:summary_markdown",
+    "mvmpc.studies.compare_summary:update_readme",
+    "mvmpc.studies.compare_writers:compare_md",
+    "mvmpc.studies.compare_writers:controller_settings",
+    "mvmpc.studies.compare_writers:kpi_table",
+    "mvmpc.studies.compare_writers:md_table",
+    "mvmpc.studies.compare_writers:pareto_lines",
+    "mvmpc.studies.compare_writers:plain_json",
+    "mvmpc.studies.compare_writers:traces_frame",
+    "mvmpc.studies.compare_writers:worst_node",
+    "mvmpc.studies.day:day_net",
+    "mvmpc.studies.day:plot_day",
+    "mvmpc.studies.day:run_days",
+    "mvmpc.studies.day_references:DayReferences.at",
+    "mvmpc.studies.day_references:DayReferences.v_table",
+    "mvmpc.studies.day_references:FollowDayReferences.initialise",
+    "mvmpc.studies.day_references:FollowDayReferences.step",
+    "mvmpc.studies.ledger:RunLedger.save",
+    "mvmpc.studies.ledger:RunLedger.start",
+    "mvmpc.studies.ledger:RunLedger.done",
+    "mvmpc.studies.ledger:RunLedger.fail",
+    "mvmpc.studies.ledger:RunLedger.job",
+    "mvmpc.studies.ledger:RunLedger.close",
+    "mvmpc.studies.ledger:RunLedger.interrupted",
+    "mvmpc.studies.ledger:RunLedger.interruptible",
+    "mvmpc.studies.ledger:RunLedger.guard",
+    "mvmpc.studies.ledger:write_atomic",
+    "mvmpc.studies.ledger:write_csv_atomic",
+    "mvmpc.studies.ledger:write_parquet_atomic",
+    "mvmpc.studies.parallel:Outcome",
+    "mvmpc.studies.parallel:check_picklable",
+    "mvmpc.studies.parallel:check_workers",
+    "mvmpc.studies.screen:ScreenResult",
+    "mvmpc.studies.screen:plot_screen",
+    "mvmpc.studies.screen:screen_markdown",
+    "mvmpc.studies.screen:write_screen",
+    "mvmpc.studies.strategies:Needs.union",
+    "mvmpc.studies.strategies:OLTCInfo",
+    "mvmpc.studies.strategies:StrategyContext.item",
+    "mvmpc.studies.strategies:build_context",
+    "mvmpc.studies.strategies:strategy_label",
+    "mvmpc.studies.strategies:unmet_needs",
+    "mvmpc.studies.strategies:with_other_dgs",
+    "mvmpc.studies.sweep:run_scenario",
+    "mvmpc.studies.sweep:warm_worker",
+    "mvmpc.studies.sweep_spec:load_sweep_spec",
+    "mvmpc.studies.sweep_spec:model_kind",
+    "mvmpc.studies.sweep_spec:scenario_id",
+    "mvmpc.studies.sweep_spec:sweep_spec_from_mapping",
+    "mvmpc.studies.verdict:RunVerdict",
+    "mvmpc.studies.verdict:explain_losses",
+    "mvmpc.studies.verdict:pick_candidate",
+    "mvmpc.user_input:InputFileError",
+    "mvmpc.user_input:InputFileError.for_file",
+    "mvmpc.user_input:field_path",
+    "mvmpc.user_input:name_list",
+    "mvmpc.user_input:short",
+    "mvmpc.user_input:unique_names",
+}
+
+_SECTION_UNDERLINE = re.compile(r"^\s*-{3,}\s*$")
+_ENTRY = re.compile(r"^\*{0,2}[A-Za-z_]\w*(\s*,\s*\*{0,2}[A-Za-z_]\w*)*\s*(:.*)?$")
+
+
+def numpydoc_sections(doc: str | None) -> dict[str, list[str]]:
+    """The names documented in each section of a numpydoc docstring.
+
+    Parameters
+    ----------
+    doc : str or None
+        The docstring (raw, as in ``__doc__``; it is dedented here).
+
+    Returns
+    -------
+    dict of str to list of str
+        Section title (``"Parameters"``, ``"Attributes"``, ...) to the names of its entries,
+        groups such as ``a, b : float`` split, leading ``*`` stripped.
+    """
+    lines = inspect.cleandoc(doc or "").splitlines()
+    headers = [
+        i for i in range(len(lines) - 1)
+        if lines[i].strip() and _SECTION_UNDERLINE.match(lines[i + 1])
+    ]
+    out: dict[str, list[str]] = {}
+    for k, h in enumerate(headers):
+        end = headers[k + 1] if k + 1 < len(headers) else len(lines)
+        indent = len(lines[h]) - len(lines[h].lstrip())
+        names = out.setdefault(lines[h].strip(), [])
+        for line in lines[h + 2:end]:
+            if not line.strip() or len(line) - len(line.lstrip()) != indent:
+                continue
+            text = line.strip()
+            if _ENTRY.match(text):
+                head = text.split(":", 1)[0]
+                names += [n.strip().lstrip("*") for n in head.split(",")]
+    return out
+
+
+def _documented(doc: str | None, sections: tuple[str, ...]) -> set[str]:
+    found = numpydoc_sections(doc)
+    return {n for s in sections for n in found.get(s, [])}
+
+
+def _parameters(fn: Callable) -> list[str]:
+    sig = inspect.signature(fn)
+    skip = (inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD)
+    return [
+        name for name, p in sig.parameters.items()
+        if name not in ("self", "cls") and not name.startswith("_") and p.kind not in skip
+    ]
+
+
+@dataclass(frozen=True)
+class Target:
+    """One callable to check.
+
+    Attributes
+    ----------
+    id : str
+        ``module:qualname``, the test's id and the key of :data:`KNOWN_UNDOCUMENTED`.
+    fn : callable
+        The function whose signature is checked.
+    docs : tuple of str or None
+        The docstrings in which the parameters may be documented.
+    sections : tuple of str
+        The sections of those docstrings that count.
+    """
+
+    id: str
+    fn: Callable
+    docs: tuple[str | None, ...]
+    sections: tuple[str, ...]
+
+    def missing(self) -> list[str]:
+        """The parameters of :attr:`fn` documented in none of :attr:`docs`."""
+        documented: set[str] = set()
+        for doc in self.docs:
+            documented |= _documented(doc, self.sections)
+        return [p for p in _parameters(self.fn) if p not in documented]
+
+
+_PARAMS = ("Parameters", "Other Parameters")
+
+
+def _module_names() -> list[str]:
+    return sorted(m.name for m in pkgutil.walk_packages(mvmpc.__path__, "mvmpc."))
+
+
+def _targets_of(mod) -> list[Target]:
+    out: list[Target] = []
+    for name in getattr(mod, "__all__", ()):
+        obj = getattr(mod, name, None)
+        if getattr(obj, "__module__", None) != mod.__name__:
+            continue
+        key = f"{mod.__name__}:{name}"
+        if inspect.isfunction(obj):
+            out.append(Target(key, obj, (obj.__doc__,), _PARAMS))
+        elif inspect.isclass(obj):
+            init = obj.__dict__.get("__init__")
+            if inspect.isfunction(init):
+                out.append(Target(key, init, (obj.__doc__, init.__doc__),
+                                  (*_PARAMS, "Attributes")))
+            for mname, member in obj.__dict__.items():
+                if mname.startswith("_"):
+                    continue
+                fn = member.__func__ if isinstance(member, staticmethod | classmethod) else member
+                if inspect.isfunction(fn):
+                    out.append(Target(f"{key}.{mname}", fn, (fn.__doc__,), _PARAMS))
+    return out
+
+
+def _all_targets() -> list[Target]:
+    out: list[Target] = []
+    for name in _module_names():
+        try:
+            mod = importlib.import_module(name)
+        except Exception:  # reported by test_module_imports
+            continue
+        out += [t for t in _targets_of(mod) if _parameters(t.fn)]
+    return out
+
+
+TARGETS = _all_targets()
+
+
+@pytest.mark.parametrize("name", _module_names())
+def test_module_imports(name):
+    importlib.import_module(name)
+
+
+@pytest.mark.parametrize("target", TARGETS, ids=lambda t: t.id)
+def test_parameters_documented(target):
+    missing = target.missing()
+    if target.id in KNOWN_UNDOCUMENTED:
+        assert missing, f"{target.id} is documented now: remove it from KNOWN_UNDOCUMENTED"
+    else:
+        assert not missing, f"{target.id}: parameters missing from the docstring: {missing}"
+
+
+def test_known_undocumented_exist():
+    assert KNOWN_UNDOCUMENTED <= {t.id for t in TARGETS}
+
+
+def test_parser_reads_groups_and_types():
+    doc = """Summary.
+
+    Parameters
+    ----------
+    a, b : float
+        Two numbers, with a line ``c : int`` inside a description.
+    *args
+        Ignored.
+    d
+        No type.
+
+    Returns
+    -------
+    e : int
+    """
+    found = numpydoc_sections(doc)
+    assert found["Parameters"] == ["a", "b", "args", "d"]
+    assert found["Returns"] == ["e"]
