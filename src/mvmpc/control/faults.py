@@ -211,7 +211,13 @@ class SupervisedController:
         return self.inner.voltage_references()
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Initialise the MPC and the local law from ``m0`` (assumed healthy)."""
+        """Initialise the MPC and the local law from ``m0`` (assumed healthy).
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         self._reset_state()
         self.guard.reset()
         for dg in self._manip:
@@ -231,7 +237,14 @@ class SupervisedController:
         self.inner.set_input_available(dg, available)
 
     def step(self, m: Measurement) -> ControlAction:
-        """Validate, then MPC with substitutes / hold / local law (see the module docstring)."""
+        """Validate, then MPC with substitutes / hold / local law (see the module docstring).
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
+        """
         dt = 0.0 if self._t_prev is None else m.t_s - self._t_prev
         self._t_prev = m.t_s
         ex = self.counters.extra

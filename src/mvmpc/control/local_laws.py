@@ -591,13 +591,26 @@ class NoControl(_LocalLaw):
         self._sp = Setpoints()
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Unity power factor on the DGs from t = 0."""
+        """Unity power factor on the DGs from t = 0.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         self._sp = Setpoints(pf_ref=dict.fromkeys(self._resolve(self.config.dgs, m0), 1.0))
         self.counters = StepCounters()
         return self._sp
 
     def step(self, m: Measurement) -> ControlAction:
-        """The same unity references; never a tap command."""
+        """The same unity references; never a tap command.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
+        """
         return ControlAction(setpoints=self._sp)
 
 
@@ -619,14 +632,27 @@ class FixedPowerFactor(_LocalLaw):
         self._sp = Setpoints()
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """The fixed power factor from t = 0."""
+        """The fixed power factor from t = 0.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         dgs = self._resolve(self.config.dgs, m0)
         self._sp = Setpoints(pf_ref=dict.fromkeys(dgs, self.config.pf))
         self.counters = StepCounters()
         return self._sp
 
     def step(self, m: Measurement) -> ControlAction:
-        """The same references every step."""
+        """The same references every step.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
+        """
         return ControlAction(setpoints=self._sp)
 
 
@@ -674,7 +700,13 @@ class CosPhiP(_LocalLaw):
         return dict(zip(self.config.dgs, self._pf.tolist(), strict=True))
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """The characteristic at the initial measured P."""
+        """The characteristic at the initial measured P.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         self._pick = _Picker(self.config.dgs, "DG")
         self._pn = np.array([self.config.p_rated_mw[d] for d in self.config.dgs])
         self._pf = np.ones(len(self.config.dgs))
@@ -682,7 +714,14 @@ class CosPhiP(_LocalLaw):
         return Setpoints(pf_ref=self._update(m0))
 
     def step(self, m: Measurement) -> ControlAction:
-        """pf references from the P measured now."""
+        """pf references from the P measured now.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
+        """
         return ControlAction(setpoints=Setpoints(pf_ref=self._update(m)))
 
 
@@ -728,7 +767,13 @@ class QU(_LocalLaw):
         return dict(zip(self.config.dgs, (self._q_pu * self._rating).tolist(), strict=True))
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Start the filters from the measured Q; hold it as the first reference."""
+        """Start the filters from the measured Q; hold it as the first reference.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         dgs = self.config.dgs
         self._pick_dg = _Picker(dgs, "DG")
         self._pick_bus = _Picker(tuple(self.config.dg_buses[d] for d in dgs), "bus")
@@ -740,7 +785,14 @@ class QU(_LocalLaw):
         return Setpoints(q_ref_mvar=self._refs())
 
     def step(self, m: Measurement) -> ControlAction:
-        """One filter step towards the curve at the measured terminal voltages."""
+        """One filter step towards the curve at the measured terminal voltages.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
+        """
         a = self.config.filter_coefficient
         v = m.vm_pu[self._pick_bus(m.bus_names)]
         ok = np.isfinite(v)
@@ -802,7 +854,13 @@ class VoltageRelay(_LocalLaw):
         return 0
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Reset the timer; no command at t = 0."""
+        """Reset the timer; no command at t = 0.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         self._pick = _Picker((self.config.bus,), "bus")
         self._pick(m0.bus_names)  # raises KeyError if the bus is not measured
         self._reset()
@@ -810,7 +868,14 @@ class VoltageRelay(_LocalLaw):
         return Setpoints()
 
     def step(self, m: Measurement) -> ControlAction:
-        """Sample the busbar voltage; return a tap command when the delay has run out."""
+        """Sample the busbar voltage; return a tap command when the delay has run out.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
+        """
         t = float(m.t_s)
         if self._last_t_s is not None and t <= self._last_t_s:
             raise ValueError(f"t_s must increase, got {t} after {self._last_t_s}")
@@ -910,11 +975,24 @@ class Combined:
         return out
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Initialise every controller; merge their first setpoints."""
+        """Initialise every controller; merge their first setpoints.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         return merge_setpoints([c.initialise(m0) for c in self.controllers])
 
     def step(self, m: Measurement) -> ControlAction:
-        """Step every controller; merge their setpoints."""
+        """Step every controller; merge their setpoints.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
+        """
         acts = [c.step(m) for c in self.controllers]
         out = ControlAction(setpoints=merge_setpoints(a.setpoints for a in acts))
         for a in reversed(acts):

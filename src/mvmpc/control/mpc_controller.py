@@ -342,7 +342,13 @@ class MPCController:
 
     # ----------------------------------------------------------------- lifecycle
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Fill the MPC's past with the initial steady state (measured inputs of the DGs)."""
+        """Fill the MPC's past with the initial steady state (measured inputs of the DGs).
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         if self._pinned:
             self.mpc.set_input_bounds(*self._base_bounds)
             self._pinned = False
@@ -384,7 +390,14 @@ class MPCController:
         return tap, taps
 
     def step(self, m: Measurement) -> ControlAction:
-        """Measure, solve the QP, apply u(k) as references (and a tap command)."""
+        """Measure, solve the QP, apply u(k) as references (and a tap command).
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
+        """
         self._bounds_for(m)
         fc = None if self._forecast_fn is None else self._forecast_fn(m.t_s)
         res = self.mpc.step(m.vm(self._nodes) - self._v_ref, self._d(m), fc)

@@ -203,7 +203,13 @@ class OFOController:
         return {}
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Start from the DGs' measured reactive power, duals at zero."""
+        """Start from the DGs' measured reactive power, duals at zero.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         self._reset()
         self._relin.reset()
         self.counters = StepCounters()
@@ -214,6 +220,12 @@ class OFOController:
 
     def step(self, m: Measurement) -> ControlAction:
         """One primal-dual step on the measured voltages (module docstring).
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
 
         Raises
         ------

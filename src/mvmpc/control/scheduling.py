@@ -567,7 +567,13 @@ class ScheduledMPCController:
     # ------------------------------------------------------------------ Controller protocol
     def initialise(self, m0: Measurement) -> Setpoints:
         """Choose the operating point nearest to ``m0`` (no hysteresis, no dwell), build its MPC
-        and fill its past with ``m0`` (steady state assumed); reset the OLTC logic."""
+        and fill its past with ``m0`` (steady state assumed); reset the OLTC logic.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         self._reset_state()
         if self.logic is not None:
             self.logic.reset()
@@ -579,6 +585,12 @@ class ScheduledMPCController:
 
     def step(self, m: Measurement) -> ControlAction:
         """Update the schedule from ``m`` (maybe change the model), then one MPC (and OLTC) step.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
 
         Raises
         ------

@@ -254,7 +254,13 @@ class VoltageMPCController:
             self.mpc.set_references(np.array([float(v_ref[n]) for n in self._nodes]))
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Linearise at ``m0`` and start from its DG reactive powers (a steady state)."""
+        """Linearise at ``m0`` and start from its DG reactive powers (a steady state).
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         self._st = _State()
         self.counters = StepCounters()
         self.mpc = None
@@ -272,6 +278,12 @@ class VoltageMPCController:
 
     def step(self, m: Measurement) -> ControlAction:
         """One control step at ``m.t_s`` (see the module docstring).
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
 
         Raises
         ------
