@@ -96,7 +96,15 @@ class GuardConfig:
 
 
 class MeasurementGuard:
-    """Per-channel validation with flags (see the module docstring)."""
+    """Per-channel validation with flags (see the module docstring).
+
+    Parameters
+    ----------
+    n_channels : int
+        Number of measured channels (voltage magnitudes) checked per sample.
+    config : GuardConfig, optional
+        Range (p.u.), stale and moving tolerances; default ``GuardConfig()``.
+    """
 
     def __init__(self, n_channels: int, config: GuardConfig | None = None) -> None:
         self.config = config or GuardConfig()
@@ -111,7 +119,13 @@ class MeasurementGuard:
         self.n_rejected = np.zeros(self.n, dtype=int)
 
     def check(self, v: ArrayLike) -> NDArray[np.int_]:
-        """Flags of the sample ``v`` (shape (n,)); updates the stale history and counters."""
+        """Flags of the sample ``v`` (shape (n,)); updates the stale history and counters.
+
+        Parameters
+        ----------
+        v : array_like, shape (n_channels,)
+            This sample's voltage magnitudes (p.u.); NaN marks a missing value.
+        """
         cfg = self.config
         v = np.asarray(v, dtype=float).reshape(self.n)
         flags = np.full(self.n, OK, dtype=int)
@@ -230,7 +244,15 @@ class SupervisedController:
 
     def set_dg_available(self, dg: str, available: bool) -> None:
         """The communication layer reports the link to ``dg`` lost / back (takes effect at the
-        next step)."""
+        next step).
+
+        Parameters
+        ----------
+        dg : str
+            DG name; a DG that is not manipulated is ignored.
+        available : bool
+            False: its link is lost (its input is pinned); True: back.
+        """
         if dg not in self._manip:
             return  # not a manipulated DG: nothing the MPC sends to it
         (self._unavailable.discard if available else self._unavailable.add)(dg)

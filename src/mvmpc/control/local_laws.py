@@ -308,6 +308,11 @@ def dg_rated_power_mw(net: Any) -> dict[str, float]:
 
     ``net.sgen.p_nominal_mw`` (Table 2 "nominal" in the benchmark) when present, else
     ``sn_mva`` times the benchmark's rated power factor (``assumptions.toml [dgs]``).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network; its DGs are the rows of ``net.sgen`` (by ``name``).
     """
     if "p_nominal_mw" in net.sgen:
         return {str(r["name"]): float(r["p_nominal_mw"]) for _, r in net.sgen.iterrows()}
@@ -681,14 +686,36 @@ class CosPhiP(_LocalLaw):
     def for_net(cls, net: Any, *, dgs: Sequence[str] | None = None,
                 curve: CosPhiCurve = COSPHI_P_STANDARD, name: str = "cosphi_p",
                 sampling_time_s: float = DEFAULT_SAMPLING_TIME_S) -> CosPhiP:
-        """The law with the rated powers of ``net``'s DGs (:func:`dg_rated_power_mw`)."""
+        """The law with the rated powers of ``net``'s DGs (:func:`dg_rated_power_mw`).
+
+        Parameters
+        ----------
+        net : pandapowerNet
+            The network; its DGs are the rows of ``net.sgen`` (by ``name``).
+        dgs : sequence of str, optional
+            DGs that follow the law; None: every DG of ``net``.
+        curve : CosPhiCurve, default :data:`COSPHI_P_STANDARD`
+            cos phi(P) characteristic (P in p.u. of ``Pn``, absorbing pf).
+        name : str, default ``"cosphi_p"``
+            The controller's name.
+        sampling_time_s : float, default 2.0
+            Sampling time (s) of the law.
+        """
         cfg = CosPhiPConfig(p_rated_mw=dg_rated_power_mw(net), curve=curve,
                             dgs=None if dgs is None else tuple(dgs),
                             sampling_time_s=sampling_time_s)
         return cls(cfg, name=name)
 
     def power_factor(self, dg: str, p_mw: float) -> float:
-        """The characteristic's pf (absorbing) for ``dg`` at active power ``p_mw`` (MW)."""
+        """The characteristic's pf (absorbing) for ``dg`` at active power ``p_mw`` (MW).
+
+        Parameters
+        ----------
+        dg : str
+            DG name (a key of ``config.p_rated_mw``).
+        p_mw : float
+            Its active power (MW, generation > 0; a negative value counts as 0).
+        """
         return self.config.curve(max(float(p_mw), 0.0) / self.config.p_rated_mw[dg])
 
     def _update(self, m: Measurement) -> dict[str, float]:
@@ -752,7 +779,26 @@ class QU(_LocalLaw):
                 dgs: Sequence[str] | None = None, response_time_s: float = 5.0,
                 response_fraction: float = 0.9, name: str | None = None,
                 sampling_time_s: float = DEFAULT_SAMPLING_TIME_S) -> QU:
-        """The law with the terminal buses and ratings of ``net``'s DGs (:func:`dg_terminals`)."""
+        """The law with the terminal buses and ratings of ``net``'s DGs (:func:`dg_terminals`).
+
+        Parameters
+        ----------
+        net : pandapowerNet
+            The network; its DGs are the rows of ``net.sgen`` (by ``name``).
+        curve : QUCurve, default :data:`QU_IEEE1547_CAT_B`
+            Q(V) characteristic (V in p.u., Q in p.u. of rating, + injected).
+        dgs : sequence of str, optional
+            DGs that follow the law; None: every DG of ``net``.
+        response_time_s : float, default 5.0
+            Open-loop response time (s, >= 0) to ``response_fraction`` of a step; 0 disables the
+            filter.
+        response_fraction : float, default 0.9
+            In (0, 1); 0.9 is IEEE 1547-2018's definition.
+        name : str, optional
+            The controller's name (default: the class default).
+        sampling_time_s : float, default 2.0
+            Sampling time (s) of the law.
+        """
         buses, ratings = dg_terminals(net)
         cfg = QUConfig(dg_buses=buses, rating_mva=ratings, curve=curve,
                        response_time_s=response_time_s, response_fraction=response_fraction,
@@ -760,7 +806,13 @@ class QU(_LocalLaw):
         return cls(cfg, name=name)
 
     def target_pu(self, v_pu: float) -> float:
-        """The curve's (unfiltered) Q at terminal voltage ``v_pu``, p.u. of rating, + injected."""
+        """The curve's (unfiltered) Q at terminal voltage ``v_pu``, p.u. of rating, + injected.
+
+        Parameters
+        ----------
+        v_pu : float
+            Terminal voltage magnitude (p.u.).
+        """
         return self.config.curve(v_pu)
 
     def _refs(self) -> dict[str, float]:
@@ -843,7 +895,13 @@ class VoltageRelay(_LocalLaw):
         return self._direction
 
     def condition(self, v_pu: float) -> int:
-        """``+1`` above the band (lower the voltage), ``-1`` below it, ``0`` inside (or NaN)."""
+        """``+1`` above the band (lower the voltage), ``-1`` below it, ``0`` inside (or NaN).
+
+        Parameters
+        ----------
+        v_pu : float
+            Measured busbar voltage (p.u.); NaN gives 0.
+        """
         if not math.isfinite(v_pu):
             return 0
         err = v_pu - self.config.vreg_pu
@@ -910,6 +968,11 @@ def merge_setpoints(parts: Iterable[Setpoints]) -> Setpoints:
     A DG's reactive reference is either a power factor or a Q value: a later ``pf_ref`` for a DG
     removes an earlier ``q_ref_mvar`` for it and vice versa (inside one :class:`Setpoints` the Q
     reference wins, as in the plant).
+
+    Parameters
+    ----------
+    parts : iterable of Setpoints
+        The setpoints to merge, earliest first.
     """
     pf: dict[str, float] = {}
     q: dict[str, float] = {}

@@ -1151,7 +1151,19 @@ class ImpulseResponseMPC:
         d_meas: ArrayLike | None = None,
         forecast: ArrayLike | None = None,
     ) -> FloatArray:
-        """``Y = Psi U + F`` for a given plan ``U`` of shape (Nu, nu); returns shape (N, ny)."""
+        """``Y = Psi U + F`` for a given plan ``U`` of shape (Nu, nu); returns shape (N, ny).
+
+        Parameters
+        ----------
+        U : array_like, shape (Nu, nu)
+            Input plan (deviation from the operating point, the model's input units).
+        y_meas : array_like, shape (ny,)
+            Output deviation ``V(k) - v_ref`` (p.u.).
+        d_meas : array_like, shape (nd,), optional
+            Measured disturbance ``d(k)`` (required if nd > 0).
+        forecast : array_like, shape (N, nd), optional
+            ``d(k+1), ..., d(k+N)``; default ``d(k)`` held (see :meth:`free_response`).
+        """
         Uv = np.asarray(U, dtype=float).reshape(self._nU)
         F = self.free_response(y_meas, d_meas, forecast).ravel()
         return (self._Psi @ Uv + F).reshape(self.N, self.ny)

@@ -51,6 +51,15 @@ def config_for_setup(cfg: MPCConfig | None, setup: ControlSetup, *,
     A field of ``cfg`` left at its :class:`MPCConfig` default takes the set-up's value; a field
     set to another value must agree with the set-up. A per-output band (tuple) is kept as given.
 
+    Parameters
+    ----------
+    cfg : MPCConfig or None
+        The MPC settings; None: the defaults.
+    setup : ControlSetup
+        The control set-up (voltage band in p.u., horizons, pf bounds).
+    pf_inputs : bool, default True
+        Also take the power-factor bounds (for power-factor inputs).
+
     Raises
     ------
     ValueError
@@ -78,7 +87,13 @@ ForecastFn = Callable[[float], ArrayLike]
 
 
 def disturbance_channels(names: Sequence[str]) -> list[tuple[str, str]]:
-    """Parse model disturbance names ``p_mw:<DG>`` / ``q_mvar:<DG>`` into (kind, DG) pairs."""
+    """Parse model disturbance names ``p_mw:<DG>`` / ``q_mvar:<DG>`` into (kind, DG) pairs.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Disturbance names ``p_mw:<DG>`` (MW) or ``q_mvar:<DG>`` (Mvar, + injected).
+    """
     out = []
     for n in names:
         kind, _, dg = n.partition(":")
@@ -250,6 +265,13 @@ class MPCController:
         ``Q / S_rated``; the last applied value if that is not finite), through
         :meth:`ImpulseResponseMPC.set_input_bounds`; the other DGs are optimised knowing it
         does not move.  Back available, its bounds are the normal ones from the next step.
+
+        Parameters
+        ----------
+        dg : str
+            A manipulated DG (KeyError otherwise).
+        available : bool
+            False: pin its input at the measured value; True: optimise it again.
         """
         if dg not in self._manip:
             raise KeyError(f"{dg!r} is not a manipulated DG; manipulated: {self._manip}")
@@ -546,6 +568,11 @@ class QModeMPCController(MPCController):
         """``q_cap`` (p.u.) of the manipulated DGs at active powers ``p_mw`` (their order).
 
         ``sqrt(max(0, 1 - (P/S)^2))``, then ``min(., q_max_pu)``.
+
+        Parameters
+        ----------
+        p_mw : array_like, shape (nu,)
+            Measured active powers (MW, finite) of the manipulated DGs, in their order.
         """
         ratio = np.asarray(p_mw, dtype=float) / self._s_rated
         if not np.all(np.isfinite(ratio)):

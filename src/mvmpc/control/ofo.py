@@ -250,6 +250,19 @@ def ofo_static_optimum(y0: np.ndarray, H: np.ndarray, q_lo: np.ndarray, q_hi: np
     """The optimum of OFO's static problem for the linear network ``y = y0 + H q``, solved
     directly (a QP in ``q`` and the operating-band excursions), for checking OFO's fixed point.
 
+    Parameters
+    ----------
+    y0 : ndarray, shape (ny,)
+        Voltages (p.u.) at ``q = 0``.
+    H : ndarray, shape (ny, nu)
+        Sensitivity of the voltages (p.u.) to the reactive powers (p.u. of rating, + injected).
+    setup : ControlSetup
+        The control set-up (voltage band, p.u.).
+    config : OFOConfig, optional
+        OFO's costs and operating band; default ``OFOConfig()``.
+    q_lo, q_hi : ndarray, shape (nu,)
+        Bounds of the reactive powers (p.u. of rating, + injected).
+
     Returns
     -------
     ndarray

@@ -249,6 +249,13 @@ class SlackOLTCLogic(_DwellTimedLogic):
 
         Returns ``+1`` (lower the voltage) if ``eps2 - eps1 > threshold``, ``-1`` (raise it) if
         ``eps2 - eps1 < -threshold``, else ``0``.
+
+        Parameters
+        ----------
+        eps1 : float
+            The MPC's lower-band slack (p.u., >= 0: how far below ``v_min`` it plans).
+        eps2 : float
+            The upper-band slack (p.u., >= 0: how far above ``v_max``).
         """
         delta = float(eps2) - float(eps1)
         if delta > self.config.threshold_pu:

@@ -91,6 +91,11 @@ class MeasuredPoint:
     def voltages(self, m: Measurement) -> FloatArray:
         """Controlled-node voltages (p.u.), finite.
 
+        Parameters
+        ----------
+        m : Measurement
+            The measurement; it must report every controlled node's voltage (p.u.).
+
         Raises
         ------
         KeyError
@@ -110,6 +115,11 @@ class MeasuredPoint:
     def dg_powers(self, m: Measurement) -> tuple[FloatArray, FloatArray]:
         """Every DG's (P in MW, Q in Mvar, + injected), in the network's order; a DG the
         measurement does not report keeps the net's value (it is not controlled here).
+
+        Parameters
+        ----------
+        m : Measurement
+            The measurement (P in MW, Q in Mvar, + injected).
 
         Raises
         ------
@@ -184,7 +194,19 @@ class Relinearisation:
 
     def due(self, t_s: float, p_mw: FloatArray, q_mvar: FloatArray,
             tap_pos: int | Mapping[str, int] | None) -> bool:
-        """Whether the operating point has moved since the last linearisation."""
+        """Whether the operating point has moved since the last linearisation.
+
+        Parameters
+        ----------
+        t_s : float
+            Current time (s).
+        tap_pos : int or mapping of str to int or None
+            Measured tap position(s): one position (the first OLTC's), every OLTC's by name, or None
+            (not reported).
+        p_mw, q_mvar : ndarray
+            Every DG's measured active (MW) and reactive (Mvar, + injected) power, in the network's
+            order.
+        """
         if self._p is None or self._q is None or self._taps(tap_pos) != self._tap:
             return True
         if t_s - self._t >= self.policy.period_s - 1e-9:
@@ -195,7 +217,18 @@ class Relinearisation:
     def update(self, t_s: float, p_mw: FloatArray, q_mvar: FloatArray,
                tap_pos: int | Mapping[str, int] | None) -> VoltageSensitivities:
         """Linearise at the measured point now (``tap_pos``: one position, the first OLTC's,
-        or every OLTC's by name: :func:`measured_taps`)."""
+        or every OLTC's by name: :func:`measured_taps`).
+
+        Parameters
+        ----------
+        t_s : float
+            Current time (s).
+        tap_pos : int or mapping of str to int or None
+            Measured tap position(s), as in :meth:`due`.
+        p_mw, q_mvar : ndarray
+            Every DG's measured active (MW) and reactive (Mvar, + injected) power, in the network's
+            order.
+        """
         tap = self._taps(tap_pos)
         self.sens = self.network.at(p_mw, q_mvar, tap=tap, load_scale=self.policy.load_scale,
                                     with_tap=self.with_tap)

@@ -223,7 +223,13 @@ class OPFResult:
 
 
 def mv_bus_mask(net: pp.pandapowerNet) -> np.ndarray:
-    """Boolean mask over ``net.bus`` of the MV buses (nominal voltage in (1, 36] kV)."""
+    """Boolean mask over ``net.bus`` of the MV buses (nominal voltage in (1, 36] kV).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    """
     vn = net.bus.vn_kv.to_numpy(dtype=float)
     return (vn > MV_KV_RANGE[0]) & (vn <= MV_KV_RANGE[1])
 

@@ -98,7 +98,13 @@ class QPProblem:
         return np.vstack([np.eye(self.n_simple, n), self.A])
 
     def objective(self, x: ArrayLike) -> float:
-        """``0.5 x' H x + f' x``."""
+        """``0.5 x' H x + f' x``.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+            The point.
+        """
         xv = np.asarray(x, dtype=float)
         return float(0.5 * xv @ self.H @ xv + self.f @ xv)
 
@@ -312,6 +318,11 @@ class DAQPSolver:
         """Replace the general constraints' matrix (same shape), keeping ``H``, the vectors and
         DAQP's working set: cheaper than a new set-up (DAQP refreshes only ``A R^-1``).
 
+        Parameters
+        ----------
+        A : array_like, shape (m - n_simple, n)
+            The new general-constraint matrix, finite, same shape as before.
+
         Raises
         ------
         ValueError
@@ -337,6 +348,13 @@ class DAQPSolver:
 
         Failures (non-finite ``f``, crossed bounds) do not raise: they are reported by the next
         :meth:`solve` as a failed :class:`QPResult`, so a control loop never crashes here.
+
+        Parameters
+        ----------
+        f : array_like, shape (n,), optional
+            New linear cost; None keeps it.
+        blower, bupper : array_like, shape (m,), optional
+            New lower and upper constraint bounds; None keeps them.
         """
         if f is not None and f is not self._f:
             self._f[:] = f

@@ -141,6 +141,19 @@ def dg_commands(names: tuple[str, ...] | list[str], q_pu: ArrayLike, p_mw: Array
                 ) -> tuple[dict[str, float], dict[str, float]]:
     """The references that deliver reactive powers ``q_pu`` (p.u. of rating) at measured ``p_mw``.
 
+    Parameters
+    ----------
+    names : sequence of str
+        DG names, in the order of the arrays.
+    q_pu : array_like
+        Reactive-power decisions (p.u. of rating, + injected, < 0 absorbing).
+    p_mw : array_like
+        Measured active powers (MW; the magnitude is used).
+    s_rated_mva : array_like
+        Ratings (MVA).
+    p_min_pu : float, default :data:`P_MIN_PU`
+        Below ``p_min_pu S_rated`` the reference is a Q value, not a power factor.
+
     Returns
     -------
     pf_ref, q_ref_mvar : dict of str to float

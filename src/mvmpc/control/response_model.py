@@ -92,7 +92,19 @@ class DGDynamics:
     def synchronous(cls, dg_names: Sequence[str], s_rated_mva: ArrayLike, *,
                     tau_s: float | ArrayLike = 2.0, x_transient_pu: float | ArrayLike = 0.30,
                     ) -> DGDynamics:
-        """Synchronous DGs: ``dq_dv = S_rated / X'd`` (at 1 p.u. voltage)."""
+        """Synchronous DGs: ``dq_dv = S_rated / X'd`` (at 1 p.u. voltage).
+
+        Parameters
+        ----------
+        dg_names : sequence of str
+            Every DG of the network, in the network's order.
+        s_rated_mva : array_like
+            Ratings (MVA, > 0).
+        tau_s : float or array_like, default 2.0
+            Time constant (s) of each DG's reactive-power loop.
+        x_transient_pu : float or array_like, default 0.30
+            Transient reactance ``X'd`` (p.u. of the DG's own rating, > 0).
+        """
         s = np.asarray(s_rated_mva, dtype=float)
         x = np.broadcast_to(np.asarray(x_transient_pu, dtype=float), s.shape)
         if np.any(x <= 0) or not np.all(np.isfinite(x)):
@@ -166,7 +178,13 @@ class ReactiveResponseModel:
     def half_grid(self, n_half: int) -> FloatArray:
         """``out[k]`` = the step response at ``t = k T / 2``, ``k = 0 .. n_half - 1`` (settled
         beyond ``M``), shape (n_half, ny, nu): every value :meth:`at` can give, for
-        vectorised look-ups."""
+        vectorised look-ups.
+
+        Parameters
+        ----------
+        n_half : int
+            Number of half-sample times, from t = 0.
+        """
         M = self.M
         out = np.empty((max(n_half, 2 * M + 1), *self.step.shape[1:]))
         out[0:2 * M + 1:2] = self.step
@@ -176,7 +194,13 @@ class ReactiveResponseModel:
 
     def at(self, t_samples: ArrayLike) -> FloatArray:
         """Step response at times ``t_samples`` (in samples, multiples of 1/2; <= 0 gives 0,
-        beyond M the settled value), shape (len(t), ny, nu)."""
+        beyond M the settled value), shape (len(t), ny, nu).
+
+        Parameters
+        ----------
+        t_samples : array_like
+            Times in samples (multiples of 1/2).
+        """
         t = np.atleast_1d(np.asarray(t_samples, dtype=float))
         twice = np.round(2.0 * t).astype(np.int64)
         if np.any(np.abs(2.0 * t - twice) > 1e-9):
@@ -261,6 +285,11 @@ class ReactiveResponseModel:
     def from_impulse_response(cls, model: Any) -> ReactiveResponseModel:
         """From an identified impulse-response model with inputs ``q_ref:<DG>`` (p.u. of the
         rating): ``step[k] = g_1 + ... + g_k``, half samples interpolated linearly.
+
+        Parameters
+        ----------
+        model : ImpulseResponseModel
+            Identified model with inputs ``q_ref:<DG>`` (p.u. of rating) and voltage outputs (p.u.).
 
         Raises
         ------

@@ -463,6 +463,11 @@ class ScheduledMPCController:
     def operating_point_vector(self, m: Measurement) -> NDArray[np.float64]:
         """Measured ``P / S_rated`` (p.u.) of the scheduling DGs, in ``scheduling_dgs`` order.
 
+        Parameters
+        ----------
+        m : Measurement
+            The measurement; it must report every scheduling DG's active power (MW).
+
         Raises
         ------
         KeyError
@@ -478,7 +483,13 @@ class ScheduledMPCController:
 
     def distances_to(self, m: Measurement) -> dict[str, float]:
         """Euclidean distance (p.u. of rating) of the measured ``P / S_rated`` to each operating
-        point's."""
+        point's.
+
+        Parameters
+        ----------
+        m : Measurement
+            The measurement; it must report every scheduling DG's active power (MW).
+        """
         d = np.linalg.norm(self._x_op - self.operating_point_vector(m)[None, :], axis=1)
         return dict(zip(self.operating_points, map(float, d), strict=True))
 
@@ -541,6 +552,14 @@ class ScheduledMPCController:
         From now on every model in use, the current one and those chosen later, tracks these
         references instead of its operating point's own; None keeps that part (the override
         given before, or the operating point's references).
+
+        Parameters
+        ----------
+        v_ref : mapping of str to float, optional
+            Voltage references (p.u.) of (at least) every controlled node; None keeps the current
+            ones.
+        pf_ref : mapping of str to float, optional
+            Power-factor references of (at least) every manipulated DG; None keeps the current ones.
 
         Raises
         ------

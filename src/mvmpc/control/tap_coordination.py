@@ -149,7 +149,13 @@ class TapCoordinator:
         return None if self.config.busbar is None else self.config.busbar.bus
 
     def reset(self, m0: Measurement | None = None) -> None:
-        """Forget timers and pending commands (``m0`` initialises the busbar rule)."""
+        """Forget timers and pending commands (``m0`` initialises the busbar rule).
+
+        Parameters
+        ----------
+        m0 : Measurement or None
+            The first measurement (t = 0); it initialises the busbar rule. None: no busbar state.
+        """
         self._slack_dir = 0
         self._slack_since: float | None = None
         self.pending: tuple[float, int] | None = None

@@ -304,7 +304,13 @@ class VoltageMPC:
 
     def set_band(self, v_min_pu: ArrayLike, v_max_pu: ArrayLike) -> None:
         """The band (p.u.), scalar or per node; the tightened band is ``[v_min + margin,
-        v_max - margin]`` (it must stay non-empty)."""
+        v_max - margin]`` (it must stay non-empty).
+
+        Parameters
+        ----------
+        v_min_pu, v_max_pu : array_like
+            Lower and upper voltage limits (p.u.), scalar or one per node.
+        """
         lo = np.broadcast_to(np.asarray(v_min_pu, dtype=float), (self.ny,)).copy()
         hi = np.broadcast_to(np.asarray(v_max_pu, dtype=float), (self.ny,)).copy()
         m = self.config.margin_pu
@@ -326,7 +332,13 @@ class VoltageMPC:
 
     def set_operating_band(self, c_min_pu: ArrayLike, c_max_pu: ArrayLike) -> None:
         """The operating band of the next steps (p.u., per node), e.g. the band less each
-        node's reserve for a credible disturbance; its cost ``q_comfort`` is unchanged."""
+        node's reserve for a credible disturbance; its cost ``q_comfort`` is unchanged.
+
+        Parameters
+        ----------
+        c_min_pu, c_max_pu : array_like
+            Lower and upper operating limits (p.u.), scalar or one per node.
+        """
         self._c_min = np.broadcast_to(np.asarray(c_min_pu, dtype=float), (self.ny,)).copy()
         self._c_max = np.broadcast_to(np.asarray(c_max_pu, dtype=float), (self.ny,)).copy()
 
@@ -358,7 +370,13 @@ class VoltageMPC:
         return self._c_min.copy(), self._c_max.copy()
 
     def set_references(self, v_ref_pu: ArrayLike) -> None:
-        """New voltage references (p.u.), clipped into the tightened band."""
+        """New voltage references (p.u.), clipped into the tightened band.
+
+        Parameters
+        ----------
+        v_ref_pu : array_like
+            Voltage references (p.u.), scalar or one per node.
+        """
         self._v_ref = np.clip(self._ref_vector(v_ref_pu), self._y_min, self._y_max)
 
     @property
@@ -378,6 +396,11 @@ class VoltageMPC:
         set and take the new constraint matrix (a new set-up only if the costs changed). About
         a millisecond at the benchmark's size: call it when the operating point has moved, not
         every step.
+
+        Parameters
+        ----------
+        model : ReactiveResponseModel
+            The new model, with the same outputs and inputs.
         """
         if (len(model.output_names), len(model.input_names)) != (self.ny, self.nu):
             raise ValueError("a new model must have the same outputs and inputs")
@@ -538,7 +561,13 @@ class VoltageMPC:
 
     # ------------------------------------------------------------------ lifecycle
     def initialise(self, u0: ArrayLike) -> None:
-        """Start from a steady state with inputs ``u0`` (p.u. of rating): no move pending."""
+        """Start from a steady state with inputs ``u0`` (p.u. of rating): no move pending.
+
+        Parameters
+        ----------
+        u0 : array_like, shape (nu,)
+            Steady-state inputs (reactive power, p.u. of rating, + injected), finite.
+        """
         u = np.asarray(u0, dtype=float)
         if u.shape != (self.nu,) or not np.all(np.isfinite(u)):
             raise ValueError(f"u0 must be {self.nu} finite values")
@@ -552,7 +581,15 @@ class VoltageMPC:
         return self._u_prev.copy()
 
     def free_response(self, y_meas: ArrayLike, offset: ArrayLike | None = None) -> FloatArray:
-        """Predicted outputs (R, ny) if the input stayed at :attr:`u_prev` (p.u.)."""
+        """Predicted outputs (R, ny) if the input stayed at :attr:`u_prev` (p.u.).
+
+        Parameters
+        ----------
+        y_meas : array_like, shape (ny,)
+            Measured voltages (p.u.).
+        offset : array_like, shape (R, ny), optional
+            Added to the prediction (p.u.), e.g. a forecast disturbance's effect.
+        """
         F = np.empty(self._nY)
         self._free_into(F, np.asarray(y_meas, dtype=float), offset)
         return F.reshape(self._R, self.ny)
@@ -649,7 +686,13 @@ class VoltageMPC:
                               solve_time_s=res.solve_time_s)
 
     def record_applied(self, u_applied: ArrayLike) -> None:
-        """Replace the last applied input (e.g. a supervisor overrode the decision)."""
+        """Replace the last applied input (e.g. a supervisor overrode the decision).
+
+        Parameters
+        ----------
+        u_applied : array_like, shape (nu,)
+            The input actually applied (p.u. of rating, + injected), finite.
+        """
         u = np.asarray(u_applied, dtype=float)
         if u.shape != (self.nu,) or not np.all(np.isfinite(u)):
             raise ValueError("u_applied must be finite, one value per input")

@@ -243,7 +243,13 @@ class VoltageMPCController:
         return dict(zip(self._nodes, map(float, self.mpc.v_ref), strict=True))
 
     def set_references(self, v_ref: Mapping[str, float] | None = None) -> None:
-        """New OPF voltage references (p.u.) of (at least) the controlled nodes."""
+        """New OPF voltage references (p.u.) of (at least) the controlled nodes.
+
+        Parameters
+        ----------
+        v_ref : mapping of str to float, optional
+            Voltage references (p.u.) of (at least) the controlled nodes; None: no change.
+        """
         if v_ref is None:
             return
         missing = [n for n in self._nodes if n not in v_ref]

@@ -134,7 +134,13 @@ class FaultyChannel:
         return out
 
     def measure(self, m: Measurement) -> Measurement:
-        """What the controller receives of the true measurement ``m``."""
+        """What the controller receives of the true measurement ``m``.
+
+        Parameters
+        ----------
+        m : Measurement
+            The plant's true measurement (voltages p.u., P MW, Q Mvar with + injected).
+        """
         vm = np.array(m.vm_pu, dtype=float)
         p, q = m.p_mw, m.q_mvar
         pos = {b: i for i, b in enumerate(m.bus_names)}

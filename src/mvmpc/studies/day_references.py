@@ -125,14 +125,27 @@ class FollowDayReferences:
         self._next_s = (math.floor(t_s / self.update_s + 1e-9) + 1) * self.update_s
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Initialise the inner controller, then give it the references of ``m0.t_s``."""
+        """Initialise the inner controller, then give it the references of ``m0.t_s``.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         sp = self.inner.initialise(m0)
         self.n_updates = 0
         self._update(m0.t_s)
         return sp
 
     def step(self, m: Measurement) -> ControlAction:
-        """Update the references if due, then one step of the inner controller."""
+        """Update the references if due, then one step of the inner controller.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
+        """
         if m.t_s >= self._next_s - 1e-9:
             self._update(m.t_s)
         return self.inner.step(m)
