@@ -44,6 +44,11 @@ def net_fingerprint(net: pp.pandapowerNet) -> str:
     Two nets have the same fingerprint when every input table has the same columns, dtypes,
     index and values and every scalar entry the same ``repr``. A difference anywhere gives a
     different fingerprint (up to a sha256 / 64-bit-per-row hash collision).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
     """
     h = hashlib.sha256()
     for key in sorted(k for k in net.keys() if not k.startswith(("_", "res_"))):
@@ -67,6 +72,13 @@ class ByContent:
     ``obj`` is only there so that the cached function can compute its value on a miss; the
     function drops it afterwards (:meth:`release`) so that the cache keeps no reference to the
     caller's object.
+
+    Parameters
+    ----------
+    obj : object
+        The object the key stands for (dropped by :meth:`release`).
+    fingerprint : str
+        Its content fingerprint (e.g. :func:`net_fingerprint`).
     """
 
     __slots__ = ("fingerprint", "obj")
@@ -107,6 +119,11 @@ def _arrays_of(key: ByContent) -> NetworkArrays:
 
 def shared_network_arrays(net: pp.pandapowerNet) -> NetworkArrays:
     """:func:`~mvmpc.network.arrays.network_arrays` of ``net``, cached by its content.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network (not modified).
 
     Returns
     -------

@@ -132,6 +132,21 @@ def choose_dgs(effects: DGEffects, effect: np.ndarray, among: Sequence[str], *,
     ``effects.dgs``), with a reason for every DG of ``among``.
 
     ``what`` names the effect in the reasons ("reactive range", "active power").
+
+    Parameters
+    ----------
+    effects : DGEffects
+        Effects of every DG on the candidate buses (:func:`dg_effects`).
+    effect : ndarray, shape (n_buses, n_dgs)
+        The effect that votes (``effects.e_q`` or ``effects.e_p``, p.u.).
+    among : sequence of str
+        The DGs that may be chosen.
+    what : str
+        Names the effect in the reasons ("reactive range", "active power").
+    at_least_one : bool, default False
+        Choose one DG of ``among`` even if none is voted.
+    cap : int, default :data:`MAX_CHOSEN`
+        At most this many DGs are chosen.
     """
     col = {d: j for j, d in enumerate(effects.dgs)}
     idx = [col[d] for d in among]

@@ -64,6 +64,11 @@ _RULE_TEXT = {">0": "must be finite and > 0", ">=0": "must be finite and >= 0",
 class NetworkFileError(ValueError):
     """A network file cannot be used; the message names the file, the element and the field.
 
+    Parameters
+    ----------
+    message : str
+        The error message.
+
     Attributes
     ----------
     path : str

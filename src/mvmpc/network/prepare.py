@@ -258,6 +258,15 @@ def _check_slack(net: Any, label: str, base_label: str) -> None:
 def study_case_factors(net: Any, case: str, label: str) -> dict[str, Any]:
     """The factors of SimBench study case ``case`` for ``net`` (step 2's rule).
 
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network, with ``net.loadcases``.
+    case : str
+        The SimBench study case.
+    label : str
+        How messages name the net (e.g. its file).
+
     Returns
     -------
     dict
@@ -288,7 +297,17 @@ def study_case_factors(net: Any, case: str, label: str) -> dict[str, Any]:
 
 
 def apply_study_case(net: Any, case: str, label: str) -> PreparationStep:
-    """Apply study case ``case`` of ``net.loadcases`` to ``net`` in place (step 2)."""
+    """Apply study case ``case`` of ``net.loadcases`` to ``net`` in place (step 2).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        Modified in place.
+    case : str
+        The SimBench study case, a row of ``net.loadcases``.
+    label : str
+        How messages name the net (e.g. its file).
+    """
     f = study_case_factors(net, case, label)
     net.load["p_mw"] = net.load.p_mw.astype(float) * f["load_p"]
     net.load["q_mvar"] = net.load.q_mvar.astype(float) * f["load_q"]
@@ -588,6 +607,13 @@ def _phase_shift(net: Any) -> PreparationStep | None:
 # ------------------------------------------------------------------------ 10. islands
 def check_connected(net: Any, label: str) -> None:
     """Step 10: every in-service bus connected to an external grid (run after validation).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    label : str
+        How messages name the net (e.g. its file).
 
     Raises
     ------

@@ -225,14 +225,26 @@ class VoltageSensitivities:
         object.__setattr__(self, "_rows", {b: i for i, b in enumerate(self.bus_names)})
 
     def rows(self, buses: Sequence[str]) -> NDArray[np.int64]:
-        """Row positions of ``buses``; KeyError naming the first unknown one."""
+        """Row positions of ``buses``; KeyError naming the first unknown one.
+
+        Parameters
+        ----------
+        buses : sequence of str
+            Bus names.
+        """
         try:
             return np.array([self._rows[b] for b in buses], dtype=np.int64)
         except KeyError as exc:
             raise KeyError(f"bus {exc.args[0]!r} is not in the network") from None
 
     def columns(self, dgs: Sequence[str]) -> NDArray[np.int64]:
-        """Column positions of ``dgs``; KeyError naming the first unknown one."""
+        """Column positions of ``dgs``; KeyError naming the first unknown one.
+
+        Parameters
+        ----------
+        dgs : sequence of str
+            DG names.
+        """
         pos = {d: j for j, d in enumerate(self.dg_names)}
         try:
             return np.array([pos[d] for d in dgs], dtype=np.int64)
@@ -344,6 +356,18 @@ class NetworkLinearisation:
         ``q_mvar`` (MW / Mvar injected, :attr:`dg_names` order; default the net's values),
         the loads at ``load_scale`` times the net's and the OLTCs at ``tap`` (the first
         OLTC's position, or a position per OLTC name; the others at the net's).
+
+        Parameters
+        ----------
+        p_mw, q_mvar : array_like, shape (ndg,), optional
+            DG active / reactive power (MW / Mvar injected, :attr:`dg_names` order); default the
+            net's values.
+        tap : int or mapping of str to int, optional
+            OLTC position(s): the first OLTC's, or one per OLTC name; default the net's.
+        load_scale : float, default 1.0
+            Loads at this multiple (>= 0) of the net's values.
+        v0 : array_like of complex, optional
+            Starting voltages (p.u.) of the power flow; default the solver's.
 
         Raises
         ------

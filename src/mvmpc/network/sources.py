@@ -105,6 +105,11 @@ class NetSpec:
 def parse_net_spec(text: str | os.PathLike[str]) -> NetSpec:
     """Parse a ``--net`` argument (syntax: module docstring).
 
+    Parameters
+    ----------
+    text : str or path-like
+        The ``--net`` argument.
+
     Raises
     ------
     NetworkFileError

@@ -25,7 +25,13 @@ MV_KV_RANGE = (1.0, 36.0)
 
 def closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
     """(lines, transformers) in service and not opened by a switch, as (from, to) bus pairs
-    (transformers as (hv, lv))."""
+    (transformers as (hv, lv)).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    """
     sw = net.switch if "switch" in net and len(net.switch) else None
 
     def opened(et: str, element: int) -> bool:
@@ -50,6 +56,13 @@ def closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[
 
 
 def mv_buses(net: pp.pandapowerNet) -> set[int]:
+    """Indices of the MV buses (nominal voltage in (1, 36] kV).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    """
     vn = net.bus.vn_kv.astype(float)
     return set(net.bus.index[(vn > MV_KV_RANGE[0]) & (vn <= MV_KV_RANGE[1])].tolist())
 
@@ -61,6 +74,11 @@ def feeder_ends(net: pp.pandapowerNet) -> list[int]:
     and transformers not opened by a switch plus the closed bus-bus switches, between two MV
     buses. A feeder end is an MV bus with exactly one MV neighbour that is neither the slack bus
     nor fed by a transformer from a higher voltage (that is a feeder's root, not its end).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
 
     Returns
     -------
@@ -89,6 +107,13 @@ def supplied_buses(net: pp.pandapowerNet, trafos: Sequence[int]) -> dict[int, se
     a switch and closed bus-bus switches, without the transformers fed from an external grid
     and without the external grids' buses: the part its MV side is in (its substation's
     feeders). Two transformers whose MV sides meet share one part.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    trafos : sequence of int
+        Indices of HV/MV transformers (``net.trafo``).
     """
     lines, trafo_edges = closed_branches(net)
     slack = {int(b) for b in net.ext_grid.bus}
@@ -115,7 +140,13 @@ def supplied_buses(net: pp.pandapowerNet, trafos: Sequence[int]) -> dict[int, se
 
 
 def oltc_candidates(net: pp.pandapowerNet) -> list[int]:
-    """Transformers fed from a slack bus (HV side at an external grid), in service, closed."""
+    """Transformers fed from a slack bus (HV side at an external grid), in service, closed.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    """
     slack = {int(b) for b in net.ext_grid.bus}
     _, trafos = closed_branches(net)
     closed = set(trafos)
@@ -127,7 +158,13 @@ def oltc_candidates(net: pp.pandapowerNet) -> list[int]:
 
 def network_parts(net: pp.pandapowerNet) -> dict[str, int]:
     """The part of the net (numbered from 0, table order of the first bus) every bus belongs to
-    once the external grids' buses are taken out: one part per substation's feeders."""
+    once the external grids' buses are taken out: one part per substation's feeders.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    """
     slack = {int(b) for b in net.ext_grid.bus}
     lines, trafos = closed_branches(net)
     nbr: dict[int, set[int]] = {}

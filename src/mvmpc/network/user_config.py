@@ -332,6 +332,13 @@ def read_net(path: str | os.PathLike[str], *, rating_power_factor: float = DEFAU
              ) -> tuple[pp.pandapowerNet, list[str]]:
     """:func:`read_net_source` as ``(net, filled)``: the prepared net and the DGs rated.
 
+    Parameters
+    ----------
+    path : str or path-like
+        The network file (or ``--net`` argument).
+    rating_power_factor : float, default :data:`DEFAULT_RATING_PF`
+        An sgen with a missing ``sn_mva`` is rated ``|p_mw| * scaling / rating_power_factor`` (MVA).
+
     Raises
     ------
     NetworkFileError
@@ -374,6 +381,15 @@ def auto_manipulated_dgs(net: pp.pandapowerNet, dgs: Sequence[str],
     The one place the automatic choice is made (:func:`auto_dg_roles`, the rule in
     :mod:`mvmpc.network.dg_choice`): by voltage sensitivity and rating, at most
     :data:`~mvmpc.network.dg_choice.MAX_CHOSEN`.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    dgs : sequence of str
+        The candidate DGs.
+    rating : mapping of str to float
+        Each DG's rating (MVA).
 
     Returns
     -------

@@ -53,6 +53,11 @@ class SparseLU:
         are large enough (``SymmetricMode``): admittance matrices are structurally symmetric and
         diagonally dominant, so the ordering's low fill survives.
 
+        Parameters
+        ----------
+        a : scipy.sparse matrix
+            Square, real or complex.
+
         Raises
         ------
         ValueError
@@ -82,7 +87,13 @@ class SparseLU:
         return cls(arrays, n, int(len(lx) + len(ux) + n))
 
     def solve(self, b: NDArray) -> NDArray:
-        """``A^-1 b`` for a vector or for the columns of a matrix ``b`` (shape ``(n, k)``)."""
+        """``A^-1 b`` for a vector or for the columns of a matrix ``b`` (shape ``(n, k)``).
+
+        Parameters
+        ----------
+        b : ndarray, shape (n,) or (n, k)
+            Right-hand side(s).
+        """
         b = np.asarray(b)
         dtype = np.result_type(b.dtype, self.arrays[2].dtype)
         if b.ndim == 1:
