@@ -55,6 +55,11 @@ class InputFileError(ValueError):
     Each loader derives its own error type (``ScenarioError``, ``ConfigError``...) so callers can
     tell the files apart.
 
+    Parameters
+    ----------
+    message : str
+        The error message.
+
     Attributes
     ----------
     path : str or None
@@ -75,7 +80,15 @@ class InputFileError(ValueError):
 
     @classmethod
     def for_file(cls, message: str, label: str) -> InputFileError:
-        """``cls(message, path=label)``: the error factory :mod:`mvmpc.yaml_files` expects."""
+        """``cls(message, path=label)``: the error factory :mod:`mvmpc.yaml_files` expects.
+
+        Parameters
+        ----------
+        message : str
+            The error message.
+        label : str
+            The input file.
+        """
         return cls(message, path=label)
 
 
@@ -141,7 +154,15 @@ def in_range(lo: float | None, hi: float | None, *, lo_open: bool = False, hi_op
 def unique_names(*, allow_empty: bool = False,
                  empty_message: str = "must name at least one element") -> AfterValidator:
     """A validator for a list of names: no name twice (error ``duplicate``) and, unless
-    ``allow_empty``, at least one (error ``empty_list`` with ``empty_message``)."""
+    ``allow_empty``, at least one (error ``empty_list`` with ``empty_message``).
+
+    Parameters
+    ----------
+    allow_empty : bool, default False
+        Accept an empty list.
+    empty_message : str
+        The message of the ``empty_list`` error.
+    """
 
     def check(v: list[str]) -> list[str]:
         if not v and not allow_empty:
@@ -159,19 +180,41 @@ def unique_names(*, allow_empty: bool = False,
 
 # ----------------------------------------------------------------------------- messages
 def short(v: Any, n: int = 60) -> str:
-    """``repr(v)``, cut to ``n`` characters (a user's value quoted in a message)."""
+    """``repr(v)``, cut to ``n`` characters (a user's value quoted in a message).
+
+    Parameters
+    ----------
+    v : object
+        The value.
+    n : int, default 60
+        Maximum length (characters).
+    """
     r = repr(v)
     return r if len(r) <= n else r[: n - 3] + "..."
 
 
 def name_list(names: Sequence[str], n: int = 40) -> str:
-    """The first ``n`` names, comma-separated, with the count when there are more."""
+    """The first ``n`` names, comma-separated, with the count when there are more.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The names.
+    n : int, default 40
+        At most this many are listed.
+    """
     return ", ".join(names[:n]) + (f", ... ({len(names)} in all)" if len(names) > n else "")
 
 
 def field_path(parts: Sequence[Any]) -> str:
     """The dotted path of an error location: ``("events", 2, "factor")`` -> ``events[2].factor``
-    (a dict key's own error, pydantic's ``[key]``, reads `` (key)``)."""
+    (a dict key's own error, pydantic's ``[key]``, reads `` (key)``).
+
+    Parameters
+    ----------
+    parts : sequence
+        The location's parts (names and list indices).
+    """
     s = ""
     for c in parts:
         if isinstance(c, int):

@@ -75,15 +75,33 @@ class PlantLike(Protocol):
         ...
 
     def measure(self, buses: Sequence[str]) -> Measurement:
-        """Sensor snapshot with the voltages of ``buses`` and P/Q of (at least) the DGs used."""
+        """Sensor snapshot with the voltages of ``buses`` and P/Q of (at least) the DGs used.
+
+        Parameters
+        ----------
+        buses : sequence of str
+            Buses whose voltages (p.u.) are reported.
+        """
         ...
 
     def apply(self, setpoints: Setpoints) -> None:
-        """Send references; omitted entries leave the plant unchanged."""
+        """Send references; omitted entries leave the plant unchanged.
+
+        Parameters
+        ----------
+        setpoints : Setpoints
+            References (pf, Q in Mvar + injected, P in MW, tap steps).
+        """
         ...
 
     def advance(self, t_s: float) -> None:
-        """Integrate to the **absolute** time ``t_s`` (s)."""
+        """Integrate to the **absolute** time ``t_s`` (s).
+
+        Parameters
+        ----------
+        t_s : float
+            Absolute time (s) to integrate to.
+        """
         ...
 
 
@@ -770,6 +788,13 @@ def step_experiments(
     reference by ``p_step_frac`` (or its reactive-power reference by ``q_step_frac``) times its
     rating.
 
+    Parameters
+    ----------
+    make_plant : callable
+        Returns a fresh plant at the operating point (:class:`PlantLike`), one per experiment.
+    config : IdentificationConfig
+        The experiment settings (channels, amplitudes, sampling time in s, noise).
+
     Returns
     -------
     (dict of str to ExperimentRecord, ExperimentRecord or None)
@@ -978,6 +1003,15 @@ def prbs_experiment(
     rating for the disturbance P and Q), the level being redrawn every
     ``prbs_hold`` samples. Signals and noise come from ``numpy.random.default_rng(seed)``.
 
+    Parameters
+    ----------
+    make_plant : callable
+        Returns a fresh plant at the operating point (:class:`PlantLike`), one per experiment.
+    config : IdentificationConfig
+        The experiment settings (channels, amplitudes, sampling time in s, noise).
+    seed : int
+        Seed of the random-binary signals and the measurement noise.
+
     Returns
     -------
     ExperimentRecord
@@ -997,7 +1031,17 @@ def prbs_experiment(
 
 @dataclass(frozen=True, eq=False)
 class FIRIdentification:
-    """Result of :func:`identify_fir`: the model, the record it was fitted on and the estimator."""
+    """Result of :func:`identify_fir`: the model, the record it was fitted on and the estimator.
+
+    Attributes
+    ----------
+    model : ImpulseResponseModel
+        The identified model.
+    record : ExperimentRecord
+        The random-binary experiment it was fitted on.
+    regressor : FIRRegressor
+        The fitted estimator.
+    """
 
     model: ImpulseResponseModel
     record: ExperimentRecord
@@ -1018,6 +1062,19 @@ def identify_fir(
     :class:`~mvmpc.identification.fir.FIRRegressor` (``M``, ``fir_ridge``, ``fir_kernel``,
     ``fir_decay``) to the input deviations (pf references, or Q references in p.u. of rating)
     and the *measured* disturbance deviations.
+
+    Parameters
+    ----------
+    make_plant : callable
+        Returns a fresh plant at the operating point (:class:`PlantLike`), one per experiment.
+    config : IdentificationConfig
+        The experiment settings (channels, amplitudes, sampling time in s, noise).
+    operating_point : str, default ""
+        Operating point identified at, e.g. ``"7am"`` (model metadata).
+    network : str, default ""
+        Name or fingerprint of the network (model metadata).
+    plant_version : str, default ""
+        Plant version (model metadata).
 
     Returns
     -------
@@ -1091,7 +1148,15 @@ class ValidationResult:
 
 
 def evaluate(model: ImpulseResponseModel, record: ExperimentRecord) -> ValidationResult:
-    """Simulate ``model`` on ``record``'s inputs and compare with its measured outputs."""
+    """Simulate ``model`` on ``record``'s inputs and compare with its measured outputs.
+
+    Parameters
+    ----------
+    model : ImpulseResponseModel
+        The model to simulate.
+    record : ExperimentRecord
+        Inputs, disturbances and measured outputs (deviations).
+    """
     if record.u.shape[1] != model.nu or record.d.shape[1] != model.nd:
         raise ValueError(
             f"record has {record.u.shape[1]} inputs and {record.d.shape[1]} disturbances, model "
@@ -1119,6 +1184,19 @@ def validate_model(
 
     ``record``: that experiment already run (:func:`prbs_experiment` with the same config and
     seed; it does not depend on the model), e.g. beside the identification's experiments.
+
+    Parameters
+    ----------
+    model : ImpulseResponseModel
+        The model to validate.
+    make_plant : callable
+        Returns a fresh plant at the operating point (:class:`PlantLike`), one per experiment.
+    config : IdentificationConfig
+        The experiment settings (channels, amplitudes, sampling time in s, noise).
+    seed : int, optional
+        Seed of the validation experiment; default ``config.validation_seed``.
+    record : ExperimentRecord, optional
+        That experiment already run (it does not depend on the model).
 
     Raises
     ------

@@ -300,6 +300,25 @@ class FIRRegressor:
 
         The fitted offset is not part of the model (deviation form); it is recorded in
         ``info["offset"]`` together with the regularisation settings and residual std.
+
+        Parameters
+        ----------
+        sampling_time_s : float
+            Sampling time (s) of the data fitted.
+        output_names : sequence of str
+            Output channels (bus voltages, p.u.), in the order of ``ny``.
+        input_names : sequence of str
+            Manipulated channels, e.g. ``"pf_ref:DG4"``, in the order of ``nu``.
+        disturbance_names : sequence of str
+            Measured disturbances, e.g. ``"p_mw:DG1"``, in the order of ``nd``.
+        operating_point : str, default ""
+            Operating point identified at, e.g. ``"7am"`` (model metadata).
+        network : str, default ""
+            Name or fingerprint of the network (model metadata).
+        plant_version : str, default ""
+            Plant version (model metadata).
+        info : dict, optional
+            Extra JSON-serialisable information, merged into the estimator's ``info``.
         """
         self._check_fitted()
         meta = {

@@ -351,6 +351,8 @@ class ImpulseResponseModel:
             The caller's sampling time (s); compared with relative tolerance ``rtol``.
         network : str, optional
             Name/fingerprint of the network in use; must equal :attr:`network` exactly.
+        rtol : float, default 1e-9
+            Relative tolerance of the sampling-time comparison.
 
         Raises
         ------
@@ -389,7 +391,13 @@ class ImpulseResponseModel:
             )
 
     def equals(self, other: object) -> bool:
-        """True if ``other`` is a model with identical arrays (bitwise) and metadata."""
+        """True if ``other`` is a model with identical arrays (bitwise) and metadata.
+
+        Parameters
+        ----------
+        other : object
+            The object to compare with.
+        """
         if not isinstance(other, ImpulseResponseModel):
             return False
         return (

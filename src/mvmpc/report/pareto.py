@@ -47,7 +47,13 @@ _LABELS = {"violation_integral_pus": "violation integral (p.u.·s)",
 def front_frame(info: Mapping[str, Any] | None) -> tuple[pd.DataFrame, list[str], list[str],
                                                          str | None] | None:
     """(rows, objective columns, their labels, candidate) from ``compare.json``'s ``pareto``;
-    None when the folder has no front (an older compare)."""
+    None when the folder has no front (an older compare).
+
+    Parameters
+    ----------
+    info : mapping or None
+        ``compare.json``'s content.
+    """
     p = (info or {}).get("pareto")
     if not isinstance(p, Mapping) or not p.get("rows"):
         return None
@@ -94,7 +100,17 @@ def _cell(x: float, col: str) -> str:
 
 
 def plot_pareto_png(info: Mapping[str, Any], run: str, path: str | Path) -> Path | None:
-    """``pareto_<run>.png``: the two views of the module docstring; None without a front."""
+    """``pareto_<run>.png``: the two views of the module docstring; None without a front.
+
+    Parameters
+    ----------
+    info : mapping
+        ``compare.json``'s content.
+    run : str
+        The run's name.
+    path : str or Path
+        The PNG file.
+    """
     parsed = front_frame(info)
     if parsed is None:
         return None
@@ -149,7 +165,13 @@ def plot_pareto_png(info: Mapping[str, Any], run: str, path: str | Path) -> Path
 
 
 def pareto_table_html(info: Mapping[str, Any] | None) -> str:
-    """The front members of every run as an HTML table ("" without a front)."""
+    """The front members of every run as an HTML table ("" without a front).
+
+    Parameters
+    ----------
+    info : mapping or None
+        ``compare.json``'s content.
+    """
     parsed = front_frame(info)
     if parsed is None:
         return ""
@@ -169,7 +191,17 @@ def pareto_table_html(info: Mapping[str, Any] | None) -> str:
 def pareto_figure(info: Mapping[str, Any] | None, colours: Mapping[str, str] | None = None,
                   *, template: str = "plotly_white") -> Any:
     """The plotly panel: per run (one row each) the two views of the module docstring; None
-    without a front in ``info``."""
+    without a front in ``info``.
+
+    Parameters
+    ----------
+    info : mapping or None
+        ``compare.json``'s content.
+    colours : mapping of str to str, optional
+        Colour of each strategy.
+    template : str
+        The plotly template.
+    """
     parsed = front_frame(info)
     if parsed is None:
         return None

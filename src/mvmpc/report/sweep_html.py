@@ -443,6 +443,13 @@ table.failures td { font-size: 13px; max-width: 520px; }
 def write_sweep_report(folder: str | Path, *, instant_s: float | None = None) -> Path:
     """Write ``report.html`` into a sweep folder and return its path.
 
+    Parameters
+    ----------
+    folder : str or Path
+        The sweep folder.
+    instant_s : float, optional
+        Not supported (a sweep page has no network diagram); must be None.
+
     Raises
     ------
     ValueError

@@ -147,6 +147,15 @@ def periodic_pchip_interpolator(knots_h: ArrayLike, values: ArrayLike,
     """The interpolant of :func:`periodic_pchip` as a callable ``f(t_h)`` (built once).
 
     Knots and values are not validated here; :func:`periodic_pchip` does.
+
+    Parameters
+    ----------
+    knots_h : array_like
+        Knot times (h) within one period.
+    values : array_like
+        Values at the knots.
+    period_h : float, default :data:`PERIOD_H`
+        Period (h).
     """
     k = np.asarray(knots_h, dtype=float)
     y = np.asarray(values, dtype=float)
@@ -172,6 +181,21 @@ def ou_noise(rng: np.random.Generator, n: int, dt_s: float, tau_s: float, sigma:
     Exact discretisation ``x[k+1] = a x[k] + sigma sqrt(1 - a^2) w[k]``, ``a = exp(-dt/tau)``,
     ``w`` standard normal, ``x[0] ~ N(0, sigma^2)``: mean 0, standard deviation ``sigma``,
     autocorrelation ``exp(-lag/tau)`` at every sample.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of randomness.
+    n : int
+        Number of samples.
+    dt_s : float
+        Sampling interval (s).
+    tau_s : float
+        Correlation time (s).
+    sigma : float
+        Stationary standard deviation.
+    size : int
+        Number of independent processes.
 
     Returns
     -------
@@ -222,6 +246,21 @@ def cloud_events(rng: np.random.Generator, horizon_s: float, rate_per_h: float,
 
     Count ~ Poisson(``rate_per_h * horizon_s / 3600``), start times uniform over the horizon,
     depth, duration and ramp uniform in their ranges; a ramp is at most half the duration.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of randomness.
+    horizon_s : float
+        Length of the horizon (s).
+    rate_per_h : float
+        Mean number of passages per hour.
+    depth : tuple of float
+        (low, high) range of the depth ``d`` (fraction of clear-sky power, in [0, 1]).
+    duration_s : tuple of float
+        (low, high) range of a passage's duration (s).
+    ramp_s : tuple of float
+        (low, high) range of its ramp time (s).
     """
     n = int(rng.poisson(rate_per_h * horizon_s / 3600.0))
     start = np.sort(rng.uniform(0.0, horizon_s, n))
@@ -237,6 +276,13 @@ def cloud_index(t_s: NDArray[np.float64], events: CloudEvents) -> NDArray[np.flo
     ``s_i`` is the trapezoid of passage ``i``: 0 before its start, rising linearly to 1 over its
     ramp, 1, falling to 0 over its ramp at its end. ``k`` is 1 outside every passage and never
     below ``prod_i (1 - d_i)``.
+
+    Parameters
+    ----------
+    t_s : ndarray
+        Times (s).
+    events : CloudEvents
+        The passages (:func:`cloud_events`).
     """
     t = np.asarray(t_s, dtype=float)
     k = np.ones(t.size)
@@ -470,7 +516,13 @@ class DayProfile:
         return self.load_scale_q * self.load_ref_q_mvar[None, :]
 
     def index(self, t_s: float) -> int:
-        """Sample index of time ``t_s`` (s; the nearest sample, clipped to the profile)."""
+        """Sample index of time ``t_s`` (s; the nearest sample, clipped to the profile).
+
+        Parameters
+        ----------
+        t_s : float
+            Time (s) from the profile's start.
+        """
         k = round(t_s / self.dt_s)
         return min(max(k, 0), self.n_samples - 1)
 
@@ -486,7 +538,13 @@ class DayProfile:
         return pd.DataFrame(cols)
 
     def to_csv(self, path: str | Path) -> Path:
-        """Write :meth:`to_frame` as CSV (the references are in :attr:`meta`)."""
+        """Write :meth:`to_frame` as CSV (the references are in :attr:`meta`).
+
+        Parameters
+        ----------
+        path : str or Path
+            The CSV file (its folder is created).
+        """
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         self.to_frame().to_csv(path, index=False, float_format="%.10g")

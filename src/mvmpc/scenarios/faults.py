@@ -64,7 +64,19 @@ def _window(t: float, t0: float, t1: float) -> bool:
 
 @dataclass(frozen=True)
 class MeasurementFault:
-    """A measurement fault on ``nodes`` for ``t_start_s <= t < t_end_s`` (see module docs)."""
+    """A measurement fault on ``nodes`` for ``t_start_s <= t < t_end_s`` (see module docs).
+
+    Attributes
+    ----------
+    kind : str
+        ``"nan"``, ``"frozen"``, ``"out_of_range"`` or ``"all_lost"`` (module docstring).
+    t_start_s, t_end_s : float
+        The window ``t_start_s <= t < t_end_s`` (s).
+    nodes : tuple of str
+        Affected controlled nodes.
+    value_pu : float, default 2.0
+        The reported voltage (p.u.) of an ``"out_of_range"`` fault.
+    """
 
     kind: str
     t_start_s: float
@@ -83,7 +95,15 @@ class MeasurementFault:
 
 @dataclass(frozen=True)
 class CommsLoss:
-    """The link to ``dg`` is down for ``t_start_s <= t < t_end_s``."""
+    """The link to ``dg`` is down for ``t_start_s <= t < t_end_s``.
+
+    Attributes
+    ----------
+    dg : str
+        The DG whose link is down.
+    t_start_s, t_end_s : float
+        The window ``t_start_s <= t < t_end_s`` (s).
+    """
 
     dg: str
     t_start_s: float
@@ -96,7 +116,17 @@ class CommsLoss:
 
 @dataclass(frozen=True)
 class FaultSchedule:
-    """The faults of a run (see the module docstring)."""
+    """The faults of a run (see the module docstring).
+
+    Attributes
+    ----------
+    measurement : tuple of MeasurementFault
+        Measurement faults.
+    comms : tuple of CommsLoss
+        Communication losses.
+    dg_timeout_s : float, default 30.0
+        Time (s, >= 0) without a reference after which a DG switches to its own local law.
+    """
 
     measurement: tuple[MeasurementFault, ...] = ()
     comms: tuple[CommsLoss, ...] = ()
@@ -124,7 +154,15 @@ class FaultyChannel:
         self._frozen: dict[tuple[int, str], float] = {}
 
     def corrupted(self, t_s: float, nodes: Sequence[str]) -> np.ndarray:
-        """1.0 where the channel corrupts the voltage of ``nodes`` at ``t_s``, else 0.0."""
+        """1.0 where the channel corrupts the voltage of ``nodes`` at ``t_s``, else 0.0.
+
+        Parameters
+        ----------
+        t_s : float
+            Time (s).
+        nodes : sequence of str
+            Bus names.
+        """
         out = np.zeros(len(nodes))
         for f in self.schedule.measurement:
             if _window(t_s, f.t_start_s, f.t_end_s):
@@ -162,14 +200,30 @@ class FaultyChannel:
         return replace(m, vm_pu=vm, p_mw=p, q_mvar=q)
 
     def lost_since(self, dg: str, t_s: float) -> float | None:
-        """Start of the comms loss to ``dg`` in force at ``t_s`` (None if the link is up)."""
+        """Start of the comms loss to ``dg`` in force at ``t_s`` (None if the link is up).
+
+        Parameters
+        ----------
+        dg : str
+            DG name.
+        t_s : float
+            Time (s).
+        """
         for c in self.schedule.comms:
             if c.dg == dg and _window(t_s, c.t_start_s, c.t_end_s):
                 return c.t_start_s
         return None
 
     def send(self, sp: Setpoints, m_true: Measurement) -> tuple[Setpoints, set[str]]:
-        """The setpoints that reach the plant, and the DGs now on their own law."""
+        """The setpoints that reach the plant, and the DGs now on their own law.
+
+        Parameters
+        ----------
+        sp : Setpoints
+            The controller's setpoints.
+        m_true : Measurement
+            The plant's true measurement now (its time and DG powers).
+        """
         t = m_true.t_s
         lost = {d for d in m_true.dg_names if self.lost_since(d, t) is not None}
         pf = {d: v for d, v in sp.pf_ref.items() if d not in lost}
@@ -194,7 +248,15 @@ def force_solver_failures(controller: Any, steps: Iterable[int]) -> list[int]:
     """Make the MPC's QP solve fail (a DAQP-like failure, exit flag -99) at the given solve
     calls (0-based, counted from now over the controller's life); returns the list of the
     calls that were failed (filled during the run).  ``controller`` is an MPCController or a
-    supervisor wrapping one (``.inner``)."""
+    supervisor wrapping one (``.inner``).
+
+    Parameters
+    ----------
+    controller : MPCController or supervisor
+        The controller (a supervisor's ``.inner`` is used).
+    steps : iterable of int
+        The QP solve calls to fail (0-based, counted from now).
+    """
     ctrl = getattr(controller, "inner", controller)
     solver = ctrl.mpc._solver
     orig = solver.solve
@@ -218,7 +280,25 @@ def force_solver_failures(controller: Any, steps: Iterable[int]) -> list[int]:
 
 @dataclass(frozen=True)
 class FaultRunResult:
-    """A run with faults: the frame (true plant + flag columns), KPIs and status."""
+    """A run with faults: the frame (true plant + flag columns), KPIs and status.
+
+    Attributes
+    ----------
+    spec : ClosedLoopSpec
+        The run's specification.
+    frame : pandas.DataFrame
+        True plant time series plus the fault and flag columns (module docstring).
+    kpis : dict of str to float
+        KPIs (:func:`run_with_faults`).
+    status : str
+        The run's status (``"failed"`` after a simulation or controller failure).
+    error : str
+        The failure's message, empty otherwise.
+    wall_s : float
+        Wall-clock time of the run (s).
+    counters : dict of str to float
+        The controller's counters.
+    """
 
     spec: ClosedLoopSpec
     frame: pd.DataFrame
@@ -232,7 +312,19 @@ class FaultRunResult:
 def band_excess(frame: pd.DataFrame, nodes: Sequence[str], v_min: float = 0.9,
                 v_max: float = 1.1, t_from_s: float = 0.0) -> np.ndarray:
     """Per sample (t >= t_from_s), the largest excursion (p.u., >= 0) of ``nodes`` out of
-    ``[v_min, v_max]``."""
+    ``[v_min, v_max]``.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        A run's time series (columns ``t_s``, ``vm_pu:<node>``).
+    nodes : sequence of str
+        Buses checked.
+    v_min, v_max : float
+        The band (p.u.), default [0.9, 1.1].
+    t_from_s : float, default 0.0
+        Only samples with ``t >= t_from_s`` (s).
+    """
     df = frame[frame.t_s >= t_from_s]
     v = df[[f"vm_pu:{n}" for n in nodes]].to_numpy()
     return np.maximum(np.maximum(v - v_max, v_min - v), 0.0).max(axis=1)
@@ -309,6 +401,18 @@ def run_with_faults(
     dg_local_law : Controller, optional
         The DGs' own law after a comms timeout; default cos φ(P) of the manipulated DGs
         (:meth:`CosPhiP.for_net`).
+    spec : ClosedLoopSpec
+        The closed-loop run (plant, duration, events).
+    controller : Controller
+        The controller (e.g. a :class:`SupervisedController`).
+    faults : FaultSchedule
+        The faults of the run.
+    setup : ControlSetup, optional
+        The control set-up (voltage band, controlled nodes, manipulated DGs).
+    references : OPFResult, optional
+        The OPF references; default computed as in ``run_controller``.
+    on_step : callable, optional
+        Called with the time (s) at every control step.
 
     Returns
     -------

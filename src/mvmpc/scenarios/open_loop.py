@@ -80,6 +80,13 @@ def sample_times(duration_s: float, sample_s: float) -> np.ndarray:
 
     Computed as ``k * sample_s`` (no accumulated rounding); the last interval is shorter when
     ``duration_s`` is not a multiple of ``sample_s``.
+
+    Parameters
+    ----------
+    duration_s : float
+        Length of the run (s).
+    sample_s : float
+        Output interval (s).
     """
     n = math.floor(duration_s / sample_s + 1e-9)
     t = np.arange(n + 1, dtype=float) * sample_s

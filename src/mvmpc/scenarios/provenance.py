@@ -33,7 +33,13 @@ _PACKAGES: dict[str, str] = {
 def jsonable(obj: Any) -> Any:
     """``obj`` as plain JSON values: dataclasses and mappings become dicts, tuples and sets lists,
     numpy scalars and arrays Python values, paths strings, non-finite floats None; anything else
-    unknown becomes its ``str``."""
+    unknown becomes its ``str``.
+
+    Parameters
+    ----------
+    obj : object
+        The value to convert.
+    """
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if isinstance(obj, Mapping):
@@ -52,7 +58,13 @@ def jsonable(obj: Any) -> Any:
 
 
 def file_sha256(path: str | os.PathLike) -> str:
-    """Hex sha256 of a file's bytes."""
+    """Hex sha256 of a file's bytes.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+    """
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -62,7 +74,13 @@ def file_sha256(path: str | os.PathLike) -> str:
 
 def git_commit(path: str | os.PathLike | None = None) -> str | None:
     """``git rev-parse HEAD`` in the repository holding ``path`` (default: this package), or None
-    when git or the repository is not available."""
+    when git or the repository is not available.
+
+    Parameters
+    ----------
+    path : str or path-like, optional
+        A file or folder in the repository; default this package.
+    """
     where = Path(path) if path is not None else Path(__file__).resolve().parent
     try:
         res = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True,
@@ -138,7 +156,15 @@ def provenance(config: Mapping[str, Any], *, model_path: str | os.PathLike | Non
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary file in the same folder and ``os.replace``,
-    so that ``path`` always holds either the old or the new content."""
+    so that ``path`` always holds either the old or the new content.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+    text : str
+        The content.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -158,5 +184,13 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
 
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
-    """Write ``obj`` (through :func:`jsonable`) as indented JSON to ``path`` atomically."""
+    """Write ``obj`` (through :func:`jsonable`) as indented JSON to ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+    obj : object
+        The value (through :func:`jsonable`).
+    """
     return write_text_atomic(path, json.dumps(jsonable(obj), indent=2) + "\n")

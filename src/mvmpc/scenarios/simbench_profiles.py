@@ -123,6 +123,11 @@ class YearProfiles:
     def day_start(self, date: _dt.date) -> int:
         """Index of the first quarter hour of ``date``.
 
+        Parameters
+        ----------
+        date : datetime.date
+            The day.
+
         Raises
         ------
         ProfileError
@@ -139,7 +144,17 @@ class YearProfiles:
 
     def scaled(self, load_p: float, load_q: float, sgen: NDArray[np.float64],
                label: str) -> YearProfiles:
-        """A copy with loads' P x ``load_p``, Q x ``load_q`` and sgen j's P x ``sgen[j]``."""
+        """A copy with loads' P x ``load_p``, Q x ``load_q`` and sgen j's P x ``sgen[j]``.
+
+        Parameters
+        ----------
+        load_p, load_q : float
+            Factors of the loads' P and Q.
+        sgen : ndarray
+            Factor of each sgen's P, in :attr:`sgen_names` order.
+        label : str
+            Recorded in ``meta["scaled"]``.
+        """
         meta = dict(self.meta, scaled=label)
         return YearProfiles(self.time, self.load_names, self.load_p_mw * load_p,
                             self.load_q_mvar * load_q, self.sgen_names,
@@ -247,6 +262,11 @@ class DayOnGrid:
         Loads and sgens are matched by name; those the day has no profile for keep their
         values. An sgen's Q follows its P at the net's power factor (``q_mvar / p_mw``; 0 for
         SimBench's unity-pf sgens).
+
+        Parameters
+        ----------
+        net : pandapowerNet
+            The prepared net (not modified).
         """
         import copy
 
