@@ -223,6 +223,13 @@ def compare_runs(hours: Sequence[str] = HOURS, *, quick: bool = False) -> list[C
     """Experiment 1 at each of ``hours``, then Experiment 2 at 7am.
 
     ``quick``: 7am only, both experiments for 200 s.
+
+    Parameters
+    ----------
+    hours : sequence of str, default :data:`HOURS`
+        Operating hours of Experiment 1 (a subset of :data:`HOURS`).
+    quick : bool, default False
+        7am only, both experiments for 200 s.
     """
     for h in hours:
         if h not in HOURS:

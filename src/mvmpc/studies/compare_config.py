@@ -166,6 +166,13 @@ def auto_runs(net: pp.pandapowerNet, setup: ControlSetup) -> tuple[list[CompareR
     Load steps move the voltages down, DG steps up (or down then up): the band is exercised
     on both sides where the net allows it.
 
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    setup : ControlSetup
+        The control set-up (voltage band in p.u., controlled nodes, manipulated DGs).
+
     Returns
     -------
     runs, description : list of CompareRun, str
@@ -207,7 +214,15 @@ def auto_runs(net: pp.pandapowerNet, setup: ControlSetup) -> tuple[list[CompareR
 def quick_runs(runs: list[CompareRun], duration_s: float = QUICK_DURATION_S,
                ) -> list[CompareRun]:
     """The runs compressed to ``duration_s``: event times scaled by ``duration_s / duration``
-    (runs already shorter are kept as they are)."""
+    (runs already shorter are kept as they are).
+
+    Parameters
+    ----------
+    runs : list of CompareRun
+        The runs.
+    duration_s : float, default :data:`QUICK_DURATION_S`
+        The compressed duration (s).
+    """
     out = []
     for r in runs:
         if r.duration_s <= duration_s:
@@ -257,7 +272,13 @@ def _event_problems(i: int, run: RunSpec, net: pp.pandapowerNet, has_oltc: bool,
 
 
 def runs_from_config(user: UserConfig) -> tuple[list[CompareRun], str]:
-    """The :class:`CompareRun` list of ``user.runs_raw`` (``"auto"``: :func:`auto_runs`)."""
+    """The :class:`CompareRun` list of ``user.runs_raw`` (``"auto"``: :func:`auto_runs`).
+
+    Parameters
+    ----------
+    user : UserConfig
+        The validated user configuration.
+    """
     label = user.label
     raw = user.runs_raw
     if raw == "auto":
@@ -305,6 +326,13 @@ def load_compare_config(config_path: str | os.PathLike[str] | None,
 
     ``config_path`` None: every field automatic (as an empty file).
 
+    Parameters
+    ----------
+    config_path : str or path-like or None
+        The configuration file; None: every field automatic.
+    net_path : str or path-like
+        The network file (or ``--net`` argument).
+
     Raises
     ------
     ConfigError
@@ -319,7 +347,17 @@ def load_compare_config(config_path: str | os.PathLike[str] | None,
 
 def compare_config_from_mapping(data: Any, net: pp.pandapowerNet, *,
                                 label: str = "<config>") -> CompareConfig:
-    """:func:`load_compare_config` for already-parsed content and an in-memory net."""
+    """:func:`load_compare_config` for already-parsed content and an in-memory net.
+
+    Parameters
+    ----------
+    data : object
+        The parsed configuration (a mapping, as from YAML).
+    net : pandapowerNet
+        The network.
+    label : str, default ``"<config>"``
+        How messages name the configuration.
+    """
     from mvmpc.network.user_config import control_config_from_mapping
 
     user = control_config_from_mapping(data, net, label=label)

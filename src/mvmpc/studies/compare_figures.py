@@ -24,7 +24,13 @@ _KPI_PANELS = (
 
 
 def figure(figsize: tuple[float, float]) -> Any:
-    """A matplotlib Figure with an Agg canvas (no pyplot, no global state)."""
+    """A matplotlib Figure with an Agg canvas (no pyplot, no global state).
+
+    Parameters
+    ----------
+    figsize : (float, float)
+        Width and height (inches).
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -41,7 +47,17 @@ def _colours(n: int) -> list:
 
 
 def plot_kpis(table: pd.DataFrame, run: str, path: Path) -> Path:
-    """Bar charts of the run's KPIs, one panel per KPI, one bar per strategy."""
+    """Bar charts of the run's KPIs, one panel per KPI, one bar per strategy.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        The KPI table, one row per run and strategy (``compare.csv``).
+    run : str
+        The run's name.
+    path : Path
+        The PNG file.
+    """
     sub = table[table.run == run]
     names = list(sub.strategy)
     cols = _colours(len(names))
@@ -64,13 +80,43 @@ def plot_kpis(table: pd.DataFrame, run: str, path: Path) -> Path:
 
 def plot_n18(frames: Mapping[str, pd.DataFrame], run: str, path: Path,
               v_max: float) -> Path:
-    """N18 under every strategy (the benchmark's critical node)."""
+    """N18 under every strategy (the benchmark's critical node).
+
+    Parameters
+    ----------
+    frames : mapping of str to pandas.DataFrame
+        Each strategy's time series (columns ``t_s``, ``vm_pu:<bus>``, ...).
+    run : str
+        The run's name.
+    path : Path
+        The PNG file.
+    v_max : float
+        Upper band limit (p.u.).
+    """
     return plot_bus(frames, run, path, v_max, "N18")
 
 
 def plot_bus(frames: Mapping[str, pd.DataFrame], run: str, path: Path, v_max: float, bus: str,
               v_min: float | None = None, what: str = "") -> Path:
-    """Voltage of ``bus`` under every strategy, with the band limit(s)."""
+    """Voltage of ``bus`` under every strategy, with the band limit(s).
+
+    Parameters
+    ----------
+    frames : mapping of str to pandas.DataFrame
+        Each strategy's time series (columns ``t_s``, ``vm_pu:<bus>``, ...).
+    run : str
+        The run's name.
+    path : Path
+        The PNG file.
+    v_max : float
+        Upper band limit (p.u.).
+    bus : str
+        The bus plotted.
+    v_min : float, optional
+        Lower band limit (p.u.); None: not drawn.
+    what : str, default ""
+        Added to the title.
+    """
     fig = figure((10.0, 4.2))
     ax = fig.add_subplot(1, 1, 1)
     styles = ["-", "-", "-", "-", "-", "-", "--", "--", ":", ":"]

@@ -47,7 +47,13 @@ MV_BUSES = tuple(f"N{i:02d}" for i in range(2, 33))
 
 class CommandLog:
     """Wraps a controller and logs the reactive-power commands it sends (for the oscillation
-    metric): per step, DG → (kind, value) with kind ``"pf"`` or ``"q"`` (Mvar)."""
+    metric): per step, DG → (kind, value) with kind ``"pf"`` or ``"q"`` (Mvar).
+
+    Parameters
+    ----------
+    inner : Controller
+        The controller whose commands are logged.
+    """
 
     def __init__(self, inner: Controller) -> None:
         self.inner = inner
@@ -61,9 +67,24 @@ class CommandLog:
         return getattr(self.inner, "counters", None)
 
     def initialise(self, m0: Measurement) -> Setpoints:
+        """The wrapped controller's initial setpoints.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         return self.inner.initialise(m0)
 
     def step(self, m: Measurement) -> ControlAction:
+        """The wrapped controller's action, logged.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
+        """
         act = self.inner.step(m)
         self.t.append(m.t_s)
         self.setpoints.append(act.setpoints)
@@ -75,7 +96,15 @@ class CommandLog:
     def command_series(self, ratings: Mapping[str, float], t0: float,
                        ) -> dict[str, tuple[str, np.ndarray]]:
         """Per DG: (kind, values at the steps with ``t >= t0``), a held value where a step sent
-        nothing for the DG; pf as is, Q in p.u. of rating. DGs never commanded are left out."""
+        nothing for the DG; pf as is, Q in p.u. of rating. DGs never commanded are left out.
+
+        Parameters
+        ----------
+        ratings : mapping of str to float
+            Each DG's rating (MVA), the base of Q in p.u.
+        t0 : float
+            Only steps with ``t >= t0`` (s).
+        """
         held: dict[str, tuple[str, float]] = {}
         series: dict[str, list[tuple[str, float]]] = {}
         for t, sp in zip(self.t, self.setpoints, strict=True):
@@ -99,6 +128,13 @@ def reversals(x: Sequence[float] | np.ndarray, hysteresis: float = OSC_HYSTERESI
     The direction is set when the signal first moves more than ``hysteresis`` from its start; a
     reversal is counted each time it then moves more than ``hysteresis`` back from its running
     extremum. Non-finite samples are skipped.
+
+    Parameters
+    ----------
+    x : sequence of float or ndarray
+        The sampled signal.
+    hysteresis : float, default :data:`OSC_HYSTERESIS`
+        Minimum move counted (the signal's units).
 
     Examples
     --------
@@ -136,7 +172,15 @@ def reversals(x: Sequence[float] | np.ndarray, hysteresis: float = OSC_HYSTERESI
 
 
 def trapz(t: np.ndarray, y: np.ndarray) -> float:
-    """Trapezoid integral of ``y`` over ``t``, non-finite samples left out (0 with < 2 left)."""
+    """Trapezoid integral of ``y`` over ``t``, non-finite samples left out (0 with < 2 left).
+
+    Parameters
+    ----------
+    t : ndarray
+        Sample times.
+    y : ndarray
+        Values at ``t``.
+    """
     ok = np.isfinite(y)
     if ok.sum() < 2:
         return 0.0
@@ -147,7 +191,25 @@ def trapz(t: np.ndarray, y: np.ndarray) -> float:
 def kpi_row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: CommandLog,
             setup: ControlSetup, ratings: Mapping[str, float], *,
             buses: Sequence[str] | None = None) -> dict[str, Any]:
-    """One ``compare.csv`` row; voltages assessed on ``buses`` (default :data:`MV_BUSES`)."""
+    """One ``compare.csv`` row; voltages assessed on ``buses`` (default :data:`MV_BUSES`).
+
+    Parameters
+    ----------
+    strategy : str
+        The strategy's name.
+    run : CompareRun
+        The run.
+    res : ClosedLoopResult
+        The run's result.
+    log : CommandLog
+        The commands the controller sent.
+    setup : ControlSetup
+        The control set-up (voltage band in p.u., controlled nodes, manipulated DGs).
+    ratings : mapping of str to float
+        Each DG's rating (MVA).
+    buses : sequence of str, optional
+        Buses whose voltages are assessed; default :data:`MV_BUSES`.
+    """
     from mvmpc.report.kpis import integrate_abs, run_kpis
 
     df = res.frame

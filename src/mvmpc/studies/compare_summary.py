@@ -48,6 +48,11 @@ def _read(folder: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
 def summary_markdown(folders: Mapping[str, str | Path]) -> str:
     """The summary table of the comparison folders, keyed by the net's label (module docstring).
 
+    Parameters
+    ----------
+    folders : mapping of str to str or Path
+        Comparison folder of each net, keyed by the net's label.
+
     Raises
     ------
     ValueError
@@ -91,6 +96,13 @@ def summary_markdown(folders: Mapping[str, str | Path]) -> str:
 
 def update_readme(readme: str | Path, folders: Mapping[str, str | Path]) -> bool:
     """Replace the README's part between :data:`BEGIN` and :data:`END` by the summary table.
+
+    Parameters
+    ----------
+    readme : str or Path
+        The README file.
+    folders : mapping of str to str or Path
+        Comparison folder of each net, keyed by the net's label.
 
     Returns
     -------

@@ -112,6 +112,13 @@ def taps_per_oltc_lines(table: pd.DataFrame) -> list[str]:
 
 
 def md_table(table: pd.DataFrame) -> list[str]:
+    """The KPI table as markdown lines (header, separator, one line per row).
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        The KPI table, one row per run and strategy (``compare.csv``).
+    """
     head = "| " + " | ".join(h for _, h, _ in _MD_COLUMNS) + " |"
     sep = "|" + "|".join("---" if nd is None and k in ("strategy", "run") else "---:"
                          for k, _, nd in _MD_COLUMNS) + "|"
@@ -176,6 +183,24 @@ def compare_md(table: pd.DataFrame, v: Verdict, info: Mapping[str, Any],
     ``has_oltc``, ``oltc``); ``front``: :func:`~mvmpc.studies.verdict.pareto_front`;
     ``losses``: :func:`~mvmpc.studies.verdict.explain_losses`; ``ledger_state``: the run
     ledger's state (an incomplete comparison lists what failed and what did not run).
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        The KPI table, one row per run and strategy (``compare.csv``).
+    v : Verdict
+        The verdict on the candidate.
+    info : mapping
+        ``model``, ``local_dgs``, ``durations``, ``wall_s``, ``band`` and, on a user's net,
+        ``foreign``.
+    figures : sequence of Path
+        The figures linked.
+    front : pandas.DataFrame, optional
+        The Pareto front (:func:`~mvmpc.studies.verdict.pareto_front`).
+    losses : sequence of str
+        Notes from :func:`~mvmpc.studies.verdict.explain_losses`.
+    ledger_state : mapping, optional
+        The run ledger's state (what failed, what did not run).
     """
     strategies = list(dict.fromkeys(table.strategy))
     foreign = info.get("foreign")
@@ -250,7 +275,15 @@ def compare_md(table: pd.DataFrame, v: Verdict, info: Mapping[str, Any],
 
 def pareto_lines(front: pd.DataFrame, candidate: str | None = None) -> list[str]:
     """The ``## Pareto front`` section of compare.md: per run the front members with their
-    objectives, then the dominated strategies with (up to three of) those dominating them."""
+    objectives, then the dominated strategies with (up to three of) those dominating them.
+
+    Parameters
+    ----------
+    front : pandas.DataFrame
+        The Pareto front (:func:`~mvmpc.studies.verdict.pareto_front`).
+    candidate : str, optional
+        The candidate strategy, marked.
+    """
     cols = [c for c in PARETO_OBJECTIVES if c in front]
     lines = [
         "Per run, the strategies no other strategy dominates over "
@@ -290,7 +323,17 @@ def worst_node(frames: Mapping[str, pd.DataFrame], setup: ControlSetup, *,
                 buses: Sequence[str] | None = None) -> str | None:
     """The bus of ``buses`` (default the MV buses N02-N32) with the largest violation integral
     summed over the strategies (trapezoid on the clipped excursion), or the largest max
-    ``|V − 1|`` when every bus stays in the band."""
+    ``|V − 1|`` when every bus stays in the band.
+
+    Parameters
+    ----------
+    frames : mapping of str to pandas.DataFrame
+        Each strategy's time series (columns ``t_s``, ``vm_pu:<bus>``, ...).
+    setup : ControlSetup
+        The control set-up (voltage band in p.u., controlled nodes, manipulated DGs).
+    buses : sequence of str, optional
+        Candidate buses; default the MV buses N02-N32.
+    """
     viol: dict[str, float] = {}
     dev: dict[str, float] = {}
     for df in frames.values():
@@ -315,7 +358,15 @@ def worst_node(frames: Mapping[str, pd.DataFrame], setup: ControlSetup, *,
 
 def traces_frame(frames: Mapping[str, Mapping[str, pd.DataFrame]], worst: Mapping[str, str | None],
             ) -> pd.DataFrame:
-    """``compare_traces.csv``: :data:`TRACE_COLUMNS`, one row per run × strategy × sample."""
+    """``compare_traces.csv``: :data:`TRACE_COLUMNS`, one row per run × strategy × sample.
+
+    Parameters
+    ----------
+    frames : mapping of str to mapping of str to pandas.DataFrame
+        Per run, each strategy's time series.
+    worst : mapping of str to str or None
+        Per run, the worst bus (:func:`worst_node`).
+    """
     parts = []
     for run, per in frames.items():
         w = worst.get(run)
@@ -343,7 +394,13 @@ def traces_frame(frames: Mapping[str, Mapping[str, pd.DataFrame]], worst: Mappin
 
 def plain_json(obj: Any) -> Any:
     """``obj`` with dataclasses, tuples, numpy scalars and arrays turned into JSON values
-    (non-finite floats become None; anything else unknown becomes its ``str``)."""
+    (non-finite floats become None; anything else unknown becomes its ``str``).
+
+    Parameters
+    ----------
+    obj : object
+        The value to convert.
+    """
     import dataclasses
 
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
@@ -364,7 +421,13 @@ def plain_json(obj: Any) -> Any:
 
 
 def controller_settings(controller: Any) -> dict[str, Any]:
-    """The settings a strategy's controller was built with, as compare records them."""
+    """The settings a strategy's controller was built with, as compare records them.
+
+    Parameters
+    ----------
+    controller : Controller
+        The strategy's controller.
+    """
     out: dict[str, Any] = {"class": type(controller).__name__,
                            "sampling_time_s": getattr(controller, "sampling_time_s", None)}
     if isinstance(controller, MPCController):
@@ -380,7 +443,13 @@ def controller_settings(controller: Any) -> dict[str, Any]:
 
 def kpi_table(rows: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
     """The rows as a frame with :data:`CSV_COLUMNS`, and ``tap_operations_per_oltc`` (a mapping
-    per row, for ``compare.md`` and ``compare.json``) on a net with several OLTCs."""
+    per row, for ``compare.md`` and ``compare.json``) on a net with several OLTCs.
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        The KPI rows (:func:`~mvmpc.studies.compare_kpis.kpi_row`).
+    """
     table = pd.DataFrame(list(rows))
     for c in CSV_COLUMNS:
         if c not in table:

@@ -161,6 +161,13 @@ def day_net(profile: DayProfile, base_hour: str = "7am") -> Any:
     at its reference (the multiplier scales the plant's nominal, which must not be 0). DGs get
     ``p_mw = dg_p_mw[0]``, ``q_mvar = 0``.
 
+    Parameters
+    ----------
+    profile : DayProfile
+        The day.
+    base_hour : str, default ``"7am"``
+        The benchmark hour the net is built at.
+
     Raises
     ------
     ValueError
@@ -545,6 +552,15 @@ def plot_day(frames: Mapping[str, pd.DataFrame], path: str | Path,
 
     The envelope is the highest and lowest MV bus voltage per minute (so short peaks survive the
     drawing).
+
+    Parameters
+    ----------
+    frames : mapping of str to pandas.DataFrame
+        Each strategy's time series (columns ``t_s``, ``vm_pu:<bus>``, ...).
+    path : str or Path
+        The PNG file.
+    setup : ControlSetup, optional
+        Its voltage band (p.u.) is drawn; default the benchmark's.
     """
     import matplotlib
 
@@ -650,6 +666,21 @@ def run_days(
       the profile's construction, the KPIs, time outside per hour of the day, preparation time;
     * ``summary.json`` + ``report.md`` (the layout ``mvmpc report`` renders: one run per strategy);
     * ``day.png`` (:func:`plot_day`).
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The output folder.
+    strategies : sequence of str, default :data:`DAY_STRATEGIES`
+        The strategies run.
+    config : DayProfileConfig, optional
+        The day profile's settings; default ``DayProfileConfig()``.
+    model : ImpulseResponseModel, optional
+        The identified model; default identified here.
+    progress : callable, optional
+        Called with a progress message.
+    figures : bool, default True
+        Also draw ``day.png``.
 
     Returns
     -------

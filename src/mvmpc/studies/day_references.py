@@ -62,14 +62,26 @@ class DayReferences:
 
     def at(self, t_h: float) -> tuple[dict[str, float], dict[str, float]]:
         """``(v_ref, u_ref)`` at time of day ``t_h`` (h): voltage references per controlled node
-        (p.u.) and input references per manipulated DG (pf or Mvar, by :attr:`kind`)."""
+        (p.u.) and input references per manipulated DG (pf or Mvar, by :attr:`kind`).
+
+        Parameters
+        ----------
+        t_h : float
+            Time of day (h).
+        """
         v = self._fv([t_h])[0]
         u = self._fu([t_h])[0]
         return (dict(zip(self.nodes, map(float, v), strict=True)),
                 dict(zip(self.dgs, map(float, u), strict=True)))
 
     def v_table(self, t_h: np.ndarray) -> np.ndarray:
-        """Voltage references (p.u.) at times ``t_h`` (h), shape (n, n_nodes)."""
+        """Voltage references (p.u.) at times ``t_h`` (h), shape (n, n_nodes).
+
+        Parameters
+        ----------
+        t_h : ndarray, shape (n,)
+            Times of day (h).
+        """
         return self._fv(t_h)
 
 

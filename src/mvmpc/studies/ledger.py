@@ -59,7 +59,15 @@ def now_utc() -> str:
 
 def write_atomic(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
     """Call ``write(tmp)`` for a temporary file beside ``path``, then replace ``path`` with it
-    (the temporary file is removed if ``write`` fails)."""
+    (the temporary file is removed if ``write`` fails).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file (replaced atomically).
+    write : callable
+        Writes the content to the path it is given.
+    """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
@@ -73,12 +81,30 @@ def write_atomic(path: str | os.PathLike, write: Callable[[Path], None]) -> Path
 
 def write_csv_atomic(frame: Any, path: str | os.PathLike, *,
                      float_format: str = "%.10g") -> Path:
-    """``frame.to_csv`` (no index) atomically."""
+    """``frame.to_csv`` (no index) atomically.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The table (written without its index).
+    path : str or path-like
+        The file (replaced atomically).
+    float_format : str, default ``"%.10g"``
+        Format of the floats.
+    """
     return write_atomic(path, lambda p: frame.to_csv(p, index=False, float_format=float_format))
 
 
 def write_parquet_atomic(frame: Any, path: str | os.PathLike) -> Path:
-    """``frame.to_parquet`` (no index) atomically."""
+    """``frame.to_parquet`` (no index) atomically.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The table (written without its index).
+    path : str or path-like
+        The file (replaced atomically).
+    """
     return write_atomic(path, lambda p: frame.to_parquet(p, index=False))
 
 
@@ -153,7 +179,13 @@ class RunLedger:
 
     def save(self, *, throttle_s: float = 0.0) -> None:
         """Rewrite the progress file(s) atomically; with ``throttle_s`` only if the last save
-        is older than that (s)."""
+        is older than that (s).
+
+        Parameters
+        ----------
+        throttle_s : float, default 0.0
+            Skip the save if the last one is younger than this (s).
+        """
         t = time.perf_counter()
         if throttle_s > 0 and t - self._last_save < throttle_s:
             return
@@ -166,11 +198,23 @@ class RunLedger:
 
     # ---------------------------------------------------------------- jobs
     def start(self, label: str) -> None:
-        """``label`` is the job in flight (named by an interrupt)."""
+        """``label`` is the job in flight (named by an interrupt).
+
+        Parameters
+        ----------
+        label : str
+            The job's label.
+        """
         self.current = label
 
     def done(self, label: str) -> None:
-        """``label`` finished: moved from pending to finished, saved."""
+        """``label`` finished: moved from pending to finished, saved.
+
+        Parameters
+        ----------
+        label : str
+            The job's label.
+        """
         self._unpend(label)
         self.state["finished"].append(label)
         self.current = None
@@ -179,7 +223,17 @@ class RunLedger:
     def fail(self, label: str, exc: BaseException | None = None, *,
              record: Mapping[str, Any] | None = None) -> None:
         """``label`` raised: moved from pending to failed with the error (``exc``, or a
-        ready ``record`` with ``error_type``, ``error``, ``traceback``), saved."""
+        ready ``record`` with ``error_type``, ``error``, ``traceback``), saved.
+
+        Parameters
+        ----------
+        label : str
+            The job's label.
+        exc : BaseException, optional
+            The exception raised.
+        record : mapping, optional
+            A ready record (``error_type``, ``error``, ``traceback``) instead of ``exc``.
+        """
         self._unpend(label)
         if label not in self.state["failed"]:
             self.state["failed"].append(label)
@@ -195,7 +249,13 @@ class RunLedger:
     @contextmanager
     def job(self, label: str) -> Iterator[None]:
         """Run one job: an Exception is recorded (:meth:`fail`) and swallowed, success is
-        recorded (:meth:`done`); a KeyboardInterrupt passes through with ``label`` in flight."""
+        recorded (:meth:`done`); a KeyboardInterrupt passes through with ``label`` in flight.
+
+        Parameters
+        ----------
+        label : str
+            The job's label.
+        """
         self.start(label)
         try:
             yield
@@ -205,14 +265,28 @@ class RunLedger:
             self.done(label)
 
     def close(self, *, failed: bool | None = None) -> None:
-        """After the last job: ``complete``, or ``failed`` when a job failed (or ``failed``)."""
+        """After the last job: ``complete``, or ``failed`` when a job failed (or ``failed``).
+
+        Parameters
+        ----------
+        failed : bool, optional
+            Force the status; default ``failed`` when a job failed.
+        """
         bad = bool(self.state["failed"]) if failed is None else failed
         self.status = "failed" if bad else "complete"
 
     # ---------------------------------------------------------------- interrupts
     def interrupted(self, exc: KeyboardInterrupt, stage: str | None = None) -> None:
         """Record a KeyboardInterrupt (the job in flight, or the ``stage``) and save; the first
-        one is kept for :meth:`reraise`."""
+        one is kept for :meth:`reraise`.
+
+        Parameters
+        ----------
+        exc : KeyboardInterrupt
+            The interrupt.
+        stage : str, optional
+            The stage interrupted, when no job is in flight.
+        """
         self.status = "interrupted"
         rec: dict[str, Any] = {"error_type": "KeyboardInterrupt", "run": self.current,
                                "error": str(exc) or "interrupted by the user (KeyboardInterrupt)"}
@@ -227,7 +301,13 @@ class RunLedger:
     @contextmanager
     def interruptible(self, stage: str | None = None) -> Iterator[RunLedger]:
         """A block after which the study goes on writing what it has, even on Ctrl-C: the
-        interrupt is recorded (:meth:`interrupted`) and swallowed; :meth:`reraise` raises it."""
+        interrupt is recorded (:meth:`interrupted`) and swallowed; :meth:`reraise` raises it.
+
+        Parameters
+        ----------
+        stage : str, optional
+            The stage's name, recorded on an interrupt.
+        """
         try:
             yield self
         except KeyboardInterrupt as exc:
@@ -241,7 +321,17 @@ class RunLedger:
     # ---------------------------------------------------------------- writers
     def guard(self, what: str, fn: Callable[[], Any], default: Any = None) -> Any:
         """``fn()``; an Exception is recorded in ``write_errors[what]`` and ``default`` returned
-        (a broken figure or report must not lose the results)."""
+        (a broken figure or report must not lose the results).
+
+        Parameters
+        ----------
+        what : str
+            Key of ``write_errors`` on failure.
+        fn : callable
+            Called without arguments.
+        default : object, optional
+            Returned when ``fn`` raises.
+        """
         try:
             return fn()
         except Exception as exc:

@@ -50,7 +50,15 @@ _TRACEBACK_LIMIT = 20
 @dataclass(frozen=True)
 class Outcome:
     """The result of one job: its ``value``, or the exception it raised (``error_type``,
-    ``error``, ``traceback``)."""
+    ``error``, ``traceback``).
+
+    Attributes
+    ----------
+    value : object
+        The job's return value (None after a failure).
+    error_type, error, traceback : str
+        The exception's type name, message and traceback; empty on success.
+    """
 
     value: Any = None
     error_type: str = ""
@@ -68,7 +76,13 @@ class Outcome:
 
 
 def check_workers(workers: Any) -> int:
-    """``workers`` as an int >= 1; ValueError otherwise."""
+    """``workers`` as an int >= 1; ValueError otherwise.
+
+    Parameters
+    ----------
+    workers : object
+        The number of worker processes asked for.
+    """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     return workers
@@ -90,7 +104,15 @@ def _register_reducers() -> None:
 
 
 def check_picklable(obj: Any, what: str) -> None:
-    """ValueError naming ``what`` when ``obj`` cannot be sent to a worker process."""
+    """ValueError naming ``what`` when ``obj`` cannot be sent to a worker process.
+
+    Parameters
+    ----------
+    obj : object
+        The object to send.
+    what : str
+        How the message names it.
+    """
     _register_reducers()
     try:
         ForkingPickler.dumps(obj)

@@ -88,6 +88,8 @@ class ScreenResult:
     worst_reason : str
     info : dict
         Iterations, timings, counts.
+    band_rule : str
+        Where ``band`` came from.
     """
 
     label: str
@@ -267,7 +269,15 @@ def _table(df: pd.DataFrame, cols: list[tuple[str, str, str]]) -> list[str]:
 
 
 def screen_markdown(res: ScreenResult, top: int = 10) -> str:
-    """The screening as markdown: summary, worst days (voltage, reverse flow), worst hours."""
+    """The screening as markdown: summary, worst days (voltage, reverse flow), worst hours.
+
+    Parameters
+    ----------
+    res : ScreenResult
+        The screened year.
+    top : int, default 10
+        Number of worst days and hours listed.
+    """
     i = res.info
     lo, hi = res.band
     lines = [f"# Screening of {res.label}", "",
@@ -308,7 +318,15 @@ def screen_markdown(res: ScreenResult, top: int = 10) -> str:
 
 def plot_screen(res: ScreenResult, path: str | Path) -> Path:
     """Year overview: highest MV voltage per quarter hour (day x time of day), the daily
-    voltage envelope with the band, and the daily range of the grid flow."""
+    voltage envelope with the band, and the daily range of the grid flow.
+
+    Parameters
+    ----------
+    res : ScreenResult
+        The screened year.
+    path : str or Path
+        The PNG file.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -357,7 +375,19 @@ def plot_screen(res: ScreenResult, path: str | Path) -> Path:
 def write_screen(res: ScreenResult, out: str | Path, top: int = 10,
                  extra: dict[str, Any] | None = None) -> dict[str, Path]:
     """Write ``screen.md``, ``screen_days.csv``, ``screen_steps.parquet``, ``screen.png`` and
-    ``screen.json`` (summary, worst day, rules) into ``out``."""
+    ``screen.json`` (summary, worst day, rules) into ``out``.
+
+    Parameters
+    ----------
+    res : ScreenResult
+        The screened year.
+    out : str or Path
+        The output folder (created).
+    top : int, default 10
+        Number of worst days and hours listed.
+    extra : dict, optional
+        Added to ``screen.json``.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"md": out / "screen.md", "days": out / "screen_days.csv",

@@ -133,6 +133,22 @@ class OLTCInfo:
 
     A net with several HV/MV substations has one per tap-changing transformer
     (:attr:`StrategyContext.oltcs`), each named and with the controlled nodes it supplies.
+
+    Attributes
+    ----------
+    has_oltc : bool, default True
+        Whether the net has an OLTC (False: the MPC variants run without OLTC logic).
+    tap_range : (int, int), default (-6, 6)
+        End stops of the OLTC.
+    busbar : str, default ``"N02"``
+        The bus on the OLTC's MV side, regulated by the relay.
+    name : str or None
+        The transformer's name in the plant's net on a net with several OLTCs (controllers command
+        ``Setpoints.tap_steps[name]``); None: the net's only OLTC (``tap_step``).
+    nodes : tuple of str
+        The controlled nodes its substation supplies (empty: every controlled node).
+    transformer : str or None
+        Its name as the user's net gives it (for reports).
     """
 
     #: Whether the net has an OLTC (False: the MPC variants run without OLTC logic).
@@ -200,7 +216,13 @@ class StrategyContext:
         return self.oltcs or (OLTCInfo(True, self.tap_range, self.busbar),)
 
     def item(self, name: str) -> Any:
-        """The context item ``name``; ValueError when the entry did not declare it."""
+        """The context item ``name``; ValueError when the entry did not declare it.
+
+        Parameters
+        ----------
+        name : str
+            A :data:`CONTEXT_ITEMS` name the entry declared.
+        """
         if name not in self.items:
             raise ValueError(f"context item {name!r} was not prepared: declare it in the "
                              f"strategy's Needs(items=...) (known: {', '.join(CONTEXT_ITEMS)})")
@@ -323,7 +345,13 @@ class Needs:
 
     @staticmethod
     def union(needs: Iterable[Needs]) -> Needs:
-        """What a set of strategies needs together."""
+        """What a set of strategies needs together.
+
+        Parameters
+        ----------
+        needs : iterable of Needs
+            The strategies' needs.
+        """
         out: dict[str, Any] = {}
         items: list[str] = []
         for n in needs:
@@ -572,7 +600,17 @@ def strategy_label(name: str, *, has_oltc: bool = True,
                    busbars: Sequence[str] | None = None) -> str:
     """Human-readable label of a strategy; without an OLTC its "+ OLTC logic" part is dropped
     (the logic has nothing to move); ``busbars`` (the net's OLTC busbars) replace the
-    benchmark's N02 in the relay's label."""
+    benchmark's N02 in the relay's label.
+
+    Parameters
+    ----------
+    name : str
+        The strategy's registry name.
+    has_oltc : bool, default True
+        False drops the "+ OLTC logic" part.
+    busbars : sequence of str, optional
+        The net's OLTC busbars (replace N02 in the relay's label).
+    """
     entry = REGISTRY.get(name)
     label = entry.label if entry is not None else "custom strategy"
     if busbars and name == "relay":
@@ -641,6 +679,15 @@ def with_other_dgs(controller: Controller, ctx: StrategyContext, law: str) -> Co
     their law runs after the strategy at its sampling time (:class:`Combined`: it wins on
     them, the strategy keeps its own DGs and the OLTC), under the strategy's name.
     ``"unity"`` (or no other DG) returns ``controller`` itself.
+
+    Parameters
+    ----------
+    controller : Controller
+        The strategy's controller.
+    ctx : StrategyContext
+        The run's context (net, set-up).
+    law : str
+        The other DGs' law, a key of :data:`OTHER_DG_LAWS`.
     """
     if law not in OTHER_DG_LAWS:
         raise ValueError(f"other_dgs: unknown law {law!r}; choose from "
@@ -664,7 +711,15 @@ def with_other_dgs(controller: Controller, ctx: StrategyContext, law: str) -> Co
 
 def unmet_needs(entry: StrategyEntry, unavailable: Mapping[str, str]) -> str | None:
     """Why ``entry`` cannot run where ``unavailable`` (need name -> why it is missing) holds,
-    or None when every need of it is met."""
+    or None when every need of it is met.
+
+    Parameters
+    ----------
+    entry : StrategyEntry
+        The strategy's registry entry.
+    unavailable : mapping of str to str
+        Need name to why it is missing.
+    """
     why = [unavailable[n] for n in entry.needs.names() if n in unavailable]
     return "; ".join(dict.fromkeys(why)) or None
 
@@ -706,6 +761,27 @@ def build_context(entry: StrategyEntry, *, run: CompareRun, setup: ControlSetup,
     benchmark's). ``reference_hour`` picks the references (default ``run.hour``); the context
     items the entry declares are computed here from ``net``, ``setup`` and ``plant_kind``
     (the run's plant, ``"rms"`` or ``"quasi_static"``).
+
+    Parameters
+    ----------
+    entry : StrategyEntry
+        The strategy's registry entry.
+    run : CompareRun
+        The run.
+    setup : ControlSetup
+        The control set-up (voltage band in p.u., controlled nodes, manipulated DGs).
+    net : pandapowerNet
+        The net at the run's operating point.
+    local_dgs : sequence of str
+        DGs the local laws drive.
+    inputs : StudyInputs
+        Models and OPF references of the study.
+    oltc : OLTCInfo or sequence of OLTCInfo, optional
+        The net's OLTC, or every OLTC of a net with several substations; default the benchmark's.
+    reference_hour : str, optional
+        The hour whose references are used; default ``run.hour``.
+    plant_kind : str, default ``"rms"``
+        The run's plant, ``"rms"`` or ``"quasi_static"``.
     """
     hour = reference_hour or run.hour
     many: tuple[OLTCInfo, ...] = ()

@@ -137,7 +137,15 @@ def _benchmark(hour: str) -> Any:
 def warm_worker(hours: Sequence[str], plant_kind: str) -> float:
     """Import the closed loop, build the benchmark nets of ``hours`` and one plant (loading the
     numba kernels from their cache) in this process; return the wall time (s). Run on every worker
-    before the tasks so that the throughput is not charged with each worker's start-up."""
+    before the tasks so that the throughput is not charged with each worker's start-up.
+
+    Parameters
+    ----------
+    hours : sequence of str
+        Benchmark hours whose nets are built.
+    plant_kind : str
+        The plant built (``"rms"`` or ``"quasi_static"``).
+    """
     w0 = time.perf_counter()
     import mvmpc.scenarios.closed_loop
     import mvmpc.studies.compare_kpis
@@ -154,6 +162,13 @@ def warm_worker(hours: Sequence[str], plant_kind: str) -> float:
 
 def run_scenario(sc: SweepScenario, shared: SharedInputs) -> dict[str, Any]:
     """Run one scenario in closed loop and return its KPI row (never raises for a failing run).
+
+    Parameters
+    ----------
+    sc : SweepScenario
+        The scenario.
+    shared : SharedInputs
+        Nets, models and references shared by the scenarios.
 
     Returns
     -------

@@ -109,7 +109,13 @@ MODEL_KINDS: Mapping[str, str] = {"pf": "model_pf_7am.npz", "q": "model_q_7am.np
 
 def model_kind(strategy: str) -> str | None:
     """The identified model (``"pf"`` or ``"q"``, at 7am) ``strategy`` runs on, from its
-    registry entry's needs; None for strategies without one (the local laws)."""
+    registry entry's needs; None for strategies without one (the local laws).
+
+    Parameters
+    ----------
+    strategy : str
+        The strategy's registry name.
+    """
     entry = REGISTRY.get(strategy)
     if entry is None:
         return None
@@ -443,6 +449,13 @@ def _content_problems(spec: SweepSpec) -> list[tuple[str, str]]:
 def sweep_spec_from_mapping(data: Any, *, label: str = "<sweep>") -> SweepSpec:
     """Validate already-parsed sweep content.
 
+    Parameters
+    ----------
+    data : object
+        The parsed sweep content (a mapping).
+    label : str, default ``"<sweep>"``
+        How messages name the sweep.
+
     Raises
     ------
     SweepSpecError
@@ -461,6 +474,11 @@ def sweep_spec_from_mapping(data: Any, *, label: str = "<sweep>") -> SweepSpec:
 
 def load_sweep_spec(path: str | Path) -> SweepSpec:
     """Read and validate a sweep file (YAML, ``docs/sweeps.md``).
+
+    Parameters
+    ----------
+    path : str or Path
+        The sweep file (YAML).
 
     Raises
     ------
@@ -522,7 +540,27 @@ def _event_dict(e: Event) -> dict[str, Any]:
 
 def scenario_id(*, sample: int, hour: str, strategy: str, duration_s: float, record_s: float,
                 plant: str, events: Sequence[Event], model_sha256: str | None) -> str:
-    """16 hex digits of the sha256 of the scenario's content (see the module docstring)."""
+    """16 hex digits of the sha256 of the scenario's content (see the module docstring).
+
+    Parameters
+    ----------
+    sample : int
+        The sample number.
+    hour : str
+        The benchmark hour.
+    strategy : str
+        The strategy.
+    duration_s : float
+        Length of the run (s).
+    record_s : float
+        Recording interval (s).
+    plant : str
+        The plant kind.
+    events : sequence of Event
+        The plant events.
+    model_sha256 : str or None
+        sha256 of the identified model used (None: none).
+    """
     content = {"format": SWEEP_FORMAT, "sample": sample, "hour": hour, "strategy": strategy,
                "duration_s": float(duration_s), "record_s": float(record_s), "plant": plant,
                "events": [_event_dict(e) for e in events], "model_sha256": model_sha256}

@@ -112,7 +112,17 @@ class Condition:
 
 @dataclass
 class RunVerdict:
-    """The candidate's conditions in one run; ``on_front``: on that run's Pareto front."""
+    """The candidate's conditions in one run; ``on_front``: on that run's Pareto front.
+
+    Attributes
+    ----------
+    run : str
+        The run's name.
+    conditions : list of Condition
+        The candidate's conditions in the run.
+    on_front : bool or None
+        Whether the candidate is on the run's Pareto front (None: unknown).
+    """
 
     run: str
     conditions: list[Condition]
@@ -288,7 +298,17 @@ def pick_candidate(table: pd.DataFrame, candidate: str | None = None, *,
     """(the candidate, how it was chosen): ``candidate`` if given (None when it was not run),
     else :data:`DEFAULT_CANDIDATE` if it was run, else the MPC variant (family ``mpc`` in
     ``families``, default the registry's) with the smallest violation integral summed over the
-    runs (None when no MPC variant was run)."""
+    runs (None when no MPC variant was run).
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        The KPI table, one row per run and strategy (``compare.csv``).
+    candidate : str, optional
+        The candidate asked for.
+    families : mapping of str to str, optional
+        Each strategy's family; default the registry's.
+    """
     present = set(table.strategy)
     if candidate is not None:
         return (candidate if candidate in present else None), "named"
@@ -502,6 +522,19 @@ def explain_losses(table: pd.DataFrame, frames: Mapping[str, Mapping[str, pd.Dat
     For each such run: when and where ``best`` reaches its largest violation (MV buses), and the
     reactive energy, losses and tap operations of ``best`` against the run's winner, so a reader
     sees what the winner paid for its margin.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        The KPI table, one row per run and strategy (``compare.csv``).
+    frames : mapping of str to mapping of str to pandas.DataFrame
+        Per run, each strategy's time series.
+    best : str or None
+        The candidate strategy.
+    buses : sequence of str, optional
+        Buses assessed; default the MV buses.
+    band : (float, float), default (0.9, 1.1)
+        The voltage band (p.u.).
     """
     if best is None or best not in set(table.strategy):
         return []
