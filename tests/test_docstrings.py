@@ -33,32 +33,7 @@ import mvmpc
 #: Callables whose parameters are not all documented yet, as ``module:qualname``. This is debt
 #: to shrink: document the parameters and remove the entry (the test fails for an entry that has
 #: become documented, so the list cannot go stale).
-KNOWN_UNDOCUMENTED: set[str] = {
-    "mvmpc.bench.andes_peer:andes_system_from_net",
-    "mvmpc.bench.andes_peer:reference_pf",
-    "mvmpc.bench.andes_peer:run_andes_load_step",
-    "mvmpc.bench.andes_peer:time_andes_experiment1",
-    "mvmpc.bench.controllers:bench_controllers",
-    "mvmpc.bench.day:format_bench_day",
-    "mvmpc.bench.parallel:bench_parallel",
-    "mvmpc.bench.parallel:format_bench_parallel",
-    "mvmpc.bench.plant:format_bench_plant",
-    "mvmpc.bench.plant:pandapower_quasi_static",
-    "mvmpc.bench.plant:time_mvmpc_plant",
-    "mvmpc.bench.reproduce:format_bench_reproduce",
-    "mvmpc.bench.reproduce:kpi_max_abs_diff",
-    "mvmpc.bench.reproduce:time_open_loop",
-    "mvmpc.bench.reproduce:time_reproduction",
-    "mvmpc.bench.scale:format_bench_scale",
-    "mvmpc.bench.scale:growth_exponents",
-    "mvmpc.bench.scale:plot_bench_scale",
-    "mvmpc.bench.scale:random_scaled_fir_model",
-    "mvmpc.bench.screen:bench_screen",
-    "mvmpc.bench.screen:format_bench_screen",
-    "mvmpc.bench.sweep:bench_spec",
-    "mvmpc.bench.sweep:bench_sweep",
-    "mvmpc.bench.sweep:format_bench_sweep",
-}
+KNOWN_UNDOCUMENTED: set[str] = set()
 
 _SECTION_UNDERLINE = re.compile(r"^\s*-{3,}\s*$")
 _ENTRY = re.compile(r"^\*{0,2}[A-Za-z_]\w*(\s*,\s*\*{0,2}[A-Za-z_]\w*)*\s*(:.*)?$")

@@ -201,6 +201,18 @@ def reference_pf(
     the consumption of the net's ZIP loads at their own operating point ("zip", a fixed point of
     constant-power ``runpp``; the module docstring says why not ZIP ``runpp``). The returned
     net's ``load.p_mw/q_mvar`` (``scaling`` = 1) are the powers given to ANDES.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network (not modified).
+    load_power : {"nominal", "zip"}, default "nominal"
+        Load powers: ``p_mw * scaling``, or the ZIP loads' consumption at their own operating point
+        (:func:`reference_pf`).
+    tol_pu : float, default 1e-13
+        Power-flow tolerance (p.u.).
+    max_iter : int, default 100
+        Maximum iterations (of ``runpp`` and of the ``"zip"`` fixed point).
     """
     import pandapower as pp
 
@@ -255,6 +267,31 @@ def andes_system_from_net(
     ``"G_<sgen name>"`` (static ``"PV_<name>"``, exciter ``"AVR_<name>"``, governor
     ``"GOV_<name>"``), loads ``"PQ_<load name>"``. ``ss.mvmpc`` holds the mapping and the
     reference pandapower net (``ss.mvmpc["ref_net"]``, see :func:`reference_pf`).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network (one ext_grid).
+    machine : {"GENCLS", "GENROU"}
+        Generator model of every DG (classical or round rotor).
+    exciter : {None, "SEXS"}, default None
+        Exciter of every DG; None: constant EMF.
+    load_model : {"Z", "I", "P", "IZ"}, default "Z"
+        ANDES' load conversion before TDS (constant impedance, current, power; IZ: P constant
+        current, Q constant impedance).
+    machine_params : dict, optional
+        ANDES parameter values (machine base) overriding every generator's, e.g. ``{"D": 0.0}``.
+    load_power : {"nominal", "zip"}, default "nominal"
+        Load powers: ``p_mw * scaling``, or the ZIP loads' consumption at their own operating point
+        (:func:`reference_pf`).
+    governor : {None, "TGOV1N"}, default None
+        Governor of every DG; None: constant mechanical power.
+    extra_devices : sequence of (str, dict)
+        ``(model, params)`` pairs added before ``setup()``, e.g. ``Alter``/``Toggle`` events.
+    config_option : sequence of str
+        Extra ANDES ``config_option`` entries (``"Model.field=value"``), after this function's.
+    run_pf : bool, default True
+        Solve ANDES' power flow.
     """
     import andes
     from pandapower.pypower.idx_brch import (
@@ -520,6 +557,28 @@ def run_andes_load_step(
     machine base), ``dg_bus_pos`` (column of each DG's bus in ``vm_pu``), ``bus_names``,
     ``dg_names``, ``wall_s`` (TDS only), ``setup_s``, ``andes_version``, ``exit_code``. The time
     grid is ``k·h`` up to the event, then ``t_event + 1e-4 + k·h`` (module docstring, Events).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network (one ext_grid).
+    load_name : str, default ``"N08"``
+        The load stepped.
+    scale : float, default 2.0
+        Factor on its P and Q.
+    t_event_s : float, default 1.0
+        Time of the step (s).
+    t_end_s : float, default 10.0
+        Simulated time (s).
+    h_s : float, default 0.01
+        Integration step (s).
+    machine : {"GENCLS", "GENROU"}, default "GENCLS"
+        Generator model of every DG.
+    load_power : {"nominal", "zip"}, default "nominal"
+        Load powers: ``p_mw * scaling``, or the ZIP loads' consumption at their own operating point
+        (:func:`reference_pf`).
+    tol : float, default 1e-9
+        Newton tolerance (system p.u., 1 MVA base).
     """
     import andes
 
@@ -588,6 +647,20 @@ def time_andes_experiment1(
     stand-in for the PF/MPC loop). ``wall_s`` covers only this loop (not the ANDES code generation,
     which must have happened before — ``andes prepare`` — nor the system build/PF/TDS init, reported
     as ``setup_s``). Table 1 events are ``Alter`` devices (see the module docstring).
+
+    Parameters
+    ----------
+    net_hour : str, default ``"7am"``
+        The benchmark hour of the net.
+    h_s : float, default 0.1
+        Integration step (s).
+    t_end_s : float, default 800.0
+        Simulated time (s).
+    chunk_s : float, default 2.0
+        Length (s) of the TDS chunks between two read-outs.
+    events : sequence of (float, str, str, float)
+        (time s, ``"load"``/``"dg"``, element, value): load factor on P and Q, or a DG's final P
+        (MW); default :data:`EXPERIMENT1_EVENTS`.
     """
     import andes
 

@@ -49,6 +49,13 @@ def bench_controllers(names: tuple[str, ...] = CONTROLLERS,
                       duration_s: float = 800.0) -> dict[str, Any]:
     """Time one step of each controller in the same closed loop (module docstring).
 
+    Parameters
+    ----------
+    names : tuple of str, default :data:`CONTROLLERS`
+        The controllers timed.
+    duration_s : float, default 800.0
+        Length of the closed-loop run (s).
+
     Returns
     -------
     dict

@@ -152,7 +152,13 @@ def bench_day(
 
 
 def format_bench_day(result: dict[str, Any]) -> str:
-    """A short text table of :func:`bench_day`'s result."""
+    """A short text table of :func:`bench_day`'s result.
+
+    Parameters
+    ----------
+    result : dict
+        The result of :func:`bench_day`.
+    """
     n, h = result["n_steps"], result["hours"]
     lines = [
         f"Day closed loop: {h:g} h, {n:,} control steps of 2 s on the quasi-static plant "

@@ -88,6 +88,19 @@ def bench_parallel(*, workers: Sequence[int] = (1, 2), quick: bool = False,
                    progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Wall times of ``compare`` and ``reproduce`` with each number of ``workers``.
 
+    Parameters
+    ----------
+    workers : sequence of int, default (1, 2)
+        Numbers of worker processes compared (the first is the baseline).
+    quick : bool, default False
+        Quick runs.
+    studies : sequence of str
+        Studies timed, of ``"compare"`` and ``"reproduce"``.
+    folder : str or Path, optional
+        Output folder; default a temporary one.
+    progress : callable, optional
+        Called with a progress message.
+
     Returns
     -------
     dict
@@ -143,7 +156,13 @@ def bench_parallel(*, workers: Sequence[int] = (1, 2), quick: bool = False,
 
 
 def format_bench_parallel(result: dict[str, Any]) -> str:
-    """The result as a small table per study."""
+    """The result as a small table per study.
+
+    Parameters
+    ----------
+    result : dict
+        The result of :func:`bench_parallel`.
+    """
     lines = [f"Local worker processes (--workers), {result['cpu_count']} cores, "
              f"{'quick' if result['quick'] else 'full'} runs; baseline: the serial run "
              "(1 worker) in the same process"]

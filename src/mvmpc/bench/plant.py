@@ -108,6 +108,23 @@ def time_mvmpc_plant(
 ) -> dict[str, Any]:
     """One timed run of :class:`~mvmpc.plant.Plant` over ``[0, t_end_s]`` in ``sample_s`` steps.
 
+    Parameters
+    ----------
+    net_hour : str, default ``"7am"``
+        The benchmark hour of the net.
+    t_end_s : float, default 800.0
+        Simulated time (s).
+    config : PlantConfig, optional
+        Plant settings; default constant-power loads.
+    events : sequence of Event, optional
+        Plant events; default Experiment 1's (Table 1).
+    nodes : sequence of str, optional
+        Buses whose voltages (p.u.) are read; default the controlled nodes.
+    sample_s : float, default :data:`SAMPLE_S`
+        Sampling interval (s).
+    warm_up : bool, default True
+        Run an untimed warm-up first (numba loading).
+
     Returns
     -------
     dict
@@ -216,6 +233,16 @@ def pandapower_quasi_static(
     ----------
     net : pandapowerNet, optional
         Use this net (copied) instead of ``benchmark_net(net_hour)``.
+    net_hour : str, default ``"7am"``
+        The benchmark hour of the net.
+    t_end_s : float, default 800.0
+        Simulated time (s).
+    events : sequence of Event, optional
+        Plant events; default Experiment 1's (Table 1).
+    nodes : sequence of str, optional
+        Buses whose voltages (p.u.) are read; default the controlled nodes.
+    sample_s : float, default :data:`SAMPLE_S`
+        Sampling interval (s).
 
     Returns
     -------
@@ -503,7 +530,13 @@ def _fmt(x: Any, spec: str) -> str:
 
 
 def format_bench_plant(result: dict[str, Any]) -> str:
-    """A small markdown table of :func:`bench_plant`'s result, with the cross-check and machine."""
+    """A small markdown table of :func:`bench_plant`'s result, with the cross-check and machine.
+
+    Parameters
+    ----------
+    result : dict
+        The result of :func:`bench_plant`.
+    """
     sc = result["scenario"]
     mv = result["mvmpc"]
     ratios = result.get("ratios", {})

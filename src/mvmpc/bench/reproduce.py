@@ -83,6 +83,14 @@ def time_reproduction(out_dir: str | Path, plan: Any = None, **kwargs: Any) -> d
     """One reproduction into ``out_dir``, timed stage by stage (``kwargs`` go to
     :func:`~mvmpc.studies.reproduce.reproduce`).
 
+    Parameters
+    ----------
+    out_dir : str or Path
+        The output folder.
+    plan : ReproductionPlan, optional
+        The reproduction plan (default the full one), passed to
+        :func:`~mvmpc.studies.reproduce.reproduce`.
+
     Returns
     -------
     dict
@@ -127,7 +135,13 @@ def _numeric_kpis(summary: dict[str, Any]) -> dict[str, dict[str, float]]:
 
 def kpi_max_abs_diff(a: dict[str, dict[str, float]], b: dict[str, dict[str, float]]) -> float:
     """Largest absolute difference between two runs' numeric KPIs (inf if their keys differ;
-    NaN equals NaN)."""
+    NaN equals NaN).
+
+    Parameters
+    ----------
+    a, b : dict of str to dict of str to float
+        Per run, the numeric KPIs.
+    """
     if a.keys() != b.keys() or any(a[r].keys() != b[r].keys() for r in a):
         return math.inf
     worst = 0.0
@@ -147,6 +161,13 @@ def time_open_loop(spec: Any, setup: Any = None) -> float:
     ``benchmark_net(spec.hour)``, manipulated DGs in pf mode at ``spec.initial_pf``, the others at
     unity pf), the events are scheduled, and it is measured at the 32 MV buses every
     ``spec.record_s`` up to ``spec.duration_s``; no controller, no recording.
+
+    Parameters
+    ----------
+    spec : ClosedLoopSpec
+        The run (hour, initial pf, events, ``record_s``, ``duration_s``).
+    setup : ControlSetup, optional
+        The control set-up; default the benchmark's.
     """
     from mvmpc.network import benchmark_net, control_setup
     from mvmpc.plant import Plant
@@ -345,7 +366,13 @@ def _split_run(spec: Any, setup: Any) -> dict[str, float]:
 
 
 def format_bench_reproduce(r: dict[str, Any]) -> str:
-    """A plain-text table of :func:`bench_reproduce`'s result."""
+    """A plain-text table of :func:`bench_reproduce`'s result.
+
+    Parameters
+    ----------
+    r : dict
+        The result of :func:`bench_reproduce`.
+    """
     lines = []
     cols = [("cold " + m, c) for m, c in r["cold"].items()] + [
         ("first pass", r["first"]), ("warm pass", r["warm"])] + (

@@ -170,6 +170,17 @@ def random_scaled_fir_model(
     :func:`mvmpc.bench.control.random_fir_model`; between pairs the inputs and disturbances act
     through the common busbar with small gains (0-0.007 p.u. per unit pf, 0-0.2 mp.u. per MW or
     Mvar) and the same impulse shapes as in their own pair.
+
+    Parameters
+    ----------
+    n_copies : int
+        Number of replicated control set-ups.
+    seed : int, default 0
+        Random seed.
+    M : int, default 90
+        Number of impulse-response coefficients.
+    sampling_time_s : float, default :data:`SAMPLE_S`
+        Sampling time (s).
     """
     rng = np.random.default_rng(seed)
     blocks = [
@@ -268,7 +279,13 @@ def _fit(x: Sequence[float], y: Sequence[float]) -> float:
 
 
 def growth_exponents(result: dict[str, Any]) -> dict[str, float]:
-    """Log-log slope ``a`` of every metric in :data:`METRICS` against the number of buses."""
+    """Log-log slope ``a`` of every metric in :data:`METRICS` against the number of buses.
+
+    Parameters
+    ----------
+    result : dict
+        The result of :func:`bench_scale`.
+    """
     rows = result["rows"]
     buses = [r["buses"] for r in rows]
     out = {}
@@ -449,7 +466,13 @@ def _fmt(v: float) -> str:
 
 
 def format_bench_scale(result: dict[str, Any]) -> str:
-    """Markdown table (one row per size) and one "grows like n^a" line per metric."""
+    """Markdown table (one row per size) and one "grows like n^a" line per metric.
+
+    Parameters
+    ----------
+    result : dict
+        The result of :func:`bench_scale`.
+    """
     rows = result["rows"]
     head = [
         "feeders",
@@ -506,7 +529,15 @@ def format_bench_scale(result: dict[str, Any]) -> str:
 
 
 def plot_bench_scale(result: dict[str, Any], path: str | Path) -> Path:
-    """Log-log plot of the time metrics (s) and QP size against the number of buses."""
+    """Log-log plot of the time metrics (s) and QP size against the number of buses.
+
+    Parameters
+    ----------
+    result : dict
+        The result of :func:`bench_scale`.
+    path : str or Path
+        The PNG file.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

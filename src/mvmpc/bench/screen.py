@@ -35,6 +35,13 @@ __all__ = ["bench_screen", "format_bench_screen"]
 def bench_screen(spec: str = "simbench:1-MV-rural--0-sw", n_runpp: int = 48) -> dict[str, Any]:
     """Time :func:`screen_profiles` on a year against a ``runpp`` loop (module docstring).
 
+    Parameters
+    ----------
+    spec : str
+        The net (``--net`` syntax).
+    n_runpp : int, default 48
+        Points timed with ``runpp`` (then extrapolated to the year).
+
     Returns
     -------
     dict
@@ -83,7 +90,13 @@ def bench_screen(spec: str = "simbench:1-MV-rural--0-sw", n_runpp: int = 48) -> 
 
 
 def format_bench_screen(r: dict[str, Any]) -> str:
-    """A short text table of :func:`bench_screen`'s result."""
+    """A short text table of :func:`bench_screen`'s result.
+
+    Parameters
+    ----------
+    r : dict
+        The result of :func:`bench_screen`.
+    """
     return "\n".join([
         f"Screening a year of {r['net']}: {r['points']:,} power flows, {r['buses']} buses, "
         f"{r['sgens']} sgens (reading + preparation {r['load_and_prepare_s']:.1f} s, not timed)",

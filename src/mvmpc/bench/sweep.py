@@ -38,7 +38,17 @@ __all__ = ["bench_spec", "bench_sweep", "format_bench_sweep"]
 
 def bench_spec(n_samples: int = 12, duration_s: float = 300.0,
                strategies: Sequence[str] = ("qu_eu", "mpc_exact")) -> SweepSpec:
-    """The benchmark's sweep: ``n_samples`` × 7am × ``strategies``, quasi-static plant."""
+    """The benchmark's sweep: ``n_samples`` × 7am × ``strategies``, quasi-static plant.
+
+    Parameters
+    ----------
+    n_samples : int, default 12
+        Number of samples.
+    duration_s : float, default 300.0
+        Length of each run (s).
+    strategies : sequence of str
+        The strategies.
+    """
     return sweep_spec_from_mapping({
         "name": "bench", "seed": 2024, "n_samples": n_samples, "duration_s": duration_s,
         "operating_points": ["7am"], "strategies": list(strategies), "plant": "quasi_static",
@@ -68,6 +78,21 @@ def bench_sweep(*, n_samples: int = 12, duration_s: float = 300.0,
                 strategies: Sequence[str] = ("qu_eu", "mpc_exact"),
                 folder: str | Path | None = None) -> dict[str, Any]:
     """Throughput of the same sweep serially and on local Dask clusters of ``workers`` workers.
+
+    Parameters
+    ----------
+    n_samples : int, default 12
+        Number of samples.
+    duration_s : float, default 300.0
+        Length of each run (s).
+    workers : sequence of int, default (1, 2)
+        Sizes of the local Dask clusters.
+    serial : bool, default True
+        Also run serially.
+    strategies : sequence of str
+        The strategies.
+    folder : str or Path, optional
+        Output folder; default a temporary one.
 
     Returns
     -------
@@ -133,7 +158,13 @@ def _f(x: Any, spec: str) -> str:
 
 
 def format_bench_sweep(result: dict[str, Any]) -> str:
-    """A markdown table of :func:`bench_sweep`'s result."""
+    """A markdown table of :func:`bench_sweep`'s result.
+
+    Parameters
+    ----------
+    result : dict
+        The result of :func:`bench_sweep`.
+    """
     sp = result["spec"]
     lines = [
         f"## Sweep throughput: {sp['scenarios']} scenarios ({', '.join(sp['strategies'])}; "
