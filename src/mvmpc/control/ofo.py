@@ -203,7 +203,13 @@ class OFOController:
         return {}
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Start from the DGs' measured reactive power, duals at zero."""
+        """Start from the DGs' measured reactive power, duals at zero.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         self._reset()
         self._relin.reset()
         self.counters = StepCounters()
@@ -214,6 +220,12 @@ class OFOController:
 
     def step(self, m: Measurement) -> ControlAction:
         """One primal-dual step on the measured voltages (module docstring).
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
 
         Raises
         ------
@@ -237,6 +249,19 @@ def ofo_static_optimum(y0: np.ndarray, H: np.ndarray, q_lo: np.ndarray, q_hi: np
                        setup: ControlSetup, config: OFOConfig | None = None) -> np.ndarray:
     """The optimum of OFO's static problem for the linear network ``y = y0 + H q``, solved
     directly (a QP in ``q`` and the operating-band excursions), for checking OFO's fixed point.
+
+    Parameters
+    ----------
+    y0 : ndarray, shape (ny,)
+        Voltages (p.u.) at ``q = 0``.
+    H : ndarray, shape (ny, nu)
+        Sensitivity of the voltages (p.u.) to the reactive powers (p.u. of rating, + injected).
+    setup : ControlSetup
+        The control set-up (voltage band, p.u.).
+    config : OFOConfig, optional
+        OFO's costs and operating band; default ``OFOConfig()``.
+    q_lo, q_hi : ndarray, shape (nu,)
+        Bounds of the reactive powers (p.u. of rating, + injected).
 
     Returns
     -------

@@ -463,6 +463,11 @@ class ScheduledMPCController:
     def operating_point_vector(self, m: Measurement) -> NDArray[np.float64]:
         """Measured ``P / S_rated`` (p.u.) of the scheduling DGs, in ``scheduling_dgs`` order.
 
+        Parameters
+        ----------
+        m : Measurement
+            The measurement; it must report every scheduling DG's active power (MW).
+
         Raises
         ------
         KeyError
@@ -478,7 +483,13 @@ class ScheduledMPCController:
 
     def distances_to(self, m: Measurement) -> dict[str, float]:
         """Euclidean distance (p.u. of rating) of the measured ``P / S_rated`` to each operating
-        point's."""
+        point's.
+
+        Parameters
+        ----------
+        m : Measurement
+            The measurement; it must report every scheduling DG's active power (MW).
+        """
         d = np.linalg.norm(self._x_op - self.operating_point_vector(m)[None, :], axis=1)
         return dict(zip(self.operating_points, map(float, d), strict=True))
 
@@ -542,6 +553,14 @@ class ScheduledMPCController:
         references instead of its operating point's own; None keeps that part (the override
         given before, or the operating point's references).
 
+        Parameters
+        ----------
+        v_ref : mapping of str to float, optional
+            Voltage references (p.u.) of (at least) every controlled node; None keeps the current
+            ones.
+        pf_ref : mapping of str to float, optional
+            Power-factor references of (at least) every manipulated DG; None keeps the current ones.
+
         Raises
         ------
         ValueError
@@ -567,7 +586,13 @@ class ScheduledMPCController:
     # ------------------------------------------------------------------ Controller protocol
     def initialise(self, m0: Measurement) -> Setpoints:
         """Choose the operating point nearest to ``m0`` (no hysteresis, no dwell), build its MPC
-        and fill its past with ``m0`` (steady state assumed); reset the OLTC logic."""
+        and fill its past with ``m0`` (steady state assumed); reset the OLTC logic.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         self._reset_state()
         if self.logic is not None:
             self.logic.reset()
@@ -579,6 +604,12 @@ class ScheduledMPCController:
 
     def step(self, m: Measurement) -> ControlAction:
         """Update the schedule from ``m`` (maybe change the model), then one MPC (and OLTC) step.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
 
         Raises
         ------

@@ -243,7 +243,13 @@ class VoltageMPCController:
         return dict(zip(self._nodes, map(float, self.mpc.v_ref), strict=True))
 
     def set_references(self, v_ref: Mapping[str, float] | None = None) -> None:
-        """New OPF voltage references (p.u.) of (at least) the controlled nodes."""
+        """New OPF voltage references (p.u.) of (at least) the controlled nodes.
+
+        Parameters
+        ----------
+        v_ref : mapping of str to float, optional
+            Voltage references (p.u.) of (at least) the controlled nodes; None: no change.
+        """
         if v_ref is None:
             return
         missing = [n for n in self._nodes if n not in v_ref]
@@ -254,7 +260,13 @@ class VoltageMPCController:
             self.mpc.set_references(np.array([float(v_ref[n]) for n in self._nodes]))
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Linearise at ``m0`` and start from its DG reactive powers (a steady state)."""
+        """Linearise at ``m0`` and start from its DG reactive powers (a steady state).
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         self._st = _State()
         self.counters = StepCounters()
         self.mpc = None
@@ -272,6 +284,12 @@ class VoltageMPCController:
 
     def step(self, m: Measurement) -> ControlAction:
         """One control step at ``m.t_s`` (see the module docstring).
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
 
         Raises
         ------

@@ -62,14 +62,26 @@ class DayReferences:
 
     def at(self, t_h: float) -> tuple[dict[str, float], dict[str, float]]:
         """``(v_ref, u_ref)`` at time of day ``t_h`` (h): voltage references per controlled node
-        (p.u.) and input references per manipulated DG (pf or Mvar, by :attr:`kind`)."""
+        (p.u.) and input references per manipulated DG (pf or Mvar, by :attr:`kind`).
+
+        Parameters
+        ----------
+        t_h : float
+            Time of day (h).
+        """
         v = self._fv([t_h])[0]
         u = self._fu([t_h])[0]
         return (dict(zip(self.nodes, map(float, v), strict=True)),
                 dict(zip(self.dgs, map(float, u), strict=True)))
 
     def v_table(self, t_h: np.ndarray) -> np.ndarray:
-        """Voltage references (p.u.) at times ``t_h`` (h), shape (n, n_nodes)."""
+        """Voltage references (p.u.) at times ``t_h`` (h), shape (n, n_nodes).
+
+        Parameters
+        ----------
+        t_h : ndarray, shape (n,)
+            Times of day (h).
+        """
         return self._fv(t_h)
 
 
@@ -125,14 +137,27 @@ class FollowDayReferences:
         self._next_s = (math.floor(t_s / self.update_s + 1e-9) + 1) * self.update_s
 
     def initialise(self, m0: Measurement) -> Setpoints:
-        """Initialise the inner controller, then give it the references of ``m0.t_s``."""
+        """Initialise the inner controller, then give it the references of ``m0.t_s``.
+
+        Parameters
+        ----------
+        m0 : Measurement
+            The first measurement, at t = 0 (voltages p.u., powers MW/Mvar with Q > 0 injected).
+        """
         sp = self.inner.initialise(m0)
         self.n_updates = 0
         self._update(m0.t_s)
         return sp
 
     def step(self, m: Measurement) -> ControlAction:
-        """Update the references if due, then one step of the inner controller."""
+        """Update the references if due, then one step of the inner controller.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
+            a missing value.
+        """
         if m.t_s >= self._next_s - 1e-9:
             self._update(m.t_s)
         return self.inner.step(m)
