@@ -122,7 +122,7 @@ class VoltageMPCConfig:
         carry it across the statutory limit before the next sample; a DG already at its
         rating asks for no reserve. ``"fixed"``: the middle ``comfort_fraction`` of the band,
         whatever the DGs can do. A :class:`VoltageMPC` used on its own keeps the fixed band
-        until :meth:`VoltageMPC.set_operating_band` is called.
+        until :meth:`VoltageMPC.set_step_reserve` is called.
     q_comfort : float or None, default None
         Weight of the operating-band excursion (1/p.u.^2); None: ``r_q / ((1 - f) h)^2`` with
         ``h`` the band's half-width and ``f = comfort_fraction``: a node at the statutory limit
@@ -330,18 +330,6 @@ class VoltageMPC:
         if hasattr(self, "_solver"):
             self._build_qp()
 
-    def set_operating_band(self, c_min_pu: ArrayLike, c_max_pu: ArrayLike) -> None:
-        """The operating band of the next steps (p.u., per node), e.g. the band less each
-        node's reserve for a credible disturbance; its cost ``q_comfort`` is unchanged.
-
-        Parameters
-        ----------
-        c_min_pu, c_max_pu : array_like
-            Lower and upper operating limits (p.u.), scalar or one per node.
-        """
-        self._c_min = np.broadcast_to(np.asarray(c_min_pu, dtype=float), (self.ny,)).copy()
-        self._c_max = np.broadcast_to(np.asarray(c_max_pu, dtype=float), (self.ny,)).copy()
-
     def set_step_reserve(self, dv_dp: FloatArray, s_rated_mva: FloatArray,
                          p_mw: FloatArray, other_hi: FloatArray | None = None) -> None:
         """The operating band of the next steps: the band less each node's reserve for one
@@ -501,8 +489,7 @@ class VoltageMPC:
             A[r0:r0 + nr, q0:q0 + nr] = -np.eye(nr)
             A[r0 + nr:, :nU] = half
             A[r0 + nr:, q0 + nr:] = np.eye(nr)
-            self._rec_rows = n + r0
-        self._rec_row0 = n + 2 * nY + 2 * nc + 2 * nt  # unused without recovery rows
+        self._rec_row0 = n + 2 * nY + 2 * nc + 2 * nt  # the recovery rows (if any)
         f = np.zeros(n)
         f[nU:nU + 2 * ne] = cfg.lam
         if nt:
@@ -590,16 +577,14 @@ class VoltageMPC:
         offset : array_like, shape (R, ny), optional
             Added to the prediction (p.u.), e.g. a forecast disturbance's effect.
         """
-        F = np.empty(self._nY)
-        self._free_into(F, np.asarray(y_meas, dtype=float), offset)
-        return F.reshape(self._R, self.ny)
-
-    def _free_into(self, F: FloatArray, y: FloatArray, offset: ArrayLike | None) -> None:
-        F.reshape(self._R, self.ny)[:] = y
+        F = np.empty((self._R, self.ny))
+        F[:] = np.asarray(y_meas, dtype=float)
+        F = F.reshape(self._nY)
         if self._L:
             F += self._W @ self._hist_flat
         if offset is not None:
             F += np.asarray(offset, dtype=float).reshape(self._nY)
+        return F.reshape(self._R, self.ny)
 
     def step(self, y_meas: ArrayLike, u_lo: ArrayLike, u_hi: ArrayLike,
              offset: ArrayLike | None = None) -> VoltageMPCStep:

@@ -161,7 +161,6 @@ class VoltageMPCController:
             raise ValueError("one tap coordinator per OLTC")
         self.tap_config = tap
         self._taps = tuple(TapCoordinator(c, self.sampling_time_s, self._nodes) for c in taps)
-        self._tap = self._taps[0] if self._taps else None
         self._relin = Relinearisation(network, self.refresh_policy, with_tap=bool(taps))
         self._v_ref_map = dict(v_ref) if v_ref is not None else None
         self.mpc: VoltageMPC | None = None
