@@ -234,3 +234,10 @@ def test_finiteness_screening_is_exact():
         solver.update(f=np.array([1e300, 1e300]))  # huge but finite: sent to DAQP
         assert solver.solve().status != "nonfinite_data"
         assert QPResult(np.array([1e200, 1e200]), "optimal", 1, 1, 0.0, 0.0, 0.0).found
+    # a bound DAQP cannot take (+inf below, -inf above) is refused before it reaches DAQP
+    for lo, hi in (([np.inf, -1.0, -1.0], [np.inf, 1.0, 1.0]),
+                   ([-1.0, -1.0, -np.inf], [1.0, 1.0, -np.inf])):
+        solver.update(f=np.zeros(2), blower=np.array(lo), bupper=np.array(hi))
+        assert solver.solve().status == "nonfinite_data"
+    solver.update(f=np.zeros(2), blower=-np.ones(3), bupper=np.ones(3))
+    assert solver.solve().found

@@ -40,7 +40,7 @@ def _predict(model, times, y, past_moves, u_prev, plan):
     return out
 
 
-def _cvxpy_solution(model, cfg, y, past_moves, u_prev, lo, hi, band, violated):
+def _cvxpy_solution(model, cfg, y, past_moves, u_prev, lo, hi, band, violated, op_band=None):
     ny, nu = len(model.output_names), len(model.input_names)
     N, Nu = cfg.prediction_horizon, cfg.control_horizon
     times = ([0.5] if cfg.intersample else []) + list(range(1, N + 1))
@@ -92,7 +92,8 @@ def _cvxpy_solution(model, cfg, y, past_moves, u_prev, lo, hi, band, violated):
         cons += [expr <= vmax - m + e_hi[g], expr >= vmin + m - e_lo[g]]
         if t == N:
             centre = 0.5 * (vmin + vmax)
-            cons += [expr - c_hi <= centre + f * half_band, expr + c_lo >= centre - f * half_band]
+            c_min, c_max = op_band or (centre - f * half_band, centre + f * half_band)
+            cons += [expr - c_hi <= c_max, expr + c_lo >= c_min]
     cost += cfg.mu * (cp.sum_squares(e_lo) + cp.sum_squares(e_hi)) + cfg.lam * (
         cp.sum(e_lo) + cp.sum(e_hi))
     cost += w[-1] * q_c * (cp.sum_squares(c_lo) + cp.sum_squares(c_hi))
@@ -124,6 +125,33 @@ def test_qp_equals_an_independent_cvxpy_formulation(seed):
     # and the engine's own prediction is superposition of the step response
     direct = _predict(model, mpc.times, y, moves, applied[-1], res.plan)
     np.testing.assert_allclose(res.y_pred, direct, atol=1e-10)
+
+
+def test_an_operating_band_squeezed_to_its_middle_then_released_matches_cvxpy():
+    """The band's two-sided row with equal bounds must not stay an equality in DAQP."""
+    rng = np.random.default_rng(7)
+    model = _random_model(3)
+    cfg = VoltageMPCConfig(prediction_horizon=6, control_horizon=2)
+    band = (0.9, 1.1)
+    mpc = VoltageMPC(model, cfg, v_min_pu=band[0], v_max_pu=band[1])
+    u = np.zeros(2)
+    mpc.initialise(u)
+    applied = [u]
+    lo, hi = np.full(2, -0.6), np.full(2, 0.6)
+    s_rated, p = np.ones(1), np.full(1, 0.5)
+    mpc.set_step_reserve(np.full((3, 1), 10.0), s_rated, p)  # reserves beyond half the band
+    c_min, c_max = mpc.operating_band
+    np.testing.assert_allclose(c_min, 1.0)
+    np.testing.assert_allclose(c_max, 1.0)
+    for _ in range(3):
+        applied.append(mpc.step(rng.uniform(1.0, 1.06, size=3), lo, hi).u)
+    mpc.set_step_reserve(np.zeros((3, 1)), s_rated, p)  # released to the tightened band
+    c_min, c_max = mpc.operating_band
+    moves = [applied[i] - applied[i - 1] for i in range(len(applied) - 1, 0, -1)]
+    y = np.array([1.085, 1.05, 0.93])
+    expected = _cvxpy_solution(model, cfg, y, moves, applied[-1], lo, hi, band,
+                               np.zeros(3, dtype=int), op_band=(c_min, c_max))
+    np.testing.assert_allclose(mpc.step(y, lo, hi).plan, expected, atol=2e-5)
 
 
 def test_recovery_pulls_harder_than_just_enough():

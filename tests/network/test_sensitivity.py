@@ -58,7 +58,9 @@ def test_tap_step_equals_pandapower_at_the_next_position():
     sens = lin.at()
     base = _runpp_vm(copy.deepcopy(net))
     order = [list(net.bus.name).index(b) for b in sens.bus_names]
-    for step, got in ((+1, sens.dv_dtap), (-1, sens.dv_dtap_down)):
+    ups, downs = lin.tap_effects(lin.at(with_tap=False))  # on demand, as a controller asks
+    for step, got in ((+1, sens.dv_dtap), (-1, sens.dv_dtap_down), (+1, ups[OLTC_NAME]),
+                      (-1, downs[OLTC_NAME])):
         other = copy.deepcopy(net)
         idx = other.trafo.index[other.trafo.name == OLTC_NAME][0]
         other.trafo.at[idx, "tap_pos"] += step

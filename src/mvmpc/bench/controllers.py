@@ -4,9 +4,12 @@ Each controller runs the same closed loop: Experiment 1 at 7am (Table 1, 800 s, 
 steps) on the quasi-static plant (cheap; the controllers see the same kind of measurements as on
 the RMS plant), built by the strategy registry exactly as ``mvmpc compare`` builds it. The loop
 records each step's wall time (:func:`mvmpc.scenarios.closed_loop.run_controller`,
-``step_time_s``); reported per controller: the median and the 95th percentile, the mean (which
-carries mvmpc's MPC's occasional re-linearisations, its "model refresh amortised"), and the
-median as a ratio to the paper's MPC measured in the same process. Nothing here asserts on time.
+``step_time_s``) in the second of two identical runs, each with a fresh controller (the
+process's first use of a code path loads compiled kernels from numba's cache: a one-off cost of
+the process, not of a step). Reported per controller: the median and the 95th percentile, the
+mean (which carries mvmpc's MPC's occasional re-linearisations, its "model refresh
+amortised"), and the median as a ratio to the paper's MPC measured in the same process.
+Nothing here asserts on time.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ __all__ = ["BASELINE", "CONTROLLERS", "bench_controllers"]
 #: The controllers timed, in order; the first is the baseline of the ratios.
 CONTROLLERS: tuple[str, ...] = ("mpc_paper", "mpc", "ofo")
 BASELINE = "mpc_paper"
+
 
 
 def _inputs(names: tuple[str, ...], setup: Any) -> StudyInputs:
@@ -74,9 +78,13 @@ def bench_controllers(names: tuple[str, ...] = CONTROLLERS,
         ctx = build_context(entry, run=run, setup=setup, net=net,
                             local_dgs=tuple(setup.manipulated_dgs), inputs=inputs,
                             oltc=OLTCInfo(), plant_kind="quasi_static")
-        ctl = entry.factory(ctx)
         spec = ClosedLoopSpec(name=f"bench_{name}", hour="7am", duration_s=duration_s,
                               events=run.events, plant_kind="quasi_static", plant=STUDY_PLANT)
+        # the same run once untimed first, with a fresh copy of the controller: the first use
+        # of each code path in a process pays one-off costs (numba loading compiled kernels
+        # from its cache, first allocations: up to ~90 ms on single steps), not step costs
+        run_controller(spec, entry.factory(ctx), setup, references=inputs.references.get("7am"))
+        ctl = entry.factory(ctx)
         res = run_controller(spec, ctl, setup, references=inputs.references.get("7am"))
         st = res.frame["step_time_s"].dropna().to_numpy(dtype=float) * 1e6
         counters = getattr(ctl, "counters", None)

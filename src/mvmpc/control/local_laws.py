@@ -934,6 +934,22 @@ class VoltageRelay(_LocalLaw):
             This sample's measurement (voltages p.u., powers MW/Mvar with Q > 0 injected); NaN marks
             a missing value.
         """
+        wanted = self.command(m)
+        if wanted == 0:
+            return ControlAction(setpoints=Setpoints())
+        if self.config.oltc is None:
+            return ControlAction(setpoints=Setpoints(tap_step=wanted))
+        return ControlAction(setpoints=Setpoints(tap_steps={self.config.oltc: wanted}))
+
+    def command(self, m: Measurement) -> int:
+        """:meth:`step`'s tap command alone (``+1``, ``-1`` or ``0``), for a caller that
+        embeds the relay (the MPC's busbar rule) and needs no :class:`ControlAction`.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (busbar voltage in p.u., NaN: missing; tap position).
+        """
         t = float(m.t_s)
         if self._last_t_s is not None and t <= self._last_t_s:
             raise ValueError(f"t_s must increase, got {t} after {self._last_t_s}")
@@ -941,20 +957,18 @@ class VoltageRelay(_LocalLaw):
         wanted = self.condition(float(m.vm_pu[self._pick(m.bus_names)[0]]))
         if wanted == 0:
             self._direction, self._since_s = 0, None
-            return ControlAction(setpoints=Setpoints())
+            return 0
         if wanted != self._direction or self._since_s is None:
             self._direction, self._since_s = wanted, t
         cfg = self.config
         if t - self._since_s < cfg.delay_s - _TIME_TOL_S:
-            return ControlAction(setpoints=Setpoints())
+            return 0
         if not cfg.tap_min <= m.tap(cfg.oltc) + wanted <= cfg.tap_max:
-            return ControlAction(setpoints=Setpoints())
+            return 0
         self._since_s = t
         self.n_commands += 1
         self.counters.tap_commands += 1
-        if cfg.oltc is None:
-            return ControlAction(setpoints=Setpoints(tap_step=wanted))
-        return ControlAction(setpoints=Setpoints(tap_steps={cfg.oltc: wanted}))
+        return wanted
 
 
 # --------------------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from mvmpc.network.sensitivity import NetworkLinearisation, VoltageSensitivities
@@ -53,6 +54,15 @@ class RefreshPolicy:
             raise ValueError("RefreshPolicy.p_fraction and load_scale must be finite")
 
 
+@njit(cache=True, nogil=True)
+def _moved(p, p0, q, q0, threshold):  # pragma: no cover - compiled
+    """Whether any ``|p - p0|`` or ``|q - q0|`` exceeds its ``threshold`` (NaN: no)."""
+    for j in range(p.shape[0]):
+        if abs(p[j] - p0[j]) > threshold[j] or abs(q[j] - q0[j]) > threshold[j]:
+            return True
+    return False
+
+
 class _Positions:
     """Positions of fixed names in a measurement's name tuple, recomputed when it changes."""
 
@@ -61,6 +71,7 @@ class _Positions:
         self._key: tuple[str, ...] | None = None
         self._have = np.zeros(0, dtype=bool)
         self._idx = np.zeros(0, dtype=np.intp)
+        self.all_present = False
 
     def __call__(self, available: tuple[str, ...]) -> tuple[NDArray[np.bool_], NDArray[np.intp]]:
         if available is not self._key and available != self._key:
@@ -68,6 +79,7 @@ class _Positions:
             self._have = np.array([n in pos for n in self.names], dtype=bool)
             self._idx = np.array([pos.get(n, 0) for n in self.names], dtype=np.intp)
             self._key = available
+            self.all_present = bool(self._have.all())
         return self._have, self._idx
 
 
@@ -108,7 +120,7 @@ class MeasuredPoint:
             missing = [n for n, h in zip(self._nodes.names, have, strict=True) if not h]
             raise KeyError(f"bus {missing[0]!r} is not measured; measured: {m.bus_names}")
         y = m.vm_pu[idx]
-        if not np.isfinite(y.dot(y)):
+        if not math.isfinite(y.dot(y)):
             raise ValueError(f"non-finite voltage measurement at t = {m.t_s:g} s")
         return y
 
@@ -127,9 +139,14 @@ class MeasuredPoint:
             For a non-finite value.
         """
         have, idx = self._dgs(m.dg_names)
-        p = np.where(have, m.p_mw[idx], self._p0) if len(m.dg_names) else self._p0.copy()
-        q = np.where(have, m.q_mvar[idx], self._q0) if len(m.dg_names) else self._q0.copy()
-        if not (np.isfinite(p.dot(p)) and np.isfinite(q.dot(q))):
+        if not m.dg_names:
+            p, q = self._p0.copy(), self._q0.copy()
+        elif self._dgs.all_present:
+            p, q = m.p_mw[idx], m.q_mvar[idx]
+        else:
+            p = np.where(have, m.p_mw[idx], self._p0)
+            q = np.where(have, m.q_mvar[idx], self._q0)
+        if not (math.isfinite(p.dot(p)) and math.isfinite(q.dot(q))):
             raise ValueError(f"non-finite DG power measurement at t = {m.t_s:g} s")
         return p, q
 
@@ -151,7 +168,8 @@ class Relinearisation:
     network : NetworkLinearisation
     policy : RefreshPolicy
     with_tap : bool
-        Also compute the voltage change of one tap step (for OLTC coordination).
+        Compute the voltage change of one tap step with every linearisation; otherwise
+        :meth:`tap_effects` computes it when first asked.
 
     Attributes
     ----------
@@ -178,6 +196,8 @@ class Relinearisation:
         self._q: FloatArray | None = None
         self._t = -math.inf
         self._tap: dict[str, int] | None = None
+        self._tap_raw: object = None  # the measured value behind _tap, for a cheap comparison
+        self._tap_effects: tuple[dict, dict] | None = None
 
     def _taps(self, tap_pos: int | Mapping[str, int] | None) -> dict[str, int] | None:
         """The positions of the network's OLTCs in a measured ``tap_pos`` (one position: the
@@ -207,12 +227,14 @@ class Relinearisation:
             Every DG's measured active (MW) and reactive (Mvar, + injected) power, in the network's
             order.
         """
-        if self._p is None or self._q is None or self._taps(tap_pos) != self._tap:
+        if self._p is None or self._q is None:
+            return True
+        if tap_pos != self._tap_raw and self._taps(tap_pos) != self._tap:
             return True
         if t_s - self._t >= self.policy.period_s - 1e-9:
             return True
-        th = self._threshold
-        return bool(np.any(np.abs(p_mw - self._p) > th) or np.any(np.abs(q_mvar - self._q) > th))
+        return bool(_moved(np.asarray(p_mw, dtype=float), self._p,
+                           np.asarray(q_mvar, dtype=float), self._q, self._threshold))
 
     def update(self, t_s: float, p_mw: FloatArray, q_mvar: FloatArray,
                tap_pos: int | Mapping[str, int] | None) -> VoltageSensitivities:
@@ -230,8 +252,32 @@ class Relinearisation:
             order.
         """
         tap = self._taps(tap_pos)
+        v0 = None if self.sens is None else self.sens.v_pu  # a warm start: fewer iterations
         self.sens = self.network.at(p_mw, q_mvar, tap=tap, load_scale=self.policy.load_scale,
-                                    with_tap=self.with_tap)
+                                    with_tap=self.with_tap, v0=v0)
         self._p, self._q, self._t, self._tap = p_mw.copy(), q_mvar.copy(), float(t_s), tap
+        self._tap_raw = dict(tap_pos) if isinstance(tap_pos, Mapping) else tap_pos
+        self._tap_effects = None
         self.count += 1
         return self.sens
+
+    def tap_effects(self) -> tuple[dict[str, FloatArray | None], dict[str, FloatArray | None]]:
+        """Every OLTC's voltage change for a step up and down at the last linearised point
+        (p.u., every bus; None at an end stop), computed on the first call after each
+        :meth:`update` (two power flows per OLTC) and kept until the next: a tap coordinator
+        needs them only when it is about to command a step.
+
+        Raises
+        ------
+        RuntimeError
+            Before the first :meth:`update`.
+        """
+        if self.sens is None:
+            raise RuntimeError("tap_effects() needs a linearisation: call update() first")
+        if self._tap_effects is None:
+            if self.with_tap:
+                self._tap_effects = (dict(self.sens.dv_dtaps), dict(self.sens.dv_dtaps_down))
+            else:
+                self._tap_effects = self.network.tap_effects(
+                    self.sens, self._p, self._q, load_scale=self.policy.load_scale)
+        return self._tap_effects

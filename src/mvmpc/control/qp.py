@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import daqp
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["DAQP_EXIT_STATUS", "DAQPSolver", "QPProblem", "QPResult", "primal_residual"]
@@ -51,7 +52,6 @@ DAQP_EXIT_STATUS: dict[int, str] = {
 _SUCCESS_FLAGS = frozenset({1, 2})
 
 _add_reduce = np.add.reduce
-_max_reduce = np.maximum.reduce
 
 
 def _all_finite(a: NDArray[np.float64]) -> bool:
@@ -64,6 +64,42 @@ def _all_finite(a: NDArray[np.float64]) -> bool:
     """
     s = a.dot(a) if a.ndim == 1 else _add_reduce(a, axis=None)
     return math.isfinite(s) or bool(np.isfinite(a).all())
+
+
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})  # the row sums vectorise
+def _residual_kernel(A, x, bl, bu, ms):  # pragma: no cover - compiled
+    """:func:`primal_residual` for ``C = [I_ms 0; A]`` without forming ``C``: one pass over
+    ``A``'s rows (the simple bounds cost nothing); NaN anywhere gives inf."""
+    worst = 0.0
+    for i in range(ms):
+        v = max(bl[i] - x[i], x[i] - bu[i])
+        if v != v:
+            return np.inf
+        worst = max(worst, v)
+    n = x.shape[0]
+    for r in range(A.shape[0]):
+        ax = 0.0
+        for j in range(n):
+            ax += A[r, j] * x[j]
+        v = max(bl[ms + r] - ax, ax - bu[ms + r])
+        if v != v:
+            return np.inf
+        worst = max(worst, v)
+    return worst
+
+
+@njit(cache=True, nogil=True)
+def _screen_kernel(f, bl, bu):  # pragma: no cover - compiled
+    """True when ``f`` is finite and no bound is NaN, +inf below or -inf above (which DAQP
+    cannot take)."""
+    for v in f:
+        if not np.isfinite(v):
+            return False
+    for i in range(bl.shape[0]):
+        lo, hi = bl[i], bu[i]
+        if lo != lo or hi != hi or lo == np.inf or hi == -np.inf:
+            return False
+    return True
 
 
 @dataclass(frozen=True)
@@ -273,12 +309,6 @@ class DAQPSolver:
             )
         self._model.settings = {"primal_tol": self.primal_tol, "iter_limit": self.iter_limit}
         self._pending_update_flag = 0
-        # Scratch for the per-solve bookkeeping: C = [I_ms 0; A] (fixed), C x and two bound gaps.
-        m = self._bu.size
-        self._ones = np.ones(m)  # x.dot(ones) is x.sum() as one BLAS call
-        self._C = np.asfortranarray(np.vstack([np.eye(self.n_simple, n), self._A]))
-        self._cx = np.empty(m)
-        self._gaps = np.empty((2, m))  # [blower - C x; C x - bupper]
         self._H_half = 0.5 * self._H
         self._Hx = np.empty(n)
 
@@ -332,7 +362,6 @@ class DAQPSolver:
         if a.shape != self._A.shape or not np.all(np.isfinite(a)):
             raise ValueError(f"A must be finite with shape {self._A.shape}")
         self._A[...] = a
-        self._C[self.n_simple:, :] = a
         flag = int(self._model.update(A=self._A))
         if flag < 0:
             raise ValueError(f"DAQP update of A failed with exitflag {flag} "
@@ -363,29 +392,17 @@ class DAQPSolver:
         if bupper is not None and bupper is not self._bu:
             self._bu[:] = bupper
         self._pending_update_flag = 0
-        # Cheap screening: sums propagate NaN.  (+inf in blower or -inf in bupper, infeasible
-        # anyway, also turn a sum into NaN and are rejected here.)  An overflowing sum of a huge
-        # but finite f is re-checked element-wise.
-        if not (
-            _all_finite(self._f)
-            and not math.isnan(self._bl.dot(self._ones))
-            and not math.isnan(self._bu.dot(self._ones))
-        ):
+        # non-finite f, NaN bounds, +inf below or -inf above (infeasible anyway) never reach DAQP
+        if not _screen_kernel(self._f, self._bl, self._bu):
             self._pending_update_flag = -100  # marker: non-finite data, not sent to DAQP
             return
         flag = self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
         self._pending_update_flag = int(flag)
 
     def _primal_residual(self, x: NDArray[np.float64]) -> float:
-        """:func:`primal_residual` of a finite ``x`` for the current bounds, on scratch buffers."""
-        if self._cx.size == 0:
-            return 0.0
-        cx = np.dot(self._C, x, out=self._cx)
-        gaps = self._gaps
-        np.subtract(self._bl, cx, out=gaps[0])
-        np.subtract(cx, self._bu, out=gaps[1])
-        worst = float(_max_reduce(gaps, axis=None))
-        return float("inf") if math.isnan(worst) else max(0.0, worst)
+        """:func:`primal_residual` of a finite ``x`` for the current bounds (compiled, no
+        temporaries)."""
+        return float(_residual_kernel(self._A, x, self._bl, self._bu, self.n_simple))
 
     def _objective(self, x: NDArray[np.float64]) -> float:
         """``0.5 x' H x + f' x`` as ``x' (0.5 H x + f)``."""

@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["P_MIN_PU", "ReactiveLimits", "dg_commands", "q_bounds_pu"]
@@ -46,6 +47,10 @@ FloatArray = NDArray[np.float64]
 
 #: Below this active power (p.u. of the rating) a DG gets a Q reference, not a power factor.
 P_MIN_PU = 0.01
+
+
+def _tan_of_pf(pf: float) -> float:
+    return math.sqrt(1.0 - pf * pf) / pf
 
 
 @dataclass(frozen=True)
@@ -83,10 +88,21 @@ class ReactiveLimits:
                                               and -1.0 <= self.q_min_pu < 0):
             raise ValueError(f"ReactiveLimits.q_min_pu must be in [-1, 0) or None, "
                              f"got {self.q_min_pu!r}")
+        nan = math.nan  # the compiled bounds' arguments, NaN for an absent limit
+        object.__setattr__(self, "_kernel_args", (
+            nan if self.q_max_pu is None else float(self.q_max_pu),
+            nan if self.q_min_pu is None else float(self.q_min_pu),
+            nan if self.pf_min is None else _tan_of_pf(self.pf_min),
+            nan if self.pf_max is None else _tan_of_pf(self.pf_max)))
+
+    @property
+    def kernel_args(self) -> tuple[float, float, float, float]:
+        """``(q_max_pu, q_min_pu, tan(acos pf_min), tan(acos pf_max))``, NaN for an absent
+        limit: the compiled bounds' arguments (not a field: derived, computed once)."""
+        return self._kernel_args
 
 
-def _tan_of_pf(pf: float) -> float:
-    return math.sqrt(1.0 - pf * pf) / pf
+_NO_LIMITS = ReactiveLimits()
 
 
 def q_bounds_pu(p_mw: ArrayLike, s_rated_mva: ArrayLike,
@@ -114,26 +130,42 @@ def q_bounds_pu(p_mw: ArrayLike, s_rated_mva: ArrayLike,
     ValueError
         If ``p_mw`` is not finite or a rating is not > 0.
     """
-    p = np.abs(np.asarray(p_mw, dtype=float))
+    p = np.asarray(p_mw, dtype=float)
     s = np.asarray(s_rated_mva, dtype=float)
-    if not math.isfinite(p.dot(p)):  # a sum of squares is finite only if every term is
+    lims = limits or _NO_LIMITS
+    lo, hi = np.empty(p.shape), np.empty(p.shape)
+    flag = _q_bounds_kernel(p, s, *lims.kernel_args, lo, hi) if p.shape == s.shape else -2
+    if flag == -1:
         raise ValueError(f"measured active powers must be finite, got {p_mw!r}")
-    if not (math.isfinite(s.dot(s)) and (s > 0).all()):
+    if flag == -2:
         raise ValueError(f"DG ratings must be finite and > 0, got {s_rated_mva!r}")
-    ratio = p / s
-    cap = np.sqrt(np.maximum(1.0 - ratio * ratio, 0.0))
-    lims = limits or ReactiveLimits()
-    if lims.q_max_pu is not None:
-        np.minimum(cap, lims.q_max_pu, out=cap)
-    lo, hi = -cap, cap.copy()
-    if lims.q_min_pu is not None:
-        np.maximum(lo, lims.q_min_pu, out=lo)
-    if lims.pf_min is not None:
-        np.maximum(lo, -ratio * _tan_of_pf(lims.pf_min), out=lo)
-    if lims.pf_max is not None:
-        np.minimum(hi, -ratio * _tan_of_pf(lims.pf_max), out=hi)
-    np.minimum(lo, hi, out=lo)  # a pf bound beyond the circle pins the DG at the circle's edge
     return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def _q_bounds_kernel(p, s, q_max, q_min, tan_min, tan_max, lo, hi):  # pragma: no cover
+    """:func:`q_bounds_pu` into ``lo, hi``; 0, or -1 for a non-finite P, -2 for a bad rating
+    (NaN limits are absent)."""
+    for j in range(p.shape[0]):
+        if not np.isfinite(p[j]):
+            return -1
+        if not (np.isfinite(s[j]) and s[j] > 0.0):
+            return -2
+    for j in range(p.shape[0]):
+        ratio = abs(p[j]) / s[j]
+        cap = math.sqrt(max(1.0 - ratio * ratio, 0.0))
+        if q_max == q_max:
+            cap = min(cap, q_max)
+        a, b = -cap, cap
+        if q_min == q_min:
+            a = max(a, q_min)
+        if tan_min == tan_min:
+            a = max(a, -ratio * tan_min)
+        if tan_max == tan_max:
+            b = min(b, -ratio * tan_max)
+        lo[j] = min(a, b)  # a pf bound beyond the circle pins the DG at the circle's edge
+        hi[j] = b
+    return 0
 
 
 def dg_commands(names: tuple[str, ...] | list[str], q_pu: ArrayLike, p_mw: ArrayLike,

@@ -29,7 +29,7 @@ transformer only, so another substation's violation neither asks for nor vetoes 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -166,7 +166,8 @@ class TapCoordinator:
 
     def _slack_proposal(self, t: float, eps_lo: np.ndarray, eps_hi: np.ndarray) -> int:
         thr = self.config.slack_threshold_pu
-        hi, lo = bool(np.any(eps_hi > thr)), bool(np.any(eps_lo > thr))
+        hi = eps_hi.size > 0 and float(eps_hi.max()) > thr
+        lo = eps_lo.size > 0 and float(eps_lo.max()) > thr
         want = (+1 if hi else 0) - (1 if lo else 0)
         if want == 0:
             self._slack_dir, self._slack_since = 0, None
@@ -180,7 +181,8 @@ class TapCoordinator:
 
     def step(self, m: Measurement, *, y_end: ArrayLike, y_min: ArrayLike, y_max: ArrayLike,
              eps_lo_late: ArrayLike, eps_hi_late: ArrayLike,
-             dv_up: ArrayLike | None, dv_down: ArrayLike | None) -> int:
+             dv_up: ArrayLike | Callable[[], ArrayLike | None] | None,
+             dv_down: ArrayLike | Callable[[], ArrayLike | None] | None) -> int:
         """The tap step to command now (``+1``, ``-1`` or ``0``).
 
         Parameters
@@ -193,9 +195,10 @@ class TapCoordinator:
             The tightened band (p.u.).
         eps_lo_late, eps_hi_late : array_like, shape (ny,)
             The MPC's later slacks (p.u.).
-        dv_up, dv_down : array_like, shape (ny,), or None
-            Voltage change of the controlled nodes for a step ``+1`` / ``-1`` (None at an end
-            stop).
+        dv_up, dv_down : array_like, shape (ny,), or None, or a callable returning one
+            Voltage change of the controlled nodes for a step ``+1`` / ``-1`` (p.u.; None at an
+            end stop). A callable is called only when that step is about to be commanded (the
+            effect of a tap step costs power flows; most steps command none).
         """
         t = float(m.t_s)
         pos = m.tap(self.config.oltc)
@@ -208,11 +211,14 @@ class TapCoordinator:
                 return 0
         bus = 0
         if self._relay is not None:
-            bus = int(self._relay.step(m).setpoints.tap_command(self.config.oltc))
+            bus = self._relay.command(m)
         rows = self.rows if self.rows is not None else slice(None)
-        slack = self._slack_proposal(t, np.asarray(eps_lo_late)[rows],
-                                     np.asarray(eps_hi_late)[rows]) \
-            if self.config.slack_rule else 0
+        slack = 0
+        if self.config.slack_rule:
+            e_lo, e_hi = np.asarray(eps_lo_late, dtype=float), np.asarray(eps_hi_late, dtype=float)
+            if self.rows is not None:
+                e_lo, e_hi = e_lo[rows], e_hi[rows]
+            slack = self._slack_proposal(t, e_lo, e_hi)
         want = slack if slack != 0 else bus
         if want == 0:
             return 0
@@ -220,6 +226,8 @@ class TapCoordinator:
         if not self.config.tap_min <= target <= self.config.tap_max:
             return 0
         dv = dv_up if want > 0 else dv_down
+        if callable(dv):
+            dv = dv()
         if dv is None:
             return 0
         after = (np.asarray(y_end, dtype=float) + np.asarray(dv, dtype=float))[rows]

@@ -53,7 +53,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from mvmpc.control.qp import DAQPSolver, QPResult, _all_finite
 from mvmpc.control.response_model import ReactiveResponseModel
-from mvmpc.control.voltage_mpc_kernels import assemble_step, finish_step, step_reserve
+from mvmpc.control.voltage_mpc_kernels import (
+    assemble_step,
+    finish_step,
+    lean_vectors,
+    step_reserve,
+)
 
 __all__ = ["DEFAULT_MARGIN_PU", "VoltageMPC", "VoltageMPCConfig", "VoltageMPCStep"]
 
@@ -463,33 +468,35 @@ class VoltageMPC:
         S = np.zeros((nY, ne))
         rows = np.arange(nY)
         S[rows, np.repeat(group, ny) * ny + np.tile(np.arange(ny), R)] = 1.0
-        nA = 2 * nY + 2 * nc + 2 * nt + 2 * nr
+        # Every output row is two-sided, y_min - F <= Psi U + eps_lo - eps_hi <= y_max - F: at
+        # the optimum at most one of a node's two slacks is positive (lowering both by the same
+        # amount keeps every row and costs less), so this is the problem with one row per side,
+        # in half the rows (DAQP's update and solve scale with them). The same for the band and
+        # the recovery rows. (A node predicted outside on both sides within one slack group,
+        # a swing of a whole band width in 20 s, would make this one infeasible: a fallback.)
+        nA = nY + nc + 2 * nt + nr
         A = np.zeros((nA, n))
         A[:nY, :nU] = self._psi_u
-        A[:nY, nU:nU + ne] = S  # Psi U + eps_lo >= y_min - F
-        A[nY:2 * nY, :nU] = self._psi_u
-        A[nY:2 * nY, nU + ne:nU + 2 * ne] = -S  # Psi U - eps_hi <= y_max - F
-        if nc:  # end of horizon: Psi_N U + c_lo >= c_min - F_N, Psi_N U - c_hi <= c_max - F_N
+        A[:nY, nU:nU + ne] = S
+        A[:nY, nU + ne:nU + 2 * ne] = -S
+        if nc:  # end of horizon: c_min - F_N <= Psi_N U + c_lo - c_hi <= c_max - F_N
             last = self._psi_u[(R - 1) * ny:]
             c0 = nU + 2 * ne
-            A[2 * nY:2 * nY + nc, :nU] = last
-            A[2 * nY:2 * nY + nc, c0:c0 + nc] = np.eye(nc)
-            A[2 * nY + nc:2 * nY + 2 * nc, :nU] = last
-            A[2 * nY + nc:2 * nY + 2 * nc, c0 + nc:t0] = -np.eye(nc)
+            A[nY:nY + nc, :nU] = last
+            A[nY:nY + nc, c0:c0 + nc] = np.eye(nc)
+            A[nY:nY + nc, c0 + nc:t0] = -np.eye(nc)
         if nt:  # t >= u and t >= -u: t = |u| at the optimum (t is priced)
-            r0 = 2 * nY + 2 * nc
+            r0 = nY + nc
             A[r0:r0 + nt, :nU] = -np.eye(nU)
             A[r0:r0 + nt, t0:q0] = np.eye(nt)
             A[r0 + nt:r0 + 2 * nt, :nU] = np.eye(nU)
             A[r0 + nt:r0 + 2 * nt, t0:q0] = np.eye(nt)
-        if nr:  # psi_half U - s_hi <= target_hi - F,  psi_half U + s_lo >= target_lo - F
-            r0 = 2 * nY + 2 * nc + 2 * nt
-            half = self._psi_u[:ny]
-            A[r0:r0 + nr, :nU] = half
-            A[r0:r0 + nr, q0:q0 + nr] = -np.eye(nr)
-            A[r0 + nr:, :nU] = half
-            A[r0 + nr:, q0 + nr:] = np.eye(nr)
-        self._rec_row0 = n + 2 * nY + 2 * nc + 2 * nt  # the recovery rows (if any)
+        if nr:  # target_lo - F <= psi_half U - s_hi + s_lo <= target_hi - F
+            r0 = nY + nc + 2 * nt
+            A[r0:, :nU] = self._psi_u[:ny]
+            A[r0:, q0:q0 + nr] = -np.eye(nr)
+            A[r0:, q0 + nr:] = np.eye(nr)
+        self._rec_row0 = n + nY + nc + 2 * nt  # the recovery rows (if any)
         f = np.zeros(n)
         f[nU:nU + 2 * ne] = cfg.lam
         if nt:
@@ -502,36 +509,34 @@ class VoltageMPC:
         bl[nU:t0], bu[nU:t0] = 0.0, cfg.eps_max_pu
         bl[t0:q0], bu[t0:q0] = 0.0, 1.0
         bl[q0:n], bu[q0:n] = 0.0, cfg.eps_max_pu
-        bl[n:n + nY] = 0.0
-        bu[n + nY:n + 2 * nY] = 0.0
-        if nc:
-            bl[n + 2 * nY:n + 2 * nY + nc] = 0.0
-            bu[n + 2 * nY + nc:n + 2 * nY + 2 * nc] = 0.0
+        # the output and band rows' bounds are written every step; never equal here (DAQP's
+        # current sources take a row with equal bounds for an equality, for good)
+        bl[n:n + nY + nc], bu[n:n + nY + nc] = -1.0, 1.0
         if nt:
-            bl[n + 2 * nY + 2 * nc:n + 2 * nY + 2 * nc + 2 * nt] = 0.0
+            bl[n + nY + nc:n + nY + nc + 2 * nt] = 0.0
         if nr:  # released until a node is outside the band (step sets the targets)
-            r0 = n + 2 * nY + 2 * nc + 2 * nt
-            bu[r0:r0 + nr] = 1.0
-            bl[r0 + nr:] = -1.0
+            bl[self._rec_row0:], bu[self._rec_row0:] = -1.0, 1.0
         H = 0.5 * (H + H.T)
         self._F = np.empty(nY)
         self._no_offset = np.zeros(nY)
         self._y_min_rows = np.tile(self._y_min, R)
         self._y_max_rows = np.tile(self._y_max, R)
         keep = np.ones(nA, dtype=bool)  # the lean QP's rows (below)
-        keep[:ny] = keep[nY:nY + ny] = False
-        keep[2 * nY + 2 * nc + 2 * nt:] = False
+        keep[:ny] = False
+        keep[nY + nc + 2 * nt:] = False
         rows = np.nonzero(keep)[0]
         old = getattr(self, "_solver", None)
         if (old is not None and old.problem_shape == (n, A.shape[0]) and np.array_equal(old.H, H)
                 and np.array_equal(old.vectors[0][nU:], f[nU:])
                 and (self._lean is None) == (nr == 0)):
             # a new model at the same structure and costs (a refresh): only A changes, and
-            # DAQP keeps its factorisation of H and its working set
-            old.set_constraint_matrix(A)
+            # DAQP keeps its factorisation of H and its working set. Each QP takes its new A
+            # when it is next used (most refreshes pass with only one of the two in use).
+            self._stale_A[id(old)] = A
             if self._lean is not None:
-                self._lean[0].set_constraint_matrix(A[rows][:, :q0])
+                self._stale_A[id(self._lean[0])] = A[rows][:, :q0]
             return
+        self._stale_A: dict[int, FloatArray] = {}
         self._solver = DAQPSolver(H, f, A, bl, bu, primal_tol=cfg.primal_tol,
                                   iter_limit=cfg.qp_iter_limit)
         self._qf, self._qbl, self._qbu = self._solver.vectors
@@ -608,11 +613,9 @@ class VoltageMPC:
         y = np.asarray(y_meas, dtype=float)
         lo = np.asarray(u_lo, dtype=float)
         hi = np.asarray(u_hi, dtype=float)
-        if y.shape != (self.ny,) or not _all_finite(y):
-            raise ValueError(f"measured voltages must be {self.ny} finite values, got {y_meas!r}")
-        if lo.shape != (self.nu,) or hi.shape != (self.nu,) or not (
-                _all_finite(lo) and _all_finite(hi)) or (lo > hi).any():
-            raise ValueError("input bounds must be finite with u_lo <= u_hi")
+        if y.shape != (self.ny,) or lo.shape != (self.nu,) or hi.shape != (self.nu,):
+            raise ValueError(f"step needs {self.ny} voltages and {self.nu} bounds per side, got "
+                             f"shapes {y.shape}, {lo.shape}, {hi.shape}")
         F = self._F
         nU, n, nY, ny = self._nU, self._n, self._nY, self.ny
         if offset is None:
@@ -626,17 +629,23 @@ class VoltageMPC:
             ny, cfg.control_horizon, self.nu, cfg.intersample, self._nr, self._rec_row0,
             self._v_min_band, self._v_max_band, cfg.margin_pu, cfg.recovery_depth_pu, self._nc,
             self._c_min, self._c_max)
+        if outside < 0:  # the kernel checked them and wrote nothing
+            if not _all_finite(y):
+                raise ValueError(f"measured voltages must be {self.ny} finite values, got "
+                                 f"{y_meas!r}")
+            raise ValueError("input bounds must be finite with u_lo <= u_hi")
         if cfg.q_v > 0:
             self._qf[:nU] += 2.0 * self._psi_u.T @ (self._qv * (F - np.tile(self._v_ref,
                                                                             self._R)))
         if self._lean is not None and outside == 0:
             solver, bidx = self._lean
-            lf, lbl, lbu = solver.vectors
-            lf[:] = self._qf[:lf.size]
-            np.take(self._qbl, bidx, out=lbl)
-            np.take(self._qbu, bidx, out=lbu)
+            lean_vectors(self._qf, self._qbl, self._qbu, bidx, *solver.vectors)
         else:
             solver = self._solver
+        if self._stale_A:
+            a_new = self._stale_A.pop(id(solver), None)
+            if a_new is not None:
+                solver.set_constraint_matrix(a_new)
         solver.update()
         res: QPResult = solver.solve(objective=False)
         Nu, nu, ne = cfg.control_horizon, self.nu, self._ne

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
@@ -55,8 +56,9 @@ __all__ = ["VoltageMPCController"]
 @dataclass
 class _State:
     last: VoltageMPCStep | None = None
-    # per OLTC (None: the net's only one): step (+1 / -1) -> voltage change of the nodes
-    tap_effect: dict[str | None, dict[int, np.ndarray]] = field(default_factory=dict)
+    # per OLTC (None: the net's only one): step (+1 / -1) -> voltage change of the nodes, or
+    # None at an end stop; filled on demand from the linearisation (reset at each refresh)
+    tap_effect: dict[tuple[str | None, int], np.ndarray | None] = field(default_factory=dict)
 
 
 class VoltageMPCController:
@@ -161,7 +163,9 @@ class VoltageMPCController:
             raise ValueError("one tap coordinator per OLTC")
         self.tap_config = tap
         self._taps = tuple(TapCoordinator(c, self.sampling_time_s, self._nodes) for c in taps)
-        self._relin = Relinearisation(network, self.refresh_policy, with_tap=bool(taps))
+        self._relin = Relinearisation(network, self.refresh_policy)
+        self._effects = {c.oltc: (partial(self._tap_effect, c.oltc, +1),
+                                  partial(self._tap_effect, c.oltc, -1)) for c in self._taps}
         self._v_ref_map = dict(v_ref) if v_ref is not None else None
         self.mpc: VoltageMPC | None = None
         self._st = _State()
@@ -190,14 +194,7 @@ class VoltageMPCController:
             rise = np.maximum(sens.dv_dp_load[rows], 0.0) * np.maximum(sens.load_p_mw, 0.0)
             self._load_reserve = np.ascontiguousarray(rise.max(axis=1))
         st.tap_effect = {}
-        for c in self._taps:
-            up = sens.dv_dtap if c.oltc is None else sens.dv_dtaps.get(c.oltc)
-            down = sens.dv_dtap_down if c.oltc is None else sens.dv_dtaps_down.get(c.oltc)
-            eff = st.tap_effect[c.oltc] = {}
-            if up is not None:
-                eff[+1] = up[rows]
-            if down is not None:
-                eff[-1] = down[rows]
+        self._rows = rows
         if self._fixed_model is not None:
             return
         model = ReactiveResponseModel.from_sensitivities(
@@ -216,6 +213,20 @@ class VoltageMPCController:
                               v_max_pu=float(self.setup.v_max_pu), v_ref_pu=v_ref,
                               input_scale=self._s / float(np.mean(self._s)))
 
+    def _tap_effect(self, oltc: str | None, step: int) -> np.ndarray | None:
+        """Voltage change of the controlled nodes for one ``step`` of ``oltc`` (p.u.; None at
+        an end stop), at the last linearisation: the two power flows per OLTC it takes are run
+        only when a coordinator is about to command a step, not at every refresh."""
+        key = (oltc, step)
+        eff = self._st.tap_effect
+        if key not in eff:
+            ups, downs = self._relin.tap_effects()
+            name = oltc if oltc is not None else next(iter(getattr(self.network, "oltc_names",
+                                                                     ())), None)
+            dv = (ups if step > 0 else downs).get(name) if name is not None else None
+            eff[key] = None if dv is None else dv[self._rows]
+        return eff[key]
+
     def _offset(self, t: float) -> np.ndarray | None:
         """Predicted effect of the commanded, not yet executed tap steps (every OLTC's)."""
         if self.mpc is None:
@@ -225,7 +236,7 @@ class VoltageMPCController:
             if c.pending is None:
                 continue
             t_c, step = c.pending
-            dv = self._st.tap_effect.get(c.oltc, {}).get(step)
+            dv = self._tap_effect(c.oltc, step)
             if dv is None:
                 continue
             t_exec = t_c + c.config.operating_time_s
@@ -313,10 +324,10 @@ class VoltageMPCController:
         if self._taps:
             y_min, y_max = self.mpc.tightened_band
             for c in self._taps:
-                eff = st.tap_effect.get(c.oltc, {})
+                up, down = self._effects[c.oltc]
                 step = c.step(m, y_end=res.y_pred[-1], y_min=y_min, y_max=y_max,
                               eps_lo_late=res.eps_lo_late, eps_hi_late=res.eps_hi_late,
-                              dv_up=eff.get(+1), dv_down=eff.get(-1))
+                              dv_up=up, dv_down=down)
                 self.counters.tap_commands += step != 0
                 if c.oltc is None:
                     tap = step

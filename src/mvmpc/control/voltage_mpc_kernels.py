@@ -5,7 +5,8 @@ One call each instead of some thirty small numpy operations per control step (th
 overhead, not their arithmetic, was most of a step's time at the benchmark's size). Everything
 works in place on the arrays the engine prepared when it built its QP; the layout of those
 arrays (variables ``[U, eps_lo, eps_hi, c_lo, c_hi, t, s_hi, s_lo]``, rows
-``[simple bounds, Y >= y_min, Y <= y_max, band rows, |u| rows, recovery rows]``) is the one
+``[simple bounds, y_min <= Y <= y_max, band rows, |u| rows, recovery rows]``, the output, band
+and recovery rows two-sided) is the one
 :meth:`VoltageMPC._build_qp` writes. Units: p.u. of voltage and of each DG's rating.
 """
 
@@ -17,6 +18,9 @@ from numba import njit
 # reassociation lets the compiler vectorise the free response's sums (the result differs from a
 # left-to-right sum in the last bits only); no assumption about NaN or infinity
 _SUMS = {"reassoc", "contract"}
+
+#: Smallest width of a two-sided row's range (p.u.), far above DAQP's zero tolerance.
+_MIN_WIDTH = 1e-9
 
 
 @njit(cache=True, nogil=True, fastmath=_SUMS)
@@ -31,8 +35,15 @@ def assemble_step(y, F, W, hist, c_prev, u_prev, f_prev, qf, qbl, qbu, y_min_row
     rows released (1 p.u. away) for nodes inside the band; recovery targets half a sample on
     for nodes outside it; the operating band's rows at the end of the horizon.
 
-    Returns the number of nodes measured outside the band (0 without ``intersample``).
+    Returns the number of nodes measured outside the band (0 without ``intersample``), or -1
+    (nothing written) if ``y``, ``lo`` or ``hi`` is not finite or some ``lo > hi``.
     """
+    for i in range(ny):
+        if not np.isfinite(y[i]):
+            return -1
+    for j in range(nu):
+        if not (np.isfinite(lo[j]) and np.isfinite(hi[j]) and lo[j] <= hi[j]):
+            return -1
     outside = 0
     R = nY // ny
     nh = hist.shape[0]
@@ -59,7 +70,7 @@ def assemble_step(y, F, W, hist, c_prev, u_prev, f_prev, qf, qbl, qbu, y_min_row
             qbu[m * nu + j] = hi[j]
     for k in range(nY):
         qbl[n + k] = y_min_rows[k] - F[k]
-        qbu[n + nY + k] = y_max_rows[k] - F[k]
+        qbu[n + k] = y_max_rows[k] - F[k]
     if intersample:
         for i in range(ny):
             low = y[i] < v_min_band[i]
@@ -69,7 +80,7 @@ def assemble_step(y, F, W, hist, c_prev, u_prev, f_prev, qf, qbl, qbu, y_min_row
             if not low:
                 qbl[n + i] -= 1.0
             if not high:
-                qbu[n + nY + i] += 1.0
+                qbu[n + i] += 1.0
             if nr > 0:
                 if high:
                     hi_t = v_max_band[i] - margin - max(y[i] - v_max_band[i], depth)
@@ -80,13 +91,27 @@ def assemble_step(y, F, W, hist, c_prev, u_prev, f_prev, qf, qbl, qbu, y_min_row
                 else:
                     lo_t = 0.0
                 qbu[rec_row + i] = hi_t - F[i]
-                qbl[rec_row + nr + i] = lo_t - F[i]
+                qbl[rec_row + i] = lo_t - F[i]
     if nc > 0:
         base = (R - 1) * ny
         for i in range(nc):
-            qbl[n + 2 * nY + i] = c_min[i] - F[base + i]
-            qbu[n + 2 * nY + nc + i] = c_max[i] - F[base + i]
+            qbl[n + nY + i] = c_min[i] - F[base + i]
+            # a band squeezed to its middle (both reserves at half the band) stays a range:
+            # DAQP's current sources (daqp_check_bounds) mark a row with equal bounds as an
+            # equality for good (0.11.0, installed here, does not; the guard costs nothing)
+            qbu[n + nY + i] = max(c_max[i], c_min[i] + _MIN_WIDTH) - F[base + i]
     return outside
+
+
+@njit(cache=True, nogil=True)
+def lean_vectors(qf, qbl, qbu, bidx, lf, lbl, lbu):  # pragma: no cover
+    """The lean QP's vectors from the full QP's: ``f``'s leading entries and the bounds of the
+    rows ``bidx`` (the lean QP's variables and rows, in its order)."""
+    for a in range(lf.shape[0]):
+        lf[a] = qf[a]
+    for k in range(bidx.shape[0]):
+        lbl[k] = qbl[bidx[k]]
+        lbu[k] = qbu[bidx[k]]
 
 
 @njit(cache=True, nogil=True, fastmath=_SUMS)

@@ -202,6 +202,9 @@ class VoltageSensitivities:
         substation each): a step of one substation's tap moves the feeders it supplies.
     tap_positions : mapping of str to int
         Every OLTC's position at the operating point.
+    v_pu : ndarray of complex, shape (nb,), or None
+        The complex bus voltages of the operating point's power flow (p.u.), from which
+        :meth:`NetworkLinearisation.tap_effects` starts.
     """
 
     bus_names: tuple[str, ...]
@@ -219,6 +222,7 @@ class VoltageSensitivities:
     dv_dtaps: Mapping[str, FloatArray | None] = field(default_factory=dict)
     dv_dtaps_down: Mapping[str, FloatArray | None] = field(default_factory=dict)
     tap_positions: Mapping[str, int] = field(default_factory=dict)
+    v_pu: NDArray[np.complex128] | None = field(default=None, repr=False, compare=False)
     _rows: Mapping[str, int] = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -424,7 +428,7 @@ class NetworkLinearisation:
 
     def at(self, p_mw: ArrayLike | None = None, q_mvar: ArrayLike | None = None, *,
            tap: int | Mapping[str, int] | None = None, load_scale: float = 1.0,
-           with_tap: bool = True) -> VoltageSensitivities:
+           with_tap: bool = True, v0: ArrayLike | None = None) -> VoltageSensitivities:
         """Sensitivities at the operating point with the DGs at ``p_mw`` / ``q_mvar``.
 
         Parameters
@@ -439,6 +443,9 @@ class NetworkLinearisation:
         with_tap : bool
             Also compute the voltage change of one step up and down of every OLTC (two more
             power flows per OLTC, warm-started).
+        v0 : array_like of complex, shape (nb,), optional
+            Start of the power flow (p.u.), e.g. the last linearisation's ``v_pu`` (fewer
+            iterations; the same solution to the power flow's tolerance).
 
         Returns
         -------
@@ -446,7 +453,7 @@ class NetworkLinearisation:
         """
         key = self._key(tap)
         arr, _ = self._prepared(key)
-        v = self._solve_key(key, p_mw, q_mvar, load_scale, None)
+        v = self._solve_key(key, p_mw, q_mvar, load_scale, v0)
         ls = arr.load_s_pu * load_scale
         vml = np.abs(v[arr.load_bus])
         zp, ip, zq, iq = arr.load_zip.T  # the consumption at the point, by the net's ZIP
@@ -469,15 +476,7 @@ class NetworkLinearisation:
         ups: dict[str, FloatArray | None] = {}
         downs: dict[str, FloatArray | None] = {}
         if with_tap and key is not None:
-            vm = np.abs(v)
-            for k, name in enumerate(self.oltc_names):
-                lo, hi = self._tap_ranges[name]
-                ups[name] = downs[name] = None
-                for step, out in ((+1, ups), (-1, downs)):
-                    if lo <= key[k] + step <= hi:
-                        moved = (*key[:k], key[k] + step, *key[k + 1:])
-                        out[name] = np.abs(self._solve_key(moved, p_mw, q_mvar, load_scale,
-                                                           v)) - vm
+            ups, downs = self._tap_effects(key, v, p_mw, q_mvar, load_scale)
         first = self.oltc_names[0] if self.oltc_names else None
         base = arr.base_mva
         return VoltageSensitivities(
@@ -488,4 +487,54 @@ class NetworkLinearisation:
             dv_dtaps=ups, dv_dtaps_down=downs,
             tap_positions={} if key is None else dict(zip(self.oltc_names, key, strict=True)),
             load_names=tuple(arr.load_names), dv_dp_load=dvp_load / base,
-            load_p_mw=pc * base)
+            load_p_mw=pc * base, v_pu=v)
+
+    def tap_effects(self, sens: VoltageSensitivities, p_mw: ArrayLike | None = None,
+                    q_mvar: ArrayLike | None = None, *, load_scale: float = 1.0,
+                    ) -> tuple[dict[str, FloatArray | None], dict[str, FloatArray | None]]:
+        """The voltage change of one step up and one step down of every OLTC from the point of
+        ``sens`` (what :meth:`at` with ``with_tap=True`` puts in ``dv_dtaps`` /
+        ``dv_dtaps_down``), for a caller that needs them only now and then: two power flows
+        per OLTC, warm-started from ``sens.v_pu``.
+
+        Parameters
+        ----------
+        sens : VoltageSensitivities
+            A linearisation by :meth:`at` of this network (its tap positions and voltages).
+        p_mw, q_mvar : array_like, shape (ndg,), optional
+            The DG powers ``sens`` was computed at (MW / Mvar injected); default the net's.
+        load_scale : float, default 1.0
+            The load scale ``sens`` was computed at.
+
+        Returns
+        -------
+        ups, downs : dict of str to ndarray or None
+            Per OLTC name, ``|V|`` after the step less ``|V|`` before (p.u., every bus); None
+            at an end stop. Empty without an OLTC.
+
+        Raises
+        ------
+        ValueError
+            If ``sens`` has no voltages (not made by :meth:`at`) or a power flow fails.
+        """
+        if not self.oltc_names:
+            return {}, {}
+        if sens.v_pu is None:
+            raise ValueError("tap_effects needs a linearisation made by at() (it has v_pu)")
+        key = self._key(dict(sens.tap_positions))
+        return self._tap_effects(key, sens.v_pu, p_mw, q_mvar, load_scale)
+
+    def _tap_effects(self, key: tuple[int, ...], v: NDArray[np.complex128],
+                     p_mw: ArrayLike | None, q_mvar: ArrayLike | None, load_scale: float,
+                     ) -> tuple[dict[str, FloatArray | None], dict[str, FloatArray | None]]:
+        ups: dict[str, FloatArray | None] = {}
+        downs: dict[str, FloatArray | None] = {}
+        vm = np.abs(v)
+        for k, name in enumerate(self.oltc_names):
+            lo, hi = self._tap_ranges[name]
+            ups[name] = downs[name] = None
+            for step, out in ((+1, ups), (-1, downs)):
+                if lo <= key[k] + step <= hi:
+                    moved = (*key[:k], key[k] + step, *key[k + 1:])
+                    out[name] = np.abs(self._solve_key(moved, p_mw, q_mvar, load_scale, v)) - vm
+        return ups, downs
