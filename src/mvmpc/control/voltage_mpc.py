@@ -57,7 +57,9 @@ from mvmpc.control.voltage_mpc_kernels import (
     assemble_step,
     finish_step,
     lean_vectors,
+    push_move,
     step_reserve,
+    still_moving,
 )
 
 __all__ = ["DEFAULT_MARGIN_PU", "VoltageMPC", "VoltageMPCConfig", "VoltageMPCStep"]
@@ -287,6 +289,7 @@ class VoltageMPC:
         N, Nu = cfg.prediction_horizon, cfg.control_horizon
         self.times = np.array(([0.5] if cfg.intersample else []) + list(range(1, N + 1)),
                               dtype=float)
+        self.times.flags.writeable = False  # shared by every step's result
         self._R = len(self.times)
         self._early = self.times <= 1.0
         self._wm = np.ones(Nu)
@@ -413,13 +416,12 @@ class VoltageMPC:
         self._psi_u = psi_mv @ D
         self._c_prev = -psi_mv[:, :nu]  # Y += c_prev @ u_prev (the first move's offset)
         # free response of past moves l = 1..M: s(t + l) - s(l); only those still moving it
-        ls = np.arange(1, model.M + 1)
-        rest = grid[twice[None, :] + 2 * ls[:, None]] - grid[2 * ls][:, None]  # (M, R, ny, nu)
         gmax = float(np.max(np.abs(model.gain))) or 1.0
-        big = np.max(np.abs(rest).reshape(model.M, -1), axis=1) > _DROP_TOL * gmax
-        L = int(np.nonzero(big)[0].max()) + 1 if big.any() else 0
+        L = int(still_moving(grid, twice, model.M, _DROP_TOL * gmax))
+        ls = np.arange(1, L + 1)
+        rest = grid[twice[None, :] + 2 * ls[:, None]] - grid[2 * ls][:, None]  # (L, R, ny, nu)
         # W[(r, i), (l, j)] = rest[l, r, i, j]: newest move first, as the history
-        W = rest[:L].transpose(1, 2, 0, 3).reshape(R * ny, L * nu)
+        W = rest.transpose(1, 2, 0, 3).reshape(R * ny, L * nu)
         self._W = np.ascontiguousarray(W)  # rows, as the compiled kernel reads them
         self._L = L
         keep = min(L, self._hist.shape[0])
@@ -427,7 +429,26 @@ class VoltageMPC:
         hist[:keep] = self._hist[:keep]
         self._hist = hist
         self._hist_flat = hist.reshape(-1)  # a view: newest move first, as W's columns
-        self._build_qp()
+        if not self._refresh_qp():
+            self._build_qp()
+
+    def _refresh_qp(self) -> bool:
+        """A new model at the structure the QPs were built for: only the input columns of the
+        output, band and recovery rows change (the costs do not depend on the model without
+        voltage tracking); each QP takes the new matrix when next used. False if the QPs must
+        be built anew."""
+        if self.config.q_v > 0 or getattr(self, "_solver", None) is None:
+            return False
+        A, nU, nY, ny, nc = self._A_built, self._nU, self._nY, self.ny, self._nc
+        A[:nY, :nU] = self._psi_u
+        if nc:
+            A[nY:nY + nc, :nU] = self._psi_u[(self._R - 1) * ny:]
+        if self._nr:
+            A[self._rec_row0 - self._n:, :nU] = self._psi_u[:ny]
+        self._stale_A[id(self._solver)] = A
+        if self._lean is not None:
+            self._stale_A[id(self._lean[0])] = A[self._lean_rows][:, :self._q0]
+        return True
 
     def _build_qp(self) -> None:
         cfg = self.config
@@ -525,6 +546,7 @@ class VoltageMPC:
         keep[:ny] = False
         keep[nY + nc + 2 * nt:] = False
         rows = np.nonzero(keep)[0]
+        self._A_built, self._lean_rows = A, rows
         old = getattr(self, "_solver", None)
         if (old is not None and old.problem_shape == (n, A.shape[0]) and np.array_equal(old.H, H)
                 and np.array_equal(old.vectors[0][nU:], f[nU:])
@@ -671,10 +693,9 @@ class VoltageMPC:
             e_hi_late = eps_hi_t[late].max(axis=0) if late.any() else np.zeros(ny)
         u_now = plan[0].copy()
         if self._L:
-            self._hist[1:] = self._hist[:-1]
-            np.subtract(u_now, self._u_prev, out=self._hist[0])
+            push_move(self._hist, u_now, self._u_prev)
         self._u_prev = u_now
-        return VoltageMPCStep(u=u_now, plan=plan, times=self.times.copy(), y_pred=Y,
+        return VoltageMPCStep(u=u_now, plan=plan, times=self.times, y_pred=Y,
                               eps_lo=e_lo, eps_hi=e_hi, eps_lo_late=e_lo_late,
                               eps_hi_late=e_hi_late, status=res.status, fallback=fallback,
                               solve_time_s=res.solve_time_s)

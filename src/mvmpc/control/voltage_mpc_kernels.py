@@ -114,6 +114,31 @@ def lean_vectors(qf, qbl, qbu, bidx, lf, lbl, lbu):  # pragma: no cover
         lbu[k] = qbu[bidx[k]]
 
 
+@njit(cache=True, nogil=True)
+def still_moving(grid, twice, M, tol):  # pragma: no cover
+    """The number ``L`` of past moves whose remaining effect still counts: the largest lag ``l``
+    in ``1..M`` with some ``|s(t + l) - s(l)| > tol`` over the prediction times ``t`` (``grid``
+    the step response on the half-sample grid, ``twice`` the times in half samples); 0 if
+    none."""
+    for lag in range(M, 0, -1):
+        for t2 in twice:
+            for i in range(grid.shape[1]):
+                for j in range(grid.shape[2]):
+                    if abs(grid[t2 + 2 * lag, i, j] - grid[2 * lag, i, j]) > tol:
+                        return lag
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def push_move(hist, u_now, u_prev):  # pragma: no cover
+    """The move history, newest first: shift it by one and put ``u_now - u_prev`` in front."""
+    for r in range(hist.shape[0] - 1, 0, -1):
+        for j in range(hist.shape[1]):
+            hist[r, j] = hist[r - 1, j]
+    for j in range(hist.shape[1]):
+        hist[0, j] = u_now[j] - u_prev[j]
+
+
 @njit(cache=True, nogil=True, fastmath=_SUMS)
 def finish_step(x, F, psi_u, lo, hi, Nu, nu, ny, ng, ne, plan, Y, eps_lo, eps_hi, eps_lo_late,
                 eps_hi_late):  # pragma: no cover
