@@ -10,7 +10,8 @@ with seed 0, 43,200 control steps for 24 h at T = 2 s):
 2. **closed loop** per strategy: :func:`mvmpc.studies.day.run_day` (plant, drive, controller,
    reference updates, losses, recording every 2 s, frame built at the end, KPIs excluded), its
    ``ClosedLoopResult.wall_s``; reported in seconds, steps per second and as the ratio to (1).
-   The target of issue 6 is under 60 s for the MPC strategies.
+   The target (issue 13) is 10 s for the 43,200 steps of an MPC strategy; a shorter run is held to
+   its share of it.
 3. **RMS plant, extrapolated**: the RMS :class:`~mvmpc.plant.Plant` (h = 0.02 s) driven by the
    same profile for a slice (10 minutes by default, from t = 0), open loop like (1), its wall time
    scaled to the whole duration: what the same day would cost without the quasi-static reduction.
@@ -38,11 +39,13 @@ from mvmpc.studies.day import RECORDED_BUSES, ProfileDrive, prepare_day, run_day
 
 __all__ = ["BENCH_DAY_STRATEGIES", "bench_day", "format_bench_day"]
 
-BENCH_DAY_STRATEGIES: tuple[str, ...] = ("no_control", "mpc_paper", "mpc_q_best", "mpc_scheduled")
-"""Strategies timed by default: the loop without controller work, then the three MPCs."""
+BENCH_DAY_STRATEGIES: tuple[str, ...] = ("no_control", "mpc_paper", "mpc_q_best", "mpc_scheduled",
+                                         "ofo", "mpc")
+"""Strategies timed by default: the loop without controller work, the paper's MPC and its
+variants, OFO, and mvmpc's own MPC (the default of ``mvmpc day``)."""
 
-TARGET_S = 60.0
-"""Issue 6's target for 24 h (43,200 steps) in closed loop (s)."""
+TARGET_S = 10.0
+"""Issue 13's target for 24 h (43,200 steps) of an MPC strategy in closed loop (s)."""
 
 
 def _plant_like_run_controller(kind: str, net: Any, setup: Any) -> Any:
