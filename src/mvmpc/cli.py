@@ -257,22 +257,56 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _net_day(args: argparse.Namespace, names: tuple[str, ...] | None, note):
+    """``mvmpc day --net``: the SimBench day prepared (source, configuration, date, context)."""
+    from mvmpc.network.io import NetworkFileError
+    from mvmpc.network.sources import load_source
+    from mvmpc.network.user_config import ConfigError, load_control_config
+    from mvmpc.studies.day_net import parse_date, prepare_net_day
+
+    if args.seed is not None:
+        raise UserError("--seed drives the benchmark day's synthetic noise; a SimBench day "
+                        "(--net) has none: leave it out")
+    if bool(args.date) == bool(args.worst_day):
+        raise UserError("day --net: give exactly one of --date YYYY-MM-DD or --worst-day")
+    try:
+        date = parse_date(args.date) if args.date else None
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    try:
+        note("net")
+        src = load_source(args.net)
+        user = load_control_config(args.config, src.net)
+        nd = prepare_net_day(src, user, date=date, worst_day=args.worst_day, strategies=names,
+                             hours=args.hours_of_day, start_h=args.start_h, progress=note)
+    except (ConfigError, NetworkFileError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    return src, user, nd
+
+
 def _cmd_day(args: argparse.Namespace) -> int:
     from mvmpc.scenarios.day_profile import DayProfileConfig
     from mvmpc.studies.day import DAY_STRATEGIES, run_days
     from mvmpc.studies.strategies import REGISTRY
 
-    names = DAY_STRATEGIES
+    names = None
     if args.strategies:
         names = tuple(s.strip() for s in args.strategies.split(",") if s.strip())
         unknown = [s for s in names if s not in REGISTRY]
         if unknown or not names:
             raise UserError(f"--strategies: unknown {unknown or args.strategies!r}; choose from "
                             f"{', '.join(REGISTRY)}")
-    try:
-        cfg = DayProfileConfig(seed=args.seed, hours=args.hours_of_day, start_h=args.start_h)
-    except ValueError as exc:
-        raise UserError(f"--seed/--hours-of-day/--start-h: {exc}") from None
+    if not args.net:
+        if args.config:
+            raise UserError("--config needs --net (the net it configures: simbench:CODE)")
+        if args.date or args.worst_day:
+            raise UserError("--date/--worst-day need --net simbench:CODE (the benchmark's day "
+                            "is a synthetic profile, not a calendar day)")
+        try:
+            cfg = DayProfileConfig(seed=0 if args.seed is None else args.seed,
+                                   hours=args.hours_of_day, start_h=args.start_h)
+        except ValueError as exc:
+            raise UserError(f"--seed/--hours-of-day/--start-h: {exc}") from None
     _out_dir(args.out)
     bar = _progress_bar(None, "day")
 
@@ -281,10 +315,20 @@ def _cmd_day(args: argparse.Namespace) -> int:
         bar.update(1)
 
     try:
-        result = run_days(args.out, names, cfg, progress=note)
+        if args.net:
+            src, user, nd = _net_day(args, names, note)
+            bar.write(f"mvmpc day: {nd.date.isoformat()} ({nd.date_rule})")
+            from mvmpc.studies.day_net import run_net_days
+
+            result = run_net_days(args.out, nd, source=src, user=user, progress=note)
+        else:
+            result = run_days(args.out, names or DAY_STRATEGIES, cfg, progress=note)
     except ValueError as exc:
         bar.close()
         raise UserError(str(exc)) from None
+    except UserError:
+        bar.close()
+        raise
     bar.close()
     try:
         from mvmpc.report.html import write_html_report
@@ -577,8 +621,20 @@ def build_parser() -> argparse.ArgumentParser:
     day.add_argument("--out", required=True, help="output folder")
     day.add_argument("--strategies", default=None,
                      help="comma-separated strategies (default: no_control, cosphi_p, "
-                          "qu_ieee1547, mpc_paper, mpc_q_best, mpc_scheduled)")
-    day.add_argument("--seed", type=int, default=0, help="seed of the profile noise")
+                          "qu_ieee1547, mpc_paper, mpc_q_best, mpc_scheduled, ofo, mpc; with "
+                          "--net: no_control, cosphi_p, qu_ieee1547, ofo, mpc, relay)")
+    day.add_argument("--net", default=None, metavar="NET",
+                     help="a SimBench net driven by its own year of profiles: "
+                          "simbench:CODE[@CASE] (docs/day.md, 'A SimBench day')")
+    day.add_argument("--config", default=None, metavar="FILE.yaml",
+                     help="with --net: controlled buses, DGs, band (default: automatic, as "
+                          "compare --net)")
+    day.add_argument("--date", default=None, metavar="YYYY-MM-DD",
+                     help="with --net: the day of the profiles to run")
+    day.add_argument("--worst-day", action="store_true",
+                     help="with --net: the worst day of mvmpc screen (largest violation)")
+    day.add_argument("--seed", type=int, default=None,
+                     help="seed of the benchmark profile's noise (default 0; not with --net)")
     day.add_argument("--hours-of-day", type=float, default=24.0,
                      help="length of the run (h, default 24)")
     day.add_argument("--start-h", type=float, default=0.0,

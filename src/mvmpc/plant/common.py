@@ -181,12 +181,17 @@ class EventHandling:
         load_scale_p: ArrayLike | None = None,
         load_scale_q: ArrayLike | None = None,
         dg_p_mw: ArrayLike | None = None,
+        *,
+        load_p_mw: ArrayLike | None = None,
+        load_q_mvar: ArrayLike | None = None,
     ) -> None:
         """Set every load's P and Q scale and every DG's active-power reference at once.
 
         The vectorised form of :class:`~mvmpc.plant.events.LoadScale` (with separate P and Q
         factors) and of ``apply(Setpoints(p_ref_mw=...))`` for dense exogenous profiles (a day
-        of load and DG curves): effective immediately, held until the next call.
+        of load and DG curves): effective immediately, held until the next call. The absolute
+        form (``load_p_mw``, ``load_q_mvar``) is the vectorised
+        :class:`~mvmpc.plant.events.LoadSet`, for profiles whose sign changes (a load's Q).
 
         Parameters
         ----------
@@ -198,22 +203,38 @@ class EventHandling:
         dg_p_mw : array_like, shape (n_dgs,), optional
             Active-power reference (MW, >= 0) of every DG, in ``dg_names`` order; each DG follows
             it with its own dynamics. None leaves the references unchanged.
+        load_p_mw, load_q_mvar : array_like, shape (n_loads,), optional
+            Each load's consumption at its initial voltage V0 (MW, Mvar; consumption positive,
+            any sign allowed), in ``load_names`` order, instead of a scale (the voltage
+            dependence applies on top, as for a scale). Not together with ``load_scale_p`` /
+            ``load_scale_q`` respectively.
 
         Raises
         ------
         ValueError
             For a wrong shape, a non-finite or a negative entry (naming the argument and the
-            positions); nothing is changed then.
+            positions), or a scale and an absolute value for the same part; nothing is changed
+            then.
         """
         self._check_alive()
         nl, nd = len(self.load_names), len(self.dg_names)
+        if (load_scale_p is not None and load_p_mw is not None) or (
+                load_scale_q is not None and load_q_mvar is not None):
+            raise ValueError("set_exogenous: give a load part either as a scale or as an "
+                             "absolute value (load_p_mw / load_q_mvar), not both")
         sp = None if load_scale_p is None else check_vector(load_scale_p, nl, "load_scale_p")
         sq = None if load_scale_q is None else check_vector(load_scale_q, nl, "load_scale_q")
+        ap = None if load_p_mw is None else check_vector(load_p_mw, nl, "load_p_mw",
+                                                         minimum=-math.inf)
+        aq = None if load_q_mvar is None else check_vector(load_q_mvar, nl, "load_q_mvar",
+                                                           minimum=-math.inf)
         p = None if dg_p_mw is None else check_vector(dg_p_mw, nd, "dg_p_mw")
-        if sp is not None or sq is not None:
+        if sp is not None or sq is not None or ap is not None or aq is not None:
             nom = self._load_nominal
-            re_ = nom.real * sp if sp is not None else self._load_set.real
-            im_ = nom.imag * sq if sq is not None else self._load_set.imag
+            re_ = (nom.real * sp if sp is not None else ap / self._base if ap is not None
+                   else self._load_set.real)
+            im_ = (nom.imag * sq if sq is not None else aq / self._base if aq is not None
+                   else self._load_set.imag)
             new = re_ + 1j * im_
             # a load profile is piecewise constant between samples: skip unchanged updates
             if not np.array_equal(new, self._load_set):

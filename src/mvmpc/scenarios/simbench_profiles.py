@@ -237,7 +237,8 @@ class DayOnGrid:
     ----------
     date : datetime.date
     t_s : numpy.ndarray, shape (n,)
-        Seconds from midnight of ``date``, every ``dt_s``, both ends included.
+        Seconds from midnight of ``date``, every ``dt_s``, both ends included (from the start
+        given to :func:`day_on_grid`; index 0 is the start).
     load_names, sgen_names : tuple of str
     load_p_mw, load_q_mvar, sgen_p_mw : numpy.ndarray, shape (n, ...)
         Interpolated powers (module docstring: PCHIP through the quarter hours).
@@ -257,7 +258,8 @@ class DayOnGrid:
         return float(self.t_s[1] - self.t_s[0])
 
     def initial_net(self, net: Any) -> Any:
-        """A copy of ``net`` (prepared: ``scaling`` 1) with its loads and sgens at t = 0.
+        """A copy of ``net`` (prepared: ``scaling`` 1) with its loads and sgens at the start
+        (index 0).
 
         Loads and sgens are matched by name; those the day has no profile for keep their
         values. An sgen's Q follows its P at the net's power factor (``q_mvar / p_mw``; 0 for
@@ -287,8 +289,8 @@ class DayOnGrid:
 
 
 def day_on_grid(year: YearProfiles, date: _dt.date, dt_s: float = 2.0,
-                hours: float = 24.0) -> DayOnGrid:
-    """``hours`` of ``date`` resampled every ``dt_s`` (PCHIP; module docstring).
+                hours: float = 24.0, start_h: float = 0.0) -> DayOnGrid:
+    """``hours`` of ``date`` from ``start_h`` resampled every ``dt_s`` (PCHIP; module docstring).
 
     Parameters
     ----------
@@ -298,21 +300,33 @@ def day_on_grid(year: YearProfiles, date: _dt.date, dt_s: float = 2.0,
         Control period (s, > 0, dividing 900 s so every quarter hour is a sample).
     hours : float
         Length (h, in (0, 24]).
+    start_h : float
+        Start (h of physical time after the local midnight of ``date``, in [0, 24), a
+        multiple of ``dt_s``); ``start_h + hours`` must not pass the end of the day (24 h).
 
     Raises
     ------
     ProfileError
-        A date outside the profiles, or a bad ``dt_s``/``hours``.
+        A date outside the profiles, or a bad ``dt_s``/``hours``/``start_h``.
     """
     if not (math.isfinite(dt_s) and dt_s > 0 and abs(STEP_S / dt_s - round(STEP_S / dt_s)) < 1e-9):
         raise ProfileError(f"dt_s must divide 900 s (the profiles' 15 min), got {dt_s:g}")
     if not (math.isfinite(hours) and 0 < hours <= 24):
         raise ProfileError(f"hours must be in (0, 24], got {hours:g}")
+    if not (math.isfinite(start_h) and 0 <= start_h < 24):
+        raise ProfileError(f"the start must be in [0, 24) h, got {start_h:g}")
+    if start_h + hours > 24 + 1e-9:
+        raise ProfileError(f"the start ({start_h:g} h) plus the length ({hours:g} h) must not "
+                           "pass the end of the day (24 h)")
+    k_start = start_h * 3600.0 / dt_s
+    if abs(k_start - round(k_start)) > 1e-6:
+        raise ProfileError(f"the start ({start_h:g} h) must be a multiple of the control period "
+                           f"({dt_s:g} s)")
     k0 = year.day_start(date)
     n = year.n_steps
     idx = np.arange(k0 - 2, k0 + 96 + 3) % n  # the year wraps around (module docstring)
     knots = (np.arange(-2, 96 + 3) * STEP_S).astype(float)
-    t = np.arange(round(hours * 3600.0 / dt_s) + 1) * dt_s
+    t = (round(k_start) + np.arange(round(hours * 3600.0 / dt_s) + 1)) * dt_s
 
     def res(a: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.ascontiguousarray(PchipInterpolator(knots, a[idx], axis=0)(t))

@@ -89,6 +89,7 @@ from mvmpc.studies.strategies import (
     StrategyEntry,
     StudyInputs,
     build_context,
+    with_other_dgs,
 )
 
 __all__ = [
@@ -105,6 +106,7 @@ __all__ = [
     "prepare_day",
     "run_day",
     "run_days",
+    "write_day_runs",
 ]
 
 DAY_STRATEGIES: tuple[str, ...] = (
@@ -241,9 +243,11 @@ class DayContext:
     Attributes
     ----------
     profile : DayProfile
+        The day's inputs (a :class:`~mvmpc.studies.day_net.NetDayProfile` on a SimBench net:
+        what is used is ``duration_s``, ``start_h``, ``dt_s``).
     setup : ControlSetup
     net : pandapowerNet
-        :func:`day_net` of the profile.
+        :func:`day_net` of the profile (the net at the day's start).
     model, q_model : impulse-response models or None
         pf and Q-mode models identified at 7am.
     models_by_hour : mapping or None
@@ -255,6 +259,22 @@ class DayContext:
         Identification seeds.
     prepare_s : float
         Wall time of the preparation (s).
+    recorded, assessed : tuple of str
+        Buses measured and recorded, and those the KPIs assess (default the benchmark's
+        N01-N32 and N02-N32).
+    oltc : OLTCInfo, tuple of OLTCInfo or None
+        The net's OLTC(s) as the strategies see them (None: the benchmark's).
+    hour : str
+        Label of the operating point the strategies are built at (``"7am"``: the benchmark's
+        models and references; ``"base"`` on a user's net).
+    drive : callable or None
+        The ``drive(plant, t_s)`` callback (None: :class:`ProfileDrive` of ``profile``).
+    other_dgs : str
+        What the DGs outside the set-up do in every strategy
+        (:data:`~mvmpc.studies.strategies.OTHER_DG_LAWS`).
+    fixed_references : bool
+        The MPC variants keep the references of ``opf_pf[hour]`` / ``opf_q[hour]`` all day
+        (no :class:`DayReferences`); a user's net has one operating point.
     """
 
     profile: DayProfile
@@ -269,6 +289,13 @@ class DayContext:
     references_q: DayReferences | None = None
     seeds: dict[str, Any] = field(default_factory=dict)
     prepare_s: float = 0.0
+    recorded: tuple[str, ...] = RECORDED_BUSES
+    assessed: tuple[str, ...] = MV_BUSES
+    oltc: Any = None
+    hour: str = "7am"
+    drive: Callable[[Any, float], None] | None = None
+    other_dgs: str = "unity"
+    fixed_references: bool = False
 
 
 def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES, *,
@@ -356,13 +383,13 @@ class DayResult:
 
 
 def _strategy_context(ctx: DayContext, entry: StrategyEntry) -> StrategyContext:
-    run = CompareRun(name="day", experiment=0, hour="7am", duration_s=ctx.profile.duration_s)
+    run = CompareRun(name="day", experiment=0, hour=ctx.hour, duration_s=ctx.profile.duration_s)
     inputs = StudyInputs(model=ctx.model, q_model=ctx.q_model, references=ctx.opf_pf,
                          q_references=ctx.opf_q, models_by_hour=ctx.models_by_hour,
                          references_by_hour=ctx.opf_pf or None)
     return build_context(entry, run=run, setup=ctx.setup, net=ctx.net,
                          local_dgs=tuple(ctx.setup.manipulated_dgs), inputs=inputs,
-                         plant_kind="quasi_static")
+                         oltc=ctx.oltc, plant_kind="quasi_static")
 
 
 def build_controller(strategy: str, ctx: DayContext,
@@ -384,9 +411,14 @@ def build_controller(strategy: str, ctx: DayContext,
         factory = entry.factory
     if entry is None:
         entry = StrategyEntry(strategy, factory, "custom strategy", "custom")
-    ctrl = factory(_strategy_context(ctx, entry))
+    sctx = _strategy_context(ctx, entry)
+    ctrl = factory(sctx)
+    if ctx.other_dgs != "unity":
+        ctrl = with_other_dgs(ctrl, sctx, ctx.other_dgs)
     takes_refs = (entry.needs.references or entry.needs.q_references or entry.needs.all_hours
                   if entry.family != "custom" else True)
+    if ctx.fixed_references:  # one operating point: the factory's references hold all day
+        takes_refs = False
     if takes_refs and callable(getattr(ctrl, "set_references", None)):
         q = entry.needs.q_references if entry.family != "custom" else isinstance(
             ctrl, QModeMPCController)
@@ -426,10 +458,10 @@ def run_day(strategy: str, ctx: DayContext, *,
     """
     prof = ctx.profile
     ctrl = build_controller(strategy, ctx, factory, update_s)
-    spec = ClosedLoopSpec(name=f"day_{strategy}", hour="7am", duration_s=prof.duration_s,
+    spec = ClosedLoopSpec(name=f"day_{strategy}", hour=ctx.hour, duration_s=prof.duration_s,
                           record_s=record_s, net=ctx.net, plant_kind="quasi_static",
-                          buses=RECORDED_BUSES, plant=STUDY_PLANT)
-    drive = ProfileDrive(prof, ctx.net)
+                          buses=ctx.recorded, plant=STUDY_PLANT)
+    drive = ctx.drive if ctx.drive is not None else ProfileDrive(prof, ctx.net)
     res = run_controller(spec, ctrl, ctx.setup, drive=drive, on_step=on_step)
     frame = res.frame
     t = frame["t_s"].to_numpy(dtype=float)
@@ -446,7 +478,7 @@ def run_day(strategy: str, ctx: DayContext, *,
                 frame[col] = v[:, j]
     kpis: dict[str, Any] = {"strategy": strategy, "status": res.status, "error": res.error,
                             "fallbacks": res.n_fallbacks, "wall_s": res.wall_s}
-    kpis.update(day_kpis(frame, ctx.setup))
+    kpis.update(day_kpis(frame, ctx.setup, buses=ctx.assessed))
     kpis["n_steps"] = math.floor(prof.duration_s / ctrl.sampling_time_s + 1e-9) + 1
     kpis["steps_per_s"] = kpis["n_steps"] / res.wall_s if res.wall_s > 0 else math.nan
     kpis["tap_operations"] = int(res.tap_operations)
@@ -527,10 +559,22 @@ def day_kpis(frame: pd.DataFrame, setup: ControlSetup | None = None,
     return out
 
 
-def outside_by_hour(frame: pd.DataFrame, setup: ControlSetup | None = None) -> list[float]:
-    """Seconds with some MV bus outside the band (beyond 1e-4 p.u.) in each hour of the day."""
+def outside_by_hour(frame: pd.DataFrame, setup: ControlSetup | None = None,
+                    buses: Sequence[str] = MV_BUSES) -> list[float]:
+    """Seconds with some assessed bus outside the band (beyond 1e-4 p.u.) in each hour of the
+    day.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        The recording (``t_s``, ``vm_pu:<bus>``; ``hour`` if present).
+    setup : ControlSetup, optional
+        Its band (p.u.); default the benchmark's.
+    buses : sequence of str
+        Buses assessed (those present in the frame).
+    """
     setup = setup or control_setup()
-    mv = [f"vm_pu:{b}" for b in MV_BUSES if f"vm_pu:{b}" in frame]
+    mv = [f"vm_pu:{b}" for b in buses if f"vm_pu:{b}" in frame]
     vm = frame[mv].to_numpy(dtype=float)
     worst = np.maximum(0.0, np.maximum(vm - setup.v_max_pu, setup.v_min_pu - vm)).max(axis=1)
     t = frame["t_s"].to_numpy(dtype=float)
@@ -547,7 +591,8 @@ def outside_by_hour(frame: pd.DataFrame, setup: ControlSetup | None = None) -> l
 
 
 def plot_day(frames: Mapping[str, pd.DataFrame], path: str | Path,
-             setup: ControlSetup | None = None) -> Path:
+             setup: ControlSetup | None = None, buses: Sequence[str] = MV_BUSES,
+             title: str | None = None) -> Path:
     """The day per strategy: MV voltage envelope with the band, tap position, DG4-DG8 total Q.
 
     The envelope is the highest and lowest MV bus voltage per minute (so short peaks survive the
@@ -560,7 +605,12 @@ def plot_day(frames: Mapping[str, pd.DataFrame], path: str | Path,
     path : str or Path
         The PNG file.
     setup : ControlSetup, optional
-        Its voltage band (p.u.) is drawn; default the benchmark's.
+        Its voltage band (p.u.) is drawn and its manipulated DGs' Q summed (Mvar, + injected);
+        default the benchmark's.
+    buses : sequence of str
+        Buses of the envelope (default the benchmark's N02-N32).
+    title : str, optional
+        Title of the top panel (default the benchmark's).
     """
     import matplotlib
 
@@ -576,7 +626,7 @@ def plot_day(frames: Mapping[str, pd.DataFrame], path: str | Path,
         t = df["t_s"].to_numpy(dtype=float) / 3600.0
         h0 = float(df["hour"].iloc[0]) if "hour" in df else 0.0
         x = h0 + t
-        mv = df[[f"vm_pu:{b}" for b in MV_BUSES if f"vm_pu:{b}" in df]].to_numpy(dtype=float)
+        mv = df[[f"vm_pu:{b}" for b in buses if f"vm_pu:{b}" in df]].to_numpy(dtype=float)
         minute = np.floor(t * 60.0).astype(int)
         starts = np.flatnonzero(np.r_[True, np.diff(minute) > 0])
         vmax = np.maximum.reduceat(mv.max(axis=1), starts)
@@ -592,9 +642,11 @@ def plot_day(frames: Mapping[str, pd.DataFrame], path: str | Path,
         axes[0].axhline(v, color="k", ls="-.", lw=1.0)
     axes[0].set_ylabel("MV voltage (p.u.)\nmax — / min - -")
     axes[0].legend(fontsize=8, ncol=3, loc="lower center")
-    axes[0].set_title("Day closed loop: MV voltage envelope (N02–N32), tap, reactive power")
+    axes[0].set_title(title or "Day closed loop: MV voltage envelope (N02–N32), tap, "
+                              "reactive power")
     axes[1].set_ylabel("OLTC tap")
-    axes[2].set_ylabel("Σ Q DG4–DG8 (Mvar)\n(+ injected)")
+    axes[2].set_ylabel("Σ Q DG4–DG8 (Mvar)\n(+ injected)" if title is None else
+                       "Σ Q manipulated DGs (Mvar)\n(+ injected)")
     axes[2].set_xlabel("time of day (h)")
     for ax in axes:
         ax.grid(True, alpha=0.3)
@@ -709,17 +761,7 @@ def run_days(
          "plant": "quasi_static", "out_dir": str(out)},
         seed={"profile": cfg.seed, **ctx.seeds},
     )
-    rows: list[dict[str, Any]] = []
-    frames: dict[str, pd.DataFrame] = {}
-
-    def summary(lg: RunLedger) -> dict[str, Any]:
-        return {"kind": "day", "title": "mvmpc day in closed loop",
-                "runs": {r["strategy"]: {k: v for k, v in r.items() if k != "strategy"}
-                         for r in rows},
-                "versions": prov["versions"], "seed": cfg.seed, "wall_s": lg.wall_s}
-
-    ledger = RunLedger(out / "day.json", jobs=strategies, provenance=prov, t0=w0,
-                       started_utc=started, also=[(out / "summary.json", summary)], fields={
+    fields = {
         "profile": {k: v for k, v in profile.meta.items() if k != "config"},
         "references": {
             "pf": ctx.references_pf.status if ctx.references_pf else None,
@@ -727,6 +769,71 @@ def run_days(
             "method": "periodic PCHIP of the four hours' OPF references, updated every "
                       f"{REFERENCE_UPDATE_S:g} s",
         },
+    }
+    return write_day_runs(
+        out, ctx, strategies, prov=prov, fields=fields, seed=cfg.seed, w0=w0, started=started,
+        report_md=lambda table: _report_md(table, {"hours": cfg.hours, "start_h": cfg.start_h,
+                                                   "seed": cfg.seed}),
+        progress=note, figures=figures)
+
+
+def write_day_runs(
+    out: Path, ctx: DayContext, strategies: Sequence[str], *, prov: Mapping[str, Any],
+    fields: Mapping[str, Any], seed: Any, w0: float, started: str,
+    report_md: Callable[[pd.DataFrame], str], progress: Callable[[str], None],
+    figures: bool = True, title: str = "mvmpc day in closed loop",
+    plot_title: str | None = None,
+) -> dict[str, Any]:
+    """Run every strategy of a prepared day and write its files as each finishes (the part of
+    :func:`run_days` shared with a user's net's day, :mod:`mvmpc.studies.day_net`).
+
+    Parameters
+    ----------
+    out : Path
+        The output folder (exists).
+    ctx : DayContext
+        The prepared day.
+    strategies : sequence of str
+        Registry names, run in this order.
+    prov : mapping
+        The provenance recorded in ``day.json``.
+    fields : mapping
+        Extra top-level fields of ``day.json`` (before ``prepare_s``, ``kpis``, ...).
+    seed : object
+        Recorded as ``seed`` in ``summary.json``.
+    w0 : float
+        ``time.perf_counter()`` at the start of the study (s).
+    started : str
+        UTC start time (ISO 8601).
+    report_md : callable
+        ``f(kpi_table) -> str``, the text of ``report.md``.
+    progress : callable
+        Called with a progress message before each strategy.
+    figures : bool, default True
+        Also draw ``day.png``.
+    title : str
+        ``summary.json`` title (the HTML report's).
+    plot_title : str, optional
+        Title of ``day.png`` (default :func:`plot_day`'s).
+
+    Returns
+    -------
+    dict
+        ``rows``, ``status``, ``failures``, ``files``, ``wall_s``, ``prepare_s``.
+    """
+    note = progress
+    rows: list[dict[str, Any]] = []
+    frames: dict[str, pd.DataFrame] = {}
+
+    def summary(lg: RunLedger) -> dict[str, Any]:
+        return {"kind": "day", "title": title,
+                "runs": {r["strategy"]: {k: v for k, v in r.items() if k != "strategy"}
+                         for r in rows},
+                "versions": prov["versions"], "seed": seed, "wall_s": lg.wall_s}
+
+    ledger = RunLedger(out / "day.json", jobs=list(strategies), provenance=dict(prov), t0=w0,
+                       started_utc=started, also=[(out / "summary.json", summary)], fields={
+        **fields,
         "prepare_s": ctx.prepare_s, "kpis": {}, "outside_by_hour_s": {},
         "labels": {s: STRATEGY_LABELS.get(s, s) for s in strategies},
     })
@@ -737,13 +844,14 @@ def run_days(
             note(f"day {name}")
             with ledger.job(name):
                 res = run_day(name, ctx)
-                _write_strategy(out / name, res, profile.dt_s)
+                _write_strategy(out / name, res, ctx.profile.dt_s)
                 row = dict(res.kpis)
                 row["reference_updates"] = res.reference_updates
                 rows.append(row)
                 frames[name] = res.frame
                 state["kpis"][name] = row
-                state["outside_by_hour_s"][name] = outside_by_hour(res.frame, ctx.setup)
+                state["outside_by_hour_s"][name] = outside_by_hour(res.frame, ctx.setup,
+                                                                   ctx.assessed)
                 write_atomic(out / "day_kpis.csv", lambda p: _kpi_table(rows).to_csv(
                     p, index=False, float_format="%.6g"))
                 if res.kpis["status"] != "ok":
@@ -754,14 +862,12 @@ def run_days(
                              "profile": out / "profile.parquet"}
     if rows:
         table = _kpi_table(rows)
-        (out / "report.md").write_text(_report_md(table, {"hours": cfg.hours,
-                                                           "start_h": cfg.start_h,
-                                                           "seed": cfg.seed}),
-                                       encoding="utf-8")
+        (out / "report.md").write_text(report_md(table), encoding="utf-8")
         files["report_md"] = out / "report.md"
         if figures and ledger.interrupt is None:
             try:
-                files["figure"] = plot_day(frames, out / "day.png", ctx.setup)
+                files["figure"] = plot_day(frames, out / "day.png", ctx.setup, ctx.assessed,
+                                           plot_title)
             except Exception as exc:  # a broken figure must not lose the results
                 state["failures"]["day.png"] = {"error_type": type(exc).__name__,
                                                 "error": str(exc)}
