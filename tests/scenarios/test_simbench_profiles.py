@@ -61,12 +61,37 @@ def test_day_on_grid_equals_the_package_at_every_quarter_hour(raw, year, date):
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
     ref_q = _package_values(raw, "load", "q_mvar")[idx]
     np.testing.assert_allclose(day.load_q_mvar[::450], ref_q, rtol=1e-12, atol=1e-12)
+    ref_p = _package_values(raw, "load", "p_mw")[idx]
+    np.testing.assert_allclose(day.load_p_mw[::450], ref_p, rtol=1e-12, atol=1e-12)
     # no overshoot: between two quarter hours every value lies between theirs
     for a in (day.sgen_p_mw, day.load_p_mw, day.load_q_mvar):
         seg = a[:-1].reshape(96, 450, -1)
         lo = np.minimum(seg[:, :1], a[450::450][:, None])
         hi = np.maximum(seg[:, :1], a[450::450][:, None])
         assert np.all(seg >= lo - 1e-12) and np.all(seg <= hi + 1e-12)
+
+
+def test_a_window_of_the_day_is_the_day_s_samples_and_the_package_values(raw, year):
+    """``start_h``: the same PCHIP as the whole day, index 0 at the start, and at every quarter
+    hour inside the window the package's value (loads P, Q and sgens P)."""
+    date = dt.date(2016, 7, 25)
+    whole = day_on_grid(year, date)
+    win = day_on_grid(year, date, hours=0.5, start_h=12.0)
+    assert win.t_s[0] == 43200.0 and win.t_s[-1] == 45000.0 and len(win.t_s) == 901
+    k = 43200 // 2
+    for a, b in ((win.load_p_mw, whole.load_p_mw), (win.load_q_mvar, whole.load_q_mvar),
+                 (win.sgen_p_mw, whole.sgen_p_mw)):
+        np.testing.assert_array_equal(a, b[k:k + 901])
+    times = pd.to_datetime(raw.profiles["load"].time, format="%d.%m.%Y %H:%M")
+    rows = [int(np.flatnonzero(times == pd.Timestamp(date) + pd.Timedelta(minutes=m))[0])
+            for m in (720, 735, 750)]
+    np.testing.assert_allclose(win.load_p_mw[::450], _package_values(raw, "load", "p_mw")[rows],
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(win.sgen_p_mw[::450], _package_values(raw, "sgen", "p_mw")[rows],
+                               rtol=1e-12, atol=1e-12)
+    net = win.initial_net(raw)
+    np.testing.assert_allclose(net.load.q_mvar.to_numpy(float),
+                               _package_values(raw, "load", "q_mvar")[rows[0]], rtol=1e-12)
 
 
 def test_initial_net_and_case_scaling(raw, year):
@@ -86,3 +111,9 @@ def test_profile_errors(year):
         day_on_grid(year, dt.date(2023, 7, 1))
     with pytest.raises(ProfileError, match="divide 900"):
         day_on_grid(year, dt.date(2016, 7, 1), dt_s=7.0)
+    with pytest.raises(ProfileError, match="end of the day"):
+        day_on_grid(year, dt.date(2016, 7, 1), hours=2.0, start_h=23.0)
+    with pytest.raises(ProfileError, match="multiple of the control period"):
+        day_on_grid(year, dt.date(2016, 7, 1), hours=1.0, start_h=12.0001)
+    with pytest.raises(ProfileError, match=r"\[0, 24\)"):
+        day_on_grid(year, dt.date(2016, 7, 1), hours=1.0, start_h=-1.0)

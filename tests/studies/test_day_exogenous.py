@@ -80,6 +80,31 @@ def test_quasi_static_voltage_dependent_loads_equal_runpp_at_their_consumption()
     assert np.max(np.abs(lp[on] / scaled[on] - 1.0)) > 1e-3
 
 
+@pytest.mark.parametrize("plant_cls", [QuasiStaticPlant, Plant])
+def test_absolute_loads_with_sign_changes_equal_runpp(plant_cls):
+    """``load_p_mw`` / ``load_q_mvar``: absolute consumption at V0, any sign (SimBench loads'
+    Q changes sign, which no non-negative scale of the nominal can reach)."""
+    net = benchmark_net("7am")
+    plant = plant_cls(net, CONST_POWER)
+    rng = np.random.default_rng(9)
+    nl = len(plant.load_names)
+    lp = rng.uniform(0.0, 1.5, nl)
+    lq = rng.uniform(-0.4, 0.4, nl)  # both signs
+    _, _, p = _inputs(plant)
+    plant.set_exogenous(dg_p_mw=p, load_p_mw=lp, load_q_mvar=lq)
+    plant.advance(150.0)
+    m = plant.measure()
+    got_p, got_q = plant.load_power()
+    np.testing.assert_allclose(got_p, lp, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got_q, lq, rtol=1e-12, atol=1e-12)
+    want = _runpp_vm(net, plant, lp, lq, m.p_mw, m.q_mvar)
+    assert np.max(np.abs(m.vm_pu - want)) < (1e-8 if plant_cls is QuasiStaticPlant else 1e-6)
+    with pytest.raises(ValueError, match="not both"):
+        plant.set_exogenous(load_scale_q=np.ones(nl), load_q_mvar=lq)
+    with pytest.raises(ValueError, match="load_p_mw must be finite"):
+        plant.set_exogenous(load_p_mw=np.r_[lp[:-1], np.nan])
+
+
 def test_rms_plant_settles_on_runpp_of_the_scaled_net():
     net = benchmark_net("7am")
     plant = Plant(net, CONST_POWER)
