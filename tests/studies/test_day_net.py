@@ -212,3 +212,27 @@ def test_cli_day_net_end_to_end(tmp_path, capsys):
     for f in ("day.png", "report.html", "report.md", "summary.json",
               "mpc/timeseries.parquet", "mpc/timeseries.csv"):
         assert (out / f).exists(), f
+
+
+@pytest.mark.slow
+def test_identified_mpc_runs_on_its_model_and_one_opf_at_the_day_s_start(loaded):
+    """A named identified-model MPC: model identified on the plant at the day's start, one OPF
+    there, its references held all day (no four hours to interpolate)."""
+    from pathlib import Path
+
+    from mvmpc.control.opf import opf_references
+
+    src, _, year = loaded
+    cfg = Path(__file__).resolve().parents[2] / "examples" / "simbench" / "config.yaml"
+    user = load_control_config(cfg, src.net)
+    nd = prepare_net_day(src, user, date=dt.date(2016, 11, 30), strategies=("mpc_paper",),
+                         hours=0.1, start_h=3.0, year=year)
+    ctx = nd.ctx
+    assert ctx.model is not None and set(ctx.opf_pf) == {"base"}
+    assert ctx.model.output_names == user.setup.controlled_nodes
+    res = run_day("mpc_paper", ctx)
+    assert res.kpis["status"] == "ok" and res.reference_updates == 0
+    want = opf_references(ctx.net, ctx.setup).v_ref_pu  # the OPF of the day's start net
+    for node in ctx.setup.controlled_nodes:
+        col = res.frame[f"v_ref:{node}"].to_numpy(float)
+        np.testing.assert_allclose(col, want[node], atol=1e-9)
