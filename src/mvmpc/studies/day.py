@@ -18,6 +18,9 @@ How the day is driven
   (:meth:`~mvmpc.plant.common.EventHandling.set_exogenous`), held for the 2-s step. The DGs follow
   their P reference with their own lags (1 s); the loads' voltage dependence applies on top of the
   profile's value, relative to the initial voltage (``docs/modelling.md``).
+* On a SimBench net (``mvmpc day --net``) the net's own 15-min profiles drive the same closed
+  loop instead (:mod:`mvmpc.studies.day_net`: the set-up, the drive, the fields of
+  :class:`DayContext` that carry the net's buses, OLTCs and fixed references).
 
 Strategies (:data:`DAY_STRATEGIES`)
 -----------------------------------
