@@ -194,13 +194,13 @@ def dg_commands(names: tuple[str, ...] | list[str], q_pu: ArrayLike, p_mw: Array
         Every name is in exactly one of the two.
     """
     s = np.asarray(s_rated_mva, dtype=float)
-    q = (np.asarray(q_pu, dtype=float) * s).tolist()
-    p = np.abs(np.asarray(p_mw, dtype=float)).tolist()
-    if not (math.isfinite(math.fsum(q)) and math.isfinite(math.fsum(p))):
+    qa = np.multiply(q_pu, s)
+    pa = np.abs(p_mw)
+    if not (math.isfinite(qa.dot(qa)) and math.isfinite(pa.dot(pa))):
         raise ValueError("reactive-power decisions and measured P must be finite")
     pf_ref: dict[str, float] = {}
     q_ref: dict[str, float] = {}
-    for name, qi, pi, si in zip(names, q, p, s.tolist(), strict=True):
+    for name, qi, pi, si in zip(names, qa.tolist(), pa.tolist(), s.tolist(), strict=True):
         if qi <= 0.0 and pi > p_min_pu * si:
             pf_ref[name] = pi / math.hypot(pi, qi)
         else:
