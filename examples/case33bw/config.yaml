@@ -12,6 +12,10 @@ measured_disturbance_dgs: []      # none: every DG is manipulated
 controlled_buses: auto            # B14, B18, B22, B24, B25, B30, B33
 oltc: auto                        # the feeder has no transformer: tap fixed, no relay
 
+# all: every default strategy, the paper's MPC variants included (on a user's net `auto`, the
+# default, leaves those out: they need a plant identification; this example studies them)
+strategies: all
+
 # Two runs in the event syntax of the scenario files (docs/scenarios.md). Powers in MW.
 runs:
   - name: dg_rise

@@ -26,5 +26,9 @@ measured_disturbance_dgs: auto
 controlled_buses: auto
 # auto: neither HV/MV transformer of this net has a tap changer: tap fixed, no relay.
 oltc: auto
+# all: every default strategy, the paper's MPC variants included (on a user's net `auto`, the
+# default, leaves those out: they need a plant identification; this example studies them)
+strategies: all
+
 # auto: the Table-1-like sequence (docs/networks.md): largest load x1.5 at 20 s, ...
 runs: auto

@@ -218,6 +218,21 @@ def _check_workers(workers: int) -> None:
         raise UserError(f"--workers must be an integer >= 1, got {workers}")
 
 
+def _compare_strategies(text: str) -> list[str]:
+    """``--strategies`` of compare: registry names and the words auto / all; UserError if
+    unknown."""
+    from mvmpc.studies.compare import STRATEGY_GROUPS
+    from mvmpc.studies.strategies import REGISTRY
+
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    known = list(STRATEGY_GROUPS) + list(REGISTRY)
+    unknown = [n for n in names if n not in known]
+    if unknown or not names:
+        raise UserError(f"--strategies: unknown {', '.join(unknown) or repr(text)}; choose from "
+                        f"{', '.join(known)}")
+    return names
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from mvmpc.studies.compare import compare
     from mvmpc.studies.strategies import STRATEGIES
@@ -227,6 +242,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         raise UserError(f"--candidate: {args.candidate!r} is not a strategy compare runs; "
                         f"choose from {', '.join(STRATEGIES)}")
     cc = _user_net(args)
+    strategies = _compare_strategies(args.strategies) if args.strategies else (
+        cc.strategies if cc is not None else None)
     if cc is None:
         model = _benchmark_model(args.model) if args.model else None
     else:
@@ -240,7 +257,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     try:
         kw = {"model": model, "quick": args.quick, "progress": note, "workers": args.workers,
-              "candidate": args.candidate}
+              "candidate": args.candidate, "strategies": strategies}
         if cc is None:
             result = compare(args.out, **kw)
         else:
@@ -567,6 +584,11 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--workers", type=int, default=1,
                       help="local processes for the run x strategy jobs (default 1: serial; "
                            "the results are the same)")
+    cmp_.add_argument("--strategies", default=None, metavar="A,B,...",
+                      help="comma-separated strategies, and the words auto (the default set) "
+                           "and all (every default); with --net auto leaves out the paper's "
+                           "MPC variants, which need a plant identification: "
+                           "--strategies auto,mpc_paper runs one too (docs/networks.md)")
     cmp_.add_argument("--candidate", default=None, metavar="STRATEGY",
                       help="the strategy the verdict is about (default: mpc if it runs, else "
                            "the best MPC variant; docs/compare.md)")

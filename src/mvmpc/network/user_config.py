@@ -152,6 +152,8 @@ class ControlConfigSpec(StrictModel):
     # as mvmpc.studies.strategies.OTHER_DG_LAWS (network may not import studies)
     other_dgs: Literal["unity", "fixed_pf", "cosphi_p", "qu_ieee1547", "qu_eu"] = "unity"
     runs: Any = "auto"  # validated by mvmpc.studies.compare_config (plant events)
+    # names checked by mvmpc.studies.compare_config (the strategy registry)
+    strategies: Literal["auto", "all"] | Names = "auto"
 
     def cross_field_problems(self) -> list[tuple[str, str]]:
         """Rules between fields (reported under the first field's name)."""

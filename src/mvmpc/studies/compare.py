@@ -24,7 +24,11 @@ the strategies come from the registry (:mod:`mvmpc.studies.strategies`), the wri
 ``docs/networks.md``): one operating point ``base``, voltages assessed on its MV buses,
 ``worst_<run>.png`` (worst controlled bus) instead of the N18 overlays, and the strategies that do
 not apply (their declared needs unmet: ``mpc_scheduled`` needs the four hours, ``relay`` an OLTC)
-skipped with their reason.
+skipped with their reason. The strategies on a model identified on the plant (the paper's MPC
+variants: ``Needs(pf_model)``, ``Needs(q_model)``) run there only when named
+(``--strategies auto,mpc_paper`` or ``all``, :data:`STRATEGY_GROUPS`): their step identification
+is most of the cost on a large net (one experiment per manipulated DG and per measured DG's P and
+Q), so by default they are skipped with that cost as the reason (``docs/networks.md``).
 
 Strategies (:data:`~mvmpc.studies.strategies.STRATEGIES`, the registry's defaults)
 ------------------------------------------------------------------------------------
@@ -164,6 +168,7 @@ from mvmpc.studies.strategies import (
     MPC_STRATEGIES,
     OTHER_DG_LAWS,
     R_DELTA_SMOOTH,
+    REGISTRY,
     STRATEGIES,
     STRATEGY_LABELS,
     STUDY_PLANT,
@@ -201,6 +206,7 @@ __all__ = [
     "OUTSIDE_TOL_PU",
     "R_DELTA_SMOOTH",
     "STRATEGIES",
+    "STRATEGY_GROUPS",
     "STRATEGY_LABELS",
     "TIE_TOL_PUS",
     "TRACE_COLUMNS",
@@ -265,6 +271,9 @@ class _Study:
     unavailable: dict[str, str] = field(default_factory=dict)
     #: every OLTC of a net with several substations (empty: ``oltc`` is the only one)
     oltcs: tuple[OLTCInfo, ...] = ()
+    #: need name -> why the strategies with that need are not run unless named (a user's net:
+    #: the models identified on the plant, :func:`_identification_costs`)
+    not_by_default: dict[str, str] = field(default_factory=dict)
 
     def oltc_arg(self) -> OLTCInfo | tuple[OLTCInfo, ...]:
         """What :func:`build_context` takes: the one OLTC, or every OLTC."""
@@ -311,6 +320,7 @@ def _user_study(net: Any, setup: ControlSetup | None, runs: Sequence[CompareRun]
         study.unavailable["oltc"] = "the net has no OLTC: nothing for a busbar relay to move"
     study.unavailable["all_hours"] = ("gain scheduling needs models at the benchmark's four "
                                       "hours; a user's net has one operating point")
+    study.not_by_default = _identification_costs(net, setup)
     slack = {int(b) for b in net.ext_grid.bus}
     mv = mv_bus_mask(net)
     study.assessed = [str(net.bus.at[i, "name"]) for k, i in enumerate(net.bus.index)
@@ -319,6 +329,79 @@ def _user_study(net: Any, setup: ControlSetup | None, runs: Sequence[CompareRun]
     want |= set(study.busbars())
     study.recorded = tuple(str(n) for n in net.bus.name if str(n) in want)
     return study
+
+
+def _identification_costs(net: Any, setup: ControlSetup) -> dict[str, str]:
+    """Why the strategies on an identified model are not run by default on a user's net:
+    need name (``pf_model``, ``q_model``) -> the plant identification it takes, counted from
+    the set-up (:func:`~mvmpc.identification.experiments.step_experiments`: the free response,
+    one step per manipulated DG, one per measured DG's P and Q)."""
+    from mvmpc.identification.experiments import IdentificationConfig
+
+    rating = dict(zip(net.sgen.name.astype(str), net.sgen.sn_mva.astype(float), strict=True))
+    out = {}
+    for need, kind, what in (("pf_model", "pf", "pf-input"), ("q_model", "q", "Q-input")):
+        cfg = IdentificationConfig.from_control_setup(setup, rating, input_kind=kind)
+        n_exp = 1 + len(cfg.input_names) + len(cfg.disturbance_names)
+        rec_s = (cfg.step_record_length - 1) * cfg.sampling_time_s
+        out[need] = (
+            f"needs a plant identification ({what} model: {n_exp} step experiments of "
+            f"{rec_s:g} s simulated on the plant, {len(cfg.input_names)} inputs and "
+            f"{len(cfg.disturbance_dgs)} measured DGs' P and Q), not run by default on a user's "
+            "net: name it to run it (--strategies auto,NAME or strategies: in the "
+            "configuration" + (", or --model with a model from mvmpc identify"
+                               if need == "pf_model" else "") + ")")
+    return out
+
+
+STRATEGY_GROUPS: Mapping[str, str] = {
+    "auto": "the default set of the net: the registry's defaults on the benchmark; on a user's "
+            "net those without a model identified on the plant (the others are named to run)",
+    "all": "every default strategy of the registry, identified-model variants included (the "
+           "benchmark's set)",
+}
+"""Words a strategy list may contain besides registry names (``--strategies auto,mpc_paper``)."""
+
+
+def _choose_strategies(
+    strategies: Sequence[str] | Mapping[str, StrategyFactory | StrategyEntry] | None,
+    study: _Study, model: Any,
+) -> tuple[dict[str, StrategyEntry], dict[str, str], str]:
+    """(the entries to run, those left out of ``auto`` with the reason, how they were chosen).
+
+    ``strategies`` None is ``["auto"]``; a list may mix registry names with the words of
+    :data:`STRATEGY_GROUPS`, expanded in place (``auto``: on a user's net the defaults whose
+    needs are not in ``study.not_by_default``; ``all``: every default). A given ``model`` is
+    no identification: the pf-model strategies then stay in ``auto``. A mapping is taken as
+    given (:func:`~mvmpc.studies.strategies.select_strategies`).
+    """
+    if isinstance(strategies, Mapping):
+        return select_strategies(strategies), {}, "given"
+    names = ["auto"] if strategies is None else (
+        [strategies] if isinstance(strategies, str) else list(strategies))
+    defaults = select_strategies(None)
+    held = {k: v for k, v in study.not_by_default.items()
+            if not (k == "pf_model" and model is not None)}
+    auto = {n: e for n, e in defaults.items() if unmet_needs(e, held) is None}
+    chosen: list[str] = []
+    for n in names:
+        group = {"auto": list(auto), "all": list(defaults)}.get(n, [n])
+        chosen += [g for g in group if g not in chosen]
+    entries = select_strategies(chosen)
+    left_out = {n: str(unmet_needs(e, held)) for n, e in defaults.items()
+                if n not in entries and n not in auto}
+    words = [n for n in names if n in STRATEGY_GROUPS]
+    rule = ("auto" if strategies is None else "given: " + ", ".join(names))
+    if "auto" in words or strategies is None:
+        rule += (f" (auto: {STRATEGY_GROUPS['auto']})" if study.foreign and held else
+                 " (auto: the registry's defaults)")
+    return entries, left_out, rule
+
+
+def _registry_order(name: str) -> int:
+    """Position of ``name`` in the registry (unknown names last)."""
+    order = list(REGISTRY)
+    return order.index(name) if name in order else len(order)
 
 
 def _oltc_infos(net: Any) -> tuple[OLTCInfo, ...]:
@@ -523,6 +606,7 @@ class _Call:
     workers: int
     source: Mapping[str, Any] | None
     other_dgs: str = "unity"
+    strategy_choice: str = ""
     inputs: StudyInputs = field(default_factory=StudyInputs)
     model_label: str = ""
     ledger: RunLedger | None = None
@@ -686,6 +770,7 @@ def _record(c: _Call) -> dict[str, Any]:
         "manipulated_dgs": list(setup.manipulated_dgs),
         "measured_disturbance_dgs": list(setup.measured_disturbance_dgs),
         "skipped": dict(c.skipped),
+        "strategy_choice": c.strategy_choice,
         "runs": [{"name": r.name, "experiment": r.experiment, "hour": r.hour,
                   "duration_s": r.duration_s, "worst_node": c.worst.get(r.name),
                   "events": [{"type": type(e).__name__, **plain_json(e)} for e in r.events]}
@@ -789,9 +874,12 @@ def compare(
     hours : sequence of str
         Hours of Experiment 1 (Experiment 2 always runs at 7am).
     strategies : sequence of names or mapping of name to factory or entry, optional
-        Names of the registry (:data:`~mvmpc.studies.strategies.REGISTRY`), or custom
+        Names of the registry (:data:`~mvmpc.studies.strategies.REGISTRY`), with the words of
+        :data:`STRATEGY_GROUPS` among them if wanted (``["auto", "mpc_paper"]``), or custom
         factories ``f(StrategyContext) -> Controller`` / :class:`StrategyEntry` objects
-        (:func:`~mvmpc.studies.strategies.select_strategies`); default: the registry's defaults.
+        (:func:`~mvmpc.studies.strategies.select_strategies`); default ``auto``: the registry's
+        defaults on the benchmark; on a user's net (``net``) those that need no model identified
+        on the plant (the others: skipped with the identification they would take, see ``net``).
     progress : callable, optional
         Called with a short label before each stage (with ``workers`` > 1: as each job ends).
     quick : bool
@@ -808,8 +896,11 @@ def compare(
         excluded), ``worst_<run>.png`` (the worst controlled bus) instead of ``n18_<run>.png``.
         Strategies whose needs the net cannot meet are skipped with the reason in ``compare.md``
         and ``compare.json`` (``skipped``): those needing the benchmark's four hours
-        (``mpc_scheduled``) and, without an OLTC, those needing one (``relay``). ``hours`` is
-        ignored.
+        (``mpc_scheduled``) and, without an OLTC, those needing one (``relay``). By default the
+        strategies on a model identified on the plant (the paper's MPC variants ``mpc_paper``,
+        ``mpc_exact``, ``mpc_smooth``, ``mpc_per_node``, ``mpc_q``, ``mpc_q_best``) are skipped
+        too, with the step experiments they would take: they run when named (``strategies``,
+        ``"all"``), the pf ones also when ``model`` is given. ``hours`` is ignored.
     setup : ControlSetup, optional
         With ``net``: required (its controlled buses, DGs, band, T, M, N, Nu).
     runs : sequence of CompareRun, optional
@@ -853,7 +944,6 @@ def compare(
     workers = check_workers(workers)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    entries = select_strategies(strategies)
     if other_dgs not in OTHER_DG_LAWS:
         raise ValueError(f"other_dgs: unknown law {other_dgs!r}; choose from "
                          f"{', '.join(OTHER_DG_LAWS)}")
@@ -862,13 +952,17 @@ def compare(
     else:
         study = _Study(setup=control_setup(), runs=compare_runs(hours, quick=quick),
                        hours=tuple(hours), op_model="7am")
+    entries, left_out, chosen = _choose_strategies(strategies, study, model)
     skipped = {n: why for n, e in entries.items() if (why := unmet_needs(e, study.unavailable))}
     entries = {n: e for n, e in entries.items() if n not in skipped}
+    skipped |= left_out
+    skipped = {n: skipped[n] for n in sorted(skipped, key=_registry_order)}
     if not entries:
         raise ValueError(f"no strategy applies to this net ({skipped})")
     c = _Call(out=out, note=progress or (lambda _label: None), study=study, entries=entries,
               skipped=skipped, quick=quick, workers=workers, source=source, other_dgs=other_dgs,
-              ldgs=tuple(local_dgs) if local_dgs is not None else study.setup.manipulated_dgs)
+              ldgs=tuple(local_dgs) if local_dgs is not None else study.setup.manipulated_dgs,
+              strategy_choice=chosen)
     c.inputs, seeds, c.model_label = _prepare(entries, study, model, c.note)
     labels = [f"{r.name}/{n}" for r in study.runs for n in entries]
     c.ledger = RunLedger(out / "progress.json", jobs=labels, provenance=_provenance(c, seeds),

@@ -48,6 +48,7 @@ __all__ = [
     "ConfigError",
     "RunSpec",
     "auto_runs",
+    "check_strategy_names",
     "compare_config_from_mapping",
     "load_compare_config",
     "quick_runs",
@@ -110,6 +111,13 @@ class CompareConfig:
     runs: list[CompareRun]
     runs_info: str
     net_path: str | None = None
+
+    @property
+    def strategies(self) -> list[str] | None:
+        """The configuration's ``strategies`` for :func:`~mvmpc.studies.compare.compare`
+        (None: ``auto``, the default set)."""
+        raw = self.user.spec.strategies
+        return None if raw == "auto" else ([raw] if isinstance(raw, str) else list(raw))
 
     @property
     def setup(self) -> ControlSetup:
@@ -271,6 +279,28 @@ def _event_problems(i: int, run: RunSpec, net: pp.pandapowerNet, has_oltc: bool,
     return probs
 
 
+def check_strategy_names(user: UserConfig) -> None:
+    """:class:`ConfigError` for a name of ``strategies`` that is neither a registry strategy
+    nor a word of :data:`~mvmpc.studies.compare.STRATEGY_GROUPS`.
+
+    Parameters
+    ----------
+    user : UserConfig
+        The validated user configuration.
+    """
+    from mvmpc.studies.compare import STRATEGY_GROUPS
+    from mvmpc.studies.strategies import REGISTRY
+
+    raw = user.spec.strategies
+    if isinstance(raw, str):
+        return
+    known = list(STRATEGY_GROUPS) + list(REGISTRY)
+    probs = [(f"strategies[{i}]", f"unknown strategy {n!r}; choose from {', '.join(known)}")
+             for i, n in enumerate(raw) if n not in known]
+    if probs:
+        raise_problems(ConfigError, user.label, probs)
+
+
 def runs_from_config(user: UserConfig) -> tuple[list[CompareRun], str]:
     """The :class:`CompareRun` list of ``user.runs_raw`` (``"auto"``: :func:`auto_runs`).
 
@@ -341,6 +371,7 @@ def load_compare_config(config_path: str | os.PathLike[str] | None,
         For the net file.
     """
     user = load_control_config(config_path, net_path)  # None: every field automatic
+    check_strategy_names(user)
     runs, info = runs_from_config(user)
     return CompareConfig(user=user, runs=runs, runs_info=info, net_path=str(net_path))
 
@@ -361,5 +392,6 @@ def compare_config_from_mapping(data: Any, net: pp.pandapowerNet, *,
     from mvmpc.network.user_config import control_config_from_mapping
 
     user = control_config_from_mapping(data, net, label=label)
+    check_strategy_names(user)
     runs, info = runs_from_config(user)
     return CompareConfig(user=user, runs=runs, runs_info=info)

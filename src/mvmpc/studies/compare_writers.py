@@ -20,7 +20,7 @@ from mvmpc.control.mpc_controller import MPCController
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.studies.compare_kpis import MV_BUSES, OSC_HYSTERESIS, OSC_LIMIT, OSC_WINDOW_S, trapz
 from mvmpc.studies.strategies import strategy_label
-from mvmpc.studies.verdict import PARETO_OBJECTIVES, Verdict
+from mvmpc.studies.verdict import PARETO_OBJECTIVES, Verdict, group_reasons
 
 __all__ = [
     "CSV_COLUMNS",
@@ -220,7 +220,8 @@ def compare_md(table: pd.DataFrame, v: Verdict, info: Mapping[str, Any],
               for s in strategies]
     if foreign is not None and foreign.get("skipped"):
         lines += ["", "Not run on this net:", ""]
-        lines += [f"- `{k}`: {r}" for k, r in foreign["skipped"].items()]
+        lines += [f"- {', '.join(f'`{k}`' for k in names)}: {r}"
+                  for r, names in group_reasons(foreign["skipped"]).items()]
     lines += [
         "",
         setting,

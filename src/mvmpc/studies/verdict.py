@@ -49,6 +49,7 @@ __all__ = [
     "RunVerdict",
     "Verdict",
     "explain_losses",
+    "group_reasons",
     "pareto_front",
     "pick_candidate",
     "verdict",
@@ -448,8 +449,23 @@ def _context_lines(table: pd.DataFrame, c: str, runs: Sequence[str], ties: Seque
         out.append("Ties (equal violation integrals, decided by condition (d)): "
                    + "; ".join(ties) + ".")
     if skipped:
-        out.append("Not run on this net: " + "; ".join(f"{k} ({r})" for k, r in
-                                                       skipped.items()) + ".")
+        out.append("Not run on this net: " + "; ".join(
+            f"{', '.join(names)} ({r})" for r, names in group_reasons(skipped).items()) + ".")
+    return out
+
+
+def group_reasons(skipped: Mapping[str, str]) -> dict[str, list[str]]:
+    """Reason -> the strategies skipped for it, in first-appearance order (several strategies
+    skipped for the same reason are named once together).
+
+    Parameters
+    ----------
+    skipped : mapping of str to str
+        Strategy -> why it was not run.
+    """
+    out: dict[str, list[str]] = {}
+    for name, why in skipped.items():
+        out.setdefault(why, []).append(name)
     return out
 
 
