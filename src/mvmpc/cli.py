@@ -476,6 +476,23 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             raise UserError(f"--samples must be an integer >= 1, got {args.samples}")
         result = bench_sweep(n_samples=args.samples)
         print(format_bench_sweep(result))
+    elif args.what == "net":
+        from mvmpc.bench.compare_net import bench_compare_net, format_bench_compare_net
+
+        if not args.net:
+            raise UserError("bench net needs --net NET (FILE.json, simbench:CODE or "
+                            "pandapower:NAME)")
+        from mvmpc.network.io import NetworkFileError
+        from mvmpc.network.user_config import ConfigError
+
+        try:
+            result = bench_compare_net(
+                args.net, quick=args.quick, config=args.config,
+                strategies=_compare_strategies(args.strategies) if args.strategies else None,
+                progress=lambda label: print(f"bench net: {label}", file=sys.stderr))
+        except (ConfigError, NetworkFileError) as exc:
+            raise UserError(str(exc)) from None
+        print(format_bench_compare_net(result))
     elif args.what == "parallel":
         from mvmpc.bench.parallel import bench_parallel, format_bench_parallel
 
@@ -663,7 +680,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ben = sub.add_parser("bench", help="speed benchmarks against named baselines")
     ben.add_argument("what", choices=["plant", "control", "scale", "sweep", "day", "screen",
-                                      "parallel", "reproduce"])
+                                      "parallel", "reproduce", "net"])
     ben.add_argument("--hours", type=float, default=24.0, help="day: length of the day (h)")
     ben.add_argument("--sizes", default="2,8,32,80",
                      help="scale: feeder counts of the replicated benchmark (even numbers)")
@@ -673,7 +690,16 @@ def build_parser() -> argparse.ArgumentParser:
     ben.add_argument("--no-andes", action="store_true", help="plant: skip the ANDES baseline")
     ben.add_argument("--steps", type=int, default=600, help="control: MPC steps to time")
     ben.add_argument("--quick", action="store_true",
-                     help="parallel: 200-s comparison at 7am and a four-run reproduction")
+                     help="parallel: 200-s comparison at 7am and a four-run reproduction; "
+                          "net: compare --quick (every run 200 s)")
+    ben.add_argument("--net", default=None, metavar="NET",
+                     help="net: the net compare runs on, timed by stage (FILE.json, "
+                          "simbench:CODE, pandapower:NAME)")
+    ben.add_argument("--config", default=None, metavar="FILE.yaml",
+                     help="net: its configuration (default: automatic)")
+    ben.add_argument("--strategies", default=None, metavar="A,B,...",
+                     help="net: as compare --strategies (default: the configuration's, else "
+                          "auto)")
     ben.add_argument("--samples", type=int, default=12,
                      help="sweep: Monte Carlo samples (x 2 strategies) per mode")
     ben.add_argument("--cvxpy-solver", default="CLARABEL",
