@@ -341,16 +341,20 @@ def _identification_costs(net: Any, setup: ControlSetup) -> dict[str, str]:
     rating = dict(zip(net.sgen.name.astype(str), net.sgen.sn_mva.astype(float), strict=True))
     out = {}
     for need, kind, what in (("pf_model", "pf", "pf-input"), ("q_model", "q", "Q-input")):
-        cfg = IdentificationConfig.from_control_setup(setup, rating, input_kind=kind)
-        n_exp = 1 + len(cfg.input_names) + len(cfg.disturbance_names)
-        rec_s = (cfg.step_record_length - 1) * cfg.sampling_time_s
+        try:
+            cfg = IdentificationConfig.from_control_setup(setup, rating, input_kind=kind)
+        except (ValueError, TypeError) as exc:  # the identification itself would say so
+            cost = f"{what} model, step experiments on the plant; its settings: {exc}"
+        else:
+            cost = (f"{what} model: {1 + len(cfg.input_names) + len(cfg.disturbance_names)} "
+                    f"step experiments of {(cfg.step_record_length - 1) * cfg.sampling_time_s:g}"
+                    f" s simulated on the plant, {len(cfg.input_names)} inputs and "
+                    f"{len(cfg.disturbance_dgs)} measured DGs' P and Q")
         out[need] = (
-            f"needs a plant identification ({what} model: {n_exp} step experiments of "
-            f"{rec_s:g} s simulated on the plant, {len(cfg.input_names)} inputs and "
-            f"{len(cfg.disturbance_dgs)} measured DGs' P and Q), not run by default on a user's "
-            "net: name it to run it (--strategies auto,NAME or strategies: in the "
-            "configuration" + (", or --model with a model from mvmpc identify"
-                               if need == "pf_model" else "") + ")")
+            f"needs a plant identification ({cost}), not run by default on a user's net: name "
+            "it to run it (--strategies auto,NAME or strategies: in the configuration"
+            + (", or --model with a model from mvmpc identify" if need == "pf_model" else "")
+            + ")")
     return out
 
 
