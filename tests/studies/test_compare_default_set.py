@@ -85,6 +85,7 @@ def test_a_named_variant_runs_on_its_identified_model(make_nets, tmp_path, monke
                   strategies=["auto", "mpc_paper"])
     rows = {r["strategy"]: r for r in out["rows"]}
     assert rows["mpc_paper"]["status"] == "ok" and "mpc" in rows and "no_control" in rows
+    assert list(rows).index("mpc_paper") < list(rows).index("mpc")  # the registry's order
     assert simulated == [2]  # the pf model only: free response + WKA 7's pf step
     rec = json.loads((tmp_path / "compare.json").read_text())
     assert "mpc_paper" not in rec["skipped"]

@@ -348,7 +348,8 @@ def _identification_costs(net: Any, setup: ControlSetup) -> dict[str, str]:
         else:
             cost = (f"{what} model: {1 + len(cfg.input_names) + len(cfg.disturbance_names)} "
                     f"step experiments of {(cfg.step_record_length - 1) * cfg.sampling_time_s:g}"
-                    f" s simulated on the plant, {len(cfg.input_names)} inputs and "
+                    f" s simulated on the plant, {len(cfg.input_names)} input"
+                    f"{'s' if len(cfg.input_names) != 1 else ''} and "
                     f"{len(cfg.disturbance_dgs)} measured DGs' P and Q")
         out[need] = (
             f"needs a plant identification ({cost}), not run by default on a user's net: name "
@@ -391,10 +392,12 @@ def _choose_strategies(
     for n in names:
         group = {"auto": list(auto), "all": list(defaults)}.get(n, [n])
         chosen += [g for g in group if g not in chosen]
+    words = [n for n in names if n in STRATEGY_GROUPS]
+    if words:  # a group expanded: the whole in table order (a plain list keeps its order)
+        chosen.sort(key=_registry_order)
     entries = select_strategies(chosen)
     left_out = {n: str(unmet_needs(e, held)) for n, e in defaults.items()
                 if n not in entries and n not in auto}
-    words = [n for n in names if n in STRATEGY_GROUPS]
     rule = ("auto" if strategies is None else "given: " + ", ".join(names))
     if "auto" in words or strategies is None:
         rule += (f" (auto: {STRATEGY_GROUPS['auto']})" if study.foreign and held else
