@@ -79,3 +79,24 @@ def test_unknown_bus_name():
     a = network_arrays(benchmark_net("7am"))
     with pytest.raises(KeyError, match="N99"):
         a.bus_pos("N99")
+
+
+def test_a_load_at_the_slack_bus_changes_nothing_below_it():
+    """A load on the external grid's bus is served by the grid: the compiled iteration skips it
+    (it has no place among the non-slack buses) and the solution equals runpp's. (The plants
+    refuse such a net with a sentence: they model no device at the slack.)"""
+    from mvmpc.network.arrays import NetworkModelError as ModelError
+    from mvmpc.plant.quasi_static import QuasiStaticPlant
+
+    net = benchmark_net("7am")
+    slack_bus = int(net.ext_grid.bus.iloc[0])
+    pp.create_load(net, bus=slack_bus, p_mw=3.0, q_mvar=1.0, name="at slack",
+                   const_z_p_percent=100.0)
+    ref = copy.deepcopy(net)
+    pp.runpp(ref, numba=False, tolerance_mva=1e-12, max_iteration=50)
+    a = network_arrays(net)
+    res = solve_power_flow(a)
+    assert res.converged
+    assert np.max(np.abs(res.v - _complex_v(ref, a.bus_index))) < 1e-8
+    with pytest.raises(ModelError, match="external-grid bus"):
+        QuasiStaticPlant(net)

@@ -1,6 +1,6 @@
 """The plant's sparse network algebra against dense linear algebra on the same equations.
 
-The RMS plant keeps the network as a sparse LU (``mvmpc.plant.sparse_lu``) and the Newton
+The RMS plant keeps the network as a sparse LU (``mvmpc.network.sparse_lu``) and the Newton
 iteration matrix ``I - h/2 J`` in factored form (per-device blocks and one sparse LU,
 ``kernel.newton_direction``). Here each piece is compared with the dense computation it
 replaces: ``numpy.linalg.solve`` of the network matrix, the dense finite-difference Jacobian of
@@ -16,9 +16,9 @@ from scipy import sparse
 from scipy.sparse import linalg as spla
 
 from mvmpc.network import benchmark_net
+from mvmpc.network.sparse_lu import SparseLU
 from mvmpc.plant import Plant, PlantConfig
 from mvmpc.plant import kernel as K
-from mvmpc.plant.sparse_lu import SparseLU
 
 
 @pytest.fixture(scope="module")

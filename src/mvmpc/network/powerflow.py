@@ -16,11 +16,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 from scipy import sparse
 from scipy.sparse import linalg as spla
 
 from mvmpc.network.arrays import NetworkArrays
+from mvmpc.network.sparse_lu import SparseLU, lu_solve_into
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,90 @@ class PowerFlowResult:
         return np.abs(self.v)
 
 
+@njit(cache=True, nogil=True)
+def fixed_point_iteration(
+    lu: tuple,
+    v_noload: NDArray[np.complex128],
+    s_fixed: NDArray[np.complex128],
+    load_pos: NDArray[np.int64],
+    load_s: NDArray[np.complex128],
+    load_zip: NDArray[np.float64],
+    v: NDArray[np.complex128],
+    tol: float,
+    max_iter: int,
+) -> tuple[int, float, bool]:  # pragma: no cover - compiled
+    """The fixed point of the module docstring on the non-slack buses,
+    ``V <- Y_oo^-1 conj(S(V)/V) + V_noload``, in place on ``v``, compiled.
+
+    Shared by :meth:`FactorisedNetwork.solve` and the quasi-static plant: interpreted, one
+    solution costs ~0.3 ms at the benchmark's size (the bulk of a day-long run), compiled a few
+    tens of microseconds, and it grows with the number of buses (a dense ``Y_oo^-1`` would grow
+    with its square).
+
+    Parameters
+    ----------
+    lu : tuple
+        ``SparseLU.arrays`` of ``Y_oo`` (:class:`mvmpc.network.sparse_lu.SparseLU`).
+    v_noload : ndarray of complex, shape (n,)
+        ``-Y_oo^-1 Y_os V_s``: the no-load voltages of the non-slack buses (p.u.).
+    s_fixed : ndarray of complex, shape (n,)
+        Voltage-independent injections at the non-slack buses (p.u., generation positive).
+    load_pos : ndarray of int64, shape (nl,)
+        Positions among the non-slack buses of the loads (none at a slack bus).
+    load_s : ndarray of complex, shape (nl,)
+        Nominal consumption (p.u. at 1 p.u. voltage).
+    load_zip : ndarray, shape (nl, 4)
+        ZIP fractions ``(z_p, i_p, z_q, i_q)``.
+    v : ndarray of complex, shape (n,)
+        Start, overwritten with the last iterate (p.u.).
+    tol : float
+        Convergence threshold on the largest voltage update (p.u.).
+    max_iter : int
+        Iteration limit.
+
+    Returns
+    -------
+    (iterations, last update, converged)
+    """
+    n = v.shape[0]
+    nl = load_pos.shape[0]
+    s = np.empty(n, dtype=np.complex128)
+    i_inj = np.empty(n, dtype=np.complex128)
+    work = np.empty(n, dtype=np.complex128)
+    v_new = np.empty(n, dtype=np.complex128)
+    err = np.inf
+    for it in range(1, max_iter + 1):
+        for j in range(n):
+            s[j] = s_fixed[j]
+        for k in range(nl):
+            b = load_pos[k]
+            vm = abs(v[b])
+            zp, ip, zq, iq = load_zip[k, 0], load_zip[k, 1], load_zip[k, 2], load_zip[k, 3]
+            pl = load_s[k].real * (zp * vm * vm + ip * vm + 1.0 - zp - ip)
+            ql = load_s[k].imag * (zq * vm * vm + iq * vm + 1.0 - zq - iq)
+            s[b] -= complex(pl, ql)
+        for j in range(n):
+            i_inj[j] = (s[j] / v[j]).conjugate()
+        lu_solve_into(lu, i_inj, work, v_new)
+        err = 0.0
+        finite = True
+        for r in range(n):
+            acc = v_noload[r] + v_new[r]
+            v_new[r] = acc
+            if not (np.isfinite(acc.real) and np.isfinite(acc.imag)):
+                finite = False
+            d = abs(acc - v[r])
+            if d > err:
+                err = d
+        for r in range(n):
+            v[r] = v_new[r]
+        if not finite:
+            return it, np.inf, False
+        if err < tol:
+            return it, err, True
+    return max_iter, err, False
+
+
 DENSE_MANY_MAX = 2000
 """Up to this many non-slack buses :meth:`FactorisedNetwork.solve_many` uses the dense inverse
 of ``Y_oo`` (at most 64 MB) instead of the sparse factors."""
@@ -73,8 +159,12 @@ class FactorisedNetwork:
         y = sparse.csc_matrix(ybus)
         y_o = y[self.others]
         self._lu = spla.splu(y_o[:, self.others].tocsc())
+        self.sparse_lu = SparseLU.factor(y_o[:, self.others])  # the compiled iteration's
         self._y_os = y_o[:, self.slacks].toarray()
         self._slack_order = np.atleast_1d(np.asarray(slack, dtype=np.int64))
+        # bus position -> position among the non-slack buses (-1 for a slack)
+        self.opos = np.full(n, -1, dtype=np.int64)
+        self.opos[self.others] = np.arange(len(self.others))
 
     def _slack_voltages(self, v_slack: complex | NDArray[np.complex128]) -> NDArray:
         """The slack voltages in :attr:`slacks` order (one value: every slack)."""
@@ -121,33 +211,25 @@ class FactorisedNetwork:
         n = self.n
         o = self.others
         vs = self._slack_voltages(v_slack)
-        rhs_slack = -self._y_os @ vs
+        v_noload = self.sparse_lu.solve(-self._y_os @ vs)
         if v0 is None:
             # the no-load solution: carries transformer ratios and phase shifts, unlike a flat start
             v = np.empty(n, dtype=complex)
-            v[o] = self._lu.solve(rhs_slack)
+            v[o] = v_noload
         else:
             v = np.array(v0, dtype=complex)
         v[self.slacks] = vs
-        p0, q0 = load_s.real, load_s.imag
-        zp, ip, zq, iq = load_zip.T
-        pp_, pq_ = 1.0 - zp - ip, 1.0 - zq - iq
-        err = np.inf
-        for it in range(1, max_iter + 1):
-            vm = np.abs(v[load_bus])
-            s_load = p0 * (zp * vm * vm + ip * vm + pp_) + 1j * q0 * (zq * vm * vm + iq * vm + pq_)
-            s = s_fixed.astype(complex).copy()
-            np.subtract.at(s, load_bus, s_load)
-            i_inj = np.conj(s[o] / v[o])
-            v_new = self._lu.solve(i_inj + rhs_slack)
-            err = float(np.max(np.abs(v_new - v[o]))) if len(o) else 0.0
-            v[o] = v_new
-            if not np.all(np.isfinite(v_new)):
-                return v, it, float("inf"), False
-            if err < tol:
-                return v, it, err, True
-        return v, max_iter, err, False
-
+        lp = self.opos[np.asarray(load_bus, dtype=np.int64)]
+        on = lp >= 0  # a load at a slack bus does not enter the non-slack buses' equations
+        v_o = np.ascontiguousarray(v[o])
+        it, err, ok = fixed_point_iteration(
+            self.sparse_lu.arrays, np.ascontiguousarray(v_noload, dtype=complex),
+            np.ascontiguousarray(np.asarray(s_fixed, dtype=complex)[o]), lp[on],
+            np.ascontiguousarray(np.asarray(load_s, dtype=complex)[on]),
+            np.ascontiguousarray(np.asarray(load_zip, dtype=float).reshape(-1, 4)[on]), v_o,
+            float(tol), int(max_iter))
+        v[o] = v_o
+        return v, int(it), float(err), bool(ok)
 
     def solve_many(
         self,

@@ -30,7 +30,7 @@ The network is linear except for the non-impedance parts of loads and the invert
 ``Ynet_oo V_o = b_o + E_J (I_norton + I_nl(V_J))`` over the non-slack buses, with the machines'
 Norton admittances and the loads' impedance part inside the sparse matrix ``Ynet_oo`` and the
 injections at the buses ``J`` that carry a device. It is solved by a warm-started fixed-point
-iteration (one sparse LU solve per iteration, :mod:`mvmpc.plant.sparse_lu`) at every evaluation of
+iteration (one sparse LU solve per iteration, :mod:`mvmpc.network.sparse_lu`) at every evaluation of
 the right-hand side. The DAE is thus an ODE in the device states, integrated with the implicit
 trapezoidal rule and a simplified Newton iteration on the iteration matrix ``I - h/2 J``, kept in
 factored form (per-device blocks and one sparse LU of the network: :func:`newton_direction`),
@@ -49,7 +49,7 @@ import math
 import numpy as np
 from numba import njit
 
-from mvmpc.plant.sparse_lu import lu_solve, lu_solve_into
+from mvmpc.network.sparse_lu import lu_solve, lu_solve_into
 
 # device types
 SYNC5 = 0

@@ -47,7 +47,6 @@ import math
 import time
 from collections.abc import Sequence
 
-import numba
 import numpy as np
 import pandapower as pp
 from numpy.typing import NDArray
@@ -55,75 +54,13 @@ from scipy import sparse
 
 from mvmpc.network.arrays import NetworkArrays
 from mvmpc.network.content import shared_network_arrays
-from mvmpc.network.powerflow import FactorisedNetwork
+from mvmpc.network.powerflow import FactorisedNetwork, fixed_point_iteration
 from mvmpc.plant.common import PlantBase, SimulationError, checked_dg_net, kpf
 from mvmpc.plant.devices import PlantConfig
 from mvmpc.plant.simulator import SolverStats
-from mvmpc.plant.sparse_lu import SparseLU, lu_solve_into
 
 QS_PLANT_VERSION = "qs-1"
 """Changes whenever the quasi-static plant's equations change."""
-
-
-@numba.njit(cache=True)
-def _fixed_point(
-    lu: tuple,
-    v_noload: NDArray[np.complex128],
-    s_fixed: NDArray[np.complex128],
-    load_pos: NDArray[np.int64],
-    load_s: NDArray[np.complex128],
-    load_zip: NDArray[np.float64],
-    v: NDArray[np.complex128],
-    tol: float,
-    max_iter: int,
-) -> tuple[int, float, bool]:  # pragma: no cover - compiled
-    """The fixed point of :class:`mvmpc.network.powerflow.FactorisedNetwork` on the non-slack
-    buses, ``V <- Y_oo^-1 conj(S(V)/V) + V_noload``, in place, with the sparse LU factors ``lu``
-    of ``Y_oo`` (:class:`mvmpc.plant.sparse_lu.SparseLU`).
-
-    Same equations and iteration as ``FactorisedNetwork.solve`` (so the same solution),
-    compiled: an interpreted sparse solve costs ~0.3 ms per solution at the benchmark's size,
-    the bulk of a day-long run, the compiled one a few microseconds, and it grows with the
-    number of buses (a dense ``Y_oo^-1`` grows with its square).
-    Returns ``(iterations, last update, converged)``.
-    """
-    n = v.shape[0]
-    nl = load_pos.shape[0]
-    s = np.empty(n, dtype=np.complex128)
-    i_inj = np.empty(n, dtype=np.complex128)
-    work = np.empty(n, dtype=np.complex128)
-    v_new = np.empty(n, dtype=np.complex128)
-    err = np.inf
-    for it in range(1, max_iter + 1):
-        for j in range(n):
-            s[j] = s_fixed[j]
-        for k in range(nl):
-            b = load_pos[k]
-            vm = abs(v[b])
-            zp, ip, zq, iq = load_zip[k, 0], load_zip[k, 1], load_zip[k, 2], load_zip[k, 3]
-            pl = load_s[k].real * (zp * vm * vm + ip * vm + 1.0 - zp - ip)
-            ql = load_s[k].imag * (zq * vm * vm + iq * vm + 1.0 - zq - iq)
-            s[b] -= complex(pl, ql)
-        for j in range(n):
-            i_inj[j] = (s[j] / v[j]).conjugate()
-        lu_solve_into(lu, i_inj, work, v_new)
-        err = 0.0
-        finite = True
-        for r in range(n):
-            acc = v_noload[r] + v_new[r]
-            v_new[r] = acc
-            if not (np.isfinite(acc.real) and np.isfinite(acc.imag)):
-                finite = False
-            d = abs(acc - v[r])
-            if d > err:
-                err = d
-        for r in range(n):
-            v[r] = v_new[r]
-        if not finite:
-            return it, np.inf, False
-        if err < tol:
-            return it, err, True
-    return max_iter, err, False
 
 
 class _TapNetwork:
@@ -136,14 +73,12 @@ class _TapNetwork:
         slacks = np.asarray(arr.slacks, dtype=np.int64)
         y = sparse.csr_matrix(arr.ybus, dtype=complex)
         y_o = y[others]
-        self.lu = SparseLU.factor(y_o[:, others])
+        self.lu = self.fac.sparse_lu  # the factors of Y_oo the compiled iteration works on
         self.v_noload = self.lu.solve(-(y_o[:, slacks] @ np.asarray(arr.v_slacks)))
         self.others = others
         self.slacks = slacks
         self.v_slacks = np.asarray(arr.v_slacks, dtype=complex)
-        # bus position -> position among the non-slack buses (-1 for a slack)
-        self.opos = np.full(len(arr.bus_names), -1, dtype=np.int64)
-        self.opos[others] = np.arange(len(others))
+        self.opos = self.fac.opos  # bus position -> position among the non-slack buses, -1
         self.slack_rows = y[slacks]  # for the grid power
 
 
@@ -303,9 +238,12 @@ class QuasiStaticPlant(PlantBase):
         o = tn.others
         v = v0.copy()
         v_o = np.ascontiguousarray(v[o])
-        it, err, ok = _fixed_point(tn.lu.arrays, tn.v_noload, np.ascontiguousarray(s_fixed[o]),
-                                   tn.opos[self._load_bus], self._ld_s, self._ld_zip, v_o,
-                                   self._tol, self._max_iter)
+        lp = tn.opos[self._load_bus]
+        on = lp >= 0  # a load at a slack bus does not enter the non-slack buses' equations
+        it, err, ok = fixed_point_iteration(tn.lu.arrays, tn.v_noload,
+                                            np.ascontiguousarray(s_fixed[o]), lp[on],
+                                            self._ld_s[on], self._ld_zip[on], v_o, self._tol,
+                                            self._max_iter)
         v[o] = v_o
         v[tn.slacks] = tn.v_slacks
         return v, it, err, ok

@@ -43,10 +43,10 @@ from scipy import sparse
 from mvmpc.network.arrays import NetworkArrays, NetworkModelError
 from mvmpc.network.content import shared_network_arrays
 from mvmpc.network.powerflow import FactorisedNetwork
+from mvmpc.network.sparse_lu import SparseLU
 from mvmpc.plant import kernel as K
 from mvmpc.plant.common import PlantBase, SimulationError, checked_dg_net, kpf
 from mvmpc.plant.devices import PlantConfig
-from mvmpc.plant.sparse_lu import SparseLU
 
 PLANT_VERSION = "rms-1"
 

@@ -1,11 +1,12 @@
 """Sparse LU factors as plain arrays, and compiled triangular solves on them.
 
 Both plants solve the network with a sparse LU of its admittance matrix at every evaluation of
-their equations, inside compiled (numba) loops. SciPy's SuperLU factorises (with a fill-reducing
-ordering; on radial and weakly meshed MV feeders the factors have about as many entries as the
-matrix), and :class:`SparseLU` keeps only its factors as numpy arrays: they can be handed to
-numba, copied with the plant (identification copies a plant per experiment; a SuperLU object
-cannot be copied or pickled) and shared between processes.
+their equations, inside compiled (numba) loops, and so does the network's own power flow
+(:meth:`mvmpc.network.powerflow.FactorisedNetwork.solve`). SciPy's SuperLU factorises (with a
+fill-reducing ordering; on radial and weakly meshed MV feeders the factors have about as many
+entries as the matrix), and :class:`SparseLU` keeps only its factors as numpy arrays: they can be
+handed to numba, copied with the plant (identification copies a plant per experiment; a SuperLU
+object cannot be copied or pickled) and shared between processes.
 
 SuperLU factorises ``Pr A Pc = L U`` (``L`` unit lower, ``U`` upper triangular); with its
 ``perm_r`` and ``perm_c`` the solution of ``A x = b`` is ``w[perm_r] = b``, ``w <- U^-1 L^-1 w``,
