@@ -56,7 +56,6 @@ from pydantic import Discriminator, Field, Tag
 
 from mvmpc.plant.events import DGPowerStep, Event, LoadDisconnect, LoadScale
 from mvmpc.scenarios.experiments import experiment1_events, experiment2_events
-from mvmpc.scenarios.scenario_file import HourName
 from mvmpc.studies.strategies import REGISTRY, STRATEGIES, unmet_needs
 from mvmpc.user_input import (
     InputFileError,
@@ -76,12 +75,16 @@ __all__ = [
     "EXCLUDED_STRATEGIES",
     "MODEL_KINDS",
     "SWEEP_STRATEGIES",
+    "SweepNames",
     "SweepScenario",
     "SweepSpec",
     "SweepSpecError",
+    "benchmark_names",
+    "check_on_net",
     "expand",
     "load_sweep_spec",
     "model_kind",
+    "resolve_spec",
     "scenario_id",
     "sweep_spec_from_mapping",
 ]
@@ -274,12 +277,24 @@ class SweepSpec(StrictModel):
     seed: Annotated[int, in_range(0, None)]
     n_samples: Annotated[int, in_range(1, 100_000)]
     duration_s: Annotated[float, in_range(0.0, 86_400.0, lo_open=True, what="s")]
-    operating_points: list[HourName]
+    operating_points: list[str]
     strategies: list[str]
     plant: Literal["rms", "quasi_static"] = "rms"
     record_s: Annotated[float, in_range(0.0, 2.0, lo_open=True, what="s")] = 1.0
     base_disturbances: BaseDisturbances = "none"
     disturbances: list[Disturbance] = Field(default_factory=list)
+    net: str | None = Field(default=None, description="a user's net (FILE.json, simbench:CODE, "
+                                                      "pandapower:NAME); none: the benchmark")
+    config: str | None = Field(default=None, description="its control configuration (YAML)")
+
+    def dump(self) -> dict[str, Any]:
+        """The validated content as JSON-ready data (defaults filled in; ``net`` and ``config``
+        only when given, so that a benchmark sweep's record and hash are those it always had)."""
+        out = self.model_dump(mode="json")
+        for k in ("net", "config"):
+            if out.get(k) is None:
+                out.pop(k, None)
+        return out
 
     def column_prefixes(self) -> list[str]:
         """Prefix of each random disturbance's parameter columns (its ``name`` or ``d<j>``)."""
@@ -287,7 +302,7 @@ class SweepSpec(StrictModel):
 
     def content_hash(self) -> str:
         """sha256 of the validated content (defaults filled in)."""
-        return _hash(self.model_dump(mode="json"))
+        return _hash(self.dump())
 
 
 
@@ -349,16 +364,97 @@ def _problem(err: Any) -> tuple[str, str] | None:
 
 
 # ------------------------------------------------------------------------------ content checks
-@cache
-def _benchmark_names() -> tuple[tuple[str, ...], tuple[str, ...], dict[str, float]]:
-    """(DG names, load names, DG ratings in MVA) of the benchmark (the same at every hour)."""
-    from mvmpc.network import benchmark_net
+AUTO_LOADS = 5
+"""How many loads ``load: auto`` names: the largest by active power (MW) at the net as loaded
+(the benchmark: at 7am), ties in table order."""
 
-    net = benchmark_net("7am")
-    dgs = tuple(str(n) for n in net.sgen.name)
-    loads = tuple(str(n) for n in net.load.name)
-    ratings = dict(zip(dgs, net.sgen.sn_mva.astype(float), strict=True))
-    return dgs, loads, ratings
+AUTO_WORD = "auto"
+"""The word that stands for a set of names: ``dg: auto`` (every manipulated DG of the control
+set-up), ``load: auto`` (the :data:`AUTO_LOADS` largest loads), ``strategies: [auto]`` (the
+default set of the net)."""
+
+
+@dataclass(frozen=True)
+class SweepNames:
+    """What a sweep's operating points and element names are checked against.
+
+    Attributes
+    ----------
+    where : str
+        How messages name the net (``the benchmark``, or the ``--net`` argument).
+    dgs, loads : tuple of str
+        The DG (sgen) and load names of the net.
+    ratings : mapping of str to float
+        Each DG's rating (MVA).
+    manipulated : tuple of str
+        The control set-up's manipulated DGs (``dg: auto``).
+    loads_by_p : tuple of str
+        The loads by decreasing active power (MW), ties in table order (``load: auto`` takes
+        the first :data:`AUTO_LOADS`).
+    operating_points : tuple of str
+        The operating points the net offers.
+    benchmark : bool
+        The paper's benchmark (its messages keep their wording).
+    """
+
+    where: str
+    dgs: tuple[str, ...]
+    loads: tuple[str, ...]
+    ratings: Mapping[str, float]
+    manipulated: tuple[str, ...]
+    loads_by_p: tuple[str, ...]
+    operating_points: tuple[str, ...]
+    benchmark: bool = False
+
+    def auto(self, kind: str) -> list[str]:
+        """The names ``auto`` stands for in a ``dg`` (``kind="dg"``) or ``load`` field.
+
+        Parameters
+        ----------
+        kind : {"dg", "load"}
+            The field.
+        """
+        if kind == "dg":
+            return list(self.manipulated)
+        return list(self.loads_by_p[:AUTO_LOADS])
+
+    @staticmethod
+    def of_net(net: Any, *, where: str, manipulated: Sequence[str],
+               operating_points: Sequence[str], benchmark: bool = False) -> SweepNames:
+        """The names of a pandapower net.
+
+        Parameters
+        ----------
+        net : pandapowerNet
+            The net (its ``sgen`` and ``load`` tables).
+        where : str
+            How messages name it.
+        manipulated : sequence of str
+            The set-up's manipulated DGs.
+        operating_points : sequence of str
+            The operating points it offers.
+        benchmark : bool
+            The paper's benchmark.
+        """
+        dgs = tuple(str(n) for n in net.sgen.name)
+        loads = [str(n) for n in net.load.name]
+        p = np.abs(net.load.p_mw.to_numpy(dtype=float))
+        unique = [k for k, n in enumerate(loads) if loads.count(n) == 1]
+        by_p = tuple(loads[k] for k in sorted(unique, key=lambda k: (-p[k], k)))
+        ratings = dict(zip(dgs, net.sgen.sn_mva.astype(float), strict=True))
+        return SweepNames(where=where, dgs=dgs, loads=tuple(loads), ratings=ratings,
+                          manipulated=tuple(manipulated), loads_by_p=by_p,
+                          operating_points=tuple(operating_points), benchmark=benchmark)
+
+
+@cache
+def benchmark_names() -> SweepNames:
+    """The names of the benchmark (the same at every hour; ``load: auto`` by P at 7am)."""
+    from mvmpc.network import HOURS, benchmark_net, control_setup
+
+    return SweepNames.of_net(benchmark_net("7am"), where="the benchmark",
+                             manipulated=control_setup().manipulated_dgs,
+                             operating_points=HOURS, benchmark=True)
 
 
 def _interval(lo: float, hi: float) -> str:
@@ -388,41 +484,90 @@ def _check_dist(d: Any, where: str, lo: float, hi: float, unit: str,
                              f"reaches {_interval(a, b)}{hint}"))
 
 
-def _check_names(value: Names, where: str, known: Sequence[str], what: str,
+def _few(names: Sequence[str], n: int = 6) -> str:
+    return ", ".join(names[:n]) + (f", ... ({len(names)} in all)" if len(names) > n else "")
+
+
+def _check_names(value: Names, where: str, names: SweepNames | None, kind: str,
                  probs: list[tuple[str, str]]) -> list[str]:
-    names = [value] if isinstance(value, str) else list(value)
-    if not names:
+    """The names ``value`` stands for (``auto`` resolved); problems appended. ``names`` None:
+    the net is not known yet (checked later), the syntax only."""
+    what = _NAME_FIELDS[kind]
+    if value == AUTO_WORD:
+        got = names.auto(kind) if names is not None else []
+        if names is not None and not got:
+            probs.append((where, f"auto: {names.where} has no "
+                                 f"{'manipulated DG' if kind == 'dg' else 'named load'}"))
+        return got
+    listed = [value] if isinstance(value, str) else list(value)
+    if not listed:
         probs.append((where, f"needs at least one {what} name"))
-    for k, n in enumerate(names):
-        if n not in known:
-            fld = where if isinstance(value, str) else f"{where}[{k}]"
+    for k, n in enumerate(listed):
+        fld = where if isinstance(value, str) else f"{where}[{k}]"
+        if n == AUTO_WORD:
+            probs.append((fld, f"auto stands alone ({kind}: auto), not in a list"))
+        elif names is None:
+            continue
+        elif names.benchmark and n not in (known := names.dgs if kind == "dg" else names.loads):
             probs.append((fld, f"unknown {what} {n!r}; the benchmark has {', '.join(known)}"))
-    if len(set(names)) < len(names):
+        elif n not in (names.dgs if kind == "dg" else names.loads):
+            known = list(names.manipulated) + [d for d in names.dgs if d not in names.manipulated] \
+                if kind == "dg" else list(names.loads_by_p)
+            auto = ("every manipulated DG" if kind == "dg" else
+                    f"the {AUTO_LOADS} largest loads by P")
+            probs.append((fld, f"unknown {what} {n!r}; {names.where} has {_few(known)} (or "
+                               f"auto: {auto})"))
+    if len(set(listed)) < len(listed):
         probs.append((where, f"lists a {what} twice"))
-    return names
+    return listed
 
 
-def _content_problems(spec: SweepSpec) -> list[tuple[str, str]]:
+def _check_operating_points(spec: SweepSpec, names: SweepNames | None,
+                            probs: list[tuple[str, str]]) -> None:
+    if names is None:
+        return
+    for k, op in enumerate(spec.operating_points):
+        if op in names.operating_points:
+            continue
+        if names.benchmark:
+            ops = [repr(h) for h in names.operating_points]
+            msg = (f"unknown operating point {op!r}; the benchmark's are {', '.join(ops[:-1])} "
+                   f"or {ops[-1]} (base and study cases are for a user's net: --net or net:)")
+        else:
+            msg = (f"unknown operating point {op!r} on {names.where}; choose from "
+                   f"{', '.join(names.operating_points)}")
+        probs.append((f"operating_points[{k}]", msg))
+
+
+def _content_problems(spec: SweepSpec, names: SweepNames | None) -> list[tuple[str, str]]:
     probs: list[tuple[str, str]] = []
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,79}", spec.name):
         probs.append(("name", "must be 1-80 letters, digits, '_', '.' or '-' (it names files), "
                               f"got {spec.name!r}"))
     if not spec.operating_points:
-        probs.append(("operating_points", "needs at least one of 1am, 7am, 1pm, 7pm"))
+        ops = ("1am, 7am, 1pm, 7pm" if names is None or names.benchmark else
+               ", ".join(names.operating_points))
+        probs.append(("operating_points", f"needs at least one of {ops}"))
     if len(set(spec.operating_points)) < len(spec.operating_points):
         probs.append(("operating_points", "lists an operating point twice"))
+    _check_operating_points(spec, names, probs)
     if not spec.strategies:
         probs.append(("strategies", f"needs at least one of {', '.join(SWEEP_STRATEGIES)}"))
     for k, s in enumerate(spec.strategies):
         if s in EXCLUDED_STRATEGIES:
             probs.append((f"strategies[{k}]", f"{s!r} is not offered in sweeps: "
                                               f"{EXCLUDED_STRATEGIES[s]}"))
-        elif s not in SWEEP_STRATEGIES:
+        elif s not in SWEEP_STRATEGIES and s != AUTO_WORD:
             probs.append((f"strategies[{k}]", f"unknown strategy {s!r}; allowed: "
-                                              f"{', '.join(SWEEP_STRATEGIES)}"))
+                                              f"{', '.join(SWEEP_STRATEGIES)} or auto"))
     if len(set(spec.strategies)) < len(spec.strategies):
         probs.append(("strategies", "lists a strategy twice"))
-    dgs, loads, ratings = _benchmark_names()
+    for fld, val in (("net", spec.net), ("config", spec.config)):
+        if val is not None and not val.strip():
+            probs.append((fld, "is empty; leave it out (the benchmark) or give a net"
+                          if fld == "net" else "is empty; leave it out or give a file"))
+    if spec.config is not None and spec.net is None and names is not None and names.benchmark:
+        probs.append(("config", "configures a user's net: give net: (or --net) with it"))
     prefixes = spec.column_prefixes()
     for j, d in enumerate(spec.disturbances):
         where = f"disturbances[{j}]"
@@ -433,20 +578,80 @@ def _content_problems(spec: SweepSpec) -> list[tuple[str, str]]:
             probs.append((f"{where}.name", f"the column prefix {prefixes[j]!r} is used twice"))
         _check_dist(d.t_s, f"{where}.t_s", 0.0, spec.duration_s, " s (the run)", probs)
         if isinstance(d, DGStep):
-            names = _check_names(d.dg, f"{where}.dg", dgs, "DG", probs)
-            rated = [ratings[n] for n in names if n in ratings]
+            listed = _check_names(d.dg, f"{where}.dg", names, "dg", probs)
+            rated = [names.ratings[n] for n in listed if n in names.ratings] if names else []
             top = min(rated) if rated else math.inf
             _check_dist(d.final_mw, f"{where}.final_mw", 0.0, top,
                         " MW (0 to the smallest rating of the DGs listed)", probs)
         else:
-            _check_names(d.load, f"{where}.load", loads, "load", probs)
+            _check_names(d.load, f"{where}.load", names, "load", probs)
             if isinstance(d, LoadScaleDist):
                 _check_dist(d.factor, f"{where}.factor", 0.0, math.inf, "", probs)
     return probs
 
 
+def check_on_net(spec: SweepSpec, names: SweepNames, *, label: str = "<sweep>") -> None:
+    """Check a sweep's operating points and element names against a net.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        A spec validated without its net (:func:`sweep_spec_from_mapping` with
+        ``user_net=True``).
+    names : SweepNames
+        The net's names.
+    label : str, default ``"<sweep>"``
+        How messages name the sweep.
+
+    Raises
+    ------
+    SweepSpecError
+        Naming ``label``, the first offending field and a few valid names.
+    """
+    probs = _content_problems(spec, names)
+    if probs:
+        raise_problems(SweepSpecError, label, probs)
+
+
+def resolve_spec(spec: SweepSpec, names: SweepNames,
+                 auto_strategies: Sequence[str] = ()) -> SweepSpec:
+    """``spec`` with every ``auto`` replaced by the names it stands for (``spec`` itself when it
+    has none): ``dg`` / ``load`` by :meth:`SweepNames.auto`, ``strategies`` by
+    ``auto_strategies`` (then the whole list in the registry's order, as ``compare`` does).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        A validated spec.
+    names : SweepNames
+        The names of its net.
+    auto_strategies : sequence of str
+        What ``auto`` stands for in ``strategies``.
+    """
+    dist: list[Any] = []
+    changed = False
+    for d in spec.disturbances:
+        kind = "dg" if isinstance(d, DGStep) else "load"
+        if getattr(d, kind) == AUTO_WORD:
+            d = d.model_copy(update={kind: names.auto(kind)})
+            changed = True
+        dist.append(d)
+    strategies = list(spec.strategies)
+    if AUTO_WORD in strategies:
+        chosen: list[str] = []
+        for s in strategies:
+            chosen += [g for g in (auto_strategies if s == AUTO_WORD else [s]) if g not in chosen]
+        order = list(REGISTRY)
+        strategies = sorted(chosen, key=lambda n: order.index(n) if n in order else len(order))
+        changed = True
+    if not changed:
+        return spec
+    return spec.model_copy(update={"disturbances": dist, "strategies": strategies})
+
+
 # ------------------------------------------------------------------------------ entry points
-def sweep_spec_from_mapping(data: Any, *, label: str = "<sweep>") -> SweepSpec:
+def sweep_spec_from_mapping(data: Any, *, label: str = "<sweep>",
+                            user_net: bool = False) -> SweepSpec:
     """Validate already-parsed sweep content.
 
     Parameters
@@ -455,6 +660,10 @@ def sweep_spec_from_mapping(data: Any, *, label: str = "<sweep>") -> SweepSpec:
         The parsed sweep content (a mapping).
     label : str, default ``"<sweep>"``
         How messages name the sweep.
+    user_net : bool
+        The sweep runs on a user's net given outside the content (``--net``): its operating
+        points and names are checked later, against that net (:func:`check_on_net`). A content
+        with ``net:`` is treated so too.
 
     Raises
     ------
@@ -466,19 +675,22 @@ def sweep_spec_from_mapping(data: Any, *, label: str = "<sweep>") -> SweepSpec:
                              "duration_s, operating_points and strategies", path=label)
     spec = validate_mapping(SweepSpec, data, error=SweepSpecError, label=label, what="sweep",
                             problems=_problems)
-    probs = _content_problems(spec)
+    names = None if user_net or spec.net is not None else benchmark_names()
+    probs = _content_problems(spec, names)
     if probs:
         raise_problems(SweepSpecError, label, probs)
     return spec
 
 
-def load_sweep_spec(path: str | Path) -> SweepSpec:
+def load_sweep_spec(path: str | Path, *, user_net: bool = False) -> SweepSpec:
     """Read and validate a sweep file (YAML, ``docs/sweeps.md``).
 
     Parameters
     ----------
     path : str or Path
         The sweep file (YAML).
+    user_net : bool
+        A user's net is given outside the file (``--net``; see :func:`sweep_spec_from_mapping`).
 
     Raises
     ------
@@ -490,7 +702,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
 
     label = str(path)
     data, _ = read_yaml_file(path, "sweep file", SweepSpecError.for_file)
-    return sweep_spec_from_mapping(data, label=label)
+    return sweep_spec_from_mapping(data, label=label, user_net=user_net)
 
 
 # ------------------------------------------------------------------------------ expansion
@@ -539,7 +751,8 @@ def _event_dict(e: Event) -> dict[str, Any]:
 
 
 def scenario_id(*, sample: int, hour: str, strategy: str, duration_s: float, record_s: float,
-                plant: str, events: Sequence[Event], model_sha256: str | None) -> str:
+                plant: str, events: Sequence[Event], model_sha256: str | None,
+                net_key: str | None = None) -> str:
     """16 hex digits of the sha256 of the scenario's content (see the module docstring).
 
     Parameters
@@ -560,10 +773,15 @@ def scenario_id(*, sample: int, hour: str, strategy: str, duration_s: float, rec
         The plant events.
     model_sha256 : str or None
         sha256 of the identified model used (None: none).
+    net_key : str or None
+        A user's net and its control set-up (:attr:`mvmpc.studies.sweep_net.SweepNet.key`);
+        None for the benchmark (its ids are those it always had).
     """
     content = {"format": SWEEP_FORMAT, "sample": sample, "hour": hour, "strategy": strategy,
                "duration_s": float(duration_s), "record_s": float(record_s), "plant": plant,
                "events": [_event_dict(e) for e in events], "model_sha256": model_sha256}
+    if net_key is not None:
+        content["net"] = net_key
     return _hash(content)[:16]
 
 
@@ -606,17 +824,23 @@ def sample_events(spec: SweepSpec, sample: int) -> tuple[list[Event], dict[str, 
     return events, params
 
 
-def expand(spec: SweepSpec, model_sha256: Mapping[str, str] | None = None) -> list[SweepScenario]:
+def expand(spec: SweepSpec, model_sha256: Mapping[str, str] | None = None, *,
+           net_key: str | None = None) -> list[SweepScenario]:
     """Every scenario of ``spec``: samples outermost, then operating points, then strategies (the
     order of the file).
 
     Parameters
     ----------
     spec : SweepSpec
+        The sweep; an ``auto`` left in it is resolved on the benchmark (:func:`resolve_spec`).
     model_sha256 : mapping, optional
         ``{"pf": sha, "q": sha}`` of the model files (:data:`MODEL_KINDS`); enters the ids of the
         MPC strategies.
+    net_key : str, optional
+        A user's net (:func:`scenario_id`); its spec must be resolved on it already.
     """
+    if net_key is None:
+        spec = resolve_spec(spec, benchmark_names(), SWEEP_STRATEGIES)
     shas = dict(model_sha256 or {})
     base = _base_events(spec)
     out: list[SweepScenario] = []
@@ -629,7 +853,8 @@ def expand(spec: SweepSpec, model_sha256: Mapping[str, str] | None = None) -> li
                 sha = shas.get(kind) if kind is not None else None
                 sid = scenario_id(sample=i, hour=hour, strategy=strategy,
                                   duration_s=spec.duration_s, record_s=spec.record_s,
-                                  plant=spec.plant, events=events, model_sha256=sha)
+                                  plant=spec.plant, events=events, model_sha256=sha,
+                                  net_key=net_key)
                 out.append(SweepScenario(
                     scenario_id=sid, sample=i, hour=hour, strategy=strategy,
                     duration_s=spec.duration_s, record_s=spec.record_s, plant=spec.plant,
