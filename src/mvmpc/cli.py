@@ -439,14 +439,17 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError(f"--connect-timeout must be a number of seconds > 0, "
                         f"got {args.connect_timeout:g}")
     try:
-        load_sweep_spec(args.spec)
+        spec = load_sweep_spec(args.spec, user_net=bool(args.net))
     except SweepSpecError as exc:
         raise UserError(str(exc)) from None
+    if args.config and not args.net and spec.net is None:
+        raise UserError("--config needs a user's net: --net FILE.json, simbench:CODE or "
+                        "pandapower:NAME (or net: in the sweep file)")
     _out_dir(args.out)
-    try:
+    try:  # a net, configuration or name error is a ValueError of one line
         res = sweep(args.spec, args.out, scheduler=args.scheduler, n_workers=args.workers,
                     force=args.force, progress=not args.no_progress,
-                    connect_timeout_s=args.connect_timeout,
+                    connect_timeout_s=args.connect_timeout, net=args.net, config=args.config,
                     note=lambda label: print(f"sweep: {label}", file=sys.stderr))
     except ValueError as exc:
         raise UserError(str(exc)) from None
@@ -709,6 +712,13 @@ def build_parser() -> argparse.ArgumentParser:
     swp = sub.add_parser("sweep", help="many closed-loop scenarios in parallel (Dask)")
     swp.add_argument("spec", help="sweep file (YAML, see docs/sweeps.md)")
     swp.add_argument("--out", required=True, help="sweep folder (re-runs skip finished runs)")
+    swp.add_argument("--net", default=None, metavar="NET",
+                     help="a user's net instead of the benchmark: FILE.json, simbench:CODE or "
+                          "pandapower:NAME, with @CASE / :subK (replaces the file's net: and "
+                          "config:; docs/sweeps.md)")
+    swp.add_argument("--config", default=None, metavar="FILE.yaml",
+                     help="the net's control configuration (default: the automatic choices of "
+                          "compare --net; replaces the file's config:)")
     swp.add_argument("--workers", type=int, default=None,
                      help="worker processes of the local Dask cluster (default: the cores)")
     swp.add_argument("--scheduler", default=None, metavar="ADDRESS",

@@ -69,6 +69,7 @@ from mvmpc.scenarios.sweep_layout import (
     VOLATILE_COLUMNS,
 )
 from mvmpc.studies.ledger import RunLedger, now_utc, write_parquet_atomic
+from mvmpc.studies.sweep_net import NET_OP, SweepNet
 from mvmpc.studies.sweep_spec import (
     MODEL_KINDS,
     SweepScenario,
@@ -116,6 +117,16 @@ class SharedInputs:
     factories : mapping, optional
         Strategy factories that replace those of the registry
         (:data:`mvmpc.studies.strategies.REGISTRY`; tests; they must be picklable).
+    nets : dict
+        A user's net (:mod:`mvmpc.studies.sweep_net`): operating point -> net; empty for the
+        benchmark (built per hour in each worker).
+    assessed, recorded : tuple of str
+        A user's net: the buses the KPIs assess and those the runs record.
+    oltc : OLTCInfo or tuple of OLTCInfo, optional
+        A user's net: its OLTC(s) (:func:`~mvmpc.studies.strategies.build_context`).
+    other_dgs : str
+        A user's net: what its DGs outside the manipulated ones do (the configuration's
+        ``other_dgs``, :func:`~mvmpc.studies.strategies.with_other_dgs`).
     """
 
     setup: ControlSetup
@@ -123,6 +134,21 @@ class SharedInputs:
     references: dict[str, Any] = field(default_factory=dict)
     q_references: dict[str, Any] = field(default_factory=dict)
     factories: Mapping[str, Callable[..., Any]] | None = None
+    nets: dict[str, Any] = field(default_factory=dict)
+    assessed: tuple[str, ...] = ()
+    recorded: tuple[str, ...] | None = None
+    oltc: Any = None
+    other_dgs: str = "unity"
+
+    def net(self, hour: str) -> Any:
+        """The net at operating point ``hour`` (a user's, or the benchmark's).
+
+        Parameters
+        ----------
+        hour : str
+            The operating point.
+        """
+        return self.nets[hour] if self.nets else _benchmark(hour)
 
 
 @functools.cache
@@ -134,7 +160,7 @@ def _benchmark(hour: str) -> Any:
     return benchmark_net(hour)
 
 
-def warm_worker(hours: Sequence[str], plant_kind: str) -> float:
+def warm_worker(hours: Sequence[str], plant_kind: str, net: Any = None) -> float:
     """Import the closed loop, build the benchmark nets of ``hours`` and one plant (loading the
     numba kernels from their cache) in this process; return the wall time (s). Run on every worker
     before the tasks so that the throughput is not charged with each worker's start-up.
@@ -145,6 +171,8 @@ def warm_worker(hours: Sequence[str], plant_kind: str) -> float:
         Benchmark hours whose nets are built.
     plant_kind : str
         The plant built (``"rms"`` or ``"quasi_static"``).
+    net : pandapowerNet, optional
+        A user's net: its plant is built instead (``hours`` then empty).
     """
     w0 = time.perf_counter()
     import mvmpc.scenarios.closed_loop
@@ -155,8 +183,9 @@ def warm_worker(hours: Sequence[str], plant_kind: str) -> float:
 
     for h in hours:
         _benchmark(h)
-    if hours:
-        (Plant if plant_kind == "rms" else QuasiStaticPlant)(_benchmark(hours[0]))
+    if hours or net is not None:
+        (Plant if plant_kind == "rms" else QuasiStaticPlant)(
+            net if net is not None else _benchmark(hours[0]))
     return time.perf_counter() - w0
 
 
@@ -196,7 +225,8 @@ def run_scenario(sc: SweepScenario, shared: SharedInputs) -> dict[str, Any]:
         if shared.factories:
             entries.update(select_strategies(shared.factories))
         entry = entries[sc.strategy]
-        net = _benchmark(sc.hour)
+        net = shared.net(sc.hour)
+        user = bool(shared.nets)
         _, ratings = dg_terminals(net)
         run = CompareRun(name=f"sample{sc.sample}_{sc.hour}", experiment=0, hour=sc.hour,
                          duration_s=sc.duration_s, events=sc.events)
@@ -204,14 +234,21 @@ def run_scenario(sc: SweepScenario, shared: SharedInputs) -> dict[str, Any]:
                              references=shared.references, q_references=shared.q_references)
         ctx = build_context(entry, run=run, setup=shared.setup, net=net,
                             local_dgs=tuple(shared.setup.manipulated_dgs), inputs=inputs,
-                            plant_kind=sc.plant)
-        log = CommandLog(entry.factory(ctx))
+                            plant_kind=sc.plant, oltc=shared.oltc if user else None)
+        controller = entry.factory(ctx)
+        if user:
+            from mvmpc.studies.strategies import with_other_dgs
+
+            controller = with_other_dgs(controller, ctx, shared.other_dgs)
+        log = CommandLog(controller)
         spec = ClosedLoopSpec(name=f"{sc.scenario_id}", hour=sc.hour, duration_s=sc.duration_s,
                               events=sc.events, record_s=sc.record_s, net=net,
-                              plant_kind=sc.plant, plant=STUDY_PLANT)  # type: ignore[arg-type]
+                              plant_kind=sc.plant, plant=STUDY_PLANT,  # type: ignore[arg-type]
+                              buses=shared.recorded if user else None)
         refs = ctx.references if entry.needs.references else None
         res = run_controller(spec, log, shared.setup, references=refs)
-        kpis = kpi_row(sc.strategy, run, res, log, shared.setup, ratings)
+        kpis = kpi_row(sc.strategy, run, res, log, shared.setup, ratings,
+                       buses=list(shared.assessed) if user else None)
         row = {k: kpis.get(k, math.nan) for k in KPI_COLUMNS}
         row["sim_end_s"] = float(res.frame["t_s"].iloc[-1]) if len(res.frame) else 0.0
         row["status"] = res.status
@@ -283,15 +320,19 @@ def _read_runs(folder: Path) -> dict[str, dict[str, Any]]:
 
 
 def _models(spec: SweepSpec, folder: Path, setup: ControlSetup, force: bool,
-            note: Callable[[str], None]) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
-    """The models the strategies need: read from the folder, or identified at 7am and saved."""
+            note: Callable[[str], None], user_net: SweepNet | None = None,
+            ) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """The models the strategies need: read from the folder, or identified (at 7am; on a user's
+    net at ``base``, its file named with the net's key) and saved."""
     from mvmpc.identification.model import ImpulseResponseModel, ModelFileError
 
     kinds = sorted({k for s in spec.strategies if (k := model_kind(s)) is not None})
     models: dict[str, Any] = {}
     info: dict[str, dict[str, Any]] = {}
+    op = "7am" if user_net is None else NET_OP
     for kind in kinds:
-        path = folder / MODEL_KINDS[kind]
+        path = folder / (MODEL_KINDS[kind] if user_net is None else
+                         f"model_{kind}_{op}_{user_net.key}.npz")
         identified = False
         seeds = None
         if path.is_file() and not force:
@@ -301,38 +342,45 @@ def _models(spec: SweepSpec, folder: Path, setup: ControlSetup, force: bool,
                 raise ValueError(f"{path}: the sweep folder's model cannot be read ({exc}); "
                                  "delete it (it is identified again) or use --force") from None
         else:
-            from mvmpc.identification.run import identify_benchmark
+            from mvmpc.identification.run import identify_benchmark, identify_on_net
 
-            note(f"identification at 7am ({kind} inputs)")
-            res = identify_benchmark("7am", method="step", setup=setup, validate=False,
-                                     input_kind=kind)  # type: ignore[arg-type]
+            note(f"identification at {op} ({kind} inputs)")
+            if user_net is None:
+                res = identify_benchmark("7am", method="step", setup=setup, validate=False,
+                                         input_kind=kind)  # type: ignore[arg-type]
+            else:
+                res = identify_on_net(user_net.nets[NET_OP], op, method="step", setup=setup,
+                                      validate=False, input_kind=kind)  # type: ignore[arg-type]
             models[kind] = res.model
             res.model.save(path)
             identified = True
             seeds = {k: res.summary().get(k) for k in ("seed", "validation_seed")}
         info[kind] = {"file": path.name, "sha256": file_sha256(path),
                       "identified_now": identified, "seeds": seeds,
-                      "method": "step", "operating_point": "7am"}
+                      "method": "step", "operating_point": op}
     return models, info
 
 
 def _references(pending: Sequence[SweepScenario], setup: ControlSetup,
-                note: Callable[[str], None]) -> tuple[dict[str, Any], dict[str, Any]]:
+                note: Callable[[str], None], nets: Mapping[str, Any] | None = None,
+                ) -> tuple[dict[str, Any], dict[str, Any]]:
     """OPF references per hour, only for the hours where a pending scenario needs them (its
-    registry entry's ``needs.references`` / ``needs.q_references``)."""
+    registry entry's ``needs.references`` / ``needs.q_references``), on ``nets`` (a user's
+    net per operating point) or the benchmark."""
     from mvmpc.control.opf import OPFConfig, opf_references
     from mvmpc.studies.strategies import REGISTRY
 
     refs: dict[str, Any] = {}
     q_refs: dict[str, Any] = {}
+    at = (lambda h: nets[h]) if nets else _benchmark
     for sc in pending:
         needs = REGISTRY[sc.strategy].needs
         if needs.references and sc.hour not in refs:
             note(f"OPF references at {sc.hour}")
-            refs[sc.hour] = opf_references(_benchmark(sc.hour), setup)
+            refs[sc.hour] = opf_references(at(sc.hour), setup)
         if needs.q_references and sc.hour not in q_refs:
             note(f"Q-mode OPF references at {sc.hour}")
-            q_refs[sc.hour] = opf_references(_benchmark(sc.hour), setup,
+            q_refs[sc.hour] = opf_references(at(sc.hour), setup,
                                              OPFConfig(q_mode="capability"))
     return refs, q_refs
 
@@ -399,6 +447,7 @@ class _SweepRecord:
     prov: dict[str, Any]
     param_cols: list[str]
     started: str
+    network: dict[str, Any] | None = None
 
     def counts(self) -> dict[str, int]:
         """Scenarios by status, skipped (ok before this call), submitted, stale run files."""
@@ -418,11 +467,12 @@ class _SweepRecord:
                  for sc in self.scenarios
                  if (r := self.results.get(sc.scenario_id)) and r.get("status") not in ("ok", None)]
         spec = self.spec
+        net = {} if self.network is None else {"network": self.network}
         return {
             "kind": "mvmpc sweep", "name": spec.name, "status": lg.status,
             "started_utc": self.started, "updated_utc": now_utc(), "counts": self.counts(),
-            "wall_s": lg.wall_s, "timings": self.timings, "scheduler": self.sched,
-            "spec": spec.model_dump(mode="json"), "spec_sha256": spec.content_hash(),
+            "wall_s": lg.wall_s, "timings": self.timings, "scheduler": self.sched, **net,
+            "spec": spec.dump(), "spec_sha256": spec.content_hash(),
             "spec_file": self.spec_file,
             "columns": {"ids": list(ID_COLUMNS), "params": self.param_cols,
                         "status": list(STATUS_COLUMNS), "kpis": list(KPI_COLUMNS),
@@ -464,6 +514,8 @@ def sweep(
     factories: Mapping[str, Callable[..., Any]] | None = None,
     report: bool = True,
     connect_timeout_s: float = 20.0,
+    net: str | None = None,
+    config: str | None = None,
 ) -> SweepResult:
     """Run every scenario of a sweep that has no ``ok`` result in ``out_dir`` yet.
 
@@ -494,6 +546,12 @@ def sweep(
     connect_timeout_s : float
         How long (s) to wait for the scheduler at ``scheduler`` to answer, the whole handshake
         included (a server that accepts the connection but never answers counts as none).
+    net : str, optional
+        A user's net (``FILE.json``, ``simbench:CODE``, ``pandapower:NAME``, with ``@CASE`` /
+        ``:subK``) instead of the spec's ``net`` (or the benchmark); it replaces the spec's
+        ``config`` too (:mod:`mvmpc.studies.sweep_net`).
+    config : str, optional
+        The net's control configuration (YAML) instead of the spec's ``config``.
 
     Returns
     -------
@@ -502,7 +560,10 @@ def sweep(
     Raises
     ------
     SweepSpecError
-        For a bad spec file.
+        For a bad spec file, or an operating point, name or strategy a user's net does not
+        offer.
+    NetworkFileError, ConfigError
+        A user's net or its configuration cannot be used (one line).
     ValueError
         For bad arguments, an unreadable model file in the folder, or no Dask scheduler
         answering at ``scheduler`` within ``connect_timeout_s``.
@@ -513,22 +574,37 @@ def sweep(
     started = now_utc()
     sched = _scheduler(n_workers, serial, scheduler, connect_timeout_s)
     spec_file: dict[str, Any] | None = None
+    base_dir = None
+    label = "<sweep>"
     if not isinstance(spec, SweepSpec):
         spec_file = {"path": str(Path(spec).resolve()), "sha256": None}
-        spec = load_sweep_spec(spec)
+        label = str(spec)
+        spec = load_sweep_spec(spec, user_net=net is not None)
         spec_file["sha256"] = file_sha256(spec_file["path"])
+        base_dir = Path(spec_file["path"]).parent
     from mvmpc.network import control_setup
 
+    say = note or (lambda _label: None)
+    if config is not None and net is None and spec.net is None:
+        raise ValueError("--config needs a user's net (--net, or net: in the sweep file)")
+    user_net: SweepNet | None = None
+    run_spec = spec
+    if net is not None or spec.net is not None:
+        from mvmpc.studies.sweep_net import prepare_sweep_net
+
+        say("net")
+        user_net, run_spec = prepare_sweep_net(spec, net=net, config=config, base_dir=base_dir,
+                                               label=label)
     if scheduler is not None:  # fail before the set-up if the scheduler is not there
         _connect(scheduler, connect_timeout_s).close()
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / RUNS_DIR).mkdir(exist_ok=True)
-    say = note or (lambda _label: None)
-    setup = control_setup()
+    setup = control_setup() if user_net is None else user_net.setup
 
-    models, model_info = _models(spec, folder, setup, force, say)
-    scenarios = expand(spec, {k: v["sha256"] for k, v in model_info.items()})
+    models, model_info = _models(run_spec, folder, setup, force, say, user_net)
+    scenarios = expand(run_spec, {k: v["sha256"] for k, v in model_info.items()},
+                       net_key=None if user_net is None else user_net.key)
     param_cols = list(scenarios[0].params) if scenarios else []
     columns = _columns(spec, param_cols)
     ids = {sc.scenario_id for sc in scenarios}
@@ -537,20 +613,24 @@ def sweep(
     done_before = {k for k, r in existing.items() if k in ids and r.get("status") == "ok"}
     pending = [sc for sc in scenarios if force or sc.scenario_id not in done_before]
     results: dict[str, dict[str, Any]] = {k: existing[k] for k in ids if k in existing}
-    refs, q_refs = _references(pending, setup, say)
+    refs, q_refs = _references(pending, setup, say, user_net.nets if user_net else None)
+    on_net: dict[str, Any] = {} if user_net is None else {
+        "nets": user_net.nets, "assessed": user_net.assessed, "recorded": user_net.recorded,
+        "oltc": user_net.oltc, "other_dgs": user_net.user.spec.other_dgs}
     shared = SharedInputs(setup=setup, models=models, references=refs, q_references=q_refs,
-                          factories=dict(factories) if factories else None)
+                          factories=dict(factories) if factories else None, **on_net)
     timings: dict[str, float] = {"setup_s": time.perf_counter() - w0}
+    network = None if user_net is None else user_net.record()
     prov = provenance(
-        {"spec": spec.model_dump(mode="json"), "spec_file": spec_file, "out_dir": str(folder),
-         "scheduler": sched, "force": force},
-        model_path=folder / MODEL_KINDS["pf"] if "pf" in model_info else None,
+        {"spec": spec.dump(), "spec_file": spec_file, "out_dir": str(folder),
+         "scheduler": sched, "force": force, **({} if network is None else {"network": network})},
+        model_path=folder / model_info["pf"]["file"] if "pf" in model_info else None,
         seed={"sweep": spec.seed, **{f"identification_{k}": v["seeds"]
                                      for k, v in model_info.items() if v["seeds"]}},
     )
     prov["model_files"] = model_info
     record = _SweepRecord(spec, spec_file, scenarios, results, len(pending), stale, timings,
-                          sched, prov, param_cols, started)
+                          sched, prov, param_cols, started, network)
     counts = record.counts
     ledger = RunLedger(folder / SWEEP_JSON, provenance=prov, render=record.document, t0=w0,
                        started_utc=started)
@@ -697,8 +777,11 @@ def _run_dask(pending: Sequence[SweepScenario], shared: SharedInputs, scheduler:
             sched["n_workers"] = len(client.scheduler_info().get("workers", {}))
         timings["cluster_start_s"] = time.perf_counter() - t0
         t1 = time.perf_counter()
-        hours = list(dict.fromkeys(sc.hour for sc in pending))
-        warm = client.run(warm_worker, hours, pending[0].plant)
+        if shared.nets:  # a user's net: its plant, not the benchmark's hours
+            warm = client.run(warm_worker, [], pending[0].plant, shared.net(pending[0].hour))
+        else:
+            hours = list(dict.fromkeys(sc.hour for sc in pending))
+            warm = client.run(warm_worker, hours, pending[0].plant)
         timings["worker_warmup_s"] = time.perf_counter() - t1
         timings["worker_warmup_max_s"] = max(warm.values(), default=0.0)
         shared_f = client.scatter(shared, broadcast=True, hash=False)
