@@ -7,8 +7,10 @@ status 2; no traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from mvmpc import __version__
 
@@ -445,6 +447,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.config and not args.net and spec.net is None:
         raise UserError("--config needs a user's net: --net FILE.json, simbench:CODE or "
                         "pandapower:NAME (or net: in the sweep file)")
+    fresh = not Path(args.out).exists()
     _out_dir(args.out)
     try:  # a net, configuration or name error is a ValueError of one line
         res = sweep(args.spec, args.out, scheduler=args.scheduler, n_workers=args.workers,
@@ -452,6 +455,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                     connect_timeout_s=args.connect_timeout, net=args.net, config=args.config,
                     note=lambda label: print(f"sweep: {label}", file=sys.stderr))
     except ValueError as exc:
+        if fresh:  # a folder made for a sweep that could not start: leave nothing behind
+            with contextlib.suppress(OSError):
+                Path(args.out).rmdir()
         raise UserError(str(exc)) from None
     except KeyboardInterrupt:
         print(f"mvmpc: sweep interrupted; finished runs are kept in {args.out}/ "

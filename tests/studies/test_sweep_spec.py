@@ -187,7 +187,15 @@ def test_unreadable_file(tmp_path):
 def test_examples_are_valid():
     from pathlib import Path
 
-    files = sorted((Path(__file__).resolve().parents[2] / "examples" / "sweep").glob("*.yaml"))
+    root = Path(__file__).resolve().parents[2]
+    files = sorted((root / "examples" / "sweep").glob("*.yaml"))
     assert len(files) >= 3
     for f in files:
-        assert expand(load_sweep_spec(f))
+        if f.name == "user_net.yaml":  # for any net (--net): checked on the 33-bus example
+            from mvmpc.studies.sweep_net import prepare_sweep_net
+
+            sn, spec = prepare_sweep_net(load_sweep_spec(f, user_net=True),
+                                         net=str(root / "examples" / "case33bw" / "net.json"))
+            assert expand(spec, net_key=sn.key, ratings=sn.names.ratings)
+        else:
+            assert expand(load_sweep_spec(f))

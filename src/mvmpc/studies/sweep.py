@@ -89,6 +89,7 @@ __all__ = [
     "SharedInputs",
     "SweepResult",
     "run_scenario",
+    "simulate_scenario",
     "sweep",
     "warm_worker",
 ]
@@ -189,6 +190,64 @@ def warm_worker(hours: Sequence[str], plant_kind: str, net: Any = None) -> float
     return time.perf_counter() - w0
 
 
+def simulate_scenario(sc: SweepScenario, shared: SharedInputs) -> tuple[Any, dict[str, Any]]:
+    """Run one scenario in closed loop: its result (time series included) and its KPIs.
+
+    Parameters
+    ----------
+    sc : SweepScenario
+        The scenario.
+    shared : SharedInputs
+        Nets, models and references shared by the scenarios.
+
+    Returns
+    -------
+    (ClosedLoopResult, dict)
+        The run (:class:`~mvmpc.scenarios.closed_loop.ClosedLoopResult`) and its KPI row
+        (:func:`~mvmpc.studies.compare_kpis.kpi_row`).
+    """
+    from mvmpc.control.local_laws import dg_terminals
+    from mvmpc.scenarios.closed_loop import ClosedLoopSpec, run_controller
+    from mvmpc.studies.compare_kpis import CommandLog, kpi_row
+    from mvmpc.studies.strategies import (
+        REGISTRY,
+        STUDY_PLANT,
+        CompareRun,
+        StudyInputs,
+        build_context,
+        select_strategies,
+        with_other_dgs,
+    )
+
+    entries = dict(REGISTRY)
+    if shared.factories:
+        entries.update(select_strategies(shared.factories))
+    entry = entries[sc.strategy]
+    net = shared.net(sc.hour)
+    user = bool(shared.nets)
+    _, ratings = dg_terminals(net)
+    run = CompareRun(name=f"sample{sc.sample}_{sc.hour}", experiment=0, hour=sc.hour,
+                     duration_s=sc.duration_s, events=sc.events)
+    inputs = StudyInputs(model=shared.models.get("pf"), q_model=shared.models.get("q"),
+                         references=shared.references, q_references=shared.q_references)
+    ctx = build_context(entry, run=run, setup=shared.setup, net=net,
+                        local_dgs=tuple(shared.setup.manipulated_dgs), inputs=inputs,
+                        plant_kind=sc.plant, oltc=shared.oltc if user else None)
+    controller = entry.factory(ctx)
+    if user:  # a user's net: its other DGs as its configuration says (compare --net)
+        controller = with_other_dgs(controller, ctx, shared.other_dgs)
+    log = CommandLog(controller)
+    spec = ClosedLoopSpec(name=f"{sc.scenario_id}", hour=sc.hour, duration_s=sc.duration_s,
+                          events=sc.events, record_s=sc.record_s, net=net,
+                          plant_kind=sc.plant, plant=STUDY_PLANT,  # type: ignore[arg-type]
+                          buses=shared.recorded if user else None)
+    refs = ctx.references if entry.needs.references else None
+    res = run_controller(spec, log, shared.setup, references=refs)
+    kpis = kpi_row(sc.strategy, run, res, log, shared.setup, ratings,
+                   buses=list(shared.assessed) if user else None)
+    return res, kpis
+
+
 def run_scenario(sc: SweepScenario, shared: SharedInputs) -> dict[str, Any]:
     """Run one scenario in closed loop and return its KPI row (never raises for a failing run).
 
@@ -209,46 +268,7 @@ def run_scenario(sc: SweepScenario, shared: SharedInputs) -> dict[str, Any]:
     w0 = time.perf_counter()
     row: dict[str, Any]
     try:
-        from mvmpc.control.local_laws import dg_terminals
-        from mvmpc.scenarios.closed_loop import ClosedLoopSpec, run_controller
-        from mvmpc.studies.compare_kpis import CommandLog, kpi_row
-        from mvmpc.studies.strategies import (
-            REGISTRY,
-            STUDY_PLANT,
-            CompareRun,
-            StudyInputs,
-            build_context,
-            select_strategies,
-        )
-
-        entries = dict(REGISTRY)
-        if shared.factories:
-            entries.update(select_strategies(shared.factories))
-        entry = entries[sc.strategy]
-        net = shared.net(sc.hour)
-        user = bool(shared.nets)
-        _, ratings = dg_terminals(net)
-        run = CompareRun(name=f"sample{sc.sample}_{sc.hour}", experiment=0, hour=sc.hour,
-                         duration_s=sc.duration_s, events=sc.events)
-        inputs = StudyInputs(model=shared.models.get("pf"), q_model=shared.models.get("q"),
-                             references=shared.references, q_references=shared.q_references)
-        ctx = build_context(entry, run=run, setup=shared.setup, net=net,
-                            local_dgs=tuple(shared.setup.manipulated_dgs), inputs=inputs,
-                            plant_kind=sc.plant, oltc=shared.oltc if user else None)
-        controller = entry.factory(ctx)
-        if user:
-            from mvmpc.studies.strategies import with_other_dgs
-
-            controller = with_other_dgs(controller, ctx, shared.other_dgs)
-        log = CommandLog(controller)
-        spec = ClosedLoopSpec(name=f"{sc.scenario_id}", hour=sc.hour, duration_s=sc.duration_s,
-                              events=sc.events, record_s=sc.record_s, net=net,
-                              plant_kind=sc.plant, plant=STUDY_PLANT,  # type: ignore[arg-type]
-                              buses=shared.recorded if user else None)
-        refs = ctx.references if entry.needs.references else None
-        res = run_controller(spec, log, shared.setup, references=refs)
-        kpis = kpi_row(sc.strategy, run, res, log, shared.setup, ratings,
-                       buses=list(shared.assessed) if user else None)
+        res, kpis = simulate_scenario(sc, shared)
         row = {k: kpis.get(k, math.nan) for k in KPI_COLUMNS}
         row["sim_end_s"] = float(res.frame["t_s"].iloc[-1]) if len(res.frame) else 0.0
         row["status"] = res.status
@@ -592,7 +612,6 @@ def sweep(
     if net is not None or spec.net is not None:
         from mvmpc.studies.sweep_net import prepare_sweep_net
 
-        say("net")
         user_net, run_spec = prepare_sweep_net(spec, net=net, config=config, base_dir=base_dir,
                                                label=label)
     if scheduler is not None:  # fail before the set-up if the scheduler is not there
@@ -604,7 +623,8 @@ def sweep(
 
     models, model_info = _models(run_spec, folder, setup, force, say, user_net)
     scenarios = expand(run_spec, {k: v["sha256"] for k, v in model_info.items()},
-                       net_key=None if user_net is None else user_net.key)
+                       net_key=None if user_net is None else user_net.key,
+                       ratings=None if user_net is None else user_net.names.ratings)
     param_cols = list(scenarios[0].params) if scenarios else []
     columns = _columns(spec, param_cols)
     ids = {sc.scenario_id for sc in scenarios}

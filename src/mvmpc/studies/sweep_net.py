@@ -242,7 +242,10 @@ def prepare_sweep_net(spec: SweepSpec, *, net: str | None = None, config: str | 
                               operating_points=ops)
     check_on_net(spec, names, label=label)
     unavailable = {**study.unavailable, **UNAVAILABLE}
-    held = {**unavailable, **study.not_by_default}
+    held = {**unavailable, **{
+        k: v.split(", not run by default")[0] + ", not run by default on a user's net: name it "
+        "in the sweep's strategies to run it (identified once, at base)"
+        for k, v in study.not_by_default.items()}}
     for k, s in enumerate(spec.strategies):
         why = unmet_needs(REGISTRY[s], unavailable) if s in REGISTRY else None
         if why:

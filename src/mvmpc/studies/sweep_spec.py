@@ -237,12 +237,13 @@ class _DisturbanceBase(StrictModel):
 
 
 class DGStep(_DisturbanceBase):
-    """A step of one DG's active-power reference to ``final_mw`` (MW); the DG is drawn from
-    ``dg``."""
+    """A step of one DG's active-power reference to ``final_mw`` (MW), or to ``final_pu`` times
+    the drawn DG's rating (exactly one of the two); the DG is drawn from ``dg``."""
 
     kind: Literal["dg_step"]
     dg: Names
-    final_mw: Distribution
+    final_mw: Distribution | None = None
+    final_pu: Distribution | None = None
 
 
 class LoadScaleDist(_DisturbanceBase):
@@ -294,6 +295,10 @@ class SweepSpec(StrictModel):
         for k in ("net", "config"):
             if out.get(k) is None:
                 out.pop(k, None)
+        for d in out.get("disturbances", []):
+            for k in ("final_mw", "final_pu"):
+                if d.get("kind") == "dg_step" and d.get(k) is None:
+                    d.pop(k, None)
         return out
 
     def column_prefixes(self) -> list[str]:
@@ -307,7 +312,7 @@ class SweepSpec(StrictModel):
 
 
 # ------------------------------------------------------------------------------ error messages
-_DIST_FIELDS = {"t_s", "final_mw", "factor"}
+_DIST_FIELDS = {"t_s", "final_mw", "final_pu", "factor"}
 _TAGS = {"constant", "uniform", "normal", "choice", *DISTURBANCE_KINDS}
 
 
@@ -581,8 +586,15 @@ def _content_problems(spec: SweepSpec, names: SweepNames | None) -> list[tuple[s
             listed = _check_names(d.dg, f"{where}.dg", names, "dg", probs)
             rated = [names.ratings[n] for n in listed if n in names.ratings] if names else []
             top = min(rated) if rated else math.inf
-            _check_dist(d.final_mw, f"{where}.final_mw", 0.0, top,
-                        " MW (0 to the smallest rating of the DGs listed)", probs)
+            if (d.final_mw is None) == (d.final_pu is None):
+                probs.append((f"{where}.final_mw", "give exactly one of final_mw (MW) and "
+                                                   "final_pu (of the drawn DG's rating)"))
+            elif d.final_mw is not None:
+                _check_dist(d.final_mw, f"{where}.final_mw", 0.0, top,
+                            " MW (0 to the smallest rating of the DGs listed)", probs)
+            else:
+                _check_dist(d.final_pu, f"{where}.final_pu", 0.0, 1.0,
+                            " (of the DG's rating)", probs)
         else:
             _check_names(d.load, f"{where}.load", names, "load", probs)
             if isinstance(d, LoadScaleDist):
@@ -792,8 +804,19 @@ def _base_events(spec: SweepSpec) -> list[Event]:
     return [e for e in evs if e.t_s <= spec.duration_s]
 
 
-def sample_events(spec: SweepSpec, sample: int) -> tuple[list[Event], dict[str, Any]]:
-    """The random events of ``sample`` and its sampled parameters (see the module docstring)."""
+def sample_events(spec: SweepSpec, sample: int, ratings: Mapping[str, float] | None = None,
+                  ) -> tuple[list[Event], dict[str, Any]]:
+    """The random events of ``sample`` and its sampled parameters (see the module docstring).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep (``auto`` resolved).
+    sample : int
+        The sample index (0-based).
+    ratings : mapping of str to float, optional
+        DG ratings (MVA) for ``final_pu``; default the benchmark's.
+    """
     events: list[Event] = []
     params: dict[str, Any] = {}
     for j, (d, pre) in enumerate(zip(spec.disturbances, spec.column_prefixes(), strict=True)):
@@ -804,7 +827,12 @@ def sample_events(spec: SweepSpec, sample: int) -> tuple[list[Event], dict[str, 
             names = [d.load] if isinstance(d.load, str) else d.load
         who = str(names[int(rng.integers(len(names)))])
         if isinstance(d, DGStep):
-            value = _draw(d.final_mw, rng)
+            if d.final_pu is not None:
+                pu = _draw(d.final_pu, rng)
+                value = pu * float((ratings or benchmark_names().ratings)[who])
+                params[f"{pre}_final_pu"] = pu
+            else:
+                value = _draw(d.final_mw, rng)
             t = _draw(d.t_s, rng)
             params.update({f"{pre}_active": active, f"{pre}_dg": who,
                            f"{pre}_final_mw": value, f"{pre}_t_s": t})
@@ -825,7 +853,8 @@ def sample_events(spec: SweepSpec, sample: int) -> tuple[list[Event], dict[str, 
 
 
 def expand(spec: SweepSpec, model_sha256: Mapping[str, str] | None = None, *,
-           net_key: str | None = None) -> list[SweepScenario]:
+           net_key: str | None = None,
+           ratings: Mapping[str, float] | None = None) -> list[SweepScenario]:
     """Every scenario of ``spec``: samples outermost, then operating points, then strategies (the
     order of the file).
 
@@ -838,6 +867,8 @@ def expand(spec: SweepSpec, model_sha256: Mapping[str, str] | None = None, *,
         MPC strategies.
     net_key : str, optional
         A user's net (:func:`scenario_id`); its spec must be resolved on it already.
+    ratings : mapping of str to float, optional
+        A user's net: its DG ratings (MVA), for ``final_pu``.
     """
     if net_key is None:
         spec = resolve_spec(spec, benchmark_names(), SWEEP_STRATEGIES)
@@ -845,7 +876,7 @@ def expand(spec: SweepSpec, model_sha256: Mapping[str, str] | None = None, *,
     base = _base_events(spec)
     out: list[SweepScenario] = []
     for i in range(spec.n_samples):
-        rand, params = sample_events(spec, i)
+        rand, params = sample_events(spec, i, ratings)
         events = tuple(sorted(base + rand, key=lambda e: e.t_s))
         for hour in spec.operating_points:
             for strategy in spec.strategies:
