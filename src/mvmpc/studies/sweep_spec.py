@@ -17,6 +17,11 @@ per sample::
     disturbances:
       - {kind: dg_step, dg: [DG5, DG8], final_mw: {uniform: [1, 3.5]}, t_s: {uniform: [50, 250]}}
 
+The sweep runs on the paper's benchmark, or on a user's net (``net:`` in the file, or ``--net``;
+:mod:`mvmpc.studies.sweep_net`): its operating points are then ``base`` and the net's SimBench
+study cases, its names those of the net; ``dg: auto``, ``load: auto`` and ``strategies: [auto]``
+stand for the net's manipulated DGs, its :data:`AUTO_LOADS` largest loads and its default set.
+
 :func:`load_sweep_spec` reads and validates a file (a :class:`SweepSpecError` names the file and
 the dotted field); :func:`expand` turns a :class:`SweepSpec` into :class:`SweepScenario` objects,
 one per (sample, operating point, strategy).
