@@ -86,6 +86,7 @@ def test_cli_sweep_on_a_json_net(tmp_path, capsys):
     assert net["operating_points"] == ["base"] and "study_case_factors" in net["op_rule"]
     assert net["names"]["dg_auto"] == ["DG14", "DG18", "DG24", "DG30"]
     assert "relay" in net["strategies"]["left_out"]  # no OLTC
+    assert "plant identification" in net["strategies"]["left_out"]["mpc_exact"]
     assert doc["spec"].get("net") is None  # the file has none; --net is recorded in network
     # a re-run skips everything: same ids
     code = main(["sweep", str(_write(tmp_path, _data())), "--net", NET33, "--out", str(out),
@@ -220,3 +221,16 @@ def test_net_field_in_the_file_is_relative_to_it(tmp_path):
     spec = sweep_spec_from_mapping({**_data(), "net": "n.json"})
     sn, _ = prepare_sweep_net(spec, base_dir=tmp_path)
     assert sn.text == str(tmp_path / "n.json")
+
+
+def test_a_named_identified_mpc_is_identified_once_at_base(tmp_path):
+    from mvmpc.studies.sweep import sweep
+
+    spec = sweep_spec_from_mapping(_data(n_samples=1, strategies=["mpc_exact"]), user_net=True)
+    res = sweep(spec, tmp_path / "o", net=NET33, serial=True, report=False)
+    assert res.status == "complete" and res.counts["ok"] == 1
+    doc = json.loads((tmp_path / "o" / SWEEP_JSON).read_text(encoding="utf-8"))
+    key = doc["network"]["key"]
+    info = doc["provenance"]["model_files"]["pf"]
+    assert info["operating_point"] == "base" and info["file"] == f"model_pf_base_{key}.npz"
+    assert (tmp_path / "o" / info["file"]).is_file()

@@ -199,3 +199,21 @@ def test_examples_are_valid():
             assert expand(spec, net_key=sn.key, ratings=sn.names.ratings)
         else:
             assert expand(load_sweep_spec(f))
+
+
+def test_auto_on_the_benchmark():
+    from mvmpc.studies.sweep_spec import SWEEP_STRATEGIES, benchmark_names
+
+    spec = sweep_spec_from_mapping(spec_data(
+        strategies=["auto"], operating_points=["7am"], n_samples=3,
+        disturbances=[{"kind": "dg_step", "dg": "auto", "final_pu": {"uniform": [0.1, 0.9]},
+                       "t_s": 30},
+                      {"kind": "load_scale", "load": "auto", "factor": 1.5, "t_s": 40}]))
+    scs = expand(spec)
+    assert list(dict.fromkeys(sc.strategy for sc in scs)) == list(SWEEP_STRATEGIES)
+    assert {sc.params["d0_dg"] for sc in scs} <= {"DG4", "DG5", "DG6", "DG7", "DG8"}
+    rating = {"DG4": 4.0, "DG5": 6.875, "DG6": 6.875, "DG7": 6.875, "DG8": 6.875}  # MVA
+    for sc in scs:  # final_pu is a fraction of the drawn DG's rating
+        assert sc.params["d0_final_mw"] == pytest.approx(
+            rating[sc.params["d0_dg"]] * sc.params["d0_final_pu"], rel=1e-15)
+    assert {sc.params["d1_load"] for sc in scs} <= set(benchmark_names().loads_by_p[:5])
