@@ -187,7 +187,33 @@ def test_unreadable_file(tmp_path):
 def test_examples_are_valid():
     from pathlib import Path
 
-    files = sorted((Path(__file__).resolve().parents[2] / "examples" / "sweep").glob("*.yaml"))
+    root = Path(__file__).resolve().parents[2]
+    files = sorted((root / "examples" / "sweep").glob("*.yaml"))
     assert len(files) >= 3
     for f in files:
-        assert expand(load_sweep_spec(f))
+        if f.name == "user_net.yaml":  # for any net (--net): checked on the 33-bus example
+            from mvmpc.studies.sweep_net import prepare_sweep_net
+
+            sn, spec = prepare_sweep_net(load_sweep_spec(f, user_net=True),
+                                         net=str(root / "examples" / "case33bw" / "net.json"))
+            assert expand(spec, net_key=sn.key, ratings=sn.names.ratings)
+        else:
+            assert expand(load_sweep_spec(f))
+
+
+def test_auto_on_the_benchmark():
+    from mvmpc.studies.sweep_spec import SWEEP_STRATEGIES, benchmark_names
+
+    spec = sweep_spec_from_mapping(spec_data(
+        strategies=["auto"], operating_points=["7am"], n_samples=3,
+        disturbances=[{"kind": "dg_step", "dg": "auto", "final_pu": {"uniform": [0.1, 0.9]},
+                       "t_s": 30},
+                      {"kind": "load_scale", "load": "auto", "factor": 1.5, "t_s": 40}]))
+    scs = expand(spec)
+    assert list(dict.fromkeys(sc.strategy for sc in scs)) == list(SWEEP_STRATEGIES)
+    assert {sc.params["d0_dg"] for sc in scs} <= {"DG4", "DG5", "DG6", "DG7", "DG8"}
+    rating = {"DG4": 4.0, "DG5": 6.875, "DG6": 6.875, "DG7": 6.875, "DG8": 6.875}  # MVA
+    for sc in scs:  # final_pu is a fraction of the drawn DG's rating
+        assert sc.params["d0_final_mw"] == pytest.approx(
+            rating[sc.params["d0_dg"]] * sc.params["d0_final_pu"], rel=1e-15)
+    assert {sc.params["d1_load"] for sc in scs} <= set(benchmark_names().loads_by_p[:5])
