@@ -107,9 +107,10 @@ def test_config_strategies_are_checked_and_all_is_every_default(make_nets):
 
 def test_benchmark_default_set_is_unchanged():
     from mvmpc.network import control_setup
-    from mvmpc.studies.compare import _choose_strategies, _Study, compare_runs
+    from mvmpc.studies.compare import _choose_strategies, compare_runs
+    from mvmpc.studies.compare_study import CompareStudy
 
-    study = _Study(setup=control_setup(), runs=compare_runs(quick=True), hours=("7am",),
+    study = CompareStudy(setup=control_setup(), runs=compare_runs(quick=True), hours=("7am",),
                    op_model="7am")
     for given in (None, ["auto"], ["all"]):
         entries, left_out, _ = _choose_strategies(given, study, None)

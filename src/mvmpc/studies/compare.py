@@ -128,9 +128,9 @@ from typing import Any
 import pandas as pd
 
 from mvmpc.control.local_laws import dg_terminals
-from mvmpc.control.opf import OPFConfig, OPFResult, mv_bus_mask, opf_references
+from mvmpc.control.opf import OPFConfig, OPFResult, opf_references
 from mvmpc.network import HOURS, benchmark_net, control_setup
-from mvmpc.network.benchmark import OLTC_NAME, oltc_names
+from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.scenarios.closed_loop import ClosedLoopSpec, run_controller
 from mvmpc.scenarios.experiments import (
@@ -151,6 +151,7 @@ from mvmpc.studies.compare_kpis import (
     kpi_row,
     reversals,
 )
+from mvmpc.studies.compare_study import CompareStudy, user_study
 from mvmpc.studies.compare_writers import (
     CSV_COLUMNS,
     TRACE_COLUMNS,
@@ -249,116 +250,6 @@ def compare_runs(hours: Sequence[str] = HOURS, *, quick: bool = False) -> list[C
     return out
 
 
-# --------------------------------------------------------------------------------------------
-# the study: net, runs, what is available
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass
-class _Study:
-    """Where the comparison runs: the benchmark or a user's net, and what that offers."""
-
-    setup: ControlSetup
-    runs: list[CompareRun]
-    hours: tuple[str, ...]
-    op_model: str
-    net: Any = None
-    runs_desc: str | None = None
-    assessed: list[str] = field(default_factory=lambda: list(MV_BUSES))
-    recorded: tuple[str, ...] | None = None
-    worst_buses: tuple[str, ...] | None = None
-    oltc: OLTCInfo = field(default_factory=OLTCInfo)
-    unavailable: dict[str, str] = field(default_factory=dict)
-    #: every OLTC of a net with several substations (empty: ``oltc`` is the only one)
-    oltcs: tuple[OLTCInfo, ...] = ()
-    #: need name -> why the strategies with that need are not run unless named (a user's net:
-    #: the models identified on the plant, :func:`_identification_costs`)
-    not_by_default: dict[str, str] = field(default_factory=dict)
-
-    def oltc_arg(self) -> OLTCInfo | tuple[OLTCInfo, ...]:
-        """What :func:`build_context` takes: the one OLTC, or every OLTC."""
-        return self.oltcs or self.oltc
-
-    def busbars(self) -> list[str]:
-        """The OLTCs' busbars."""
-        if not self.oltc.has_oltc:
-            return []
-        return [o.busbar for o in self.oltcs] or [self.oltc.busbar]
-
-    @property
-    def foreign(self) -> bool:
-        """A user's net, not the benchmark."""
-        return self.net is not None
-
-    def net_at(self, hour: str) -> Any:
-        """The net at an operating point."""
-        return self.net if self.foreign else benchmark_net(hour)
-
-
-def _user_study(net: Any, setup: ControlSetup | None, runs: Sequence[CompareRun] | None,
-                quick: bool) -> _Study:
-    from mvmpc.studies.compare_config import OPERATING_POINT, auto_runs, quick_runs
-
-    if setup is None:
-        raise ValueError("compare(net=...) needs setup=, the net's ControlSetup")
-    if runs is None:
-        runs_full, runs_desc = auto_runs(net, setup)
-    else:
-        runs_full, runs_desc = list(runs), "given"
-    if not runs_full:
-        raise ValueError("compare(net=...): no run to compare")
-    study = _Study(setup=setup, runs=quick_runs(runs_full) if quick else list(runs_full),
-                   hours=(OPERATING_POINT,), op_model=OPERATING_POINT, net=net,
-                   runs_desc=runs_desc, worst_buses=tuple(setup.controlled_nodes))
-    study.oltcs = _oltc_infos(net)
-    if len(study.oltcs) == 1:
-        study.oltc, study.oltcs = study.oltcs[0], ()
-    elif study.oltcs:
-        study.oltc = study.oltcs[0]
-    else:
-        study.oltc = OLTCInfo(has_oltc=False)
-        study.unavailable["oltc"] = "the net has no OLTC: nothing for a busbar relay to move"
-    study.unavailable["all_hours"] = ("gain scheduling needs models at the benchmark's four "
-                                      "hours; a user's net has one operating point")
-    study.not_by_default = _identification_costs(net, setup)
-    slack = {int(b) for b in net.ext_grid.bus}
-    mv = mv_bus_mask(net)
-    study.assessed = [str(net.bus.at[i, "name"]) for k, i in enumerate(net.bus.index)
-                      if mv[k] and int(i) not in slack]
-    want = set(study.assessed) | set(setup.controlled_nodes) | set(dg_terminals(net)[0].values())
-    want |= set(study.busbars())
-    study.recorded = tuple(str(n) for n in net.bus.name if str(n) in want)
-    return study
-
-
-def _identification_costs(net: Any, setup: ControlSetup) -> dict[str, str]:
-    """Why the strategies on an identified model are not run by default on a user's net:
-    need name (``pf_model``, ``q_model``) -> the plant identification it takes, counted from
-    the set-up (:func:`~mvmpc.identification.experiments.step_experiments`: the free response,
-    one step per manipulated DG, one per measured DG's P and Q)."""
-    from mvmpc.identification.experiments import IdentificationConfig
-
-    rating = dict(zip(net.sgen.name.astype(str), net.sgen.sn_mva.astype(float), strict=True))
-    out = {}
-    for need, kind, what in (("pf_model", "pf", "pf-input"), ("q_model", "q", "Q-input")):
-        try:
-            cfg = IdentificationConfig.from_control_setup(setup, rating, input_kind=kind)
-        except (ValueError, TypeError) as exc:  # the identification itself would say so
-            cost = f"{what} model, step experiments on the plant; its settings: {exc}"
-        else:
-            cost = (f"{what} model: {1 + len(cfg.input_names) + len(cfg.disturbance_names)} "
-                    f"step experiments of {(cfg.step_record_length - 1) * cfg.sampling_time_s:g}"
-                    f" s simulated on the plant, {len(cfg.input_names)} input"
-                    f"{'s' if len(cfg.input_names) != 1 else ''} and "
-                    f"{len(cfg.disturbance_dgs)} measured DGs' P and Q")
-        out[need] = (
-            f"needs a plant identification ({cost}), not run by default on a user's net: name "
-            "it to run it (--strategies auto,NAME or strategies: in the configuration"
-            + (", or --model with a model from mvmpc identify" if need == "pf_model" else "")
-            + ")")
-    return out
-
-
 STRATEGY_GROUPS: Mapping[str, str] = {
     "auto": "the default set of the net: the registry's defaults on the benchmark; on a user's "
             "net those without a model identified on the plant (the others are named to run)",
@@ -370,7 +261,7 @@ STRATEGY_GROUPS: Mapping[str, str] = {
 
 def _choose_strategies(
     strategies: Sequence[str] | Mapping[str, StrategyFactory | StrategyEntry] | None,
-    study: _Study, model: Any,
+    study: CompareStudy, model: Any,
 ) -> tuple[dict[str, StrategyEntry], dict[str, str], str]:
     """(the entries to run, those left out of ``auto`` with the reason, how they were chosen).
 
@@ -411,33 +302,12 @@ def _registry_order(name: str) -> int:
     return order.index(name) if name in order else len(order)
 
 
-def _oltc_infos(net: Any) -> tuple[OLTCInfo, ...]:
-    """The OLTCs of a prepared user's net (:func:`~mvmpc.network.benchmark.oltc_names`): one,
-    unnamed (``tap_step``), or one per substation, named, with the buses each supplies."""
-    from mvmpc.network.user_config import supplied_buses
-
-    names = oltc_names(net)
-    idx = {str(net.trafo.at[i, "name"]): int(i) for i in net.trafo.index}
-    parts = supplied_buses(net, [idx[n] for n in names]) if len(names) > 1 else {}
-    out = []
-    for n in names:
-        i = idx[n]
-        rng = (int(net.trafo.at[i, "tap_min"]), int(net.trafo.at[i, "tap_max"]))
-        bus = str(net.bus.at[int(net.trafo.at[i, "lv_bus"]), "name"])
-        if len(names) == 1:
-            out.append(OLTCInfo(True, rng, bus))
-        else:
-            out.append(OLTCInfo(True, rng, bus, name=n, transformer=n, nodes=tuple(
-                str(net.bus.at[b, "name"]) for b in sorted(parts[i]))))
-    return tuple(out)
-
-
 # --------------------------------------------------------------------------------------------
 # what the strategies need, prepared once
 # --------------------------------------------------------------------------------------------
 
 
-def _prepare(entries: Mapping[str, StrategyEntry], study: _Study, model: Any,
+def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: Any,
              note: Callable[[str], None]) -> tuple[StudyInputs, dict[str, Any], str]:
     """(the study inputs, the identification seeds, the model's label)."""
     need = Needs.union(e.needs for e in entries.values())
@@ -605,7 +475,7 @@ class _Call:
 
     out: Path
     note: Callable[[str], None]
-    study: _Study
+    study: CompareStudy
     entries: dict[str, StrategyEntry]
     skipped: dict[str, str]
     ldgs: tuple[str, ...]
@@ -955,9 +825,9 @@ def compare(
         raise ValueError(f"other_dgs: unknown law {other_dgs!r}; choose from "
                          f"{', '.join(OTHER_DG_LAWS)}")
     if net is not None:
-        study = _user_study(net, setup, runs, quick)
+        study = user_study(net, setup, runs, quick)
     else:
-        study = _Study(setup=control_setup(), runs=compare_runs(hours, quick=quick),
+        study = CompareStudy(setup=control_setup(), runs=compare_runs(hours, quick=quick),
                        hours=tuple(hours), op_model="7am")
     entries, left_out, chosen = _choose_strategies(strategies, study, model)
     skipped = {n: why for n, e in entries.items() if (why := unmet_needs(e, study.unavailable))}

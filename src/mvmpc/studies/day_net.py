@@ -321,7 +321,7 @@ def prepare_net_day(
         ``operating_point`` is not 1 (:class:`~mvmpc.scenarios.simbench_profiles.ProfileError`
         is a ValueError).
     """
-    from mvmpc.studies.compare import _user_study  # the set-up compare --net uses
+    from mvmpc.studies.compare_study import user_study  # the set-up compare --net uses
 
     w0 = time.perf_counter()
     note = progress or (lambda _label: None)
@@ -334,7 +334,7 @@ def prepare_net_day(
                          "a SimBench day is driven by its profiles: leave operating_point at 1 "
                          "and use @CASE for a scaling")
     setup = user.setup
-    study = _user_study(user.net, setup, None, False)
+    study = user_study(user.net, setup, None, False)
     has_oltc = bool(study.oltc.has_oltc)
     unavailable = _unavailable(study)
     if strategies is None:

@@ -223,7 +223,8 @@ def prepare_sweep_net(spec: SweepSpec, *, net: str | None = None, config: str | 
         An operating point, element name or strategy the net does not offer (field named).
     """
     from mvmpc.network.user_config import load_control_config
-    from mvmpc.studies.compare import CompareRun, _user_study  # the set-up compare --net uses
+    from mvmpc.studies.compare import CompareRun
+    from mvmpc.studies.compare_study import user_study  # the set-up compare --net uses
     from mvmpc.studies.strategies import REGISTRY, STRATEGIES, unmet_needs
     from mvmpc.studies.sweep_spec import SWEEP_STRATEGIES
 
@@ -236,7 +237,7 @@ def prepare_sweep_net(spec: SweepSpec, *, net: str | None = None, config: str | 
         raise SweepSpecError(f"{label}: net: a user's net is needed here (--net or net:)",
                              path=label, field="net")
     user = load_control_config(cfg, text)
-    study = _user_study(user.net, user.setup, [CompareRun("sweep", 0, NET_OP, 1.0, ())], False)
+    study = user_study(user.net, user.setup, [CompareRun("sweep", 0, NET_OP, 1.0, ())], False)
     ops = net_operating_points(user.net, user.info.get("source"))
     names = SweepNames.of_net(user.net, where=text, manipulated=user.setup.manipulated_dgs,
                               operating_points=ops)
