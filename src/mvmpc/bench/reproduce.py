@@ -19,7 +19,7 @@ What is timed, on the full :class:`~mvmpc.studies.reproduce.ReproductionPlan` (i
 Each pass reports the wall time of every stage, from the reproduction's own progress labels
 (``identification at 7am``, ``OPF references at <hour>``, one per run, ``figures``, ``report``,
 ``HTML report``): a stage lasts from its label to the next one (a run's stage includes writing
-its CSV and computing its KPIs). The CPU time of the reproducing process is reported beside it:
+its CSV and computing its KPIs). The CPU time of the reproducing process (with the child that draws half the figures) is reported beside it:
 on a machine shared with other jobs it varies far less than the wall time.
 
 Named baseline, measured in this process right after the warm pass: the **open-loop plant on
@@ -73,6 +73,13 @@ print(json.dumps(out))
 """
 
 
+def _cpu_s() -> float:
+    """CPU time of this process and of the child processes it has waited for (the figures
+    drawn after the runs are split with a forked child: its CPU time belongs to the stage)."""
+    t = os.times()
+    return time.process_time() + t.children_user + t.children_system
+
+
 def _plan(quick: bool) -> Any:
     from mvmpc.studies.reproduce import ReproductionPlan, short_plan
 
@@ -94,7 +101,8 @@ def time_reproduction(out_dir: str | Path, plan: Any = None, **kwargs: Any) -> d
     Returns
     -------
     dict
-        ``stages`` (list of ``[label, wall seconds, CPU seconds of this process]`` in order;
+        ``stages`` (list of ``[label, wall seconds, CPU seconds of this process and its
+        waited-for children]`` in order;
         ``start`` is the time before the first label), ``total_s`` and ``cpu_s`` (the whole
         call), ``wall_s`` (the reproduction's own
         ``summary["wall_s"]``), ``status``, ``kpis`` (per run, the numeric KPIs) and
@@ -103,7 +111,7 @@ def time_reproduction(out_dir: str | Path, plan: Any = None, **kwargs: Any) -> d
     from mvmpc.studies.reproduce import reproduce
 
     def mark(label: str) -> None:
-        marks.append((label, time.perf_counter(), time.process_time()))
+        marks.append((label, time.perf_counter(), _cpu_s()))
 
     marks: list[tuple[str, float, float]] = []
     mark("start")
@@ -393,7 +401,7 @@ def format_bench_reproduce(r: dict[str, Any]) -> str:
     lines.append(f"{'process (imports incl.)':28s}" + "".join(
         f"{c['process_s']:14.2f}" if "process_s" in c else f"{'':>14s}" for _, c in cols))
     lines.append("")
-    lines.append("by kind (s; wall, and CPU time of the reproducing process):")
+    lines.append("by kind (s; wall, and CPU time of the reproducing process and its child):")
     for name, c in cols:
         for kind, key in (("wall", "groups"), ("CPU", "cpu_groups")):
             g = c.get(key)

@@ -97,6 +97,17 @@ def _save(fig: Figure, path: str | Path, return_fig: bool, margins: _Margins,
     return (path, fig) if return_fig else path
 
 
+def _title(ax: Axes, text: str) -> None:
+    """An axes title at its default place (``pad`` points above the axes).
+
+    Given ``y=1.0`` explicitly, matplotlib skips its automatic title placement, which measures
+    every tick label of the axes (and of its shared axes) to move the title above top-side
+    decorations: a fifth of each figure's drawing time. These axes have none (x ticks at the
+    bottom, no offset text), so the title lands on the same pixels.
+    """
+    ax.set_title(text, y=1.0)
+
+
 def _colors(n: int) -> list:
     cmap = matplotlib.colormaps["tab10"]
     return [cmap(i % 10) for i in range(n)]
@@ -181,7 +192,7 @@ def plot_voltages(
         axes = fig.subplots(len(feeders), 1, sharex=True, squeeze=False)[:, 0]
         for ax, f in zip(axes, feeders, strict=True):
             _voltage_panel(ax, df, groups[f], setup.v_min_pu, setup.v_max_pu, band)
-            ax.set_title(f"feeder {f}" if f > 0 else "busbar")
+            _title(ax, f"feeder {f}" if f > 0 else "busbar")
         axes[-1].set_xlabel("time (s)")
         if title:
             fig.suptitle(title)
@@ -219,7 +230,7 @@ def plot_pf_refs(
         ax.set_ylabel("power-factor reference (absorbing)")
         ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
         if title:
-            ax.set_title(title)
+            _title(ax, title)
         return _save(fig, path, return_fig, _PF)
 
 
@@ -260,7 +271,7 @@ def plot_slacks(
         ax.set_ylabel("slack (p.u.)")
         ax.legend(loc="upper right", frameon=False)
         if title:
-            ax.set_title(title)
+            _title(ax, title)
         return _save(fig, path, return_fig, _SLACKS)
 
 
@@ -302,7 +313,7 @@ def plot_oltc_comparison(
         for ax, d, lbl in ((axes[0], df_without, "without OLTC control"),
                            (axes[1], df_with, "with OLTC control")):
             _voltage_panel(ax, d, nodes, setup.v_min_pu, setup.v_max_pu, band, ylim=common)
-            ax.set_title(f"feeder {feeder}, {lbl}")
+            _title(ax, f"feeder {feeder}, {lbl}")
         ax_tap = axes[2]
         for d, lbl, ls in ((df_without, "without OLTC control", "--"),
                            (df_with, "with OLTC control", "-")):

@@ -3,14 +3,22 @@
 :func:`write_figures` draws them after the runs; :class:`FigureWriter` draws each one in a
 background thread as soon as the runs it shows have finished (what :func:`mvmpc.studies.reproduce.
 reproduce` uses when its runs are on worker processes), with the same files as a result.
+
+Drawn after the runs (:func:`write_figures`, :meth:`FigureWriter.finish` without the thread),
+the figures are split between this process and one forked child (:func:`_draw_split`): on two
+cores that halves the stage's wall time (matplotlib holds the GIL, so a thread would not), and
+the files are the same bytes whichever process draws them (the child inherits this process's
+matplotlib state). Without ``os.fork``, with fewer than :data:`SPLIT_MIN` figures, or when the
+child fails or hangs, this process draws what the child did not.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import os
+import time
+from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 
 from mvmpc.network.control_setup import ControlSetup
@@ -22,6 +30,15 @@ FIGURES_EXP1 = {"7am": (3, 4), "1pm": (5, 6), "7pm": (7, 8), "1am": (9, 10)}
 FIGURES_EXP2 = {1: 11, 2: 12}
 
 _Results = Mapping[str, ClosedLoopResult]
+
+SPLIT_MIN = 4
+"""Fewest figures drawn after the runs for which a child process draws half of them."""
+
+#: Relative drawing time of a figure kind (measured: 0.17, 0.08, 0.25 s), to balance the split.
+_COST = {"voltages": 2.0, "pf": 1.0, "oltc": 3.0}
+
+SPLIT_TIMEOUT_S = 120.0
+"""How long the parent waits for the child's figures before it kills it and draws them."""
 
 
 @dataclass(frozen=True)
@@ -88,7 +105,75 @@ def write_figures(out: Path, results: _Results, setup: ControlSetup) -> list[Pat
     list of Path
         The files written, in file order.
     """
-    return [f.draw(results, setup) for f in _figures(out) if f.ready(results)]
+    figs = [f for f in _figures(out) if f.ready(results)]
+    return _draw_split([(f, results) for f in figs], setup)
+
+
+def _wait_child(pid: int, timeout_s: float) -> bool:
+    """Wait for the child; True if it exited with status 0 (else it is killed and reaped)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            return os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0
+        if time.monotonic() > deadline:
+            os.kill(pid, 9)
+            os.waitpid(pid, 0)
+            return False
+        time.sleep(0.005)
+
+
+def _draw_each(jobs: Sequence[tuple[_Figure, _Results]], setup: ControlSetup,
+               ) -> Exception | None:
+    """Draw every job, also after a failed one; the first error (or None)."""
+    error: Exception | None = None
+    for f, results in jobs:
+        try:
+            f.draw(results, setup)
+        except Exception as exc:  # keep drawing the others
+            error = error or exc
+    return error
+
+
+def _halves(jobs: Sequence[tuple[_Figure, _Results]],
+            ) -> tuple[list[tuple[_Figure, _Results]], list[tuple[_Figure, _Results]]]:
+    """Two shares of about equal drawing time (costliest first, each to the lighter share)."""
+    shares: tuple[list[int], list[int]] = ([], [])
+    load = [0.0, 0.0]
+    for i in sorted(range(len(jobs)), key=lambda i: -_COST.get(jobs[i][0].kind, 1.0)):
+        k = 0 if load[0] <= load[1] else 1
+        shares[k].append(i)
+        load[k] += _COST.get(jobs[i][0].kind, 1.0)
+    return [jobs[i] for i in sorted(shares[0])], [jobs[i] for i in sorted(shares[1])]
+
+
+def _draw_split(jobs: Sequence[tuple[_Figure, _Results]], setup: ControlSetup) -> list[Path]:
+    """Draw every job, about half of them in a forked child process; the paths in job order.
+
+    The child draws its share and exits; the parent draws the rest, waits for the child and
+    draws whatever the child did not finish (an error in the child is raised from the parent's
+    own draw of that figure). Every figure is attempted; the first error is raised at the end.
+    """
+    if len(jobs) < SPLIT_MIN or not hasattr(os, "fork"):
+        error = _draw_each(jobs, setup)
+    else:
+        mine, theirs = _halves(jobs)
+        pid = os.fork()
+        if pid == 0:  # the child: its share, then out without running any exit handler
+            code = 1
+            try:
+                code = 0 if _draw_each(theirs, setup) is None else 1
+            finally:
+                os._exit(code)
+        try:
+            error = _draw_each(mine, setup)
+        finally:
+            child_ok = _wait_child(pid, SPLIT_TIMEOUT_S)
+        if not child_ok:
+            error = _draw_each(theirs, setup) or error
+    if error is not None:
+        raise error
+    return [f.path for f, _ in jobs]
 
 
 class FigureWriter:
@@ -151,13 +236,14 @@ class FigureWriter:
             The first figure's error, once every other figure is drawn.
         """
         try:
+            if self._pool is None:  # after the runs: split with a child process
+                ready, self._ready = self._ready, []
+                return _draw_split(ready, self._setup)
             paths: list[Path] = []
             error: Exception | None = None
-            draws = ([fut.result for fut in self._futures] if self._pool is not None else
-                     [partial(f.draw, results, self._setup) for f, results in self._ready])
-            for draw in draws:
+            for fut in self._futures:
                 try:
-                    paths.append(draw())
+                    paths.append(fut.result())
                 except Exception as exc:  # keep drawing the others
                     error = error or exc
             if error is not None:
