@@ -139,3 +139,21 @@ def test_no_pyplot_state_is_left_behind(tmp_path):
     plot_pf_refs(run_frame(), tmp_path / "pf.png")
     assert out == tmp_path / "v.png"
     assert plt.get_fignums() == before
+
+
+def test_png_files_have_the_pixels_savefig_writes(tmp_path):
+    """The PNG writer (RGB when opaque, its own zlib level) shows what matplotlib's savefig
+    shows, pixel for pixel."""
+    from PIL import Image
+
+    from mvmpc.report.figures import DPI
+
+    for draw in (lambda p: plot_voltages(run_frame(), p, "v", return_fig=True),
+                 lambda p: plot_pf_refs(run_frame(), p, "pf", return_fig=True),
+                 lambda p: plot_oltc_comparison(run_frame(), run_frame(tap_moves=True), p, 1,
+                                                "oltc", return_fig=True)):
+        path, fig = draw(tmp_path / "ours.png")
+        fig.savefig(tmp_path / "savefig.png", dpi=DPI)
+        with Image.open(path) as a, Image.open(tmp_path / "savefig.png") as b:
+            assert a.mode == "RGB"
+            assert np.array_equal(np.asarray(a.convert("RGBA")), np.asarray(b.convert("RGBA")))

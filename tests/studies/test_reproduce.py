@@ -102,3 +102,35 @@ def test_a_failing_figure_does_not_stop_the_others(tmp_path, synthetic_frame, ba
     with pytest.raises(Exception):  # noqa: B017 - whatever the plotting code raises
         writer.finish()
     assert (tmp_path / "fig05_exp1_1pm_voltages.png").stat().st_size > 500
+
+
+def test_figures_split_with_a_child_process_are_the_serial_bytes(tmp_path, finished_runs):
+    """write_figures draws about half of the figures in a forked child: the files are the bytes
+    one process writes drawing them all."""
+    from mvmpc.network import control_setup
+    from mvmpc.studies import reproduce_figures as rf
+
+    results, split = finished_runs
+    jobs = [(f, results) for f in rf._figures(tmp_path) if f.ready(results)]
+    assert len(jobs) >= rf.SPLIT_MIN and all(len(h) for h in rf._halves(jobs))
+    assert rf._draw_each(jobs, control_setup()) is None
+    assert sorted(p.name for p in split) == sorted(f.path.name for f, _ in jobs)
+    for p in split:
+        assert (tmp_path / p.name).read_bytes() == p.read_bytes(), p.name
+
+
+def test_a_failing_figure_in_a_split_draw_is_raised_and_the_others_written(tmp_path,
+                                                                          synthetic_frame):
+    import types
+
+    from mvmpc.network import control_setup
+    from mvmpc.studies.reproduce_figures import write_figures
+
+    good = types.SimpleNamespace(frame=synthetic_frame(t_end=60.0))
+    broken = types.SimpleNamespace(frame=synthetic_frame(t_end=60.0).drop(columns=["t_s"]))
+    results = {"exp1_7am_paper": broken, "exp1_1pm_paper": good, "exp1_7pm_paper": good,
+               "exp1_1am_paper": good}  # 8 figures, the two of 7am fail
+    with pytest.raises(Exception):  # noqa: B017 - whatever the plotting code raises
+        write_figures(tmp_path, results, control_setup())
+    written = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert len(written) == 6 and not any("7am" in n for n in written)

@@ -19,8 +19,9 @@ What is timed, on the full :class:`~mvmpc.studies.reproduce.ReproductionPlan` (i
 Each pass reports the wall time of every stage, from the reproduction's own progress labels
 (``identification at 7am``, ``OPF references at <hour>``, one per run, ``figures``, ``report``,
 ``HTML report``): a stage lasts from its label to the next one (a run's stage includes writing
-its CSV and computing its KPIs). The CPU time of the reproducing process (with the child that draws half the figures) is reported beside it:
-on a machine shared with other jobs it varies far less than the wall time.
+its CSV and computing its KPIs). The CPU time of the reproducing process (with the child process
+that draws about half of the figures) is reported beside it: on a machine shared with other jobs
+it varies far less than the wall time.
 
 Named baseline, measured in this process right after the warm pass: the **open-loop plant on
 the same events** — for each hour and event list of the plan, the RMS

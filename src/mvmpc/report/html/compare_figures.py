@@ -69,7 +69,7 @@ def _kpi_bars_figure(cmp: _Comparison) -> dict[str, Any] | None:
     buttons = [{"label": kind, "method": "relayout",
                 "args": [{f"{ax}.type": kind for ax in axes}]} for kind in ("linear", "log")]
     layout = fig.layout
-    for note in layout["annotations"]:
+    for note in layout.get("annotations", []):
         note["font"]["size"] = 13
     layout.update(
         template=_template_layout(), height=total, barmode="group", bargap=0.18,
@@ -79,7 +79,7 @@ def _kpi_bars_figure(cmp: _Comparison) -> dict[str, Any] | None:
                       "x": 0.0, "xanchor": "left", "y": 1.0 + 70 / total, "yanchor": "bottom",
                       "showactive": True, "active": 0}],
     )
-    layout["annotations"].append({
+    layout.setdefault("annotations", []).append({
         "text": "y axes:", "x": -0.055, "y": 1.0 + 78 / total, "xref": "paper",
         "yref": "paper", "showarrow": False, "xanchor": "left", "yanchor": "bottom"})
     return fig.to_dict()
@@ -168,7 +168,7 @@ def _traces_figure(cmp: _Comparison, run: str, frame: pd.DataFrame) -> dict[str,
         if t_all:
             axis["range"] = [min(t_all), max(t_all)]
     layout["xaxis" if len(rows) == 1 else f"xaxis{len(rows)}"]["title"] = {"text": "t (s)"}
-    for note in layout["annotations"]:
+    for note in layout.get("annotations", []):
         note["font"]["size"] = 12
         note.update(xanchor="left", x=0.0)
     layout.update(template=_template_layout(), height=total, hovermode="x unified",

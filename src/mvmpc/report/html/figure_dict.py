@@ -84,11 +84,13 @@ def subplots_layout(
         for r in range(1, rows):
             axis = layout["xaxis" if r == 1 else f"xaxis{r}"]
             axis.update(matches=f"x{rows}", showticklabels=False)
-    layout["annotations"] = [
+    notes = [
         {"font": {"size": 16}, "showarrow": False, "text": text, "x": sum(x_dom) / 2.0,
          "xanchor": "center", "xref": "paper", "y": y_dom[1], "yanchor": "bottom",
          "yref": "paper"}
         for text, (x_dom, y_dom) in zip(subplot_titles, titles, strict=False) if text]
+    if notes:
+        layout["annotations"] = notes
     return layout
 
 
