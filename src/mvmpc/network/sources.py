@@ -26,6 +26,8 @@ power flow converges at its operating point. Every problem raises
 
 from __future__ import annotations
 
+import copy
+import functools
 import hashlib
 import math
 import os
@@ -161,11 +163,21 @@ def _simbench_net(spec: NetSpec) -> Any:
             f"{spec.text}: {why}; the MV grids are 1-MV-{{rural,semiurb,urban,comm}}--{{0,1,2}}-"
             f"{{sw,no_sw}}, e.g. simbench:1-MV-rural--0-sw (list them: python -c \"import "
             f"mvmpc.network.sources as s; print(s.simbench_mv_codes())\")", path=spec.text)
+    return copy.deepcopy(_shipped_simbench_net(spec.name))
+
+
+@functools.lru_cache(maxsize=4)
+def _shipped_simbench_net(code: str) -> Any:
+    """The simbench package's net ``code`` as shipped, read once per process (parsing its CSV
+    data set takes 5-10 s; a deep copy of the result 15 ms): callers get copies, so the cached
+    net is never changed, like the benchmark net's cache."""
     import warnings
+
+    import simbench
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return simbench.get_simbench_net(spec.name)
+        return simbench.get_simbench_net(code)
 
 
 def _pandapower_net(spec: NetSpec) -> Any:
