@@ -608,6 +608,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The forms of a ``--net`` argument (:func:`mvmpc.network.sources.load_source`), for the help.
+_NET_FORMS = "FILE.json, simbench:CODE or pandapower:NAME, with @CASE / :subK"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``mvmpc`` command."""
     p = _Parser(
@@ -647,8 +651,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="7am only, 200 s (a smoke run); with --net: every run compressed "
                            "to 200 s")
     cmp_.add_argument("--net", default=None, metavar="NET",
-                      help="a net instead of the benchmark: FILE.json, simbench:CODE or "
-                           "pandapower:NAME, with @CASE / :subK (docs/networks.md)")
+                      help=f"a net instead of the benchmark: {_NET_FORMS} (docs/networks.md)")
     cmp_.add_argument("--config", default=None, metavar="FILE.yaml",
                       help="with --net: controlled buses, DGs, band, runs (default: automatic)")
     cmp_.add_argument("--workers", type=int, default=1,
@@ -719,9 +722,8 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("spec", help="sweep file (YAML, see docs/sweeps.md)")
     swp.add_argument("--out", required=True, help="sweep folder (re-runs skip finished runs)")
     swp.add_argument("--net", default=None, metavar="NET",
-                     help="a user's net instead of the benchmark: FILE.json, simbench:CODE or "
-                          "pandapower:NAME, with @CASE / :subK (replaces the file's net: and "
-                          "config:; docs/sweeps.md)")
+                     help=f"a user's net instead of the benchmark: {_NET_FORMS} (replaces the "
+                          "file's net: and config:; docs/sweeps.md)")
     swp.add_argument("--config", default=None, metavar="FILE.yaml",
                      help="the net's control configuration (default: the automatic choices of "
                           "compare --net; replaces the file's config:)")
@@ -741,8 +743,7 @@ def build_parser() -> argparse.ArgumentParser:
     ide.add_argument("--hour", default=None, choices=["1am", "7am", "1pm", "7pm"],
                      help="benchmark operating point (default 7am)")
     ide.add_argument("--net", default=None, metavar="NET",
-                     help="a net instead of the benchmark: FILE.json, simbench:CODE or "
-                           "pandapower:NAME, with @CASE / :subK (docs/networks.md)")
+                     help=f"a net instead of the benchmark: {_NET_FORMS} (docs/networks.md)")
     ide.add_argument("--config", default=None, metavar="FILE.yaml",
                      help="with --net: controlled buses, DGs, T, M (default: automatic)")
     ide.add_argument("--method", default="step", choices=["step", "fir"])

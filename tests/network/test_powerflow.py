@@ -17,18 +17,23 @@ def _complex_v(net, order):
     return r.vm_pu.to_numpy() * np.exp(1j * np.deg2rad(r.va_degree.to_numpy()))
 
 
-@pytest.mark.parametrize("hour", HOURS)
-@pytest.mark.parametrize("pf", [1.0, 0.8])
-def test_matches_runpp(hour, pf):
-    net = benchmark_net(hour)
-    m = net.sgen.name.isin(["DG4", "DG5", "DG6", "DG7", "DG8"])
-    net.sgen.loc[m, "q_mvar"] = q_from_pf(net.sgen.loc[m, "p_mw"], pf)
+def _assert_equals_runpp(net):
+    """The fixed-point power flow of ``net`` converges to pandapower's Newton solution."""
     ref = copy.deepcopy(net)
     pp.runpp(ref, numba=False, tolerance_mva=1e-12, max_iteration=50)
     a = network_arrays(net)
     res = solve_power_flow(a)
     assert res.converged
     assert np.max(np.abs(res.v - _complex_v(ref, a.bus_index))) < 1e-8
+
+
+@pytest.mark.parametrize("hour", HOURS)
+@pytest.mark.parametrize("pf", [1.0, 0.8])
+def test_matches_runpp(hour, pf):
+    net = benchmark_net(hour)
+    m = net.sgen.name.isin(["DG4", "DG5", "DG6", "DG7", "DG8"])
+    net.sgen.loc[m, "q_mvar"] = q_from_pf(net.sgen.loc[m, "p_mw"], pf)
+    _assert_equals_runpp(net)
 
 
 @pytest.mark.parametrize("tap", [-6, 0, 6])
@@ -92,11 +97,6 @@ def test_a_load_at_the_slack_bus_changes_nothing_below_it():
     slack_bus = int(net.ext_grid.bus.iloc[0])
     pp.create_load(net, bus=slack_bus, p_mw=3.0, q_mvar=1.0, name="at slack",
                    const_z_p_percent=100.0)
-    ref = copy.deepcopy(net)
-    pp.runpp(ref, numba=False, tolerance_mva=1e-12, max_iteration=50)
-    a = network_arrays(net)
-    res = solve_power_flow(a)
-    assert res.converged
-    assert np.max(np.abs(res.v - _complex_v(ref, a.bus_index))) < 1e-8
+    _assert_equals_runpp(net)
     with pytest.raises(ModelError, match="external-grid bus"):
         QuasiStaticPlant(net)

@@ -445,10 +445,15 @@ class VoltageMPC:
             A[nY:nY + nc, :nU] = self._psi_u[(self._R - 1) * ny:]
         if self._nr:
             A[self._rec_row0 - self._n:, :nU] = self._psi_u[:ny]
+        self._queue_constraint_matrix(A)
+        return True
+
+    def _queue_constraint_matrix(self, A: FloatArray) -> None:
+        """Each QP takes ``A`` (the full QP's constraint matrix; the lean QP its rows and
+        variables) when it is next used: most refreshes pass with only one of the two in use."""
         self._stale_A[id(self._solver)] = A
         if self._lean is not None:
             self._stale_A[id(self._lean[0])] = A[self._lean_rows][:, :self._q0]
-        return True
 
     def _build_qp(self) -> None:
         cfg = self.config
@@ -551,12 +556,9 @@ class VoltageMPC:
         if (old is not None and old.problem_shape == (n, A.shape[0]) and np.array_equal(old.H, H)
                 and np.array_equal(old.vectors[0][nU:], f[nU:])
                 and (self._lean is None) == (nr == 0)):
-            # a new model at the same structure and costs (a refresh): only A changes, and
-            # DAQP keeps its factorisation of H and its working set. Each QP takes its new A
-            # when it is next used (most refreshes pass with only one of the two in use).
-            self._stale_A[id(old)] = A
-            if self._lean is not None:
-                self._stale_A[id(self._lean[0])] = A[rows][:, :q0]
+            # the same structure and costs (a new band; a new model goes through _refresh_qp):
+            # only A changes, and DAQP keeps its factorisation of H and its working set
+            self._queue_constraint_matrix(A)
             return
         self._stale_A: dict[int, FloatArray] = {}
         self._solver = DAQPSolver(H, f, A, bl, bu, primal_tol=cfg.primal_tol,
