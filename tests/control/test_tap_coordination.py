@@ -66,3 +66,28 @@ def test_end_stop_and_bad_config():
         TapCoordinationConfig(dwell_time_s=-1.0)
     with pytest.raises(ValueError, match="tap_min"):
         TapCoordinationConfig(tap_min=3, tap_max=3, busbar=VoltageRelayConfig())
+
+
+def test_a_callable_tap_effect_is_asked_only_when_a_step_is_about_to_be_commanded():
+    """The controller passes the tap effects as callables (they cost power flows): the same
+    commands as with arrays, and each asked only at a proposal that passes the end stops."""
+    asked = {+1: 0, -1: 0}
+
+    def effect(step, dv):
+        def f():
+            asked[step] += 1
+            return dv
+        return f
+
+    seq = [(2.0 * k, 1.036) for k in range(0, 40)]
+    plain = TapCoordinator(TapCoordinationConfig(slack_rule=False), 2.0)
+    plain.reset(_m(0.0, 1.036))
+    expected = _run(plain, seq)
+    lazy = TapCoordinator(TapCoordinationConfig(slack_rule=False), 2.0)
+    lazy.reset(_m(0.0, 1.036))
+    out = [lazy.step(_m(t, v), y_end=np.full(NODES, 1.0), y_min=Y_MIN, y_max=Y_MAX,
+                     eps_lo_late=ZERO, eps_hi_late=ZERO, dv_up=effect(+1, UP),
+                     dv_down=effect(-1, DOWN)) for t, v in seq]
+    assert out == expected and 1 in out
+    assert asked[-1] == 0  # never proposed down
+    assert asked[+1] == out.count(1)  # once per command (no vetoed proposal here)
