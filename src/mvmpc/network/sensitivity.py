@@ -35,10 +35,10 @@ import numpy as np
 import pandapower as pp
 from numpy.typing import ArrayLike, NDArray
 from scipy import sparse
-from scipy.sparse import linalg as spla
 
 from mvmpc.network.arrays import NetworkArrays, NetworkModelError
 from mvmpc.network.content import shared_network_arrays
+from mvmpc.network.jacobian import PolarJacobian
 from mvmpc.network.powerflow import FactorisedNetwork
 
 __all__ = [
@@ -111,60 +111,28 @@ def injection_sensitivities(
     if np.any(inj < 0) or np.any(inj >= n):
         raise ValueError(f"inj_bus positions must lie in [0, {n})")
     sl = _slack_positions(slack, n)
-    pq = np.setdiff1d(np.arange(n), sl)
-    vm = np.abs(v)
-    # MATPOWER's dSbus_dV in polar coordinates, entry by entry on Ybus's own sparsity:
-    # dS_i/dθ_k = -j V_i conj(Y_ik V_k) (k != i; the diagonal adds j V_i conj(I_i)),
-    # dS_i/d|V_k| = V_i conj(Y_ik V_k / |V_k|) (the diagonal adds conj(I_i) V_i / |V_i|)
-    rows = np.repeat(np.arange(n), np.diff(y.indptr))
-    cols = y.indices
-    yv_conj = np.conj(y.data * v[cols])
-    d_va = -1j * v[rows] * yv_conj
-    d_vm = v[rows] * yv_conj / vm[cols]
-    ibus = y @ v
-    diag_va = 1j * v * np.conj(ibus)
-    diag_vm = np.conj(ibus) * v / vm
+    d_load = None
+    lb = None
     if load_bus is not None and len(np.atleast_1d(load_bus)) and (
             load_s is not None or load_dsdv is not None):
         lb = np.asarray(load_bus, dtype=np.int64)
-        if load_dsdv is not None:
-            d_load = np.asarray(load_dsdv, dtype=complex)
-            if d_load.shape != lb.shape or not np.all(np.isfinite(d_load)):
-                raise ValueError("load_dsdv needs one finite value per load")
-        else:
-            ls = np.asarray(load_s, dtype=complex)
-            zp, ip, zq, iq = np.asarray(load_zip, dtype=float).reshape(-1, 4).T
-            vml = vm[lb]
-            d_load = ls.real * (2.0 * zp * vml + ip) + 1j * ls.imag * (2.0 * zq * vml + iq)
-        np.add.at(diag_vm, lb, d_load)  # consumption is subtracted from the injection
-    npq = len(pq)
-    where = np.full(n, -1, dtype=np.int64)
-    where[pq] = np.arange(npq)
-    keep = (where[rows] >= 0) & (where[cols] >= 0)
-    r, c = where[rows[keep]], where[cols[keep]]
-    a, b = d_va[keep], d_vm[keep]
-    dr = np.arange(npq)
-    ri = np.concatenate([r, r, r + npq, r + npq, dr, dr, dr + npq, dr + npq])
-    ci = np.concatenate([c, c + npq, c, c + npq, dr, dr + npq, dr, dr + npq])
-    vals = np.concatenate([a.real, b.real, a.imag, b.imag, diag_va[pq].real, diag_vm[pq].real,
-                           diag_va[pq].imag, diag_vm[pq].imag])
-    jac = sparse.csc_matrix((vals, (ri, ci)), shape=(2 * npq, 2 * npq))
-    try:
-        lu = spla.splu(jac)
-    except RuntimeError as exc:  # "Factor is exactly singular"
-        raise ValueError(f"the power-flow Jacobian is singular at this point ({exc})") from None
-    m = len(inj)
-    rhs = np.zeros((2 * npq, 2 * m))
-    cols = where[inj]
-    ok = cols >= 0
-    rhs[cols[ok], np.arange(m)[ok]] = 1.0  # ΔP at the bus
-    rhs[npq + cols[ok], m + np.arange(m)[ok]] = 1.0  # ΔQ at the bus
-    sol = lu.solve(rhs)
-    if not np.all(np.isfinite(sol)):
-        raise ValueError("the power-flow Jacobian is singular at this point")
-    dvm = np.zeros((n, 2 * m))
-    dvm[pq] = sol[npq:]
-    return dvm[:, :m], dvm[:, m:]
+        d_load = _load_dsdv(lb, np.abs(v), load_s, load_zip, load_dsdv)
+    return PolarJacobian(y, sl, lb).sensitivities(v, inj, d_load)
+
+
+def _load_dsdv(lb: NDArray[np.int64], vm: FloatArray, load_s: ArrayLike | None,
+               load_zip: ArrayLike | None, load_dsdv: ArrayLike | None,
+               ) -> NDArray[np.complex128]:
+    """Each load's ``dS/d|V|`` (p.u.): given, or from its ZIP fractions at ``vm``."""
+    if load_dsdv is not None:
+        d_load = np.asarray(load_dsdv, dtype=complex)
+        if d_load.shape != lb.shape or not np.all(np.isfinite(d_load)):
+            raise ValueError("load_dsdv needs one finite value per load")
+        return d_load
+    ls = np.asarray(load_s, dtype=complex)
+    zp, ip, zq, iq = np.asarray(load_zip, dtype=float).reshape(-1, 4).T
+    vml = vm[lb]
+    return ls.real * (2.0 * zp * vml + ip) + 1j * ls.imag * (2.0 * zq * vml + iq)
 
 
 @dataclass(frozen=True)
@@ -308,6 +276,11 @@ class NetworkLinearisation:
             self._oltc_idxs[name] = idx
             self._tap_ranges[name] = (int(tr.tap_min), int(tr.tap_max))
         self._by_tap: dict[tuple[int, ...] | None, tuple[NetworkArrays, FactorisedNetwork]] = {}
+        self._jac: dict[tuple[int, ...] | None, PolarJacobian] = {}
+        self._inj: dict[tuple[int, ...] | None, NDArray[np.int64]] = {}
+        # the private copy's own positions never change (other positions are other copies)
+        self._own_taps = {n: int(self._net.trafo.at[i, "tap_pos"])
+                          for n, i in self._oltc_idxs.items()}
         arr, _ = self._prepared(self._key(None))
         self.bus_names: tuple[str, ...] = arr.bus_names
         self.dg_names: tuple[str, ...] = arr.sgen_names
@@ -323,7 +296,7 @@ class NetworkLinearisation:
     @property
     def tap_positions(self) -> dict[str, int]:
         """The net's own position of every OLTC, by name."""
-        return {n: int(self._net.trafo.at[i, "tap_pos"]) for n, i in self._oltc_idxs.items()}
+        return dict(self._own_taps)
 
     @property
     def tap_pos(self) -> int | None:
@@ -352,6 +325,15 @@ class NetworkLinearisation:
             arr = shared_network_arrays(net)  # read-only, cached by the net's content
             self._by_tap[key] = (arr, FactorisedNetwork(arr.ybus, arr.slacks))
         return self._by_tap[key]
+
+    def _jacobian(self, key: tuple[int, ...] | None, arr: NetworkArrays) -> PolarJacobian:
+        """The power-flow Jacobian's structure at tap positions ``key``, prepared once."""
+        if key not in self._jac:
+            self._jac[key] = PolarJacobian(arr.ybus, _slack_positions(arr.slacks,
+                                                                      len(arr.bus_names)),
+                                           arr.load_bus)
+            self._inj[key] = np.concatenate([arr.sgen_bus, arr.load_bus]).astype(np.int64)
+        return self._jac[key]
 
     def solve(self, p_mw: ArrayLike | None = None, q_mvar: ArrayLike | None = None, *,
               tap: int | Mapping[str, int] | None = None, load_scale: float = 1.0,
@@ -458,18 +440,14 @@ class NetworkLinearisation:
         vml = np.abs(v[arr.load_bus])
         zp, ip, zq, iq = arr.load_zip.T  # the consumption at the point, by the net's ZIP
         pc = ls.real * (zp * vml**2 + ip * vml + 1.0 - zp - ip)
-        # DG terminals, then the load buses (an injection there: a load disconnecting)
-        inj = np.concatenate([arr.sgen_bus, arr.load_bus])
         if self.load_exponents is None:
-            dvp, dvq = injection_sensitivities(arr.ybus, arr.slacks, v, inj,
-                                               load_bus=arr.load_bus, load_s=ls,
-                                               load_zip=arr.load_zip)
+            d_load = _load_dsdv(arr.load_bus, np.abs(v), ls, arr.load_zip, None)
         else:
             qc = ls.imag * (zq * vml**2 + iq * vml + 1.0 - zq - iq)
             kp, kq = self.load_exponents
-            dvp, dvq = injection_sensitivities(arr.ybus, arr.slacks, v, inj,
-                                               load_bus=arr.load_bus,
-                                               load_dsdv=(kp * pc + 1j * kq * qc) / vml)
+            d_load = (kp * pc + 1j * kq * qc) / vml
+        # DG terminals, then the load buses (an injection there: a load disconnecting)
+        dvp, dvq = self._jacobian(key, arr).sensitivities(v, self._inj[key], d_load)
         nd = len(arr.sgen_bus)
         dvp_load = dvp[:, nd:]
         dvp, dvq = dvp[:, :nd], dvq[:, :nd]

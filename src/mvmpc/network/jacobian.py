@@ -1,0 +1,163 @@
+"""The polar power-flow Jacobian of one admittance matrix, its sparsity prepared once.
+
+A controller re-linearises the same network many times (every few seconds of a closed loop) at
+moving operating points: the admittance matrix, the slack buses and the load buses stay, only
+the voltages and the loads' voltage dependence change. :class:`PolarJacobian` reads the
+structure once (which entries of ``Ybus`` couple non-slack buses, where each of the Jacobian's
+four blocks puts them in compressed-column order) and then builds the Jacobian at a point by
+scattering the new values into that fixed structure, without the coordinate-format sort and
+duplicate summation a fresh sparse matrix costs (about half of a re-linearisation before).
+
+The equations are the ones :func:`mvmpc.network.sensitivity.injection_sensitivities`
+documents: the mismatch ``G(θ, |V|) = V ⊙ conj(Y V) − S_inj + S_load(|V|)`` at every non-slack
+bus, the unknowns ``x = (θ, |V|)`` of the non-slack buses, ``J = ∂G/∂x`` as MATPOWER's
+``dSbus_dV`` in polar coordinates plus the loads' ``dS_load/d|V|`` on the diagonal of the
+``|V|`` columns. Units: p.u. throughout; injections positive.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import sparse
+from scipy.sparse import linalg as spla
+
+__all__ = ["PolarJacobian"]
+
+FloatArray = NDArray[np.float64]
+
+
+class PolarJacobian:
+    """The Jacobian's structure for one ``Ybus``, its slack and its load buses.
+
+    Parameters
+    ----------
+    ybus : sparse matrix, shape (n, n)
+        Complex bus admittance matrix (p.u.); read once, not kept beyond its values.
+    slack : array_like of int
+        Positions of the buses with a fixed voltage (sorted, unique, inside ``[0, n)``; the
+        caller checks).
+    load_bus : array_like of int, optional
+        Bus positions of voltage-dependent loads (repeats allowed): their ``dS/d|V|`` enters the
+        diagonal of the ``|V|`` columns.
+
+    Attributes
+    ----------
+    n : int
+        Buses.
+    pq : ndarray of int
+        Positions of the non-slack buses: the Jacobian's rows and columns are ``θ`` of these,
+        then ``|V|`` of these.
+    """
+
+    def __init__(self, ybus: sparse.spmatrix, slack: ArrayLike,
+                 load_bus: ArrayLike | None = None) -> None:
+        y = sparse.csr_matrix(ybus, dtype=complex)
+        y.sum_duplicates()
+        y.sort_indices()
+        self._y = y
+        n = y.shape[0]
+        self.n = n
+        sl = np.asarray(slack, dtype=np.int64)
+        self.pq = np.setdiff1d(np.arange(n), sl)
+        npq = len(self.pq)
+        self._npq = npq
+        where = np.full(n, -1, dtype=np.int64)
+        where[self.pq] = np.arange(npq)
+        self._where = where
+        rows = np.repeat(np.arange(n), np.diff(y.indptr))
+        cols = y.indices
+        self._rows, self._cols = rows, cols
+        keep = np.flatnonzero((where[rows] >= 0) & (where[cols] >= 0))
+        self._keep = keep
+        r, c = where[rows[keep]], where[cols[keep]]
+        dr = np.arange(npq)
+        # the order in which :meth:`matrix` lists its values, block by block
+        ri = np.concatenate([r, r, r + npq, r + npq, dr, dr, dr + npq, dr + npq])
+        ci = np.concatenate([c, c + npq, c, c + npq, dr, dr + npq, dr, dr + npq])
+        size = 2 * npq
+        key = ci * size + ri  # column-major: compressed-column order once sorted
+        uniq, slot = np.unique(key, return_inverse=True)
+        self._slot = slot.ravel()
+        self._nnz = len(uniq)
+        self._indices = (uniq % size).astype(np.int32)
+        self._indptr = np.searchsorted(uniq // size, np.arange(size + 1)).astype(np.int32)
+        self._shape = (size, size)
+        self._load_bus = (np.zeros(0, dtype=np.int64) if load_bus is None
+                          else np.asarray(load_bus, dtype=np.int64).ravel())
+
+    def matrix(self, v: NDArray[np.complex128],
+               load_dsdv: NDArray[np.complex128] | None = None) -> sparse.csc_matrix:
+        """The Jacobian at bus voltages ``v`` (p.u.), compressed-column.
+
+        Parameters
+        ----------
+        v : ndarray of complex, shape (n,)
+            Bus voltages of a power-flow solution (p.u.; finite, non-zero: the caller checks).
+        load_dsdv : ndarray of complex, shape (n_load,), optional
+            Each load's ``dS/d|V|`` (p.u. of consumption per p.u. of voltage), in the order of
+            ``load_bus``; None: no voltage-dependent load.
+        """
+        y, rows, cols, keep = self._y, self._rows, self._cols, self._keep
+        vm = np.abs(v)
+        # MATPOWER's dSbus_dV in polar coordinates, entry by entry on Ybus's own sparsity:
+        # dS_i/dθ_k = -j V_i conj(Y_ik V_k) (k != i; the diagonal adds j V_i conj(I_i)),
+        # dS_i/d|V_k| = V_i conj(Y_ik V_k / |V_k|) (the diagonal adds conj(I_i) V_i / |V_i|)
+        rk, ck = rows[keep], cols[keep]
+        yv_conj = np.conj(y.data[keep] * v[ck])
+        a = -1j * v[rk] * yv_conj
+        b = v[rk] * yv_conj / vm[ck]
+        ibus = y @ v
+        pq = self.pq
+        diag_va = (1j * v * np.conj(ibus))[pq]
+        diag_vm = np.conj(ibus) * v / vm
+        if load_dsdv is not None and len(self._load_bus):
+            np.add.at(diag_vm, self._load_bus, load_dsdv)  # consumption is subtracted
+        diag_vm = diag_vm[pq]
+        vals = np.concatenate([a.real, b.real, a.imag, b.imag, diag_va.real, diag_vm.real,
+                               diag_va.imag, diag_vm.imag])
+        data = np.bincount(self._slot, weights=vals, minlength=self._nnz)
+        return sparse.csc_matrix((data, self._indices, self._indptr), shape=self._shape)
+
+    def sensitivities(self, v: NDArray[np.complex128], inj_bus: NDArray[np.int64],
+                      load_dsdv: NDArray[np.complex128] | None = None,
+                      ) -> tuple[FloatArray, FloatArray]:
+        """``d|V|/dP`` and ``d|V|/dQ`` of every bus for injections at ``inj_bus`` (p.u.).
+
+        Parameters
+        ----------
+        v : ndarray of complex, shape (n,)
+            Bus voltages of a power-flow solution (p.u.).
+        inj_bus : ndarray of int, shape (m,)
+            Bus positions of the injections (inside ``[0, n)``; repeats allowed).
+        load_dsdv : ndarray of complex, shape (n_load,), optional
+            As in :meth:`matrix`.
+
+        Returns
+        -------
+        dvm_dp, dvm_dq : ndarray, shape (n, m)
+            Rows of slack buses are zero; a column for an injection at a slack bus is zero.
+
+        Raises
+        ------
+        ValueError
+            If the Jacobian is singular (a voltage collapse point or an islanded bus).
+        """
+        try:
+            lu = spla.splu(self.matrix(v, load_dsdv))
+        except RuntimeError as exc:  # "Factor is exactly singular"
+            raise ValueError(f"the power-flow Jacobian is singular at this point ({exc})") \
+                from None
+        npq = self._npq
+        m = len(inj_bus)
+        rhs = np.zeros((2 * npq, 2 * m))
+        cols = self._where[inj_bus]
+        ok = np.flatnonzero(cols >= 0)
+        rhs[cols[ok], ok] = 1.0  # ΔP at the bus
+        rhs[npq + cols[ok], m + ok] = 1.0  # ΔQ at the bus
+        sol = lu.solve(rhs)
+        if not np.all(np.isfinite(sol)):
+            raise ValueError("the power-flow Jacobian is singular at this point")
+        dvm = np.zeros((self.n, 2 * m))
+        dvm[self.pq] = sol[npq:]
+        return dvm[:, :m], dvm[:, m:]
