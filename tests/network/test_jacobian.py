@@ -66,3 +66,15 @@ def test_sensitivities_solve_the_jacobian_system():
             e[off + col] = 1.0
             x = np.linalg.solve(dense, e)
             np.testing.assert_allclose(got[jac.pq, k], x[npq:], rtol=1e-10, atol=1e-14)
+
+
+def test_reactive_columns_at_other_buses_than_the_active_ones():
+    arr, v = _point("7am")
+    jac = PolarJacobian(arr.ybus, np.unique(arr.slacks), arr.load_bus)
+    d_load = np.full(len(arr.load_bus), 0.01 + 0.02j)
+    p_bus = np.concatenate([arr.sgen_bus, arr.load_bus])
+    dvp, dvq = jac.sensitivities(v, p_bus, d_load, q_bus=arr.sgen_bus)
+    full_p, full_q = jac.sensitivities(v, p_bus, d_load)
+    assert dvq.shape == (len(arr.bus_names), len(arr.sgen_bus))
+    np.testing.assert_allclose(dvp, full_p, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(dvq, full_q[:, :len(arr.sgen_bus)], rtol=0, atol=1e-15)

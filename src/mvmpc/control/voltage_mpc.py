@@ -57,9 +57,9 @@ from mvmpc.control.voltage_mpc_kernels import (
     assemble_step,
     finish_step,
     lean_vectors,
+    prediction_matrices,
     push_move,
     step_reserve,
-    still_moving,
 )
 
 __all__ = ["DEFAULT_MARGIN_PU", "VoltageMPC", "VoltageMPCConfig", "VoltageMPCStep"]
@@ -291,6 +291,7 @@ class VoltageMPC:
                               dtype=float)
         self.times.flags.writeable = False  # shared by every step's result
         self._R = len(self.times)
+        self._twice = np.round(2.0 * self.times).astype(np.int64)  # in half samples
         self._early = self.times <= 1.0
         self._wm = np.ones(Nu)
         self._wm[-1] = N - Nu + 1
@@ -401,28 +402,21 @@ class VoltageMPC:
         if (len(model.output_names), len(model.input_names)) != (self.ny, self.nu):
             raise ValueError("a new model must have the same outputs and inputs")
         cfg = self.config
-        ny, nu, R = self.ny, self.nu, self._R
+        nu = self.nu
         Nu = cfg.control_horizon
         self.model = model
         # every value of the step response needed, on the half-sample grid
-        twice = np.round(2.0 * self.times).astype(np.int64)  # prediction times, in half samples
+        twice = self._twice
         grid = model.half_grid(int(twice.max()) + 2 * model.M + 2)
-        # forced response: Y = Psi_mv @ moves, moves = D U - E u_prev
-        psi_mv = np.zeros((R * ny, Nu * nu))
-        for m in range(Nu):
-            k = np.maximum(twice - 2 * m, 0)
-            psi_mv[:, m * nu:(m + 1) * nu] = grid[k].reshape(R * ny, nu)
-        D = np.eye(Nu * nu) - np.eye(Nu * nu, k=-nu)
-        self._psi_u = psi_mv @ D
-        self._c_prev = -psi_mv[:, :nu]  # Y += c_prev @ u_prev (the first move's offset)
-        # free response of past moves l = 1..M: s(t + l) - s(l); only those still moving it
+        # forced response Y = Psi_mv @ moves with moves = D U - E u_prev, as psi_u U + c_prev
+        # u_prev; free response of the past moves l = 1..M, s(t + l) - s(l), as W @ history
+        # (only the moves still moving it): one compiled pass over the grid
         gmax = float(np.max(np.abs(model.gain))) or 1.0
-        L = int(still_moving(grid, twice, model.M, _DROP_TOL * gmax))
-        ls = np.arange(1, L + 1)
-        rest = grid[twice[None, :] + 2 * ls[:, None]] - grid[2 * ls][:, None]  # (L, R, ny, nu)
-        # W[(r, i), (l, j)] = rest[l, r, i, j]: newest move first, as the history
-        W = rest.transpose(1, 2, 0, 3).reshape(R * ny, L * nu)
-        self._W = np.ascontiguousarray(W)  # rows, as the compiled kernel reads them
+        psi_u, c_prev, W, L = prediction_matrices(grid, twice, model.M, Nu, nu,
+                                                  _DROP_TOL * gmax)
+        self._psi_u = psi_u
+        self._c_prev = c_prev
+        self._W = W  # rows, as the compiled kernel reads them
         self._L = L
         keep = min(L, self._hist.shape[0])
         hist = np.zeros((L, nu))

@@ -130,6 +130,42 @@ def still_moving(grid, twice, M, tol):  # pragma: no cover
 
 
 @njit(cache=True, nogil=True)
+def prediction_matrices(grid, twice, M, Nu, nu, tol):  # pragma: no cover
+    """The prediction matrices of a step-response model, for :meth:`VoltageMPC.set_model`.
+
+    ``grid[k]`` is the step response at ``k`` half samples (shape ``(K, ny, nu)``), ``twice``
+    the prediction times in half samples. Returns ``(psi_u, c_prev, W, L)``: the forced
+    response in the planned inputs ``Y = psi_u U + c_prev u_prev`` (the moves ``D U - E u_prev``
+    folded in: ``psi_u``'s block ``m`` is the response ``m`` samples late less the one ``m + 1``
+    samples late, the last block alone), the free response of the past moves still moving it
+    (``W[(r, i), (l - 1, j)] = s(t_r + l) - s(l)``, newest move first) and their number ``L``
+    (:func:`still_moving`). Rows ``(r, i)``: prediction time, then node.
+    """
+    R = twice.shape[0]
+    ny = grid.shape[1]
+    psi_u = np.empty((R * ny, Nu * nu))
+    c_prev = np.empty((R * ny, nu))
+    L = still_moving(grid, twice, M, tol)
+    W = np.empty((R * ny, L * nu))
+    for r in range(R):
+        t2 = twice[r]
+        for i in range(ny):
+            row = r * ny + i
+            for m in range(Nu):
+                k = max(t2 - 2 * m, 0)
+                k_next = max(t2 - 2 * (m + 1), 0)
+                for j in range(nu):
+                    a = grid[k, i, j]
+                    psi_u[row, m * nu + j] = a - grid[k_next, i, j] if m < Nu - 1 else a
+            for j in range(nu):
+                c_prev[row, j] = -grid[max(t2, 0), i, j]
+            for lag in range(1, L + 1):
+                for j in range(nu):
+                    W[row, (lag - 1) * nu + j] = grid[t2 + 2 * lag, i, j] - grid[2 * lag, i, j]
+    return psi_u, c_prev, W, L
+
+
+@njit(cache=True, nogil=True)
 def push_move(hist, u_now, u_prev):  # pragma: no cover
     """The move history, newest first: shift it by one and put ``u_now - u_prev`` in front."""
     for r in range(hist.shape[0] - 1, 0, -1):

@@ -120,7 +120,8 @@ class PolarJacobian:
         return sparse.csc_matrix((data, self._indices, self._indptr), shape=self._shape)
 
     def sensitivities(self, v: NDArray[np.complex128], inj_bus: NDArray[np.int64],
-                      load_dsdv: NDArray[np.complex128] | None = None,
+                      load_dsdv: NDArray[np.complex128] | None = None, *,
+                      q_bus: NDArray[np.int64] | None = None,
                       ) -> tuple[FloatArray, FloatArray]:
         """``d|V|/dP`` and ``d|V|/dQ`` of every bus for injections at ``inj_bus`` (p.u.).
 
@@ -132,10 +133,15 @@ class PolarJacobian:
             Bus positions of the injections (inside ``[0, n)``; repeats allowed).
         load_dsdv : ndarray of complex, shape (n_load,), optional
             As in :meth:`matrix`.
+        q_bus : ndarray of int, shape (m_q,), optional
+            Bus positions of the reactive-power injections, when not those of ``inj_bus``
+            (e.g. a caller who needs ``d|V|/dP`` at more places than ``d|V|/dQ``: one
+            right-hand side less per position left out).
 
         Returns
         -------
-        dvm_dp, dvm_dq : ndarray, shape (n, m)
+        dvm_dp : ndarray, shape (n, m)
+        dvm_dq : ndarray, shape (n, m) or (n, m_q)
             Rows of slack buses are zero; a column for an injection at a slack bus is zero.
 
         Raises
@@ -150,14 +156,17 @@ class PolarJacobian:
                 from None
         npq = self._npq
         m = len(inj_bus)
-        rhs = np.zeros((2 * npq, 2 * m))
+        q_bus = inj_bus if q_bus is None else q_bus
+        rhs = np.zeros((2 * npq, m + len(q_bus)))
         cols = self._where[inj_bus]
         ok = np.flatnonzero(cols >= 0)
         rhs[cols[ok], ok] = 1.0  # ΔP at the bus
+        cols = self._where[q_bus]
+        ok = np.flatnonzero(cols >= 0)
         rhs[npq + cols[ok], m + ok] = 1.0  # ΔQ at the bus
         sol = lu.solve(rhs)
         if not np.all(np.isfinite(sol)):
             raise ValueError("the power-flow Jacobian is singular at this point")
-        dvm = np.zeros((self.n, 2 * m))
+        dvm = np.zeros((self.n, rhs.shape[1]))
         dvm[self.pq] = sol[npq:]
         return dvm[:, :m], dvm[:, m:]

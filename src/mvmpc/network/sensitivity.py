@@ -447,10 +447,12 @@ class NetworkLinearisation:
             kp, kq = self.load_exponents
             d_load = (kp * pc + 1j * kq * qc) / vml
         # DG terminals, then the load buses (an injection there: a load disconnecting)
-        dvp, dvq = self._jacobian(key, arr).sensitivities(v, self._inj[key], d_load)
+        # (the loads' reactive power is not asked for: no Q columns there)
+        dvp, dvq = self._jacobian(key, arr).sensitivities(v, self._inj[key], d_load,
+                                                          q_bus=arr.sgen_bus)
         nd = len(arr.sgen_bus)
         dvp_load = dvp[:, nd:]
-        dvp, dvq = dvp[:, :nd], dvq[:, :nd]
+        dvp = dvp[:, :nd]
         ups: dict[str, FloatArray | None] = {}
         downs: dict[str, FloatArray | None] = {}
         if with_tap and key is not None:
