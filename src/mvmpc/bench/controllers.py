@@ -7,9 +7,10 @@ records each step's wall time (:func:`mvmpc.scenarios.closed_loop.run_controller
 ``step_time_s``) in the second of two identical runs, each with a fresh controller (the
 process's first use of a code path loads compiled kernels from numba's cache: a one-off cost of
 the process, not of a step). Reported per controller: the median and the 95th percentile, the
-mean (which carries mvmpc's MPC's occasional re-linearisations, its "model refresh
-amortised"), and the median as a ratio to the paper's MPC measured in the same process.
-Nothing here asserts on time.
+mean (which also carries the occasional slow steps: a re-linearisation, a larger QP, a garbage
+collection), the model refresh amortised (a controller that reports the wall time of its
+refreshes, ``refresh_wall_s``: the median step plus that time spread over every step), and the
+median as a ratio to the paper's MPC measured in the same process. Nothing here asserts on time.
 """
 
 from __future__ import annotations
@@ -64,8 +65,10 @@ def bench_controllers(names: tuple[str, ...] = CONTROLLERS,
     -------
     dict
         Per name: ``step_median_us``, ``step_p95_us``, ``step_mean_us``, ``steps``,
-        ``refreshes`` (mvmpc's MPC and OFO: re-linearisations), ``ratio_to_baseline`` (median
-        step over the baseline's median, when the baseline ran); plus ``baseline``.
+        ``refreshes`` (mvmpc's MPC and OFO: re-linearisations), ``refresh_share_us`` (the
+        refreshes' wall time over the steps, for a controller that reports it) and
+        ``step_amortised_us`` (median plus that share), ``ratio_to_baseline`` (median step over
+        the baseline's median, when the baseline ran); plus ``baseline``.
     """
     setup = control_setup()
     net = benchmark_net("7am")
@@ -89,7 +92,11 @@ def bench_controllers(names: tuple[str, ...] = CONTROLLERS,
         st = res.frame["step_time_s"].dropna().to_numpy(dtype=float) * 1e6
         counters = getattr(ctl, "counters", None)
         extra = getattr(counters, "extra", {}) or {}
+        refresh_s = getattr(ctl, "refresh_wall_s", None)
+        share = None if refresh_s is None else float(refresh_s) * 1e6 / max(st.size, 1)
         out[name] = {"step_median_us": float(np.median(st)),
+                     "refresh_share_us": share,
+                     "step_amortised_us": None if share is None else float(np.median(st)) + share,
                      "step_p95_us": float(np.percentile(st, 95)),
                      "step_mean_us": float(np.mean(st)), "steps": int(st.size),
                      "refreshes": int(extra.get("refreshes", 0)) or None,
@@ -103,13 +110,16 @@ def bench_controllers(names: tuple[str, ...] = CONTROLLERS,
 
 def format_table(res: dict[str, Any]) -> str:
     """A markdown table of :func:`bench_controllers`' result."""
-    lines = ["| controller | median step (µs) | p95 (µs) | mean, refreshes included (µs) | "
-             "re-linearisations | median / paper MPC |", "|---|---:|---:|---:|---:|---:|"]
+    lines = ["| controller | median step (µs) | p95 (µs) | mean (µs) | re-linearisations | "
+             "median + refreshes spread (µs) | median / paper MPC |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
     for name, r in res.items():
         if not isinstance(r, dict):
             continue
         ratio = r["ratio_to_baseline"]
+        am = r.get("step_amortised_us")
         lines.append(f"| {name} | {r['step_median_us']:.0f} | {r['step_p95_us']:.0f} | "
                      f"{r['step_mean_us']:.0f} | {r['refreshes'] or '–'} | "
+                     f"{'–' if am is None else f'{am:.0f}'} | "
                      f"{'–' if ratio is None else f'{ratio:.2f}'} |")
     return "\n".join(lines)

@@ -267,9 +267,13 @@ class ReactiveResponseModel:
         # DGs the full matrix power cost seconds per linearisation)
         lam, vec = np.linalg.eig(A)
         if np.linalg.cond(vec) < 1e8:
+            # out q(t) = out q_ref - Re(sum_b exp(-lam_b t) (out vec_b) proj_b): one product of
+            # the decays with each mode's (nodes x nu) share
             proj = np.linalg.solve(vec, q_ref)  # (n, nu) in the eigenbasis
+            share = (out @ vec).T[:, :, None] * proj[:, None, :]  # (n, nodes, nu)
             decay = np.exp(-np.outer(t, lam))  # (K, n)
-            q = q_ref[None] - np.real(vec @ (decay[:, :, None] * proj[None]))
+            resp = (out @ q_ref)[None] - np.real(
+                decay @ share.reshape(n, -1)).reshape(t.size, *share.shape[1:])
         else:
             e_half = expm(-A * (0.5 * T))
             q = np.empty((t.size, n, len(dgs)))
@@ -277,7 +281,7 @@ class ReactiveResponseModel:
             for k in range(t.size):
                 q[k] = q_ref - decayed
                 decayed = e_half @ decayed
-        resp = out @ q
+            resp = out @ q
         resp[0] = 0.0
         return cls(tuple(nodes), dgs, T, resp[0::2], resp[1::2], "sensitivity")
 

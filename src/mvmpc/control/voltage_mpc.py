@@ -46,6 +46,7 @@ met (see :data:`mvmpc.control.mpc.DEFAULT_LAM` for the argument).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -274,6 +275,10 @@ class VoltageMPC:
     ----------
     n_fallbacks : int
         Steps since :meth:`initialise` whose QP result was not used.
+    matrix_update_s : float
+        Wall time (s) the steps spent handing a new model's constraint matrix to the QP
+        solver (the part of a model change that :meth:`set_model` defers to the next step):
+        for benchmarks, which spread a model refresh's cost over the steps.
     """
 
     def __init__(self, model: ReactiveResponseModel, config: VoltageMPCConfig | None = None, *,
@@ -300,6 +305,7 @@ class VoltageMPC:
         self._hist = np.zeros((0, self.nu))  # moves, newest first
         self._u_prev = np.zeros(self.nu)
         self.n_fallbacks = 0
+        self.matrix_update_s = 0.0
         self.set_model(model)
 
     # ------------------------------------------------------------------ set-up
@@ -584,6 +590,7 @@ class VoltageMPC:
         self._u_prev = u.copy()
         self._hist[:] = 0.0
         self.n_fallbacks = 0
+        self.matrix_update_s = 0.0
 
     @property
     def u_prev(self) -> FloatArray:
@@ -663,7 +670,9 @@ class VoltageMPC:
         if self._stale_A:
             a_new = self._stale_A.pop(id(solver), None)
             if a_new is not None:
+                t0 = time.perf_counter()
                 solver.set_constraint_matrix(a_new)
+                self.matrix_update_s += time.perf_counter() - t0
         solver.update()
         res: QPResult = solver.solve(objective=False)
         Nu, nu, ne = cfg.control_horizon, self.nu, self._ne

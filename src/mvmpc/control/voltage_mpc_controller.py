@@ -29,6 +29,7 @@ bounds and the power factor of the commands.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
@@ -100,6 +101,11 @@ class VoltageMPCController:
     ----------
     counters : StepCounters
         ``fallbacks``, ``tap_commands``, ``extra["refreshes"]``, ``extra["taps_vetoed"]``.
+    refresh_wall_s : float
+        Wall time (s) of the model refreshes made inside :meth:`step` since
+        :meth:`initialise` (re-linearisation, new response model and prediction matrices, and
+        the QP solver taking the new constraint matrix): for benchmarks that spread it over
+        the steps ("model refresh amortised"). Not a result: it is not in ``counters``.
     last : VoltageMPCStep or None
     sensitivities : VoltageSensitivities or None
         Of the last linearisation.
@@ -170,12 +176,18 @@ class VoltageMPCController:
         self.mpc: VoltageMPC | None = None
         self._st = _State()
         self.counters = StepCounters()
+        self._refresh_s = 0.0
 
     # ------------------------------------------------------------------ helpers
     @property
     def last(self) -> VoltageMPCStep | None:
         """The last step's decision."""
         return self._st.last
+
+    @property
+    def refresh_wall_s(self) -> float:
+        """Wall time (s) of the model refreshes inside :meth:`step` (class docstring)."""
+        return self._refresh_s + (self.mpc.matrix_update_s if self.mpc is not None else 0.0)
 
     @property
     def sensitivities(self) -> VoltageSensitivities | None:
@@ -280,6 +292,7 @@ class VoltageMPCController:
         self._st = _State()
         self.counters = StepCounters()
         self.mpc = None
+        self._refresh_s = 0.0
         self._relin.reset()
         p, q = self._point.dg_powers(m0)
         self._linearise(m0, p, q)
@@ -312,7 +325,9 @@ class VoltageMPCController:
         y = self._point.voltages(m)
         p, q = self._point.dg_powers(m)
         if self._relin.due(m.t_s, p, q, measured_taps(m)):
+            t0 = time.perf_counter()
             self._linearise(m, p, q)
+            self._refresh_s += time.perf_counter() - t0
         pm = p[self._manip_cols]
         lo, hi = q_bounds_pu(pm, self._s, self.limits)
         if self.config.operating_band == "step_reserve":

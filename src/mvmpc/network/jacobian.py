@@ -18,6 +18,7 @@ bus, the unknowns ``x = (θ, |V|)`` of the non-slack buses, ``J = ∂G/∂x`` as
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 from scipy import sparse
 from scipy.sparse import linalg as spla
@@ -25,6 +26,73 @@ from scipy.sparse import linalg as spla
 __all__ = ["PolarJacobian"]
 
 FloatArray = NDArray[np.float64]
+
+_NO_LOAD = np.zeros(0, dtype=np.complex128)
+_NO_LOAD_BUS = np.zeros(0, dtype=np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _jacobian_values(y_data, y_ptr, y_idx, v, where, load_bus, d_load, slot,
+                     nnz):  # pragma: no cover - compiled
+    """The Jacobian's compressed-column values at ``v``: each entry of ``Ybus`` between two
+    non-slack buses gives its four blocks' entries, each non-slack bus its diagonal terms,
+    scattered by ``slot`` (the order :class:`PolarJacobian` prepared: the off-diagonal entries
+    block by block, then the diagonals) and summed where they meet."""
+    n = v.shape[0]
+    npq = 0
+    for i in range(n):
+        if where[i] >= 0:
+            npq += 1
+    ibus = np.zeros(n, dtype=np.complex128)
+    for i in range(n):
+        acc = 0j
+        for k in range(y_ptr[i], y_ptr[i + 1]):
+            acc += y_data[k] * v[y_idx[k]]
+        ibus[i] = acc
+    diag_vm = np.empty(n, dtype=np.complex128)
+    for i in range(n):
+        diag_vm[i] = np.conj(ibus[i]) * v[i] / abs(v[i])
+    for k in range(load_bus.shape[0]):
+        diag_vm[load_bus[k]] += d_load[k]  # consumption is subtracted from the injection
+    m = 0
+    for i in range(n):
+        if where[i] < 0:
+            continue
+        for k in range(y_ptr[i], y_ptr[i + 1]):
+            if where[y_idx[k]] >= 0:
+                m += 1
+    data = np.zeros(nnz)
+    # MATPOWER's dSbus_dV in polar coordinates, entry by entry on Ybus's own sparsity:
+    # dS_i/dθ_k = -j V_i conj(Y_ik V_k) (k != i; the diagonal adds j V_i conj(I_i)),
+    # dS_i/d|V_k| = V_i conj(Y_ik V_k / |V_k|) (the diagonal adds conj(I_i) V_i / |V_i|)
+    e = 0
+    for i in range(n):
+        if where[i] < 0:
+            continue
+        for k in range(y_ptr[i], y_ptr[i + 1]):
+            c = y_idx[k]
+            if where[c] < 0:
+                continue
+            yv_conj = np.conj(y_data[k] * v[c])
+            a = -1j * v[i] * yv_conj
+            b = v[i] * yv_conj / abs(v[c])
+            data[slot[e]] += a.real
+            data[slot[m + e]] += b.real
+            data[slot[2 * m + e]] += a.imag
+            data[slot[3 * m + e]] += b.imag
+            e += 1
+    d = 0
+    for i in range(n):
+        if where[i] < 0:
+            continue
+        dva = 1j * v[i] * np.conj(ibus[i])
+        base = 4 * m
+        data[slot[base + d]] += dva.real
+        data[slot[base + npq + d]] += diag_vm[i].real
+        data[slot[base + 2 * npq + d]] += dva.imag
+        data[slot[base + 3 * npq + d]] += diag_vm[i].imag
+        d += 1
+    return data
 
 
 class PolarJacobian:
@@ -67,12 +135,10 @@ class PolarJacobian:
         self._where = where
         rows = np.repeat(np.arange(n), np.diff(y.indptr))
         cols = y.indices
-        self._rows, self._cols = rows, cols
         keep = np.flatnonzero((where[rows] >= 0) & (where[cols] >= 0))
-        self._keep = keep
         r, c = where[rows[keep]], where[cols[keep]]
         dr = np.arange(npq)
-        # the order in which :meth:`matrix` lists its values, block by block
+        # the order in which the values are listed (:func:`_jacobian_values`), block by block
         ri = np.concatenate([r, r, r + npq, r + npq, dr, dr, dr + npq, dr + npq])
         ci = np.concatenate([c, c + npq, c, c + npq, dr, dr + npq, dr, dr + npq])
         size = 2 * npq
@@ -98,25 +164,14 @@ class PolarJacobian:
             Each load's ``dS/d|V|`` (p.u. of consumption per p.u. of voltage), in the order of
             ``load_bus``; None: no voltage-dependent load.
         """
-        y, rows, cols, keep = self._y, self._rows, self._cols, self._keep
-        vm = np.abs(v)
-        # MATPOWER's dSbus_dV in polar coordinates, entry by entry on Ybus's own sparsity:
-        # dS_i/dθ_k = -j V_i conj(Y_ik V_k) (k != i; the diagonal adds j V_i conj(I_i)),
-        # dS_i/d|V_k| = V_i conj(Y_ik V_k / |V_k|) (the diagonal adds conj(I_i) V_i / |V_i|)
-        rk, ck = rows[keep], cols[keep]
-        yv_conj = np.conj(y.data[keep] * v[ck])
-        a = -1j * v[rk] * yv_conj
-        b = v[rk] * yv_conj / vm[ck]
-        ibus = y @ v
-        pq = self.pq
-        diag_va = (1j * v * np.conj(ibus))[pq]
-        diag_vm = np.conj(ibus) * v / vm
-        if load_dsdv is not None and len(self._load_bus):
-            np.add.at(diag_vm, self._load_bus, load_dsdv)  # consumption is subtracted
-        diag_vm = diag_vm[pq]
-        vals = np.concatenate([a.real, b.real, a.imag, b.imag, diag_va.real, diag_vm.real,
-                               diag_va.imag, diag_vm.imag])
-        data = np.bincount(self._slot, weights=vals, minlength=self._nnz)
+        if load_dsdv is None or not len(self._load_bus):
+            load_bus, d_load = _NO_LOAD_BUS, _NO_LOAD
+        else:
+            load_bus, d_load = self._load_bus, np.asarray(load_dsdv, dtype=np.complex128)
+            if d_load.shape != load_bus.shape:
+                raise ValueError(f"load_dsdv needs {len(load_bus)} values, one per load bus")
+        data = _jacobian_values(self._y.data, self._y.indptr, self._y.indices, v,
+                                self._where, load_bus, d_load, self._slot, self._nnz)
         return sparse.csc_matrix((data, self._indices, self._indptr), shape=self._shape)
 
     def sensitivities(self, v: NDArray[np.complex128], inj_bus: NDArray[np.int64],
