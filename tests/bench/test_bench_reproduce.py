@@ -16,6 +16,7 @@ from mvmpc.bench.reproduce import (
 from mvmpc.studies.reproduce import short_plan
 
 STAGES = ["start", "identification at 7am", "OPF references at 7am", "exp1_7am_paper",
+          "held-out validation",
           "figures", "report", "HTML report"]
 
 

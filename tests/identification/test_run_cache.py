@@ -80,3 +80,38 @@ def test_the_held_out_fit_run_beside_the_experiments_is_the_serial_one():
     np.testing.assert_array_equal(res.validation.record.y, serial.record.y)
     for out, stats in serial.summary().items():
         assert res.validation.summary()[out] == stats
+
+
+@pytest.mark.slow
+def test_a_deferred_validation_is_the_one_the_caller_would_have_waited_for():
+    cfg = PlantConfig(tap_operating_time_s=6.5)  # a key no other test uses
+    net = benchmark_net("7am")
+    deferred = identify_on_net(net, "7am", plant_config=cfg, defer_validation=True)
+    assert deferred.validation is None and deferred.pending is not None
+    assert deferred.summary()["validation"] == "pending"
+    # a second caller of the same content shares the one background computation
+    again = identify_on_net(net, "7am", plant_config=cfg, defer_validation=True)
+    assert again.cached and again.pending is deferred.pending
+    done = deferred.resolved()
+    assert done.pending is None and done.validation_wall_s > 0
+    waited = identify_on_net(net, "7am", plant_config=cfg, cache=False)
+    _same_model(done.model, waited.model)
+    assert done.summary()["validation"] == waited.summary()["validation"]
+    np.testing.assert_array_equal(done.validation.record.y, waited.validation.record.y)
+    # each resolution is its own copy
+    assert again.resolved().validation is not done.validation
+
+
+def test_a_failed_validation_is_raised_where_it_is_waited_for(monkeypatch):
+    from mvmpc.identification import run
+
+    def broken(*_a, **_k):
+        raise RuntimeError("plant exploded")
+
+    monkeypatch.setattr(run, "prbs_experiment", broken)
+    cfg = PlantConfig(tap_operating_time_s=7.5)
+    res = identify_on_net(benchmark_net("7am"), "7am", plant_config=cfg, cache=False,
+                          defer_validation=True)
+    assert res.model is not None  # the model does not wait for the validation
+    with pytest.raises(RuntimeError, match="plant exploded"):
+        res.resolved()

@@ -229,7 +229,8 @@ def _stage_groups(stages: Iterable[list], column: int = 1) -> dict[str, float]:
         label, s = row[0], row[column]
         if label == "start":
             g["start"] += s
-        elif label.startswith("identification"):
+        elif label.startswith("identification") or label == "held-out validation":
+            # the wait for the held-out validation, which runs beside the OPF and the runs
             g["identification"] += s
         elif label.startswith("OPF"):
             g["opf"] += s

@@ -12,8 +12,10 @@ unity power factor is Q = 0) and the model's inputs are their Q references in p.
 from __future__ import annotations
 
 import copy
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import Literal
@@ -38,15 +40,43 @@ from mvmpc.plant import PLANT_VERSION, Plant, PlantConfig
 
 @dataclass(frozen=True)
 class IdentifyResult:
-    """An identified model and how well it predicts a held-out experiment."""
+    """An identified model and how well it predicts a held-out experiment.
+
+    Attributes
+    ----------
+    model : ImpulseResponseModel
+    validation : ValidationResult or None
+        The held-out fit; None without validation, or while it is still being computed
+        (``pending``: see :meth:`resolved`).
+    wall_s : float
+        Wall time (s) until the model was ready (the look-up for a cached result); the
+        validation runs beside it (``validation_wall_s``).
+    config : IdentificationConfig
+    cached : bool
+        The result came from the content-keyed cache of :func:`identify_on_net`.
+    pending : PendingValidation or None
+        The held-out validation while it runs in a background thread (``defer_validation``).
+    validation_wall_s : float or None
+        Wall time (s) of the held-out experiment and fit (in their own thread, beside the
+        identification's experiments and, deferred, the caller's work); None without one.
+    """
 
     model: ImpulseResponseModel
     validation: ValidationResult | None
     wall_s: float
     config: IdentificationConfig = field(repr=False)
-    #: The result came from the content-keyed cache of :func:`identify_on_net` (``wall_s`` is
-    #: then the time of the look-up).
     cached: bool = False
+    pending: PendingValidation | None = field(default=None, repr=False, compare=False)
+    validation_wall_s: float | None = None
+
+    def resolved(self) -> IdentifyResult:
+        """This result with its held-out validation (waiting for it if it is still running;
+        the validation's own exception if it failed); itself when nothing is pending."""
+        if self.pending is None:
+            return self
+        val, wall_s = self.pending.result()
+        return replace(self, validation=copy.deepcopy(val), validation_wall_s=wall_s,
+                       pending=None)
 
     def summary(self) -> dict:
         """JSON-ready summary: method, operating point, fit per output, wall time."""
@@ -54,6 +84,7 @@ class IdentifyResult:
             "method": self.model.method, "operating_point": self.model.operating_point,
             "network": self.model.network, "M": self.model.M,
             "sampling_time_s": self.model.sampling_time_s, "wall_s": self.wall_s,
+            "validation_wall_s": self.validation_wall_s,
             "pf_step": self.config.pf_step, "p_step_frac": self.config.p_step_frac,
             "q_step_frac": self.config.q_step_frac,
             "input_kind": self.config.input_kind,
@@ -62,7 +93,9 @@ class IdentifyResult:
             "seed": self.config.seed,
             "validation_seed": self.config.validation_seed,
         }
-        if self.validation is not None:
+        if self.pending is not None:
+            out["validation"] = "pending"
+        elif self.validation is not None:
             out["validation"] = {
                 n: {"nrmse": float(v["nrmse"]), "vaf": float(v["vaf"])}
                 for n, v in self.validation.summary().items()
@@ -87,6 +120,7 @@ def identify_on_net(
     config: IdentificationConfig | None = None,
     input_kind: Literal["pf", "q"] | None = None,
     cache: bool = True,
+    defer_validation: bool = False,
 ) -> IdentifyResult:
     """Identify the model of ``net`` with the paper's experiments (or a least-squares FIR fit).
 
@@ -116,6 +150,11 @@ def identify_on_net(
     cache : bool
         Look the result up by content first (default; see Notes). ``False`` always runs the
         experiments.
+    defer_validation : bool
+        Return as soon as the model is identified, the held-out validation still running in a
+        background thread (its plant kernels release the GIL: on a free core it costs the
+        caller no time); the result's ``pending`` holds it, :meth:`IdentifyResult.resolved`
+        waits for it. Default False: the validation is in the result.
 
     Raises
     ------
@@ -141,16 +180,20 @@ def identify_on_net(
             ByContent(config, repr(config)), input_kind,
         )
         if _cached_identify.cache_info().hits > hits:
-            return replace(_copy(res), wall_s=time.perf_counter() - w0, cached=True)
-        return _copy(res)
-    return _identify(net, operating_point, method=method, setup=setup,
-                     plant_config=plant_config, validate=validate, config=config,
-                     input_kind=input_kind)
+            res = replace(_copy(res), wall_s=time.perf_counter() - w0, cached=True)
+        else:
+            res = _copy(res)
+    else:
+        res = _identify(net, operating_point, method=method, setup=setup,
+                        plant_config=plant_config, validate=validate, config=config,
+                        input_kind=input_kind)
+    return res if defer_validation else res.resolved()
 
 
 def _copy(res: IdentifyResult) -> IdentifyResult:
     """An independent copy: the model rebuilt (its arrays copied read-only, its ``info``
-    normalised anew), the validation deep-copied, the frozen config shared."""
+    normalised anew), the validation deep-copied (a pending one is shared, and copied by
+    :meth:`IdentifyResult.resolved`), the frozen config shared."""
     return replace(res, model=replace(res.model), validation=copy.deepcopy(res.validation))
 
 
@@ -158,7 +201,9 @@ def _copy(res: IdentifyResult) -> IdentifyResult:
 def _cached_identify(net: ByContent, operating_point: str, method: str, setup: ControlSetup,
                      plant_config: ByContent, validate: bool, config: ByContent,
                      input_kind: str | None) -> IdentifyResult:
-    """:func:`_identify` by content (the keys drop their objects once used); never handed out."""
+    """:func:`_identify` by content (the keys drop their objects once used); never handed out.
+    A cached result may hold its validation still pending: every copy resolves it from the one
+    background computation."""
     return _identify(net.release(), operating_point, method=method, setup=setup,  # type: ignore[arg-type]
                      plant_config=plant_config.release(), validate=validate,
                      config=config.release(), input_kind=input_kind)  # type: ignore[arg-type]
@@ -207,18 +252,51 @@ def _identify(
         raise ValueError(f"unknown identification method {method!r}; allowed: step, fir")
     # The held-out experiment does not depend on the model: it runs in a thread beside the
     # identification's own experiments (the plant's kernels release the GIL), on its own copy of
-    # the plant, so the result is the serial one.
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mvmpc-validation") as pool:
-        held_out = pool.submit(prbs_experiment, make_plant, cfg,
-                               seed=cfg.validation_seed) if validate else None
+    # the plant, so the result is the serial one; the fit waits for the model, and the caller
+    # does not wait for the fit (IdentifyResult.pending).
+    model_ready: Future = Future()
+    pending = PendingValidation(make_plant, cfg, model_ready) if validate else None
+    try:
         if method == "step":
             model = identify_step(make_plant, cfg, **kw).model
         else:
             model = identify_fir(make_plant, cfg, **kw).model
-        val = validate_model(model, make_plant, cfg, record=held_out.result()) if held_out \
-            else None
-    return IdentifyResult(model=model, validation=val, wall_s=time.perf_counter() - w0,
-                          config=cfg)
+    except BaseException as exc:
+        model_ready.set_exception(exc)
+        raise
+    model_ready.set_result(model)
+    return IdentifyResult(model=model, validation=None, wall_s=time.perf_counter() - w0,
+                          config=cfg, pending=pending)
+
+
+class PendingValidation:
+    """The held-out random-binary experiment and the model's fit on it, running in a thread.
+
+    :meth:`result` waits for the thread to end (so that nothing runs beside a later
+    ``os.fork``) and returns the :class:`ValidationResult` with the thread's wall time (s), or
+    raises the exception the experiment or the fit raised.
+    """
+
+    def __init__(self, make_plant: Callable[[], Plant], cfg: IdentificationConfig,
+                 model_ready: Future) -> None:
+        self._out: Future = Future()
+
+        def work() -> None:
+            try:
+                w0 = time.perf_counter()
+                record = prbs_experiment(make_plant, cfg, seed=cfg.validation_seed)
+                val = validate_model(model_ready.result(), make_plant, cfg, record=record)
+                self._out.set_result((val, time.perf_counter() - w0))
+            except BaseException as exc:  # handed to whoever waits for the result
+                self._out.set_exception(exc)
+
+        self._thread = threading.Thread(target=work, name="mvmpc-validation")
+        self._thread.start()
+
+    def result(self) -> tuple[ValidationResult, float]:
+        """``(validation, wall_s)``, once the thread has ended."""
+        self._thread.join()
+        return self._out.result()
 
 
 def identify_benchmark(
@@ -228,14 +306,17 @@ def identify_benchmark(
     setup: ControlSetup | None = None,
     validate: bool = True,
     input_kind: Literal["pf", "q"] = "pf",
+    defer_validation: bool = False,
 ) -> IdentifyResult:
     """:func:`identify_on_net` on the paper's benchmark at ``hour``.
 
     ``input_kind="q"`` identifies the model with the manipulated DGs' Q references (p.u. of
-    rating) as inputs instead of their power-factor references.
+    rating) as inputs instead of their power-factor references; ``defer_validation`` as in
+    :func:`identify_on_net`.
     """
     return identify_on_net(benchmark_net(hour), hour, method=method, setup=setup,
-                           validate=validate, input_kind=input_kind)
+                           validate=validate, input_kind=input_kind,
+                           defer_validation=defer_validation)
 
 
 def identify_all_hours(

@@ -25,7 +25,7 @@ from mvmpc.control.mpc import MPCConfig
 from mvmpc.control.oltc import OLTCConfig
 from mvmpc.control.opf import OPFResult, opf_references
 from mvmpc.identification.model import ImpulseResponseModel
-from mvmpc.identification.run import identify_benchmark
+from mvmpc.identification.run import IdentifyResult, identify_benchmark
 from mvmpc.network import HOURS, benchmark_net, control_setup
 from mvmpc.scenarios.closed_loop import ClosedLoopResult, ClosedLoopSpec, run_closed_loop
 from mvmpc.scenarios.experiments import (
@@ -139,7 +139,7 @@ def reproduce(
     specs = plan.specs()
 
     note("identification at 7am")
-    model, ident, model_file = _model(out, model_path, setup)
+    model, ident, model_file, ident_res = _model(out, model_path, setup)
     seeds = {k: ident.get(k) for k in ("seed", "validation_seed")}
     mpc = {c: _mpc_dict(CONTROLLERS[c]) for c in plan.controllers}
     prov = provenance(
@@ -198,6 +198,8 @@ def reproduce(
             summary["runs"] = {s.name: summary["runs"][s.name] for s in specs
                                if s.name in summary["runs"]}
             ledger.close()
+        note("held-out validation")  # it ran beside the OPF and the runs
+        _validated(out, summary, ident_res)
         ledger.save()
         with ledger.interruptible("figures and reports"):
             _finish(out, summary, {s.name: results[s.name] for s in specs if s.name in results},
@@ -212,23 +214,45 @@ def reproduce(
 
 
 def _model(out: Path, model_path: str | Path | None, setup: Any,
-           ) -> tuple[ImpulseResponseModel, dict, Path]:
+           ) -> tuple[ImpulseResponseModel, dict, Path, IdentifyResult | None]:
     """The 7am model (loaded from ``model_path``, else identified and saved in ``out``), its
-    ``identification.json`` entry (written) and its file."""
+    ``identification.json`` entry (written), its file, and the identification (its held-out
+    validation still running beside the reproduction: :func:`_validated`)."""
+    ident_res = None
     if model_path is not None:
         model = ImpulseResponseModel.load(model_path)
         ident = {"model_file": str(model_path), "identified": False}
         model_file = Path(model_path)
     else:
-        ident_res = identify_benchmark("7am", method="step", setup=setup, validate=True)
+        ident_res = identify_benchmark("7am", method="step", setup=setup, validate=True,
+                                       defer_validation=True)
         model = ident_res.model
         model_file = out / "model_7am.npz"
         model.save(model_file)
-        ident = ident_res.summary()
-        ident["model_file"] = "model_7am.npz"
-        ident["identified"] = True
+        ident = _ident_entry(ident_res)
     write_json_atomic(out / "identification.json", ident)
-    return model, ident, model_file
+    return model, ident, model_file, ident_res
+
+
+def _ident_entry(res: IdentifyResult) -> dict:
+    ident = res.summary()
+    ident["model_file"] = "model_7am.npz"
+    ident["identified"] = True
+    return ident
+
+
+def _validated(out: Path, summary: dict, res: IdentifyResult | None) -> None:
+    """Wait for the held-out validation and write it into ``identification.json`` and the
+    summary (a failed validation is recorded there, the reproduction goes on)."""
+    if res is None or res.pending is None:
+        return
+    try:
+        ident = _ident_entry(res.resolved())
+    except Exception as exc:  # the fit is a report, not a result the runs depend on
+        ident = _ident_entry(res)
+        ident["validation"] = {"error": f"{type(exc).__name__}: {exc}"}
+    summary["identification"] = ident
+    write_json_atomic(out / "identification.json", ident)
 
 
 @dataclass(frozen=True)
