@@ -46,13 +46,16 @@ import pandapower as pp
 from pandapower.optimal_powerflow import OPFNotConverged
 from pandapower.powerflow import LoadflowNotConverged
 
+from mvmpc.control.opf_solver import ReactivePowerOPF
 from mvmpc.conventions import pf_from_pq, q_from_pf
 from mvmpc.network import ControlSetup, control_setup
-from mvmpc.network.content import ByContent, net_fingerprint
+from mvmpc.network.arrays import NetworkModelError
+from mvmpc.network.content import ByContent, net_fingerprint, shared_network_arrays
 
-__all__ = ["Q_MODES", "OPFConfig", "OPFResult", "mv_bus_mask", "opf_references"]
+__all__ = ["Q_MODES", "SOLVERS", "OPFConfig", "OPFResult", "mv_bus_mask", "opf_references"]
 
 Q_MODES = ("absorbing", "two_sided", "capability")
+SOLVERS = ("arrays", "pandapower")
 
 #: Buses with a nominal voltage in (MV_KV_RANGE[0], MV_KV_RANGE[1]] kV carry the voltage band.
 MV_KV_RANGE = (1.0, 36.0)
@@ -62,6 +65,10 @@ _UNCONSTRAINED_PU = (0.5, 1.5)
 _FEAS_TOL_PU = 1e-6
 #: OPF-vs-runpp voltage mismatch (p.u.) above which the message mentions it.
 _MISMATCH_NOTE_PU = 1e-6
+#: Largest difference (p.u.) between the array power flow and the confirming ``runpp`` at the
+#: returned point (the same model: 1e-10 on the benchmark); above it the arrays do not represent
+#: the net and the OPF is solved again with ``runopp``.
+_ARRAY_CHECK_PU = 1e-6
 
 # Tight interior-point tolerances: the defaults (5e-6 / 1e-6) stop early at sub-optimal points.
 _OPF_TOLERANCES = dict(
@@ -112,6 +119,14 @@ class OPFConfig:
         with every DG's Q, the premise step 2 rests on), and ``runopp`` spends its whole
         iteration budget failing on it (twice: flat and power-flow start), seconds at 1am. The
         result is the same either way (tested); ``False`` runs the doomed OPF as before.
+    solver : {"arrays", "pandapower"}
+        ``"arrays"`` (default): the same OPF solved by SLSQP in the reduced space of the
+        manipulated DGs' Q on the network's arrays (:mod:`mvmpc.control.opf_solver`, 20-40 ms
+        a solve), with pandapower ``runpp`` confirming the returned point; a net the arrays
+        cannot represent, or one whose ``runopp`` problem has more than this module states
+        (branch loading limits, external-grid power limits, reactive capability curves), is
+        solved by ``runopp`` instead and the message says so. ``"pandapower"``: ``runopp``
+        throughout (0.3-0.8 s a solve), as before.
     """
 
     v_min_pu: float | None = None
@@ -125,6 +140,7 @@ class OPFConfig:
     band_margin_pu: float = 1e-5
     p_zero_mw: float = 1e-6
     screen_infeasible: bool = True
+    solver: Literal["arrays", "pandapower"] = "arrays"
 
     def __post_init__(self) -> None:
         def finite(name: str, value: object) -> float:
@@ -165,6 +181,8 @@ class OPFConfig:
             raise ValueError(f"band_margin_pu must be in [0, 0.01), got {self.band_margin_pu}")
         if finite("p_zero_mw", self.p_zero_mw) < 0.0:
             raise ValueError(f"p_zero_mw must be >= 0, got {self.p_zero_mw}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
 
 
 @dataclass(frozen=True)
@@ -293,6 +311,43 @@ class _Problem:
         if cfg.q_mode == "capability":
             self.active = on.copy()
         self.q_lo, self.q_hi = self._q_bounds(sg)
+        self._check_finite()
+        # the array solver, or why runopp solves this net instead (empty: the requested solver)
+        self.fast: ReactivePowerOPF | None = None
+        self.fast_note = ""
+        if cfg.solver == "arrays":
+            self._build_fast()
+
+    def _check_finite(self) -> None:
+        """ValueError naming the first in-service element with a non-finite power or set point
+        (runpp and runopp would fail on it or silently return NaN)."""
+        for tab, cols in (("sgen", ("p_mw", "q_mvar", "scaling")),
+                          ("load", ("p_mw", "q_mvar", "scaling")),
+                          ("ext_grid", ("vm_pu", "va_degree"))):
+            df = self.plant[tab]
+            on = df.in_service.to_numpy(dtype=bool)
+            for col in cols:
+                x = df[col].to_numpy(dtype=float)
+                bad = np.flatnonzero(on & ~np.isfinite(x))
+                if len(bad):
+                    who = df.name.iloc[bad[0]] if "name" in df else df.index[bad[0]]
+                    raise ValueError(f"net.{tab}.{col} of {who!r} must be finite, got "
+                                     f"{x[bad[0]]}")
+
+    def _build_fast(self) -> None:
+        why = _runopp_extras(self.plant, self.dg_idx)
+        if why is None:
+            try:
+                arr = shared_network_arrays(self.plant)
+            except NetworkModelError as exc:
+                why = f"the network arrays cannot represent this net: {exc}"
+        if why is not None:
+            self.fast_note = f" (solved with pandapower runopp: {why})"
+            return
+        self.arr_pos = self.plant.bus.index.get_indexer(arr.bus_index)  # net.bus positions
+        self.mv_arr = self.mv[self.arr_pos]
+        self.fast = ReactivePowerOPF(arr, self.plant.sgen.index.get_indexer(self.dg_idx),
+                                     self.q_lo, self.q_hi)
 
     def _q_bounds(self, sg) -> tuple[np.ndarray, np.ndarray]:
         cfg, p = self.cfg, np.abs(self.p)
@@ -340,6 +395,23 @@ class _Problem:
             q=np.asarray(q, dtype=float).copy(), vm=net.res_bus.vm_pu.to_numpy(), losses_mw=losses
         )
 
+    def point(self, q: np.ndarray) -> _Point:
+        """The plant point at ``q`` (Mvar): :meth:`plant_point` (``runpp``), or with the array
+        solver the array power flow with the net's ZIP loads (the same model; the point that is
+        returned is confirmed by ``runpp``). LoadflowNotConverged if it does not converge."""
+        if self.fast is None:
+            return self.plant_point(q)
+        v = self.fast.power_flow(q, constant_power=False)
+        if v is None:
+            raise LoadflowNotConverged("the array power flow did not converge")
+        return self._array_point(q, v)
+
+    def _array_point(self, q: np.ndarray, v: np.ndarray) -> _Point:
+        vm = np.full(len(self.bus_names), np.nan)
+        vm[self.arr_pos] = np.abs(v)
+        return _Point(q=np.asarray(q, dtype=float).copy(), vm=vm,
+                      losses_mw=self.fast.losses_mw(v) if self.fast else math.nan)
+
     def band_violation(self, pt: _Point, v_lo: float, v_hi: float) -> tuple[float, float]:
         """(over-voltage, under-voltage) in p.u. of the MV buses of ``pt`` w.r.t. the band."""
         v = pt.vm[self.mv]
@@ -382,10 +454,33 @@ class _Problem:
         return n
 
     def solve(self, v_lo: float, v_hi: float) -> tuple[_Point | None, str, int]:
-        """OPF on band ``[v_lo, v_hi]``, confirmed by ``runpp``.
+        """OPF on band ``[v_lo, v_hi]``, checked by a plant power flow (:meth:`point`).
 
-        Returns the confirmed plant point (or None), a note, and the number of ``runopp`` calls.
+        Returns the checked plant point (or None), a note, and the number of OPF solves.
         """
+        if self.fast is None:
+            return self._solve_runopp(v_lo, v_hi)
+        m = self.cfg.band_margin_pu
+        sol = self.fast.solve(np.where(self.mv_arr, v_lo + m, _UNCONSTRAINED_PU[0]),
+                              np.where(self.mv_arr, v_hi - m, _UNCONSTRAINED_PU[1]))
+        if not sol.converged:
+            return None, f"the array OPF did not converge (SLSQP: {sol.message})", 1
+        try:
+            pt = self.point(sol.q_mvar)
+        except LoadflowNotConverged:
+            return None, "the power flow at the OPF point did not converge", 1
+        err = float(np.max(np.abs(pt.vm[self.arr_pos] - np.abs(sol.v_pu))))
+        over, under = self.band_violation(pt, v_lo, v_hi)
+        if over > _FEAS_TOL_PU or under > _FEAS_TOL_PU:
+            return None, (
+                f"the array OPF converged but the power flow with the net's loads is out of "
+                f"band (over {over:.2e}, under {under:.2e} p.u.; OPF/plant voltage mismatch "
+                f"{err:.1e} p.u.)"
+            ), 1
+        return pt, _mismatch_note(err), 1
+
+    def _solve_runopp(self, v_lo: float, v_hi: float) -> tuple[_Point | None, str, int]:
+        """:meth:`solve` by ``runopp``, confirmed by ``runpp``."""
         n = self.opf_net(v_lo, v_hi)
         solves = 0
         ok = False
@@ -415,11 +510,44 @@ class _Problem:
                 f"(over {over:.2e}, under {under:.2e} p.u.; "
                 f"OPF/runpp voltage mismatch {err:.1e} p.u.)"
             ), solves
-        note = "" if err <= _MISMATCH_NOTE_PU else (
-            f" (OPF and runpp voltages differ by up to {err:.1e} p.u. at the same Q: voltage-"
-            "dependent loads? runopp models loads as constant power; the references are runpp's)"
-        )
-        return pt, note, solves
+        return pt, _mismatch_note(err), solves
+
+
+def _mismatch_note(err: float) -> str:
+    """The message's note on an OPF/plant voltage mismatch of ``err`` p.u. at the same Q."""
+    return "" if err <= _MISMATCH_NOTE_PU else (
+        f" (OPF and runpp voltages differ by up to {err:.1e} p.u. at the same Q: voltage-"
+        "dependent loads? the OPF models loads as constant power, as runopp does; the "
+        "references are runpp's)"
+    )
+
+
+def _runopp_extras(net: pp.pandapowerNet, dg_idx: np.ndarray) -> str | None:
+    """What ``runopp`` would add to the OPF of the module docstring on ``net`` (and the array
+    solver does not model), or None."""
+    def finite(tab: str, col: str, rows: np.ndarray | None = None) -> bool:
+        df = net[tab]
+        if col not in df or not len(df):
+            return False
+        try:
+            x = np.asarray(df[col], dtype=float)
+        except (TypeError, ValueError):
+            return True
+        on = df.in_service.to_numpy(dtype=bool) if rows is None else rows
+        return bool(np.any(on & np.isfinite(x)))
+
+    for tab in ("line", "trafo", "trafo3w"):
+        if finite(tab, "max_loading_percent"):
+            return f"branch loading limits (net.{tab}.max_loading_percent)"
+    for col in ("min_p_mw", "max_p_mw", "min_q_mvar", "max_q_mvar"):
+        if finite("ext_grid", col):
+            return f"external-grid power limits (net.ext_grid.{col})"
+    sg = net.sgen
+    if "reactive_capability_curve" in sg:
+        curve = sg.reactive_capability_curve.loc[dg_idx].to_numpy()
+        if np.any(curve == True):  # noqa: E712 - object column with None / NaN
+            return "reactive capability curves of manipulated DGs (net.sgen)"
+    return None
 
 
 def _pf_ref(
@@ -528,15 +656,40 @@ def _cached_solve(net: ByContent, setup: ControlSetup, cfg: OPFConfig) -> OPFRes
 
 
 def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float) -> OPFResult:
-    """The OPF and its fallback chain (the body of :func:`opf_references`)."""
-    prob = _Problem(net, setup, cfg)
+    """The OPF and its fallback chain (the body of :func:`opf_references`).
 
+    With the array solver the chain works on array power flows and the point it returns is
+    confirmed by ``runpp`` (the references are ``runpp``'s, as with ``runopp``); if the two
+    differ by more than 1e-6 p.u. the arrays do not represent the net, and the whole chain is
+    run again with ``runopp``.
+    """
+    prob = _Problem(net, setup, cfg)
+    pt, status, v_lo, v_hi, msg, n_solves, clip = _chain(prob)
+    if prob.fast is not None:
+        try:
+            confirmed = prob.plant_point(pt.q)
+            err = float(np.nanmax(np.abs(confirmed.vm - pt.vm)))
+        except LoadflowNotConverged:
+            err = math.inf
+        if not err <= _ARRAY_CHECK_PU:
+            res = _solve(net, setup, replace(cfg, solver="pandapower"), t0)
+            return replace(res, n_opf_solves=res.n_opf_solves + n_solves, message=(
+                f"{res.message} (solved with pandapower runopp: the array power flow and runpp "
+                f"differ by {err:.1e} p.u. at the array OPF's point)"))
+        pt = confirmed
+    return _result(prob, pt, status, v_lo, v_hi, msg + prob.fast_note, t0, n_solves, clip)
+
+
+def _chain(prob: _Problem) -> tuple[_Point, str, float, float, str, int, bool]:
+    """The fallback chain of :func:`opf_references`: the plant point, status, band used,
+    message, number of OPF solves and whether ``v_ref`` is clipped."""
+    cfg = prob.cfg
     n_solves = 0
     low = high = None
     proven = False
     if cfg.screen_infeasible:
         try:
-            low, high = prob.plant_point(prob.q_lo), prob.plant_point(prob.q_hi)
+            low, high = prob.point(prob.q_lo), prob.point(prob.q_hi)
         except LoadflowNotConverged:  # no screening; the chain below decides as without it
             low = high = None
         else:
@@ -549,13 +702,13 @@ def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float
         n_solves += k
         if pt is not None:
             msg = f"optimal: OPF solved on the band [{prob.v_min:g}, {prob.v_max:g}] p.u.{note}"
-            return _result(prob, pt, "optimal", prob.v_min, prob.v_max, msg, t0, n_solves)
+            return pt, "optimal", prob.v_min, prob.v_max, msg, n_solves, False
         first_failure = note
 
     # Extreme points: lowest Q everywhere (max absorption) and highest Q everywhere.
     if low is None or high is None:
-        low = prob.plant_point(prob.q_lo)
-        high = prob.plant_point(prob.q_hi)
+        low = prob.point(prob.q_lo)
+        high = prob.point(prob.q_hi)
     over, _ = prob.band_violation(low, prob.v_min, prob.v_max)
     _, under = prob.band_violation(high, prob.v_min, prob.v_max)
     v_mv_low, v_mv_high = low.vm[prob.mv], high.vm[prob.mv]
@@ -593,11 +746,9 @@ def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float
             pt, note, k = prob.solve(v_lo, v_hi)
             n_solves += k
             if pt is not None:
-                return _result(
-                    prob, pt, "relaxed", v_lo, v_hi,
+                return pt, "relaxed", v_lo, v_hi, (
                     f"relaxed: {reason}; OPF solved on the widened band [{v_lo:g}, {v_hi:g}] p.u."
-                    f"{note}", t0, n_solves,
-                )
+                    f"{note}"), n_solves, False
             attempts.append(f"[{v_lo:g}, {v_hi:g}] ({note})")
             if (not widen_hi or w_hi >= rmax - eps) and (not widen_lo or w_lo >= rmax - eps):
                 break
@@ -613,7 +764,7 @@ def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float
         f"; no widening within relax_max_pu={rmax:g} covers it")
     msg = (f"fallback: {reason}{tried}. Returned the power flow with every manipulated DG at its "
            f"{which}; v_ref clipped into [{prob.v_min:g}, {prob.v_max:g}] p.u.")
-    return _result(prob, pt, "fallback", prob.v_min, prob.v_max, msg, t0, n_solves, clip=True)
+    return pt, "fallback", prob.v_min, prob.v_max, msg, n_solves, True
 
 
 def _q_desc(cfg: OPFConfig, pf_min: float) -> str:

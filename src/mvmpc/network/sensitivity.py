@@ -67,7 +67,8 @@ def injection_sensitivities(
     load_s: ArrayLike | None = None,
     load_zip: ArrayLike | None = None,
     load_dsdv: ArrayLike | None = None,
-) -> tuple[FloatArray, FloatArray]:
+    slack_power: bool = False,
+) -> tuple[FloatArray, ...]:
     """``d|V|/dP`` and ``d|V|/dQ`` of every bus for injections at ``inj_bus`` (all in p.u.).
 
     Parameters
@@ -87,6 +88,9 @@ def injection_sensitivities(
     load_dsdv : array_like of complex, shape (n_load,), optional
         Instead of ``load_s`` / ``load_zip``: each load's ``dS/d|V|`` at the point (p.u. of
         consumption per p.u. of voltage), e.g. from voltage exponents about the operating point.
+    slack_power : bool
+        Also return the derivatives of the active power the slack buses deliver (from the same
+        Jacobian solve).
 
     Returns
     -------
@@ -94,6 +98,13 @@ def injection_sensitivities(
         Change of ``|V|`` (p.u.) per p.u. of active / reactive power injected at each
         ``inj_bus``. Rows of slack buses are zero; a column for an injection at a slack bus is
         zero.
+    dps_dp, dps_dq : ndarray, shape (m,)
+        Only with ``slack_power=True``: change of the total active power injected by the slack
+        buses, ``sum_s Re(V_s conj((Y V)_s))`` (p.u.), per p.u. of active / reactive power
+        injected at each ``inj_bus``. With the loads' and the other injections' active powers
+        fixed this is the change of the network's active losses (constant-power loads: exactly;
+        voltage-dependent loads: plus their consumption change, which the Jacobian includes).
+        An injection at a slack bus gets ``-1`` for ``dps_dp`` and ``0`` for ``dps_dq``.
 
     Raises
     ------
@@ -164,7 +175,20 @@ def injection_sensitivities(
         raise ValueError("the power-flow Jacobian is singular at this point")
     dvm = np.zeros((n, 2 * m))
     dvm[pq] = sol[npq:]
-    return dvm[:, :m], dvm[:, m:]
+    if not slack_power:
+        return dvm[:, :m], dvm[:, m:]
+    # the slack rows of dS/dθ and dS/d|V| on the non-slack columns: P_s moves with x = (θ, |V|)
+    at_slack = np.zeros(n, dtype=bool)
+    at_slack[sl] = True
+    srow = at_slack[rows] & (where[y.indices] >= 0)
+    g = np.zeros(2 * npq)
+    sc = where[y.indices[srow]]
+    np.add.at(g, sc, d_va[srow].real)
+    np.add.at(g, npq + sc, d_vm[srow].real)
+    dps = g @ sol
+    dps[:m][~ok] = -1.0  # active power injected at a slack bus displaces the slack's own
+    dps[m:][~ok] = 0.0
+    return dvm[:, :m], dvm[:, m:], dps[:m], dps[m:]
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,320 @@
+"""The reference OPF of :mod:`mvmpc.control.opf` solved on the network's arrays.
+
+The same optimisation problem as ``pandapower.runopp`` is given in :func:`mvmpc.control.opf.
+opf_references` (its module docstring states it once), in the reduced space of the few
+decision variables:
+
+    minimise    P_slack(q)                        (MW: the network's losses plus a constant)
+    subject to  q_lo <= q <= q_hi                 (Mvar, each manipulated DG's range)
+                v_lo_b <= |V_b(q)| <= v_hi_b      (p.u., every non-slack bus b)
+
+where ``V(q)`` is the AC power flow of the network with the manipulated DGs injecting ``q``
+(positive injected, :mod:`mvmpc.conventions`), every other injection and the external-grid
+voltage(s) fixed, and the loads at **constant power** (what ``runopp`` models, whatever the
+net's ZIP data: :meth:`ReactivePowerOPF.solve` zeroes them; :meth:`ReactivePowerOPF.power_flow`
+evaluates either model). ``P_slack`` is the total active power the external grid(s) deliver,
+``sum_s Re(V_s conj((Y V)_s))``: with the loads and the DG active powers fixed it differs from
+the losses by a constant, so it is ``runopp``'s objective (a cost of 1 per MW on every external
+grid's P).
+
+Method: scipy's SLSQP (sequential least squares programming: a BFGS quasi-Newton SQP with an
+active-set QP per step) over the manipulated DGs whose range is not empty. Every evaluation is
+one power flow on the factorised admittance matrix
+(:class:`mvmpc.network.powerflow.FactorisedNetwork`, warm-started from the last one); the exact
+gradients ``d|V|/dQ`` and ``dP_slack/dQ`` come from one solve with the power-flow Jacobian at the
+point (:func:`mvmpc.network.sensitivity.injection_sensitivities` with ``slack_power=True``).
+With five variables a solve takes 15-25 iterations, about as many power flows and Jacobians,
+20-40 ms on the benchmark.
+
+A solve that SLSQP does not finish with success, or whose end point is out of the bounds or
+out of the band by more than 1e-9 p.u., is reported as not converged with SLSQP's message
+(e.g. "Inequality constraints incompatible" when the band cannot be met, "Iteration limit
+reached"); the caller's fallback chain decides what that means.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import minimize
+
+from mvmpc.network.arrays import NetworkArrays
+from mvmpc.network.powerflow import FactorisedNetwork
+from mvmpc.network.sensitivity import injection_sensitivities
+
+__all__ = ["ArrayOPFSolution", "ReactivePowerOPF"]
+
+#: Tolerance (p.u.) on the band and (Mvar) on the bounds at an accepted SLSQP end point.
+FEASIBILITY_TOL = 1e-9
+#: SLSQP's ``ftol``: the objective's change (MW) and the constraint violation (p.u.) at which
+#: it stops. Smaller gains nothing: the power flow's own tolerance (1e-12 p.u.) is the floor.
+SLSQP_FTOL = 1e-12
+#: Iteration limit of one SLSQP solve (successful solves on the benchmark need 15-25).
+SLSQP_MAX_ITER = 200
+#: An end point this close (Mvar) to a bound is put on it.
+BOUND_SNAP_MVAR = 1e-12
+#: Power-flow tolerance (p.u., largest voltage update) of every evaluation.
+PF_TOL = 1e-12
+
+
+@dataclass(frozen=True)
+class ArrayOPFSolution:
+    """Outcome of :meth:`ReactivePowerOPF.solve`.
+
+    Attributes
+    ----------
+    q_mvar : ndarray, shape (n_dg,)
+        Reactive power of every manipulated DG (Mvar, positive injected) at the end point; the
+        DGs with an empty range sit at their bound.
+    v_pu : ndarray of complex, shape (n_bus,)
+        Complex bus voltages (p.u., the arrays' bus order) of the constant-power power flow at
+        ``q_mvar``: the OPF's own voltages.
+    p_slack_mw : float
+        Active power delivered by the external grid(s) at that point (MW): the objective.
+    converged : bool
+        SLSQP finished with success at a point within the bounds and the band (to
+        :data:`FEASIBILITY_TOL`).
+    message : str
+        SLSQP's message, or why the end point was refused.
+    iterations : int
+        SLSQP iterations.
+    n_power_flows : int
+        Power flows evaluated (each Jacobian is taken at one of them).
+    """
+
+    q_mvar: NDArray[np.float64]
+    v_pu: NDArray[np.complex128]
+    p_slack_mw: float
+    converged: bool
+    message: str
+    iterations: int
+    n_power_flows: int
+
+
+class ReactivePowerOPF:
+    """The loss-minimising reactive-power OPF of the module docstring on one network's arrays.
+
+    Parameters
+    ----------
+    arrays : NetworkArrays
+        The network at the operating point (:func:`mvmpc.network.content.shared_network_arrays`):
+        admittance matrix, slacks, loads, every static generator's power.
+    dg_sgen_pos : array_like of int, shape (n_dg,)
+        Positions of the manipulated DGs among ``arrays.sgen_names``. Their reactive power in
+        ``arrays`` is ignored (replaced by the decision variables); their active power is kept.
+    q_lo_mvar, q_hi_mvar : array_like, shape (n_dg,)
+        Range of each manipulated DG's reactive power (Mvar, positive injected; finite,
+        ``q_lo <= q_hi``; equal bounds fix the DG).
+
+    Raises
+    ------
+    ValueError
+        If a position is out of range or repeated, the bounds are not finite or crossed, or
+        the arrays' powers or slack voltages are not finite.
+    """
+
+    def __init__(self, arrays: NetworkArrays, dg_sgen_pos: ArrayLike, q_lo_mvar: ArrayLike,
+                 q_hi_mvar: ArrayLike) -> None:
+        pos = np.asarray(dg_sgen_pos, dtype=np.int64).ravel()
+        n_sgen = len(arrays.sgen_names)
+        if np.any(pos < 0) or np.any(pos >= n_sgen) or len(np.unique(pos)) != len(pos):
+            raise ValueError(f"dg_sgen_pos must be distinct positions in [0, {n_sgen})")
+        lo = np.asarray(q_lo_mvar, dtype=float).ravel()
+        hi = np.asarray(q_hi_mvar, dtype=float).ravel()
+        if lo.shape != pos.shape or hi.shape != pos.shape:
+            raise ValueError(f"q_lo_mvar and q_hi_mvar need one value per DG ({len(pos)})")
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo > hi):
+            raise ValueError("reactive-power bounds must be finite with q_lo <= q_hi")
+        for name, a in (("load powers", arrays.load_s_pu), ("sgen powers", arrays.sgen_s_pu),
+                        ("slack voltages", arrays.v_slacks)):
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"the network's {name} must be finite")
+        self.arrays = arrays
+        self.base_mva = float(arrays.base_mva)
+        self.fac = FactorisedNetwork(arrays.ybus, arrays.slacks)
+        self.q_lo, self.q_hi = lo, hi
+        self.free = lo < hi
+        self.dg_bus = np.asarray(arrays.sgen_bus, dtype=np.int64)[pos]
+        s = np.array(arrays.sgen_s_pu, dtype=complex)
+        s[pos] = s[pos].real  # the manipulated DGs' Q is the decision variable
+        self._s_base = np.zeros(len(arrays.bus_names), dtype=complex)
+        np.add.at(self._s_base, np.asarray(arrays.sgen_bus, dtype=np.int64), s)
+        self._no_zip = np.zeros_like(np.asarray(arrays.load_zip, dtype=float))
+        self.non_slack = np.setdiff1d(np.arange(len(arrays.bus_names)), arrays.slacks)
+        self._slack_rows = arrays.ybus[arrays.slacks]
+        self._v_last: NDArray[np.complex128] | None = None
+
+    # -- the model ---------------------------------------------------------------------------
+    def power_flow(self, q_mvar: ArrayLike, *, constant_power: bool = True,
+                   ) -> NDArray[np.complex128] | None:
+        """Complex bus voltages (p.u., the arrays' bus order) with the manipulated DGs at
+        ``q_mvar``; None if the power flow does not converge.
+
+        Parameters
+        ----------
+        q_mvar : array_like, shape (n_dg,)
+            Reactive power of each manipulated DG (Mvar, positive injected).
+        constant_power : bool
+            Loads at constant power (the OPF's model, default) or by the net's ZIP data (the
+            plant model of ``runpp``).
+        """
+        q = np.asarray(q_mvar, dtype=float)
+        if q.shape != self.q_lo.shape or not np.all(np.isfinite(q)):
+            raise ValueError(f"q_mvar needs {len(self.q_lo)} finite values")
+        s = self._s_base.copy()
+        np.add.at(s, self.dg_bus, 1j * q / self.base_mva)
+        arr = self.arrays
+        zip_ = self._no_zip if constant_power else arr.load_zip
+        v, _, _, ok = self.fac.solve(arr.v_slacks, s, arr.load_bus, arr.load_s_pu, zip_,
+                                     v0=self._v_last, tol=PF_TOL)
+        if not ok or not np.all(np.isfinite(v)):
+            self._v_last = None
+            return None
+        self._v_last = v
+        return v
+
+    def p_slack_mw(self, v: NDArray[np.complex128]) -> float:
+        """Active power (MW) the external grid(s) deliver at the bus voltages ``v`` (p.u.).
+
+        Parameters
+        ----------
+        v : ndarray of complex, shape (n_bus,)
+            A power-flow solution (p.u.).
+        """
+        s = v[self.arrays.slacks] * np.conj(self._slack_rows @ v)
+        return float(np.sum(s.real)) * self.base_mva
+
+    def losses_mw(self, v: NDArray[np.complex128]) -> float:
+        """Active power (MW) absorbed by the admittance matrix's elements (lines, transformers,
+        shunts) at the bus voltages ``v``: ``Re(sum_b V_b conj((Y V)_b))``.
+
+        Parameters
+        ----------
+        v : ndarray of complex, shape (n_bus,)
+            A power-flow solution (p.u.).
+        """
+        return float(np.sum((v * np.conj(self.arrays.ybus @ v)).real)) * self.base_mva
+
+    # -- the optimisation --------------------------------------------------------------------
+    def solve(self, v_min_pu: ArrayLike, v_max_pu: ArrayLike,
+              q0_mvar: ArrayLike | None = None) -> ArrayOPFSolution:
+        """Minimise ``P_slack`` over the manipulated DGs' Q with every bus in its band.
+
+        Parameters
+        ----------
+        v_min_pu, v_max_pu : array_like, shape (n_bus,)
+            Band of every bus (p.u., the arrays' bus order; the slack buses' entries are not
+            used, an infinite entry is no limit).
+        q0_mvar : array_like, shape (n_dg,), optional
+            Start (Mvar); default the middle of each range.
+
+        Returns
+        -------
+        ArrayOPFSolution
+
+        Raises
+        ------
+        ValueError
+            If a band entry is NaN or a start value is not finite.
+        """
+        lo_all = np.asarray(v_min_pu, dtype=float)
+        hi_all = np.asarray(v_max_pu, dtype=float)
+        n_bus = len(self.arrays.bus_names)
+        if lo_all.shape != (n_bus,) or hi_all.shape != (n_bus,):
+            raise ValueError(f"v_min_pu and v_max_pu need one value per bus ({n_bus})")
+        if np.any(np.isnan(lo_all)) or np.any(np.isnan(hi_all)):
+            raise ValueError("the voltage band must not contain NaN")
+        ns = self.non_slack
+        b_lo = ns[np.isfinite(lo_all[ns])]
+        b_hi = ns[np.isfinite(hi_all[ns])]
+        v_lo, v_hi = lo_all[b_lo], hi_all[b_hi]
+        free = self.free
+        q_full = np.where(free, 0.5 * (self.q_lo + self.q_hi), self.q_lo)
+        if q0_mvar is not None:
+            q0 = np.asarray(q0_mvar, dtype=float)
+            if q0.shape != q_full.shape or not np.all(np.isfinite(q0)):
+                raise ValueError(f"q0_mvar needs {len(q_full)} finite values")
+            q_full[free] = np.clip(q0, self.q_lo, self.q_hi)[free]
+        inj = self.dg_bus[free]
+        base = self.base_mva
+        count = {"pf": 0}
+        memo: dict[str, object] = {}
+        self._v_last = None
+
+        def point(x: NDArray[np.float64]) -> dict:
+            """The power flow at ``x`` (memoised: SLSQP asks f, g and the constraints there)."""
+            key = x.tobytes()
+            if memo.get("key") != key:
+                q = q_full.copy()
+                q[free] = x
+                count["pf"] += 1
+                v = self.power_flow(q)
+                memo.clear()
+                memo.update(key=key, v=v, vm=None if v is None else np.abs(v))
+            return memo
+
+        def grads(x: NDArray[np.float64]) -> dict:
+            d = point(x)
+            if "dvm" not in d:
+                if d["v"] is None:
+                    d["dvm"] = np.full((n_bus, len(inj)), np.nan)
+                    d["dps"] = np.full(len(inj), np.nan)
+                else:
+                    _, dvq, _, dpq = injection_sensitivities(
+                        self.arrays.ybus, self.arrays.slacks, d["v"], inj, slack_power=True)
+                    d["dvm"], d["dps"] = dvq / base, dpq  # per Mvar; MW per Mvar
+            return d
+
+        def f(x):
+            v = point(x)["v"]
+            return np.nan if v is None else self.p_slack_mw(v)
+
+        def g(x):
+            return grads(x)["dps"]
+
+        def c(x):
+            vm = point(x)["vm"]
+            if vm is None:
+                return np.full(len(b_hi) + len(b_lo), np.nan)
+            return np.concatenate([v_hi - vm[b_hi], vm[b_lo] - v_lo])
+
+        def dc(x):
+            dvm = grads(x)["dvm"]
+            return np.vstack([-dvm[b_hi], dvm[b_lo]])
+
+        x0 = q_full[free]
+        if len(x0) == 0:  # nothing to decide: the fixed point is the answer if it is in band
+            res_x, ok, msg, nit = x0, True, "no free variable", 0
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                r = minimize(f, x0, jac=g, method="SLSQP",
+                             bounds=list(zip(self.q_lo[free], self.q_hi[free], strict=True)),
+                             constraints=[{"type": "ineq", "fun": c, "jac": dc}],
+                             options={"ftol": SLSQP_FTOL, "maxiter": SLSQP_MAX_ITER})
+            res_x, ok, msg, nit = np.asarray(r.x, dtype=float), bool(r.success), str(r.message), \
+                int(r.nit)
+        q = q_full.copy()
+        q[free] = np.clip(res_x, self.q_lo[free], self.q_hi[free])
+        # SLSQP ends a round-off away from an active bound (-6e-17 for 0): put it there
+        q = np.where(np.abs(q - self.q_lo) <= BOUND_SNAP_MVAR, self.q_lo, q)
+        q = np.where(np.abs(q - self.q_hi) <= BOUND_SNAP_MVAR, self.q_hi, q)
+        v = self.power_flow(q)
+        count["pf"] += 1
+        if v is None:
+            return ArrayOPFSolution(q, np.full(n_bus, np.nan + 0j), np.nan, False,
+                                    f"{msg}; the power flow at the end point did not converge",
+                                    nit, count["pf"])
+        vm = np.abs(v)
+        over = float(np.max(vm[b_hi] - v_hi, initial=0.0))
+        under = float(np.max(v_lo - vm[b_lo], initial=0.0))
+        out_q = float(np.max(np.abs(q[free] - res_x), initial=0.0))
+        if ok and max(over, under) > FEASIBILITY_TOL:
+            ok, msg = False, (f"{msg}, but the end point is out of band by "
+                              f"{max(over, under):.1e} p.u.")
+        elif ok and out_q > FEASIBILITY_TOL:
+            ok, msg = False, f"{msg}, but the end point is out of the Q range by {out_q:.1e} Mvar"
+        return ArrayOPFSolution(q, v, self.p_slack_mw(v), ok, msg, nit, count["pf"])
