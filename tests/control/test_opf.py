@@ -261,6 +261,7 @@ def test_callers_net_is_unchanged():
         (dict(band_margin_pu=-1e-6), "band_margin_pu"),
         (dict(p_zero_mw=-1.0), "p_zero_mw"),
         (dict(relax_step_pu="0.005"), "relax_step_pu"),
+        (dict(solver="ipopt"), "solver"),
     ],
 )
 def test_bad_config_raises_value_error_naming_the_field(kwargs, field):
@@ -345,17 +346,20 @@ def test_unhashable_config_is_solved_without_the_cache(net7):
 
 
 @pytest.mark.slow
-def test_the_python_power_flow_gives_the_numba_paths_references(monkeypatch):
+@pytest.mark.parametrize("solver", ["arrays", "pandapower"])
+def test_the_python_power_flow_gives_the_numba_paths_references(monkeypatch, solver):
     """The OPF runs pandapower without numba (its JIT costs seconds per process): the references
-    are those of pandapower's default (numba) path to the last bit, the losses to rounding."""
+    are those of pandapower's default (numba) path to the last bit, the losses to rounding
+    (with the array solver pandapower only confirms the returned point)."""
     from mvmpc.control import opf
 
     net = benchmark_net("1am")  # the relaxed path: every kind of call
-    ours = opf_references(net, SETUP, cache=False)
+    cfg = OPFConfig(solver=solver)
+    ours = opf_references(net, SETUP, cfg, cache=False)
     runpp, runopp = pp.runpp, pp.runopp
     monkeypatch.setattr(opf.pp, "runpp", lambda n, **k: runpp(n, **{**k, "numba": True}))
     monkeypatch.setattr(opf.pp, "runopp", lambda n, **k: runopp(n, **{**k, "numba": True}))
-    theirs = opf_references(net, SETUP, cache=False)
+    theirs = opf_references(net, SETUP, cfg, cache=False)
     assert ours.status == theirs.status == "relaxed"
     for f in ("v_ref_pu", "pf_ref", "q_mvar", "v_mv_pu", "q_bounds_mvar", "message"):
         assert getattr(ours, f) == getattr(theirs, f), f

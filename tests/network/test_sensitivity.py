@@ -127,3 +127,65 @@ def test_bad_inputs_are_refused():
         lin.at(tap=9)
     with pytest.raises(KeyError, match="N99"):
         lin.at().rows(["N99"])
+
+
+@pytest.mark.parametrize("hour", ["7am", "1pm"])
+def test_slack_power_gradient_matches_pandapower_finite_differences(hour):
+    """dP_slack/dP and dP_slack/dQ (slack_power=True) against central differences of the
+    external grid's P in runpp, at a point with some absorption; the voltage part unchanged."""
+    from mvmpc.network.arrays import network_arrays
+
+    net = benchmark_net(hour)
+    net.sgen.loc[net.sgen.index[4:], "q_mvar"] = -0.3
+    ref = copy.deepcopy(net)
+    _runpp_vm(ref)
+    arr = network_arrays(net)
+    order = [arr.bus_names.index(b) for b in ref.bus.name]
+    v = (ref.res_bus.vm_pu.to_numpy() * np.exp(1j * np.deg2rad(ref.res_bus.va_degree.to_numpy())))
+    v_arr = np.empty(len(v), dtype=complex)
+    v_arr[order] = v
+    dvp, dvq, dpp, dpq = injection_sensitivities(arr.ybus, arr.slacks, v_arr, arr.sgen_bus,
+                                                 slack_power=True)
+    plain = injection_sensitivities(arr.ybus, arr.slacks, v_arr, arr.sgen_bus)
+    np.testing.assert_array_equal(dvp, plain[0])
+    np.testing.assert_array_equal(dvq, plain[1])
+
+    def p_ext(n) -> float:
+        _runpp_vm(n)
+        return float(n.res_ext_grid.p_mw.sum())
+
+    for j in range(len(net.sgen)):
+        for column, mine in (("p_mw", dpp), ("q_mvar", dpq)):
+            plus, minus = copy.deepcopy(ref), copy.deepcopy(ref)
+            plus.sgen.loc[plus.sgen.index[j], column] += EPS_MW
+            minus.sgen.loc[minus.sgen.index[j], column] -= EPS_MW
+            fd = (p_ext(plus) - p_ext(minus)) / (2 * EPS_MW)  # MW per MW: p.u. per p.u.
+            assert mine[j] == pytest.approx(fd, abs=1e-7), (hour, j, column)
+    # physics: a MW more from a DG displaces about a MW of import, less or more by its effect
+    # on the losses
+    assert np.all((dpp > -1.2) & (dpp < -0.8))
+
+
+def test_slack_power_of_an_injection_at_the_slack_bus():
+    r, x = 0.02, 0.05
+    y = 1 / complex(r, x)
+    ybus = np.array([[y, -y], [-y, y]])
+    v = np.array([1.0 + 0j, 0.99 + 0j])  # bus 2 consumes: injecting there lowers the losses
+    _, _, dpp, dpq = injection_sensitivities(ybus, 0, v, [0, 1], slack_power=True)
+    assert dpp[0] == -1.0 and dpq[0] == 0.0
+    assert dpp[1] < -1.0
+    # against central differences of the two-bus power flow
+    from mvmpc.network.powerflow import FactorisedNetwork
+
+    fac = FactorisedNetwork(ybus, 0)
+    s2 = v[1] * np.conj(ybus[1] @ v)
+    none = np.zeros(0, dtype=np.int64)
+
+    def p_slack(ds: complex) -> float:
+        w, *_ = fac.solve(1.0, np.array([0.0, s2 + ds]), none, np.zeros(0, complex),
+                          np.zeros((0, 4)), v0=v)
+        return float((w[0] * np.conj(ybus[0] @ w)).real)
+
+    h = 1e-5
+    assert dpp[1] == pytest.approx((p_slack(h) - p_slack(-h)) / (2 * h), abs=1e-7)
+    assert dpq[1] == pytest.approx((p_slack(1j * h) - p_slack(-1j * h)) / (2 * h), abs=1e-7)

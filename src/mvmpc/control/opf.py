@@ -307,14 +307,15 @@ class _Problem:
         on = sg.in_service.to_numpy(dtype=bool)
         self.scaling = scaling
         self.p = np.where(on, sg.p_mw.to_numpy(dtype=float) * scaling, 0.0)  # effective P (MW)
+        self._check_finite()
         self.active = on & (np.abs(self.p) > cfg.p_zero_mw)
         if cfg.q_mode == "capability":
             self.active = on.copy()
         self.q_lo, self.q_hi = self._q_bounds(sg)
-        self._check_finite()
         # the array solver, or why runopp solves this net instead (empty: the requested solver)
         self.fast: ReactivePowerOPF | None = None
         self.fast_note = ""
+        self.plant_on_arrays = False  # plant points by the array power flow (else runpp)
         if cfg.solver == "arrays":
             self._build_fast()
 
@@ -348,6 +349,11 @@ class _Problem:
         self.mv_arr = self.mv[self.arr_pos]
         self.fast = ReactivePowerOPF(arr, self.plant.sgen.index.get_indexer(self.dg_idx),
                                      self.q_lo, self.q_hi)
+        # With voltage-dependent loads the plant points stay runpp's: at a bus with a DG,
+        # pandapower applies the ZIP fractions to the bus's net injection, not to the load
+        # alone (tests/network/test_powerflow.py), so the array power flow is not its model.
+        loads = np.abs(np.asarray(arr.load_s_pu)) > 0.0
+        self.plant_on_arrays = not np.any(np.asarray(arr.load_zip)[loads] != 0.0)
 
     def _q_bounds(self, sg) -> tuple[np.ndarray, np.ndarray]:
         cfg, p = self.cfg, np.abs(self.p)
@@ -397,9 +403,10 @@ class _Problem:
 
     def point(self, q: np.ndarray) -> _Point:
         """The plant point at ``q`` (Mvar): :meth:`plant_point` (``runpp``), or with the array
-        solver the array power flow with the net's ZIP loads (the same model; the point that is
-        returned is confirmed by ``runpp``). LoadflowNotConverged if it does not converge."""
-        if self.fast is None:
+        solver on a net with constant-power loads the array power flow (the same model; the
+        point that is returned is confirmed by ``runpp``). LoadflowNotConverged if it does not
+        converge."""
+        if self.fast is None or not self.plant_on_arrays:
             return self.plant_point(q)
         v = self.fast.power_flow(q, constant_power=False)
         if v is None:
@@ -658,14 +665,14 @@ def _cached_solve(net: ByContent, setup: ControlSetup, cfg: OPFConfig) -> OPFRes
 def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float) -> OPFResult:
     """The OPF and its fallback chain (the body of :func:`opf_references`).
 
-    With the array solver the chain works on array power flows and the point it returns is
-    confirmed by ``runpp`` (the references are ``runpp``'s, as with ``runopp``); if the two
-    differ by more than 1e-6 p.u. the arrays do not represent the net, and the whole chain is
-    run again with ``runopp``.
+    With the array solver on a net with constant-power loads the chain's plant points are array
+    power flows and the point it returns is confirmed by ``runpp`` (the references are
+    ``runpp``'s, as with ``runopp``); if the two differ by more than 1e-6 p.u. the arrays do not
+    represent the net, and the whole chain is run again with ``runopp``.
     """
     prob = _Problem(net, setup, cfg)
     pt, status, v_lo, v_hi, msg, n_solves, clip = _chain(prob)
-    if prob.fast is not None:
+    if prob.plant_on_arrays:
         try:
             confirmed = prob.plant_point(pt.q)
             err = float(np.nanmax(np.abs(confirmed.vm - pt.vm)))
