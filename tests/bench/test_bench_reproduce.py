@@ -50,9 +50,15 @@ def test_bench_reproduce_short_plan():
     assert 0 < split["plant_wall_s"] < split["wall_s"]
     b = res["benchmark_net"]
     assert 0 < b["cached_median_s"] <= b["cached_max_s"] and b["build_s"] > 0
+    opf = res["opf"]  # the array solver against runopp, 7am only in the quick bench
+    assert list(opf["hours"]) == ["7am"]
+    h = opf["hours"]["7am"]
+    assert h["status"] == ["optimal", "optimal"]
+    assert h["ratio"] == pytest.approx(h["pandapower_s"] / h["arrays_s"])
+    assert h["max_dq_mvar"] < 2e-3 and h["dlosses_mw"] <= 1e-9  # never worse than runopp
     text = format_bench_reproduce(res)
     for word in ("cold load", "warm pass", "fig. thread", "exp1_7am_paper", "open-loop plant",
-                 "KPIs", "benchmark_net"):
+                 "KPIs", "benchmark_net", "OPF, first solve"):
         assert word in text
 
 

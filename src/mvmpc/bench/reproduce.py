@@ -32,6 +32,12 @@ wall time is given as a ratio to it. One extra closed-loop run (Experiment 1, 7a
 splits a run into plant integration (``plant_wall_s``) and the rest. ``benchmark_net("7am")``
 after its first call is timed against building the net (the uncached builder).
 
+The OPF alone, per hour (:func:`time_opf`): ``opf_references`` of each hour's net solved by
+the default array solver and by pandapower's ``runopp`` (``OPFConfig(solver="pandapower")``),
+one after the other in this process, with the OPF cache bypassed (``cache=False``) and the
+network-array cache cleared before each array solve: the cost of a first solve of an operating
+point, as a ratio to ``runopp``.
+
 The KPIs of the passes are compared (largest absolute difference over every numeric KPI of every
 run): caches must not change results. Nothing here asserts a time.
 """
@@ -52,7 +58,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["COLD_MODES", "bench_reproduce", "format_bench_reproduce", "kpi_max_abs_diff",
-           "time_open_loop", "time_reproduction"]
+           "time_open_loop", "time_opf", "time_reproduction"]
 
 COLD_MODES = ("compile", "load")
 """The cold variants: numba compiling into an empty cache, or loading the installed cache."""
@@ -199,6 +205,56 @@ def time_open_loop(spec: Any, setup: Any = None) -> float:
     return time.perf_counter() - w0
 
 
+def time_opf(hours: Iterable[str] = ("1am", "7am", "1pm", "7pm"),
+             setup: Any = None) -> dict[str, Any]:
+    """First-solve time of the reference OPF per hour, array solver against ``runopp``.
+
+    Each hour's net is built first (not timed); then ``opf_references(net, setup,
+    OPFConfig(solver=...), cache=False)`` is called once per solver, the array solver first with
+    the content-keyed network-array cache cleared (so it pays for reading the net, as on a new
+    operating point). One untimed call of each solver on the first hour warms the process up
+    (imports, numba kernels loaded).
+
+    Parameters
+    ----------
+    hours : iterable of str
+        Benchmark hours.
+    setup : ControlSetup, optional
+        The control set-up; default the benchmark's.
+
+    Returns
+    -------
+    dict
+        ``hours`` (per hour: ``arrays_s``, ``pandapower_s``, ``ratio`` = pandapower / arrays,
+        ``status`` of each, ``max_dq_mvar`` between the two solvers' Q, ``dlosses_mw`` = array
+        minus pandapower losses), ``arrays_s`` and ``pandapower_s`` (sums) and ``ratio``.
+    """
+    from mvmpc.control.opf import OPFConfig, opf_references
+    from mvmpc.network import benchmark_net, control_setup
+    from mvmpc.network.content import _arrays_of
+
+    setup = setup or control_setup()
+    hours = list(hours)
+    fast, ref = OPFConfig(), OPFConfig(solver="pandapower")
+    for cfg in (fast, ref):  # warm-up, not timed
+        opf_references(benchmark_net(hours[0]), setup, cfg, cache=False)
+    out: dict[str, Any] = {"hours": {}}
+    for h in hours:
+        net = benchmark_net(h)
+        _arrays_of.cache_clear()
+        a = opf_references(net, setup, fast, cache=False)
+        b = opf_references(net, setup, ref, cache=False)
+        out["hours"][h] = {
+            "arrays_s": a.solve_time_s, "pandapower_s": b.solve_time_s,
+            "ratio": b.solve_time_s / a.solve_time_s, "status": [a.status, b.status],
+            "max_dq_mvar": max(abs(a.q_mvar[d] - b.q_mvar[d]) for d in a.q_mvar),
+            "dlosses_mw": a.losses_mw - b.losses_mw}
+    out["arrays_s"] = sum(x["arrays_s"] for x in out["hours"].values())
+    out["pandapower_s"] = sum(x["pandapower_s"] for x in out["hours"].values())
+    out["ratio"] = out["pandapower_s"] / out["arrays_s"]
+    return out
+
+
 def _cold(mode: str, log: Callable[[str], None], quick: bool) -> dict[str, Any]:
     """One reproduction in a fresh process (``mode`` in :data:`COLD_MODES`)."""
     env = dict(os.environ)
@@ -266,7 +322,8 @@ def bench_reproduce(
         ``groups``, ``total_s``),
         ``runs`` (per run: ``closed_s`` of the warm pass, ``open_loop_s``, ``ratio``),
         ``split`` (one run: ``wall_s``, ``plant_wall_s``, ``other_s``, ``open_loop_s``, and CPU
-        times), ``benchmark_net`` (a cached call against the build),
+        times), ``opf`` (:func:`time_opf` at every hour of the plan, 7am only with ``quick``),
+        ``benchmark_net`` (a cached call against the build),
         ``kpi_max_abs_diff`` (first vs warm, and vs each cold pass), ``targets_s``, ``machine``.
     """
     from mvmpc.network import control_setup
@@ -312,6 +369,9 @@ def bench_reproduce(
                            "open_loop_s": o,
                            "ratio": closed / o if closed is not None and o > 0 else None}
     result["runs"] = runs
+
+    log("the OPF per hour: the array solver against pandapower runopp")
+    result["opf"] = time_opf(["7am"] if quick else ("1am", "7am", "1pm", "7pm"), setup)
 
     log("benchmark_net: a cached call against building the net")
     result["benchmark_net"] = _time_benchmark_net()
@@ -424,6 +484,16 @@ def format_bench_reproduce(r: dict[str, Any]) -> str:
                  f"{s['plant_wall_s']:.2f} s + the rest {s['other_s']:.2f} s; open loop "
                  f"{s['open_loop_s']:.2f} s ({s['ratio']:.2f}x; CPU time {s['cpu_s']:.2f} s vs "
                  f"{s['open_loop_cpu_s']:.2f} s, {s['cpu_ratio']:.2f}x)")
+    if "opf" in r:
+        o = r["opf"]
+        lines.append("OPF, first solve of each hour (cache bypassed): array solver vs runopp")
+        for h, x in o["hours"].items():
+            lines.append(f"  {h:5s} {x['arrays_s']:6.3f} s vs {x['pandapower_s']:6.3f} s "
+                         f"({x['ratio']:.1f}x; {x['status'][0]}/{x['status'][1]}; Q differs "
+                         f"by up to {x['max_dq_mvar']:.1e} Mvar, losses by "
+                         f"{x['dlosses_mw']:+.1e} MW)")
+        lines.append(f"  total {o['arrays_s']:6.3f} s vs {o['pandapower_s']:6.3f} s "
+                     f"({o['ratio']:.1f}x)")
     b = r["benchmark_net"]
     lines.append(f"benchmark_net('7am') after the first call: median "
                  f"{1e3 * b['cached_median_s']:.1f} ms (largest {1e3 * b['cached_max_s']:.1f} ms) "
