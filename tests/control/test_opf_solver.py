@@ -19,7 +19,7 @@ import pytest
 
 from mvmpc.control import opf
 from mvmpc.control.opf import OPFConfig, opf_references
-from mvmpc.control.opf_solver import ReactivePowerOPF
+from mvmpc.control.opf_solver import ReactivePowerOPF, runopp_extras
 from mvmpc.network import benchmark_net, control_setup
 from mvmpc.network.content import shared_network_arrays
 
@@ -248,6 +248,28 @@ def test_branch_limits_go_to_runopp_and_say_so():
     assert "solved with pandapower runopp: branch loading limits" in res.message
     old = opf_references(net, SETUP, OPFConfig(solver="pandapower"), cache=False)
     assert res.q_mvar == old.q_mvar
+
+
+def test_what_runopp_would_add_is_recognised():
+    net = benchmark_net("7am")
+    dg = net.sgen.index[net.sgen.name.isin(DGS)].to_numpy()
+    assert runopp_extras(net, dg) is None  # the benchmark: the same problem
+    n = copy.deepcopy(net)
+    n.line["max_loading_percent"] = np.nan  # a column without numbers adds nothing
+    assert runopp_extras(n, dg) is None
+    n.line.loc[n.line.index[0], "in_service"] = False
+    n.line.loc[n.line.index[0], "max_loading_percent"] = 80.0  # out of service: nothing
+    assert runopp_extras(n, dg) is None
+    n.trafo["max_loading_percent"] = 100.0
+    assert "net.trafo.max_loading_percent" in runopp_extras(n, dg)
+    n = copy.deepcopy(net)
+    n.ext_grid["max_q_mvar"] = 5.0
+    assert "net.ext_grid.max_q_mvar" in runopp_extras(n, dg)
+    n = copy.deepcopy(net)
+    n.sgen["reactive_capability_curve"] = n.sgen.name == "DG1"  # not a manipulated DG
+    assert runopp_extras(n, dg) is None
+    n.sgen["reactive_capability_curve"] = n.sgen.name == "DG6"
+    assert "capability curves" in runopp_extras(n, dg)
 
 
 def test_array_model_disagreeing_with_runpp_falls_back_to_runopp(monkeypatch):

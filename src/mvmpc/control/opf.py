@@ -14,20 +14,27 @@ not state the OPF; we use the usual one for this set-up:
   equals losses plus a constant, so a linear cost of 1 per MW on the external grid's P is the loss
   objective.
 
-The solver is pandapower's ``runopp`` (PYPOWER interior point). Three pandapower facts shape the
-implementation (see the field notes and ``tests/control/test_opf.py``):
+Two solvers of this one problem (``OPFConfig.solver``): by default SLSQP in the reduced space of
+the manipulated DGs' Q on the network's arrays (:mod:`mvmpc.control.opf_solver`, 20-40 ms a
+solve), or pandapower's ``runopp`` (PYPOWER interior point, 0.3-0.8 s), which also solves every
+net whose ``runopp`` problem the array solver does not model (:class:`OPFConfig`). Three
+pandapower facts shape the implementation (see the field notes and ``tests/control/test_opf.py``):
 
 1. ``runopp`` always models loads as constant power (``voltage_depend_loads`` is off in the OPF),
-   as do the benchmark net and ``runpp`` (ZIP percentages zero, see ``assumptions.toml``). The
-   returned references are not ``runopp``'s own voltages but those of a confirming ``runpp`` of the
-   caller's network at the OPF's reactive powers, so ``v_ref`` and ``pf_ref`` are one power-flow
-   solution by construction; the OPF/``runpp`` mismatch (about 1e-9 p.u. here) is reported in the
-   message if it exceeds 1e-6 p.u. (e.g. a net with voltage-dependent loads).
+   as do the benchmark net and ``runpp`` (ZIP percentages zero, see ``assumptions.toml``); so does
+   the array solver. The returned references are not the OPF's own voltages but those of a
+   confirming ``runpp`` of the caller's network at the OPF's reactive powers, so ``v_ref`` and
+   ``pf_ref`` are one power-flow solution by construction; the OPF/``runpp`` mismatch (about 1e-9
+   p.u. here) is reported in the message if it exceeds 1e-6 p.u. (e.g. a net with
+   voltage-dependent loads).
 2. With default tolerances ``runopp`` can report success at a point that violates the power balance
    by 0.04 MW (seen at 1pm with ``init="pf"``) or is visibly sub-optimal; we solve with tight
-   tolerances and accept a point only after the independent ``runpp`` confirms it is in band.
-3. ``OPFNotConverged`` is raised for infeasible and for numerically failed problems alike; the
-   fallback chain below distinguishes them with two extreme-point power flows.
+   tolerances and accept a point only after the independent ``runpp`` confirms it is in band. Even
+   so it stops up to 1e-3 Mvar (2e-6 MW of losses) short of the optimum the array solver finds
+   (``tests/control/test_opf_solver.py``).
+3. ``OPFNotConverged`` is raised for infeasible and for numerically failed problems alike (and an
+   SLSQP failure does not say which either); the fallback chain below distinguishes them with two
+   extreme-point power flows.
 """
 
 from __future__ import annotations
@@ -46,7 +53,7 @@ import pandapower as pp
 from pandapower.optimal_powerflow import OPFNotConverged
 from pandapower.powerflow import LoadflowNotConverged
 
-from mvmpc.control.opf_solver import ReactivePowerOPF
+from mvmpc.control.opf_solver import ReactivePowerOPF, runopp_extras
 from mvmpc.conventions import pf_from_pq, q_from_pf
 from mvmpc.network import ControlSetup, control_setup
 from mvmpc.network.arrays import NetworkModelError
@@ -336,7 +343,7 @@ class _Problem:
                                      f"{x[bad[0]]}")
 
     def _build_fast(self) -> None:
-        why = _runopp_extras(self.plant, self.dg_idx)
+        why = runopp_extras(self.plant, self.dg_idx)
         if why is None:
             try:
                 arr = shared_network_arrays(self.plant)
@@ -527,34 +534,6 @@ def _mismatch_note(err: float) -> str:
         "dependent loads? the OPF models loads as constant power, as runopp does; the "
         "references are runpp's)"
     )
-
-
-def _runopp_extras(net: pp.pandapowerNet, dg_idx: np.ndarray) -> str | None:
-    """What ``runopp`` would add to the OPF of the module docstring on ``net`` (and the array
-    solver does not model), or None."""
-    def finite(tab: str, col: str, rows: np.ndarray | None = None) -> bool:
-        df = net[tab]
-        if col not in df or not len(df):
-            return False
-        try:
-            x = np.asarray(df[col], dtype=float)
-        except (TypeError, ValueError):
-            return True
-        on = df.in_service.to_numpy(dtype=bool) if rows is None else rows
-        return bool(np.any(on & np.isfinite(x)))
-
-    for tab in ("line", "trafo", "trafo3w"):
-        if finite(tab, "max_loading_percent"):
-            return f"branch loading limits (net.{tab}.max_loading_percent)"
-    for col in ("min_p_mw", "max_p_mw", "min_q_mvar", "max_q_mvar"):
-        if finite("ext_grid", col):
-            return f"external-grid power limits (net.ext_grid.{col})"
-    sg = net.sgen
-    if "reactive_capability_curve" in sg:
-        curve = sg.reactive_capability_curve.loc[dg_idx].to_numpy()
-        if np.any(curve == True):  # noqa: E712 - object column with None / NaN
-            return "reactive capability curves of manipulated DGs (net.sgen)"
-    return None
 
 
 def _pf_ref(

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,7 +46,7 @@ from mvmpc.network.arrays import NetworkArrays
 from mvmpc.network.powerflow import FactorisedNetwork
 from mvmpc.network.sensitivity import injection_sensitivities
 
-__all__ = ["ArrayOPFSolution", "ReactivePowerOPF"]
+__all__ = ["ArrayOPFSolution", "ReactivePowerOPF", "runopp_extras"]
 
 #: Tolerance (p.u.) on the band and (Mvar) on the bounds at an accepted SLSQP end point.
 FEASIBILITY_TOL = 1e-9
@@ -318,3 +319,50 @@ class ReactivePowerOPF:
         elif ok and out_q > FEASIBILITY_TOL:
             ok, msg = False, f"{msg}, but the end point is out of the Q range by {out_q:.1e} Mvar"
         return ArrayOPFSolution(q, v, self.p_slack_mw(v), ok, msg, nit, count["pf"])
+
+
+def runopp_extras(net: Any, dg_idx: ArrayLike) -> str | None:
+    """What ``runopp`` would add on ``net`` to the OPF of the module docstring (so the array
+    solver would solve another problem), or None.
+
+    Checked: branch loading limits (a finite ``max_loading_percent`` of an in-service line or
+    transformer: ``runopp`` constrains the branch flows), external-grid P/Q limits
+    (``min_p_mw`` ... ``max_q_mvar``) and reactive capability curves of the manipulated DGs
+    (``runopp`` takes their Q limits from the curve). What the arrays cannot represent at all
+    (gen, trafo3w, ...) is refused by :func:`mvmpc.network.arrays.network_arrays`.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The caller's network (not modified).
+    dg_idx : array_like
+        ``net.sgen`` index labels of the manipulated DGs.
+
+    Returns
+    -------
+    str or None
+        What ``runopp`` would add, naming the table and column.
+    """
+    def finite(tab: str, col: str) -> bool:
+        """Any in-service row of ``net[tab]`` with a number in ``col``."""
+        df = net[tab] if tab in net else None
+        if df is None or col not in df or not len(df):
+            return False
+        try:
+            x = np.asarray(df[col], dtype=float)
+        except (TypeError, ValueError):
+            return True
+        return bool(np.any(df.in_service.to_numpy(dtype=bool) & np.isfinite(x)))
+
+    for tab in ("line", "trafo", "trafo3w"):
+        if finite(tab, "max_loading_percent"):
+            return f"branch loading limits (net.{tab}.max_loading_percent)"
+    for col in ("min_p_mw", "max_p_mw", "min_q_mvar", "max_q_mvar"):
+        if finite("ext_grid", col):
+            return f"external-grid power limits (net.ext_grid.{col})"
+    sg = net.sgen
+    if "reactive_capability_curve" in sg:
+        curve = sg.reactive_capability_curve.loc[dg_idx].to_numpy()
+        if np.any(curve == True):  # noqa: E712 - object column with None / NaN
+            return "reactive capability curves of manipulated DGs (net.sgen)"
+    return None
