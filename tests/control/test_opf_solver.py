@@ -10,6 +10,7 @@ last test of the first group documents. Losses, voltages and bands are checked w
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import warnings
 
@@ -283,3 +284,33 @@ def test_array_model_disagreeing_with_runpp_falls_back_to_runopp(monkeypatch):
     assert res.message.startswith(old.message)
     assert "the array power flow and runpp differ" in res.message
     assert res.n_opf_solves == old.n_opf_solves + 1
+
+
+def test_a_failed_first_start_is_retried_from_the_callers_q(monkeypatch):
+    """As runopp is tried from a flat and a power-flow start, a failed SLSQP solve is retried
+    once from the caller's Q (here 0): the same optimum, two solves counted."""
+    net = benchmark_net("7am")
+    want = opf_references(net, SETUP, cache=False)
+    real = ReactivePowerOPF.solve
+    starts = []
+
+    def flaky(self, v_min_pu, v_max_pu, q0_mvar=None):
+        starts.append(None if q0_mvar is None else np.array(q0_mvar))
+        sol = real(self, v_min_pu, v_max_pu, q0_mvar)
+        if len(starts) == 1:
+            return dataclasses.replace(sol, converged=False, message="made to fail")
+        return sol
+
+    monkeypatch.setattr(ReactivePowerOPF, "solve", flaky)
+    got = opf_references(net, SETUP, cache=False)
+    assert starts[0] is None and np.array_equal(starts[1], np.zeros(len(DGS)))
+    assert got.status == "optimal" and got.n_opf_solves == 2
+    for d in DGS:
+        assert abs(got.q_mvar[d] - want.q_mvar[d]) <= 1e-6
+    starts.clear()
+    monkeypatch.setattr(ReactivePowerOPF, "solve", lambda self, lo, hi, q0=None: (
+        starts.append(q0), dataclasses.replace(real(self, lo, hi, q0), converged=False,
+                                               message="made to fail"))[1])
+    failed = opf_references(net, SETUP, OPFConfig(relax_max_pu=0.0), cache=False)
+    assert failed.status == "fallback" and failed.n_opf_solves == 2
+    assert "the array OPF did not converge (SLSQP: made to fail)" in failed.message

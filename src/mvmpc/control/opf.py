@@ -226,7 +226,8 @@ class OPFResult:
     solve_time_s : float
         Wall-clock time (s) of the whole call.
     n_opf_solves : int
-        Number of ``runopp`` calls made (when the result was first computed, if ``cached``).
+        Number of OPF solves made (when the result was first computed, if ``cached``): ``runopp``
+        calls, or SLSQP solves of the array solver (both when it handed over to ``runopp``).
     cached : bool
         The result came from the content-keyed cache of :func:`opf_references` (then
         ``solve_time_s`` is the time of the look-up).
@@ -319,6 +320,7 @@ class _Problem:
         if cfg.q_mode == "capability":
             self.active = on.copy()
         self.q_lo, self.q_hi = self._q_bounds(sg)
+        self.q_net = sg.q_mvar.to_numpy(dtype=float) * scaling  # the caller's Q (Mvar)
         # the array solver, or why runopp solves this net instead (empty: the requested solver)
         self.fast: ReactivePowerOPF | None = None
         self.fast_note = ""
@@ -475,14 +477,22 @@ class _Problem:
         if self.fast is None:
             return self._solve_runopp(v_lo, v_hi)
         m = self.cfg.band_margin_pu
-        sol = self.fast.solve(np.where(self.mv_arr, v_lo + m, _UNCONSTRAINED_PU[0]),
-                              np.where(self.mv_arr, v_hi - m, _UNCONSTRAINED_PU[1]))
+        lo = np.where(self.mv_arr, v_lo + m, _UNCONSTRAINED_PU[0])
+        hi = np.where(self.mv_arr, v_hi - m, _UNCONSTRAINED_PU[1])
+        # like runopp's flat and power-flow starts: the middle of each Q range, then the
+        # caller's Q (clipped into its range) if that is another start
+        sol = self.fast.solve(lo, hi)
+        solves = 1
+        q_net = np.clip(np.where(self.active, self.q_net, 0.0), self.q_lo, self.q_hi)
+        if not sol.converged and np.any(q_net != 0.5 * (self.q_lo + self.q_hi)):
+            sol = self.fast.solve(lo, hi, q_net)
+            solves = 2
         if not sol.converged:
-            return None, f"the array OPF did not converge (SLSQP: {sol.message})", 1
+            return None, f"the array OPF did not converge (SLSQP: {sol.message})", solves
         try:
             pt = self.point(sol.q_mvar)
         except LoadflowNotConverged:
-            return None, "the power flow at the OPF point did not converge", 1
+            return None, "the power flow at the OPF point did not converge", solves
         err = float(np.max(np.abs(pt.vm[self.arr_pos] - np.abs(sol.v_pu))))
         over, under = self.band_violation(pt, v_lo, v_hi)
         if over > _FEAS_TOL_PU or under > _FEAS_TOL_PU:
@@ -490,8 +500,8 @@ class _Problem:
                 f"the array OPF converged but the power flow with the net's loads is out of "
                 f"band (over {over:.2e}, under {under:.2e} p.u.; OPF/plant voltage mismatch "
                 f"{err:.1e} p.u.)"
-            ), 1
-        return pt, _mismatch_note(err), 1
+            ), solves
+        return pt, _mismatch_note(err), solves
 
     def _solve_runopp(self, v_lo: float, v_hi: float) -> tuple[_Point | None, str, int]:
         """:meth:`solve` by ``runopp``, confirmed by ``runpp``."""
@@ -587,9 +597,10 @@ def opf_references(
     they get only the loose limits 0.5 ... 1.5 p.u.
 
     Infeasibility handling (``runopp`` raises ``OPFNotConverged`` for infeasible and for numerically
-    failed problems alike):
+    failed problems alike, and an SLSQP failure does not tell them apart either):
 
-    1. Solve on the nominal band; each solve is tried with ``init="flat"`` and then ``init="pf"``.
+    1. Solve on the nominal band; each solve is tried with ``init="flat"`` and then ``init="pf"``
+       (array solver: from the middle of each Q range, then from the caller's Q).
        Success -> ``status="optimal"``.
     2. Otherwise run two extreme-point power flows, all manipulated DGs at their lowest Q (maximum
        absorption, pf_min) and at their highest Q. Since MV voltages rise with injected Q, the first
@@ -613,7 +624,7 @@ def opf_references(
     factors) do not pull against each other at the reference.
 
     Caching: the result is a pure function of the net's input content, the set-up and the
-    configuration, and a ``runopp`` costs about a second, so results are kept in a
+    configuration, and a first solve costs 0.1 s (``runopp``: 0.3-0.8 s), so results are kept in a
     ``functools.lru_cache`` (:func:`_cached_solve`, 32 entries) keyed by
     :func:`mvmpc.network.content.net_fingerprint` of ``net``, ``setup`` and ``config`` (not by
     object identity: a net modified in place is a new key). Every call returns its own deep
