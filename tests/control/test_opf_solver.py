@@ -241,28 +241,75 @@ def test_invalid_solver_inputs_raise():
         OPFConfig(solver="ipopt")
 
 
-def test_branch_limits_go_to_runopp_and_say_so():
-    """runopp would add line-loading constraints, which the array solver does not model."""
+def test_inactive_branch_limits_keep_the_array_optimum():
+    """runopp also limits branch currents (max_loading_percent). Below the limits the array
+    optimum (solved without them) is runopp's optimum with them."""
     net = benchmark_net("7am")
     net.line["max_loading_percent"] = 100.0
+    net.trafo["max_loading_percent"] = 100.0
     res = opf_references(net, SETUP, cache=False)
-    assert "solved with pandapower runopp: branch loading limits" in res.message
+    assert res.status == "optimal" and "runopp" not in res.message
+    ref = _tight_runopp(net, 0.9 + MARGIN, 1.1 - MARGIN)  # with the limits
+    for d in DGS:
+        assert abs(res.q_mvar[d] - ref[d]) <= 1e-5 * max(1.0, abs(ref[d])), d
+    m = _runpp(net, res.q_mvar)
+    assert m.res_line.loading_percent.max() < 100.0
+
+
+def test_an_active_branch_limit_goes_to_runopp_and_says_so():
+    """A line limit below the array optimum's loading: runopp's problem differs there, so the
+    result is runopp's, with the reason (here runopp solves none of the bands and falls
+    back)."""
+    net = benchmark_net("7am")
+    free = opf_references(net, SETUP, cache=False)
+    m = _runpp(net, free.q_mvar)
+    worst = m.res_line.loading_percent.idxmax()
+    limit = 0.995 * float(m.res_line.loading_percent[worst])
+    net.line["max_loading_percent"] = np.nan
+    net.line.loc[worst, "max_loading_percent"] = limit
+    res = opf_references(net, SETUP, cache=False)
     old = opf_references(net, SETUP, OPFConfig(solver="pandapower"), cache=False)
-    assert res.q_mvar == old.q_mvar
+    assert "solved with pandapower runopp: the array OPF's point exceeds the branch loading " \
+        "limits (line" in res.message
+    assert res.q_mvar == old.q_mvar and res.message.startswith(old.message)
+    assert res.n_opf_solves == old.n_opf_solves + 1
+    assert res.status == old.status
+
+
+def test_branch_limit_excess_is_pandapowers_loading():
+    from mvmpc.control.opf_solver import branch_limit_excess, has_branch_limits
+
+    net = benchmark_net("1pm")
+    assert not has_branch_limits(net)
+    net.line["max_loading_percent"] = 50.0
+    net.trafo["max_loading_percent"] = 80.0
+    assert has_branch_limits(net)
+    pp.runpp(net, numba=False)
+    ratio, where = branch_limit_excess(net)
+    want = max(net.res_line.loading_percent.max() / 50.0,
+               net.res_trafo.loading_percent.max() / 80.0)
+    assert ratio == pytest.approx(want, rel=1e-6)
+    assert where.startswith(("line", "trafo")) and where.endswith("%")
 
 
 def test_what_runopp_would_add_is_recognised():
     net = benchmark_net("7am")
     dg = net.sgen.index[net.sgen.name.isin(DGS)].to_numpy()
     assert runopp_extras(net, dg) is None  # the benchmark: the same problem
+    from mvmpc.control.opf_solver import has_branch_limits
+
     n = copy.deepcopy(net)
     n.line["max_loading_percent"] = np.nan  # a column without numbers adds nothing
-    assert runopp_extras(n, dg) is None
+    assert not has_branch_limits(n)
     n.line.loc[n.line.index[0], "in_service"] = False
     n.line.loc[n.line.index[0], "max_loading_percent"] = 80.0  # out of service: nothing
+    assert not has_branch_limits(n)
+    n.line.loc[n.line.index[1], "max_loading_percent"] = 0.0  # 0: unlimited in pandapower
+    assert not has_branch_limits(n)
+    n.line.loc[n.line.index[2], "max_loading_percent"] = 100.0
+    assert has_branch_limits(n)
+    n.trafo["max_loading_percent"] = 100.0  # checked after the solve, not a reason for runopp
     assert runopp_extras(n, dg) is None
-    n.trafo["max_loading_percent"] = 100.0
-    assert "net.trafo.max_loading_percent" in runopp_extras(n, dg)
     n = copy.deepcopy(net)
     n.ext_grid["max_q_mvar"] = 5.0
     assert "net.ext_grid.max_q_mvar" in runopp_extras(n, dg)

@@ -46,7 +46,8 @@ from mvmpc.network.arrays import NetworkArrays
 from mvmpc.network.powerflow import FactorisedNetwork
 from mvmpc.network.sensitivity import injection_sensitivities
 
-__all__ = ["ArrayOPFSolution", "ReactivePowerOPF", "runopp_extras"]
+__all__ = ["ArrayOPFSolution", "ReactivePowerOPF", "branch_limit_excess", "has_branch_limits",
+           "runopp_extras"]
 
 #: Tolerance (p.u.) on the band and (Mvar) on the bounds at an accepted SLSQP end point.
 FEASIBILITY_TOL = 1e-9
@@ -321,15 +322,93 @@ class ReactivePowerOPF:
         return ArrayOPFSolution(q, v, self.p_slack_mw(v), ok, msg, nit, count["pf"])
 
 
+def _rate_a_mva(net: Any) -> dict[str, NDArray[np.float64]]:
+    """Per line and transformer, the limit ``runopp`` puts on it (pandapower's ``RATE_A``, MVA
+    at 1 p.u. voltage: a current limit, pandapower's ``OPF_FLOW_LIM=2``); NaN where there is
+    none (no number, 0, or out of service)."""
+    out = {}
+    for tab in ("line", "trafo"):
+        df = net[tab]
+        if "max_loading_percent" not in df or not len(df):
+            out[tab] = np.full(len(df), np.nan)
+            continue
+        on = df.in_service.to_numpy(dtype=bool)
+        try:
+            ml = np.asarray(df.max_loading_percent, dtype=float)
+        except (TypeError, ValueError):  # unreadable: a limit of 0 MVA, which nothing meets
+            out[tab] = np.where(on, 0.0, np.nan)
+            continue
+        if tab == "line":
+            vn = net.bus.vn_kv.loc[df.from_bus].to_numpy(dtype=float)
+            rate = (ml / 100.0 * df.max_i_ka.to_numpy(dtype=float) * df.df.to_numpy(dtype=float)
+                    * df.parallel.to_numpy(dtype=float) * vn * np.sqrt(3.0))
+        else:
+            rate = ml / 100.0 * df.sn_mva.to_numpy(dtype=float)
+        out[tab] = np.where(on & np.isfinite(ml) & (ml != 0.0), rate, np.nan)
+    return out
+
+
+def has_branch_limits(net: Any) -> bool:
+    """Whether ``runopp`` would limit a branch current of ``net`` (an in-service line or
+    transformer with a non-zero ``max_loading_percent``).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    """
+    return any(bool(np.any(~np.isnan(r))) for r in _rate_a_mva(net).values())
+
+
+def branch_limit_excess(net: Any) -> tuple[float, str]:
+    """How far the power flow in ``net``'s result tables (``runpp``) exceeds ``runopp``'s branch
+    limits: the largest ratio of a branch end's current to its limit,
+    ``|S_end| / |V_end| / RATE_A`` (MVA per p.u. voltage over MVA), and which branch it is.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        A network after ``runpp``.
+
+    Returns
+    -------
+    ratio : float
+        The largest ratio (0 without limits; above 1: a limit exceeded).
+    where : str
+        The branch and its ratio in per cent, e.g. ``"line 'L7' at 104.2 %"``.
+    """
+    worst, where = 0.0, ""
+    vm = net.res_bus.vm_pu
+    ends = {"line": (("from_bus", "p_from_mw", "q_from_mvar"), ("to_bus", "p_to_mw", "q_to_mvar")),
+            "trafo": (("hv_bus", "p_hv_mw", "q_hv_mvar"), ("lv_bus", "p_lv_mw", "q_lv_mvar"))}
+    for tab, rate in _rate_a_mva(net).items():
+        limited = ~np.isnan(rate)
+        if not np.any(limited):
+            continue
+        df, res = net[tab], net[f"res_{tab}"]
+        for bus, p, q in ends[tab]:
+            i_end = np.hypot(res[p].to_numpy(dtype=float), res[q].to_numpy(dtype=float)) / (
+                vm.loc[df[bus]].to_numpy(dtype=float))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.where(limited, i_end / rate, 0.0)
+            ratio = np.where(limited & ~np.isfinite(ratio), np.inf, ratio)  # unknown: exceeded
+            k = int(np.argmax(ratio))
+            if ratio[k] > worst:
+                name = df.name.iloc[k] if "name" in df else df.index[k]
+                worst, where = float(ratio[k]), f"{tab} {name!r} at {100.0 * ratio[k]:.1f} %"
+    return worst, where
+
+
 def runopp_extras(net: Any, dg_idx: ArrayLike) -> str | None:
     """What ``runopp`` would add on ``net`` to the OPF of the module docstring (so the array
     solver would solve another problem), or None.
 
-    Checked: branch loading limits (a finite ``max_loading_percent`` of an in-service line or
-    transformer: ``runopp`` constrains the branch flows), external-grid P/Q limits
-    (``min_p_mw`` ... ``max_q_mvar``) and reactive capability curves of the manipulated DGs
-    (``runopp`` takes their Q limits from the curve). What the arrays cannot represent at all
-    (gen, trafo3w, ...) is refused by :func:`mvmpc.network.arrays.network_arrays`.
+    Checked: external-grid P/Q limits (``min_p_mw`` ... ``max_q_mvar``), reactive capability
+    curves of the manipulated DGs (``runopp`` takes their Q limits from the curve) and
+    three-winding transformer loading limits. Line and two-winding transformer loading limits
+    are not in this list: the array solver's optimum is checked against them afterwards
+    (:func:`branch_limit_excess`). What the arrays cannot represent at all (gen, trafo3w, ...)
+    is refused by :func:`mvmpc.network.arrays.network_arrays`.
 
     Parameters
     ----------
@@ -354,9 +433,8 @@ def runopp_extras(net: Any, dg_idx: ArrayLike) -> str | None:
             return True
         return bool(np.any(df.in_service.to_numpy(dtype=bool) & np.isfinite(x)))
 
-    for tab in ("line", "trafo", "trafo3w"):
-        if finite(tab, "max_loading_percent"):
-            return f"branch loading limits (net.{tab}.max_loading_percent)"
+    if finite("trafo3w", "max_loading_percent"):
+        return "branch loading limits (net.trafo3w.max_loading_percent)"
     for col in ("min_p_mw", "max_p_mw", "min_q_mvar", "max_q_mvar"):
         if finite("ext_grid", col):
             return f"external-grid power limits (net.ext_grid.{col})"
