@@ -14,20 +14,27 @@ not state the OPF; we use the usual one for this set-up:
   equals losses plus a constant, so a linear cost of 1 per MW on the external grid's P is the loss
   objective.
 
-The solver is pandapower's ``runopp`` (PYPOWER interior point). Three pandapower facts shape the
-implementation (see the field notes and ``tests/control/test_opf.py``):
+Two solvers of this one problem (``OPFConfig.solver``): by default SLSQP in the reduced space of
+the manipulated DGs' Q on the network's arrays (:mod:`mvmpc.control.opf_solver`, 20-40 ms a
+solve), or pandapower's ``runopp`` (PYPOWER interior point, 0.3-0.8 s), which also solves every
+net whose ``runopp`` problem the array solver does not model (:class:`OPFConfig`). Three
+pandapower facts shape the implementation (see the field notes and ``tests/control/test_opf.py``):
 
 1. ``runopp`` always models loads as constant power (``voltage_depend_loads`` is off in the OPF),
-   as do the benchmark net and ``runpp`` (ZIP percentages zero, see ``assumptions.toml``). The
-   returned references are not ``runopp``'s own voltages but those of a confirming ``runpp`` of the
-   caller's network at the OPF's reactive powers, so ``v_ref`` and ``pf_ref`` are one power-flow
-   solution by construction; the OPF/``runpp`` mismatch (about 1e-9 p.u. here) is reported in the
-   message if it exceeds 1e-6 p.u. (e.g. a net with voltage-dependent loads).
+   as do the benchmark net and ``runpp`` (ZIP percentages zero, see ``assumptions.toml``); so does
+   the array solver. The returned references are not the OPF's own voltages but those of a
+   confirming ``runpp`` of the caller's network at the OPF's reactive powers, so ``v_ref`` and
+   ``pf_ref`` are one power-flow solution by construction; the OPF/``runpp`` mismatch (about 1e-9
+   p.u. here) is reported in the message if it exceeds 1e-6 p.u. (e.g. a net with
+   voltage-dependent loads).
 2. With default tolerances ``runopp`` can report success at a point that violates the power balance
    by 0.04 MW (seen at 1pm with ``init="pf"``) or is visibly sub-optimal; we solve with tight
-   tolerances and accept a point only after the independent ``runpp`` confirms it is in band.
-3. ``OPFNotConverged`` is raised for infeasible and for numerically failed problems alike; the
-   fallback chain below distinguishes them with two extreme-point power flows.
+   tolerances and accept a point only after the independent ``runpp`` confirms it is in band. Even
+   so it stops up to 1e-3 Mvar (2e-6 MW of losses) short of the optimum the array solver finds
+   (``tests/control/test_opf_solver.py``).
+3. ``OPFNotConverged`` is raised for infeasible and for numerically failed problems alike (and an
+   SLSQP failure does not say which either); the fallback chain below distinguishes them with two
+   extreme-point power flows.
 """
 
 from __future__ import annotations
@@ -46,13 +53,19 @@ import pandapower as pp
 from pandapower.optimal_powerflow import OPFNotConverged
 from pandapower.powerflow import LoadflowNotConverged
 
+from mvmpc.control.opf_config import Q_MODES, SOLVERS, OPFConfig
+from mvmpc.control.opf_solver import (
+    ReactivePowerOPF,
+    branch_limit_excess,
+    has_branch_limits,
+    runopp_extras,
+)
 from mvmpc.conventions import pf_from_pq, q_from_pf
 from mvmpc.network import ControlSetup, control_setup
-from mvmpc.network.content import ByContent, net_fingerprint
+from mvmpc.network.arrays import NetworkModelError
+from mvmpc.network.content import ByContent, net_fingerprint, shared_network_arrays
 
-__all__ = ["Q_MODES", "OPFConfig", "OPFResult", "mv_bus_mask", "opf_references"]
-
-Q_MODES = ("absorbing", "two_sided", "capability")
+__all__ = ["Q_MODES", "SOLVERS", "OPFConfig", "OPFResult", "mv_bus_mask", "opf_references"]
 
 #: Buses with a nominal voltage in (MV_KV_RANGE[0], MV_KV_RANGE[1]] kV carry the voltage band.
 MV_KV_RANGE = (1.0, 36.0)
@@ -62,109 +75,16 @@ _UNCONSTRAINED_PU = (0.5, 1.5)
 _FEAS_TOL_PU = 1e-6
 #: OPF-vs-runpp voltage mismatch (p.u.) above which the message mentions it.
 _MISMATCH_NOTE_PU = 1e-6
+#: Largest difference (p.u.) between the array power flow and the confirming ``runpp`` at the
+#: returned point (the same model: 1e-10 on the benchmark); above it the arrays do not represent
+#: the net and the OPF is solved again with ``runopp``.
+_ARRAY_CHECK_PU = 1e-6
 
 # Tight interior-point tolerances: the defaults (5e-6 / 1e-6) stop early at sub-optimal points.
 _OPF_TOLERANCES = dict(
     OPF_VIOLATION=1e-8, PDIPM_GRADTOL=1e-9, PDIPM_COMPTOL=1e-9, PDIPM_COSTTOL=1e-9,
     PDIPM_MAX_IT=200,
 )
-
-
-@dataclass(frozen=True)
-class OPFConfig:
-    """Settings of the reference OPF.
-
-    Attributes
-    ----------
-    v_min_pu, v_max_pu : float or None
-        Voltage band (p.u.) imposed on every MV bus. ``None`` takes the band of the
-        :class:`~mvmpc.network.ControlSetup` (0.9 ... 1.1 p.u. in the paper), so the OPF and the MPC
-        cannot disagree silently.
-    pf_min, pf_max : float or None
-        Power-factor range (absorbing convention, (0, 1]) of the manipulated DGs; ``None`` takes the
-        set-up's (0.6 ... 1).
-    q_mode : {"absorbing", "two_sided", "capability"}
-        Reactive-power range of each manipulated DG with active power P (MW):
-
-        * ``"absorbing"`` (paper): ``q in [q_from_pf(P, pf_min), q_from_pf(P, pf_max)]``, i.e.
-          ``[-P tan(acos(pf_min)), 0]`` Mvar for ``pf_max = 1``;
-        * ``"two_sided"``: ``q in [-P tan(acos(pf_min)), +P tan(acos(pf_min))]``;
-        * ``"capability"``: ``q in [-c, +c]`` with ``c`` from ``q_capability_mvar``.
-    q_capability_mvar : float, mapping of str to float, or None
-        Only for ``q_mode="capability"``: the reactive capability ``c`` (Mvar, >= 0), one value for
-        all manipulated DGs or one per DG name. ``None`` uses each sgen's
-        ``sqrt(sn_mva**2 - P**2)``.
-    relax_step_pu : float
-        Step (p.u., > 0) by which a violated side of the band is widened when the OPF is infeasible.
-    relax_max_pu : float
-        Largest widening (p.u., >= 0) of either side before falling back; 0 disables relaxation.
-    band_margin_pu : float
-        The OPF is solved on the band shrunk by this margin (p.u., >= 0) on both sides, so that the
-        confirming power flow lands inside the band despite solver tolerances.
-    p_zero_mw : float
-        A manipulated DG with ``|P| <= p_zero_mw`` (MW, >= 0) has an empty power-factor range: its
-        Q is held at 0 and its ``pf_ref`` is 1 (except in ``"capability"`` mode).
-    screen_infeasible : bool
-        Run the two extreme-point power flows of step 2 (see :func:`opf_references`) *before*
-        the OPF on the nominal band, and skip that OPF when they already prove a side of the band
-        infeasible (violated by more than the 1e-6 p.u. acceptance tolerance with every
-        manipulated DG at its extreme Q). Such an OPF cannot be accepted (every MV voltage rises
-        with every DG's Q, the premise step 2 rests on), and ``runopp`` spends its whole
-        iteration budget failing on it (twice: flat and power-flow start), seconds at 1am. The
-        result is the same either way (tested); ``False`` runs the doomed OPF as before.
-    """
-
-    v_min_pu: float | None = None
-    v_max_pu: float | None = None
-    pf_min: float | None = None
-    pf_max: float | None = None
-    q_mode: Literal["absorbing", "two_sided", "capability"] = "absorbing"
-    q_capability_mvar: float | Mapping[str, float] | None = None
-    relax_step_pu: float = 0.005
-    relax_max_pu: float = 0.05
-    band_margin_pu: float = 1e-5
-    p_zero_mw: float = 1e-6
-    screen_infeasible: bool = True
-
-    def __post_init__(self) -> None:
-        def finite(name: str, value: object) -> float:
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ValueError(f"{name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ValueError(f"{name} must be finite, got {value!r}")
-            return float(value)
-
-        for name in ("v_min_pu", "v_max_pu"):
-            v = getattr(self, name)
-            if v is not None and not 0.0 < finite(name, v) < 2.0:
-                raise ValueError(f"{name} must be in (0, 2) p.u., got {v}")
-        if self.v_min_pu is not None and self.v_max_pu is not None:
-            if not self.v_min_pu < self.v_max_pu:
-                raise ValueError(
-                    f"v_min_pu ({self.v_min_pu}) must be below v_max_pu ({self.v_max_pu})"
-                )
-        for name in ("pf_min", "pf_max"):
-            v = getattr(self, name)
-            if v is not None and not 0.0 < finite(name, v) <= 1.0:
-                raise ValueError(f"{name} must be in (0, 1], got {v}")
-        if self.pf_min is not None and self.pf_max is not None and self.pf_min > self.pf_max:
-            raise ValueError(f"pf_min ({self.pf_min}) must not exceed pf_max ({self.pf_max})")
-        if self.q_mode not in Q_MODES:
-            raise ValueError(f"q_mode must be one of {Q_MODES}, got {self.q_mode!r}")
-        cap = self.q_capability_mvar
-        if cap is not None:
-            values = cap.values() if isinstance(cap, Mapping) else [cap]
-            for v in values:
-                if finite("q_capability_mvar", v) < 0.0:
-                    raise ValueError(f"q_capability_mvar must be >= 0, got {v}")
-        if finite("relax_step_pu", self.relax_step_pu) <= 0.0:
-            raise ValueError(f"relax_step_pu must be > 0, got {self.relax_step_pu}")
-        if finite("relax_max_pu", self.relax_max_pu) < 0.0:
-            raise ValueError(f"relax_max_pu must be >= 0, got {self.relax_max_pu}")
-        if not 0.0 <= finite("band_margin_pu", self.band_margin_pu) < 0.01:
-            raise ValueError(f"band_margin_pu must be in [0, 0.01), got {self.band_margin_pu}")
-        if finite("p_zero_mw", self.p_zero_mw) < 0.0:
-            raise ValueError(f"p_zero_mw must be >= 0, got {self.p_zero_mw}")
 
 
 @dataclass(frozen=True)
@@ -201,7 +121,8 @@ class OPFResult:
     solve_time_s : float
         Wall-clock time (s) of the whole call.
     n_opf_solves : int
-        Number of ``runopp`` calls made (when the result was first computed, if ``cached``).
+        Number of OPF solves made (when the result was first computed, if ``cached``): ``runopp``
+        calls, or SLSQP solves of the array solver (both when it handed over to ``runopp``).
     cached : bool
         The result came from the content-keyed cache of :func:`opf_references` (then
         ``solve_time_s`` is the time of the look-up).
@@ -289,10 +210,56 @@ class _Problem:
         on = sg.in_service.to_numpy(dtype=bool)
         self.scaling = scaling
         self.p = np.where(on, sg.p_mw.to_numpy(dtype=float) * scaling, 0.0)  # effective P (MW)
+        self._check_finite()
         self.active = on & (np.abs(self.p) > cfg.p_zero_mw)
         if cfg.q_mode == "capability":
             self.active = on.copy()
         self.q_lo, self.q_hi = self._q_bounds(sg)
+        self.q_net = sg.q_mvar.to_numpy(dtype=float) * scaling  # the caller's Q (Mvar)
+        # the array solver, or why runopp solves this net instead (empty: the requested solver)
+        self.fast: ReactivePowerOPF | None = None
+        self.fast_note = ""
+        self.plant_on_arrays = False  # plant points by the array power flow (else runpp)
+        self.branch_limits = False  # runopp would limit branch currents: check the result
+        if cfg.solver == "arrays":
+            self._build_fast()
+
+    def _check_finite(self) -> None:
+        """ValueError naming the first in-service element with a non-finite power or set point
+        (runpp and runopp would fail on it or silently return NaN)."""
+        for tab, cols in (("sgen", ("p_mw", "q_mvar", "scaling")),
+                          ("load", ("p_mw", "q_mvar", "scaling")),
+                          ("ext_grid", ("vm_pu", "va_degree"))):
+            df = self.plant[tab]
+            on = df.in_service.to_numpy(dtype=bool)
+            for col in cols:
+                x = df[col].to_numpy(dtype=float)
+                bad = np.flatnonzero(on & ~np.isfinite(x))
+                if len(bad):
+                    who = df.name.iloc[bad[0]] if "name" in df else df.index[bad[0]]
+                    raise ValueError(f"net.{tab}.{col} of {who!r} must be finite, got "
+                                     f"{x[bad[0]]}")
+
+    def _build_fast(self) -> None:
+        why = runopp_extras(self.plant, self.dg_idx)
+        if why is None:
+            try:
+                arr = shared_network_arrays(self.plant)
+            except NetworkModelError as exc:
+                why = f"the network arrays cannot represent this net: {exc}"
+        if why is not None:
+            self.fast_note = f" (solved with pandapower runopp: {why})"
+            return
+        self.branch_limits = has_branch_limits(self.plant)
+        self.arr_pos = self.plant.bus.index.get_indexer(arr.bus_index)  # net.bus positions
+        self.mv_arr = self.mv[self.arr_pos]
+        self.fast = ReactivePowerOPF(arr, self.plant.sgen.index.get_indexer(self.dg_idx),
+                                     self.q_lo, self.q_hi)
+        # With voltage-dependent loads the plant points stay runpp's: at a bus with a DG,
+        # pandapower applies the ZIP fractions to the bus's net injection, not to the load
+        # alone (tests/network/test_powerflow.py), so the array power flow is not its model.
+        loads = np.abs(np.asarray(arr.load_s_pu)) > 0.0
+        self.plant_on_arrays = not np.any(np.asarray(arr.load_zip)[loads] != 0.0)
 
     def _q_bounds(self, sg) -> tuple[np.ndarray, np.ndarray]:
         cfg, p = self.cfg, np.abs(self.p)
@@ -340,6 +307,24 @@ class _Problem:
             q=np.asarray(q, dtype=float).copy(), vm=net.res_bus.vm_pu.to_numpy(), losses_mw=losses
         )
 
+    def point(self, q: np.ndarray) -> _Point:
+        """The plant point at ``q`` (Mvar): :meth:`plant_point` (``runpp``), or with the array
+        solver on a net with constant-power loads the array power flow (the same model; the
+        point that is returned is confirmed by ``runpp``). LoadflowNotConverged if it does not
+        converge."""
+        if self.fast is None or not self.plant_on_arrays:
+            return self.plant_point(q)
+        v = self.fast.power_flow(q, constant_power=False)
+        if v is None:
+            raise LoadflowNotConverged("the array power flow did not converge")
+        return self._array_point(q, v)
+
+    def _array_point(self, q: np.ndarray, v: np.ndarray) -> _Point:
+        vm = np.full(len(self.bus_names), np.nan)
+        vm[self.arr_pos] = np.abs(v)
+        return _Point(q=np.asarray(q, dtype=float).copy(), vm=vm,
+                      losses_mw=self.fast.losses_mw(v) if self.fast else math.nan)
+
     def band_violation(self, pt: _Point, v_lo: float, v_hi: float) -> tuple[float, float]:
         """(over-voltage, under-voltage) in p.u. of the MV buses of ``pt`` w.r.t. the band."""
         v = pt.vm[self.mv]
@@ -382,10 +367,41 @@ class _Problem:
         return n
 
     def solve(self, v_lo: float, v_hi: float) -> tuple[_Point | None, str, int]:
-        """OPF on band ``[v_lo, v_hi]``, confirmed by ``runpp``.
+        """OPF on band ``[v_lo, v_hi]``, checked by a plant power flow (:meth:`point`).
 
-        Returns the confirmed plant point (or None), a note, and the number of ``runopp`` calls.
+        Returns the checked plant point (or None), a note, and the number of OPF solves.
         """
+        if self.fast is None:
+            return self._solve_runopp(v_lo, v_hi)
+        m = self.cfg.band_margin_pu
+        lo = np.where(self.mv_arr, v_lo + m, _UNCONSTRAINED_PU[0])
+        hi = np.where(self.mv_arr, v_hi - m, _UNCONSTRAINED_PU[1])
+        # like runopp's flat and power-flow starts: the middle of each Q range, then the
+        # caller's Q (clipped into its range) if that is another start
+        sol = self.fast.solve(lo, hi)
+        solves = 1
+        q_net = np.clip(np.where(self.active, self.q_net, 0.0), self.q_lo, self.q_hi)
+        if not sol.converged and np.any(q_net != 0.5 * (self.q_lo + self.q_hi)):
+            sol = self.fast.solve(lo, hi, q_net)
+            solves = 2
+        if not sol.converged:
+            return None, f"the array OPF did not converge (SLSQP: {sol.message})", solves
+        try:
+            pt = self.point(sol.q_mvar)
+        except LoadflowNotConverged:
+            return None, "the power flow at the OPF point did not converge", solves
+        err = float(np.max(np.abs(pt.vm[self.arr_pos] - np.abs(sol.v_pu))))
+        over, under = self.band_violation(pt, v_lo, v_hi)
+        if over > _FEAS_TOL_PU or under > _FEAS_TOL_PU:
+            return None, (
+                f"the array OPF converged but the power flow with the net's loads is out of "
+                f"band (over {over:.2e}, under {under:.2e} p.u.; OPF/plant voltage mismatch "
+                f"{err:.1e} p.u.)"
+            ), solves
+        return pt, _mismatch_note(err), solves
+
+    def _solve_runopp(self, v_lo: float, v_hi: float) -> tuple[_Point | None, str, int]:
+        """:meth:`solve` by ``runopp``, confirmed by ``runpp``."""
         n = self.opf_net(v_lo, v_hi)
         solves = 0
         ok = False
@@ -415,11 +431,16 @@ class _Problem:
                 f"(over {over:.2e}, under {under:.2e} p.u.; "
                 f"OPF/runpp voltage mismatch {err:.1e} p.u.)"
             ), solves
-        note = "" if err <= _MISMATCH_NOTE_PU else (
-            f" (OPF and runpp voltages differ by up to {err:.1e} p.u. at the same Q: voltage-"
-            "dependent loads? runopp models loads as constant power; the references are runpp's)"
-        )
-        return pt, note, solves
+        return pt, _mismatch_note(err), solves
+
+
+def _mismatch_note(err: float) -> str:
+    """The message's note on an OPF/plant voltage mismatch of ``err`` p.u. at the same Q."""
+    return "" if err <= _MISMATCH_NOTE_PU else (
+        f" (OPF and runpp voltages differ by up to {err:.1e} p.u. at the same Q: voltage-"
+        "dependent loads? the OPF models loads as constant power, as runopp does; the "
+        "references are runpp's)"
+    )
 
 
 def _pf_ref(
@@ -473,9 +494,10 @@ def opf_references(
     they get only the loose limits 0.5 ... 1.5 p.u.
 
     Infeasibility handling (``runopp`` raises ``OPFNotConverged`` for infeasible and for numerically
-    failed problems alike):
+    failed problems alike, and an SLSQP failure does not tell them apart either):
 
-    1. Solve on the nominal band; each solve is tried with ``init="flat"`` and then ``init="pf"``.
+    1. Solve on the nominal band; each solve is tried with ``init="flat"`` and then ``init="pf"``
+       (array solver: from the middle of each Q range, then from the caller's Q).
        Success -> ``status="optimal"``.
     2. Otherwise run two extreme-point power flows, all manipulated DGs at their lowest Q (maximum
        absorption, pf_min) and at their highest Q. Since MV voltages rise with injected Q, the first
@@ -499,7 +521,7 @@ def opf_references(
     factors) do not pull against each other at the reference.
 
     Caching: the result is a pure function of the net's input content, the set-up and the
-    configuration, and a ``runopp`` costs about a second, so results are kept in a
+    configuration, and a first solve costs 0.1 s (``runopp``: 0.3-0.8 s), so results are kept in a
     ``functools.lru_cache`` (:func:`_cached_solve`, 32 entries) keyed by
     :func:`mvmpc.network.content.net_fingerprint` of ``net``, ``setup`` and ``config`` (not by
     object identity: a net modified in place is a new key). Every call returns its own deep
@@ -528,15 +550,53 @@ def _cached_solve(net: ByContent, setup: ControlSetup, cfg: OPFConfig) -> OPFRes
 
 
 def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float) -> OPFResult:
-    """The OPF and its fallback chain (the body of :func:`opf_references`)."""
-    prob = _Problem(net, setup, cfg)
+    """The OPF and its fallback chain (the body of :func:`opf_references`).
 
+    With the array solver on a net with constant-power loads the chain's plant points are array
+    power flows and the point it returns is confirmed by ``runpp`` (the references are
+    ``runpp``'s, as with ``runopp``); if the two differ by more than 1e-6 p.u. the arrays do not
+    represent the net, and the whole chain is run again with ``runopp``. So it is when the net
+    has branch loading limits (``runopp`` constrains the branch currents, the array solver does
+    not) and the point the array solver returns (``optimal`` or ``relaxed``) exceeds one: below
+    them it is also the optimum with them.
+    """
+    prob = _Problem(net, setup, cfg)
+    pt, status, v_lo, v_hi, msg, n_solves, clip = _chain(prob)
+    limits = prob.branch_limits and status != "fallback"
+    if prob.plant_on_arrays or limits:
+        why = None
+        try:
+            confirmed = prob.plant_point(pt.q)
+            err = float(np.nanmax(np.abs(confirmed.vm - pt.vm))) if prob.plant_on_arrays else 0.0
+        except LoadflowNotConverged:
+            err = math.inf
+        if not err <= _ARRAY_CHECK_PU:
+            why = (f"the array power flow and runpp differ by {err:.1e} p.u. at the array "
+                   "OPF's point")
+        elif limits:
+            # runopp's problem also limits the branch currents; the array OPF solved it without
+            # them, so its optimum is runopp's as long as it keeps within them
+            ratio, where = branch_limit_excess(prob.plant)
+            if ratio > 1.0:
+                why = f"the array OPF's point exceeds the branch loading limits ({where})"
+        if why is not None:
+            res = _solve(net, setup, replace(cfg, solver="pandapower"), t0)
+            return replace(res, n_opf_solves=res.n_opf_solves + n_solves,
+                           message=f"{res.message} (solved with pandapower runopp: {why})")
+        pt = confirmed
+    return _result(prob, pt, status, v_lo, v_hi, msg + prob.fast_note, t0, n_solves, clip)
+
+
+def _chain(prob: _Problem) -> tuple[_Point, str, float, float, str, int, bool]:
+    """The fallback chain of :func:`opf_references`: the plant point, status, band used,
+    message, number of OPF solves and whether ``v_ref`` is clipped."""
+    cfg = prob.cfg
     n_solves = 0
     low = high = None
     proven = False
     if cfg.screen_infeasible:
         try:
-            low, high = prob.plant_point(prob.q_lo), prob.plant_point(prob.q_hi)
+            low, high = prob.point(prob.q_lo), prob.point(prob.q_hi)
         except LoadflowNotConverged:  # no screening; the chain below decides as without it
             low = high = None
         else:
@@ -549,13 +609,13 @@ def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float
         n_solves += k
         if pt is not None:
             msg = f"optimal: OPF solved on the band [{prob.v_min:g}, {prob.v_max:g}] p.u.{note}"
-            return _result(prob, pt, "optimal", prob.v_min, prob.v_max, msg, t0, n_solves)
+            return pt, "optimal", prob.v_min, prob.v_max, msg, n_solves, False
         first_failure = note
 
     # Extreme points: lowest Q everywhere (max absorption) and highest Q everywhere.
     if low is None or high is None:
-        low = prob.plant_point(prob.q_lo)
-        high = prob.plant_point(prob.q_hi)
+        low = prob.point(prob.q_lo)
+        high = prob.point(prob.q_hi)
     over, _ = prob.band_violation(low, prob.v_min, prob.v_max)
     _, under = prob.band_violation(high, prob.v_min, prob.v_max)
     v_mv_low, v_mv_high = low.vm[prob.mv], high.vm[prob.mv]
@@ -593,11 +653,9 @@ def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float
             pt, note, k = prob.solve(v_lo, v_hi)
             n_solves += k
             if pt is not None:
-                return _result(
-                    prob, pt, "relaxed", v_lo, v_hi,
+                return pt, "relaxed", v_lo, v_hi, (
                     f"relaxed: {reason}; OPF solved on the widened band [{v_lo:g}, {v_hi:g}] p.u."
-                    f"{note}", t0, n_solves,
-                )
+                    f"{note}"), n_solves, False
             attempts.append(f"[{v_lo:g}, {v_hi:g}] ({note})")
             if (not widen_hi or w_hi >= rmax - eps) and (not widen_lo or w_lo >= rmax - eps):
                 break
@@ -613,7 +671,7 @@ def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float
         f"; no widening within relax_max_pu={rmax:g} covers it")
     msg = (f"fallback: {reason}{tried}. Returned the power flow with every manipulated DG at its "
            f"{which}; v_ref clipped into [{prob.v_min:g}, {prob.v_max:g}] p.u.")
-    return _result(prob, pt, "fallback", prob.v_min, prob.v_max, msg, t0, n_solves, clip=True)
+    return pt, "fallback", prob.v_min, prob.v_max, msg, n_solves, True
 
 
 def _q_desc(cfg: OPFConfig, pf_min: float) -> str:

@@ -151,6 +151,13 @@ class PolarJacobian:
         self._shape = (size, size)
         self._load_bus = (np.zeros(0, dtype=np.int64) if load_bus is None
                           else np.asarray(load_bus, dtype=np.int64).ravel())
+        # the entries of the slack buses' rows on non-slack columns: how the slack's power
+        # moves with x = (θ, |V|), for :meth:`sensitivities`' ``slack_power``
+        at_slack = np.zeros(n, dtype=bool)
+        at_slack[sl] = True
+        srow = np.flatnonzero(at_slack[rows] & (where[cols] >= 0))
+        self._slack_entries = srow
+        self._slack_rows, self._slack_cols = rows[srow], cols[srow]
 
     def matrix(self, v: NDArray[np.complex128],
                load_dsdv: NDArray[np.complex128] | None = None) -> sparse.csc_matrix:
@@ -176,8 +183,8 @@ class PolarJacobian:
 
     def sensitivities(self, v: NDArray[np.complex128], inj_bus: NDArray[np.int64],
                       load_dsdv: NDArray[np.complex128] | None = None, *,
-                      q_bus: NDArray[np.int64] | None = None,
-                      ) -> tuple[FloatArray, FloatArray]:
+                      q_bus: NDArray[np.int64] | None = None, slack_power: bool = False,
+                      ) -> tuple[FloatArray, ...]:
         """``d|V|/dP`` and ``d|V|/dQ`` of every bus for injections at ``inj_bus`` (p.u.).
 
         Parameters
@@ -192,12 +199,19 @@ class PolarJacobian:
             Bus positions of the reactive-power injections, when not those of ``inj_bus``
             (e.g. a caller who needs ``d|V|/dP`` at more places than ``d|V|/dQ``: one
             right-hand side less per position left out).
+        slack_power : bool
+            Also return the derivatives of the active power the slack buses deliver (from the
+            same solve).
 
         Returns
         -------
         dvm_dp : ndarray, shape (n, m)
         dvm_dq : ndarray, shape (n, m) or (n, m_q)
             Rows of slack buses are zero; a column for an injection at a slack bus is zero.
+        dps_dp, dps_dq : ndarray, shape (m,) and (m_q,)
+            Only with ``slack_power``: the change of the total active power injected by the
+            slack buses, ``sum_s Re(V_s conj((Y V)_s))`` (p.u.), per p.u. of active / reactive
+            power injected at each position (an injection at a slack bus: ``-1`` / ``0``).
 
         Raises
         ------
@@ -224,4 +238,16 @@ class PolarJacobian:
             raise ValueError("the power-flow Jacobian is singular at this point")
         dvm = np.zeros((self.n, rhs.shape[1]))
         dvm[self.pq] = sol[npq:]
-        return dvm[:, :m], dvm[:, m:]
+        if not slack_power:
+            return dvm[:, :m], dvm[:, m:]
+        r, c = self._slack_rows, self._slack_cols
+        yv_conj = np.conj(self._y.data[self._slack_entries] * v[c])
+        g = np.zeros(2 * npq)
+        pos = self._where[c]
+        np.add.at(g, pos, (-1j * v[r] * yv_conj).real)  # dP_s/dθ_c
+        np.add.at(g, npq + pos, (v[r] * yv_conj / np.abs(v[c])).real)  # dP_s/d|V_c|
+        dps = g @ sol
+        dps_p, dps_q = dps[:m], dps[m:]
+        dps_p[self._where[inj_bus] < 0] = -1.0  # injected at a slack: displaces its own
+        dps_q[self._where[q_bus] < 0] = 0.0
+        return dvm[:, :m], dvm[:, m:], dps_p, dps_q

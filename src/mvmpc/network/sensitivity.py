@@ -67,7 +67,8 @@ def injection_sensitivities(
     load_s: ArrayLike | None = None,
     load_zip: ArrayLike | None = None,
     load_dsdv: ArrayLike | None = None,
-) -> tuple[FloatArray, FloatArray]:
+    slack_power: bool = False,
+) -> tuple[FloatArray, ...]:
     """``d|V|/dP`` and ``d|V|/dQ`` of every bus for injections at ``inj_bus`` (all in p.u.).
 
     Parameters
@@ -87,6 +88,9 @@ def injection_sensitivities(
     load_dsdv : array_like of complex, shape (n_load,), optional
         Instead of ``load_s`` / ``load_zip``: each load's ``dS/d|V|`` at the point (p.u. of
         consumption per p.u. of voltage), e.g. from voltage exponents about the operating point.
+    slack_power : bool
+        Also return the derivatives of the active power the slack buses deliver (from the same
+        Jacobian solve).
 
     Returns
     -------
@@ -94,6 +98,13 @@ def injection_sensitivities(
         Change of ``|V|`` (p.u.) per p.u. of active / reactive power injected at each
         ``inj_bus``. Rows of slack buses are zero; a column for an injection at a slack bus is
         zero.
+    dps_dp, dps_dq : ndarray, shape (m,)
+        Only with ``slack_power=True``: change of the total active power injected by the slack
+        buses, ``sum_s Re(V_s conj((Y V)_s))`` (p.u.), per p.u. of active / reactive power
+        injected at each ``inj_bus``. With the loads' and the other injections' active powers
+        fixed this is the change of the network's active losses (constant-power loads: exactly;
+        voltage-dependent loads: plus their consumption change, which the Jacobian includes).
+        An injection at a slack bus gets ``-1`` for ``dps_dp`` and ``0`` for ``dps_dq``.
 
     Raises
     ------
@@ -117,7 +128,7 @@ def injection_sensitivities(
             load_s is not None or load_dsdv is not None):
         lb = np.asarray(load_bus, dtype=np.int64)
         d_load = _load_dsdv(lb, np.abs(v), load_s, load_zip, load_dsdv)
-    return PolarJacobian(y, sl, lb).sensitivities(v, inj, d_load)
+    return PolarJacobian(y, sl, lb).sensitivities(v, inj, d_load, slack_power=slack_power)
 
 
 def _load_dsdv(lb: NDArray[np.int64], vm: FloatArray, load_s: ArrayLike | None,
