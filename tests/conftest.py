@@ -13,6 +13,11 @@
   once per worker. No test may rely on another file's tests having run.
 * SimBench's CSV database is read once per test process (:func:`_simbench_read_once`): every
   ``simbench.get_simbench_net(code)`` returns a deep copy of the first read of ``code``.
+* One BLAS/OpenMP thread per test process (:data:`THREAD_ENV`, unless set in the environment),
+  as mvmpc.studies.parallel gives its workers: the xdist workers are the parallelism, and a
+  BLAS pool in each only oversubscribes the cores (the year screen's products took 2.2x the wall
+  and CPU time with OpenBLAS' two threads per worker on the 2-core machine). Set here, before
+  numpy is imported, so the xdist workers and every process a test starts inherit it.
 """
 
 from __future__ import annotations
@@ -33,6 +38,11 @@ from types import ModuleType
 from typing import Any
 
 import pytest
+
+#: The numerical libraries' thread pools: one thread per test process (module docstring).
+THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+for _name in THREAD_ENV:
+    os.environ.setdefault(_name, "1")
 
 #: Environment variable that makes every skipped test fail (CI sets it).
 NO_SKIP_ENV = "MVMPC_NO_SKIP"
