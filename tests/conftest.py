@@ -11,6 +11,11 @@
 * The suite runs on two xdist workers, each test file on one of them (pyproject.toml's
   ``addopts``): a module fixture is computed once; session fixtures and the content caches
   once per worker. No test may rely on another file's tests having run.
+* Files with an end-to-end (``slow``) test are collected first, then the others by number of
+  tests (:func:`pytest_collection_modifyitems`; each file's tests keep their order), and xdist
+  hands the files out in that order (``--no-loadscope-reorder``): the long files start early and
+  the run ends on short ones, instead of xdist's order by number of tests, which left the
+  few-test end-to-end files for last and one worker idle while the other finished them.
 * SimBench's CSV database is read once per test process (:func:`_simbench_read_once`): every
   ``simbench.get_simbench_net(code)`` returns a deep copy of the first read of ``code``.
 * One BLAS/OpenMP thread per test process (:data:`THREAD_ENV`, unless set in the environment),
@@ -55,6 +60,17 @@ CHROMIUM_FLAGS = (
     "--disable-sync", "--disable-extensions", "--hide-scrollbars",
 )
 """Flags for a headless run on a machine without network access or a display."""
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Files with a ``slow`` test first, then by number of tests (module docstring); stable, and
+    each file's tests stay in their order."""
+    by_file: dict[Path, list[pytest.Item]] = {}
+    for item in items:
+        by_file.setdefault(item.path, []).append(item)
+    slow = {p for p, its in by_file.items() if any(i.get_closest_marker("slow") for i in its)}
+    order = sorted(by_file, key=lambda p: (p not in slow, -len(by_file[p])))
+    items[:] = [item for p in order for item in by_file[p]]
 
 
 @pytest.hookimpl(hookwrapper=True)
