@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pandapower as pp
+import pandas as pd
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -85,6 +86,31 @@ def test_valid_net_round_trips(tmp_path):
     pp.to_json(benchmark_net("1pm"), str(p))
     net = load_net(p)
     assert len(net.ext_grid) == 1 and len(net.sgen) == 8
+
+
+def test_a_file_read_again_is_a_fresh_parse_and_a_changed_file_is_read_anew(tmp_path):
+    """A file's parse is kept per process by its bytes: every read equals pandapower's own
+    fresh parse of the file (tables, dtypes, index, std types), is the caller's own copy, and a
+    rewritten file is read anew."""
+    from pandapower.toolbox import nets_equal
+
+    from mvmpc.network.io import read_json_net
+
+    p = tmp_path / "net.json"
+    pp.to_json(benchmark_net("7am"), str(p))
+    first = read_json_net(p)
+    first.load.loc[first.load.index[0], "p_mw"] = 99.0  # the caller's copy, changed in place
+    first.std_types["line"].clear()
+    again = read_json_net(p)
+    fresh = pp.from_json(str(p))
+    assert again is not first and again.load is not first.load
+    assert nets_equal(again, fresh, check_only_results=False)
+    for table in ("bus", "line", "load", "sgen", "trafo", "ext_grid"):
+        pd.testing.assert_frame_equal(again[table], fresh[table])
+    assert again.std_types == fresh.std_types
+    pp.to_json(benchmark_net("1pm"), str(p))  # new bytes, same path
+    assert nets_equal(read_json_net(p), pp.from_json(str(p)), check_only_results=False)
+    assert not nets_equal(read_json_net(p), fresh, check_only_results=False)
 
 
 @pytest.mark.parametrize("argv", [

@@ -3,13 +3,22 @@
 :func:`load_net` reads a file written by :func:`pandapower.to_json` and checks what the plant and
 the controllers need of it; every problem raises :class:`NetworkFileError`, whose message names the
 file, the element (table, row name and index) and the field, and says what is allowed.
+
+A file's content is parsed by pandapower once per process (:func:`_parsed_net`, keyed by the
+sha256 of its bytes; pandapower's JSON reader takes about 0.25 s for a 33-bus net, a deep copy
+10 ms): every read gets its own deep copy of that parse, the same net a fresh parse gives, and a
+file whose bytes changed is parsed anew.
 """
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import json
 import math
 import os
+import threading
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -284,11 +293,33 @@ def read_json_net(path: str | os.PathLike[str]) -> pp.pandapowerNet:
         raise fail("not a pandapower net: expected the JSON written by pandapower.to_json "
                    "(an object with _module, _class: pandapowerNet and _object)")
     try:
-        net = pp.from_json_string(text)
+        net = _parsed_net(hashlib.sha256(raw).hexdigest(), text)
     except Exception as exc:  # pandapower raises many kinds for a corrupt net
         raise fail(f"cannot read as a pandapower JSON net: {type(exc).__name__}: "
                    f"{_short(str(exc), 200)}") from None
     return net
+
+
+#: Parsed nets by the sha256 of their file's bytes, least recently used first; never handed out.
+_PARSED: OrderedDict[str, pp.pandapowerNet] = OrderedDict()
+_PARSED_MAX = 16
+_PARSED_LOCK = threading.Lock()
+
+
+def _parsed_net(digest: str, text: str) -> pp.pandapowerNet:
+    """A deep copy of ``pandapower.from_json_string(text)``, parsed once per ``digest`` (the
+    sha256 of the bytes ``text`` was decoded from). A parse that raises is not kept."""
+    with _PARSED_LOCK:
+        net = _PARSED.get(digest)
+        if net is not None:
+            _PARSED.move_to_end(digest)
+    if net is None:
+        net = pp.from_json_string(text)
+        with _PARSED_LOCK:
+            _PARSED[digest] = net
+            while len(_PARSED) > _PARSED_MAX:
+                _PARSED.popitem(last=False)
+    return copy.deepcopy(net)
 
 
 def load_net(path: str | os.PathLike[str]) -> pp.pandapowerNet:
