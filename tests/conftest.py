@@ -17,7 +17,10 @@
   the run ends on short ones, instead of xdist's order by number of tests, which left the
   few-test end-to-end files for last and one worker idle while the other finished them.
 * SimBench's CSV database is read once per test process (:func:`_simbench_read_once`): every
-  ``simbench.get_simbench_net(code)`` returns a deep copy of the first read of ``code``.
+  ``simbench.get_simbench_net(code)`` returns a deep copy of the first read of ``code``. The
+  files that read ``1-MV-rural--0-sw`` (:data:`SHARED_SCOPES`) are one xdist work unit, run
+  one after the other on one worker, so the 7-8 s read happens once, not on both workers
+  (:func:`pytest_xdist_make_scheduler`; every other file is its own unit, as ``loadfile``).
 * One BLAS/OpenMP thread per test process (:data:`THREAD_ENV`, unless set in the environment),
   as mvmpc.studies.parallel gives its workers: the xdist workers are the parallelism, and a
   BLAS pool in each only oversubscribes the cores (the year screen's products took 2.2x the wall
@@ -60,6 +63,35 @@ CHROMIUM_FLAGS = (
     "--disable-sync", "--disable-extensions", "--hide-scrollbars",
 )
 """Flags for a headless run on a machine without network access or a display."""
+
+
+#: Test files that share one xdist work unit (they read the same SimBench net; module docstring).
+SHARED_SCOPES: dict[str, str] = dict.fromkeys((
+    "tests/bench/test_bench_screen.py",
+    "tests/network/test_dg_choice.py",
+    "tests/network/test_sources.py",
+    "tests/scenarios/test_simbench_profiles.py",
+    "tests/studies/test_day_net.py",
+    "tests/studies/test_screen.py",
+    "tests/studies/test_sweep_net.py",
+    "tests/test_bad_inputs.py",
+), "simbench:1-MV-rural--0-sw")
+
+
+@pytest.hookimpl(tryfirst=True, optionalhook=True)
+def pytest_xdist_make_scheduler(config: pytest.Config, log: Any) -> Any:
+    """``--dist loadfile`` with the files of :data:`SHARED_SCOPES` in one work unit; any other
+    ``--dist`` mode is xdist's own."""
+    if config.getvalue("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class SharedFileScheduling(LoadFileScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            path = super()._split_scope(nodeid)
+            return SHARED_SCOPES.get(path, path)
+
+    return SharedFileScheduling(config, log)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
