@@ -11,8 +11,21 @@
 * The suite runs on two xdist workers, each test file on one of them (pyproject.toml's
   ``addopts``): a module fixture is computed once; session fixtures and the content caches
   once per worker. No test may rely on another file's tests having run.
+* Files with an end-to-end (``slow``) test are collected first, then the others by number of
+  tests (:func:`pytest_collection_modifyitems`; each file's tests keep their order), and xdist
+  hands the files out in that order (``--no-loadscope-reorder``): the long files start early and
+  the run ends on short ones, instead of xdist's order by number of tests, which left the
+  few-test end-to-end files for last and one worker idle while the other finished them.
 * SimBench's CSV database is read once per test process (:func:`_simbench_read_once`): every
-  ``simbench.get_simbench_net(code)`` returns a deep copy of the first read of ``code``.
+  ``simbench.get_simbench_net(code)`` returns a deep copy of the first read of ``code``. The
+  files that read ``1-MV-rural--0-sw`` (:data:`SHARED_SCOPES`) are one xdist work unit, run
+  one after the other on one worker, so the 7-8 s read happens once, not on both workers
+  (:func:`pytest_xdist_make_scheduler`; every other file is its own unit, as ``loadfile``).
+* One BLAS/OpenMP thread per test process (:data:`THREAD_ENV`, unless set in the environment),
+  as mvmpc.studies.parallel gives its workers: the xdist workers are the parallelism, and a
+  BLAS pool in each only oversubscribes the cores (the year screen's products took 2.2x the wall
+  and CPU time with OpenBLAS' two threads per worker on the 2-core machine). Set here, before
+  numpy is imported, so the xdist workers and every process a test starts inherit it.
 """
 
 from __future__ import annotations
@@ -34,6 +47,11 @@ from typing import Any
 
 import pytest
 
+#: The numerical libraries' thread pools: one thread per test process (module docstring).
+THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+for _name in THREAD_ENV:
+    os.environ.setdefault(_name, "1")
+
 #: Environment variable that makes every skipped test fail (CI sets it).
 NO_SKIP_ENV = "MVMPC_NO_SKIP"
 #: Environment variable naming the Chromium (or Chrome) binary for the browser tests.
@@ -45,6 +63,46 @@ CHROMIUM_FLAGS = (
     "--disable-sync", "--disable-extensions", "--hide-scrollbars",
 )
 """Flags for a headless run on a machine without network access or a display."""
+
+
+#: Test files that share one xdist work unit (they read the same SimBench net; module docstring).
+SHARED_SCOPES: dict[str, str] = dict.fromkeys((
+    "tests/bench/test_bench_screen.py",
+    "tests/network/test_dg_choice.py",
+    "tests/network/test_sources.py",
+    "tests/scenarios/test_simbench_profiles.py",
+    "tests/studies/test_day_net.py",
+    "tests/studies/test_screen.py",
+    "tests/studies/test_sweep_net.py",
+    "tests/test_bad_inputs.py",
+), "simbench:1-MV-rural--0-sw")
+
+
+@pytest.hookimpl(tryfirst=True, optionalhook=True)
+def pytest_xdist_make_scheduler(config: pytest.Config, log: Any) -> Any:
+    """``--dist loadfile`` with the files of :data:`SHARED_SCOPES` in one work unit; any other
+    ``--dist`` mode is xdist's own."""
+    if config.getvalue("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class SharedFileScheduling(LoadFileScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            path = super()._split_scope(nodeid)
+            return SHARED_SCOPES.get(path, path)
+
+    return SharedFileScheduling(config, log)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Files with a ``slow`` test first, then by number of tests (module docstring); stable, and
+    each file's tests stay in their order."""
+    by_file: dict[Path, list[pytest.Item]] = {}
+    for item in items:
+        by_file.setdefault(item.path, []).append(item)
+    slow = {p for p, its in by_file.items() if any(i.get_closest_marker("slow") for i in its)}
+    order = sorted(by_file, key=lambda p: (p not in slow, -len(by_file[p])))
+    items[:] = [item for p in order for item in by_file[p]]
 
 
 @pytest.hookimpl(hookwrapper=True)
