@@ -303,3 +303,18 @@ def test_load_refuses_pickled_object_arrays(tmp_path: Path) -> None:
     with pytest.raises(ModelFileError, match=r"pickled\.npz"):
         ImpulseResponseModel.load(path)
     assert zipfile.is_zipfile(path)
+
+
+def test_content_hash_ignores_the_creation_time_only(tmp_path: Path) -> None:
+    from mvmpc.scenarios.provenance import file_sha256
+
+    a = make_model(created="2026-01-01T00:00:00+00:00")
+    b = make_model(created="2026-06-01T12:00:00+00:00")
+    pa, pb = a.save(tmp_path / "a.npz"), b.save(tmp_path / "b.npz")
+    assert file_sha256(pa) != file_sha256(pb)  # why the files cannot key a sweep's scenarios
+    assert a.content_hash() == b.content_hash() == ImpulseResponseModel.load(pb).content_hash()
+    g = np.array(a.g)
+    g[0, 0, 0] += 1e-12
+    assert make_model(g=g).content_hash() != a.content_hash()
+    assert make_model(operating_point="1pm").content_hash() != a.content_hash()
+    assert make_model(info={"other": 1}).content_hash() != a.content_hash()

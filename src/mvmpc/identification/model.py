@@ -20,6 +20,7 @@ an input applied at sample ``k`` first shows in ``y(k + 1)``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -425,6 +426,20 @@ class ImpulseResponseModel:
             "created": self.created,
             "info": dict(self.info),
         }
+
+    def content_hash(self) -> str:
+        """sha256 of what the model predicts with: the coefficient arrays (dtype, shape and
+        bytes) and every metadata field but ``created`` (a saved copy, or the same
+        identification repeated, has the same hash; a file's own sha256 changes with its
+        creation time)."""
+        h = hashlib.sha256()
+        for a in (self.g, self.gamma):
+            arr = np.ascontiguousarray(a, dtype=np.float64)
+            h.update(f"{arr.shape}".encode())
+            h.update(arr.tobytes())
+        meta = {k: v for k, v in self._metadata().items() if k != "created"}
+        h.update(json.dumps(meta, sort_keys=True, default=repr).encode())
+        return h.hexdigest()
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the model to one ``.npz`` file (no pickle), atomically.

@@ -376,6 +376,7 @@ def _models(spec: SweepSpec, folder: Path, setup: ControlSetup, force: bool,
             identified = True
             seeds = {k: res.summary().get(k) for k in ("seed", "validation_seed")}
         info[kind] = {"file": path.name, "sha256": file_sha256(path),
+                      "content_sha256": models[kind].content_hash(),
                       "identified_now": identified, "seeds": seeds,
                       "method": "step", "operating_point": op}
     return models, info
@@ -622,7 +623,7 @@ def sweep(
     setup = control_setup() if user_net is None else user_net.setup
 
     models, model_info = _models(run_spec, folder, setup, force, say, user_net)
-    scenarios = expand(run_spec, {k: v["sha256"] for k, v in model_info.items()},
+    scenarios = expand(run_spec, {k: v["content_sha256"] for k, v in model_info.items()},
                        net_key=None if user_net is None else user_net.key,
                        ratings=None if user_net is None else user_net.names.ratings)
     param_cols = list(scenarios[0].params) if scenarios else []

@@ -39,9 +39,12 @@ Scenario ids
 ------------
 :attr:`SweepScenario.scenario_id` is a hash of everything that decides the run's result: the
 sample index, operating point, strategy, run length, plant, recording interval, the events (type,
-time and values) and the sha256 of the model file the strategy uses (None for the local laws). A
-re-run of a changed file therefore never reuses a result of different content; unchanged scenarios
-keep their ids. Code changes do not change ids (re-run with ``--force`` after upgrading mvmpc).
+time and values) and the content hash of the model the strategy uses
+(:meth:`~mvmpc.identification.model.ImpulseResponseModel.content_hash`: its coefficients and
+metadata without the creation time; None for the local laws). A re-run of a changed file
+therefore never reuses a result of different content; unchanged scenarios keep their ids, also in
+a new folder where the same model is identified again. Code changes do not change ids (re-run
+with ``--force`` after upgrading mvmpc).
 """
 
 from __future__ import annotations
@@ -743,7 +746,7 @@ class SweepScenario:
         The sampled parameters, ``<prefix>_active`` / ``_dg`` or ``_load`` / ``_final_mw`` or
         ``_factor`` / ``_t_s`` per random disturbance (drawn even when inactive).
     model_sha256 : str or None
-        sha256 of the model file the strategy runs on (None for the local laws).
+        Content hash of the model the strategy runs on (None for the local laws).
     """
 
     scenario_id: str
