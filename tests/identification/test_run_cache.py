@@ -69,7 +69,7 @@ def test_a_changed_net_or_setting_is_a_new_key(first):
 @pytest.mark.slow
 def test_the_held_out_fit_run_beside_the_experiments_is_the_serial_one():
     # identify_on_net runs the held-out experiment in a thread beside the step experiments
-    from mvmpc.identification.experiments import validate_model
+    from mvmpc.identification.validation import validate_model
     from mvmpc.plant import Plant
 
     cfg = PlantConfig(tap_operating_time_s=5.5)  # a key no other test uses

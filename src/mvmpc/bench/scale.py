@@ -36,7 +36,8 @@ import pandas as pd
 
 from mvmpc.bench.control import FIRModel, random_fir_model
 from mvmpc.control.mpc import ImpulseResponseMPC, MPCConfig
-from mvmpc.identification.experiments import IdentificationConfig, identify_step
+from mvmpc.identification.config import IdentificationConfig
+from mvmpc.identification.experiments import identify_step
 from mvmpc.network import benchmark_net
 from mvmpc.plant import Plant
 from mvmpc.plant.events import LoadScale

@@ -6,7 +6,7 @@ state, as repeated experiments on a real network at the same hour would.
 
 With ``input_kind="q"`` the manipulated DGs start instead in Q mode at Q = 0 (the same power flow:
 unity power factor is Q = 0) and the model's inputs are their Q references in p.u. of their ratings
-(channels ``q_ref:<DG>``), see :class:`~mvmpc.identification.experiments.IdentificationConfig`.
+(channels ``q_ref:<DG>``), see :class:`~mvmpc.identification.config.IdentificationConfig`.
 """
 
 from __future__ import annotations
@@ -23,15 +23,10 @@ from typing import Literal
 import numpy as np
 import pandapower as pp
 
-from mvmpc.identification.experiments import (
-    IdentificationConfig,
-    ValidationResult,
-    identify_fir,
-    identify_step,
-    prbs_experiment,
-    validate_model,
-)
+from mvmpc.identification.config import IdentificationConfig
+from mvmpc.identification.experiments import identify_fir, identify_step, prbs_experiment
 from mvmpc.identification.model import ImpulseResponseModel
+from mvmpc.identification.validation import ValidationResult, validate_model
 from mvmpc.network import HOURS, benchmark_net, control_setup
 from mvmpc.network.content import ByContent, net_fingerprint
 from mvmpc.network.control_setup import ControlSetup

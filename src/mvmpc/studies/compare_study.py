@@ -170,7 +170,7 @@ def identification_costs(net: Any, setup: ControlSetup) -> dict[str, str]:
     setup : ControlSetup
         Its control set-up.
     """
-    from mvmpc.identification.experiments import IdentificationConfig
+    from mvmpc.identification.config import IdentificationConfig
 
     rating = dict(zip(net.sgen.name.astype(str), net.sgen.sn_mva.astype(float), strict=True))
     out = {}
