@@ -444,22 +444,7 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
     except NetworkFileError as exc:
         _raise(label, [("dg_rating.power_factor", str(exc))])
     # the operating point first: every choice below (and the reported ratings) sees it
-    op = spec.operating_point
-    if op.loads != 1.0:
-        net.load["p_mw"] = net.load.p_mw.astype(float) * op.loads
-        net.load["q_mvar"] = net.load.q_mvar.astype(float) * op.loads
-    if op.dgs != 1.0:
-        for c in ("p_mw", "q_mvar", "sn_mva"):
-            net.sgen[c] = net.sgen[c].astype(float) * op.dgs
-    if op.dgs == 0.0:
-        _raise(label, [("operating_point.dgs", "must be > 0: a DG with zero rating cannot be "
-                                               "modelled")])
-    if op.loads != 1.0 or op.dgs != 1.0:
-        try:
-            check_initial_power_flow(net, f"{net_label} at the operating point", (
-                "make the operating_point factors smaller"))
-        except NetworkFileError as exc:
-            _raise(label, [("operating_point", str(exc))])
+    _scale_operating_point(net, spec.operating_point, label, net_label)
     sg_on = net.sgen[net.sgen.in_service.astype(bool)] if "in_service" in net.sgen else net.sgen
     if len(sg_on) == 0:
         _raise(label, [("manipulated_dgs", f"the net {net_label} has no in-service sgen (DG) "
@@ -489,6 +474,74 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
                                    f"DGs at the slack"))
 
     # manipulated DGs and measured disturbances (the automatic rule: auto_dg_roles)
+    manip, meas = _dg_roles(spec, net, dgs, rating, probs, info)
+    n_other = len([d for d in dgs if d not in set(manip)])
+    info["other_dgs"] = (
+        f"{spec.other_dgs}: the {n_other} DGs not manipulated "
+        + ("stay at unity power factor in every strategy" if spec.other_dgs == "unity" else
+           f"follow the local law {spec.other_dgs} in every strategy"))
+    # controlled buses
+    ctrl = _controlled_buses(spec, net, bus_name, name_to_bus, slack,
+                             {dg_bus[d] for d in manip + meas if d in dg_bus}, probs, info)
+
+    # OLTCs: one per substation with a usable tap changer
+    oltc_idxs = _chosen_oltcs(spec, net, probs, info)
+    if probs:
+        _raise(label, probs)
+
+    # the setup
+    hz = spec.horizons
+    try:
+        setup = ControlSetup(
+            controlled_nodes=tuple(ctrl), manipulated_dgs=tuple(manip),
+            measured_disturbance_dgs=tuple(meas), sampling_time_s=hz.sampling_time_s,
+            impulse_response_length=hz.impulse_response_length,
+            prediction_horizon=hz.prediction_horizon, control_horizon=hz.control_horizon,
+            v_min_pu=spec.band_pu[0], v_max_pu=spec.band_pu[1], pf_min=spec.pf_min,
+            pf_max=spec.pf_max)
+    except ValueError as exc:  # cross-field rules of ControlSetup not covered above
+        _raise(label, [("(top level)", str(exc))])
+
+    # the prepared net: one OLTC under the name the plant looks for; several flagged
+    choices = _prepare_oltcs(net, sorted(oltc_idxs), bus_name)
+    first = choices[0] if choices else None
+    info["busbar"] = None if first is None else first.busbar
+    info["oltcs"] = [{"name": c.name, "transformer": c.transformer, "busbar": c.busbar,
+                      "tap_range": list(c.tap_range), "buses_supplied": len(c.buses),
+                      "controlled_buses": [b for b in ctrl if b in set(c.buses)]}
+                     for c in choices]
+    return UserConfig(setup=setup, net=net, oltc=None if first is None else first.transformer,
+                      busbar=None if first is None else first.busbar,
+                      tap_range=None if first is None else first.tap_range, info=info,
+                      spec=spec, runs_raw=spec.runs, path=path, sha256=sha256,
+                      oltcs=tuple(choices))
+
+def _scale_operating_point(net: pp.pandapowerNet, op: OperatingPoint, label: str,
+                           net_label: str) -> None:
+    """Scale ``net``'s loads and DGs (in place) to the configured operating point; ConfigError
+    naming the field if the DGs vanish or the scaled net has no power flow."""
+    if op.loads != 1.0:
+        net.load["p_mw"] = net.load.p_mw.astype(float) * op.loads
+        net.load["q_mvar"] = net.load.q_mvar.astype(float) * op.loads
+    if op.dgs != 1.0:
+        for c in ("p_mw", "q_mvar", "sn_mva"):
+            net.sgen[c] = net.sgen[c].astype(float) * op.dgs
+    if op.dgs == 0.0:
+        _raise(label, [("operating_point.dgs", "must be > 0: a DG with zero rating cannot be "
+                                               "modelled")])
+    if op.loads != 1.0 or op.dgs != 1.0:
+        try:
+            check_initial_power_flow(net, f"{net_label} at the operating point", (
+                "make the operating_point factors smaller"))
+        except NetworkFileError as exc:
+            _raise(label, [("operating_point", str(exc))])
+
+
+def _dg_roles(spec: ControlConfigSpec, net: pp.pandapowerNet, dgs: list[str],
+              rating: dict[str, float], probs: list[tuple[str, str]], info: dict[str, Any],
+              ) -> tuple[list[str], list[str]]:
+    """The manipulated DGs and the measured disturbances, given (checked: problems into
+    ``probs``) or chosen by :func:`auto_dg_roles` (the reasons into ``info``)."""
     roles: DGRoles | None = None
     if spec.manipulated_dgs == "auto":
         roles = auto_dg_roles(net, dgs, rating,
@@ -520,15 +573,17 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
 
     if roles is not None:
         info["dg_choice"] = roles.reasons
-    n_other = len([d for d in dgs if d not in set(manip)])
-    info["other_dgs"] = (
-        f"{spec.other_dgs}: the {n_other} DGs not manipulated "
-        + ("stay at unity power factor in every strategy" if spec.other_dgs == "unity" else
-           f"follow the local law {spec.other_dgs} in every strategy"))
-    # controlled buses
+    return manip, meas
+
+
+def _controlled_buses(spec: ControlConfigSpec, net: pp.pandapowerNet, bus_name: dict[int, str],
+                      name_to_bus: dict[str, int], slack: set[int], dg_buses: set[str],
+                      probs: list[tuple[str, str]], info: dict[str, Any]) -> list[str]:
+    """The controlled buses: given (checked) or, ``auto``, the DG buses ``dg_buses`` and the
+    feeder ends (leaf buses of the MV graph), never the slack."""
     ends = [bus_name[b] for b in feeder_ends(net)]
     if spec.controlled_buses == "auto":
-        dg_b = {dg_bus[d] for d in manip + meas if d in dg_bus}
+        dg_b = set(dg_buses)
         ctrl = [bus_name[b] for b in sorted(bus_name) if bus_name[b] in dg_b | set(ends)
                 and b not in slack]
         info["controlled_buses"] = (f"auto: the DG buses and the feeder ends (leaf buses of the "
@@ -543,8 +598,13 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
                 probs.append((f"controlled_buses[{i}]",
                               f"bus {b!r} is the external-grid (slack) bus: its voltage is fixed"))
     info["feeder_ends"] = ends
+    return ctrl
 
-    # OLTCs: one per substation with a usable tap changer
+
+def _chosen_oltcs(spec: ControlConfigSpec, net: pp.pandapowerNet,
+                  probs: list[tuple[str, str]], info: dict[str, Any]) -> list[int]:
+    """The transformers whose taps are controlled (one per substation), by index: given
+    (checked) or, ``auto``, every usable tap changer fed from a slack bus."""
     oltc_idxs: list[int] = []
     cands = oltc_candidates(net)
     names = [str(n) for n in net.trafo.name]
@@ -603,24 +663,13 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
         info["oltc"] = f"given: {', '.join(given)}"
     else:
         info["oltc"] = "none (oltc: null): tap fixed"
-    if probs:
-        _raise(label, probs)
+    return oltc_idxs
 
-    # the setup
-    hz = spec.horizons
-    try:
-        setup = ControlSetup(
-            controlled_nodes=tuple(ctrl), manipulated_dgs=tuple(manip),
-            measured_disturbance_dgs=tuple(meas), sampling_time_s=hz.sampling_time_s,
-            impulse_response_length=hz.impulse_response_length,
-            prediction_horizon=hz.prediction_horizon, control_horizon=hz.control_horizon,
-            v_min_pu=spec.band_pu[0], v_max_pu=spec.band_pu[1], pf_min=spec.pf_min,
-            pf_max=spec.pf_max)
-    except ValueError as exc:  # cross-field rules of ControlSetup not covered above
-        _raise(label, [("(top level)", str(exc))])
 
-    # the prepared net: one OLTC under the name the plant looks for; several flagged
-    oltc_idxs = sorted(oltc_idxs)
+def _prepare_oltcs(net: pp.pandapowerNet, oltc_idxs: list[int], bus_name: dict[int, str],
+                   ) -> list[OLTCChoice]:
+    """Name the controlled OLTC (one: the name the plant looks for; several: flagged) in
+    ``net`` (in place) and describe each: its busbar, tap range and the buses it supplies."""
     for i in net.trafo.index:
         if str(net.trafo.at[i, "name"]) == OLTC_NAME and i not in oltc_idxs:
             net.trafo.at[i, "name"] = f"{OLTC_NAME} (fixed tap, index {i})"
@@ -640,17 +689,7 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
             buses=tuple(bus_name[b] for b in sorted(parts[i]))))
     if len(oltc_idxs) > 1:
         net.trafo[OLTC_FLAG] = [int(i) in oltc_idxs for i in net.trafo.index]
-    first = choices[0] if choices else None
-    info["busbar"] = None if first is None else first.busbar
-    info["oltcs"] = [{"name": c.name, "transformer": c.transformer, "busbar": c.busbar,
-                      "tap_range": list(c.tap_range), "buses_supplied": len(c.buses),
-                      "controlled_buses": [b for b in ctrl if b in set(c.buses)]}
-                     for c in choices]
-    return UserConfig(setup=setup, net=net, oltc=None if first is None else first.transformer,
-                      busbar=None if first is None else first.busbar,
-                      tap_range=None if first is None else first.tap_range, info=info,
-                      spec=spec, runs_raw=spec.runs, path=path, sha256=sha256,
-                      oltcs=tuple(choices))
+    return choices
 
 
 def load_control_config(path: str | os.PathLike[str] | None,
