@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 from mvmpc.network import ControlSetup, control_setup
 
@@ -213,6 +214,140 @@ def _time_where(t: np.ndarray, flag: np.ndarray) -> float:
     return float(np.diff(t)[flag[:-1]].sum())
 
 
+def _voltage_kpis(t: NDArray[np.float64], vm: NDArray[np.float64], nodes_: list[str],
+                  settle_s: float, v_min: float, v_max: float,
+                  feeder_map: Mapping[str, int] | None) -> dict[str, Any]:
+    """Voltage KPIs per node and in total, over the whole run and after ``settle_s``."""
+    out: dict[str, Any] = {}
+    ts, vs = _clip_from(t, vm, settle_s)
+    if ts.size:
+        out["v_min_after_settle_pu"] = dict(zip(nodes_, np.nanmin(vs, axis=0), strict=True))
+        out["v_max_after_settle_pu"] = dict(zip(nodes_, np.nanmax(vs, axis=0), strict=True))
+    else:
+        out["v_min_after_settle_pu"] = dict.fromkeys(nodes_)
+        out["v_max_after_settle_pu"] = dict.fromkeys(nodes_)
+
+    groups = nodes_by_feeder(nodes_, feeder_map)
+    for suffix, (tt, vv) in (("", (t, vm)), ("_after_settle", (ts, vs))):
+        per_node, total, integ = _outside_stats(tt, vv, v_min, v_max)
+        out[f"time_outside{suffix}_s"] = dict(zip(nodes_, per_node, strict=True))
+        out[f"time_outside_total{suffix}_s"] = total
+        out[f"time_outside_per_feeder{suffix}_s"] = {
+            f"feeder{f}": _outside_stats(tt, vv[:, [nodes_.index(n) for n in ns]], v_min, v_max)[1]
+            for f, ns in sorted(groups.items())
+        }
+        out[f"violation_integral{suffix}_pus"] = float(integ.sum())
+        if suffix == "":
+            out["violation_integral_per_node_pus"] = dict(zip(nodes_, integ, strict=True))
+        mv = _max_violation(vv, v_min, v_max)
+        out[f"max_violation{suffix}_pu"] = float(np.nanmax(mv)) if np.isfinite(mv).any() else None
+        if suffix == "":
+            out["max_violation_per_node_pu"] = dict(zip(nodes_, mv, strict=True))
+    return out
+
+
+def _slack_kpis(t: NDArray[np.float64], df: pd.DataFrame,
+                slack_threshold_pu: float) -> dict[str, Any]:
+    """The MPC's slacks: time with a slack above the threshold, their maxima."""
+    out: dict[str, Any] = {}
+    out["slack_threshold_pu"] = float(slack_threshold_pu)
+    eps_cols = [c for c in ("eps1", "eps2") if c in df]
+    if eps_cols:
+        held = np.column_stack([_held(df[c]) for c in eps_cols])
+        out["slack_time_s"] = _time_where(t, (held > slack_threshold_pu).any(axis=1))
+        for c in ("eps1", "eps2"):
+            has = c in df and df[c].notna().any()
+            out[f"{c}_max_pu"] = float(np.nanmax(df[c])) if has else None
+    else:
+        out["slack_time_s"] = out["eps1_max_pu"] = out["eps2_max_pu"] = None
+    return out
+
+
+def _tap_kpis(df: pd.DataFrame) -> dict[str, Any]:
+    """Tap operations and positions (every OLTC's, with several)."""
+    out: dict[str, Any] = {}
+    if "tap_pos" in df and df["tap_pos"].notna().any():
+        tap = np.rint(df["tap_pos"].dropna().to_numpy(dtype=float)).astype(int)
+        d = np.diff(tap)
+        out["tap_operations"] = int(np.count_nonzero(d))
+        out["tap_steps"] = int(np.abs(d).sum())
+        out["tap_min"] = int(tap.min())
+        out["tap_max"] = int(tap.max())
+        out["tap_final"] = int(tap[-1])
+        per = tap_columns(df)
+        if per:  # several OLTCs: every substation's taps count
+            ops: dict[str, int] = {}
+            steps = 0
+            for name, col in per.items():
+                x = np.rint(df[col].dropna().to_numpy(dtype=float)).astype(int)
+                dx = np.diff(x)
+                ops[name] = int(np.count_nonzero(dx))
+                steps += int(np.abs(dx).sum())
+            out["tap_operations"] = int(sum(ops.values()))
+            out["tap_steps"] = steps
+            out["tap_operations_per_oltc"] = ops
+    else:
+        for k in ("tap_operations", "tap_steps", "tap_min", "tap_max", "tap_final"):
+            out[k] = None
+    return out
+
+
+def _qp_kpis(df: pd.DataFrame) -> dict[str, Any]:
+    """QP solve times, solves and failures."""
+    out: dict[str, Any] = {}
+    if "qp_time_s" in df and df["qp_time_s"].notna().any():
+        qt = df["qp_time_s"].dropna().to_numpy(dtype=float)
+        out["qp_time_median_s"] = float(np.median(qt))
+        out["qp_time_max_s"] = float(qt.max())
+    else:
+        out["qp_time_median_s"] = out["qp_time_max_s"] = None
+    if "qp_status" in df:
+        qs = df["qp_status"].dropna().to_numpy(dtype=float)
+        out["qp_solves"] = int(qs.size)
+        out["qp_failures"] = int(np.count_nonzero(qs != 0))
+    else:
+        out["qp_solves"] = out["qp_failures"] = None
+    return out
+
+
+def _reactive_energy_kpis(t: NDArray[np.float64], df: pd.DataFrame,
+                          setup: ControlSetup) -> dict[str, Any]:
+    """The manipulated DGs' reactive energy |Q| dt (Mvarh), total and per DG."""
+    out: dict[str, Any] = {}
+    dgs = [d for d in setup.manipulated_dgs if f"q_mvar:{d}" in df]
+    if dgs:
+        per_dg = {d: integrate_abs(t, df[f"q_mvar:{d}"].to_numpy(dtype=float)) / 3600.0
+                  for d in dgs}
+        out["dg_reactive_energy_mvarh"] = float(sum(per_dg.values()))
+        out["dg_reactive_energy_per_dg_mvarh"] = per_dg
+    else:
+        out["dg_reactive_energy_mvarh"] = out["dg_reactive_energy_per_dg_mvarh"] = None
+    return out
+
+
+def _tracking_kpis(t: NDArray[np.float64], df: pd.DataFrame, nodes_: list[str], t_end: float,
+                   tracking_window_s: float) -> dict[str, Any]:
+    """Mean absolute deviation from the OPF references over the last ``tracking_window_s``."""
+    out: dict[str, Any] = {}
+    out["tracking_window_s"] = float(tracking_window_s)
+    ref_nodes = [n for n in nodes_ if f"v_ref:{n}" in df]
+    if ref_nodes and t.size >= 2:
+        t0 = max(float(t[0]), t_end - tracking_window_s)
+        dev = (df[[f"vm_pu:{n}" for n in ref_nodes]].to_numpy(dtype=float)
+               - df[[f"v_ref:{n}" for n in ref_nodes]].to_numpy(dtype=float))
+        tw, dw = _clip_from(t, dev, t0)
+        span = tw[-1] - tw[0] if tw.size >= 2 else 0.0
+        if span > 0:
+            mad = {n: integrate_abs(tw, dw[:, j]) / span for j, n in enumerate(ref_nodes)}
+        else:  # a single sample in the window
+            mad = {n: float(abs(dw[-1, j])) for j, n in enumerate(ref_nodes)}
+        out["tracking_mad_pu"] = mad
+        out["tracking_mad_mean_pu"] = float(np.mean(list(mad.values())))
+    else:
+        out["tracking_mad_pu"] = out["tracking_mad_mean_pu"] = None
+    return out
+
+
 def run_kpis(
     df: pd.DataFrame,
     setup: ControlSetup | None = None,
@@ -289,109 +424,17 @@ def run_kpis(
     }
 
     # --- voltages ------------------------------------------------------------------------
-    ts, vs = _clip_from(t, vm, settle_s)
-    if ts.size:
-        out["v_min_after_settle_pu"] = dict(zip(nodes_, np.nanmin(vs, axis=0), strict=True))
-        out["v_max_after_settle_pu"] = dict(zip(nodes_, np.nanmax(vs, axis=0), strict=True))
-    else:
-        out["v_min_after_settle_pu"] = dict.fromkeys(nodes_)
-        out["v_max_after_settle_pu"] = dict.fromkeys(nodes_)
-
-    groups = nodes_by_feeder(nodes_, feeder_map)
-    for suffix, (tt, vv) in (("", (t, vm)), ("_after_settle", (ts, vs))):
-        per_node, total, integ = _outside_stats(tt, vv, v_min, v_max)
-        out[f"time_outside{suffix}_s"] = dict(zip(nodes_, per_node, strict=True))
-        out[f"time_outside_total{suffix}_s"] = total
-        out[f"time_outside_per_feeder{suffix}_s"] = {
-            f"feeder{f}": _outside_stats(tt, vv[:, [nodes_.index(n) for n in ns]], v_min, v_max)[1]
-            for f, ns in sorted(groups.items())
-        }
-        out[f"violation_integral{suffix}_pus"] = float(integ.sum())
-        if suffix == "":
-            out["violation_integral_per_node_pus"] = dict(zip(nodes_, integ, strict=True))
-        mv = _max_violation(vv, v_min, v_max)
-        out[f"max_violation{suffix}_pu"] = float(np.nanmax(mv)) if np.isfinite(mv).any() else None
-        if suffix == "":
-            out["max_violation_per_node_pu"] = dict(zip(nodes_, mv, strict=True))
-
+    out.update(_voltage_kpis(t, vm, nodes_, settle_s, v_min, v_max, feeder_map))
     # --- slacks --------------------------------------------------------------------------
-    out["slack_threshold_pu"] = float(slack_threshold_pu)
-    eps_cols = [c for c in ("eps1", "eps2") if c in df]
-    if eps_cols:
-        held = np.column_stack([_held(df[c]) for c in eps_cols])
-        out["slack_time_s"] = _time_where(t, (held > slack_threshold_pu).any(axis=1))
-        for c in ("eps1", "eps2"):
-            has = c in df and df[c].notna().any()
-            out[f"{c}_max_pu"] = float(np.nanmax(df[c])) if has else None
-    else:
-        out["slack_time_s"] = out["eps1_max_pu"] = out["eps2_max_pu"] = None
-
+    out.update(_slack_kpis(t, df, slack_threshold_pu))
     # --- OLTC ----------------------------------------------------------------------------
-    if "tap_pos" in df and df["tap_pos"].notna().any():
-        tap = np.rint(df["tap_pos"].dropna().to_numpy(dtype=float)).astype(int)
-        d = np.diff(tap)
-        out["tap_operations"] = int(np.count_nonzero(d))
-        out["tap_steps"] = int(np.abs(d).sum())
-        out["tap_min"] = int(tap.min())
-        out["tap_max"] = int(tap.max())
-        out["tap_final"] = int(tap[-1])
-        per = tap_columns(df)
-        if per:  # several OLTCs: every substation's taps count
-            ops: dict[str, int] = {}
-            steps = 0
-            for name, col in per.items():
-                x = np.rint(df[col].dropna().to_numpy(dtype=float)).astype(int)
-                dx = np.diff(x)
-                ops[name] = int(np.count_nonzero(dx))
-                steps += int(np.abs(dx).sum())
-            out["tap_operations"] = int(sum(ops.values()))
-            out["tap_steps"] = steps
-            out["tap_operations_per_oltc"] = ops
-    else:
-        for k in ("tap_operations", "tap_steps", "tap_min", "tap_max", "tap_final"):
-            out[k] = None
-
+    out.update(_tap_kpis(df))
     # --- QP ------------------------------------------------------------------------------
-    if "qp_time_s" in df and df["qp_time_s"].notna().any():
-        qt = df["qp_time_s"].dropna().to_numpy(dtype=float)
-        out["qp_time_median_s"] = float(np.median(qt))
-        out["qp_time_max_s"] = float(qt.max())
-    else:
-        out["qp_time_median_s"] = out["qp_time_max_s"] = None
-    if "qp_status" in df:
-        qs = df["qp_status"].dropna().to_numpy(dtype=float)
-        out["qp_solves"] = int(qs.size)
-        out["qp_failures"] = int(np.count_nonzero(qs != 0))
-    else:
-        out["qp_solves"] = out["qp_failures"] = None
-
+    out.update(_qp_kpis(df))
     # --- DG reactive energy --------------------------------------------------------------
-    dgs = [d for d in setup.manipulated_dgs if f"q_mvar:{d}" in df]
-    if dgs:
-        per_dg = {d: integrate_abs(t, df[f"q_mvar:{d}"].to_numpy(dtype=float)) / 3600.0
-                  for d in dgs}
-        out["dg_reactive_energy_mvarh"] = float(sum(per_dg.values()))
-        out["dg_reactive_energy_per_dg_mvarh"] = per_dg
-    else:
-        out["dg_reactive_energy_mvarh"] = out["dg_reactive_energy_per_dg_mvarh"] = None
-
+    out.update(_reactive_energy_kpis(t, df, setup))
     # --- tracking of the OPF references --------------------------------------------------
-    out["tracking_window_s"] = float(tracking_window_s)
-    ref_nodes = [n for n in nodes_ if f"v_ref:{n}" in df]
-    if ref_nodes and t.size >= 2:
-        t0 = max(float(t[0]), t_end - tracking_window_s)
-        dev = (df[[f"vm_pu:{n}" for n in ref_nodes]].to_numpy(dtype=float)
-               - df[[f"v_ref:{n}" for n in ref_nodes]].to_numpy(dtype=float))
-        tw, dw = _clip_from(t, dev, t0)
-        span = tw[-1] - tw[0] if tw.size >= 2 else 0.0
-        if span > 0:
-            mad = {n: integrate_abs(tw, dw[:, j]) / span for j, n in enumerate(ref_nodes)}
-        else:  # a single sample in the window
-            mad = {n: float(abs(dw[-1, j])) for j, n in enumerate(ref_nodes)}
-        out["tracking_mad_pu"] = mad
-        out["tracking_mad_mean_pu"] = float(np.mean(list(mad.values())))
-    else:
-        out["tracking_mad_pu"] = out["tracking_mad_mean_pu"] = None
+    out.update(_tracking_kpis(t, df, nodes_, t_end, tracking_window_s))
 
     return _plain(out)
 
