@@ -613,14 +613,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 _NET_FORMS = "FILE.json, simbench:CODE or pandapower:NAME, with @CASE / :subK"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``mvmpc`` command."""
-    p = _Parser(
-        prog="mvmpc", description="Model predictive voltage control of MV networks with DG."
-    )
-    p.add_argument("--version", action="version", version=f"mvmpc {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _add_network(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc network`` sub-command's arguments."""
     net = sub.add_parser("network", help="steady state of the paper's benchmark network")
     net.add_argument("--hour", default="7am", choices=["1am", "7am", "1pm", "7pm"])
     net.add_argument("--pf", type=float, default=None,
@@ -629,12 +623,18 @@ def build_parser() -> argparse.ArgumentParser:
     net.add_argument("--plot", metavar="FILE.png", default=None, help="save a voltage profile")
     net.set_defaults(func=_cmd_network)
 
+
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc simulate`` sub-command's arguments."""
     sim = sub.add_parser("simulate", help="run a scenario file open loop on the plant")
     sim.add_argument("scenario", help="scenario file (YAML, see docs/scenarios.md)")
     sim.add_argument("--out", required=True, help="output folder")
     sim.add_argument("--no-progress", action="store_true", help="no progress bar")
     sim.set_defaults(func=_cmd_simulate)
 
+
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc reproduce`` sub-command's arguments."""
     rep = sub.add_parser("reproduce", help="reproduce the paper's Experiments 1 and 2")
     rep.add_argument("--out", required=True, help="output folder")
     rep.add_argument("--model", default=None, help="reuse an identified model (.npz)")
@@ -645,6 +645,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "results are the same)")
     rep.set_defaults(func=_cmd_reproduce)
 
+
+def _add_compare(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc compare`` sub-command's arguments."""
     cmp_ = sub.add_parser("compare", help="the MPC against local laws and an OLTC relay")
     cmp_.add_argument("--out", required=True, help="output folder")
     cmp_.add_argument("--model", default=None, help="reuse an identified model (.npz)")
@@ -668,6 +671,9 @@ def build_parser() -> argparse.ArgumentParser:
                            "the best MPC variant; docs/compare.md)")
     cmp_.set_defaults(func=_cmd_compare)
 
+
+def _add_day(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc day`` sub-command's arguments."""
     day = sub.add_parser("day", help="24 hours in closed loop on the quasi-static plant, "
                                      "every strategy (docs/day.md)")
     day.add_argument("--out", required=True, help="output folder")
@@ -693,6 +699,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="time of day at the start (h, default 0 = midnight)")
     day.set_defaults(func=_cmd_day)
 
+
+def _add_screen(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc screen`` sub-command's arguments."""
     scr = sub.add_parser("screen", help="a year of the net's 15-min profiles as power flows: "
                                         "the days and hours that matter (docs/networks.md)")
     scr.add_argument("--net", required=True, metavar="NET",
@@ -705,12 +714,18 @@ def build_parser() -> argparse.ArgumentParser:
     scr.add_argument("--top", type=int, default=10, help="rows per ranking (default 10)")
     scr.set_defaults(func=_cmd_screen)
 
+
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc report`` sub-command's arguments."""
     rpt = sub.add_parser("report", help="write DIR/report.html (self-contained, opens offline)")
     rpt.add_argument("dir", help="output folder of reproduce, compare, simulate, day or sweep")
     rpt.add_argument("--instant", type=float, default=None,
                      help="time (s) at which the network diagram is coloured (default: the end)")
     rpt.set_defaults(func=_cmd_report)
 
+
+def _add_summarize(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc summarize`` sub-command's arguments."""
     smz = sub.add_parser("summarize", help="one table of several comparisons (the README's "
                                            "'What the comparison shows')")
     smz.add_argument("folders", nargs="+", metavar="NAME=DIR",
@@ -719,6 +734,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="write the table between the file's mvmpc summarize markers")
     smz.set_defaults(func=_cmd_summarize)
 
+
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc sweep`` sub-command's arguments."""
     swp = sub.add_parser("sweep", help="many closed-loop scenarios in parallel (Dask)")
     swp.add_argument("spec", help="sweep file (YAML, see docs/sweeps.md)")
     swp.add_argument("--out", required=True, help="sweep folder (re-runs skip finished runs)")
@@ -740,6 +758,9 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--no-progress", action="store_true", help="no progress bar")
     swp.set_defaults(func=_cmd_sweep)
 
+
+def _add_identify(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc identify`` sub-command's arguments."""
     ide = sub.add_parser("identify", help="identify the impulse-response model on the plant")
     ide.add_argument("--hour", default=None, choices=["1am", "7am", "1pm", "7pm"],
                      help="benchmark operating point (default 7am)")
@@ -752,6 +773,9 @@ def build_parser() -> argparse.ArgumentParser:
     ide.add_argument("--no-validate", action="store_true", help="skip the held-out experiment")
     ide.set_defaults(func=_cmd_identify)
 
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc bench`` sub-command's arguments."""
     ben = sub.add_parser("bench", help="speed benchmarks against named baselines")
     ben.add_argument("what", choices=["plant", "control", "scale", "sweep", "day", "screen",
                                       "parallel", "reproduce", "net"])
@@ -780,6 +804,26 @@ def build_parser() -> argparse.ArgumentParser:
                      help="control: solver behind the cvxpy baseline (CLARABEL is accurate here; "
                           "OSQP is faster but inaccurate at these tolerances)")
     ben.set_defaults(func=_cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``mvmpc`` command."""
+    p = _Parser(
+        prog="mvmpc", description="Model predictive voltage control of MV networks with DG."
+    )
+    p.add_argument("--version", action="version", version=f"mvmpc {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    _add_network(sub)
+    _add_simulate(sub)
+    _add_reproduce(sub)
+    _add_compare(sub)
+    _add_day(sub)
+    _add_screen(sub)
+    _add_report(sub)
+    _add_summarize(sub)
+    _add_sweep(sub)
+    _add_identify(sub)
+    _add_bench(sub)
     return p
 
 
