@@ -67,24 +67,13 @@ def test_a_changed_net_or_setting_is_a_new_key(first):
 
 
 @pytest.mark.slow
-def test_the_held_out_fit_run_beside_the_experiments_is_the_serial_one():
-    # identify_on_net runs the held-out experiment in a thread beside the step experiments
+def test_the_held_out_fit_run_beside_the_experiments_and_the_caller_is_the_serial_one():
+    # identify_on_net runs the held-out experiment in a thread beside the step experiments and,
+    # deferred, beside the caller's own work: its fit is the one of a serial validation
     from mvmpc.identification.validation import validate_model
     from mvmpc.plant import Plant
 
     cfg = PlantConfig(tap_operating_time_s=5.5)  # a key no other test uses
-    res = identify_on_net(benchmark_net("7am"), "7am", plant_config=cfg, cache=False)
-    base = Plant(benchmark_net("7am"), cfg, initial_pf=dict.fromkeys(SETUP.manipulated_dgs, 1.0))
-    serial = validate_model(res.model, lambda: copy.deepcopy(base), res.config)
-    assert res.validation is not None
-    np.testing.assert_array_equal(res.validation.record.y, serial.record.y)
-    for out, stats in serial.summary().items():
-        assert res.validation.summary()[out] == stats
-
-
-@pytest.mark.slow
-def test_a_deferred_validation_is_the_one_the_caller_would_have_waited_for():
-    cfg = PlantConfig(tap_operating_time_s=6.5)  # a key no other test uses
     net = benchmark_net("7am")
     deferred = identify_on_net(net, "7am", plant_config=cfg, defer_validation=True)
     assert deferred.validation is None and deferred.pending is not None
@@ -92,14 +81,16 @@ def test_a_deferred_validation_is_the_one_the_caller_would_have_waited_for():
     # a second caller of the same content shares the one background computation
     again = identify_on_net(net, "7am", plant_config=cfg, defer_validation=True)
     assert again.cached and again.pending is deferred.pending
+    waited = identify_on_net(net, "7am", plant_config=cfg)  # the default waits for it
+    assert waited.pending is None and waited.validation_wall_s > 0
     done = deferred.resolved()
-    assert done.pending is None and done.validation_wall_s > 0
-    waited = identify_on_net(net, "7am", plant_config=cfg, cache=False)
-    _same_model(done.model, waited.model)
-    assert done.summary()["validation"] == waited.summary()["validation"]
-    np.testing.assert_array_equal(done.validation.record.y, waited.validation.record.y)
-    # each resolution is its own copy
-    assert again.resolved().validation is not done.validation
+    assert done.validation is not waited.validation  # each resolution is its own copy
+    base = Plant(net, cfg, initial_pf=dict.fromkeys(SETUP.manipulated_dgs, 1.0))
+    serial = validate_model(done.model, lambda: copy.deepcopy(base), done.config)
+    for res in (done, waited):
+        np.testing.assert_array_equal(res.validation.record.y, serial.record.y)
+        for out, stats in serial.summary().items():
+            assert res.validation.summary()[out] == stats
 
 
 def test_a_failed_validation_is_raised_where_it_is_waited_for(monkeypatch):
