@@ -44,16 +44,10 @@ the references in force. The alternative, an OPF on the noisy profile every few 
 0.5-1.5 s per solve (50-140 s per OPF mode for 15-minute updates over a day), more than the whole
 closed loop; the interpolation is exact at the four hours.
 
-KPIs (:func:`day_kpis`, all MV buses N02-N32, band 0.9-1.1 p.u.)
-----------------------------------------------------------------
-On the uniform 2-s recording: ``time_outside_s`` (samples with some MV bus outside the band by more
-than 1e-4 p.u., each counting one 2-s interval; ``time_outside_strict_s`` without the tolerance),
-``violation_energy_pus`` (trapezoid of ``sum_buses max(0, V - 1.1, 0.9 - V)``, p.u.·s),
-``max_violation_pu`` (and ``max_violation_settled_pu``, after the first :data:`SETTLE_S` =
-600 s: every strategy starts from unity power factor at t = 0), ``v_max_pu`` / ``v_min_pu`` and
-where and when, ``tap_operations``, ``dg_q_energy_mvarh`` (``∫ sum_DG |Q| dt``), ``losses_mwh``,
-``slack_time_s`` (MPC slack above 1e-4 p.u.), ``fallbacks`` (QP results not used), ``wall_s``
-and ``steps_per_s``.
+KPIs
+----
+:func:`~mvmpc.report.day_kpis.day_kpis` (definitions there) and the figure
+:func:`~mvmpc.report.day_figure.plot_day`, imported here for the day's writers.
 """
 
 from __future__ import annotations
@@ -73,6 +67,13 @@ from mvmpc.control.mpc_controller import QModeMPCController
 from mvmpc.control.opf import OPFConfig, OPFResult, opf_references
 from mvmpc.network import HOURS, benchmark_net, control_setup
 from mvmpc.network.control_setup import ControlSetup
+from mvmpc.report.day_figure import plot_day
+from mvmpc.report.day_kpis import (
+    KPI_COLUMNS,
+    MV_BUSES,
+    day_kpis,
+    outside_by_hour,
+)
 from mvmpc.scenarios.closed_loop import ClosedLoopResult, ClosedLoopSpec, run_controller
 from mvmpc.scenarios.day_profile import (
     DayProfile,
@@ -118,45 +119,18 @@ DAY_STRATEGIES: tuple[str, ...] = (
 )
 """The strategies a DSO would compare over a day (default of :func:`run_days`)."""
 
-OUTSIDE_TOL_PU = 1e-4
-"""Excursions beyond the band smaller than this (p.u.) do not count in ``time_outside_s``."""
-
-SETTLE_S = 600.0
-"""Start-up excluded from ``max_violation_settled_pu`` (s)."""
-
-SLACK_THRESHOLD_PU = 1e-4
-"""A slack above this (p.u.) counts as non-zero (the OLTC logic's threshold)."""
-
-MV_BUSES = tuple(f"N{i:02d}" for i in range(2, 33))
-"""Buses whose voltages are assessed (N01 is the 132 kV bus)."""
-
 RECORDED_BUSES = tuple(f"N{i:02d}" for i in range(1, 33))
 """Buses measured and recorded (the DG terminals, needed by Q(U), are among them)."""
 
 REPORT_SAMPLE_S = 60.0
 """Sampling of the ``timeseries.csv`` kept for the HTML report (the full 2-s series is parquet)."""
 
-KPI_COLUMNS: tuple[str, ...] = (
-    "strategy", "status", "time_outside_s", "time_outside_strict_s", "violation_energy_pus",
-    "max_violation_pu", "max_violation_settled_pu", "v_max_pu", "v_max_bus", "v_max_hour",
-    "v_min_pu", "v_min_bus", "v_min_hour", "tap_operations", "dg_q_energy_mvarh",
-    "dg_q_energy_manip_mvarh", "losses_mwh", "slack_time_s", "fallbacks", "n_steps", "wall_s",
-    "steps_per_s", "error",
-)
-"""Columns of ``day_kpis.csv``, in order (definitions: module docstring)."""
 
 
 
 # --------------------------------------------------------------------------------------------
 # network and drive
 # --------------------------------------------------------------------------------------------
-
-
-def _tap_cols(frame: pd.DataFrame) -> list[str]:
-    """The tap columns of a recorded day: ``tap_pos``, or every OLTC's ``tap_pos:<name>`` on a
-    net with several."""
-    per = [c for c in frame.columns if str(c).startswith("tap_pos:")]
-    return per or ["tap_pos"]
 
 
 def day_net(profile: DayProfile, base_hour: str = "7am") -> Any:
@@ -486,178 +460,6 @@ def run_day(strategy: str, ctx: DayContext, *,
     kpis["steps_per_s"] = kpis["n_steps"] / res.wall_s if res.wall_s > 0 else math.nan
     kpis["tap_operations"] = int(res.tap_operations)
     return DayResult(strategy, res, kpis, n_upd)
-
-
-# --------------------------------------------------------------------------------------------
-# KPIs
-# --------------------------------------------------------------------------------------------
-
-
-def _trapz(t: np.ndarray, y: np.ndarray) -> float:
-    if t.size < 2:
-        return 0.0
-    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
-
-
-def day_kpis(frame: pd.DataFrame, setup: ControlSetup | None = None,
-             buses: Sequence[str] = MV_BUSES, settle_s: float = SETTLE_S) -> dict[str, Any]:
-    """KPIs of a day's recording (definitions in the module docstring).
-
-    Parameters
-    ----------
-    frame : DataFrame
-        Recorder columns (``t_s``, ``vm_pu:<bus>``, ``q_mvar:<DG>``, ``tap_pos``, ``losses_mw``,
-        ``eps1``/``eps2``); ``hour`` if present gives the time of day of the extremes.
-    setup : ControlSetup, optional
-        The band and the manipulated DGs.
-    buses : sequence of str
-        Buses assessed (those present in the frame).
-    settle_s : float
-        ``max_violation_settled_pu`` ignores the samples before this time (s): every strategy
-        starts from the uncontrolled state (unity power factor) at t = 0.
-    """
-    setup = setup or control_setup()
-    t = frame["t_s"].to_numpy(dtype=float)
-    out: dict[str, Any] = {}
-    if t.size < 2:
-        return out
-    mv = [b for b in buses if f"vm_pu:{b}" in frame]
-    vm = frame[[f"vm_pu:{b}" for b in mv]].to_numpy(dtype=float)
-    lo, hi = float(setup.v_min_pu), float(setup.v_max_pu)
-    exc = np.maximum(0.0, np.maximum(vm - hi, lo - vm))
-    worst = exc.max(axis=1)
-    dt = np.diff(t)
-    hour = frame["hour"].to_numpy(dtype=float) if "hour" in frame else t / 3600.0
-    i_max = np.unravel_index(int(np.argmax(vm)), vm.shape)
-    i_min = np.unravel_index(int(np.argmin(vm)), vm.shape)
-    q_cols = [c for c in frame.columns if c.startswith("q_mvar:")]
-    q_abs = np.abs(frame[q_cols].to_numpy(dtype=float)) if q_cols else np.zeros((t.size, 0))
-    manip = [q_cols.index(f"q_mvar:{d}") for d in setup.manipulated_dgs
-             if f"q_mvar:{d}" in q_cols]
-    out.update({
-        "time_outside_s": float(dt[worst[:-1] > OUTSIDE_TOL_PU].sum()),
-        "time_outside_strict_s": float(dt[worst[:-1] > 0].sum()),
-        "violation_energy_pus": _trapz(t, exc.sum(axis=1)),
-        "max_violation_pu": float(worst.max()),
-        "max_violation_settled_pu": float(worst[t >= settle_s].max(initial=0.0)),
-        "v_max_pu": float(vm[i_max]), "v_max_bus": mv[i_max[1]],
-        "v_max_hour": float(hour[i_max[0]]),
-        "v_min_pu": float(vm[i_min]), "v_min_bus": mv[i_min[1]],
-        "v_min_hour": float(hour[i_min[0]]),
-        "tap_operations": int(sum(np.abs(np.diff(frame[c].to_numpy())).sum()
-                                  for c in _tap_cols(frame))),
-        "dg_q_energy_mvarh": _trapz(t, q_abs.sum(axis=1)) / 3600.0,
-        "dg_q_energy_manip_mvarh": _trapz(t, q_abs[:, manip].sum(axis=1)) / 3600.0,
-        "losses_mwh": (_trapz(t, frame["losses_mw"].to_numpy(dtype=float)) / 3600.0
-                       if "losses_mw" in frame else math.nan),
-    })
-    eps = [c for c in ("eps1", "eps2") if c in frame]
-    e = frame[eps].to_numpy(dtype=float) if eps else np.zeros((t.size, 0))
-    if e.size and np.isfinite(e).any():
-        # zero-order hold of the slacks between control instants
-        held = pd.DataFrame(e).ffill().fillna(0.0).to_numpy().max(axis=1)
-        out["slack_time_s"] = float(dt[held[:-1] > SLACK_THRESHOLD_PU].sum())
-    else:
-        out["slack_time_s"] = math.nan
-    return out
-
-
-def outside_by_hour(frame: pd.DataFrame, setup: ControlSetup | None = None,
-                    buses: Sequence[str] = MV_BUSES) -> list[float]:
-    """Seconds with some assessed bus outside the band (beyond 1e-4 p.u.) in each hour of the
-    day.
-
-    Parameters
-    ----------
-    frame : DataFrame
-        The recording (``t_s``, ``vm_pu:<bus>``; ``hour`` if present).
-    setup : ControlSetup, optional
-        Its band (p.u.); default the benchmark's.
-    buses : sequence of str
-        Buses assessed (those present in the frame).
-    """
-    setup = setup or control_setup()
-    mv = [f"vm_pu:{b}" for b in buses if f"vm_pu:{b}" in frame]
-    vm = frame[mv].to_numpy(dtype=float)
-    worst = np.maximum(0.0, np.maximum(vm - setup.v_max_pu, setup.v_min_pu - vm)).max(axis=1)
-    t = frame["t_s"].to_numpy(dtype=float)
-    hour = frame["hour"].to_numpy(dtype=float) if "hour" in frame else t / 3600.0
-    dt = np.diff(t)
-    flag = worst[:-1] > OUTSIDE_TOL_PU
-    return np.bincount(np.floor(hour[:-1]).astype(int) % 24, weights=dt * flag,
-                       minlength=24).tolist()
-
-
-# --------------------------------------------------------------------------------------------
-# figure
-# --------------------------------------------------------------------------------------------
-
-
-def plot_day(frames: Mapping[str, pd.DataFrame], path: str | Path,
-             setup: ControlSetup | None = None, buses: Sequence[str] = MV_BUSES,
-             title: str | None = None) -> Path:
-    """The day per strategy: MV voltage envelope with the band, tap position, DG4-DG8 total Q.
-
-    The envelope is the highest and lowest MV bus voltage per minute (so short peaks survive the
-    drawing).
-
-    Parameters
-    ----------
-    frames : mapping of str to pandas.DataFrame
-        Each strategy's time series (columns ``t_s``, ``vm_pu:<bus>``, ...).
-    path : str or Path
-        The PNG file.
-    setup : ControlSetup, optional
-        Its voltage band (p.u.) is drawn and its manipulated DGs' Q summed (Mvar, + injected);
-        default the benchmark's.
-    buses : sequence of str
-        Buses of the envelope (default the benchmark's N02-N32).
-    title : str, optional
-        Title of the top panel (default the benchmark's).
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    setup = setup or control_setup()
-    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True,
-                             gridspec_kw={"height_ratios": [2.2, 1, 1.2]})
-    colours = plt.get_cmap("tab10").colors
-    for i, (name, df) in enumerate(frames.items()):
-        c = colours[i % len(colours)]
-        t = df["t_s"].to_numpy(dtype=float) / 3600.0
-        h0 = float(df["hour"].iloc[0]) if "hour" in df else 0.0
-        x = h0 + t
-        mv = df[[f"vm_pu:{b}" for b in buses if f"vm_pu:{b}" in df]].to_numpy(dtype=float)
-        minute = np.floor(t * 60.0).astype(int)
-        starts = np.flatnonzero(np.r_[True, np.diff(minute) > 0])
-        vmax = np.maximum.reduceat(mv.max(axis=1), starts)
-        vmin = np.minimum.reduceat(mv.min(axis=1), starts)
-        axes[0].plot(x[starts], vmax, color=c, lw=0.9, label=name)
-        axes[0].plot(x[starts], vmin, color=c, lw=0.9, ls="--")
-        for j, col in enumerate(_tap_cols(df)):  # several OLTCs: one line per substation
-            axes[1].step(x, df[col].to_numpy(), where="post", color=c, lw=1.0,
-                         ls=("-", "--", ":", "-.")[j % 4], label=name if j == 0 else None)
-        q = df[[f"q_mvar:{d}" for d in setup.manipulated_dgs if f"q_mvar:{d}" in df]]
-        axes[2].plot(x, q.to_numpy(dtype=float).sum(axis=1), color=c, lw=0.8, label=name)
-    for v in (setup.v_min_pu, setup.v_max_pu):
-        axes[0].axhline(v, color="k", ls="-.", lw=1.0)
-    axes[0].set_ylabel("MV voltage (p.u.)\nmax — / min - -")
-    axes[0].legend(fontsize=8, ncol=3, loc="lower center")
-    axes[0].set_title(title or "Day closed loop: MV voltage envelope (N02–N32), tap, "
-                              "reactive power")
-    axes[1].set_ylabel("OLTC tap")
-    axes[2].set_ylabel("Σ Q DG4–DG8 (Mvar)\n(+ injected)" if title is None else
-                       "Σ Q manipulated DGs (Mvar)\n(+ injected)")
-    axes[2].set_xlabel("time of day (h)")
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 # --------------------------------------------------------------------------------------------

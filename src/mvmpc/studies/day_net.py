@@ -39,7 +39,7 @@ Modelling statement (``docs/day.md``, "A SimBench day")
   ``mpc_scheduled`` (the benchmark's four hours) and, without an OLTC, the relay cannot run and
   are refused with the reason. ``mpc`` and ``ofo`` need neither: their model is the net's
   power-flow sensitivities, refreshed as the operating point moves; ``mpc`` runs in band mode.
-* **KPIs**: :func:`~mvmpc.studies.day.day_kpis` (same names as the benchmark's day) over the
+* **KPIs**: :func:`~mvmpc.report.day_kpis.day_kpis` (same names as the benchmark's day) over the
   net's MV buses (nominal voltage in (1, 36] kV, slack excluded), the band of the set-up.
 * **Worst day** (``worst_day=True``): :func:`mvmpc.studies.screen.screen_profiles` on the year
   (the set-up's band), its ``worst_day``: the largest ``violation_pu_h``; in a year without
