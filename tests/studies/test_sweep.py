@@ -21,7 +21,8 @@ from mvmpc.studies.sweep import (
     VOLATILE_COLUMNS,
     sweep,
 )
-from mvmpc.studies.sweep_spec import expand, sweep_spec_from_mapping
+from mvmpc.studies.sweep_scenarios import expand
+from mvmpc.studies.sweep_spec import sweep_spec_from_mapping
 
 pytestmark = pytest.mark.slow
 

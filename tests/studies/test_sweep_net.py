@@ -33,7 +33,8 @@ from mvmpc.studies.sweep import (
     simulate_scenario,
 )
 from mvmpc.studies.sweep_net import prepare_sweep_net
-from mvmpc.studies.sweep_spec import expand, sweep_spec_from_mapping
+from mvmpc.studies.sweep_scenarios import expand
+from mvmpc.studies.sweep_spec import sweep_spec_from_mapping
 
 ROOT = Path(__file__).resolve().parents[2]
 NET33 = str(ROOT / "examples" / "case33bw" / "net.json")

@@ -9,12 +9,11 @@ import pytest
 
 from mvmpc.plant.events import DGPowerStep, LoadDisconnect, LoadScale
 from mvmpc.scenarios.experiments import experiment1_events
+from mvmpc.studies.sweep_scenarios import expand, sample_events
 from mvmpc.studies.sweep_spec import (
     SWEEP_STRATEGIES,
     SweepSpecError,
-    expand,
     load_sweep_spec,
-    sample_events,
     sweep_spec_from_mapping,
 )
 

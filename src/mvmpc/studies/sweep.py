@@ -70,14 +70,8 @@ from mvmpc.scenarios.sweep_layout import (
 )
 from mvmpc.studies.ledger import RunLedger, now_utc, write_parquet_atomic
 from mvmpc.studies.sweep_net import NET_OP, SweepNet
-from mvmpc.studies.sweep_spec import (
-    MODEL_KINDS,
-    SweepScenario,
-    SweepSpec,
-    expand,
-    load_sweep_spec,
-    model_kind,
-)
+from mvmpc.studies.sweep_scenarios import SweepScenario, expand
+from mvmpc.studies.sweep_spec import MODEL_KINDS, SweepSpec, load_sweep_spec, model_kind
 
 __all__ = [
     "ID_COLUMNS",

@@ -23,7 +23,8 @@ study cases, its names those of the net; ``dg: auto``, ``load: auto`` and ``stra
 stand for the net's manipulated DGs, its :data:`AUTO_LOADS` largest loads and its default set.
 
 :func:`load_sweep_spec` reads and validates a file (a :class:`SweepSpecError` names the file and
-the dotted field); :func:`expand` turns a :class:`SweepSpec` into :class:`SweepScenario` objects,
+the dotted field); :func:`~mvmpc.studies.sweep_scenarios.expand` turns a :class:`SweepSpec` into
+:class:`~mvmpc.studies.sweep_scenarios.SweepScenario` objects,
 one per (sample, operating point, strategy).
 
 Determinism and pairing
@@ -37,14 +38,14 @@ ones, and adding a disturbance leaves the draws of the others unchanged.
 
 Scenario ids
 ------------
-:attr:`SweepScenario.scenario_id` is a hash of everything that decides the run's result: the
-sample index, operating point, strategy, run length, plant, recording interval, the events (type,
-time and values) and the content hash of the model the strategy uses
-(:meth:`~mvmpc.identification.model.ImpulseResponseModel.content_hash`: its coefficients and
-metadata without the creation time; None for the local laws). A re-run of a changed file
-therefore never reuses a result of different content; unchanged scenarios keep their ids, also in
-a new folder where the same model is identified again. Code changes do not change ids (re-run
-with ``--force`` after upgrading mvmpc).
+:attr:`~mvmpc.studies.sweep_scenarios.SweepScenario.scenario_id` is a hash of everything that
+decides the run's result: the sample index, operating point, strategy, run length, plant,
+recording interval, the events (type, time and values) and the content hash of the model the
+strategy uses (:meth:`~mvmpc.identification.model.ImpulseResponseModel.content_hash`: its
+coefficients and metadata without the creation time; None for the local laws). A re-run of a
+changed file therefore never reuses a result of different content; unchanged scenarios keep
+their ids, also in a new folder where the same model is identified again. Code changes do not
+change ids (re-run with ``--force`` after upgrading mvmpc).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ import json
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -62,8 +63,6 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Discriminator, Field, Tag
 
-from mvmpc.plant.events import DGPowerStep, Event, LoadDisconnect, LoadScale
-from mvmpc.scenarios.experiments import experiment1_events, experiment2_events
 from mvmpc.studies.strategies import REGISTRY, STRATEGIES, unmet_needs
 from mvmpc.user_input import (
     InputFileError,
@@ -84,16 +83,15 @@ __all__ = [
     "MODEL_KINDS",
     "SWEEP_STRATEGIES",
     "SweepNames",
-    "SweepScenario",
     "SweepSpec",
     "SweepSpecError",
     "benchmark_names",
     "check_on_net",
-    "expand",
+    "draw",
+    "json_sha256",
     "load_sweep_spec",
     "model_kind",
     "resolve_spec",
-    "scenario_id",
     "sweep_spec_from_mapping",
 ]
 
@@ -228,7 +226,16 @@ def _support(d: Any) -> tuple[float, float]:
     return (float(d), float(d)) if isinstance(d, int | float) else d.support()
 
 
-def _draw(d: Any, rng: np.random.Generator) -> float:
+def draw(d: Any, rng: np.random.Generator) -> float:
+    """One value of a spec's value field ``d``: the constant, or a draw from its distribution.
+
+    Parameters
+    ----------
+    d : float or Uniform or Normal or Choice
+        The field (a number, or one of the distributions of this module).
+    rng : numpy.random.Generator
+        The draw's generator (the sample's stream).
+    """
     return float(d) if isinstance(d, int | float) else d.draw(rng)
 
 
@@ -278,6 +285,17 @@ DISTURBANCE_KINDS: tuple[str, ...] = ("dg_step", "load_scale", "load_disconnect"
 BaseDisturbances = Literal["none", "experiment1", "experiment2"]
 
 
+def json_sha256(obj: Any) -> str:
+    """sha256 (hex) of ``obj`` as canonical JSON (sorted keys, no spaces, no NaN).
+
+    Parameters
+    ----------
+    obj : JSON-serialisable object
+    """
+    text = json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 class SweepSpec(StrictModel):
     """The content of a sweep file (``docs/sweeps.md``)."""
 
@@ -315,7 +333,7 @@ class SweepSpec(StrictModel):
 
     def content_hash(self) -> str:
         """sha256 of the validated content (defaults filled in)."""
-        return _hash(self.dump())
+        return json_sha256(self.dump())
 
 
 
@@ -723,179 +741,3 @@ def load_sweep_spec(path: str | Path, *, user_net: bool = False) -> SweepSpec:
     label = str(path)
     data, _ = read_yaml_file(path, "sweep file", SweepSpecError.for_file)
     return sweep_spec_from_mapping(data, label=label, user_net=user_net)
-
-
-# ------------------------------------------------------------------------------ expansion
-@dataclass(frozen=True)
-class SweepScenario:
-    """One closed-loop run of a sweep.
-
-    Attributes
-    ----------
-    scenario_id : str
-        16 hex digits of :func:`scenario_id` (stable across re-runs of the same content).
-    sample : int
-        Monte Carlo sample index (0-based); every strategy and operating point of a sample sees
-        the same events.
-    hour, strategy : str
-    duration_s, record_s : float
-    plant : {"rms", "quasi_static"}
-    events : tuple of Event
-        Base disturbances then the active random ones, sorted by time (stable).
-    params : dict
-        The sampled parameters, ``<prefix>_active`` / ``_dg`` or ``_load`` / ``_final_mw`` or
-        ``_factor`` / ``_t_s`` per random disturbance (drawn even when inactive).
-    model_sha256 : str or None
-        Content hash of the model the strategy runs on (None for the local laws).
-    """
-
-    scenario_id: str
-    sample: int
-    hour: str
-    strategy: str
-    duration_s: float
-    record_s: float
-    plant: str
-    events: tuple[Event, ...]
-    params: dict[str, Any] = field(default_factory=dict, compare=False)
-    model_sha256: str | None = None
-
-
-def _hash(obj: Any) -> str:
-    text = json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
-
-
-def _event_dict(e: Event) -> dict[str, Any]:
-    return {"type": type(e).__name__, **{k: getattr(e, k) for k in e.__dataclass_fields__}}
-
-
-def scenario_id(*, sample: int, hour: str, strategy: str, duration_s: float, record_s: float,
-                plant: str, events: Sequence[Event], model_sha256: str | None,
-                net_key: str | None = None) -> str:
-    """16 hex digits of the sha256 of the scenario's content (see the module docstring).
-
-    Parameters
-    ----------
-    sample : int
-        The sample number.
-    hour : str
-        The benchmark hour.
-    strategy : str
-        The strategy.
-    duration_s : float
-        Length of the run (s).
-    record_s : float
-        Recording interval (s).
-    plant : str
-        The plant kind.
-    events : sequence of Event
-        The plant events.
-    model_sha256 : str or None
-        sha256 of the identified model used (None: none).
-    net_key : str or None
-        A user's net and its control set-up (:attr:`mvmpc.studies.sweep_net.SweepNet.key`);
-        None for the benchmark (its ids are those it always had).
-    """
-    content = {"format": SWEEP_FORMAT, "sample": sample, "hour": hour, "strategy": strategy,
-               "duration_s": float(duration_s), "record_s": float(record_s), "plant": plant,
-               "events": [_event_dict(e) for e in events], "model_sha256": model_sha256}
-    if net_key is not None:
-        content["net"] = net_key
-    return _hash(content)[:16]
-
-
-def _base_events(spec: SweepSpec) -> list[Event]:
-    evs: list[Event] = {"none": list, "experiment1": experiment1_events,
-                        "experiment2": experiment2_events}[spec.base_disturbances]()
-    # the paper's events past the end of a shorter run would never happen: leave them out
-    return [e for e in evs if e.t_s <= spec.duration_s]
-
-
-def sample_events(spec: SweepSpec, sample: int, ratings: Mapping[str, float] | None = None,
-                  ) -> tuple[list[Event], dict[str, Any]]:
-    """The random events of ``sample`` and its sampled parameters (see the module docstring).
-
-    Parameters
-    ----------
-    spec : SweepSpec
-        The sweep (``auto`` resolved).
-    sample : int
-        The sample index (0-based).
-    ratings : mapping of str to float, optional
-        DG ratings (MVA) for ``final_pu``; default the benchmark's.
-    """
-    events: list[Event] = []
-    params: dict[str, Any] = {}
-    for j, (d, pre) in enumerate(zip(spec.disturbances, spec.column_prefixes(), strict=True)):
-        rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(sample, j)))
-        active = bool(rng.random() < d.probability)
-        names = [d.dg] if isinstance(getattr(d, "dg", None), str) else getattr(d, "dg", None)
-        if names is None:
-            names = [d.load] if isinstance(d.load, str) else d.load
-        who = str(names[int(rng.integers(len(names)))])
-        if isinstance(d, DGStep):
-            if d.final_pu is not None:
-                pu = _draw(d.final_pu, rng)
-                value = pu * float((ratings or benchmark_names().ratings)[who])
-                params[f"{pre}_final_pu"] = pu
-            else:
-                value = _draw(d.final_mw, rng)
-            t = _draw(d.t_s, rng)
-            params.update({f"{pre}_active": active, f"{pre}_dg": who,
-                           f"{pre}_final_mw": value, f"{pre}_t_s": t})
-            ev: Event = DGPowerStep(t, who, value)
-        elif isinstance(d, LoadScaleDist):
-            value = _draw(d.factor, rng)
-            t = _draw(d.t_s, rng)
-            params.update({f"{pre}_active": active, f"{pre}_load": who,
-                           f"{pre}_factor": value, f"{pre}_t_s": t})
-            ev = LoadScale(t, who, value)
-        else:
-            t = _draw(d.t_s, rng)
-            params.update({f"{pre}_active": active, f"{pre}_load": who, f"{pre}_t_s": t})
-            ev = LoadDisconnect(t, who)
-        if active:
-            events.append(ev)
-    return events, params
-
-
-def expand(spec: SweepSpec, model_sha256: Mapping[str, str] | None = None, *,
-           net_key: str | None = None,
-           ratings: Mapping[str, float] | None = None) -> list[SweepScenario]:
-    """Every scenario of ``spec``: samples outermost, then operating points, then strategies (the
-    order of the file).
-
-    Parameters
-    ----------
-    spec : SweepSpec
-        The sweep; an ``auto`` left in it is resolved on the benchmark (:func:`resolve_spec`).
-    model_sha256 : mapping, optional
-        ``{"pf": sha, "q": sha}`` of the model files (:data:`MODEL_KINDS`); enters the ids of the
-        MPC strategies.
-    net_key : str, optional
-        A user's net (:func:`scenario_id`); its spec must be resolved on it already.
-    ratings : mapping of str to float, optional
-        A user's net: its DG ratings (MVA), for ``final_pu``.
-    """
-    if net_key is None:
-        spec = resolve_spec(spec, benchmark_names(), SWEEP_STRATEGIES)
-    shas = dict(model_sha256 or {})
-    base = _base_events(spec)
-    out: list[SweepScenario] = []
-    for i in range(spec.n_samples):
-        rand, params = sample_events(spec, i, ratings)
-        events = tuple(sorted(base + rand, key=lambda e: e.t_s))
-        for hour in spec.operating_points:
-            for strategy in spec.strategies:
-                kind = model_kind(strategy)
-                sha = shas.get(kind) if kind is not None else None
-                sid = scenario_id(sample=i, hour=hour, strategy=strategy,
-                                  duration_s=spec.duration_s, record_s=spec.record_s,
-                                  plant=spec.plant, events=events, model_sha256=sha,
-                                  net_key=net_key)
-                out.append(SweepScenario(
-                    scenario_id=sid, sample=i, hour=hour, strategy=strategy,
-                    duration_s=spec.duration_s, record_s=spec.record_s, plant=spec.plant,
-                    events=events, params=dict(params), model_sha256=sha))
-    return out
