@@ -258,13 +258,13 @@ def test_inactive_branch_limits_keep_the_array_optimum():
 
 def test_an_active_branch_limit_goes_to_runopp_and_says_so():
     """A line limit below the array optimum's loading: runopp's problem differs there, so the
-    result is runopp's, with the reason (here runopp solves none of the bands and falls
-    back)."""
+    result is runopp's, with the reason (here runopp fails the nominal band and solves a relaxed
+    one: three runopp calls; 0.5 % below the loading it would try 22 and fall back)."""
     net = benchmark_net("7am")
     free = opf_references(net, SETUP, cache=False)
     m = _runpp(net, free.q_mvar)
     worst = m.res_line.loading_percent.idxmax()
-    limit = 0.995 * float(m.res_line.loading_percent[worst])
+    limit = 0.999 * float(m.res_line.loading_percent[worst])
     net.line["max_loading_percent"] = np.nan
     net.line.loc[worst, "max_loading_percent"] = limit
     res = opf_references(net, SETUP, cache=False)
