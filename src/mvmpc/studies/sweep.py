@@ -588,27 +588,10 @@ def sweep(
     w0 = time.perf_counter()
     started = now_utc()
     sched = _scheduler(n_workers, serial, scheduler, connect_timeout_s)
-    spec_file: dict[str, Any] | None = None
-    base_dir = None
-    label = "<sweep>"
-    if not isinstance(spec, SweepSpec):
-        spec_file = {"path": str(Path(spec).resolve()), "sha256": None}
-        label = str(spec)
-        spec = load_sweep_spec(spec, user_net=net is not None)
-        spec_file["sha256"] = file_sha256(spec_file["path"])
-        base_dir = Path(spec_file["path"]).parent
+    spec, run_spec, spec_file, user_net = _sweep_inputs(spec, net, config)
     from mvmpc.network import control_setup
 
     say = note or (lambda _label: None)
-    if config is not None and net is None and spec.net is None:
-        raise ValueError("--config needs a user's net (--net, or net: in the sweep file)")
-    user_net: SweepNet | None = None
-    run_spec = spec
-    if net is not None or spec.net is not None:
-        from mvmpc.studies.sweep_net import prepare_sweep_net
-
-        user_net, run_spec = prepare_sweep_net(spec, net=net, config=config, base_dir=base_dir,
-                                               label=label)
     if scheduler is not None:  # fail before the set-up if the scheduler is not there
         _connect(scheduler, connect_timeout_s).close()
     folder = Path(out_dir)
@@ -636,14 +619,7 @@ def sweep(
                           factories=dict(factories) if factories else None, **on_net)
     timings: dict[str, float] = {"setup_s": time.perf_counter() - w0}
     network = None if user_net is None else user_net.record()
-    prov = provenance(
-        {"spec": spec.dump(), "spec_file": spec_file, "out_dir": str(folder),
-         "scheduler": sched, "force": force, **({} if network is None else {"network": network})},
-        model_path=folder / model_info["pf"]["file"] if "pf" in model_info else None,
-        seed={"sweep": spec.seed, **{f"identification_{k}": v["seeds"]
-                                     for k, v in model_info.items() if v["seeds"]}},
-    )
-    prov["model_files"] = model_info
+    prov = _sweep_provenance(spec, spec_file, folder, sched, force, network, model_info)
     record = _SweepRecord(spec, spec_file, scenarios, results, len(pending), stale, timings,
                           sched, prov, param_cols, started, network)
     counts = record.counts
@@ -717,6 +693,46 @@ def sweep(
     ledger.reraise()
     return SweepResult(status=ledger.status, table=table, counts=c, files=files,
                        timings=timings, scheduler=sched)
+
+
+def _sweep_inputs(spec: SweepSpec | str | Path, net: Any, config: Any,
+                  ) -> tuple[SweepSpec, SweepSpec, dict[str, Any] | None, SweepNet | None]:
+    """The validated spec (read from its file when given a path: ``spec_file`` names it with its
+    sha256), the spec the runs use (resolved on a user's net) and that net's set-up, if any."""
+    spec_file: dict[str, Any] | None = None
+    base_dir = None
+    label = "<sweep>"
+    if not isinstance(spec, SweepSpec):
+        spec_file = {"path": str(Path(spec).resolve()), "sha256": None}
+        label = str(spec)
+        spec = load_sweep_spec(spec, user_net=net is not None)
+        spec_file["sha256"] = file_sha256(spec_file["path"])
+        base_dir = Path(spec_file["path"]).parent
+    if config is not None and net is None and spec.net is None:
+        raise ValueError("--config needs a user's net (--net, or net: in the sweep file)")
+    user_net: SweepNet | None = None
+    run_spec = spec
+    if net is not None or spec.net is not None:
+        from mvmpc.studies.sweep_net import prepare_sweep_net
+
+        user_net, run_spec = prepare_sweep_net(spec, net=net, config=config, base_dir=base_dir,
+                                               label=label)
+    return spec, run_spec, spec_file, user_net
+
+
+def _sweep_provenance(spec: SweepSpec, spec_file: dict[str, Any] | None, folder: Path,
+                      sched: Mapping[str, Any], force: bool, network: dict[str, Any] | None,
+                      model_info: dict[str, Any]) -> dict[str, Any]:
+    """:func:`~mvmpc.scenarios.provenance.provenance` of a sweep, with its model files."""
+    prov = provenance(
+        {"spec": spec.dump(), "spec_file": spec_file, "out_dir": str(folder),
+         "scheduler": sched, "force": force, **({} if network is None else {"network": network})},
+        model_path=folder / model_info["pf"]["file"] if "pf" in model_info else None,
+        seed={"sweep": spec.seed, **{f"identification_{k}": v["seeds"]
+                                     for k, v in model_info.items() if v["seeds"]}},
+    )
+    prov["model_files"] = model_info
+    return prov
 
 
 def _probe_scheduler(address: str, timeout_s: float) -> dict[str, Any]:
