@@ -295,19 +295,10 @@ def andes_system_from_net(
     """
     import andes
     from pandapower.pypower.idx_brch import (
-        BR_B,
         BR_B_ASYM,
-        BR_G,
         BR_G_ASYM,
-        BR_R,
         BR_R_ASYM,
-        BR_STATUS,
-        BR_X,
         BR_X_ASYM,
-        F_BUS,
-        SHIFT,
-        T_BUS,
-        TAP,
     )
     from pandapower.pypower.idx_bus import BS, GS
 
@@ -348,11 +339,55 @@ def andes_system_from_net(
     ]
     ss = andes.System(default_config=True, config_option=options)
 
-    def bid(b: int) -> str:
-        return f"B{int(b)}"
+    _add_network(ss, net, branch, ppc2pd, vn, sb, fn)
+    params = _machine_params(machine)
+    params.update(machine_params or {})
+    dg_names = [_add_dg(ss, sg, vn, sb, fn, machine, params, exciter, governor)
+                for _, sg in net.sgen.iterrows() if sg["in_service"]]
+    load_names = _add_loads(ss, net, ref, vn, sb)
+    for model, dev in extra_devices:
+        ss.add(model, dict(dev))
+    ss.setup()
+    ss.mvmpc = dict(
+        bus_idx=[_bid(b) for b in net.bus.index],
+        bus_names=[str(x) for x in net.bus["name"]],
+        dg_names=dg_names,
+        gen_idx=[f"G_{n}" for n in dg_names],
+        load_names=load_names,
+        machine=machine,
+        load_model=load_model,
+        ref_net=ref,
+        sn_mva=sb,
+    )
+    if run_pf:
+        ss.PFlow.run()
+        if not ss.PFlow.converged or ss.exit_code != 0:
+            raise RuntimeError("ANDES power flow did not converge")
+    return ss
+
+def _bid(b: int) -> str:
+    """The ANDES bus index of pandapower bus ``b``."""
+    return f"B{int(b)}"
+
+
+def _add_network(ss: Any, net: Any, branch: np.ndarray, ppc2pd: dict[int, int], vn: Any,
+                 sb: float, fn: float) -> None:
+    """The buses, pandapower's branch model (one ANDES ``Line`` per in-service branch of its
+    power flow's Ybus) and the external grid as the slack."""
+    from pandapower.pypower.idx_brch import (
+        BR_B,
+        BR_G,
+        BR_R,
+        BR_STATUS,
+        BR_X,
+        F_BUS,
+        SHIFT,
+        T_BUS,
+        TAP,
+    )
 
     for b in net.bus.index:
-        ss.add("Bus", dict(idx=bid(b), name=str(net.bus.at[b, "name"]), Vn=float(vn[b])))
+        ss.add("Bus", dict(idx=_bid(b), name=str(net.bus.at[b, "name"]), Vn=float(vn[b])))
     for k, br in enumerate(branch):
         if br[BR_STATUS] == 0:
             continue
@@ -362,8 +397,8 @@ def andes_system_from_net(
             "Line",
             dict(
                 idx=f"BR{k}",
-                bus1=bid(f),
-                bus2=bid(t),
+                bus1=_bid(f),
+                bus2=_bid(t),
                 Sn=sb,
                 fn=fn,
                 Vn1=float(vn[f]),
@@ -383,86 +418,91 @@ def andes_system_from_net(
         dict(
             idx="SLACK",
             name=str(eg["name"]),
-            bus=bid(eg["bus"]),
+            bus=_bid(eg["bus"]),
             Vn=float(vn[eg["bus"]]),
             Sn=100.0,
             v0=float(eg["vm_pu"]),
             a0=float(np.deg2rad(eg["va_degree"])),
         ),
     )
-    params = _machine_params(machine)
-    params.update(machine_params or {})
-    dg_names: list[str] = []
-    for _, sg in net.sgen.iterrows():
-        if not sg["in_service"]:
-            continue
-        name = str(sg["name"])
-        dg_names.append(name)
-        bus = int(sg["bus"])
-        p = float(sg["p_mw"] * sg["scaling"]) / sb
-        q = float(sg["q_mvar"] * sg["scaling"]) / sb
-        sn = float(sg["sn_mva"])
+
+
+def _add_dg(ss: Any, sg: Any, vn: Any, sb: float, fn: float, machine: str,
+            params: dict[str, Any], exciter: str | None, governor: str | None) -> str:
+    """One DG: its power-flow ``PV`` (P and Q fixed at the net's), the machine, its exciter and
+    governor; returns its name."""
+    name = str(sg["name"])
+    bus = int(sg["bus"])
+    p = float(sg["p_mw"] * sg["scaling"]) / sb
+    q = float(sg["q_mvar"] * sg["scaling"]) / sb
+    sn = float(sg["sn_mva"])
+    ss.add(
+        "PV",
+        dict(
+            idx=f"PV_{name}",
+            name=name,
+            bus=_bid(bus),
+            Vn=float(vn[bus]),
+            Sn=sn,
+            p0=p,
+            q0=q,
+            qmax=q,
+            qmin=q,
+            pmax=999.0,
+            pmin=-999.0,
+            v0=1.0,
+        ),
+    )
+    ss.add(
+        machine,
+        dict(
+            idx=f"G_{name}",
+            name=name,
+            bus=_bid(bus),
+            gen=f"PV_{name}",
+            Vn=float(vn[bus]),
+            Sn=sn,
+            fn=fn,
+            **params,
+        ),
+    )
+    if exciter == "SEXS":
+        avr = machine_data()["avr"]
         ss.add(
-            "PV",
+            "SEXS",
             dict(
-                idx=f"PV_{name}",
-                name=name,
-                bus=bid(bus),
-                Vn=float(vn[bus]),
-                Sn=sn,
-                p0=p,
-                q0=q,
-                qmax=q,
-                qmin=q,
-                pmax=999.0,
-                pmin=-999.0,
-                v0=1.0,
+                idx=f"AVR_{name}",
+                syn=f"G_{name}",
+                EMIN=avr["efd_min_pu"],
+                EMAX=avr["efd_max_pu"],
             ),
         )
+    elif exciter is not None:
+        raise ValueError(f"unsupported exciter {exciter!r}")
+    if governor == "TGOV1N":
+        t_pm = machine_data()["prime_mover"]["t_s"]
         ss.add(
-            machine,
+            "TGOV1N",
             dict(
-                idx=f"G_{name}",
-                name=name,
-                bus=bid(bus),
-                gen=f"PV_{name}",
-                Vn=float(vn[bus]),
-                Sn=sn,
-                fn=fn,
-                **params,
+                idx=f"GOV_{name}",
+                syn=f"G_{name}",
+                R=1e4,
+                T1=t_pm,
+                T2=1.0,
+                T3=1.0,
+                Dt=0.0,
+                VMAX=2.0,
+                VMIN=0.0,
             ),
         )
-        if exciter == "SEXS":
-            avr = machine_data()["avr"]
-            ss.add(
-                "SEXS",
-                dict(
-                    idx=f"AVR_{name}",
-                    syn=f"G_{name}",
-                    EMIN=avr["efd_min_pu"],
-                    EMAX=avr["efd_max_pu"],
-                ),
-            )
-        elif exciter is not None:
-            raise ValueError(f"unsupported exciter {exciter!r}")
-        if governor == "TGOV1N":
-            t_pm = machine_data()["prime_mover"]["t_s"]
-            ss.add(
-                "TGOV1N",
-                dict(
-                    idx=f"GOV_{name}",
-                    syn=f"G_{name}",
-                    R=1e4,
-                    T1=t_pm,
-                    T2=1.0,
-                    T3=1.0,
-                    Dt=0.0,
-                    VMAX=2.0,
-                    VMIN=0.0,
-                ),
-            )
-        elif governor is not None:
-            raise ValueError(f"unsupported governor {governor!r}")
+    elif governor is not None:
+        raise ValueError(f"unsupported governor {governor!r}")
+    return name
+
+
+def _add_loads(ss: Any, net: Any, ref: Any, vn: Any, sb: float) -> list[str]:
+    """One ``PQ`` per in-service load at its consumption in the reference power flow ``ref``;
+    returns their names."""
     load_names: list[str] = []
     for i, ld in net.load.iterrows():
         if not ld["in_service"]:
@@ -475,7 +515,7 @@ def andes_system_from_net(
             dict(
                 idx=f"PQ_{name}",
                 name=name,
-                bus=bid(bus),
+                bus=_bid(bus),
                 Vn=float(vn[bus]),
                 p0=float(ref.load.at[i, "p_mw"]) / sb,
                 q0=float(ref.load.at[i, "q_mvar"]) / sb,
@@ -483,25 +523,8 @@ def andes_system_from_net(
                 vmin=0.01,
             ),
         )
-    for model, dev in extra_devices:
-        ss.add(model, dict(dev))
-    ss.setup()
-    ss.mvmpc = dict(
-        bus_idx=[bid(b) for b in net.bus.index],
-        bus_names=[str(x) for x in net.bus["name"]],
-        dg_names=dg_names,
-        gen_idx=[f"G_{n}" for n in dg_names],
-        load_names=load_names,
-        machine=machine,
-        load_model=load_model,
-        ref_net=ref,
-        sn_mva=sb,
-    )
-    if run_pf:
-        ss.PFlow.run()
-        if not ss.PFlow.converged or ss.exit_code != 0:
-            raise RuntimeError("ANDES power flow did not converge")
-    return ss
+    return load_names
+
 
 
 def _load_alter_devices(load_name: str, factor: float, t: float, load_model: str, tag: str):
