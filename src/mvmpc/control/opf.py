@@ -391,14 +391,8 @@ class _Problem:
         except LoadflowNotConverged:
             return None, "the power flow at the OPF point did not converge", solves
         err = float(np.max(np.abs(pt.vm[self.arr_pos] - np.abs(sol.v_pu))))
-        over, under = self.band_violation(pt, v_lo, v_hi)
-        if over > _FEAS_TOL_PU or under > _FEAS_TOL_PU:
-            return None, (
-                f"the array OPF converged but the power flow with the net's loads is out of "
-                f"band (over {over:.2e}, under {under:.2e} p.u.; OPF/plant voltage mismatch "
-                f"{err:.1e} p.u.)"
-            ), solves
-        return pt, _mismatch_note(err), solves
+        return (*self._confirmed(pt, err, v_lo, v_hi, "the array OPF converged but the power "
+                                 "flow with the net's loads is out of band", "OPF/plant"), solves)
 
     def _solve_runopp(self, v_lo: float, v_hi: float) -> tuple[_Point | None, str, int]:
         """:meth:`solve` by ``runopp``, confirmed by ``runpp``."""
@@ -424,14 +418,19 @@ class _Problem:
         except LoadflowNotConverged:
             return None, "runpp at the OPF point did not converge", solves
         err = float(np.max(np.abs(pt.vm - n.res_bus.vm_pu.to_numpy())))
+        return (*self._confirmed(pt, err, v_lo, v_hi, "runopp reported success but the "
+                                 "confirming power flow is out of band", "OPF/runpp"), solves)
+
+    def _confirmed(self, pt: _Point, err: float, v_lo: float, v_hi: float, failure: str,
+                   mismatch: str) -> tuple[_Point | None, str]:
+        """``pt`` with the note on the OPF's voltage mismatch ``err`` (p.u.) if its power flow
+        is in the band, else None with ``failure`` and by how much (``mismatch`` names the two
+        power flows compared)."""
         over, under = self.band_violation(pt, v_lo, v_hi)
         if over > _FEAS_TOL_PU or under > _FEAS_TOL_PU:
-            return None, (
-                f"runopp reported success but the confirming power flow is out of band "
-                f"(over {over:.2e}, under {under:.2e} p.u.; "
-                f"OPF/runpp voltage mismatch {err:.1e} p.u.)"
-            ), solves
-        return pt, _mismatch_note(err), solves
+            return None, (f"{failure} (over {over:.2e}, under {under:.2e} p.u.; {mismatch} "
+                          f"voltage mismatch {err:.1e} p.u.)")
+        return pt, _mismatch_note(err)
 
 
 def _mismatch_note(err: float) -> str:
