@@ -14,6 +14,7 @@ PyPSA's Newton kernel; it never raises on non-convergence, callers decide.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -158,13 +159,22 @@ class FactorisedNetwork:
         self.others = np.setdiff1d(np.arange(n), self.slacks).astype(np.int64)
         y = sparse.csc_matrix(ybus)
         y_o = y[self.others]
-        self._lu = spla.splu(y_o[:, self.others].tocsc())
-        self.sparse_lu = SparseLU.factor(y_o[:, self.others])  # the compiled iteration's
+        self._y_oo = y_o[:, self.others].tocsc()
+        self._superlu: Any = None  # SuperLU of Y_oo for solve_many, factored on its first use
+        self.sparse_lu = SparseLU.factor(self._y_oo)  # the compiled iteration's
         self._y_os = y_o[:, self.slacks].toarray()
         self._slack_order = np.atleast_1d(np.asarray(slack, dtype=np.int64))
         # bus position -> position among the non-slack buses (-1 for a slack)
         self.opos = np.full(n, -1, dtype=np.int64)
         self.opos[self.others] = np.arange(len(self.others))
+
+    def _lu(self) -> Any:
+        """SciPy's SuperLU of ``Y_oo`` (the dense inverse or the many-column solves of
+        :meth:`solve_many`): factored once, when first needed; every other solve uses
+        :attr:`sparse_lu`."""
+        if self._superlu is None:
+            self._superlu = spla.splu(self._y_oo)
+        return self._superlu
 
     def _slack_voltages(self, v_slack: complex | NDArray[np.complex128]) -> NDArray:
         """The slack voltages in :attr:`slacks` order (one value: every slack)."""
@@ -275,12 +285,12 @@ class FactorisedNetwork:
         if len(o) <= DENSE_MANY_MAX:
             # small nets: one dense product with Z = Y_oo^-1 beats SuperLU's column-by-column
             # solves by about 5x for thousands of right-hand sides
-            z = self._lu.solve(np.eye(len(o), dtype=complex))
+            z = self._lu().solve(np.eye(len(o), dtype=complex))
 
             def solve(b: NDArray[np.complex128]) -> NDArray[np.complex128]:
                 return z @ b
         else:
-            solve = self._lu.solve
+            solve = self._lu().solve
         v = np.empty((n, m), dtype=complex)
         v[o] = solve(np.repeat(rhs_slack, m, axis=1))  # the no-load start, as solve()
         v[self.slacks] = vs[:, None]
