@@ -304,6 +304,7 @@ class FactorisedNetwork:
         it = 0
         constant_power = not np.any(load_zip)
         s_const = (s_fixed - inc @ load_s)[o] if constant_power else None
+        vo = v[o]  # the non-slack voltages, kept beside v instead of gathered twice an iteration
         while it < max_iter:
             it += 1
             if constant_power:
@@ -314,10 +315,11 @@ class FactorisedNetwork:
                                                                            + iq * vm + pq_)
                 s_o = (s_fixed - inc @ s_load)[o]
             with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-                v_new = solve(np.conj(s_o / v[o]) + rhs_slack)
-                err = np.max(np.abs(v_new - v[o]), axis=0) if len(o) else np.zeros(m)
+                v_new = solve(np.conj(s_o / vo) + rhs_slack)
+                err = np.max(np.abs(v_new - vo), axis=0) if len(o) else np.zeros(m)
             err = np.where(np.all(np.isfinite(v_new), axis=0), err, np.inf)
             v[o] = v_new
+            vo = v_new
             if np.all((err < tol) | ~np.isfinite(err)):
                 break
         return v, it, err
