@@ -197,6 +197,7 @@ class VoltageMPCController:
     def _linearise(self, m: Measurement, p: np.ndarray, q: np.ndarray) -> None:
         st = self._st
         sens = self._relin.update(m.t_s, p, q, measured_taps(m))
+        self.counters.extra["refreshes"] = float(self._relin.count)
         rows = sens.rows(self._nodes)
         self._dv_dp = np.ascontiguousarray(np.maximum(sens.dv_dp[rows], 0.0))
         # a load disconnecting: its consumption injected at its bus (the loads are not
@@ -224,6 +225,7 @@ class VoltageMPCController:
         self.mpc = VoltageMPC(model, self.config, v_min_pu=float(self.setup.v_min_pu),
                               v_max_pu=float(self.setup.v_max_pu), v_ref_pu=v_ref,
                               input_scale=self._s / float(np.mean(self._s)))
+        self._band = self.mpc.tightened_band  # fixed for the engine: read by the taps each step
 
     def _tap_effect(self, oltc: str | None, step: int) -> np.ndarray | None:
         """Voltage change of the controlled nodes for one ``step`` of ``oltc`` (p.u.; None at
@@ -337,7 +339,7 @@ class VoltageMPCController:
         tap = 0
         taps: dict[str, int] = {}
         if self._taps:
-            y_min, y_max = self.mpc.tightened_band
+            y_min, y_max = self._band
             for c in self._taps:
                 up, down = self._effects[c.oltc]
                 step = c.step(m, y_end=res.y_pred[-1], y_min=y_min, y_max=y_max,
@@ -351,7 +353,6 @@ class VoltageMPCController:
             self.counters.extra["taps_vetoed"] = float(sum(c.n_vetoed for c in self._taps))
         pf_ref, q_ref = dg_commands(self._manip, res.u, pm, self._s)
         self.counters.fallbacks = self.mpc.n_fallbacks
-        self.counters.extra["refreshes"] = float(self._relin.count)
         return ControlAction(
             setpoints=Setpoints(pf_ref=pf_ref, q_ref_mvar=q_ref, tap_step=tap, tap_steps=taps),
             eps1=float(res.eps_lo.max()), eps2=float(res.eps_hi.max()),
