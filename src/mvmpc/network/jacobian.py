@@ -101,7 +101,7 @@ class PolarJacobian:
     Parameters
     ----------
     ybus : sparse matrix, shape (n, n)
-        Complex bus admittance matrix (p.u.); read once, not kept beyond its values.
+        Complex bus admittance matrix (p.u.); copied (the caller's may be read-only).
     slack : array_like of int
         Positions of the buses with a fixed voltage (sorted, unique, inside ``[0, n)``; the
         caller checks).
@@ -120,7 +120,9 @@ class PolarJacobian:
 
     def __init__(self, ybus: sparse.spmatrix, slack: ArrayLike,
                  load_bus: ArrayLike | None = None) -> None:
-        y = sparse.csr_matrix(ybus, dtype=complex)
+        # a copy: sum_duplicates / sort_indices work in place, and shared network arrays are
+        # read-only
+        y = sparse.csr_matrix(ybus, dtype=complex, copy=True)
         y.sum_duplicates()
         y.sort_indices()
         self._y = y

@@ -287,8 +287,9 @@ class NetworkLinearisation:
             self._oltc_idxs[name] = idx
             self._tap_ranges[name] = (int(tr.tap_min), int(tr.tap_max))
         self._by_tap: dict[tuple[int, ...] | None, tuple[NetworkArrays, FactorisedNetwork]] = {}
-        self._jac: dict[tuple[int, ...] | None, PolarJacobian] = {}
-        self._inj: dict[tuple[int, ...] | None, NDArray[np.int64]] = {}
+        # per tap key: the Jacobian's prepared structure and the injection buses it is asked
+        # for (the DG terminals, then the load buses)
+        self._jac: dict[tuple[int, ...] | None, tuple[PolarJacobian, NDArray[np.int64]]] = {}
         # the private copy's own positions never change (other positions are other copies)
         self._own_taps = {n: int(self._net.trafo.at[i, "tap_pos"])
                           for n, i in self._oltc_idxs.items()}
@@ -337,13 +338,15 @@ class NetworkLinearisation:
             self._by_tap[key] = (arr, FactorisedNetwork(arr.ybus, arr.slacks))
         return self._by_tap[key]
 
-    def _jacobian(self, key: tuple[int, ...] | None, arr: NetworkArrays) -> PolarJacobian:
-        """The power-flow Jacobian's structure at tap positions ``key``, prepared once."""
+    def _jacobian(self, key: tuple[int, ...] | None, arr: NetworkArrays,
+                  ) -> tuple[PolarJacobian, NDArray[np.int64]]:
+        """The power-flow Jacobian's structure at tap positions ``key``, prepared once, with the
+        injection buses of :meth:`at` (DG terminals, then load buses)."""
         if key not in self._jac:
-            self._jac[key] = PolarJacobian(arr.ybus, _slack_positions(arr.slacks,
-                                                                      len(arr.bus_names)),
-                                           arr.load_bus)
-            self._inj[key] = np.concatenate([arr.sgen_bus, arr.load_bus]).astype(np.int64)
+            jac = PolarJacobian(arr.ybus, _slack_positions(arr.slacks, len(arr.bus_names)),
+                                arr.load_bus)
+            inj = np.concatenate([arr.sgen_bus, arr.load_bus]).astype(np.int64)
+            self._jac[key] = (jac, inj)
         return self._jac[key]
 
     def solve(self, p_mw: ArrayLike | None = None, q_mvar: ArrayLike | None = None, *,
@@ -459,8 +462,8 @@ class NetworkLinearisation:
             d_load = (kp * pc + 1j * kq * qc) / vml
         # DG terminals, then the load buses (an injection there: a load disconnecting)
         # (the loads' reactive power is not asked for: no Q columns there)
-        dvp, dvq = self._jacobian(key, arr).sensitivities(v, self._inj[key], d_load,
-                                                          q_bus=arr.sgen_bus)
+        jac, inj = self._jacobian(key, arr)
+        dvp, dvq = jac.sensitivities(v, inj, d_load, q_bus=arr.sgen_bus)
         nd = len(arr.sgen_bus)
         dvp_load = dvp[:, nd:]
         dvp = dvp[:, :nd]
