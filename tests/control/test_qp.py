@@ -241,3 +241,89 @@ def test_finiteness_screening_is_exact():
         assert solver.solve().status == "nonfinite_data"
     solver.update(f=np.zeros(2), blower=-np.ones(3), bupper=np.ones(3))
     assert solver.solve().found
+
+
+def coupled_qp(rng, n=12, k=5, m=14, n_simple=8):
+    """A QP whose Hessian couples only its first ``k`` variables (as the voltage MPC's inputs),
+    the others weighted alone, with simple bounds on the first ``n_simple``."""
+    L = rng.normal(size=(k, k))
+    H = np.diag(rng.uniform(0.5, 3.0, n))
+    H[:k, :k] = L @ L.T + 0.1 * np.eye(k)
+    f = rng.normal(size=n) * 3
+    A = rng.normal(size=(m, n))
+    lo = np.concatenate([-rng.uniform(0.1, 1, n_simple), -rng.uniform(0.1, 1, m)])
+    hi = np.concatenate([rng.uniform(0.1, 1, n_simple), rng.uniform(0.1, 1, m)])
+    lo[n_simple:n_simple + m // 3] = -np.inf
+    return H, f, A, lo, hi, n_simple
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_whitened_solver_matches_quadprog_and_kkt_in_the_original_variables(seed):
+    rng = np.random.default_rng(100 + seed)
+    H, f, A, lo, hi, ms = coupled_qp(rng, n_simple=[8, 5, 12][seed % 3])
+    solver = DAQPSolver(H, f, A, lo, hi, whiten=True)
+    assert solver._k == 5  # the transform is in use
+    res = solver.solve()
+    assert res.found and res.status == "optimal"
+    np.testing.assert_allclose(res.x, quadprog_reference(H, f, A, lo, hi, ms), atol=1e-7)
+    # the multipliers in the original rows: H x + f + C' lam = 0, signs on the active side
+    C = solver.problem.C
+    np.testing.assert_allclose(H @ res.x + f + C.T @ res.lam, 0.0, atol=1e-9)
+    cx = C @ res.x
+    up, dn = res.lam > 1e-12, res.lam < -1e-12
+    np.testing.assert_allclose(cx[up], hi[up], atol=1e-8)
+    np.testing.assert_allclose(cx[dn], lo[dn], atol=1e-8)
+    assert res.primal_residual <= 1e-9
+    assert res.objective == pytest.approx(0.5 * res.x @ H @ res.x + f @ res.x, rel=1e-12)
+    assert solver.solve(multipliers=False).lam is None
+
+
+def test_whitened_solver_takes_new_vectors_and_a_new_matrix_like_a_fresh_one():
+    rng = np.random.default_rng(7)
+    H, f, A, lo, hi, ms = coupled_qp(rng)
+    solver = DAQPSolver(H, f, A, lo, hi, whiten=True)
+    solver.solve()
+    f2, bl, bu = solver.vectors  # in place, in the original layout
+    f2[:] = rng.normal(size=f.size)
+    bl[:ms] -= 0.2
+    solver.update()
+    A2 = A + 0.3 * rng.normal(size=A.shape)
+    solver.set_constraint_matrix(A2)
+    res = solver.solve()
+    ref = quadprog_reference(H, f2, A2, bl, bu, ms)
+    np.testing.assert_allclose(res.x, ref, atol=1e-7)
+    np.testing.assert_array_equal(solver.problem.A, A2)  # the caller's view stays the original
+
+
+def test_whitening_is_refused_where_it_cannot_apply_and_skipped_where_it_is_not_needed():
+    rng = np.random.default_rng(3)
+    H, f, A, lo, hi, _ = coupled_qp(rng, n_simple=4)  # the block has 5 variables
+    with pytest.raises(ValueError, match="simple bounds"):
+        DAQPSolver(H, f, A, lo, hi, whiten=True)
+    H, f, A, lo, hi, ms = coupled_qp(rng)
+    bad = H.copy()
+    bad[0, 0] = -1.0
+    with pytest.raises(ValueError, match="positive definite"):
+        DAQPSolver(bad, f, A, lo, hi, whiten=True)
+    diag = np.diag(np.diag(H))
+    solver = DAQPSolver(diag, f, A, lo, hi, whiten=True)
+    assert solver._k == 0  # already diagonal: DAQP's own diagonal path
+    np.testing.assert_allclose(solver.solve().x, quadprog_reference(diag, f, A, lo, hi, ms),
+                               atol=1e-7)
+
+
+def test_whitened_solver_reports_crossed_bounds_and_nonfinite_data_as_failed_solves():
+    rng = np.random.default_rng(5)
+    H, f, A, lo, hi, _ = coupled_qp(rng)
+    solver = DAQPSolver(H, f, A, lo, hi, whiten=True)
+    bl = lo.copy()
+    bl[1] = hi[1] + 1.0  # a bound of the coupled block, a general row in DAQP's layout
+    solver.update(blower=bl)
+    res = solver.solve()
+    assert not res.found and res.x is None and res.status == "update_failed"
+    f_bad = f.copy()
+    f_bad[0] = np.nan
+    solver.update(f=f_bad, blower=lo)
+    assert solver.solve().status == "nonfinite_data"
+    solver.update(f=f)
+    assert solver.solve().found

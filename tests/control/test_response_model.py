@@ -104,3 +104,28 @@ def test_bad_models_are_refused():
                               "x").at([0.3])
     with pytest.raises(ValueError, match="tau_s"):
         DGDynamics(("a",), np.ones(1), np.zeros(1), np.zeros(1))
+
+
+def test_time_responses_against_the_first_order_solution_and_the_matrix_exponential():
+    from scipy.linalg import expm
+
+    from mvmpc.control.response_model import _responses
+
+    t = 0.5 * 2.0 * np.arange(41)
+    # one DG: tau dq/dt = q_ref - q, q(t) = (1 - exp(-t / tau)) q_ref
+    one = _responses(np.array([[2.0]]), np.array([[3.0]]), np.array([[0.5]]), t)
+    np.testing.assert_allclose(one[:, 0, 0], 0.5 * 3.0 * (1.0 - np.exp(-t / 2.0)), atol=1e-14)
+    # coupled DGs: the modal form and the matrix exponential agree
+    rng = np.random.default_rng(2)
+    n = 6
+    B = rng.uniform(1.5, 2.5, n)[:, None] * (np.eye(n) + 0.05 * rng.normal(size=(n, n)))
+    q_ref = rng.normal(size=(n, 3))
+    out = rng.normal(size=(4, n))
+    modal = _responses(B, q_ref, out, t)
+    np.testing.assert_allclose(modal, _responses(B, q_ref, out, t, modal=False), atol=1e-12)
+    # a defective A (a Jordan block) has no eigenbasis: the exponential, exactly
+    J = np.array([[2.0, 1.0], [0.0, 2.0]])
+    q1 = np.array([[1.0], [1.0]])
+    got = _responses(J, q1, np.eye(2), t)
+    want = np.array([q1 - expm(-np.linalg.inv(J) * tk) @ q1 for tk in t])
+    np.testing.assert_allclose(got, want, atol=1e-12)

@@ -16,6 +16,15 @@ changed (``Model.update``) and the problem is re-solved, warm-started from the p
 set.  The exit flag of *every* ``update`` and ``solve`` is checked; a failed update is reported as a
 failed solve (DAQP would otherwise silently solve the previously set-up problem).
 
+With ``whiten=True`` the solver hands DAQP the same QP in whitened variables: when ``H`` couples
+only a leading block of ``k`` variables (``H[k:, k:]`` diagonal, ``H[:k, k:] = 0``, as in an MPC
+whose inputs are coupled by the move penalty and whose slacks are not), that block is replaced by
+``z = R x[:k]`` with ``R`` the Cholesky factor of ``H[:k, :k]``. DAQP's factor of the Hessian is
+then diagonal, so a new ``A`` costs it a scaling of the rows instead of a triangular product per row
+(``O(m n)`` instead of ``O(m n^2)``), and its updates and iterations are cheaper. The ``k`` simple
+bounds of the block become general rows ``R^-1 z``. Everything the caller sees (``vectors``,
+``problem``, ``x``, ``lam``, residuals) stays in the original variables and rows.
+
 The primal feasibility tolerance defaults to ``1e-9``: DAQP's own default (``1e-6``) gave a visibly
 wrong answer on an ill-conditioned MPC QP on this project's machines (see the field notes).
 """
@@ -100,6 +109,55 @@ def _screen_kernel(f, bl, bu):  # pragma: no cover - compiled
         if lo != lo or hi != hi or lo == np.inf or hi == -np.inf:
             return False
     return True
+
+
+def _coupled_block(H: NDArray[np.float64]) -> int:
+    """The smallest ``k`` with ``H[k:, k:]`` diagonal and ``H[:k, k:]`` zero (0: ``H`` diagonal)."""
+    off = H.copy()
+    np.fill_diagonal(off, 0.0)
+    rows = np.flatnonzero(np.any(off != 0.0, axis=1))
+    return int(rows[-1]) + 1 if rows.size else 0
+
+
+@njit(cache=True, nogil=True)
+def _whiten_vectors(f, bl, bu, ri, k, ms, fd, bld, bud):  # pragma: no cover - compiled
+    """The vectors of the original QP in the whitened one's layout (module docstring): DAQP's
+    variables are ``[x[k:], z]``, its rows ``[simple bounds of x[k:ms], rows of x[:k], A]``."""
+    n = f.shape[0]
+    for j in range(k, n):
+        fd[j - k] = f[j]
+    for i in range(k):  # R^-T f[:k]: column i of R^-1 (upper triangular)
+        acc = 0.0
+        for j in range(i + 1):
+            acc += ri[j, i] * f[j]
+        fd[n - k + i] = acc
+    m = bl.shape[0]
+    p = 0
+    for j in range(k, ms):
+        bld[p] = bl[j]
+        bud[p] = bu[j]
+        p += 1
+    for j in range(k):
+        bld[p] = bl[j]
+        bud[p] = bu[j]
+        p += 1
+    for j in range(ms, m):
+        bld[p] = bl[j]
+        bud[p] = bu[j]
+        p += 1
+
+
+@njit(cache=True, nogil=True)
+def _unwhiten_x(y, ri, k, x):  # pragma: no cover - compiled
+    """``x = [R^-1 z, y[:n-k]]`` of DAQP's solution ``y = [x[k:], z]``."""
+    n = y.shape[0]
+    for i in range(k):
+        acc = 0.0
+        for j in range(i, k):
+            acc += ri[i, j] * y[n - k + j]
+        x[i] = acc
+    for j in range(k, n):
+        x[j] = y[j - k]
 
 
 @dataclass(frozen=True)
@@ -248,11 +306,17 @@ class DAQPSolver:
         DAQP primal feasibility tolerance.
     iter_limit : int, default 1000
         DAQP iteration limit (a step that hits it is reported as failed).
+    whiten : bool, default False
+        Solve in whitened variables (module docstring): for an ``H`` that couples a leading
+        block of variables only, which must all carry simple bounds. Same solutions (to
+        round-off), cheaper constraint-matrix updates and solves.
 
     Raises
     ------
     ValueError
-        On inconsistent shapes, non-finite ``H``/``A``/``f``, or if DAQP's set-up fails.
+        On inconsistent shapes, non-finite ``H``/``A``/``f``, if DAQP's set-up fails, or, with
+        ``whiten``, if the coupled block is not positive definite or has variables without
+        simple bounds.
 
     Notes
     -----
@@ -271,6 +335,7 @@ class DAQPSolver:
         *,
         primal_tol: float = 1e-9,
         iter_limit: int = 1000,
+        whiten: bool = False,
     ) -> None:
         self._H = np.array(H, dtype=float, order="C")
         self._A = np.array(A, dtype=float, order="C")
@@ -300,8 +365,14 @@ class DAQPSolver:
         self.n = n
         self.primal_tol = float(primal_tol)
         self.iter_limit = int(iter_limit)
+        self._k = _coupled_block(self._H) if whiten else 0
+        if self._k:
+            self._setup_whitening()
+            data = (self._dH, self._df, self._dA, self._dbu, self._dbl)
+        else:
+            data = (self._H, self._f, self._A, self._bu, self._bl)
         self._model = daqp.Model()
-        flag, _ = self._model.setup(self._H, self._f, self._A, self._bu, self._bl)
+        flag, _ = self._model.setup(*data)
         if flag < 0:
             raise ValueError(
                 f"DAQP setup failed with exitflag {flag} "
@@ -311,6 +382,35 @@ class DAQPSolver:
         self._pending_update_flag = 0
         self._H_half = 0.5 * self._H
         self._Hx = np.empty(n)
+
+    def _setup_whitening(self) -> None:
+        """DAQP's copy of the QP in whitened variables (module docstring)."""
+        k, n, ms = self._k, self.n, self.n_simple
+        if k > ms:
+            raise ValueError(f"whiten: H couples the first {k} variables, but only {ms} carry "
+                             f"simple bounds")
+        try:
+            r = np.linalg.cholesky(self._H[:k, :k]).T  # upper: H_kk = R' R
+        except np.linalg.LinAlgError:
+            raise ValueError("whiten: the coupled block of H is not positive definite") from None
+        self._ri = np.triu(np.linalg.inv(np.triu(r)))  # upper triangular, as the kernels read it
+        self._dH = np.diag(np.concatenate([np.diag(self._H)[k:], np.ones(k)]))
+        self._df = np.empty(n)
+        self._dbl = np.empty(self._bl.size)
+        self._dbu = np.empty(self._bu.size)
+        self._dA = np.zeros((k + self._A.shape[0], n))
+        self._dA[:k, n - k:] = self._ri
+        self._whiten_matrix()
+        _whiten_vectors(self._f, self._bl, self._bu, self._ri, k, ms, self._df, self._dbl,
+                        self._dbu)
+        self._dx = np.empty(n)
+
+    def _whiten_matrix(self) -> None:
+        """DAQP's general rows from ``self._A``: ``[A[:, k:], A[:, :k] R^-1]`` below the block's
+        bound rows."""
+        k, n = self._k, self.n
+        self._dA[k:, :n - k] = self._A[:, k:]
+        np.matmul(self._A[:, :k], self._ri, out=self._dA[k:, n - k:])
 
     @property
     def vectors(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -362,7 +462,11 @@ class DAQPSolver:
         if a.shape != self._A.shape or not np.all(np.isfinite(a)):
             raise ValueError(f"A must be finite with shape {self._A.shape}")
         self._A[...] = a
-        flag = int(self._model.update(A=self._A))
+        if self._k:
+            self._whiten_matrix()
+            flag = int(self._model.update(A=self._dA))
+        else:
+            flag = int(self._model.update(A=self._A))
         if flag < 0:
             raise ValueError(f"DAQP update of A failed with exitflag {flag} "
                              f"({DAQP_EXIT_STATUS.get(flag, 'unknown')})")
@@ -396,8 +500,24 @@ class DAQPSolver:
         if not _screen_kernel(self._f, self._bl, self._bu):
             self._pending_update_flag = -100  # marker: non-finite data, not sent to DAQP
             return
-        flag = self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
+        if self._k:
+            _whiten_vectors(self._f, self._bl, self._bu, self._ri, self._k, self.n_simple,
+                            self._df, self._dbl, self._dbu)
+            flag = self._model.update(f=self._df, bupper=self._dbu, blower=self._dbl)
+        else:
+            flag = self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
         self._pending_update_flag = int(flag)
+
+    def _unwhiten_lam(self, lam_d: ArrayLike) -> NDArray[np.float64]:
+        """DAQP's multipliers, in its row order (:func:`_whiten_vectors`), in the original one:
+        a bound row of the block is the bound of the same variable, so its multiplier is it."""
+        k, ms = self._k, self.n_simple
+        d = np.asarray(lam_d, dtype=float)
+        lam = np.empty_like(d)
+        lam[k:ms] = d[:ms - k]
+        lam[:k] = d[ms - k:ms]
+        lam[ms:] = d[ms:]
+        return lam
 
     def _primal_residual(self, x: NDArray[np.float64]) -> float:
         """:func:`primal_residual` of a finite ``x`` for the current bounds (compiled, no
@@ -422,7 +542,7 @@ class DAQPSolver:
             message=message,
         )
 
-    def solve(self, objective: bool = True) -> QPResult:
+    def solve(self, objective: bool = True, multipliers: bool = True) -> QPResult:
         """Solve the current QP; never raises on solver failure.
 
         Parameters
@@ -430,6 +550,9 @@ class DAQPSolver:
         objective : bool, default True
             Evaluate the objective at the solution (``QPResult.objective``; NaN when False,
             which saves a matrix-vector product per solve).
+        multipliers : bool, default True
+            Return the multipliers (``QPResult.lam``; None when False, which saves a copy per
+            solve).
 
         Returns
         -------
@@ -451,7 +574,14 @@ class DAQPSolver:
         dt = time.perf_counter() - t0
         flag = int(flag)
         status = DAQP_EXIT_STATUS.get(flag) or f"unknown_exitflag_{flag}"
-        x = _fresh(x)
+        lam = info["lam"] if multipliers else None
+        if self._k:
+            y, x = x, self._dx.copy()
+            _unwhiten_x(y, self._ri, self._k, x)
+            if lam is not None:
+                lam = self._unwhiten_lam(lam)
+        else:
+            x = _fresh(x)
         if flag in _SUCCESS_FLAGS and _all_finite(x):
             return QPResult(
                 x=x,
@@ -461,7 +591,7 @@ class DAQPSolver:
                 solve_time_s=dt,
                 primal_residual=self._primal_residual(x),
                 objective=self._objective(x) if objective else float("nan"),
-                lam=_fresh(info["lam"]),
+                lam=None if lam is None else _fresh(lam),
             )
         return QPResult(
             x=None,

@@ -118,6 +118,47 @@ class DGDynamics:
                           np.zeros(len(self.dg_names)))
 
 
+def _responses(B: FloatArray, q_ref: FloatArray, out: FloatArray, t: FloatArray, *,
+               modal: bool = True) -> FloatArray:
+    """``out (I - exp(-A t)) q_ref`` at the times ``t`` (s) for ``B dq/dt = q_ref - q``,
+    ``A = B^-1``: shape ``(len(t), out rows, q_ref columns)``.
+
+    By the eigenvalues of ``A`` (a few, real, > 0 for stable, well-damped responses): ``B``'s
+    eigenvectors with the reciprocal eigenvalues, so neither ``A`` nor a second decomposition is
+    formed. The matrix exponential when they do not make a well-conditioned basis (1-norm
+    condition number >= 1e8, a defective ``A``) or ``modal`` is False. Either way only
+    ``q_ref``'s columns are propagated (n x nu per time, not n x n: on a net with 150 DGs the
+    full matrix power cost seconds per linearisation).
+    """
+    n = B.shape[0]
+    basis_ok = False
+    if modal:
+        mu, vec = np.linalg.eig(B)
+        try:
+            vinv = np.linalg.inv(vec)
+            basis_ok = (np.linalg.norm(vec, 1) * np.linalg.norm(vinv, 1) < 1e8
+                        and bool(np.all(mu != 0)))
+        except np.linalg.LinAlgError:
+            basis_ok = False
+    if basis_ok:
+        # out q(t) = out q_ref - Re(sum_b exp(-t / mu_b) (out vec_b) proj_b): one product of
+        # the decays with each mode's (rows x columns) share
+        proj = vinv @ q_ref
+        share = (out @ vec).T[:, :, None] * proj[:, None, :]
+        decay = np.exp(-np.outer(t, 1.0 / mu))
+        return (out @ q_ref)[None] - np.real(
+            decay @ share.reshape(n, -1)).reshape(t.size, *share.shape[1:])
+    # uniform times (the half-sample grid): one propagator, applied repeatedly
+    dt = float(t[1] - t[0]) if t.size > 1 else 0.0
+    step = expm(-np.linalg.inv(B) * dt)
+    q = np.empty((t.size, n, q_ref.shape[1]))
+    decayed = expm(-np.linalg.inv(B) * float(t[0])) @ q_ref if t.size else q_ref
+    for k in range(t.size):
+        q[k] = q_ref - decayed
+        decayed = step @ decayed
+    return out @ q
+
+
 @dataclass(frozen=True)
 class ReactiveResponseModel:
     """Sampled step response of controlled-node voltages to DG reactive-power references.
@@ -256,32 +297,13 @@ class ReactiveResponseModel:
         coupling = dynamics.dq_dv_mvar_per_pu[:, None] * s_dd
         np.fill_diagonal(coupling, 0.0)  # a DG's own bus is inside its regulator's tuning
         n = len(sens.dg_names)
-        A = np.linalg.solve(dynamics.tau_s[:, None] * (np.eye(n) + coupling), np.eye(n))
+        # tau (I + coupling) dq/dt = q_ref - q: dq/dt = A (q_ref - q) with A = B^-1
+        B = dynamics.tau_s[:, None] * (np.eye(n) + coupling)
         out = sens.dv_dq[sens.rows(nodes)]  # p.u./Mvar, nodes x DGs
         q_ref = np.zeros((n, len(dgs)))
         q_ref[cols, np.arange(len(dgs))] = dynamics.s_rated_mva[cols]
         t = 0.5 * T * np.arange(2 * M + 1)
-        # q(t) = (I - exp(-A t)) q_ref, by the eigenvalues of A (a few, real, > 0 for these
-        # stable, well-damped responses), the matrix exponential when A is defective; either
-        # way only the manipulated DGs' columns (n x nu per time, not n x n: on a net with 150
-        # DGs the full matrix power cost seconds per linearisation)
-        lam, vec = np.linalg.eig(A)
-        if np.linalg.cond(vec) < 1e8:
-            # out q(t) = out q_ref - Re(sum_b exp(-lam_b t) (out vec_b) proj_b): one product of
-            # the decays with each mode's (nodes x nu) share
-            proj = np.linalg.solve(vec, q_ref)  # (n, nu) in the eigenbasis
-            share = (out @ vec).T[:, :, None] * proj[:, None, :]  # (n, nodes, nu)
-            decay = np.exp(-np.outer(t, lam))  # (K, n)
-            resp = (out @ q_ref)[None] - np.real(
-                decay @ share.reshape(n, -1)).reshape(t.size, *share.shape[1:])
-        else:
-            e_half = expm(-A * (0.5 * T))
-            q = np.empty((t.size, n, len(dgs)))
-            decayed = q_ref.copy()
-            for k in range(t.size):
-                q[k] = q_ref - decayed
-                decayed = e_half @ decayed
-            resp = out @ q
+        resp = _responses(B, q_ref, out, t)
         resp[0] = 0.0
         return cls(tuple(nodes), dgs, T, resp[0::2], resp[1::2], "sensitivity")
 

@@ -562,7 +562,7 @@ class VoltageMPC:
             return
         self._stale_A: dict[int, FloatArray] = {}
         self._solver = DAQPSolver(H, f, A, bl, bu, primal_tol=cfg.primal_tol,
-                                  iter_limit=cfg.qp_iter_limit)
+                                  iter_limit=cfg.qp_iter_limit, whiten=True)
         self._qf, self._qbl, self._qbu = self._solver.vectors
         # the same QP without the half-sample and recovery rows and the recovery variables, for
         # the steps with every node inside the band: there those rows are released and the
@@ -572,7 +572,8 @@ class VoltageMPC:
         if nr:
             bidx = np.concatenate([np.arange(q0), n + rows])
             lean = DAQPSolver(H[:q0, :q0], f[:q0], A[rows][:, :q0], bl[bidx], bu[bidx],
-                              primal_tol=cfg.primal_tol, iter_limit=cfg.qp_iter_limit)
+                              primal_tol=cfg.primal_tol, iter_limit=cfg.qp_iter_limit,
+                              whiten=True)
             self._lean = (lean, bidx)
 
     # ------------------------------------------------------------------ lifecycle
@@ -674,9 +675,9 @@ class VoltageMPC:
                 solver.set_constraint_matrix(a_new)
                 self.matrix_update_s += time.perf_counter() - t0
         solver.update()
-        res: QPResult = solver.solve(objective=False)
+        res: QPResult = solver.solve(objective=False, multipliers=False)
         Nu, nu, ne = cfg.control_horizon, self.nu, self._ne
-        if res.found and res.primal_residual <= 1e-6:
+        if res.x is not None and res.primal_residual <= 1e-6:  # x only when found
             plan = np.empty((Nu, nu))
             Y = np.empty((self._R, ny))
             e_lo, e_hi, e_lo_late, e_hi_late = np.empty((4, ny))
