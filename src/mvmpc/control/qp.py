@@ -122,34 +122,39 @@ def _coupled_block(H: NDArray[np.float64]) -> int:
 @njit(cache=True, nogil=True)
 def _whiten_vectors(f, bl, bu, ri, k, ms, fd, bld, bud):  # pragma: no cover - compiled
     """The vectors of the original QP in the whitened one's layout (module docstring): DAQP's
-    variables are ``[x[k:], z]``, its rows ``[simple bounds of x[k:ms], rows of x[:k], A]``."""
+    variables are ``[x[k:], z]``, its rows ``[simple bounds of x[k:ms], rows of x[:k], A]``.
+    Returns :func:`_screen_kernel`'s verdict on the original vectors (written either way)."""
     n = f.shape[0]
+    ok = True
     for j in range(k, n):
         fd[j - k] = f[j]
+        if not np.isfinite(f[j]):
+            ok = False
     for i in range(k):  # R^-T f[:k]: column i of R^-1 (upper triangular)
         acc = 0.0
         for j in range(i + 1):
             acc += ri[j, i] * f[j]
         fd[n - k + i] = acc
+        if not np.isfinite(f[i]):
+            ok = False
     m = bl.shape[0]
     p = 0
-    for j in range(k, ms):
-        bld[p] = bl[j]
-        bud[p] = bu[j]
-        p += 1
-    for j in range(k):
-        bld[p] = bl[j]
-        bud[p] = bu[j]
-        p += 1
-    for j in range(ms, m):
-        bld[p] = bl[j]
-        bud[p] = bu[j]
-        p += 1
+    for part in range(3):
+        a, b = (k, ms) if part == 0 else ((0, k) if part == 1 else (ms, m))
+        for j in range(a, b):
+            lo, hi = bl[j], bu[j]
+            bld[p] = lo
+            bud[p] = hi
+            p += 1
+            if lo != lo or hi != hi or lo == np.inf or hi == -np.inf:
+                ok = False
+    return ok
 
 
-@njit(cache=True, nogil=True)
-def _unwhiten_x(y, ri, k, x):  # pragma: no cover - compiled
-    """``x = [R^-1 z, y[:n-k]]`` of DAQP's solution ``y = [x[k:], z]``."""
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+def _unwhiten_residual(y, ri, k, x, A, bl, bu, ms):  # pragma: no cover - compiled
+    """``x = [R^-1 z, y[:n-k]]`` of DAQP's solution ``y = [x[k:], z]``, written into ``x``, and
+    :func:`primal_residual` of it in the original rows (inf for a non-finite ``x``)."""
     n = y.shape[0]
     for i in range(k):
         acc = 0.0
@@ -158,6 +163,10 @@ def _unwhiten_x(y, ri, k, x):  # pragma: no cover - compiled
         x[i] = acc
     for j in range(k, n):
         x[j] = y[j - k]
+    for j in range(n):
+        if not np.isfinite(x[j]):
+            return np.inf
+    return _residual_kernel(A, x, bl, bu, ms)
 
 
 @dataclass(frozen=True)
@@ -497,12 +506,15 @@ class DAQPSolver:
             self._bu[:] = bupper
         self._pending_update_flag = 0
         # non-finite f, NaN bounds, +inf below or -inf above (infeasible anyway) never reach DAQP
-        if not _screen_kernel(self._f, self._bl, self._bu):
+        if self._k:
+            ok = _whiten_vectors(self._f, self._bl, self._bu, self._ri, self._k, self.n_simple,
+                                 self._df, self._dbl, self._dbu)
+        else:
+            ok = _screen_kernel(self._f, self._bl, self._bu)
+        if not ok:
             self._pending_update_flag = -100  # marker: non-finite data, not sent to DAQP
             return
         if self._k:
-            _whiten_vectors(self._f, self._bl, self._bu, self._ri, self._k, self.n_simple,
-                            self._df, self._dbl, self._dbu)
             flag = self._model.update(f=self._df, bupper=self._dbu, blower=self._dbl)
         else:
             flag = self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
@@ -577,19 +589,23 @@ class DAQPSolver:
         lam = info["lam"] if multipliers else None
         if self._k:
             y, x = x, self._dx.copy()
-            _unwhiten_x(y, self._ri, self._k, x)
-            if lam is not None:
+            residual = float(_unwhiten_residual(y, self._ri, self._k, x, self._A, self._bl,
+                                                self._bu, self.n_simple))
+            found = flag in _SUCCESS_FLAGS and residual != math.inf
+            if found and lam is not None:
                 lam = self._unwhiten_lam(lam)
         else:
             x = _fresh(x)
-        if flag in _SUCCESS_FLAGS and _all_finite(x):
+            found = flag in _SUCCESS_FLAGS and _all_finite(x)
+            residual = self._primal_residual(x) if found else math.inf
+        if found:
             return QPResult(
                 x=x,
                 status=status,
                 exitflag=flag,
                 iterations=int(info["iterations"]),
                 solve_time_s=dt,
-                primal_residual=self._primal_residual(x),
+                primal_residual=residual,
                 objective=self._objective(x) if objective else float("nan"),
                 lam=None if lam is None else _fresh(lam),
             )

@@ -344,6 +344,7 @@ class VoltageMPC:
             self._q_c = np.zeros(self.ny)
         if hasattr(self, "_solver"):
             self._build_qp()
+            self._bind_kernels()
 
     def set_step_reserve(self, dv_dp: FloatArray, s_rated_mva: FloatArray,
                          p_mw: FloatArray, other_hi: FloatArray | None = None) -> None:
@@ -431,6 +432,23 @@ class VoltageMPC:
         self._hist_flat = hist.reshape(-1)  # a view: newest move first, as W's columns
         if not self._refresh_qp():
             self._build_qp()
+        self._bind_kernels()
+
+    def _bind_kernels(self) -> None:
+        """The arrays and sizes the per-step kernels read, bound once per model and QP (they
+        change only in place between those): one tuple each, not thirty attribute reads per
+        step."""
+        cfg = self.config
+        self._assemble_args = (
+            self._F, self._W, self._hist_flat, self._c_prev, self._u_prev, self._f_prev,
+            self._qf, self._qbl, self._qbu, self._y_min_rows, self._y_max_rows, self._n,
+            self._nY, self.ny, cfg.control_horizon, self.nu, cfg.intersample, self._nr,
+            self._rec_row0, self._v_min_band, self._v_max_band, cfg.margin_pu,
+            cfg.recovery_depth_pu, self._nc, self._c_min, self._c_max)
+        self._finish_args = (self._F, self._psi_u, cfg.control_horizon, self.nu, self.ny,
+                             self._ng, self._ne, self._hist, self._u_prev)
+        self._lean_args = None if self._lean is None else (
+            self._qf, self._qbl, self._qbu, self._lean[1], *self._lean[0].vectors)
 
     def _refresh_qp(self) -> bool:
         """A new model at the structure the QPs were built for: only the input columns of the
@@ -588,7 +606,7 @@ class VoltageMPC:
         u = np.asarray(u0, dtype=float)
         if u.shape != (self.nu,) or not np.all(np.isfinite(u)):
             raise ValueError(f"u0 must be {self.nu} finite values")
-        self._u_prev = u.copy()
+        self._u_prev[:] = u  # in place: the kernels hold it
         self._hist[:] = 0.0
         self.n_fallbacks = 0
         self.matrix_update_s = 0.0
@@ -643,18 +661,13 @@ class VoltageMPC:
             raise ValueError(f"step needs {self.ny} voltages and {self.nu} bounds per side, got "
                              f"shapes {y.shape}, {lo.shape}, {hi.shape}")
         F = self._F
-        nU, n, nY, ny = self._nU, self._n, self._nY, self.ny
+        nU, nY, ny = self._nU, self._nY, self.ny
         if offset is None:
             off, has_off = self._no_offset, False
         else:
             off = np.ascontiguousarray(offset, dtype=float).reshape(nY)
             has_off = True
-        outside = assemble_step(
-            y, F, self._W, self._hist_flat, self._c_prev, self._u_prev, self._f_prev, self._qf,
-            self._qbl, self._qbu, self._y_min_rows, self._y_max_rows, lo, hi, off, has_off, n, nY,
-            ny, cfg.control_horizon, self.nu, cfg.intersample, self._nr, self._rec_row0,
-            self._v_min_band, self._v_max_band, cfg.margin_pu, cfg.recovery_depth_pu, self._nc,
-            self._c_min, self._c_max)
+        outside = assemble_step(y, lo, hi, off, has_off, *self._assemble_args)
         if outside < 0:  # the kernel checked them and wrote nothing
             if not _all_finite(y):
                 raise ValueError(f"measured voltages must be {self.ny} finite values, got "
@@ -664,8 +677,8 @@ class VoltageMPC:
             self._qf[:nU] += 2.0 * self._psi_u.T @ (self._qv * (F - np.tile(self._v_ref,
                                                                             self._R)))
         if self._lean is not None and outside == 0:
-            solver, bidx = self._lean
-            lean_vectors(self._qf, self._qbl, self._qbu, bidx, *solver.vectors)
+            solver = self._lean[0]
+            lean_vectors(*self._lean_args)
         else:
             solver = self._solver
         if self._stale_A:
@@ -676,13 +689,14 @@ class VoltageMPC:
                 self.matrix_update_s += time.perf_counter() - t0
         solver.update()
         res: QPResult = solver.solve(objective=False, multipliers=False)
-        Nu, nu, ne = cfg.control_horizon, self.nu, self._ne
+        Nu, nu = cfg.control_horizon, self.nu
         if res.x is not None and res.primal_residual <= 1e-6:  # x only when found
             plan = np.empty((Nu, nu))
             Y = np.empty((self._R, ny))
             e_lo, e_hi, e_lo_late, e_hi_late = np.empty((4, ny))
-            finish_step(res.x, F, self._psi_u, lo, hi, Nu, nu, ny, self._ng, ne, plan,
-                        Y.reshape(nY), e_lo, e_hi, e_lo_late, e_hi_late)
+            # also pushes the move into the history and sets u_prev
+            finish_step(res.x, lo, hi, plan, Y.reshape(nY), e_lo, e_hi, e_lo_late, e_hi_late,
+                        *self._finish_args)
             fallback = False
         else:
             plan = np.tile(np.clip(self._u_prev, lo, hi), (Nu, 1))
@@ -697,10 +711,10 @@ class VoltageMPC:
             late = ~self._early
             e_lo_late = eps_lo_t[late].max(axis=0) if late.any() else np.zeros(ny)
             e_hi_late = eps_hi_t[late].max(axis=0) if late.any() else np.zeros(ny)
+            if self._L:
+                push_move(self._hist, plan[0], self._u_prev)
+            self._u_prev[:] = plan[0]
         u_now = plan[0].copy()
-        if self._L:
-            push_move(self._hist, u_now, self._u_prev)
-        self._u_prev = u_now
         return VoltageMPCStep(u=u_now, plan=plan, times=self.times, y_pred=Y,
                               eps_lo=e_lo, eps_hi=e_hi, eps_lo_late=e_lo_late,
                               eps_hi_late=e_hi_late, status=res.status, fallback=fallback,
@@ -719,4 +733,4 @@ class VoltageMPC:
             raise ValueError("u_applied must be finite, one value per input")
         if self._L:
             self._hist[0] += u - self._u_prev
-        self._u_prev = u.copy()
+        self._u_prev[:] = u

@@ -24,8 +24,8 @@ _MIN_WIDTH = 1e-9
 
 
 @njit(cache=True, nogil=True, fastmath=_SUMS)
-def assemble_step(y, F, W, hist, c_prev, u_prev, f_prev, qf, qbl, qbu, y_min_rows, y_max_rows,
-                  lo, hi, offset, has_offset, n, nY, ny, Nu, nu, intersample, nr, rec_row,
+def assemble_step(y, lo, hi, offset, has_offset, F, W, hist, c_prev, u_prev, f_prev, qf, qbl,
+                  qbu, y_min_rows, y_max_rows, n, nY, ny, Nu, nu, intersample, nr, rec_row,
                   v_min_band, v_max_band, margin, depth, nc, c_min, c_max):  # pragma: no cover
     """Write the step's free response ``F`` and the QP's ``f`` (first ``Nu nu`` entries) and
     bounds into the solver's buffers.
@@ -176,11 +176,12 @@ def push_move(hist, u_now, u_prev):  # pragma: no cover
 
 
 @njit(cache=True, nogil=True, fastmath=_SUMS)
-def finish_step(x, F, psi_u, lo, hi, Nu, nu, ny, ng, ne, plan, Y, eps_lo, eps_hi, eps_lo_late,
-                eps_hi_late):  # pragma: no cover
+def finish_step(x, lo, hi, plan, Y, eps_lo, eps_hi, eps_lo_late, eps_hi_late, F, psi_u, Nu, nu,
+                ny, ng, ne, hist, u_prev):  # pragma: no cover
     """From the QP's solution ``x``: the plan clipped to the bounds, the predicted outputs
     ``Y = F + psi_u plan`` (flat, ``R ny``) and the largest slack per node, overall and in the
-    later group; all written into the given arrays."""
+    later group, all written into the given arrays; then the applied move ``plan[0] - u_prev``
+    pushed into the history (:func:`push_move`) and ``u_prev`` set to ``plan[0]``."""
     nU = Nu * nu
     for m in range(Nu):
         for j in range(nu):
@@ -203,6 +204,10 @@ def finish_step(x, F, psi_u, lo, hi, Nu, nu, ny, ng, ne, plan, Y, eps_lo, eps_hi
         eps_hi[i] = a_hi
         eps_lo_late[i] = max(x[nU + (ng - 1) * ny + i], 0.0)
         eps_hi_late[i] = max(x[nU + ne + (ng - 1) * ny + i], 0.0)
+    if hist.shape[0] > 0:
+        push_move(hist, plan[0], u_prev)
+    for j in range(nu):
+        u_prev[j] = plan[0, j]
 
 
 @njit(cache=True, nogil=True)
