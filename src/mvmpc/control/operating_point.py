@@ -116,7 +116,7 @@ class MeasuredPoint:
             For a non-finite value.
         """
         have, idx = self._nodes(m.bus_names)
-        if not have.all():
+        if not self._nodes.all_present:
             missing = [n for n, h in zip(self._nodes.names, have, strict=True) if not h]
             raise KeyError(f"bus {missing[0]!r} is not measured; measured: {m.bus_names}")
         y = m.vm_pu[idx]

@@ -166,8 +166,8 @@ class TapCoordinator:
 
     def _slack_proposal(self, t: float, eps_lo: np.ndarray, eps_hi: np.ndarray) -> int:
         thr = self.config.slack_threshold_pu
-        hi = eps_hi.size > 0 and float(eps_hi.max()) > thr
-        lo = eps_lo.size > 0 and float(eps_lo.max()) > thr
+        hi = eps_hi.size > 0 and max(eps_hi.tolist()) > thr
+        lo = eps_lo.size > 0 and max(eps_lo.tolist()) > thr
         want = (+1 if hi else 0) - (1 if lo else 0)
         if want == 0:
             self._slack_dir, self._slack_since = 0, None

@@ -350,10 +350,13 @@ class VoltageMPCController:
                     tap = step
                 elif step:
                     taps[c.oltc] = step
-            self.counters.extra["taps_vetoed"] = float(sum(c.n_vetoed for c in self._taps))
+            vetoed = float(sum(c.n_vetoed for c in self._taps))
+            if vetoed != self.counters.extra.get("taps_vetoed"):
+                self.counters.extra["taps_vetoed"] = vetoed
         pf_ref, q_ref = dg_commands(self._manip, res.u, pm, self._s)
         self.counters.fallbacks = self.mpc.n_fallbacks
         return ControlAction(
             setpoints=Setpoints(pf_ref=pf_ref, q_ref_mvar=q_ref, tap_step=tap, tap_steps=taps),
-            eps1=float(res.eps_lo.max()), eps2=float(res.eps_hi.max()),
+            # max of the list: a third of a numpy reduction's call cost on ny values
+            eps1=max(res.eps_lo.tolist()), eps2=max(res.eps_hi.tolist()),
             qp_status=1.0 if res.fallback else 0.0, qp_time_s=res.solve_time_s)
