@@ -78,3 +78,19 @@ def test_reactive_columns_at_other_buses_than_the_active_ones():
     assert dvq.shape == (len(arr.bus_names), len(arr.sgen_bus))
     np.testing.assert_allclose(dvp, full_p, rtol=0, atol=1e-15)
     np.testing.assert_allclose(dvq, full_q[:, :len(arr.sgen_bus)], rtol=0, atol=1e-15)
+
+
+def test_the_fixed_pattern_factors_and_the_pivoting_fallback_give_the_same_sensitivities(
+        monkeypatch):
+    from mvmpc.network import sparse_lu
+
+    arr, v = _point("7am")
+    inj = np.concatenate([arr.sgen_bus, arr.load_bus]).astype(np.int64)
+    jac = PolarJacobian(arr.ybus, np.unique(arr.slacks), arr.load_bus)
+    d_load = np.full(len(arr.load_bus), 0.01 + 0.005j)
+    assert jac.factor(v, d_load) is not None and jac._pattern_lu  # the pattern is in use
+    fixed = jac.sensitivities(v, inj, d_load)
+    monkeypatch.setattr(sparse_lu.PatternLU, "factor", lambda self, data: None)
+    pivoted = jac.sensitivities(v, inj, d_load)  # SuperLU with threshold pivoting
+    for a, b in zip(fixed, pivoted, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)

@@ -21,7 +21,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 from scipy import sparse
-from scipy.sparse import linalg as spla
+
+from mvmpc.network.sparse_lu import PatternLU, SparseLU
 
 __all__ = ["PolarJacobian"]
 
@@ -160,6 +161,7 @@ class PolarJacobian:
         srow = np.flatnonzero(at_slack[rows] & (where[cols] >= 0))
         self._slack_entries = srow
         self._slack_rows, self._slack_cols = rows[srow], cols[srow]
+        self._pattern_lu: PatternLU | None = None  # prepared on the first factorisation
 
     def matrix(self, v: NDArray[np.complex128],
                load_dsdv: NDArray[np.complex128] | None = None) -> sparse.csc_matrix:
@@ -182,6 +184,41 @@ class PolarJacobian:
         data = _jacobian_values(self._y.data, self._y.indptr, self._y.indices, v,
                                 self._where, load_bus, d_load, self._slot, self._nnz)
         return sparse.csc_matrix((data, self._indices, self._indptr), shape=self._shape)
+
+    def factor(self, v: NDArray[np.complex128],
+               load_dsdv: NDArray[np.complex128] | None = None) -> SparseLU:
+        """The Jacobian at ``v`` (:meth:`matrix`), LU-factorised.
+
+        On the Jacobian's fixed pattern (:class:`~mvmpc.network.sparse_lu.PatternLU`, prepared
+        on the first call): a compiled numeric pass, the same for every point, so equal points
+        give equal factors whatever came before. Where it refuses a pivot, or its check solve is
+        not accurate to round-off, SuperLU with threshold pivoting
+        (:meth:`~mvmpc.network.sparse_lu.SparseLU.factor`).
+
+        Parameters
+        ----------
+        v, load_dsdv
+            As in :meth:`matrix`.
+
+        Raises
+        ------
+        ValueError
+            If the Jacobian is singular (a voltage collapse point or an islanded bus).
+        """
+        jm = self.matrix(v, load_dsdv)
+        if self._pattern_lu is None:
+            try:
+                self._pattern_lu = PatternLU(self._indptr, self._indices, self._shape[0])
+            except ValueError:  # no diagonal entry somewhere: SuperLU alone
+                self._pattern_lu = False  # type: ignore[assignment]
+        lu = self._pattern_lu.factor(jm.data) if self._pattern_lu else None
+        if lu is None:
+            try:
+                lu = SparseLU.factor(jm)
+            except ValueError as exc:
+                raise ValueError(f"the power-flow Jacobian is singular at this point ({exc})") \
+                    from None
+        return lu
 
     def sensitivities(self, v: NDArray[np.complex128], inj_bus: NDArray[np.int64],
                       load_dsdv: NDArray[np.complex128] | None = None, *,
@@ -220,11 +257,7 @@ class PolarJacobian:
         ValueError
             If the Jacobian is singular (a voltage collapse point or an islanded bus).
         """
-        try:
-            lu = spla.splu(self.matrix(v, load_dsdv))
-        except RuntimeError as exc:  # "Factor is exactly singular"
-            raise ValueError(f"the power-flow Jacobian is singular at this point ({exc})") \
-                from None
+        lu = self.factor(v, load_dsdv)
         npq = self._npq
         m = len(inj_bus)
         q_bus = inj_bus if q_bus is None else q_bus
