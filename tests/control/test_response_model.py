@@ -111,21 +111,30 @@ def test_time_responses_against_the_first_order_solution_and_the_matrix_exponent
 
     from mvmpc.control.response_model import _responses
 
-    t = 0.5 * 2.0 * np.arange(41)
-    # one DG: tau dq/dt = q_ref - q, q(t) = (1 - exp(-t / tau)) q_ref
-    one = _responses(np.array([[2.0]]), np.array([[3.0]]), np.array([[0.5]]), t)
+    T, M = 2.0, 90
+    # one DG: tau dq/dt = q_ref - q, q(t) = (1 - exp(-t / tau)) q_ref, kept until it has
+    # settled to 1e-12: ceil(ln(1e12) tau / T) = 28 samples
+    one = _responses(np.array([[2.0]]), np.array([[3.0]]), np.array([[0.5]]), T, M)
+    assert one.shape == (2 * 28 + 1, 1, 1)
+    t = 0.5 * T * np.arange(one.shape[0])
     np.testing.assert_allclose(one[:, 0, 0], 0.5 * 3.0 * (1.0 - np.exp(-t / 2.0)), atol=1e-14)
-    # coupled DGs: the modal form and the matrix exponential agree
+    assert abs(one[-1, 0, 0] - 1.5) <= 1.5e-12  # settled
+    # coupled DGs: the modal form and the matrix exponential (all M samples) agree
     rng = np.random.default_rng(2)
     n = 6
     B = rng.uniform(1.5, 2.5, n)[:, None] * (np.eye(n) + 0.05 * rng.normal(size=(n, n)))
     q_ref = rng.normal(size=(n, 3))
     out = rng.normal(size=(4, n))
-    modal = _responses(B, q_ref, out, t)
-    np.testing.assert_allclose(modal, _responses(B, q_ref, out, t, modal=False), atol=1e-12)
+    modal = _responses(B, q_ref, out, T, M)
+    full = _responses(B, q_ref, out, T, M, modal=False)
+    assert full.shape[0] == 2 * M + 1 and modal.shape[0] < full.shape[0]
+    np.testing.assert_allclose(modal, full[:modal.shape[0]], atol=1e-12)
+    np.testing.assert_allclose(full[modal.shape[0]:], full[-1:].repeat(
+        full.shape[0] - modal.shape[0], axis=0), atol=1e-11)  # the rest is the settled value
     # a defective A (a Jordan block) has no eigenbasis: the exponential, exactly
     J = np.array([[2.0, 1.0], [0.0, 2.0]])
     q1 = np.array([[1.0], [1.0]])
-    got = _responses(J, q1, np.eye(2), t)
+    got = _responses(J, q1, np.eye(2), T, 10)
+    t = 0.5 * T * np.arange(21)
     want = np.array([q1 - expm(-np.linalg.inv(J) * tk) @ q1 for tk in t])
     np.testing.assert_allclose(got, want, atol=1e-12)

@@ -25,6 +25,7 @@ Two ways to obtain it:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -118,17 +119,24 @@ class DGDynamics:
                           np.zeros(len(self.dg_names)))
 
 
-def _responses(B: FloatArray, q_ref: FloatArray, out: FloatArray, t: FloatArray, *,
+#: A mode counts as settled once it has decayed to this fraction of its amplitude.
+_SETTLED = 1e-12
+
+
+def _responses(B: FloatArray, q_ref: FloatArray, out: FloatArray, T: float, M: int, *,
                modal: bool = True) -> FloatArray:
-    """``out (I - exp(-A t)) q_ref`` at the times ``t`` (s) for ``B dq/dt = q_ref - q``,
-    ``A = B^-1``: shape ``(len(t), out rows, q_ref columns)``.
+    """``out (I - exp(-A t)) q_ref`` on the half-sample grid ``t = k T / 2``,
+    ``k = 0 .. 2 M' `` for ``B dq/dt = q_ref - q``, ``A = B^-1``: shape ``(2 M' + 1, out rows,
+    q_ref columns)``, with ``M' <= M`` the samples until every mode has decayed to
+    :data:`_SETTLED` of its amplitude (later samples would repeat the settled value).
 
     By the eigenvalues of ``A`` (a few, real, > 0 for stable, well-damped responses): ``B``'s
     eigenvectors with the reciprocal eigenvalues, so neither ``A`` nor a second decomposition is
-    formed. The matrix exponential when they do not make a well-conditioned basis (1-norm
-    condition number >= 1e8, a defective ``A``) or ``modal`` is False. Either way only
-    ``q_ref``'s columns are propagated (n x nu per time, not n x n: on a net with 150 DGs the
-    full matrix power cost seconds per linearisation).
+    formed. The matrix exponential (all ``M`` samples) when they do not make a well-conditioned
+    basis (1-norm condition number >= 1e8, a defective ``A``), when a mode does not decay, or
+    when ``modal`` is False. Either way only ``q_ref``'s columns are propagated (n x nu per
+    time, not n x n: on a net with 150 DGs the full matrix power cost seconds per
+    linearisation).
     """
     n = B.shape[0]
     basis_ok = False
@@ -137,10 +145,14 @@ def _responses(B: FloatArray, q_ref: FloatArray, out: FloatArray, t: FloatArray,
         try:
             vinv = np.linalg.inv(vec)
             basis_ok = (np.linalg.norm(vec, 1) * np.linalg.norm(vinv, 1) < 1e8
-                        and bool(np.all(mu != 0)))
+                        and bool(np.all(mu != 0)) and bool(np.all(np.real(1.0 / mu) > 0)))
         except np.linalg.LinAlgError:
             basis_ok = False
     if basis_ok:
+        # the slowest mode's time constant: Re(mu) / |mu|^2 is 1 / Re(1 / mu)
+        slowest = float(np.max(1.0 / np.real(1.0 / mu)))
+        m_used = int(min(M, max(1, math.ceil(-math.log(_SETTLED) * slowest / T))))
+        t = 0.5 * T * np.arange(2 * m_used + 1)
         # out q(t) = out q_ref - Re(sum_b exp(-t / mu_b) (out vec_b) proj_b): one product of
         # the decays with each mode's (rows x columns) share
         proj = vinv @ q_ref
@@ -148,12 +160,10 @@ def _responses(B: FloatArray, q_ref: FloatArray, out: FloatArray, t: FloatArray,
         decay = np.exp(-np.outer(t, 1.0 / mu))
         return (out @ q_ref)[None] - np.real(
             decay @ share.reshape(n, -1)).reshape(t.size, *share.shape[1:])
-    # uniform times (the half-sample grid): one propagator, applied repeatedly
-    dt = float(t[1] - t[0]) if t.size > 1 else 0.0
-    step = expm(-np.linalg.inv(B) * dt)
-    q = np.empty((t.size, n, q_ref.shape[1]))
-    decayed = expm(-np.linalg.inv(B) * float(t[0])) @ q_ref if t.size else q_ref
-    for k in range(t.size):
+    step = expm(-np.linalg.inv(B) * (0.5 * T))  # one half-sample propagator, repeated
+    q = np.empty((2 * M + 1, n, q_ref.shape[1]))
+    decayed = q_ref.copy()
+    for k in range(2 * M + 1):
         q[k] = q_ref - decayed
         decayed = step @ decayed
     return out @ q
@@ -282,7 +292,10 @@ class ReactiveResponseModel:
             Ratings, regulator time constants and voltage coupling of every DG of ``sens``.
         sampling_time_s : float
         M : int
-            Number of samples kept (the slowest mode is settled to ``exp(-M T / tau)``).
+            Number of samples kept at most (the slowest mode is settled to
+            ``exp(-M T / tau)``); fewer when every mode has decayed to 1e-12 of its amplitude
+            before (the model's ``M`` is then that number: later samples would repeat the
+            settled value, which the model gives beyond ``M`` anyway).
         """
         dgs = tuple(dgs)
         if tuple(dynamics.dg_names) != tuple(sens.dg_names):
@@ -302,8 +315,7 @@ class ReactiveResponseModel:
         out = sens.dv_dq[sens.rows(nodes)]  # p.u./Mvar, nodes x DGs
         q_ref = np.zeros((n, len(dgs)))
         q_ref[cols, np.arange(len(dgs))] = dynamics.s_rated_mva[cols]
-        t = 0.5 * T * np.arange(2 * M + 1)
-        resp = _responses(B, q_ref, out, t)
+        resp = _responses(B, q_ref, out, T, M)
         resp[0] = 0.0
         return cls(tuple(nodes), dgs, T, resp[0::2], resp[1::2], "sensitivity")
 
