@@ -100,3 +100,39 @@ def test_a_measurement_without_a_tap_linearises_at_the_nets_own_position(case):
     ctl.step(_measurement(lin, vm0))
     own = int(net.trafo.tap_pos[net.trafo.name == OLTC_NAME].iloc[0])
     assert ctl.sensitivities.tap_pos == own
+
+
+def test_the_compiled_reading_equals_the_checked_one_and_hands_bad_values_back(case):
+    from mvmpc.control.operating_point import measured_taps
+    from mvmpc.control.reactive import q_bounds_pu
+
+    _net, lin, _rows, vm0 = case
+    ctl = VoltageMPCController(lin, SETUP)
+    m0 = _measurement(lin, vm0)
+    ctl.initialise(m0)
+    rng = np.random.default_rng(4)
+    m = Measurement(t_s=2.0, bus_names=m0.bus_names, vm_pu=vm0 + 1e-3 * rng.normal(size=vm0.size),
+                    dg_names=m0.dg_names, p_mw=m0.p_mw * 1.02, q_mvar=m0.q_mvar + 0.01,
+                    tap_pos=None)
+    y, p, q, pm, lo, hi, moved = ctl._read_fast(m)
+    np.testing.assert_array_equal(y, ctl._point.voltages(m))
+    p_ref, q_ref = ctl._point.dg_powers(m)
+    np.testing.assert_array_equal(p, p_ref)
+    np.testing.assert_array_equal(q, q_ref)
+    lo_ref, hi_ref = q_bounds_pu(p_ref[ctl._manip_cols], ctl._s, ctl.limits)
+    np.testing.assert_array_equal(lo, lo_ref)
+    np.testing.assert_array_equal(hi, hi_ref)
+    assert moved == ctl._relin.due(m.t_s, p_ref, q_ref, measured_taps(m))
+    far = Measurement(t_s=2.0, bus_names=m.bus_names, vm_pu=m.vm_pu, dg_names=m.dg_names,
+                      p_mw=m0.p_mw + 0.5 * lin.dg_sn_mva, q_mvar=m.q_mvar, tap_pos=None)
+    assert ctl._read_fast(far)[-1]  # half a rating moved: a refresh
+    bad = Measurement(t_s=2.0, bus_names=m.bus_names, vm_pu=np.where(np.arange(vm0.size) == 1,
+                                                                    np.nan, m.vm_pu),
+                      dg_names=m.dg_names, p_mw=m.p_mw, q_mvar=m.q_mvar, tap_pos=None)
+    assert ctl._read_fast(bad) is None  # the checked path says what is wrong
+    with pytest.raises(ValueError, match="non-finite voltage"):
+        ctl.step(bad)
+    partial = Measurement(t_s=2.0, bus_names=m.bus_names, vm_pu=m.vm_pu,
+                          dg_names=m.dg_names[1:], p_mw=m.p_mw[1:], q_mvar=m.q_mvar[1:],
+                          tap_pos=None)
+    assert ctl._read_fast(partial) is None  # a DG not reported keeps the net's value there

@@ -100,6 +100,20 @@ class MeasuredPoint:
         self._p0 = np.array(network.dg_p_mw, dtype=float)
         self._q0 = np.array(network.dg_q_mvar, dtype=float)
 
+    def positions(self, m: Measurement) -> tuple[NDArray[np.intp], NDArray[np.intp]] | None:
+        """Where the controlled nodes and the network's DGs are in ``m``'s arrays, or None when
+        some are not reported (then :meth:`voltages` and :meth:`dg_powers` say what to do).
+
+        Parameters
+        ----------
+        m : Measurement
+        """
+        node_idx = self._nodes(m.bus_names)[1]
+        if not (self._nodes.all_present and m.dg_names):
+            return None
+        dg_idx = self._dgs(m.dg_names)[1]
+        return (node_idx, dg_idx) if self._dgs.all_present else None
+
     def voltages(self, m: Measurement) -> FloatArray:
         """Controlled-node voltages (p.u.), finite.
 
@@ -211,6 +225,34 @@ class Relinearisation:
         if isinstance(tap_pos, Mapping):
             return {n: int(tap_pos[n]) for n in names if n in tap_pos}
         return {names[0]: int(tap_pos)}
+
+    @property
+    def last_powers(self) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+        """``(P, Q, threshold)`` of the last linearisation (MW, Mvar, MW/Mvar; the arrays
+        themselves, to read): what :meth:`due` compares a measurement with; None before the
+        first."""
+        if self._p is None or self._q is None:
+            return None
+        return self._p, self._q, self._threshold
+
+    def due_apart_from_powers(self, t_s: float,
+                              tap_pos: int | Mapping[str, int] | None) -> bool:
+        """:meth:`due` without the comparison of the DGs' powers (which a caller has made on
+        :attr:`last_powers`, e.g. in a compiled pass): a first linearisation, a tap position
+        moved, or the period run out.
+
+        Parameters
+        ----------
+        t_s : float
+            Current time (s).
+        tap_pos : int or mapping of str to int or None
+            Measured tap position(s), as in :meth:`due`.
+        """
+        if self._p is None or self._q is None:
+            return True
+        if tap_pos != self._tap_raw and self._taps(tap_pos) != self._tap:
+            return True
+        return t_s - self._t >= self.policy.period_s - 1e-9
 
     def due(self, t_s: float, p_mw: FloatArray, q_mvar: FloatArray,
             tap_pos: int | Mapping[str, int] | None) -> bool:

@@ -47,6 +47,7 @@ from mvmpc.control.reactive import ReactiveLimits, dg_commands, q_bounds_pu
 from mvmpc.control.response_model import DGDynamics, ReactiveResponseModel
 from mvmpc.control.tap_coordination import TapCoordinationConfig, TapCoordinator
 from mvmpc.control.voltage_mpc import VoltageMPC, VoltageMPCConfig, VoltageMPCStep
+from mvmpc.control.voltage_mpc_kernels import read_step
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.network.sensitivity import NetworkLinearisation, VoltageSensitivities
 from mvmpc.signals import Measurement, Setpoints
@@ -177,8 +178,28 @@ class VoltageMPCController:
         self._st = _State()
         self.counters = StepCounters()
         self._refresh_s = 0.0
+        nd, nu = len(network.dg_names), len(self._manip)
+        # what read_step writes every step (read within the step, never kept: a refresh copies)
+        self._read_buf = (np.empty(len(self._nodes)), np.empty(nd), np.empty(nd), np.empty(nu),
+                          np.empty(nu), np.empty(nu))
 
     # ------------------------------------------------------------------ helpers
+    def _read_fast(self, m: Measurement) -> tuple[np.ndarray, ...] | None:
+        """``(y, p, q, p_manip, q_lo, q_hi, moved)`` of ``m`` in one compiled pass
+        (:func:`~mvmpc.control.voltage_mpc_kernels.read_step`), or None where the checked
+        path must read it: a node or DG not reported, a non-finite value (which that path
+        reports), arrays of another type, no linearisation yet."""
+        last = self._relin.last_powers
+        pos = self._point.positions(m) if last is not None else None
+        arrays = (m.vm_pu, m.p_mw, m.q_mvar)
+        if pos is None or not all(type(a) is np.ndarray and a.dtype == np.float64
+                                  for a in arrays):
+            return None
+        y, p, q, pm, lo, hi = self._read_buf
+        code = read_step(m.vm_pu, pos[0], m.p_mw, m.q_mvar, pos[1], y, p, q, *last,
+                         self._manip_cols, self._s, *self.limits.kernel_args, pm, lo, hi)
+        return None if code < 0 else (y, p, q, pm, lo, hi, code == 1)
+
     @property
     def last(self) -> VoltageMPCStep | None:
         """The last step's decision."""
@@ -324,14 +345,20 @@ class VoltageMPCController:
         if self.mpc is None:
             raise RuntimeError("initialise() must be called before step()")
         st = self._st
-        y = self._point.voltages(m)
-        p, q = self._point.dg_powers(m)
-        if self._relin.due(m.t_s, p, q, measured_taps(m)):
+        fast = self._read_fast(m)
+        if fast is None:  # the checked path: missing or bad values raise here
+            y = self._point.voltages(m)
+            p, q = self._point.dg_powers(m)
+            due = self._relin.due(m.t_s, p, q, measured_taps(m))
+            pm = p[self._manip_cols]
+            lo, hi = q_bounds_pu(pm, self._s, self.limits)
+        else:
+            y, p, q, pm, lo, hi, moved = fast
+            due = moved or self._relin.due_apart_from_powers(m.t_s, measured_taps(m))
+        if due:
             t0 = time.perf_counter()
             self._linearise(m, p, q)
             self._refresh_s += time.perf_counter() - t0
-        pm = p[self._manip_cols]
-        lo, hi = q_bounds_pu(pm, self._s, self.limits)
         if self.config.operating_band == "step_reserve":
             self.mpc.set_step_reserve(self._dv_dp, self._s_all, p, self._load_reserve)
         res = self.mpc.step(y, lo, hi, self._offset(m.t_s))

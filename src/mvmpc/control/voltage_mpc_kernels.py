@@ -1,5 +1,6 @@
 """Compiled per-step arithmetic of :class:`~mvmpc.control.voltage_mpc.VoltageMPC`: the free
-response, the QP's changing vectors, and the decision's bookkeeping.
+response, the QP's changing vectors, and the decision's bookkeeping; and the controller's
+reading of a measurement (:func:`read_step`).
 
 One call each instead of some thirty small numpy operations per control step (their call
 overhead, not their arithmetic, was most of a step's time at the benchmark's size). Everything
@@ -14,6 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+from mvmpc.control.operating_point import _moved
+from mvmpc.control.reactive import _q_bounds_kernel
 
 # reassociation lets the compiler vectorise the free response's sums (the result differs from a
 # left-to-right sum in the last bits only); no assumption about NaN or infinity
@@ -232,3 +236,31 @@ def step_reserve(dv_dp, s_rated, p, r_other_hi, margin, v_min, v_max, c_min,
             r_lo = max(r_lo, dv_dp[i, j] * down)
         c_max[i] = max(v_max[i] - r_hi, mid)
         c_min[i] = min(v_min[i] + r_lo, mid)
+
+
+@njit(cache=True, nogil=True)
+def read_step(vm, node_idx, pm, qm, dg_idx, y, p, q, p_last, q_last, threshold, manip_cols,
+              s_manip, q_max, q_min, tan_min, tan_max, p_manip, lo, hi):  # pragma: no cover
+    """One step's reading of a measurement by
+    :class:`~mvmpc.control.voltage_mpc_controller.VoltageMPCController`, into the given arrays:
+    the controlled voltages ``y`` (p.u.), every DG's ``p``, ``q`` (MW, Mvar), the manipulated
+    DGs' ``p_manip`` and their reactive bounds ``lo, hi`` (p.u., :func:`~mvmpc.control.
+    reactive.q_bounds_pu`). Returns 1 when a DG's P or Q has moved by more than its
+    ``threshold`` since the last linearisation (``p_last``, ``q_last``), 0 when none has, and
+    -1 (the caller's checked path then says what is wrong) for a non-finite value or rating."""
+    for i in range(node_idx.shape[0]):
+        v = vm[node_idx[i]]
+        if not np.isfinite(v):
+            return -1
+        y[i] = v
+    for j in range(dg_idx.shape[0]):
+        a, b = pm[dg_idx[j]], qm[dg_idx[j]]
+        if not (np.isfinite(a) and np.isfinite(b)):
+            return -1
+        p[j] = a
+        q[j] = b
+    for k in range(manip_cols.shape[0]):
+        p_manip[k] = p[manip_cols[k]]
+    if _q_bounds_kernel(p_manip, s_manip, q_max, q_min, tan_min, tan_max, lo, hi) < 0:
+        return -1
+    return 1 if _moved(p, p_last, q, q_last, threshold) else 0
