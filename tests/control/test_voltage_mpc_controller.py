@@ -119,6 +119,7 @@ def test_the_compiled_reading_equals_the_checked_one_and_hands_bad_values_back(c
     p_ref, q_ref = ctl._point.dg_powers(m)
     np.testing.assert_array_equal(p, p_ref)
     np.testing.assert_array_equal(q, q_ref)
+    np.testing.assert_array_equal(pm, p_ref[ctl._manip_cols])
     lo_ref, hi_ref = q_bounds_pu(p_ref[ctl._manip_cols], ctl._s, ctl.limits)
     np.testing.assert_array_equal(lo, lo_ref)
     np.testing.assert_array_equal(hi, hi_ref)
