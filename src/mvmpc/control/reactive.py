@@ -193,14 +193,16 @@ def dg_commands(names: tuple[str, ...] | list[str], q_pu: ArrayLike, p_mw: Array
         ``P / sqrt(P^2 + Q^2)`` (in (0, 1]); the others as reactive powers (Mvar, + injected).
         Every name is in exactly one of the two.
     """
-    s = np.asarray(s_rated_mva, dtype=float)
-    qa = np.multiply(q_pu, s)
-    pa = np.abs(p_mw)
-    if not (math.isfinite(qa.dot(qa)) and math.isfinite(pa.dot(pa))):
-        raise ValueError("reactive-power decisions and measured P must be finite")
     pf_ref: dict[str, float] = {}
     q_ref: dict[str, float] = {}
-    for name, qi, pi, si in zip(names, qa.tolist(), pa.tolist(), s.tolist(), strict=True):
+    # Python floats: for the few DGs of a net, cheaper than numpy calls (the same IEEE products)
+    for name, qi, pi, si in zip(names, np.asarray(q_pu, dtype=float).tolist(),
+                                np.asarray(p_mw, dtype=float).tolist(),
+                                np.asarray(s_rated_mva, dtype=float).tolist(), strict=True):
+        qi *= si
+        pi = abs(pi)
+        if not (math.isfinite(qi) and math.isfinite(pi)):
+            raise ValueError("reactive-power decisions and measured P must be finite")
         if qi <= 0.0 and pi > p_min_pu * si:
             pf_ref[name] = pi / math.hypot(pi, qi)
         else:
