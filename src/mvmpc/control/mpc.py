@@ -102,10 +102,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from mvmpc.control.mpc_config import DEFAULT_LAM, SLACK_MODES, MPCConfig, _is_real
 from mvmpc.control.mpc_prediction import (
-    _history_matrix,
+    IncrementalFreeResponse,
+    _dense_free_response_map,
     block_matrix,
     condensed_prediction_matrices,
 )
+from mvmpc.control.mpc_qp import Slacks, condensed_qp, predicted_slacks, solution_slacks
 from mvmpc.control.qp import DAQPSolver, QPProblem, QPResult, _all_finite
 
 __all__ = [
@@ -128,6 +130,42 @@ def _broadcast(value: float | tuple[float, ...], n: int, name: str, dim: str) ->
             raise ValueError(f"{name} has {len(value)} entries, expected {dim} = {n}")
         return np.array(value, dtype=float)
     return np.full(n, float(value))
+
+
+def _checked_model(
+    config: MPCConfig | None, g: ArrayLike, gamma: ArrayLike | None, sampling_time_s: float
+) -> tuple[MPCConfig, FloatArray, FloatArray]:
+    """The constructor's config and coefficients, checked: ``(config, g, gamma)`` as arrays
+    (``gamma`` of shape (M, ny, 0) when there is none); ValueError naming the first problem."""
+    cfg = MPCConfig() if config is None else config
+    if not isinstance(cfg, MPCConfig):
+        raise ValueError(f"config must be an MPCConfig, got {type(cfg).__name__}")
+    g_arr = np.array(g, dtype=float)
+    if g_arr.ndim != 3 or min(g_arr.shape) < 1:
+        raise ValueError(f"g must have shape (M, ny, nu) with all > 0, got {g_arr.shape}")
+    M, ny = g_arr.shape[:2]
+    if gamma is None:
+        gamma_arr = np.zeros((M, ny, 0))
+    else:
+        gamma_arr = np.array(gamma, dtype=float)
+        if gamma_arr.ndim != 3 or gamma_arr.shape[:2] != (M, ny):
+            raise ValueError(f"gamma must have shape ({M}, {ny}, nd), got {gamma_arr.shape}")
+    if not (np.all(np.isfinite(g_arr)) and np.all(np.isfinite(gamma_arr))):
+        raise ValueError("g and gamma must be finite")
+    if (
+        not _is_real(sampling_time_s)
+        or not np.isfinite(sampling_time_s)
+        or (sampling_time_s <= 0)
+    ):
+        raise ValueError(
+            f"sampling_time_s must be a finite number > 0, got {sampling_time_s!r}"
+        )
+    N = cfg.prediction_horizon
+    if N > M:
+        raise ValueError(
+            f"prediction_horizon (N = {N}) must not exceed the impulse-response length M = {M}"
+        )
+    return cfg, g_arr, gamma_arr
 
 
 @dataclass(frozen=True)
@@ -268,35 +306,10 @@ class ImpulseResponseMPC:
         pf_ref: ArrayLike | None = None,
         u_ref: ArrayLike | None = None,
     ) -> None:
-        cfg = MPCConfig() if config is None else config
-        if not isinstance(cfg, MPCConfig):
-            raise ValueError(f"config must be an MPCConfig, got {type(cfg).__name__}")
-        g_arr = np.array(g, dtype=float)
-        if g_arr.ndim != 3 or min(g_arr.shape) < 1:
-            raise ValueError(f"g must have shape (M, ny, nu) with all > 0, got {g_arr.shape}")
+        cfg, g_arr, gamma_arr = _checked_model(config, g, gamma, sampling_time_s)
         M, ny, nu = g_arr.shape
-        if gamma is None:
-            gamma_arr = np.zeros((M, ny, 0))
-        else:
-            gamma_arr = np.array(gamma, dtype=float)
-            if gamma_arr.ndim != 3 or gamma_arr.shape[:2] != (M, ny):
-                raise ValueError(f"gamma must have shape ({M}, {ny}, nd), got {gamma_arr.shape}")
-        if not (np.all(np.isfinite(g_arr)) and np.all(np.isfinite(gamma_arr))):
-            raise ValueError("g and gamma must be finite")
-        if (
-            not _is_real(sampling_time_s)
-            or not np.isfinite(sampling_time_s)
-            or (sampling_time_s <= 0)
-        ):
-            raise ValueError(
-                f"sampling_time_s must be a finite number > 0, got {sampling_time_s!r}"
-            )
-        N, Nu = cfg.prediction_horizon, cfg.control_horizon
-        if N > M:
-            raise ValueError(
-                f"prediction_horizon (N = {N}) must not exceed the impulse-response length M = {M}"
-            )
         nd = gamma_arr.shape[2]
+        N, Nu = cfg.prediction_horizon, cfg.control_horizon
         self.config = cfg
         self.sampling_time_s = float(sampling_time_s)
         self.M, self.ny, self.nu, self.nd, self.N, self.Nu = M, ny, nu, nd, N, Nu
@@ -326,69 +339,13 @@ class ImpulseResponseMPC:
         self._G_d_hold = np.asfortranarray(mats["G_d_hold"])
         self._Psi_F = np.asfortranarray(self._Psi)
         self._Z: FloatArray | None = None  # dense reference map, built on demand (_dense_Z)
-
-        # --- incremental free response (see the module docstring) ------------------------------
-        # coef[i-1] = c_i = [g_i gamma_i]; block j of the state is S_j, j = 0..M-1, plus a
-        # trailing zero block S_M.  Two buffers: the update writes S(k+1) into the other one.
-        nx = nu + nd
-        coef = np.concatenate([g_arr, gamma_arr], axis=2)
-        self._nx = nx
-        self._C_step = np.asfortranarray(coef.reshape(M * ny, nx))  # S' = C_step x + shift(S)
-        self._C_tail = np.cumsum(coef[::-1], axis=0)[::-1].reshape(M * ny, nx)  # sum_{i>j} c_i
-        self._S_views = []
-        for _ in range(2):
-            buf = np.zeros((M + 1) * ny)
-            # (S_0, [S_1; ...; S_N] as (N, ny), S_0..S_{M-1} (written), S_1..S_M (read))
-            self._S_views.append(
-                (buf[:ny], buf[ny : (N + 1) * ny].reshape(N, ny), buf[: M * ny], buf[ny:])
-            )
-        self._S_cur = 0
+        # the incremental free response (see the module docstring), coef[i-1] = [g_i gamma_i]
+        self._state = IncrementalFreeResponse(np.concatenate([g_arr, gamma_arr], axis=2), N)
         self._S_stale = False  # set_references moved the input history: rebuild before use
 
-        # --- QP data: x = [U (Nu nu); eps1 (ne); eps2 (ne)] -----------------------------------
-        # ne = 1 (paper: one horizon-wide pair) or ny (per_node: one pair per output)
-        nU = Nu * nu
-        self._per_node = cfg.slack_mode == "per_node"
-        ne = ny if self._per_node else 1
-        n = nU + 2 * ne
-        nY = N * ny
-        self._nU, self._n, self._nY, self._ne = nU, n, nY, ne
-        self._nUnu = (Nu, nu)
-        q_stack = np.tile(self._q, N)
-        r_stack = np.tile(self._r, Nu)
-        H = np.zeros((n, n))
-        H[:nU, :nU] = 2.0 * (self._Psi.T @ (q_stack[:, None] * self._Psi) + np.diag(r_stack))
-        # move suppression: sum_j ||u(k+j) - u(k+j-1)||^2_{R_Delta} = ||Dm U - E u(k-1)||^2
-        self._Pd: FloatArray | None = None
-        if np.any(self._r_delta > 0.0):
-            Dm = np.eye(nU) - np.eye(nU, k=-nu)
-            E = np.eye(nU, nu)
-            rd_stack = np.tile(self._r_delta, Nu)
-            H[:nU, :nU] += 2.0 * Dm.T @ (rd_stack[:, None] * Dm)
-            self._Pd = np.ascontiguousarray(-2.0 * Dm.T @ (rd_stack[:, None] * E))  # f += Pd u
-            self._fd_U = np.empty(nU)
-        idx = np.arange(nU, nU + ne)
-        H[idx, idx] = 2.0 * cfg.mu1
-        H[idx + ne, idx + ne] = 2.0 * cfg.mu2
-        H = 0.5 * (H + H.T)
-        self._Pf = np.ascontiguousarray(2.0 * self._Psi.T * q_stack[None, :])  # f_U = Pf @ F
-        # slack-to-row map: every predicted sample of output i is relaxed by eps_i (or eps)
-        Sm = np.ones((nY, 1)) if ne == 1 else np.tile(np.eye(ny), (N, 1))
-        A = np.zeros((2 * nY, n))
-        A[:nY, :nU] = self._Psi
-        A[:nY, nU : nU + ne] = Sm  # Psi U + eps1 >= Y_min - F
-        A[nY:, :nU] = self._Psi
-        A[nY:, nU + ne :] = -Sm  # Psi U - eps2 <= Y_max - F
-        f0 = np.zeros(n)
-        f0[nU:] = cfg.lam
-        bl0 = np.empty(n + 2 * nY)
-        bu0 = np.empty(n + 2 * nY)
-        bl0[nU:n] = 0.0
-        bu0[nU:n] = cfg.eps_max_pu
-        bu0[n : n + nY] = np.inf
-        bl0[n + nY :] = -np.inf
-
-        # --- references, bounds, histories ----------------------------------------------------
+        # --- references and bounds ------------------------------------------------------------
+        nU, nY = Nu * nu, N * ny
+        self._nU, self._nY, self._nUnu = nU, nY, (Nu, nu)
         self._v_ref = np.empty(ny)
         self._u_ref = np.empty(nu)
         self._Y_min = np.empty(nY)
@@ -398,16 +355,22 @@ class ImpulseResponseMPC:
         self._U_lo = np.empty(nU)  # tile(u_lo, Nu): the simple bounds of U
         self._U_hi = np.empty(nU)
         self._set_refs(self._check_v_ref(v_ref), self._check_u_ref(ref_arg))
-        bl0[:nU] = self._U_lo
-        bu0[:nU] = self._U_hi
-        bl0[n : n + nY] = self._Y_min
-        bu0[n + nY :] = self._Y_max
+
+        # --- the QP: x = [U (Nu nu); eps1 (ne); eps2 (ne)], ne = 1 (paper) or ny (per_node) --
+        self._per_node = cfg.slack_mode == "per_node"
+        qp = condensed_qp(self._Psi, self._q, self._r, self._r_delta, cfg,
+                          u_bounds=(self._U_lo, self._U_hi), y_bounds=(self._Y_min, self._Y_max))
+        self._ne = qp.n_slacks
+        n = nU + 2 * qp.n_slacks
+        self._Pf, self._Pd = qp.Pf, qp.Pd
+        if self._Pd is not None:
+            self._fd_U = np.empty(nU)
         self._solver = DAQPSolver(
-            H,
-            f0,
-            A,
-            bl0,
-            bu0,
+            qp.H,
+            qp.f0,
+            qp.A,
+            qp.lower,
+            qp.upper,
             primal_tol=cfg.primal_tol,
             iter_limit=cfg.qp_iter_limit,
         )
@@ -419,7 +382,7 @@ class ImpulseResponseMPC:
         self._qbu_Y = self._qbu[n + nY :]
         self._refs_pending = False
         # Histories, newest first: row p = x(k-1-p) = [u(k-1-p); d(k-1-p)].
-        self._X = np.zeros((M, nx))
+        self._X = np.zeros((M, nu + nd))
         self._X0 = self._X[0]  # the newest sample x(k-1) (a view)
         self._X0_u = self._X0[:nu]
         self._X0_d = self._X0[nu:]
@@ -632,8 +595,7 @@ class ImpulseResponseMPC:
         d = np.zeros(self.nd) if d0 is None else self._vector(d0, self.nd, "d0")
         self._X[:, : self.nu] = u
         self._X[:, self.nu :] = d
-        # constant past: S_j = sum_{i=j+1..M} c_i x0
-        np.matmul(self._C_tail, self._X[0], out=self._S_views[self._S_cur][2])
+        self._state.reset(self._X[0])  # constant past
         self._S_stale = False
         self._plan[:] = u
         self.n_fallbacks = 0
@@ -717,9 +679,10 @@ class ImpulseResponseMPC:
 
     def _free_response_into(self, y: FloatArray, d: FloatArray, D: FloatArray | None) -> FloatArray:
         """Write ``F`` into ``self._F`` (from the incremental state) and return ``delta_hat``."""
-        if self._S_stale:
-            self._rebuild_state()
-        S0, S1N, _, _ = self._S_views[self._S_cur]
+        if self._S_stale:  # recomputed from the histories
+            self._state.rebuild(self._X)
+            self._S_stale = False
+        S0, S1N = self._state.current()
         delta = np.subtract(y, S0)
         np.add(S1N, delta, out=self._F2)
         if self.nd:
@@ -730,39 +693,11 @@ class ImpulseResponseMPC:
             np.add(self._F, self._Fd, out=self._F)
         return delta
 
-    def _advance(self, x: FloatArray) -> None:
-        """Record the sample ``x(k) = [u(k); d(k)]``: ``S_j <- S_{j+1} + c_{j+1} x(k)``."""
-        nxt = 1 - self._S_cur
-        head = self._S_views[nxt][2]
-        np.dot(self._C_step, x, out=head)
-        np.add(head, self._S_views[self._S_cur][3], out=head)
-        self._S_cur = nxt
-
-    def _rebuild_state(self) -> None:
-        """Recompute the incremental state from the stored histories (replay, oldest first).
-
-        The replay performs the very operations the steps would have performed, so the state is
-        the same as if the histories had been recorded step by step.
-        """
-        self._S_views[self._S_cur][2][:] = 0.0
-        for p in range(self.M - 1, -1, -1):
-            self._advance(self._X[p])
-        self._S_stale = False
-
     def _dense_Z(self) -> FloatArray:
         """The dense map ``z = Z [h_u; h_d; d(k)]`` of the original formulation (reference)."""
         if self._Z is None:
-            M, ny, nu, nd, N = self.M, self.ny, self.nu, self.nd, self.N
-            W_u = _history_matrix(np.asarray(self._g), N)
-            W_d = _history_matrix(np.asarray(self._gamma), N)
-            nh_u, nh_d = M * nu, M * nd
-            Z = np.zeros(((N + 1) * ny, nh_u + nh_d + nd))
-            Z[:ny, :nh_u] = W_u[:ny]
-            Z[:ny, nh_u : nh_u + nh_d] = W_d[:ny]
-            Z[ny:, :nh_u] = W_u[ny:] - np.tile(W_u[:ny], (N, 1))
-            Z[ny:, nh_u : nh_u + nh_d] = W_d[ny:] - np.tile(W_d[:ny], (N, 1))
-            Z[ny:, nh_u + nh_d :] = self._G_d_hold
-            self._Z = Z
+            self._Z = _dense_free_response_map(np.asarray(self._g), np.asarray(self._gamma),
+                                               self.N, self._G_d_hold)
         return self._Z
 
     def _free_response_dense(
@@ -843,6 +778,62 @@ class ImpulseResponseMPC:
         return (self._Psi @ Uv + F).reshape(self.N, self.ny)
 
     # ------------------------------------------------------------------ the control step
+    def _solve_qp(self, F: FloatArray) -> QPResult:
+        """Write this step's QP vectors (from the free response ``F``) and solve."""
+        nU = self._nU
+        np.dot(self._Pf, F, out=self._qf_U)
+        if self._Pd is not None:  # move suppression: the term of u(k-1) (still row 0 of X)
+            np.add(self._qf_U, np.dot(self._Pd, self._X0_u, out=self._fd_U), out=self._qf_U)
+        np.subtract(self._Y_min, F, out=self._qbl_Y)
+        np.subtract(self._Y_max, F, out=self._qbu_Y)
+        if self._refs_pending:
+            self._qbl[:nU] = self._U_lo
+            self._qbu[:nU] = self._U_hi
+            self._refs_pending = False
+        solver = self._solver
+        solver.update(f=self._qf, blower=self._qbl, bupper=self._qbu)
+        res = solver.solve()
+        self.last_qp_result = res
+        return res
+
+    def _plan_of_solution(self, x: FloatArray, F: FloatArray
+                          ) -> tuple[FloatArray, FloatArray, Slacks]:
+        """``(U, y_pred, slacks)`` of an accepted QP solution ``x``."""
+        nU = self._nU
+        # clip (to rounding: DAQP meets the bounds to primal_tol); a new array, not a view of x
+        U = np.maximum(x[:nU].reshape(self._nUnu), self._u_lo)
+        np.minimum(U, self._u_hi, out=U)
+        slacks = solution_slacks(x, nU, self._ne, self._per_node)
+        y_pred = np.dot(self._Psi_F, U.reshape(nU))
+        np.add(y_pred, F, out=y_pred)
+        return U, y_pred, slacks
+
+    def _fallback_plan(self, F: FloatArray) -> tuple[FloatArray, FloatArray, Slacks]:
+        """``(U, y_pred, slacks)`` of the previous plan shifted, clipped to the input bounds; the
+        slacks are the band violation it is predicted to need."""
+        U = np.vstack([self._plan[1:], self._plan[-1:]])
+        U = np.clip(U, self._u_lo, self._u_hi)
+        y_pred = self._Psi @ U.ravel() + F
+        return U, y_pred, predicted_slacks(y_pred, self._Y_min, self._Y_max, self.ny,
+                                           self._per_node)
+
+    def _apply(self, U: FloatArray, d: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Apply the plan's first move, clipped to the absolute input bounds, and record it with
+        ``d(k)`` in the histories and the state: ``(pf, u_applied)``."""
+        pf = np.add(self._u_ref, U[0])
+        np.maximum(pf, self._in_min, out=pf)
+        np.minimum(pf, self._in_max, out=pf)
+        u_applied = np.subtract(pf, self._u_ref)
+        # Record what is applied: u(k) acts on y(k+1); d(k) likewise.
+        X = self._X
+        X[1:] = X[:-1]
+        self._X0_u[:] = u_applied
+        if self.nd:
+            self._X0_d[:] = d
+        self._state.advance(self._X0)
+        self._plan[:] = U
+        return pf, u_applied
+
     def step(
         self,
         y_meas: ArrayLike,
@@ -886,68 +877,18 @@ class ImpulseResponseMPC:
         D = self._forecast(d, forecast)
         delta = self._free_response_into(y, d, D)
         F = self._F
-        nU = self._nU
-        np.dot(self._Pf, F, out=self._qf_U)
-        if self._Pd is not None:  # move suppression: the term of u(k-1) (still row 0 of X)
-            np.add(self._qf_U, np.dot(self._Pd, self._X0_u, out=self._fd_U), out=self._qf_U)
-        np.subtract(self._Y_min, F, out=self._qbl_Y)
-        np.subtract(self._Y_max, F, out=self._qbu_Y)
-        if self._refs_pending:
-            self._qbl[:nU] = self._U_lo
-            self._qbu[:nU] = self._U_hi
-            self._refs_pending = False
-        solver = self._solver
-        solver.update(f=self._qf, blower=self._qbl, bupper=self._qbu)
-        res = solver.solve()
-        self.last_qp_result = res
-
+        res = self._solve_qp(F)
         reason: str | None = None
-        x = res.x
-        if x is None or not res.found:
+        if res.x is None or not res.found:
             reason = f"QP {res.status} (exitflag {res.exitflag})"
         elif res.primal_residual > self.config.max_primal_residual:
             reason = f"QP solution violates a bound by {res.primal_residual:.3g}"
-        e1n = e2n = None
-        if reason is None and x is not None:
-            # clip (to rounding: DAQP meets the bounds to primal_tol); a new array, not a view of x
-            U = np.maximum(x[:nU].reshape(self._nUnu), self._u_lo)
-            np.minimum(U, self._u_hi, out=U)
-            if self._per_node:
-                ne = self._ne
-                e1n = np.maximum(x[nU : nU + ne], 0.0)
-                e2n = np.maximum(x[nU + ne :], 0.0)
-                eps1, eps2 = float(e1n.max()), float(e2n.max())
-            else:
-                eps1 = max(float(x[nU]), 0.0)
-                eps2 = max(float(x[nU + 1]), 0.0)
-            y_pred = np.dot(self._Psi_F, U.reshape(nU))
-            np.add(y_pred, F, out=y_pred)
+        if reason is None and res.x is not None:
+            U, y_pred, (eps1, eps2, e1n, e2n) = self._plan_of_solution(res.x, F)
         else:
             self.n_fallbacks += 1
-            U = np.vstack([self._plan[1:], self._plan[-1:]])
-            U = np.clip(U, self._u_lo, self._u_hi)
-            y_pred = self._Psi @ U.ravel() + F
-            if self._per_node:
-                shape = (self.N, self.ny)
-                e1n = np.maximum((self._Y_min - y_pred).reshape(shape).max(axis=0), 0.0)
-                e2n = np.maximum((y_pred - self._Y_max).reshape(shape).max(axis=0), 0.0)
-                eps1, eps2 = float(e1n.max()), float(e2n.max())
-            else:
-                eps1 = max(0.0, float(np.max(self._Y_min - y_pred)))
-                eps2 = max(0.0, float(np.max(y_pred - self._Y_max)))
-
-        pf = np.add(self._u_ref, U[0])
-        np.maximum(pf, self._in_min, out=pf)
-        np.minimum(pf, self._in_max, out=pf)
-        u_applied = np.subtract(pf, self._u_ref)
-        # Record what is applied: u(k) acts on y(k+1); d(k) likewise.
-        X = self._X
-        X[1:] = X[:-1]
-        self._X0_u[:] = u_applied
-        if self.nd:
-            self._X0_d[:] = d
-        self._advance(self._X0)
-        self._plan[:] = U
+            U, y_pred, (eps1, eps2, e1n, e2n) = self._fallback_plan(F)
+        pf, u_applied = self._apply(U, d)
         k = self.k
         self.k += 1
         # u_applied, pf, U, y_pred and delta are new arrays referenced nowhere else: freeze them

@@ -1,5 +1,6 @@
-"""The condensed prediction of the paper's impulse-response MPC: move blocking and the matrices
-``Y = Psi U + F`` is built from (:mod:`mvmpc.control.mpc` states the model and the stacking).
+"""The condensed prediction of the paper's impulse-response MPC: move blocking, the matrices
+``Y = Psi U + F`` is built from, and the free response's incremental state
+(:mod:`mvmpc.control.mpc` states the model, the stacking and the update).
 """
 
 from __future__ import annotations
@@ -7,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["block_matrix", "condensed_prediction_matrices"]
+__all__ = ["IncrementalFreeResponse", "block_matrix", "condensed_prediction_matrices"]
 
 FloatArray = NDArray[np.float64]
 
@@ -97,3 +98,100 @@ def condensed_prediction_matrices(
         "G_d": G_d,
         "G_d_hold": G_d @ block_matrix(N, 1, nd) if nd else np.zeros((N * g.shape[1], 0)),
     }
+
+
+def _dense_free_response_map(g: FloatArray, gamma: FloatArray, N: int,
+                             G_d_hold: FloatArray) -> FloatArray:
+    """The dense map ``z = Z [h_u; h_d; d(k)]`` of the original formulation (a reference).
+
+    ``h_u = [u(k-1); ...; u(k-M)]``, ``h_d`` likewise; ``z[:ny]`` is the model output of the past,
+    ``z[ny:] = F - tile(y(k))`` with ``d(k)`` held (``G_d_hold``).
+    """
+    M, ny, nu = g.shape
+    nd = gamma.shape[2]
+    W_u = _history_matrix(g, N)
+    W_d = _history_matrix(gamma, N)
+    nh_u, nh_d = M * nu, M * nd
+    Z = np.zeros(((N + 1) * ny, nh_u + nh_d + nd))
+    Z[:ny, :nh_u] = W_u[:ny]
+    Z[:ny, nh_u : nh_u + nh_d] = W_d[:ny]
+    Z[ny:, :nh_u] = W_u[ny:] - np.tile(W_u[:ny], (N, 1))
+    Z[ny:, nh_u : nh_u + nh_d] = W_d[ny:] - np.tile(W_d[:ny], (N, 1))
+    Z[ny:, nh_u + nh_d :] = G_d_hold
+    return Z
+
+
+class IncrementalFreeResponse:
+    """The part of ``y(k+j)`` due to the past samples, ``S_j(k)`` for ``j = 0..M-1``, updated
+    sample by sample (:mod:`mvmpc.control.mpc`, "Model and prediction").
+
+    ``S_j(k) = sum_{p=1..M-j} c_{p+j} x(k-p)`` with ``c_i = [g_i gamma_i]`` and
+    ``x(k-p) = [u(k-p); d(k-p)]``; after ``x(k)`` is recorded ``S_j(k+1) = S_{j+1}(k) + c_{j+1}
+    x(k)`` (``S_M = 0``).  Two buffers: the update writes ``S(k+1)`` into the other one.
+
+    Parameters
+    ----------
+    coef : ndarray, shape (M, ny, nu + nd)
+        ``coef[i-1] = c_i``.
+    N : int
+        Prediction horizon (``N <= M``): :meth:`current` gives ``S_1..S_N``.
+    """
+
+    def __init__(self, coef: FloatArray, N: int) -> None:
+        M, ny, nx = coef.shape
+        self._M = M
+        self._C_step = np.asfortranarray(coef.reshape(M * ny, nx))  # S' = C_step x + shift(S)
+        self._C_tail = np.cumsum(coef[::-1], axis=0)[::-1].reshape(M * ny, nx)  # sum_{i>j} c_i
+        # block j of a buffer is S_j, j = 0..M-1, plus a trailing zero block S_M
+        self._views: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = []
+        for _ in range(2):
+            buf = np.zeros((M + 1) * ny)
+            # (S_0, [S_1; ...; S_N] as (N, ny), S_0..S_{M-1} (written), S_1..S_M (read))
+            self._views.append(
+                (buf[:ny], buf[ny : (N + 1) * ny].reshape(N, ny), buf[: M * ny], buf[ny:])
+            )
+        self._cur = 0
+
+    def current(self) -> tuple[FloatArray, FloatArray]:
+        """``(S_0, [S_1; ...; S_N])``, shapes (ny,) and (N, ny): views of the current state."""
+        S0, S1N, _, _ = self._views[self._cur]
+        return S0, S1N
+
+    def reset(self, x0: FloatArray) -> None:
+        """A constant past ``x(k-p) = x0``: ``S_j = sum_{i=j+1..M} c_i x0``.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (nu + nd,)
+            The sample held over the whole past.
+        """
+        np.matmul(self._C_tail, x0, out=self._views[self._cur][2])
+
+    def advance(self, x: FloatArray) -> None:
+        """Record the sample ``x(k) = [u(k); d(k)]``: ``S_j <- S_{j+1} + c_{j+1} x(k)``.
+
+        Parameters
+        ----------
+        x : ndarray, shape (nu + nd,)
+            The newest sample.
+        """
+        nxt = 1 - self._cur
+        head = self._views[nxt][2]
+        np.dot(self._C_step, x, out=head)
+        np.add(head, self._views[self._cur][3], out=head)
+        self._cur = nxt
+
+    def rebuild(self, history: FloatArray) -> None:
+        """Recompute the state from the stored histories (replay, oldest first).
+
+        The replay performs the very operations the steps would have performed, so the state is
+        the same as if the histories had been recorded step by step.
+
+        Parameters
+        ----------
+        history : ndarray, shape (M, nu + nd)
+            Row ``p`` is ``x(k-1-p)`` (newest first).
+        """
+        self._views[self._cur][2][:] = 0.0
+        for p in range(self._M - 1, -1, -1):
+            self.advance(history[p])
