@@ -126,8 +126,9 @@ def test_a_crash_in_one_run_does_not_stop_the_others(tmp_path, model_file, monke
 
 def test_compare_records_progress_crashes_and_interrupts(tmp_path, monkeypatch):
     import mvmpc.studies.compare as cmp
+    import mvmpc.studies.compare_jobs as jobs  # where the jobs look run_controller up
 
-    real = cmp.run_controller
+    real = jobs.run_controller
     calls = []
 
     def flaky(spec, *args, **kwargs):
@@ -138,7 +139,7 @@ def test_compare_records_progress_crashes_and_interrupts(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(spec, *args, **kwargs)
 
-    monkeypatch.setattr(cmp, "run_controller", flaky)
+    monkeypatch.setattr(jobs, "run_controller", flaky)
     out = tmp_path / "cmp"
     with pytest.raises(KeyboardInterrupt):
         cmp.compare(out, quick=True, strategies=["no_control", "relay"], figures=False)

@@ -15,9 +15,11 @@ the front are defined in :mod:`mvmpc.studies.verdict`; ``docs/compare.md`` state
 
 The jobs (run × strategy) are independent: ``workers`` > 1 runs them on that many local processes
 (:mod:`mvmpc.studies.parallel`) with the same results as the serial run, wall-clock columns
-excepted. Progress, failures and interrupts are kept by :class:`~mvmpc.studies.ledger.RunLedger`;
-the strategies come from the registry (:mod:`mvmpc.studies.strategies`), the writers from
-:mod:`mvmpc.studies.compare_writers` and :mod:`mvmpc.studies.compare_figures`.
+excepted (:mod:`mvmpc.studies.compare_jobs`). Progress, failures and interrupts are kept by
+:class:`~mvmpc.studies.ledger.RunLedger`; the strategies come from the registry
+(:mod:`mvmpc.studies.strategies`); the files are written by :mod:`mvmpc.studies.compare_outputs`
+with the formatters of :mod:`mvmpc.studies.compare_writers` and
+:mod:`mvmpc.studies.compare_figures`.
 
 ``compare(out, net=..., setup=..., runs=...)`` runs the same comparison on a user's pandapower net
 (``mvmpc compare --net FILE.json --config FILE.yaml``, :mod:`mvmpc.studies.compare_config`,
@@ -127,20 +129,16 @@ from typing import Any
 
 import pandas as pd
 
-from mvmpc.control.local_laws import dg_terminals
 from mvmpc.control.opf import OPFConfig, OPFResult, opf_references
 from mvmpc.network import HOURS, benchmark_net, control_setup
-from mvmpc.network.benchmark import OLTC_NAME
 from mvmpc.network.control_setup import ControlSetup
-from mvmpc.scenarios.closed_loop import ClosedLoopSpec, run_controller
 from mvmpc.scenarios.experiments import (
     EXPERIMENT1_DURATION_S,
     EXPERIMENT2_DURATION_S,
     experiment1_events,
     experiment2_events,
 )
-from mvmpc.scenarios.provenance import file_sha256, package_versions, provenance, write_json_atomic
-from mvmpc.studies.compare_figures import plot_bus, plot_kpis, plot_n18
+from mvmpc.studies.compare_jobs import JobResults, run_compare_jobs
 from mvmpc.studies.compare_kpis import (
     MV_BUSES,
     OSC_HYSTERESIS,
@@ -151,19 +149,11 @@ from mvmpc.studies.compare_kpis import (
     kpi_row,
     reversals,
 )
+from mvmpc.studies.compare_outputs import call_provenance, finish, write_outputs
 from mvmpc.studies.compare_study import CompareStudy, user_study
-from mvmpc.studies.compare_writers import (
-    CSV_COLUMNS,
-    TRACE_COLUMNS,
-    compare_md,
-    controller_settings,
-    kpi_table,
-    plain_json,
-    traces_frame,
-    worst_node,
-)
-from mvmpc.studies.ledger import RunLedger, now_utc, write_csv_atomic
-from mvmpc.studies.parallel import Outcome, check_picklable, check_workers, run_jobs
+from mvmpc.studies.compare_writers import CSV_COLUMNS, TRACE_COLUMNS
+from mvmpc.studies.ledger import RunLedger, now_utc
+from mvmpc.studies.parallel import check_workers
 from mvmpc.studies.strategies import (
     LOCAL_STRATEGIES,
     MPC_STRATEGIES,
@@ -172,29 +162,18 @@ from mvmpc.studies.strategies import (
     REGISTRY,
     STRATEGIES,
     STRATEGY_LABELS,
-    STUDY_PLANT,
     CompareRun,
     Needs,
-    OLTCInfo,
     StrategyContext,
     StrategyEntry,
     StrategyFactory,
     StudyInputs,
-    build_context,
     default_strategies,
     select_strategies,
     strategy_label,
     unmet_needs,
-    with_other_dgs,
 )
-from mvmpc.studies.verdict import (
-    PARETO_OBJECTIVES,
-    TIE_TOL_PUS,
-    Verdict,
-    explain_losses,
-    pareto_front,
-    verdict,
-)
+from mvmpc.studies.verdict import TIE_TOL_PUS, Verdict, explain_losses, verdict
 
 __all__ = [
     "CSV_COLUMNS",
@@ -368,102 +347,6 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
     return inputs, seeds, model_label
 
 
-def _save_models(out: Path, inputs: StudyInputs, op: str) -> dict[str, Any]:
-    """``model_<op>.npz`` and ``model_q_<op>.npz`` with their sha256 (or why not)."""
-    files: dict[str, Any] = {}
-    for label, m in ((f"model_{op}.npz", inputs.model), (f"model_q_{op}.npz", inputs.q_model)):
-        if m is not None and hasattr(m, "save"):
-            try:
-                m.save(out / label)
-                files[label] = {"sha256": file_sha256(out / label)}
-            except Exception as exc:  # a custom model object that cannot be saved
-                files[label] = {"error": f"{type(exc).__name__}: {exc}"}
-    return files
-
-
-# --------------------------------------------------------------------------------------------
-# one job (run × strategy); module level so that it runs in a worker process too
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Shared:
-    """What every job needs: sent once to each worker process."""
-
-    entries: Mapping[str, StrategyEntry]
-    setup: ControlSetup
-    nets: Mapping[str, Any]
-    local_dgs: tuple[str, ...]
-    inputs: StudyInputs
-    oltc: OLTCInfo | tuple[OLTCInfo, ...]
-    foreign: bool
-    recorded: tuple[str, ...] | None
-    assessed: list[str]
-    other_dgs: str = "unity"
-
-
-def _run_job(job: tuple[CompareRun, str], shared: _Shared) -> dict[str, Any]:
-    """One strategy on one run: ``row`` (KPIs), ``frame`` (time series), ``settings``."""
-    run, name = job
-    entry = shared.entries[name]
-    run_net = shared.nets[run.hour]
-    _, ratings = dg_terminals(run_net)
-    ctx = build_context(entry, run=run, setup=shared.setup, net=run_net,
-                        local_dgs=shared.local_dgs, inputs=shared.inputs, oltc=shared.oltc)
-    log = CommandLog(with_other_dgs(entry.factory(ctx), ctx, shared.other_dgs))
-    spec = ClosedLoopSpec(name=f"{run.name}_{name}", hour=run.hour, duration_s=run.duration_s,
-                          events=run.events, net=run_net if shared.foreign else None,
-                          buses=shared.recorded, plant=STUDY_PLANT)
-    # the references travel with the result, for the record (MPC variants only, as before)
-    with_refs = entry.needs.references or entry.needs.q_references or entry.needs.all_hours
-    res = run_controller(spec, log, shared.setup, references=ctx.references if with_refs else None)
-    row = kpi_row(name, run, res, log, shared.setup, ratings,
-                  buses=shared.assessed if shared.foreign else None)
-    return {"row": row, "frame": res.frame, "settings": controller_settings(log.inner)}
-
-
-@dataclass
-class _Results:
-    """What the jobs produced, collected in this process as they finish."""
-
-    out: Path
-    ledger: RunLedger
-    entries: Mapping[str, StrategyEntry]
-    order: dict[str, int]
-    note: Callable[[str], None]
-    parallel: bool
-    rows: list[dict[str, Any]] = field(default_factory=list)
-    frames: dict[str, dict[str, pd.DataFrame]] = field(default_factory=dict)
-    settings: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-    def start(self, job: tuple[CompareRun, str]) -> None:
-        self.ledger.start(f"{job[0].name}/{job[1]}")
-        self.note(f"{job[0].name} {job[1]}")
-
-    def done(self, job: tuple[CompareRun, str], outcome: Outcome) -> None:
-        run, name = job
-        label = f"{run.name}/{name}"
-        if self.parallel:
-            self.note(f"{run.name} {name}")
-        if not outcome.ok:
-            self.ledger.fail(label, record=outcome.record())
-            return
-        with self.ledger.job(label):
-            res = outcome.value
-            ts_dir = self.out / "timeseries" / run.name
-            ts_dir.mkdir(parents=True, exist_ok=True)
-            write_csv_atomic(res["frame"], ts_dir / f"{name}.csv")
-            self.rows.append(res["row"])
-            self.rows.sort(key=lambda r: self.order[f"{r['run']}/{r['strategy']}"])
-            self.frames.setdefault(run.name, {})[name] = res["frame"]
-            self.settings.setdefault(name, res["settings"])
-            write_csv_atomic(kpi_table(self.rows)[list(CSV_COLUMNS)],
-                             self.out / "compare_partial.csv")
-
-    def interrupted(self, jobs: Sequence[tuple[CompareRun, str]]) -> None:
-        self.ledger.current = ", ".join(f"{r.name}/{n}" for r, n in jobs) or None
-
-
 # --------------------------------------------------------------------------------------------
 # one call of compare
 # --------------------------------------------------------------------------------------------
@@ -487,231 +370,12 @@ class _Call:
     inputs: StudyInputs = field(default_factory=StudyInputs)
     model_label: str = ""
     ledger: RunLedger | None = None
-    res: _Results | None = None
+    res: JobResults | None = None
     table: pd.DataFrame | None = None
     verdict: Verdict | None = None
     figures: list[Path] = field(default_factory=list)
     worst: dict[str, str | None] = field(default_factory=dict)
     pareto: dict[str, Any] | None = None
-
-
-def _provenance(c: _Call, seeds: Mapping[str, Any]) -> dict[str, Any]:
-    """:func:`~mvmpc.scenarios.provenance.provenance` of the call, with the model files."""
-    model_files = _save_models(c.out, c.inputs, c.study.op_model)
-    main = f"model_{c.study.op_model}.npz"
-    prov = provenance(
-        {"quick": c.quick, "hours": list(c.study.hours), "strategies": list(c.entries),
-         "local_dgs": list(c.ldgs), "model": c.model_label, "out_dir": str(c.out),
-         "runs": [{"name": r.name, "duration_s": r.duration_s} for r in c.study.runs],
-         "models_by_hour": sorted(c.inputs.models_by_hour) if c.inputs.models_by_hour else None,
-         "network": plain_json(c.source) if c.study.foreign else "benchmark",
-         "skipped": c.skipped, "workers": c.workers},
-        model_path=c.out / main if "sha256" in model_files.get(main, {}) else None,
-        seed=dict(seeds) or None,
-    )
-    prov["model_files"] = model_files
-    return prov
-
-
-def _execute(c: _Call) -> None:
-    """Every run × strategy job, serially or on the workers, into ``c.res``."""
-    study, ledger = c.study, c.ledger
-    jobs = [(run, name) for run in study.runs for name in c.entries]
-    nets = {h: study.net_at(h) for h in dict.fromkeys(r.hour for r in study.runs)}
-    shared = _Shared(entries=c.entries, setup=study.setup, nets=nets, local_dgs=c.ldgs,
-                     inputs=c.inputs, oltc=study.oltc_arg(), foreign=study.foreign,
-                     recorded=study.recorded, assessed=study.assessed, other_dgs=c.other_dgs)
-    if c.workers > 1:
-        check_picklable(shared, "compare(workers > 1): the strategies' factories and inputs")
-    order = {f"{r.name}/{n}": i for i, (r, n) in enumerate(jobs)}
-    c.res = _Results(c.out, ledger, c.entries, order, c.note, c.workers > 1)
-    ledger.save()
-    with ledger.interruptible():
-        run_jobs(_run_job, jobs, shared, workers=c.workers, on_start=c.res.start,
-                 on_done=c.res.done, on_interrupt=c.res.interrupted)
-        ledger.close()
-
-
-def _figures(c: _Call) -> list[Path]:
-    """The PNGs of every finished run; a figure that fails is a ``write_errors`` entry."""
-    from mvmpc.report.pareto import plot_pareto_png
-
-    c.note("figures")
-    out, lg, setup, frames_by_run = c.out, c.ledger, c.study.setup, c.res.frames
-    figs: list[Path] = []
-    for run in [r for r in c.study.runs if r.name in frames_by_run]:
-        name, frames = run.name, frames_by_run[run.name]
-        got = [lg.guard(f"kpis_{name}.png",
-                        lambda n=name: plot_kpis(c.table, n, out / f"kpis_{n}.png"))]
-        if not c.study.foreign:
-            got.append(lg.guard(f"n18_{name}.png", lambda n=name, f=frames: plot_n18(
-                f, n, out / f"n18_{n}.png", float(setup.v_max_pu))))
-        elif c.worst.get(name):
-            got.append(lg.guard(f"worst_{name}.png", lambda n=name, f=frames: plot_bus(
-                f, n, out / f"worst_{n}.png", float(setup.v_max_pu), str(c.worst[n]),
-                float(setup.v_min_pu), " (worst controlled bus)")))
-        got.append(lg.guard(f"pareto_{name}.png", lambda n=name: plot_pareto_png(
-            {"pareto": c.pareto}, n, out / f"pareto_{n}.png")))
-        figs += [x for x in got if x is not None]
-    return figs
-
-
-def _info(c: _Call) -> dict[str, Any]:
-    """What compare.md says about the set-up."""
-    study, setup = c.study, c.study.setup
-    info: dict[str, Any] = {
-        "model": c.model_label, "local_dgs": c.ldgs,
-        "durations": ", ".join(sorted({f"{r.duration_s:g} s" for r in study.runs})),
-        "wall_s": c.ledger.wall_s, "band": (float(setup.v_min_pu), float(setup.v_max_pu))}
-    if study.foreign:
-        src = c.source or {}
-        o = study.oltc
-        info["foreign"] = {
-            "network": src.get("net_file") or str(getattr(study.net, "name", "") or "(in memory)"),
-            "runs": study.runs_desc, "buses": study.assessed,
-            "controlled": list(setup.controlled_nodes), "skipped": dict(c.skipped),
-            "has_oltc": o.has_oltc, "busbars": study.busbars(),
-            "oltc": (f"{src.get('oltc') or OLTC_NAME}, busbar {o.busbar}, taps "
-                     f"{o.tap_range[0]}..{o.tap_range[1]}; the MPC variants run the "
-                     "slack-driven OLTC logic (Ts = 75 s)") if o.has_oltc and not study.oltcs
-            else ("; ".join(f"{x.name}, busbar {x.busbar}, taps {x.tap_range[0]}.."
-                            f"{x.tap_range[1]}" for x in study.oltcs)
-                  + f": {len(study.oltcs)} substations, one OLTC each; the relay and the MPC "
-                    "variants' OLTC logic act per substation on the feeders it supplies")
-            if study.oltcs else "none (tap fixed); the MPC variants run without OLTC logic"}
-    return info
-
-
-def _pareto_info(front: pd.DataFrame, candidate: str | None) -> dict[str, Any]:
-    """``compare.json``'s ``pareto``."""
-    from mvmpc.studies.compare_writers import PARETO_LABELS
-
-    return {"objectives": [{"column": k, "label": PARETO_LABELS.get(k, k), "sense": "min"}
-                           for k in PARETO_OBJECTIVES],
-            "candidate": candidate, "tie_tol_pus": TIE_TOL_PUS,
-            "rows": plain_json(front.to_dict(orient="records"))}
-
-
-def _write_outputs(c: _Call, *, figures: bool, candidate: str | None) -> None:
-    """compare.csv, the verdict, the Pareto front, the figures, compare.md, the traces."""
-    lg, res, study = c.ledger, c.res, c.study
-    setup = study.setup
-    c.table = table = kpi_table(res.rows)
-    front = lg.guard("pareto", lambda: pareto_front(table))
-    families = {n: e.family for n, e in c.entries.items()}
-    c.verdict = v = lg.guard("verdict", lambda: verdict(
-        table, c.skipped, candidate=candidate, front=front, families=families))
-    with lg.interruptible("figures and reports"):
-        write_csv_atomic(table[list(CSV_COLUMNS)], c.out / "compare.csv")
-        c.worst = {r.name: lg.guard(f"worst node {r.name}", lambda r=r: worst_node(
-            res.frames.get(r.name, {}), setup, buses=study.worst_buses)) for r in study.runs}
-        if front is not None:
-            c.pareto = _pareto_info(front, v.best if v is not None else None)
-        if figures:
-            c.figures = _figures(c)
-        c.note("report")
-        info = _info(c)
-
-        def md() -> None:
-            why = explain_losses(table, res.frames, v.best,
-                                 buses=study.assessed if study.foreign else None,
-                                 band=(float(setup.v_min_pu), float(setup.v_max_pu)))
-            text = compare_md(table, v, info, c.figures, front=front, losses=why,
-                              ledger_state=lg.state)
-            (c.out / "compare.md").write_text(text, encoding="utf-8")
-
-        if v is None:
-            lg.state["write_errors"]["compare.md"] = "no verdict (see 'verdict')"
-        else:
-            lg.guard("compare.md", md)
-        lg.guard("compare_traces.csv", lambda: traces_frame(res.frames, c.worst).to_csv(
-            c.out / "compare_traces.csv", index=False, float_format="%.7g"))
-
-
-def _record(c: _Call) -> dict[str, Any]:
-    """The content of ``compare.json``."""
-    st, study, setup, v = c.ledger.state, c.study, c.study.setup, c.verdict
-    settings = c.res.settings if c.res is not None else {}
-    return plain_json({
-        "status": st["status"], "finished": st["finished"], "pending": st["pending"],
-        "failed": st["failed"], "failures": st["failures"],
-        "interrupted_run": st["interrupted_run"], "started_utc": c.ledger.started_utc,
-        "finished_utc": now_utc(), "wall_s": c.ledger.wall_s, "versions": package_versions(),
-        "provenance": st["provenance"], "quick": c.quick, "workers": c.workers,
-        "hours": list(dict.fromkeys(r.hour for r in study.runs if r.experiment == 1)),
-        "model": c.model_label, "local_dgs": list(c.ldgs),
-        "band_pu": [float(setup.v_min_pu), float(setup.v_max_pu)],
-        "network": plain_json(c.source) if study.foreign else "benchmark",
-        "assessed_buses": list(study.assessed),
-        "controlled_nodes": list(setup.controlled_nodes),
-        "manipulated_dgs": list(setup.manipulated_dgs),
-        "measured_disturbance_dgs": list(setup.measured_disturbance_dgs),
-        "skipped": dict(c.skipped),
-        "strategy_choice": c.strategy_choice,
-        "runs": [{"name": r.name, "experiment": r.experiment, "hour": r.hour,
-                  "duration_s": r.duration_s, "worst_node": c.worst.get(r.name),
-                  "events": [{"type": type(e).__name__, **plain_json(e)} for e in r.events]}
-                 for r in study.runs],
-        "strategies": {s: {"label": strategy_label(s, has_oltc=study.oltc.has_oltc,
-                                                   busbars=study.busbars() if study.foreign
-                                                   else None)
-                           if e.family != "custom" else e.label,
-                           "family": e.family, "needs": list(e.needs.names()),
-                           **settings.get(s, {})} for s, e in c.entries.items()},
-        "verdict": v.as_dict() if v is not None else None,
-        "statement": "\n".join(v.lines) if v is not None else "",
-        "pareto": c.pareto,
-        "oltcs": [{"name": o.name, "busbar": o.busbar, "tap_range": list(o.tap_range),
-                   "buses_supplied": len(o.nodes)} for o in study.oltcs],
-        "taps_per_oltc": _taps_per_oltc(c.table),
-        "write_errors": st["write_errors"],
-    })
-
-
-def _taps_per_oltc(table: pd.DataFrame | None) -> dict[str, dict[str, dict[str, int]]]:
-    """Tap operations per run, strategy and OLTC (a net with several substations; empty
-    otherwise)."""
-    out: dict[str, dict[str, dict[str, int]]] = {}
-    if table is None or "tap_operations_per_oltc" not in table:
-        return out
-    for _, r in table.iterrows():
-        if isinstance(r.tap_operations_per_oltc, Mapping):
-            out.setdefault(str(r.run), {})[str(r.strategy)] = {
-                str(k): int(v) for k, v in r.tap_operations_per_oltc.items()}
-    return out
-
-
-def _finish(c: _Call) -> dict[str, Any]:
-    """compare.json, report.html, the last progress.json; what compare() returns."""
-    json_path = c.out / "compare.json"
-    write_json_atomic(json_path, _record(c))
-    c.note("HTML report")
-    html_path = c.ledger.guard("report.html", lambda: _html(c.out))
-    write_json_atomic(json_path, _record(c))
-    c.ledger.save()
-    c.ledger.reraise()
-    v = c.verdict
-    if v is None:  # every run failed: nothing to compare
-        raise RuntimeError(f"compare: no verdict ({c.ledger.state['write_errors'].get('verdict')})"
-                           f"; see {json_path}")
-    return {
-        "rows": c.table.to_dict(orient="records"),
-        "verdict": v.as_dict(),
-        "statement": "\n".join(v.lines),
-        "pareto": (c.pareto or {}).get("rows", []),
-        "status": c.ledger.status,
-        "failures": c.ledger.state["failures"],
-        "files": {"csv": c.out / "compare.csv", "md": c.out / "compare.md",
-                  "figures": c.figures, "traces": c.out / "compare_traces.csv",
-                  "json": json_path, "html": html_path},
-        "wall_s": c.ledger.wall_s,
-    }
-
-
-def _html(out: Path) -> Path:
-    from mvmpc.report.html import write_html_report
-
-    return write_html_report(out)
 
 
 # --------------------------------------------------------------------------------------------
@@ -842,8 +506,9 @@ def compare(
               strategy_choice=chosen)
     c.inputs, seeds, c.model_label = _prepare(entries, study, model, c.note)
     labels = [f"{r.name}/{n}" for r in study.runs for n in entries]
-    c.ledger = RunLedger(out / "progress.json", jobs=labels, provenance=_provenance(c, seeds),
+    c.ledger = RunLedger(out / "progress.json", jobs=labels, provenance=call_provenance(c, seeds),
                          t0=w0, started_utc=started)
-    _execute(c)
-    _write_outputs(c, figures=figures, candidate=candidate)
-    return _finish(c)
+    c.res = run_compare_jobs(study, entries, c.inputs, c.ledger, out=out, local_dgs=c.ldgs,
+                             other_dgs=other_dgs, workers=workers, note=c.note)
+    write_outputs(c, figures=figures, candidate=candidate)
+    return finish(c)
