@@ -5,7 +5,9 @@ that already have an ``ok`` result in the folder, identifies the models it needs
 client (saved in the folder with their sha256, shipped to the workers once), computes the OPF
 references once per operating point, and runs one Dask task per scenario — on a
 :class:`distributed.LocalCluster` (processes, one thread each) by default, on an existing cluster
-with ``scheduler=ADDRESS``, or in this process with ``serial=True``.
+with ``scheduler=ADDRESS``, or in this process with ``serial=True``. The task is
+:func:`~mvmpc.studies.sweep_task.run_scenario`; :mod:`mvmpc.studies.sweep_dask` starts or reaches
+the cluster and hands the results back as they complete.
 
 The folder
 ----------
@@ -42,16 +44,12 @@ times, the worker, the finishing time) is the same whatever the number of worker
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 import os
-import socket
 import time
-import traceback
-import uuid
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -69,9 +67,17 @@ from mvmpc.scenarios.sweep_layout import (
     VOLATILE_COLUMNS,
 )
 from mvmpc.studies.ledger import RunLedger, now_utc, write_parquet_atomic
+from mvmpc.studies.sweep_dask import connect, run_dask, scheduler_record
 from mvmpc.studies.sweep_net import NET_OP, SweepNet
 from mvmpc.studies.sweep_scenarios import SweepScenario, expand
 from mvmpc.studies.sweep_spec import MODEL_KINDS, SweepSpec, load_sweep_spec, model_kind
+from mvmpc.studies.sweep_task import (
+    SharedInputs,
+    _benchmark,
+    run_scenario,
+    simulate_scenario,
+    warm_worker,
+)
 
 __all__ = [
     "ID_COLUMNS",
@@ -90,192 +96,6 @@ __all__ = [
 
 
 _LOG = logging.getLogger(__name__)
-
-
-# --------------------------------------------------------------------------------------------
-# the task (runs on a worker)
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class SharedInputs:
-    """What every task needs besides its scenario, computed once on the client and shipped once.
-
-    Attributes
-    ----------
-    setup : ControlSetup
-    models : dict
-        ``{"pf": model, "q": model}`` (:data:`~mvmpc.studies.sweep_spec.MODEL_KINDS`), only
-        those the sweep's strategies need.
-    references, q_references : dict
-        OPF references per hour (pf mode; Q mode over the capability for ``mpc_q*``).
-    factories : mapping, optional
-        Strategy factories that replace those of the registry
-        (:data:`mvmpc.studies.strategies.REGISTRY`; tests; they must be picklable).
-    nets : dict
-        A user's net (:mod:`mvmpc.studies.sweep_net`): operating point -> net; empty for the
-        benchmark (built per hour in each worker).
-    assessed, recorded : tuple of str
-        A user's net: the buses the KPIs assess and those the runs record.
-    oltc : OLTCInfo or tuple of OLTCInfo, optional
-        A user's net: its OLTC(s) (:func:`~mvmpc.studies.strategies.build_context`).
-    other_dgs : str
-        A user's net: what its DGs outside the manipulated ones do (the configuration's
-        ``other_dgs``, :func:`~mvmpc.studies.strategies.with_other_dgs`).
-    """
-
-    setup: ControlSetup
-    models: dict[str, Any] = field(default_factory=dict)
-    references: dict[str, Any] = field(default_factory=dict)
-    q_references: dict[str, Any] = field(default_factory=dict)
-    factories: Mapping[str, Callable[..., Any]] | None = None
-    nets: dict[str, Any] = field(default_factory=dict)
-    assessed: tuple[str, ...] = ()
-    recorded: tuple[str, ...] | None = None
-    oltc: Any = None
-    other_dgs: str = "unity"
-
-    def net(self, hour: str) -> Any:
-        """The net at operating point ``hour`` (a user's, or the benchmark's).
-
-        Parameters
-        ----------
-        hour : str
-            The operating point.
-        """
-        return self.nets[hour] if self.nets else _benchmark(hour)
-
-
-@functools.cache
-def _benchmark(hour: str) -> Any:
-    """The benchmark net at ``hour``, built once per process (0.5 s each; the plants deep-copy
-    it, so sharing it between runs is safe)."""
-    from mvmpc.network import benchmark_net
-
-    return benchmark_net(hour)
-
-
-def warm_worker(hours: Sequence[str], plant_kind: str, net: Any = None) -> float:
-    """Import the closed loop, build the benchmark nets of ``hours`` and one plant (loading the
-    numba kernels from their cache) in this process; return the wall time (s). Run on every worker
-    before the tasks so that the throughput is not charged with each worker's start-up.
-
-    Parameters
-    ----------
-    hours : sequence of str
-        Benchmark hours whose nets are built.
-    plant_kind : str
-        The plant built (``"rms"`` or ``"quasi_static"``).
-    net : pandapowerNet, optional
-        A user's net: its plant is built instead (``hours`` then empty).
-    """
-    w0 = time.perf_counter()
-    import mvmpc.scenarios.closed_loop
-    import mvmpc.studies.compare_kpis
-    import mvmpc.studies.strategies  # noqa: F401
-    from mvmpc.plant import Plant
-    from mvmpc.plant.quasi_static import QuasiStaticPlant
-
-    for h in hours:
-        _benchmark(h)
-    if hours or net is not None:
-        (Plant if plant_kind == "rms" else QuasiStaticPlant)(
-            net if net is not None else _benchmark(hours[0]))
-    return time.perf_counter() - w0
-
-
-def simulate_scenario(sc: SweepScenario, shared: SharedInputs) -> tuple[Any, dict[str, Any]]:
-    """Run one scenario in closed loop: its result (time series included) and its KPIs.
-
-    Parameters
-    ----------
-    sc : SweepScenario
-        The scenario.
-    shared : SharedInputs
-        Nets, models and references shared by the scenarios.
-
-    Returns
-    -------
-    (ClosedLoopResult, dict)
-        The run (:class:`~mvmpc.scenarios.closed_loop.ClosedLoopResult`) and its KPI row
-        (:func:`~mvmpc.studies.compare_kpis.kpi_row`).
-    """
-    from mvmpc.control.local_laws import dg_terminals
-    from mvmpc.scenarios.closed_loop import ClosedLoopSpec, run_controller
-    from mvmpc.studies.compare_kpis import CommandLog, kpi_row
-    from mvmpc.studies.strategies import (
-        REGISTRY,
-        STUDY_PLANT,
-        CompareRun,
-        StudyInputs,
-        build_context,
-        select_strategies,
-        with_other_dgs,
-    )
-
-    entries = dict(REGISTRY)
-    if shared.factories:
-        entries.update(select_strategies(shared.factories))
-    entry = entries[sc.strategy]
-    net = shared.net(sc.hour)
-    user = bool(shared.nets)
-    _, ratings = dg_terminals(net)
-    run = CompareRun(name=f"sample{sc.sample}_{sc.hour}", experiment=0, hour=sc.hour,
-                     duration_s=sc.duration_s, events=sc.events)
-    inputs = StudyInputs(model=shared.models.get("pf"), q_model=shared.models.get("q"),
-                         references=shared.references, q_references=shared.q_references)
-    ctx = build_context(entry, run=run, setup=shared.setup, net=net,
-                        local_dgs=tuple(shared.setup.manipulated_dgs), inputs=inputs,
-                        plant_kind=sc.plant, oltc=shared.oltc if user else None)
-    controller = entry.factory(ctx)
-    if user:  # a user's net: its other DGs as its configuration says (compare --net)
-        controller = with_other_dgs(controller, ctx, shared.other_dgs)
-    log = CommandLog(controller)
-    spec = ClosedLoopSpec(name=f"{sc.scenario_id}", hour=sc.hour, duration_s=sc.duration_s,
-                          events=sc.events, record_s=sc.record_s, net=net,
-                          plant_kind=sc.plant, plant=STUDY_PLANT,  # type: ignore[arg-type]
-                          buses=shared.recorded if user else None)
-    refs = ctx.references if entry.needs.references else None
-    res = run_controller(spec, log, shared.setup, references=refs)
-    kpis = kpi_row(sc.strategy, run, res, log, shared.setup, ratings,
-                   buses=list(shared.assessed) if user else None)
-    return res, kpis
-
-
-def run_scenario(sc: SweepScenario, shared: SharedInputs) -> dict[str, Any]:
-    """Run one scenario in closed loop and return its KPI row (never raises for a failing run).
-
-    Parameters
-    ----------
-    sc : SweepScenario
-        The scenario.
-    shared : SharedInputs
-        Nets, models and references shared by the scenarios.
-
-    Returns
-    -------
-    dict
-        ``status`` (``ok`` / ``failed`` / ``error``), ``error_type``, ``error``, ``traceback``
-        (for ``error``), :data:`KPI_COLUMNS` and :data:`VOLATILE_COLUMNS` except
-        ``finished_utc``.
-    """
-    w0 = time.perf_counter()
-    row: dict[str, Any]
-    try:
-        res, kpis = simulate_scenario(sc, shared)
-        row = {k: kpis.get(k, math.nan) for k in KPI_COLUMNS}
-        row["sim_end_s"] = float(res.frame["t_s"].iloc[-1]) if len(res.frame) else 0.0
-        row["status"] = res.status
-        row["error_type"] = "SimulationError" if res.status != "ok" else ""
-        row["error"] = res.error
-        row["wallclock_run_s"] = float(kpis.get("wall_s", math.nan))
-        row["wallclock_step_median_us"] = float(kpis.get("step_time_median_us", math.nan))
-    except Exception as exc:  # the task must return: the client records the error, others go on
-        row = {"status": "error", "error_type": type(exc).__name__, "error": str(exc),
-               "traceback": traceback.format_exc(limit=30)}
-    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
-    row["wallclock_task_s"] = time.perf_counter() - w0
-    return row
 
 
 # --------------------------------------------------------------------------------------------
@@ -497,23 +317,50 @@ class _SweepRecord:
         }
 
 
-def _scheduler(n_workers: int | None, serial: bool, scheduler: str | None,
-               connect_timeout_s: float) -> dict[str, Any]:
-    """Check the execution arguments of :func:`sweep`; the ``scheduler`` record of sweep.json."""
-    if n_workers is not None and n_workers < 1:
-        raise ValueError(f"n_workers must be >= 1, got {n_workers}")
-    if serial and scheduler is not None:
-        raise ValueError("serial=True runs without Dask: do not give a scheduler address")
-    if not (isinstance(connect_timeout_s, int | float) and math.isfinite(connect_timeout_s)
-            and connect_timeout_s > 0):
-        raise ValueError(f"connect_timeout_s must be a finite number > 0 (s), "
-                         f"got {connect_timeout_s!r}")
-    if serial:
-        return {"kind": "serial", "n_workers": 1}
-    if scheduler is not None:
-        return {"kind": "address", "address": scheduler}
-    return {"kind": "local", "n_workers": n_workers or os.cpu_count() or 1,
-            "threads_per_worker": 1}
+class _Arrivals:
+    """The results of a sweep call as they arrive: each written at once to
+    ``runs/<scenario_id>.parquet``, the progress bar or callback told, ``sweep.json`` saved
+    (throttled)."""
+
+    def __init__(self, spec: SweepSpec, folder: Path, columns: list[str],
+                 results: dict[str, dict[str, Any]], timings: dict[str, float],
+                 ledger: RunLedger, n_pending: int, progress: bool | ProgressFn | None) -> None:
+        self.spec, self.folder, self.columns = spec, folder, columns
+        self.results, self.timings, self.ledger = results, timings, ledger
+        self.n_pending, self.progress = n_pending, progress
+        self.bar = None
+        if progress is True:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=n_pending, desc=f"sweep {spec.name}", unit="run", leave=True,
+                            dynamic_ncols=True)
+        self.done = 0
+        # when the first task is handed out (after the cluster start): throughput is counted
+        # from here
+        self.submitted_at = time.perf_counter()
+
+    def mark_submit(self) -> None:
+        self.submitted_at = time.perf_counter()
+
+    def finished(self, sc: SweepScenario, row: dict[str, Any]) -> None:
+        row["finished_utc"] = now_utc()
+        self.results[sc.scenario_id] = row
+        full = _full_row(sc, self.spec, row)
+        write_parquet_atomic(_table([full], self.columns), self.folder / RUNS_DIR /
+                             f"{sc.scenario_id}.parquet")
+        self.done += 1
+        if self.done == 1:
+            self.timings["first_result_s"] = time.perf_counter() - self.submitted_at
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix_str(f"{sc.strategy} {sc.hour} #{sc.sample}: {row['status']}")
+        elif callable(self.progress):
+            self.progress(self.done, self.n_pending, full)
+        self.ledger.save(throttle_s=5.0)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def sweep(
@@ -587,13 +434,13 @@ def sweep(
     """
     w0 = time.perf_counter()
     started = now_utc()
-    sched = _scheduler(n_workers, serial, scheduler, connect_timeout_s)
+    sched = scheduler_record(n_workers, serial, scheduler, connect_timeout_s)
     spec, run_spec, spec_file, user_net = _sweep_inputs(spec, net, config)
     from mvmpc.network import control_setup
 
     say = note or (lambda _label: None)
     if scheduler is not None:  # fail before the set-up if the scheduler is not there
-        _connect(scheduler, connect_timeout_s).close()
+        connect(scheduler, connect_timeout_s).close()
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / RUNS_DIR).mkdir(exist_ok=True)
@@ -626,52 +473,21 @@ def sweep(
     ledger = RunLedger(folder / SWEEP_JSON, provenance=prov, render=record.document, t0=w0,
                        started_utc=started)
     ledger.save()
-    bar = None
-    if progress is True:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(pending), desc=f"sweep {spec.name}", unit="run", leave=True,
-                   dynamic_ncols=True)
-    done = 0
-
-    def finished(sc: SweepScenario, row: dict[str, Any]) -> None:
-        nonlocal done
-        row["finished_utc"] = now_utc()
-        results[sc.scenario_id] = row
-        full = _full_row(sc, spec, row)
-        write_parquet_atomic(_table([full], columns), folder / RUNS_DIR /
-                             f"{sc.scenario_id}.parquet")
-        done += 1
-        if done == 1:
-            timings["first_result_s"] = time.perf_counter() - clock["submit"]
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix_str(f"{sc.strategy} {sc.hour} #{sc.sample}: {row['status']}")
-        elif callable(progress):
-            progress(done, len(pending), full)
-        ledger.save(throttle_s=5.0)
-
-    # when the first task is handed out (after the cluster start): throughput is counted from here
-    clock = {"submit": time.perf_counter()}
-
-    def mark_submit() -> None:
-        clock["submit"] = time.perf_counter()
-
+    got = _Arrivals(spec, folder, columns, results, timings, ledger, len(pending), progress)
     try:
         with ledger.interruptible():
             if pending and serial:
-                mark_submit()
+                got.mark_submit()
                 for sc in pending:
-                    finished(sc, run_scenario(sc, shared))
+                    got.finished(sc, run_scenario(sc, shared))
             elif pending:
-                _run_dask(pending, shared, scheduler, sched, timings, finished, mark_submit,
-                          connect_timeout_s)
+                run_dask(pending, shared, scheduler, sched, timings, got.finished,
+                         got.mark_submit, connect_timeout_s)
             ledger.status = "complete"
     finally:
-        if bar is not None:
-            bar.close()
-    if pending and done:
-        timings["run_s"] = time.perf_counter() - clock["submit"]
+        got.close()
+    if pending and got.done:
+        timings["run_s"] = time.perf_counter() - got.submitted_at
     c = counts()
     if ledger.status == "complete" and (c["failed"] or c["error"]):
         ledger.status = "complete_with_failures"
@@ -733,114 +549,3 @@ def _sweep_provenance(spec: SweepSpec, spec_file: dict[str, Any] | None, folder:
     )
     prov["model_files"] = model_info
     return prov
-
-
-def _probe_scheduler(address: str, timeout_s: float) -> dict[str, Any]:
-    """The ``identity`` of the Dask server at ``address``, asked under a hard deadline.
-
-    ``Client(address, timeout=...)`` bounds the TCP connection only: a server that accepts it but
-    is not Dask (an HTTP server, say) keeps it waiting for ever, and a foreign reply can be read
-    as a frame length of exabytes (MemoryError). Asking in a fresh event loop of a helper thread
-    (the caller may run a loop of its own) with ``asyncio.wait_for`` bounds every case.
-    """
-    import asyncio
-    from concurrent.futures import ThreadPoolExecutor
-
-    from distributed.core import rpc
-
-    async def ask() -> dict[str, Any]:
-        async with rpc(address, timeout=timeout_s) as r:
-            return await r.identity()
-
-    async def bounded() -> dict[str, Any]:
-        return await asyncio.wait_for(ask(), timeout_s)
-
-    with ThreadPoolExecutor(1, thread_name_prefix="mvmpc-probe") as pool:
-        return pool.submit(asyncio.run, bounded()).result()
-
-
-def _connect(address: str, timeout_s: float = 20.0) -> Any:
-    """A :class:`distributed.Client` of the scheduler at ``address``; ValueError (naming the
-    address) if no Dask scheduler answers within ``timeout_s`` (s)."""
-    from distributed import Client
-
-    def fail(exc: BaseException | str) -> ValueError:
-        why = exc if isinstance(exc, str) else f"{type(exc).__name__}: {str(exc) or 'no answer'}"
-        return ValueError(f"--scheduler {address}: cannot connect to a Dask scheduler within "
-                          f"{timeout_s:g} s ({why})")
-
-    try:  # any failure here means "no usable scheduler at that address": a user error
-        info = _probe_scheduler(address, timeout_s)
-    except Exception as exc:
-        raise fail(exc) from None
-    kind = info.get("type") if isinstance(info, dict) else None
-    if kind != "Scheduler":
-        raise fail(f"the server there is a {kind or 'non-Dask service'}, not a scheduler")
-    try:
-        return Client(address, timeout=f"{timeout_s}s")
-    except Exception as exc:
-        raise fail(exc) from None
-
-
-def _run_dask(pending: Sequence[SweepScenario], shared: SharedInputs, scheduler: str | None,
-              sched: dict[str, Any], timings: dict[str, float],
-              finished: Callable[[SweepScenario, dict[str, Any]], None],
-              mark_submit: Callable[[], None], connect_timeout_s: float = 20.0) -> None:
-    """Run ``pending`` on Dask: one task per scenario, results handled as they complete.
-
-    Whatever stops it (Ctrl-C, an exception of ``finished``), the submitted futures are
-    cancelled and the client and the local cluster (its worker processes) are closed.
-    """
-    from distributed import Client, LocalCluster, as_completed
-
-    t0 = time.perf_counter()
-    cluster = None
-    client = None
-    futures = []
-    try:  # the cluster is closed even if Ctrl-C comes while the client starts
-        if scheduler is None:
-            cluster = LocalCluster(n_workers=int(sched["n_workers"]), threads_per_worker=1,
-                                   processes=True, dashboard_address=None,
-                                   silence_logs=logging.ERROR)
-            client = Client(cluster)
-        else:
-            client = _connect(scheduler, connect_timeout_s)
-            sched["n_workers"] = len(client.scheduler_info().get("workers", {}))
-        timings["cluster_start_s"] = time.perf_counter() - t0
-        t1 = time.perf_counter()
-        if shared.nets:  # a user's net: its plant, not the benchmark's hours
-            warm = client.run(warm_worker, [], pending[0].plant, shared.net(pending[0].hour))
-        else:
-            hours = list(dict.fromkeys(sc.hour for sc in pending))
-            warm = client.run(warm_worker, hours, pending[0].plant)
-        timings["worker_warmup_s"] = time.perf_counter() - t1
-        timings["worker_warmup_max_s"] = max(warm.values(), default=0.0)
-        shared_f = client.scatter(shared, broadcast=True, hash=False)
-        token = uuid.uuid4().hex[:8]
-        by_key: dict[str, SweepScenario] = {}
-        mark_submit()
-        for sc in pending:
-            key = f"mvmpc-sweep-{sc.scenario_id}-{token}"
-            by_key[key] = sc
-            futures.append(client.submit(run_scenario, sc, shared_f, key=key, pure=False))
-        for fut in as_completed(futures):
-            sc = by_key[fut.key]
-            if fut.status == "finished":
-                row = fut.result()
-            else:  # the task itself could not run (worker died, unpicklable input, ...)
-                exc = fut.exception()
-                row = {"status": "error", "error_type": type(exc).__name__,
-                       "error": str(exc), "traceback": "".join(
-                           traceback.format_exception(exc, limit=30))}
-            fut.release()
-            finished(sc, row)
-    except BaseException:
-        if client is not None and futures:
-            client.cancel(futures)
-        raise
-    finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
-
