@@ -403,7 +403,35 @@ def bench_plant(
         repeats=repeats,
     )
 
-    # 1. mvmpc
+    out["mvmpc"], mv = _time_mvmpc(hour, t_end_s, nodes, repeats, progress)
+    wall = out["mvmpc"]["wall_s"]
+    ratios: dict[str, float | None] = dict(
+        andes_wall_over_mvmpc_wall=None, pandapower_wall_over_mvmpc_wall=None
+    )
+    if not include_andes:
+        out["andes"] = {"skipped": "not requested (include_andes=False)"}
+    else:
+        out["andes"] = _time_andes(hour, t_end_s, repeats, progress)
+        if "skipped" not in out["andes"]:
+            ratios["andes_wall_over_mvmpc_wall"] = out["andes"]["wall_s"] / wall
+    cross: dict[str, Any] = {}
+    if not include_pandapower:
+        out["pandapower"] = {"skipped": "not requested (include_pandapower=False)"}
+        out["max_abs_diff_final_vm_pu"] = math.nan
+    else:
+        out["pandapower"], q = _time_pandapower(hour, t_end_s, evs, nodes, repeats, progress)
+        ratios["pandapower_wall_over_mvmpc_wall"] = out["pandapower"]["wall_s"] / wall
+        cross = _cross_check(mv, q, evs, t_end_s)
+        out["max_abs_diff_final_vm_pu"] = cross["max_abs_diff_final_vm_pu"]
+    out["cross_check"] = cross
+    out["ratios"] = ratios
+    return out
+
+
+def _time_mvmpc(hour: str, t_end_s: float, nodes: tuple[str, ...], repeats: int,
+                progress: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+    """mvmpc's plant, timed ``repeats`` times with constant-power loads (the first run warms the
+    kernels up) and as many with the default loads: (its ``mvmpc`` figures, the last run)."""
     runs = []
     for r in range(repeats):
         runs.append(time_mvmpc_plant(hour, t_end_s, warm_up=(r == 0), nodes=nodes))
@@ -417,7 +445,7 @@ def bench_plant(
     mv = runs[-1]
     walls = [x["wall_s"] for x in runs]
     wall = statistics.median(walls)
-    out["mvmpc"] = dict(
+    return dict(
         wall_s=wall,
         construct_s=statistics.median(x["construct_s"] for x in runs),
         simulated_s=mv["simulated_s"],
@@ -433,93 +461,88 @@ def bench_plant(
         target_wall_s=MVMPC_TARGET_WALL_S,
         meets_target=bool(wall <= MVMPC_TARGET_WALL_S * t_end_s / 800.0),
         final_vm_pu=mv["final_vm_pu"],
+    ), mv
+
+
+def _time_andes(hour: str, t_end_s: float, repeats: int, progress: bool) -> dict[str, Any]:
+    """ANDES 2.0 timed ``repeats`` times: its ``andes`` figures, or ``{"skipped": reason}``
+    when it cannot be imported."""
+    try:
+        import andes  # noqa: F401
+    except Exception as exc:  # ImportError or a broken installation
+        return {"skipped": f"andes not importable: {type(exc).__name__}: {exc}"}
+    from mvmpc.bench.andes_peer import time_andes_experiment1
+
+    aruns = []
+    for r in range(repeats):
+        aruns.append(time_andes_experiment1(net_hour=hour, h_s=0.1, t_end_s=t_end_s))
+        _log(progress, f"andes run {r + 1}/{repeats}: {aruns[-1]['wall_s']:.3f} s")
+    a = aruns[-1]
+    aw = statistics.median(x["wall_s"] for x in aruns)
+    return dict(
+        wall_s=aw,
+        setup_s=statistics.median(x["setup_s"] for x in aruns),
+        simulated_s=float(a["t_reached_s"]),
+        real_time_factor=_rtf(float(a["t_reached_s"]), aw),
+        wall_s_all=[x["wall_s"] for x in aruns],
+        h_s=a["h_s"],
+        n_chunks=a["n_chunks"],
+        ok=all(x["ok"] for x in aruns),
+        model="GENROU + SEXS + TGOV1N lag, constant-impedance loads, trapezoidal h = 0.1 s",
+        version=a["andes_version"],
     )
 
-    # 2. ANDES
-    ratios: dict[str, float | None] = dict(
-        andes_wall_over_mvmpc_wall=None, pandapower_wall_over_mvmpc_wall=None
+
+def _time_pandapower(hour: str, t_end_s: float, evs: Sequence[Event], nodes: tuple[str, ...],
+                     repeats: int, progress: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+    """pandapower's quasi-static run timed ``repeats`` times: (its ``pandapower`` figures, the
+    last run)."""
+    pruns = []
+    for r in range(repeats):
+        pruns.append(pandapower_quasi_static(hour, t_end_s, events=evs, nodes=nodes))
+        _log(progress, f"pandapower run {r + 1}/{repeats}: {pruns[-1]['wall_s']:.3f} s")
+    q = pruns[-1]
+    pw = statistics.median(x["wall_s"] for x in pruns)
+    return dict(
+        wall_s=pw,
+        simulated_s=q["simulated_s"],
+        real_time_factor=_rtf(q["simulated_s"], pw),
+        wall_s_all=[x["wall_s"] for x in pruns],
+        n_power_flows=q["n_power_flows"],
+        numba=q["numba"],
+        model="pandapower.runpp defaults (Newton-Raphson, init='auto'), constant-power loads",
+        final_vm_pu=q["final_vm_pu"],
+    ), q
+
+
+def _cross_check(mv: dict[str, Any], q: dict[str, Any], evs: Sequence[Event],
+                 t_end_s: float) -> dict[str, Any]:
+    """The ``cross_check`` of the last mvmpc run ``mv`` against the last pandapower run ``q``
+    (controlled-node voltages at ``t_end_s``)."""
+    d_ev = float(np.max(np.abs(np.asarray(mv["final_vm_pu"]) - np.asarray(q["final_vm_pu"]))))
+    d_pq = float(np.max(np.abs(np.asarray(mv["final_vm_pu"])
+                               - _vm_at_plant_pq(q["final_net"], mv))))
+    dp = {
+        n: p - float(q["final_net"].sgen.p_mw[q["final_net"].sgen.name == n].iloc[0])
+        for n, p in zip(mv["dg_names"], mv["final_p_mw"], strict=True)
+    }
+    last_ev = max((e.t_s for e in evs if e.t_s <= t_end_s), default=0.0)
+    return dict(
+        t_s=float(t_end_s),
+        s_after_last_event=float(t_end_s - last_ev),
+        max_abs_diff_final_vm_pu=d_ev,
+        max_abs_diff_final_vm_pu_at_plant_pq=d_pq,
+        plant_minus_event_dg_p_mw=dp,
+        note=(
+            "mvmpc plant with constant-power loads vs pandapower runpp at t_end (meaningful "
+            "once the last event has settled: s_after_last_event >> 10 s). The first figure "
+            "uses the events' DG powers in runpp; the plant's DG power reference is the "
+            "machine's mechanical power, so its terminal power settles lower by the stator "
+            "loss ra*I^2 (plant_minus_event_dg_p_mw: -0.003 to -0.01 MW for the stepped DGs, "
+            "|.| < 1e-3 MW for the others). The second uses the plant's final DG P, Q in "
+            "runpp and so isolates the two network models."
+        ),
     )
-    if not include_andes:
-        out["andes"] = {"skipped": "not requested (include_andes=False)"}
-    else:
-        try:
-            import andes  # noqa: F401
-        except Exception as exc:  # ImportError or a broken installation
-            out["andes"] = {"skipped": f"andes not importable: {type(exc).__name__}: {exc}"}
-        else:
-            from mvmpc.bench.andes_peer import time_andes_experiment1
-
-            aruns = []
-            for r in range(repeats):
-                aruns.append(time_andes_experiment1(net_hour=hour, h_s=0.1, t_end_s=t_end_s))
-                _log(progress, f"andes run {r + 1}/{repeats}: {aruns[-1]['wall_s']:.3f} s")
-            a = aruns[-1]
-            aw = statistics.median(x["wall_s"] for x in aruns)
-            out["andes"] = dict(
-                wall_s=aw,
-                setup_s=statistics.median(x["setup_s"] for x in aruns),
-                simulated_s=float(a["t_reached_s"]),
-                real_time_factor=_rtf(float(a["t_reached_s"]), aw),
-                wall_s_all=[x["wall_s"] for x in aruns],
-                h_s=a["h_s"],
-                n_chunks=a["n_chunks"],
-                ok=all(x["ok"] for x in aruns),
-                model="GENROU + SEXS + TGOV1N lag, constant-impedance loads, trapezoidal h = 0.1 s",
-                version=a["andes_version"],
-            )
-            ratios["andes_wall_over_mvmpc_wall"] = aw / wall
-
-    # 3. pandapower
-    cross: dict[str, Any] = {}
-    if not include_pandapower:
-        out["pandapower"] = {"skipped": "not requested (include_pandapower=False)"}
-        out["max_abs_diff_final_vm_pu"] = math.nan
-    else:
-        pruns = []
-        for r in range(repeats):
-            pruns.append(pandapower_quasi_static(hour, t_end_s, events=evs, nodes=nodes))
-            _log(progress, f"pandapower run {r + 1}/{repeats}: {pruns[-1]['wall_s']:.3f} s")
-        q = pruns[-1]
-        pw = statistics.median(x["wall_s"] for x in pruns)
-        out["pandapower"] = dict(
-            wall_s=pw,
-            simulated_s=q["simulated_s"],
-            real_time_factor=_rtf(q["simulated_s"], pw),
-            wall_s_all=[x["wall_s"] for x in pruns],
-            n_power_flows=q["n_power_flows"],
-            numba=q["numba"],
-            model="pandapower.runpp defaults (Newton-Raphson, init='auto'), constant-power loads",
-            final_vm_pu=q["final_vm_pu"],
-        )
-        ratios["pandapower_wall_over_mvmpc_wall"] = pw / wall
-        d_ev = float(np.max(np.abs(np.asarray(mv["final_vm_pu"]) - np.asarray(q["final_vm_pu"]))))
-        d_pq = float(np.max(np.abs(np.asarray(mv["final_vm_pu"])
-                                   - _vm_at_plant_pq(q["final_net"], mv))))
-        dp = {
-            n: p - float(q["final_net"].sgen.p_mw[q["final_net"].sgen.name == n].iloc[0])
-            for n, p in zip(mv["dg_names"], mv["final_p_mw"], strict=True)
-        }
-        last_ev = max((e.t_s for e in evs if e.t_s <= t_end_s), default=0.0)
-        cross = dict(
-            t_s=float(t_end_s),
-            s_after_last_event=float(t_end_s - last_ev),
-            max_abs_diff_final_vm_pu=d_ev,
-            max_abs_diff_final_vm_pu_at_plant_pq=d_pq,
-            plant_minus_event_dg_p_mw=dp,
-            note=(
-                "mvmpc plant with constant-power loads vs pandapower runpp at t_end (meaningful "
-                "once the last event has settled: s_after_last_event >> 10 s). The first figure "
-                "uses the events' DG powers in runpp; the plant's DG power reference is the "
-                "machine's mechanical power, so its terminal power settles lower by the stator "
-                "loss ra*I^2 (plant_minus_event_dg_p_mw: -0.003 to -0.01 MW for the stepped DGs, "
-                "|.| < 1e-3 MW for the others). The second uses the plant's final DG P, Q in "
-                "runpp and so isolates the two network models."
-            ),
-        )
-        out["max_abs_diff_final_vm_pu"] = d_ev
-    out["cross_check"] = cross
-    out["ratios"] = ratios
-    return out
 
 
 # --------------------------------------------------------------------------- formatting
