@@ -12,6 +12,7 @@ import hashlib
 import math
 import re
 from functools import lru_cache
+from typing import Any
 
 import pandapower as pp
 
@@ -101,18 +102,23 @@ def _built_net(hour: str, tap_pos: int | None, fingerprint: str) -> pp.pandapowe
     that changed data files (an editable install being edited) give a new build.
     """
     a = assumptions()
-    dgs = read_table("dg")
-    hv = read_table("hv_mv_transformer").iloc[0]
-    lv_types = read_table("mv_lv_transformer_types").set_index("model")
-    trafos = read_table("transformers")
-    line_types = read_table("line_types")
-    lines = read_table("lines")
-    loads = read_table("loads")
-
     net = pp.create_empty_network(
         name=f"Farina MV benchmark {hour}", f_hz=a["lines"]["frequency_hz"]
     )
+    bus = _create_substation(net, a, tap_pos)
+    _create_lines(net, bus, a)
+    lv_bus_of_load = _create_mv_lv_transformers(net, bus, a)
+    _create_loads(net, bus, lv_bus_of_load, a, hour)
+    _create_dgs(net, bus, a, hour)
+    _annotate_feeders(net)
+    return net
 
+
+def _create_substation(net: pp.pandapowerNet, a: dict[str, Any], tap_pos: int | None,
+                       ) -> dict[str, int]:
+    """The HV bus N01, the MV buses N02-N32, the HV grid and the OLTC (Table 3); the bus
+    indices by name."""
+    hv = read_table("hv_mv_transformer").iloc[0]
     grid = a["grid"]
     oltc = a["oltc"]
     bus = {}
@@ -153,8 +159,13 @@ def _built_net(hour: str, tap_pos: int | None, fingerprint: str) -> pp.pandapowe
         tap_pos=oltc["initial_tap"] if tap_pos is None else int(tap_pos),
         name=OLTC_NAME,
     )
+    return bus
 
-    # Lines (Tables 6 and 7): X = 2 pi f L, C in nF/km for pandapower.
+
+def _create_lines(net: pp.pandapowerNet, bus: dict[str, int], a: dict[str, Any]) -> None:
+    """The MV lines (Tables 6 and 7): X = 2 pi f L, C in nF/km for pandapower."""
+    line_types = read_table("line_types")
+    lines = read_table("lines")
     f = a["lines"]["frequency_hz"]
     lt = {_norm(r["name"]): r for _, r in line_types.iterrows()}
     ratings = {_norm(k): v for k, v in a["lines"]["max_i_ka"].items()}
@@ -176,7 +187,13 @@ def _built_net(hour: str, tap_pos: int | None, fingerprint: str) -> pp.pandapowe
             type="cs" if t["kind"] == "cable" else "ol",
         )
 
-    # MV/LV transformers (Tables 4 and 5) and their LV buses.
+
+def _create_mv_lv_transformers(net: pp.pandapowerNet, bus: dict[str, int], a: dict[str, Any]
+                               ) -> dict[str, int]:
+    """The MV/LV transformers (Tables 4 and 5) and their LV buses (added to ``bus``); the LV bus
+    of each LV load."""
+    lv_types = read_table("mv_lv_transformer_types").set_index("model")
+    trafos = read_table("transformers")
     mvlv = a["mv_lv_transformers"]
     lv_bus_of_load = {}
     for _, row in trafos.iterrows():
@@ -201,8 +218,13 @@ def _built_net(hour: str, tap_pos: int | None, fingerprint: str) -> pp.pandapowe
             name=row["name"],
         )
         lv_bus_of_load[mvlv["lv_load_of"][row["name"]]] = bus[lv_name]
+    return lv_bus_of_load
 
-    # Loads (Table 8).
+
+def _create_loads(net: pp.pandapowerNet, bus: dict[str, int], lv_bus_of_load: dict[str, int],
+                  a: dict[str, Any], hour: str) -> None:
+    """The loads of Table 8 at ``hour``, with the ZIP percentages of ``assumptions.toml``."""
+    loads = read_table("loads")
     zip_ = a["loads"]
     mv_of = a["mv_loads"]
     for _, row in loads.iterrows():
@@ -223,7 +245,11 @@ def _built_net(hour: str, tap_pos: int | None, fingerprint: str) -> pp.pandapowe
             **zip_,
         )
 
-    # DGs (Table 2) at the nodes of the placement assumption, unity power factor.
+
+def _create_dgs(net: pp.pandapowerNet, bus: dict[str, int], a: dict[str, Any], hour: str) -> None:
+    """The DGs of Table 2 at ``hour``, at the nodes of the placement assumption, unity power
+    factor; ``net.sgen`` gets ``dg_type``, ``p_nominal_mw`` and ``feeder``."""
+    dgs = read_table("dg")
     place = a["placement"]
     pf_rated = a["dgs"]["rated_power_factor"]
     for _, row in dgs.iterrows():
@@ -239,9 +265,6 @@ def _built_net(hour: str, tap_pos: int | None, fingerprint: str) -> pp.pandapowe
     net.sgen["dg_type"] = dgs["type"].to_numpy()
     net.sgen["p_nominal_mw"] = dgs["p_nominal_mw"].to_numpy(dtype=float)
     net.sgen["feeder"] = dgs["feeder"].to_numpy(dtype=int)
-
-    _annotate_feeders(net)
-    return net
 
 
 def _annotate_feeders(net: pp.pandapowerNet) -> None:
