@@ -300,6 +300,84 @@ def growth_exponents(result: dict[str, Any]) -> dict[str, float]:
     return out
 
 
+def _time_plant(net: Any, t_sim_s: float, nodes: Sequence[str], row: dict[str, Any]) -> Plant:
+    """Time building the plant of ``net`` and an open-loop run of ``t_sim_s`` on a copy; the
+    figures go into ``row``; the plant built (not advanced) is returned."""
+    gc.collect()  # a full collection inside a timed section would cost 0.1-0.2 s
+    t0 = time.perf_counter()
+    base_plant = Plant(net)
+    row["plant_construct_s"] = time.perf_counter() - t0
+    plant = copy.deepcopy(base_plant)
+    gc.collect()
+    wall = _plant_run(plant, t_sim_s, nodes, "N08")
+    sim = plant.t_s
+    row.update(
+        plant_wall_s=wall,
+        plant_simulated_s=sim,
+        plant_real_time_factor=sim / wall,
+        plant_s_per_simulated_s=wall / sim,
+    )
+    return base_plant
+
+
+def _time_identification(base_plant: Plant, net: Any, n_copies: int, nodes: Sequence[str],
+                         row: dict[str, Any], id_ratio: float | None, M: int,
+                         budget_s: float) -> float | None:
+    """Time the step identification of every copy's DGs on copies of ``base_plant``, with M
+    lowered (or the run skipped) when the cost estimated from the previous size (``id_ratio``:
+    identification cost per sample over plant cost per sample) exceeds ``budget_s``; the
+    figures go into ``row``; the ratio measured here (or ``id_ratio`` when skipped)."""
+    dgs = _names_per_copy(ID_DGS, n_copies)
+    n_exp = len(dgs) + 1  # one step per input + the free response
+    est = None
+    if id_ratio is not None:
+        # one experiment-sample costs about id_ratio x the plant's wall per 2 simulated s
+        per = id_ratio * row["plant_s_per_simulated_s"] * SAMPLE_S
+        est = per * n_exp * (M + 16)
+        while M > ID_MIN_M and est > budget_s:
+            M = max(ID_MIN_M, M // 2)
+            est = per * n_exp * (M + 16)
+    row["identification_estimate_s"] = est
+    if est is not None and est > ID_SKIP_FACTOR * budget_s:
+        row.update(
+            identification_s=None,
+            identification_M=None,
+            identification_outputs=len(nodes),
+            identification_inputs=len(dgs),
+            identification_experiments=n_exp,
+            identification_s_per_experiment_sample=None,
+            identification_skipped=(
+                f"estimated {est:.0f} s even at M = {M} (budget "
+                f"{budget_s:.0f} s)"
+            ),
+        )
+        return id_ratio
+    ratings = {dg: float(net.sgen.sn_mva[net.sgen.name == dg].iloc[0]) for dg in dgs}
+    cfg = IdentificationConfig(
+        output_buses=nodes,
+        manipulated_dgs=dgs,
+        disturbance_dgs=(),
+        dg_rating_mva=ratings,
+        M=M,
+    )
+    gc.collect()
+    t0 = time.perf_counter()
+    ident = identify_step(functools.partial(copy.deepcopy, base_plant), cfg)
+    t_id = time.perf_counter() - t0
+    samples = n_exp * cfg.step_record_length
+    row.update(
+        identification_s=t_id,
+        identification_M=M,
+        identification_outputs=len(nodes),
+        identification_inputs=len(dgs),
+        identification_experiments=n_exp,
+        identification_s_per_experiment_sample=t_id / samples,
+        identification_finite=bool(np.all(np.isfinite(ident.model.g))),
+        identification_skipped=None,
+    )
+    return (t_id / samples) / (row["plant_s_per_simulated_s"] * SAMPLE_S)
+
+
 def bench_scale(
     sizes: Sequence[int] = (2, 8, 32, 80),
     *,
@@ -366,73 +444,9 @@ def bench_scale(
             "loads": len(net.load),
             "lines": len(net.line),
         }
-        gc.collect()  # a full collection inside a timed section would cost 0.1-0.2 s
-        t0 = time.perf_counter()
-        base_plant = Plant(net)
-        row["plant_construct_s"] = time.perf_counter() - t0
-        plant = copy.deepcopy(base_plant)
-        gc.collect()
-        wall = _plant_run(plant, t_sim_s, nodes, "N08")
-        sim = plant.t_s
-        row.update(
-            plant_wall_s=wall,
-            plant_simulated_s=sim,
-            plant_real_time_factor=sim / wall,
-            plant_s_per_simulated_s=wall / sim,
-        )
-
-        dgs = _names_per_copy(ID_DGS, n_copies)
-        n_exp = len(dgs) + 1  # one step per input + the free response
-        M = int(identification_M)
-        est = None
-        if id_ratio is not None:
-            # one experiment-sample costs about id_ratio x the plant's wall per 2 simulated s
-            per = id_ratio * row["plant_s_per_simulated_s"] * SAMPLE_S
-            est = per * n_exp * (M + 16)
-            while M > ID_MIN_M and est > identification_budget_s:
-                M = max(ID_MIN_M, M // 2)
-                est = per * n_exp * (M + 16)
-        row["identification_estimate_s"] = est
-        if est is not None and est > ID_SKIP_FACTOR * identification_budget_s:
-            row.update(
-                identification_s=None,
-                identification_M=None,
-                identification_outputs=len(nodes),
-                identification_inputs=len(dgs),
-                identification_experiments=n_exp,
-                identification_s_per_experiment_sample=None,
-                identification_skipped=(
-                    f"estimated {est:.0f} s even at M = {M} (budget "
-                    f"{identification_budget_s:.0f} s)"
-                ),
-            )
-            row.update(_time_mpc(n_copies, int(mpc_steps), seed))
-            rows.append(row)
-            continue
-        ratings = {dg: float(net.sgen.sn_mva[net.sgen.name == dg].iloc[0]) for dg in dgs}
-        cfg = IdentificationConfig(
-            output_buses=nodes,
-            manipulated_dgs=dgs,
-            disturbance_dgs=(),
-            dg_rating_mva=ratings,
-            M=M,
-        )
-        gc.collect()
-        t0 = time.perf_counter()
-        ident = identify_step(functools.partial(copy.deepcopy, base_plant), cfg)
-        t_id = time.perf_counter() - t0
-        samples = n_exp * cfg.step_record_length
-        id_ratio = (t_id / samples) / (row["plant_s_per_simulated_s"] * SAMPLE_S)
-        row.update(
-            identification_s=t_id,
-            identification_M=M,
-            identification_outputs=len(nodes),
-            identification_inputs=len(dgs),
-            identification_experiments=n_exp,
-            identification_s_per_experiment_sample=t_id / samples,
-            identification_finite=bool(np.all(np.isfinite(ident.model.g))),
-            identification_skipped=None,
-        )
+        base_plant = _time_plant(net, t_sim_s, nodes, row)
+        id_ratio = _time_identification(base_plant, net, n_copies, nodes, row, id_ratio,
+                                        int(identification_M), identification_budget_s)
         row.update(_time_mpc(n_copies, int(mpc_steps), seed))
         rows.append(row)
     result: dict[str, Any] = {
