@@ -288,21 +288,7 @@ def bench_control(
 
     cvx = _cvxpy_problem(mpc, cvxpy_solver) if cvx_wanted else None
     if cvx is not None:
-        nU, n, nY = mpc.Nu * mpc.nu, mpc.Nu * mpc.nu + 2, mpc.N * mpc.ny
-        Y_min = np.tile(mpc.y_bounds[0], mpc.N)  # references are constant in this run
-        for blower, bupper, x_daqp in recorded:
-            y_lo = blower[n : n + nY]
-            cvx["F"].value = Y_min - y_lo
-            cvx["y_lo"].value = y_lo
-            cvx["y_hi"].value = bupper[n + nY :]
-            cvx["u_lo"].value = blower[:nU]
-            cvx["u_hi"].value = bupper[:nU]
-            t1 = time.perf_counter()
-            cvx["prob"].solve(solver=cvx["solver"], warm_start=True)
-            cvx_times.append(time.perf_counter() - t1)
-            if cvx["U"].value is not None:
-                x_cvx = np.concatenate([cvx["U"].value, [cvx["e1"].value, cvx["e2"].value]])
-                max_dx = max(max_dx, float(np.max(np.abs(x_cvx - x_daqp))))
+        cvx_times, max_dx = _solve_with_cvxpy(cvx, mpc, recorded)
 
     step_med, step_p95 = _percentiles(step_times)
     qp_med, _ = _percentiles(qp_times)
@@ -336,6 +322,32 @@ def bench_control(
             cvxpy_max_abs_dx=max_dx,
         )
     return out
+
+
+def _solve_with_cvxpy(cvx: dict[str, Any], mpc: ImpulseResponseMPC,
+                      recorded: list[tuple[FloatArray, FloatArray, FloatArray]],
+                      ) -> tuple[list[float], float]:
+    """Solve the recorded QPs (``(blower, bupper, x_daqp)`` of each step) through the cvxpy
+    problem ``cvx`` (:func:`_cvxpy_problem`): (the solve times, the largest ``|x_cvxpy -
+    x_daqp|``)."""
+    cvx_times: list[float] = []
+    max_dx = 0.0
+    nU, n, nY = mpc.Nu * mpc.nu, mpc.Nu * mpc.nu + 2, mpc.N * mpc.ny
+    Y_min = np.tile(mpc.y_bounds[0], mpc.N)  # references are constant in this run
+    for blower, bupper, x_daqp in recorded:
+        y_lo = blower[n : n + nY]
+        cvx["F"].value = Y_min - y_lo
+        cvx["y_lo"].value = y_lo
+        cvx["y_hi"].value = bupper[n + nY :]
+        cvx["u_lo"].value = blower[:nU]
+        cvx["u_hi"].value = bupper[:nU]
+        t1 = time.perf_counter()
+        cvx["prob"].solve(solver=cvx["solver"], warm_start=True)
+        cvx_times.append(time.perf_counter() - t1)
+        if cvx["U"].value is not None:
+            x_cvx = np.concatenate([cvx["U"].value, [cvx["e1"].value, cvx["e2"].value]])
+            max_dx = max(max_dx, float(np.max(np.abs(x_cvx - x_daqp))))
+    return cvx_times, max_dx
 
 
 def _hard_feasible(mpc: ImpulseResponseMPC) -> bool:
