@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -153,7 +153,6 @@ def reproduce(
                            "finished_utc": None, "runs": {}, "identification": ident,
                            "versions": package_versions(), "mpc": mpc})
     summary = ledger.state
-    results: dict[str, ClosedLoopResult] = {}
     ledger.save()
     writer = None
     if figures:
@@ -162,38 +161,15 @@ def reproduce(
         # with worker processes this process is idle during the runs: it draws their figures
         writer = FigureWriter(out, setup, background=workers > 1 if figure_thread is None
                               else figure_thread)
+    runs = _Runs(out, ledger, setup, note, workers > 1, writer)
     try:
         with ledger.interruptible():
             refs: dict[str, OPFResult] = {}
             for h in sorted({s.hour for s in specs}, key=HOURS.index):
                 note(f"OPF references at {h}")
                 refs[h] = opf_references(benchmark_net(h), setup)
-
-            def start(spec: ClosedLoopSpec) -> None:
-                ledger.start(spec.name)
-                note(spec.name)
-
-            def done(spec: ClosedLoopSpec, outcome: Outcome) -> None:
-                if workers > 1:
-                    note(spec.name)
-                if not outcome.ok:
-                    ledger.fail(spec.name, record=outcome.record())
-                    return
-                with ledger.job(spec.name):
-                    res = outcome.value
-                    run_dir = out / spec.name
-                    run_dir.mkdir(exist_ok=True)
-                    write_csv_atomic(res.frame, run_dir / "timeseries.csv")
-                    summary["runs"][spec.name] = _run_summary(spec, res, setup)
-                    results[spec.name] = res
-                    if writer is not None:
-                        writer.add(spec.name, res)
-
-            def interrupted(running: list[ClosedLoopSpec]) -> None:
-                ledger.current = ", ".join(s.name for s in running) or None
-
             run_jobs(_run_spec, specs, _Shared(model, setup, refs), workers=workers,
-                     on_start=start, on_done=done, on_interrupt=interrupted)
+                     on_start=runs.start, on_done=runs.done, on_interrupt=runs.interrupted)
             # the runs' order in summary.json is the plan's, whatever order they finished in
             summary["runs"] = {s.name: summary["runs"][s.name] for s in specs
                                if s.name in summary["runs"]}
@@ -202,8 +178,8 @@ def reproduce(
         _validated(out, summary, ident_res)
         ledger.save()
         with ledger.interruptible("figures and reports"):
-            _finish(out, summary, {s.name: results[s.name] for s in specs if s.name in results},
-                    setup, note, writer)
+            _finish(out, summary, {s.name: runs.results[s.name] for s in specs
+                                   if s.name in runs.results}, setup, note, writer)
     finally:
         if writer is not None:  # stops its thread whatever happened above
             writer.close()
@@ -268,6 +244,45 @@ def _run_spec(spec: ClosedLoopSpec, shared: _Shared) -> ClosedLoopResult:
     """One closed-loop run (module level, so that a worker process can run it)."""
     return run_closed_loop(spec, shared.model, shared.setup,
                            references=shared.references[spec.hour])
+
+
+@dataclass
+class _Runs:
+    """The closed-loop runs as they finish, collected in this process: each run's
+    ``timeseries.csv`` and ``summary.json`` entry written at once, its figures handed to the
+    figure writer (if any)."""
+
+    out: Path
+    ledger: RunLedger
+    setup: Any
+    note: Callable[[str], None]
+    parallel: bool
+    writer: Any = None
+    results: dict[str, ClosedLoopResult] = field(default_factory=dict)
+
+    def start(self, spec: ClosedLoopSpec) -> None:
+        self.ledger.start(spec.name)
+        self.note(spec.name)
+
+    def done(self, spec: ClosedLoopSpec, outcome: Outcome) -> None:
+        ledger = self.ledger
+        if self.parallel:
+            self.note(spec.name)
+        if not outcome.ok:
+            ledger.fail(spec.name, record=outcome.record())
+            return
+        with ledger.job(spec.name):
+            res = outcome.value
+            run_dir = self.out / spec.name
+            run_dir.mkdir(exist_ok=True)
+            write_csv_atomic(res.frame, run_dir / "timeseries.csv")
+            ledger.state["runs"][spec.name] = _run_summary(spec, res, self.setup)
+            self.results[spec.name] = res
+            if self.writer is not None:
+                self.writer.add(spec.name, res)
+
+    def interrupted(self, running: list[ClosedLoopSpec]) -> None:
+        self.ledger.current = ", ".join(s.name for s in running) or None
 
 
 def _run_summary(spec: ClosedLoopSpec, res: ClosedLoopResult, setup: Any) -> dict:
