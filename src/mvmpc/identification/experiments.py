@@ -231,35 +231,9 @@ def _run(
         dg_idx = np.zeros(0, dtype=np.intp)
 
     # Pre-compute every command so the loop does nothing but talk to the plant.
-    q_mode = cfg.input_kind == "q"
-    if q_mode:
-        u_rating = np.array([cfg.dg_rating_mva[dg] for dg in cfg.manipulated_dgs])
-        u_abs = u_dev * u_rating  # Mvar
-        prev_u = np.full(len(cfg.manipulated_dgs), np.nan)  # send all at sample 0
-    else:
-        u_abs = cfg.pf_initial + u_dev
-        prev_u = np.full(len(cfg.manipulated_dgs), cfg.pf_initial)
     p_abs = p0 + np.where(p_on, dp, 0.0)
     q_abs = q0 + np.where(q_on, dq, 0.0)
-    prev_p, prev_q = p0.copy(), q0.copy()
-    use_hook = cfg.set_p_ref is not None
-    commands: list[tuple[Setpoints | None, list[tuple[str, float]]]] = []
-    for k in range(n):
-        cu = np.flatnonzero(u_abs[k] != prev_u)
-        cp = np.flatnonzero(p_abs[k] != prev_p)
-        cq = np.flatnonzero(q_abs[k] != prev_q)
-        u_ref = {cfg.manipulated_dgs[j]: float(u_abs[k, j]) for j in cu}
-        pf_ref = {} if q_mode else u_ref
-        q_ref = {cfg.disturbance_dgs[j]: float(q_abs[k, j]) for j in cq}
-        if q_mode:
-            q_ref.update(u_ref)
-        p_ref = [(cfg.disturbance_dgs[j], float(p_abs[k, j])) for j in cp]
-        sp: Setpoints | None = None
-        p_sp = {} if use_hook else dict(p_ref)
-        if pf_ref or q_ref or p_sp:
-            sp = Setpoints(pf_ref=pf_ref, q_ref_mvar=q_ref, p_ref_mw=p_sp)
-        commands.append((sp, p_ref if use_hook else []))
-        prev_u, prev_p, prev_q = u_abs[k], p_abs[k], q_abs[k]
+    commands = _commands(cfg, u_dev, p_abs, q_abs, p0, q0)
 
     ny, nd = len(buses), 2 * ndg
     t_rec = np.empty(n)
@@ -303,7 +277,56 @@ def _run(
         if k + 1 < n:
             plant.advance(t0 + (k + 1) * big_t)
 
-    expected = t0 + big_t * np.arange(n)
+    _check_record(t_rec, vm, dm, t0, big_t)
+    d_ref = np.empty((n, nd))
+    d_ref[:, 0::2] = p_abs - p0
+    d_ref[:, 1::2] = q_abs - q0
+    return _Raw(t_s=t_rec, vm=vm, dm=dm, u=u_dev.astype(float, copy=True), d_ref=d_ref)
+
+
+def _commands(cfg: IdentificationConfig, u_dev: NDArray[np.float64], p_abs: NDArray[np.float64],
+              q_abs: NDArray[np.float64], p0: NDArray[np.float64], q0: NDArray[np.float64],
+              ) -> list[tuple[Setpoints | None, list[tuple[str, float]]]]:
+    """Per sample, the setpoints to apply (None: nothing changes) and the ``set_p_ref`` hook
+    calls: only the references that change from the previous sample (with ``input_kind="q"``
+    every input's at sample 0). ``p_abs``/``q_abs`` (N, ndg): the disturbance DGs' absolute
+    references, ``p0``/``q0`` their levels before the experiment."""
+    n = u_dev.shape[0]
+    q_mode = cfg.input_kind == "q"
+    if q_mode:
+        u_rating = np.array([cfg.dg_rating_mva[dg] for dg in cfg.manipulated_dgs])
+        u_abs = u_dev * u_rating  # Mvar
+        prev_u = np.full(len(cfg.manipulated_dgs), np.nan)  # send all at sample 0
+    else:
+        u_abs = cfg.pf_initial + u_dev
+        prev_u = np.full(len(cfg.manipulated_dgs), cfg.pf_initial)
+    prev_p, prev_q = p0.copy(), q0.copy()
+    use_hook = cfg.set_p_ref is not None
+    commands: list[tuple[Setpoints | None, list[tuple[str, float]]]] = []
+    for k in range(n):
+        cu = np.flatnonzero(u_abs[k] != prev_u)
+        cp = np.flatnonzero(p_abs[k] != prev_p)
+        cq = np.flatnonzero(q_abs[k] != prev_q)
+        u_ref = {cfg.manipulated_dgs[j]: float(u_abs[k, j]) for j in cu}
+        pf_ref = {} if q_mode else u_ref
+        q_ref = {cfg.disturbance_dgs[j]: float(q_abs[k, j]) for j in cq}
+        if q_mode:
+            q_ref.update(u_ref)
+        p_ref = [(cfg.disturbance_dgs[j], float(p_abs[k, j])) for j in cp]
+        sp: Setpoints | None = None
+        p_sp = {} if use_hook else dict(p_ref)
+        if pf_ref or q_ref or p_sp:
+            sp = Setpoints(pf_ref=pf_ref, q_ref_mvar=q_ref, p_ref_mw=p_sp)
+        commands.append((sp, p_ref if use_hook else []))
+        prev_u, prev_p, prev_q = u_abs[k], p_abs[k], q_abs[k]
+    return commands
+
+
+def _check_record(t_rec: NDArray[np.float64], vm: NDArray[np.float64],
+                  dm: NDArray[np.float64], t0: float, big_t: float) -> None:
+    """RuntimeError if the plant's clock missed a sample time, ValueError if it reported a NaN
+    voltage or P/Q."""
+    expected = t0 + big_t * np.arange(len(t_rec))
     late = np.flatnonzero(np.abs(t_rec - expected) > 1e-6 * big_t + 1e-9)
     if late.size:
         k = int(late[0])
@@ -315,10 +338,6 @@ def _run(
         if not np.all(np.isfinite(arr)):
             k = int(np.argwhere(~np.isfinite(arr))[0, 0])
             raise ValueError(f"the plant reported a missing (NaN) {what} measurement at sample {k}")
-    d_ref = np.empty((n, nd))
-    d_ref[:, 0::2] = p_abs - p0
-    d_ref[:, 1::2] = q_abs - q0
-    return _Raw(t_s=t_rec, vm=vm, dm=dm, u=u_dev.astype(float, copy=True), d_ref=d_ref)
 
 
 def _add_noise(raw: _Raw, cfg: IdentificationConfig, rng: np.random.Generator | None) -> _Raw:
