@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -94,6 +94,15 @@ class ArrayOPFSolution:
     message: str
     iterations: int
     n_power_flows: int
+
+
+class _Band(NamedTuple):
+    """The buses whose voltage is bounded below / above, and the bounds (p.u.)."""
+
+    b_lo: NDArray[np.intp]
+    b_hi: NDArray[np.intp]
+    v_lo: NDArray[np.float64]
+    v_hi: NDArray[np.float64]
 
 
 class ReactivePowerOPF:
@@ -222,24 +231,11 @@ class ReactivePowerOPF:
         ValueError
             If a band entry is NaN or a start value is not finite.
         """
-        lo_all = np.asarray(v_min_pu, dtype=float)
-        hi_all = np.asarray(v_max_pu, dtype=float)
+        band = self._band(v_min_pu, v_max_pu)
+        b_lo, b_hi, v_lo, v_hi = band
         n_bus = len(self.arrays.bus_names)
-        if lo_all.shape != (n_bus,) or hi_all.shape != (n_bus,):
-            raise ValueError(f"v_min_pu and v_max_pu need one value per bus ({n_bus})")
-        if np.any(np.isnan(lo_all)) or np.any(np.isnan(hi_all)):
-            raise ValueError("the voltage band must not contain NaN")
-        ns = self.non_slack
-        b_lo = ns[np.isfinite(lo_all[ns])]
-        b_hi = ns[np.isfinite(hi_all[ns])]
-        v_lo, v_hi = lo_all[b_lo], hi_all[b_hi]
         free = self.free
-        q_full = np.where(free, 0.5 * (self.q_lo + self.q_hi), self.q_lo)
-        if q0_mvar is not None:
-            q0 = np.asarray(q0_mvar, dtype=float)
-            if q0.shape != q_full.shape or not np.all(np.isfinite(q0)):
-                raise ValueError(f"q0_mvar needs {len(q_full)} finite values")
-            q_full[free] = np.clip(q0, self.q_lo, self.q_hi)[free]
+        q_full = self._start(q0_mvar)
         inj = self.dg_bus[free]
         base = self.base_mva
         count = {"pf": 0}
@@ -304,17 +300,52 @@ class ReactivePowerOPF:
                              options={"ftol": SLSQP_FTOL, "maxiter": SLSQP_MAX_ITER})
             res_x, ok, msg, nit = np.asarray(r.x, dtype=float), bool(r.success), str(r.message), \
                 int(r.nit)
+        return self._end_point(q_full, res_x, band, ok, msg, nit, count["pf"])
+
+    def _band(self, v_min_pu: ArrayLike, v_max_pu: ArrayLike) -> _Band:
+        """The non-slack buses with a finite lower / upper limit, and those limits; ValueError
+        for a band of the wrong length or with a NaN."""
+        lo_all = np.asarray(v_min_pu, dtype=float)
+        hi_all = np.asarray(v_max_pu, dtype=float)
+        n_bus = len(self.arrays.bus_names)
+        if lo_all.shape != (n_bus,) or hi_all.shape != (n_bus,):
+            raise ValueError(f"v_min_pu and v_max_pu need one value per bus ({n_bus})")
+        if np.any(np.isnan(lo_all)) or np.any(np.isnan(hi_all)):
+            raise ValueError("the voltage band must not contain NaN")
+        ns = self.non_slack
+        b_lo = ns[np.isfinite(lo_all[ns])]
+        b_hi = ns[np.isfinite(hi_all[ns])]
+        return _Band(b_lo, b_hi, lo_all[b_lo], hi_all[b_hi])
+
+    def _start(self, q0_mvar: ArrayLike | None) -> NDArray[np.float64]:
+        """Every DG's Q at the start (Mvar): a fixed one at its value, a free one at ``q0_mvar``
+        clipped to its range (default the middle of the range); ValueError for a bad start."""
+        free = self.free
+        q_full = np.where(free, 0.5 * (self.q_lo + self.q_hi), self.q_lo)
+        if q0_mvar is not None:
+            q0 = np.asarray(q0_mvar, dtype=float)
+            if q0.shape != q_full.shape or not np.all(np.isfinite(q0)):
+                raise ValueError(f"q0_mvar needs {len(q_full)} finite values")
+            q_full[free] = np.clip(q0, self.q_lo, self.q_hi)[free]
+        return q_full
+
+    def _end_point(self, q_full: NDArray[np.float64], res_x: NDArray[np.float64], band: _Band,
+                   ok: bool, msg: str, nit: int, n_pf: int) -> ArrayOPFSolution:
+        """The solution at the optimiser's end point ``res_x``: clipped and snapped to the Q
+        bounds, its power flow, and not ``ok`` if it is out of band or out of the Q range."""
+        free = self.free
+        b_lo, b_hi, v_lo, v_hi = band
         q = q_full.copy()
         q[free] = np.clip(res_x, self.q_lo[free], self.q_hi[free])
         # SLSQP ends a round-off away from an active bound (-6e-17 for 0): put it there
         q = np.where(np.abs(q - self.q_lo) <= BOUND_SNAP_MVAR, self.q_lo, q)
         q = np.where(np.abs(q - self.q_hi) <= BOUND_SNAP_MVAR, self.q_hi, q)
         v = self.power_flow(q)
-        count["pf"] += 1
+        n_pf += 1
         if v is None:
-            return ArrayOPFSolution(q, np.full(n_bus, np.nan + 0j), np.nan, False,
-                                    f"{msg}; the power flow at the end point did not converge",
-                                    nit, count["pf"])
+            return ArrayOPFSolution(q, np.full(len(self.arrays.bus_names), np.nan + 0j), np.nan,
+                                    False, f"{msg}; the power flow at the end point did not "
+                                    "converge", nit, n_pf)
         vm = np.abs(v)
         over = float(np.max(vm[b_hi] - v_hi, initial=0.0))
         under = float(np.max(v_lo - vm[b_lo], initial=0.0))
@@ -324,7 +355,7 @@ class ReactivePowerOPF:
                               f"{max(over, under):.1e} p.u.")
         elif ok and out_q > FEASIBILITY_TOL:
             ok, msg = False, f"{msg}, but the end point is out of the Q range by {out_q:.1e} Mvar"
-        return ArrayOPFSolution(q, v, self.p_slack_mw(v), ok, msg, nit, count["pf"])
+        return ArrayOPFSolution(q, v, self.p_slack_mw(v), ok, msg, nit, n_pf)
 
 
 def _rate_a_mva(net: Any) -> dict[str, NDArray[np.float64]]:
