@@ -1,0 +1,61 @@
+"""The ``mvmpc`` command line: its parser and entry point (:func:`main`).
+
+User errors (bad files, unknown names, values out of range) print one clear line and exit with
+status 2; no traceback (:mod:`mvmpc.cli.checks`). The sub-commands are in
+:mod:`mvmpc.cli.commands` and, for ``mvmpc bench``, :mod:`mvmpc.cli.bench`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from mvmpc import __version__
+from mvmpc.cli.bench import _add_bench
+from mvmpc.cli.checks import UserError, _Parser
+from mvmpc.cli.commands import (
+    _add_compare,
+    _add_day,
+    _add_identify,
+    _add_network,
+    _add_report,
+    _add_reproduce,
+    _add_screen,
+    _add_simulate,
+    _add_summarize,
+    _add_sweep,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``mvmpc`` command."""
+    p = _Parser(
+        prog="mvmpc", description="Model predictive voltage control of MV networks with DG."
+    )
+    p.add_argument("--version", action="version", version=f"mvmpc {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    _add_network(sub)
+    _add_simulate(sub)
+    _add_reproduce(sub)
+    _add_compare(sub)
+    _add_day(sub)
+    _add_screen(sub)
+    _add_report(sub)
+    _add_summarize(sub)
+    _add_sweep(sub)
+    _add_identify(sub)
+    _add_bench(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``mvmpc`` console script."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        func: Callable[[argparse.Namespace], int] = args.func
+        return func(args)
+    except UserError as exc:
+        print(f"mvmpc: error: {exc}", file=sys.stderr)
+        return 2
