@@ -117,34 +117,40 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                              progress=True)
         print(format_bench_plant(result))
     else:
-        from mvmpc.bench.control import bench_control
-
-        result = bench_control(n_steps=args.steps, cvxpy_solver=args.cvxpy_solver)
-        print("One MPC step (prediction + QP + OLTC logic), paper size "
-              f"(ny={result['sizes']['ny']}, nu={result['sizes']['nu']}, "
-              f"nd={result['sizes']['nd']}, M={result['sizes']['M']}, N={result['sizes']['N']}, "
-              f"Nu={result['sizes']['Nu']}), {result['n_steps']} closed-loop steps:")
-        print(f"  mvmpc (DAQP, condensed QP updated in place): median "
-              f"{1e6 * result['step_median_s']:.1f} us, p95 {1e6 * result['step_p95_s']:.1f} us "
-              f"(QP alone {1e6 * result['qp_median_s']:.1f} us)")
-        if result.get("cvxpy_available"):
-            print(f"  cvxpy ({result['cvxpy_solver']}), same QPs: median "
-                  f"{1e6 * result['cvxpy_median_s']:.1f} us -> ratio "
-                  f"{result['ratio_median']:.1f}x the whole mvmpc step, "
-                  f"{result['ratio_qp_median']:.0f}x its QP; max |dx| "
-                  f"{result['cvxpy_max_abs_dx']:.1e}")
-        else:
-            print("  cvxpy not installed (pip install -e '.[bench]'): no baseline ratio")
-        from mvmpc.bench.controllers import bench_controllers, format_table
-
-        print("\nOne step of the compared controllers, Experiment 1 at 7am (800 s) on the "
-              "quasi-static plant, as `mvmpc compare` builds them:")
-        ctl = bench_controllers()
-        print(format_table(ctl))
-        result = {"paper_size_random_model": result, "controllers": ctl}
+        result = _bench_control(args)
     if args.json:
         from pathlib import Path
 
         Path(args.json).write_text(json.dumps(result, indent=2, default=str))
         print(f"figures written to {args.json}")
     return 0
+
+
+def _bench_control(args: argparse.Namespace) -> dict:
+    """``bench control``: one MPC step of the paper's size against the cvxpy baseline, then one
+    step of each compared controller; printed, and returned for ``--json``."""
+    from mvmpc.bench.control import bench_control
+
+    result = bench_control(n_steps=args.steps, cvxpy_solver=args.cvxpy_solver)
+    print("One MPC step (prediction + QP + OLTC logic), paper size "
+          f"(ny={result['sizes']['ny']}, nu={result['sizes']['nu']}, "
+          f"nd={result['sizes']['nd']}, M={result['sizes']['M']}, N={result['sizes']['N']}, "
+          f"Nu={result['sizes']['Nu']}), {result['n_steps']} closed-loop steps:")
+    print(f"  mvmpc (DAQP, condensed QP updated in place): median "
+          f"{1e6 * result['step_median_s']:.1f} us, p95 {1e6 * result['step_p95_s']:.1f} us "
+          f"(QP alone {1e6 * result['qp_median_s']:.1f} us)")
+    if result.get("cvxpy_available"):
+        print(f"  cvxpy ({result['cvxpy_solver']}), same QPs: median "
+              f"{1e6 * result['cvxpy_median_s']:.1f} us -> ratio "
+              f"{result['ratio_median']:.1f}x the whole mvmpc step, "
+              f"{result['ratio_qp_median']:.0f}x its QP; max |dx| "
+              f"{result['cvxpy_max_abs_dx']:.1e}")
+    else:
+        print("  cvxpy not installed (pip install -e '.[bench]'): no baseline ratio")
+    from mvmpc.bench.controllers import bench_controllers, format_table
+
+    print("\nOne step of the compared controllers, Experiment 1 at 7am (800 s) on the "
+          "quasi-static plant, as `mvmpc compare` builds them:")
+    ctl = bench_controllers()
+    print(format_table(ctl))
+    return {"paper_size_random_model": result, "controllers": ctl}
