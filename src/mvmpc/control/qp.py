@@ -212,9 +212,10 @@ class QPProblem:
         return float(0.5 * xv @ self.H @ xv + self.f @ xv)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class QPResult:
-    """Outcome of one QP solve (in the style of ``qpsolvers.Solution``).
+    """Outcome of one QP solve (in the style of ``qpsolvers.Solution``, a plain record: a
+    frozen dataclass cost a control step 1.4 µs to build, a slotted one 0.25 µs).
 
     Attributes
     ----------

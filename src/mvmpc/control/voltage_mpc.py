@@ -218,7 +218,7 @@ class VoltageMPCConfig:
                              f"got {self.intersample!r}")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # a plain record: built every step (0.25 µs, frozen 1.7 µs)
 class VoltageMPCStep:
     """What one :meth:`VoltageMPC.step` decided.
 

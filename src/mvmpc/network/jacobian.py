@@ -175,15 +175,20 @@ class PolarJacobian:
             Each load's ``dS/d|V|`` (p.u. of consumption per p.u. of voltage), in the order of
             ``load_bus``; None: no voltage-dependent load.
         """
+        return sparse.csc_matrix((self._values(v, load_dsdv), self._indices, self._indptr),
+                                 shape=self._shape)
+
+    def _values(self, v: NDArray[np.complex128],
+                load_dsdv: NDArray[np.complex128] | None) -> FloatArray:
+        """The Jacobian's values in its compressed-column order (:meth:`matrix`'s data)."""
         if load_dsdv is None or not len(self._load_bus):
             load_bus, d_load = _NO_LOAD_BUS, _NO_LOAD
         else:
             load_bus, d_load = self._load_bus, np.asarray(load_dsdv, dtype=np.complex128)
             if d_load.shape != load_bus.shape:
                 raise ValueError(f"load_dsdv needs {len(load_bus)} values, one per load bus")
-        data = _jacobian_values(self._y.data, self._y.indptr, self._y.indices, v,
+        return _jacobian_values(self._y.data, self._y.indptr, self._y.indices, v,
                                 self._where, load_bus, d_load, self._slot, self._nnz)
-        return sparse.csc_matrix((data, self._indices, self._indptr), shape=self._shape)
 
     def factor(self, v: NDArray[np.complex128],
                load_dsdv: NDArray[np.complex128] | None = None) -> SparseLU:
@@ -205,16 +210,17 @@ class PolarJacobian:
         ValueError
             If the Jacobian is singular (a voltage collapse point or an islanded bus).
         """
-        jm = self.matrix(v, load_dsdv)
+        data = self._values(v, load_dsdv)
         if self._pattern_lu is None:
             try:
                 self._pattern_lu = PatternLU(self._indptr, self._indices, self._shape[0])
             except ValueError:  # no diagonal entry somewhere: SuperLU alone
                 self._pattern_lu = False  # type: ignore[assignment]
-        lu = self._pattern_lu.factor(jm.data) if self._pattern_lu else None
+        lu = self._pattern_lu.factor(data) if self._pattern_lu else None
         if lu is None:
             try:
-                lu = SparseLU.factor(jm)
+                lu = SparseLU.factor(sparse.csc_matrix((data, self._indices, self._indptr),
+                                                       shape=self._shape))
             except ValueError as exc:
                 raise ValueError(f"the power-flow Jacobian is singular at this point ({exc})") \
                     from None
