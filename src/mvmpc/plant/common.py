@@ -532,10 +532,15 @@ class PlantBase(EventHandling):
         """
         v = self._bus_voltages()
         names = self.bus_names if buses is None else tuple(buses)
-        try:
-            idx = [self._bus_pos[b] for b in names]
-        except KeyError as exc:
-            raise KeyError(f"unknown bus {exc.args[0]!r}") from None
+        cached = getattr(self, "_measured_at", None)
+        if cached is not None and cached[0] == names:  # the same buses every sample
+            idx = cached[1]
+        else:
+            try:
+                idx = np.array([self._bus_pos[b] for b in names], dtype=np.intp)
+            except KeyError as exc:
+                raise KeyError(f"unknown bus {exc.args[0]!r}") from None
+            self._measured_at = (names, idx)
         p, q = self._dg_output_mw()
         return Measurement(
             t_s=self._t, bus_names=tuple(names), vm_pu=np.abs(v[idx]),

@@ -57,6 +57,12 @@ from mvmpc.network.content import shared_network_arrays
 from mvmpc.network.powerflow import FactorisedNetwork, fixed_point_iteration
 from mvmpc.plant.common import PlantBase, SimulationError, checked_dg_net, kpf
 from mvmpc.plant.devices import PlantConfig
+from mvmpc.plant.quasi_static_kernels import (
+    dg_injections,
+    load_injections,
+    losses_mw,
+    propagate_lags,
+)
 from mvmpc.plant.simulator import SolverStats
 
 QS_PLANT_VERSION = "qs-1"
@@ -80,6 +86,10 @@ class _TapNetwork:
         self.v_slacks = np.asarray(arr.v_slacks, dtype=complex)
         self.opos = self.fac.opos  # bus position -> position among the non-slack buses, -1
         self.slack_rows = y[slacks]  # for the grid power
+        # the loads' positions among the non-slack buses, and which loads are there (None: all),
+        # set by the plant on its first solution at this position
+        self.load_pos: NDArray[np.int64] | None = None
+        self.load_mask: NDArray[np.bool_] | None = None
 
 
 class QuasiStaticPlant(PlantBase):
@@ -160,6 +170,7 @@ class QuasiStaticPlant(PlantBase):
         self._q_capability = bool(cfg.reactive_capability)
         # under-excitation limit of the synchronous DGs (converters: their current limit)
         self._q_uel = np.where(inv, -np.inf, md.avr.q_min_pu * self.sn_mva)
+        self._decays: dict[float, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
         self._dg_bus = arr.sgen_bus
 
         # initial power flow, loads referred to it
@@ -220,14 +231,15 @@ class QuasiStaticPlant(PlantBase):
         """Loads as ZIP fractions of the power-flow kernel (voltage relative to 1 p.u.)."""
         if not hasattr(self, "_ld_fac_p"):
             self._load_fractions()
+            nl = len(self._load_set)
+            self._ld_s = np.empty(nl, dtype=complex)
+            self._ld_exp = (np.empty(nl), np.empty(nl))
         lm = self.config.load_model
-        s0 = np.where(self._load_on, self._load_set, 0.0)
-        self._ld_s = (s0.real * self._ld_fac_p + 1j * (s0.imag * self._ld_fac_q)).astype(complex)
         # constant-power part with a voltage exponent (n != 0): iterated as a fixed injection
-        p_rest, q_rest = 1.0 - lm.z_p - lm.i_p, 1.0 - lm.z_q - lm.i_q
-        self._ld_exp = (s0.real * p_rest if lm.n_p != 0 else np.zeros(len(s0)),
-                        s0.imag * q_rest if lm.n_q != 0 else np.zeros(len(s0)))
-        self._has_exp = bool(np.any(self._ld_exp[0]) or np.any(self._ld_exp[1]))
+        self._has_exp = bool(load_injections(
+            self._load_on, self._load_set, self._ld_fac_p, self._ld_fac_q,
+            1.0 - lm.z_p - lm.i_p, 1.0 - lm.z_q - lm.i_q, lm.n_p != 0, lm.n_q != 0, self._ld_s,
+            *self._ld_exp))
         self.stats.network_rebuilds += 1
         self._dirty = True
 
@@ -238,12 +250,16 @@ class QuasiStaticPlant(PlantBase):
         o = tn.others
         v = v0.copy()
         v_o = np.ascontiguousarray(v[o])
-        lp = tn.opos[self._load_bus]
-        on = lp >= 0  # a load at a slack bus does not enter the non-slack buses' equations
+        if tn.load_pos is None:  # once per tap position: where the loads enter the equations
+            lp = tn.opos[self._load_bus]
+            on = lp >= 0  # a load at a slack bus does not enter the non-slack buses' equations
+            tn.load_pos, tn.load_mask = lp[on], (None if on.all() else on)
+        on = tn.load_mask
+        ld_s, ld_zip = ((self._ld_s, self._ld_zip) if on is None
+                        else (self._ld_s[on], self._ld_zip[on]))
         it, err, ok = fixed_point_iteration(tn.lu.arrays, tn.v_noload,
-                                            np.ascontiguousarray(s_fixed[o]), lp[on],
-                                            self._ld_s[on], self._ld_zip[on], v_o, self._tol,
-                                            self._max_iter)
+                                            np.ascontiguousarray(s_fixed[o]), tn.load_pos,
+                                            ld_s, ld_zip, v_o, self._tol, self._max_iter)
         v[o] = v_o
         v[tn.slacks] = tn.v_slacks
         return v, it, err, ok
@@ -251,9 +267,8 @@ class QuasiStaticPlant(PlantBase):
     def _solve(self) -> None:
         tn = self._network(self._tap_key())
         arr = tn.arr
-        s_dg = np.where(self._online, self._p + 1j * self._q, 0.0) / self._base
-        s_fixed = np.zeros(len(self.bus_names), dtype=complex)
-        np.add.at(s_fixed, self._dg_bus, s_dg)
+        s_fixed = dg_injections(self._online, self._p, self._q, float(self._base), self._dg_bus,
+                                len(self.bus_names))
         v = self._v
         lm = self.config.load_model
         for _ in range(self._max_iter if self._has_exp else 1):
@@ -267,9 +282,12 @@ class QuasiStaticPlant(PlantBase):
             self.stats.newton_iterations += it
             if not ok:
                 break
+            if not self._has_exp:
+                v = v_new
+                break
             change = float(np.max(np.abs(v_new - v)))
             v = v_new
-            if change < self._tol * 10 or not self._has_exp:
+            if change < self._tol * 10:
                 break
         else:
             ok, err = False, change
@@ -301,29 +319,27 @@ class QuasiStaticPlant(PlantBase):
         """Exact solution of the P and Q lags over ``h`` seconds (online DGs only)."""
         if h <= 0:
             return
-        on = self._online
-        tp, tq = self._tp, self._tq
-        ep, eq = np.exp(-h / tp), np.exp(-h / tq)
-        p0, q0, pr = self._p, self._q, self._p_ref
-        d = p0 - pr
-        p1 = pr + d * ep
-        # Q mode: Q -> Q_ref
-        q_qmode = self._q_ref + (q0 - self._q_ref) * eq
-        # pf mode: Q' = (-k P(t) - Q) / tq with P(t) = pr + d exp(-t/tp)
-        k = self._kpf
-        dt = tp - tq
-        close = np.abs(dt) < 1e-9 * tq
-        a = np.where(close, 0.0, -k * d * tp / np.where(close, 1.0, dt))
-        q_far = -k * pr + a * ep + (q0 + k * pr - a) * eq
-        q_close = -k * pr + (q0 + k * pr) * eq - k * d * (h / tq) * eq
-        q_pf = np.where(close, q_close, q_far)
-        q1 = np.where(self._qmode, q_pf, q_qmode)
-        if self._q_capability:  # the rating's circle at the step's end (an output limit here)
-            cap = np.sqrt(np.maximum(self.sn_mva**2 - p1**2, 0.0))
-            q1 = np.clip(q1, np.maximum(-cap, self._q_uel), cap)
-        self._p = np.where(on, p1, p0)
-        self._q = np.where(on, q1, q0)
+        decays = self._decays.get(h)
+        if decays is None:  # the same few intervals all day long: the exponentials once each
+            if len(self._decays) > 64:
+                self._decays.clear()
+            decays = self._decays[h] = (np.exp(-h / self._tp), np.exp(-h / self._tq))
+        propagate_lags(h, *decays, self._online, self._tp, self._tq, self._p, self._q,
+                       self._p_ref, self._q_ref, self._kpf, self._qmode, self._q_capability,
+                       self.sn_mva, self._q_uel)
         self._dirty = True
+
+    def losses_mw(self) -> float:
+        """Active losses of lines and transformers (MW): grid + DG injection - load consumption
+        (one compiled pass: recorded at every sample)."""
+        v = self._bus_voltages()
+        tn = self._network(self._tap_key())
+        lm = self.config.load_model
+        sr = tn.slack_rows
+        return float(losses_mw(v, self._load_bus, self._load_v0, self._load_on, self._load_set,
+                               float(lm.z_p), float(lm.i_p), float(lm.n_p), self._online,
+                               self._p, tn.slacks, sr.indptr, sr.indices, sr.data,
+                               float(self._base)))
 
     # ------------------------------------------------------------------ public API
     # ------------------------------------------------------------------ PlantBase hooks
