@@ -133,6 +133,13 @@ def test_set_exogenous_input_checks_change_nothing(plant_cls):
         ({"load_scale_q": np.r_[np.ones(nl - 1), np.nan]}, "load_scale_q must be finite"),
         ({"dg_p_mw": np.r_[np.ones(nd - 1), -1.0]}, "dg_p_mw must be >= 0"),
         ({"load_scale_p": np.ones(nl), "dg_p_mw": np.full(nd, np.inf)}, "dg_p_mw must be finite"),
+        # both scales as arrays: the compiled path, which hands bad values to the checks
+        ({"load_scale_p": np.r_[np.nan, np.ones(nl - 1)], "load_scale_q": np.ones(nl)},
+         "load_scale_p must be finite"),
+        ({"load_scale_p": 1.5 * np.ones(nl), "load_scale_q": np.r_[np.ones(nl - 1), -0.5]},
+         "load_scale_q must be >= 0"),
+        ({"load_scale_p": 1.5 * np.ones(nl), "load_scale_q": np.ones(nl),
+          "dg_p_mw": np.r_[np.ones(nd - 1), np.nan]}, "dg_p_mw must be finite"),
     ]
     for kw, match in bad:
         with pytest.raises(ValueError, match=match):

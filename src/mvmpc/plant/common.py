@@ -21,6 +21,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from mvmpc.network.arrays import NetworkModelError
@@ -66,6 +67,26 @@ def check_finite(v: float, what: str) -> None:
     """ValueError unless ``v`` is a finite number."""
     if not (isinstance(v, int | float) and math.isfinite(v)):
         raise ValueError(f"{what} must be a finite number, got {v!r}")
+
+
+@njit(cache=True, nogil=True)
+def _scaled_loads(nominal, sp, sq, load_set):  # pragma: no cover - compiled
+    """The loads' new consumption ``nominal.real sp + 1j nominal.imag sq`` written into
+    ``load_set`` when the scales are finite and ``>= 0``: 1 if it changed, 0 if not, -1 (nothing
+    written: the caller's checks say what is wrong) otherwise."""
+    n = nominal.shape[0]
+    for j in range(n):
+        if not (np.isfinite(sp[j]) and np.isfinite(sq[j]) and sp[j] >= 0.0 and sq[j] >= 0.0):
+            return -1
+    changed = 0
+    for j in range(n):
+        new = complex(nominal[j].real * sp[j], nominal[j].imag * sq[j])
+        if new != load_set[j]:
+            changed = 1
+    if changed:
+        for j in range(n):
+            load_set[j] = complex(nominal[j].real * sp[j], nominal[j].imag * sq[j])
+    return changed
 
 
 def check_vector(values: ArrayLike, n: int, what: str, *, minimum: float = 0.0) -> np.ndarray:
@@ -218,6 +239,20 @@ class EventHandling:
         """
         self._check_alive()
         nl, nd = len(self.load_names), len(self.dg_names)
+        if (load_p_mw is None and load_q_mvar is None and isinstance(load_scale_p, np.ndarray)
+                and isinstance(load_scale_q, np.ndarray) and load_scale_p.shape == (nl,)
+                and load_scale_q.shape == (nl,) and load_scale_p.dtype == np.float64
+                and load_scale_q.dtype == np.float64):
+            # a day profile's every sample: both scales as arrays, checked and applied in one
+            # compiled pass (-1: a bad value, which the checks below name)
+            p = None if dg_p_mw is None else check_vector(dg_p_mw, nd, "dg_p_mw")
+            code = _scaled_loads(self._load_nominal, load_scale_p, load_scale_q, self._load_set)
+            if code >= 0:
+                if code:  # a load profile is piecewise constant: unchanged samples cost nothing
+                    self._loads_changed()
+                if p is not None:
+                    self._set_p_refs(p)
+                return
         if (load_scale_p is not None and load_p_mw is not None) or (
                 load_scale_q is not None and load_q_mvar is not None):
             raise ValueError("set_exogenous: give a load part either as a scale or as an "
