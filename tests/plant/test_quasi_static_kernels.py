@@ -1,17 +1,13 @@
-"""The quasi-static plant's compiled per-sample kernels against the numpy expressions they
-replace: bit for bit (the dynamics), or to round-off (the losses' sums)."""
+"""The plants' compiled per-sample kernels against the numpy expressions they replace: bit for
+bit (the quasi-static plant's dynamics), or to round-off (the losses' sums)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from mvmpc.plant.quasi_static_kernels import (
-    dg_injections,
-    load_injections,
-    losses_mw,
-    propagate_lags,
-)
+from mvmpc.plant.common import losses_kernel
+from mvmpc.plant.quasi_static_kernels import dg_injections, load_injections, propagate_lags
 
 
 def _numpy_propagate(h, on, tp, tq, p0, q0, pr, q_ref, k, pf_mode, capability, sn, q_uel):
@@ -91,15 +87,14 @@ def test_the_losses_are_the_balance_of_grid_dgs_and_loads():
     v0 = rng.uniform(0.95, 1.05, nl)
     load_on = rng.random(nl) < 0.8
     load_set = rng.uniform(0.1, 1, nl) + 0.3j
-    online = np.array([True, False, True, True])
     p_dg = rng.uniform(0, 2, nd)
     base = 10.0
     for z, i, n in ((0.3, 0.2, 0.0), (0.0, 1.0, 0.0), (0.1, 0.1, 1.5)):
-        got = losses_mw(v, load_bus, v0, load_on, load_set, z, i, n, online, p_dg, slacks,
-                        rows.indptr, rows.indices, rows.data, base)
+        got = losses_kernel(v, load_bus, v0, load_on, load_set, z, i, n, p_dg.sum(), slacks,
+                            rows.indptr, rows.indices, rows.data, base)
         r = np.abs(v[load_bus]) / v0
         p_load = np.where(load_on, load_set.real, 0.0) * base * (z * r**2 + i * r
                                                                 + (1 - z - i) * r**n)
         grid = (v[slacks] * np.conj(rows @ v)).real.sum() * base
-        want = grid + p_dg[online].sum() - p_load.sum()
+        want = grid + p_dg.sum() - p_load.sum()
         assert got == pytest.approx(want, rel=1e-13, abs=1e-13)

@@ -89,6 +89,36 @@ def _scaled_loads(nominal, sp, sq, load_set):  # pragma: no cover - compiled
     return changed
 
 
+@njit(cache=True, nogil=True)
+def losses_kernel(v, load_bus, load_v0, load_on, load_set, z, i, n, p_gen, slacks, sr_ptr,
+                  sr_idx, sr_val, base):  # pragma: no cover - compiled
+    """Active losses (MW) at bus voltages ``v``: the grids' injection (the slacks' rows of
+    ``Ybus``, compressed rows ``sr_*``) plus the DGs' ``p_gen`` (MW) less the loads' P at their
+    voltage (ZIP shares ``z, i``, exponent ``n`` of the rest, relative to ``load_v0``; the set
+    consumption ``load_set`` in system p.u.). One pass, the sums left to right (numpy's pairwise
+    sums differ in the last bits): at every recorded sample of both plants."""
+    e = 1.0 - z - i
+    p_load = 0.0
+    for j in range(load_bus.shape[0]):
+        r = abs(v[load_bus[j]]) / load_v0[j]
+        f = 0.0
+        if z != 0.0:
+            f += z * (r * r)
+        if i != 0.0:
+            f += i * r
+        if e != 0.0:
+            f += e * (r if n == 1.0 else r ** n)
+        s0 = load_set[j].real * base if load_on[j] else 0.0
+        p_load += s0 * f
+    p_grid = 0.0
+    for k in range(slacks.shape[0]):
+        acc = 0j
+        for m in range(sr_ptr[k], sr_ptr[k + 1]):
+            acc += sr_val[m] * v[sr_idx[m]]
+        p_grid += (v[slacks[k]] * np.conj(acc)).real * base
+    return p_grid + p_gen - p_load
+
+
 def check_vector(values: ArrayLike, n: int, what: str, *, minimum: float = 0.0) -> np.ndarray:
     """``values`` as a float array of shape ``(n,)``; ValueError naming ``what`` unless every
     entry is finite and ``>= minimum``."""
@@ -584,11 +614,21 @@ class PlantBase(EventHandling):
         )
 
     def losses_mw(self) -> float:
-        """Active losses of lines and transformers (MW): grid + DG injection - load consumption."""
-        v = self._bus_voltages()  # once: recorded at every sample
-        p_load, _ = self._load_power_at(v)
+        """Active losses of lines and transformers (MW): grid + DG injection - load consumption
+        (one compiled pass, :func:`losses_kernel`: recorded at every sample)."""
+        v = self._bus_voltages()  # once
         p_dg, _ = self._dg_output_mw()
-        return float(self._grid_power_at(v).real + p_dg.sum() - p_load.sum())
+        slacks, ptr, idx, val = self._slack_rows_at()
+        lm = self.config.load_model
+        return float(losses_kernel(v, self._load_bus, self._load_v0, self._load_on,
+                                   self._load_set, float(lm.z_p), float(lm.i_p), float(lm.n_p),
+                                   float(p_dg.sum()), slacks, ptr, idx, val, float(self._base)))
+
+    def _slack_rows_at(self) -> tuple[NDArray[np.int64], NDArray[np.int32], NDArray[np.int32],
+                                      NDArray[np.complex128]]:  # pragma: no cover - by the plant
+        """The slack buses and their rows of ``Ybus`` at the present tap positions, compressed
+        rows ``(slacks, indptr, indices, data)``: what :meth:`losses_mw` sums."""
+        raise NotImplementedError
 
     def load_power(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Present consumption (P in MW, Q in Mvar) of every load, in ``load_names`` order."""

@@ -60,7 +60,6 @@ from mvmpc.plant.devices import PlantConfig
 from mvmpc.plant.quasi_static_kernels import (
     dg_injections,
     load_injections,
-    losses_mw,
     propagate_lags,
 )
 from mvmpc.plant.simulator import SolverStats
@@ -329,17 +328,10 @@ class QuasiStaticPlant(PlantBase):
                        self.sn_mva, self._q_uel)
         self._dirty = True
 
-    def losses_mw(self) -> float:
-        """Active losses of lines and transformers (MW): grid + DG injection - load consumption
-        (one compiled pass: recorded at every sample)."""
-        v = self._bus_voltages()
+    def _slack_rows_at(self) -> tuple:
         tn = self._network(self._tap_key())
-        lm = self.config.load_model
         sr = tn.slack_rows
-        return float(losses_mw(v, self._load_bus, self._load_v0, self._load_on, self._load_set,
-                               float(lm.z_p), float(lm.i_p), float(lm.n_p), self._online,
-                               self._p, tn.slacks, sr.indptr, sr.indices, sr.data,
-                               float(self._base)))
+        return tn.slacks, sr.indptr, sr.indices, sr.data
 
     # ------------------------------------------------------------------ public API
     # ------------------------------------------------------------------ PlantBase hooks

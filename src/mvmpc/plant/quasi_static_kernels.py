@@ -5,8 +5,8 @@ array operations per DG and load (eight DGs, thirty loads on the benchmark), who
 overhead was most of the plant's time (the compiled power flow itself about a tenth of a
 sample). Each kernel here does one of those jobs in one call, with the same floating-point
 operations in the same order as the numpy expressions it replaces, so the plant's trajectories
-are bit for bit the ones of those expressions (``tests/plant/test_quasi_static.py``); the one
-exception, the losses' sum over the loads, is marked where it is.
+are bit for bit the ones of those expressions (``tests/plant/test_quasi_static_kernels.py``).
+The losses, which both plants record, are :func:`mvmpc.plant.common.losses_kernel`.
 
 Units as in the plant: MW and Mvar for the DGs, system p.u. for the network.
 """
@@ -81,35 +81,3 @@ def load_injections(load_on, load_set, fac_p, fac_q, p_rest, q_rest, exp_p, exp_
         if ld_exp_p[j] != 0.0 or ld_exp_q[j] != 0.0:
             any_exp = True
     return any_exp
-
-
-@njit(cache=True, nogil=True)
-def losses_mw(v, load_bus, load_v0, load_on, load_set, z, i, n, online, p_dg, slacks,
-              sr_ptr, sr_idx, sr_val, base):  # pragma: no cover - compiled
-    """Active losses (MW) at bus voltages ``v``: the grid's injection plus the online DGs' P less
-    the loads' P at their voltage (ZIP ``z, i`` and exponent ``n`` of the rest). The sums run left
-    to right (numpy's pairwise sums differ in the last bits)."""
-    e = 1.0 - z - i
-    p_load = 0.0
-    for j in range(load_bus.shape[0]):
-        r = abs(v[load_bus[j]]) / load_v0[j]
-        f = 0.0
-        if z != 0.0:
-            f += z * (r * r)
-        if i != 0.0:
-            f += i * r
-        if e != 0.0:
-            f += e * (r if n == 1.0 else r ** n)
-        s0 = load_set[j].real * base if load_on[j] else 0.0
-        p_load += s0 * f
-    p_gen = 0.0
-    for j in range(p_dg.shape[0]):
-        if online[j]:
-            p_gen += p_dg[j]
-    p_grid = 0.0
-    for k in range(slacks.shape[0]):
-        acc = 0j
-        for m in range(sr_ptr[k], sr_ptr[k + 1]):
-            acc += sr_val[m] * v[sr_idx[m]]
-        p_grid += (v[slacks[k]] * np.conj(acc)).real * base
-    return p_grid + p_gen - p_load

@@ -119,6 +119,7 @@ class Plant(PlantBase):
         self._attach_oltc(net, oltc)
         self._arrays_by_tap: dict[tuple[int, ...], NetworkArrays] = {}
         self._slack_rows: dict[tuple[int, ...], Any] = {}
+        self._slack_csr: dict[tuple[int, ...], tuple] = {}
         arr = self._arrays(self._tap_key())
         self._index_network(arr)
 
@@ -646,6 +647,17 @@ class Plant(PlantBase):
         v[self._others] = K.bus_voltages(self._netk, tot)
         v[self._slacks] = self._v_slacks
         return v
+
+    def _slack_rows_at(self) -> tuple:
+        key = self._tap_key()
+        got = self._slack_csr.get(key)
+        if got is None:  # once per tap position
+            arr = self._arrays(key)
+            slacks = np.asarray(arr.slacks, dtype=np.int64)
+            rows = sparse.csr_matrix(arr.ybus, dtype=complex)[slacks]
+            rows.sort_indices()
+            got = self._slack_csr[key] = (slacks, rows.indptr, rows.indices, rows.data)
+        return got
 
     def _grid_powers_at(self, v: NDArray[np.complex128]) -> NDArray[np.complex128]:
         key = self._tap_key()
