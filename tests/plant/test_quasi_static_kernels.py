@@ -98,3 +98,22 @@ def test_the_losses_are_the_balance_of_grid_dgs_and_loads():
         grid = (v[slacks] * np.conj(rows @ v)).real.sum() * base
         want = grid + p_dg.sum() - p_load.sum()
         assert got == pytest.approx(want, rel=1e-13, abs=1e-13)
+
+
+@pytest.mark.parametrize("plant_kind", ["quasi_static", "rms"])
+def test_a_plants_losses_are_its_grid_power_plus_dgs_less_its_loads(plant_kind):
+    """The compiled losses against the plant's own public balance (its ZIP loads, at 1pm with a
+    load switched off and a DG tripped): the same terms, summed another way."""
+    from mvmpc.network import benchmark_net
+    from mvmpc.plant import Plant
+    from mvmpc.plant.events import DGTrip, LoadDisconnect
+    from mvmpc.plant.quasi_static import QuasiStaticPlant
+
+    cls = QuasiStaticPlant if plant_kind == "quasi_static" else Plant
+    plant = cls(benchmark_net("1pm"))
+    plant.schedule([LoadDisconnect(t_s=1.0, load=plant.load_names[3]),
+                    DGTrip(t_s=1.0, dg=plant.dg_names[2])])
+    plant.advance(4.0)
+    p_dg = plant.measure().p_mw
+    balance = plant.grid_power().real + p_dg.sum() - plant.load_power()[0].sum()
+    assert plant.losses_mw() == pytest.approx(balance, rel=1e-12, abs=1e-12)
