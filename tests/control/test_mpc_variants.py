@@ -752,3 +752,22 @@ def test_controller_enforces_the_set_up_band_and_horizons():
     paper = ControlSetup(controlled_nodes=NODES, manipulated_dgs=MANIP,
                          measured_disturbance_dgs=DIST)
     assert config_for_setup(None, paper) == MPCConfig()
+
+
+def test_q_mode_bounds_follow_the_measured_names_whatever_their_order():
+    """The manipulated DGs' P is read by name: a measurement that lists the DGs in another order,
+    or with another DG besides, gives the same bounds; one without a manipulated DG is refused."""
+    ctrl = QModeMPCController(_q_model(), _q_setup(), {"N1": 1.0, "N2": 1.0},
+                              {"DG4": 0.0, "DG5": 0.0}, S_RATED)
+    ctrl.initialise(_q_meas(0.0, [1.0, 1.0], (0.5, 0.5), (0.0, 0.0)))
+    ctrl.step(_q_meas(2.0, [1.0, 1.0], (1.2, 4.0), (0.0, 0.0)))
+    want = ctrl.mpc.input_bounds[1].copy()
+    other = Measurement(t_s=4.0, bus_names=Q_NODES, vm_pu=np.ones(2),
+                        dg_names=("DGX", Q_MANIP[1], Q_MANIP[0]), p_mw=np.array([9.0, 4.0, 1.2]),
+                        q_mvar=np.zeros(3), tap_pos=0)
+    ctrl.step(other)
+    np.testing.assert_array_equal(ctrl.mpc.input_bounds[1], want)
+    missing = Measurement(t_s=6.0, bus_names=Q_NODES, vm_pu=np.ones(2), dg_names=(Q_MANIP[0],),
+                          p_mw=np.array([1.2]), q_mvar=np.zeros(1), tap_pos=0)
+    with pytest.raises(KeyError, match=Q_MANIP[1]):
+        ctrl.step(missing)

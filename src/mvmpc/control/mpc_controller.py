@@ -27,6 +27,7 @@ from mvmpc.control.oltc import (
     SlackOLTCLogic,
     substation_slacks,
 )
+from mvmpc.control.qp import _all_finite
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.signals import Measurement, Setpoints
 
@@ -247,6 +248,7 @@ class MPCController:
         self.last: MPCStepResult | None = None
         # inputs taken out of the optimisation (comms loss, trip): pinned at their current value
         self._unavailable: set[str] = set()
+        self._manip_at: tuple[tuple[str, ...], np.ndarray] | None = None  # see _manip_p
         self._pinned = False
         lo, hi = self.mpc.input_bounds
         self._base_bounds = (lo.copy(), hi.copy())
@@ -344,6 +346,18 @@ class MPCController:
         pos = {d: i for i, d in enumerate(m.dg_names)}
         return np.array([(m.p_mw if kind == "p_mw" else m.q_mvar)[pos[dg]]
                          for kind, dg in self._d_index])
+
+    def _manip_p(self, m: Measurement) -> np.ndarray:
+        """The manipulated DGs' measured P (MW), in their order: ``m.dg(manipulated)[0]``, the
+        positions kept per set of measured names (the same names every step)."""
+        cached = self._manip_at
+        if cached is None or cached[0] != m.dg_names:
+            pos = {n: i for i, n in enumerate(m.dg_names)}
+            if any(d not in pos for d in self._manip):
+                return m.dg(self._manip)[0]  # raises its KeyError naming the DG
+            cached = self._manip_at = (tuple(m.dg_names),
+                                       np.array([pos[d] for d in self._manip], dtype=np.intp))
+        return m.p_mw[cached[1]]
 
     # ----------------------------------------------------------------- hooks of the input kind
     def _u0(self, m0: Measurement) -> np.ndarray:
@@ -575,7 +589,7 @@ class QModeMPCController(MPCController):
             Measured active powers (MW, finite) of the manipulated DGs, in their order.
         """
         ratio = np.asarray(p_mw, dtype=float) / self._s_rated
-        if not np.all(np.isfinite(ratio)):
+        if not _all_finite(ratio):
             raise ValueError(f"measured P of the manipulated DGs must be finite, got {p_mw}")
         cap = np.sqrt(np.maximum(1.0 - ratio * ratio, 0.0))
         if self._q_max is not None:
@@ -583,8 +597,7 @@ class QModeMPCController(MPCController):
         return cap
 
     def _update_bounds(self, m: Measurement) -> None:
-        p, _ = m.dg(self._manip)
-        cap = self.q_capability_pu(p)
+        cap = self.q_capability_pu(self._manip_p(m))
         self.mpc.set_input_bounds(np.maximum(-cap, self._static_lo),
                                   np.minimum(cap, self._static_hi))
 

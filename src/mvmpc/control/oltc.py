@@ -69,6 +69,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mvmpc.control.qp import _all_finite
+
 __all__ = [
     "TAP_STEP_LOWER_VOLTAGE",
     "TAP_STEP_RAISE_VOLTAGE",
@@ -298,7 +300,7 @@ def _node_vector(value: ArrayLike, name: str, n: int | None) -> NDArray[np.float
     if arr.ndim != 1 or arr.size == 0 or (n is not None and arr.size != n):
         want = "a non-empty 1-D array" if n is None else f"shape ({n},)"
         raise ValueError(f"{name} must have {want}, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not _all_finite(arr):
         raise ValueError(f"{name} must be finite, got {arr}")
     return arr
 
