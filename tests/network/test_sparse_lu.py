@@ -36,7 +36,6 @@ def test_pattern_factors_solve_like_scipy_for_many_matrices_of_one_pattern():
     plan = PatternLU(indptr, indices, n)
     for _ in range(5):  # new values every time, one prepared structure
         a = _values(rng, indptr, indices, n)
-        assert plan.matches(a)
         lu = plan.factor(a.data)
         assert lu is not None
         b = rng.normal(size=(n, 7))

@@ -269,11 +269,7 @@ class Relinearisation:
             Every DG's measured active (MW) and reactive (Mvar, + injected) power, in the network's
             order.
         """
-        if self._p is None or self._q is None:
-            return True
-        if tap_pos != self._tap_raw and self._taps(tap_pos) != self._tap:
-            return True
-        if t_s - self._t >= self.policy.period_s - 1e-9:
+        if self.due_apart_from_powers(t_s, tap_pos):
             return True
         return bool(_moved(np.asarray(p_mw, dtype=float), self._p,
                            np.asarray(q_mvar, dtype=float), self._q, self._threshold))

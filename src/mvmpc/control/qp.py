@@ -413,7 +413,6 @@ class DAQPSolver:
         self._whiten_matrix()
         _whiten_vectors(self._f, self._bl, self._bu, self._ri, k, ms, self._df, self._dbl,
                         self._dbu)
-        self._dx = np.empty(n)
 
     def _whiten_matrix(self) -> None:
         """DAQP's general rows from ``self._A``: ``[A[:, k:], A[:, :k] R^-1]`` below the block's
@@ -510,16 +509,14 @@ class DAQPSolver:
         if self._k:
             ok = _whiten_vectors(self._f, self._bl, self._bu, self._ri, self._k, self.n_simple,
                                  self._df, self._dbl, self._dbu)
+            f, bl, bu = self._df, self._dbl, self._dbu
         else:
             ok = _screen_kernel(self._f, self._bl, self._bu)
+            f, bl, bu = self._f, self._bl, self._bu
         if not ok:
             self._pending_update_flag = -100  # marker: non-finite data, not sent to DAQP
             return
-        if self._k:
-            flag = self._model.update(f=self._df, bupper=self._dbu, blower=self._dbl)
-        else:
-            flag = self._model.update(f=self._f, bupper=self._bu, blower=self._bl)
-        self._pending_update_flag = int(flag)
+        self._pending_update_flag = int(self._model.update(f=f, bupper=bu, blower=bl))
 
     def _unwhiten_lam(self, lam_d: ArrayLike) -> NDArray[np.float64]:
         """DAQP's multipliers, in its row order (:func:`_whiten_vectors`), in the original one:
@@ -589,7 +586,7 @@ class DAQPSolver:
         status = DAQP_EXIT_STATUS.get(flag) or f"unknown_exitflag_{flag}"
         lam = info["lam"] if multipliers else None
         if self._k:
-            y, x = x, self._dx.copy()
+            y, x = x, np.empty(self.n)
             residual = float(_unwhiten_residual(y, self._ri, self._k, x, self._A, self._bl,
                                                 self._bu, self.n_simple))
             found = flag in _SUCCESS_FLAGS and residual != math.inf

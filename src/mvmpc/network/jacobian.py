@@ -161,7 +161,9 @@ class PolarJacobian:
         srow = np.flatnonzero(at_slack[rows] & (where[cols] >= 0))
         self._slack_entries = srow
         self._slack_rows, self._slack_cols = rows[srow], cols[srow]
-        self._pattern_lu: PatternLU | None = None  # prepared on the first factorisation
+        # the Jacobian's pattern (every diagonal entry is in it: the structure adds them), its LU
+        # structure prepared on the first factorisation
+        self._pattern_lu: PatternLU | None = None
 
     def matrix(self, v: NDArray[np.complex128],
                load_dsdv: NDArray[np.complex128] | None = None) -> sparse.csc_matrix:
@@ -212,11 +214,8 @@ class PolarJacobian:
         """
         data = self._values(v, load_dsdv)
         if self._pattern_lu is None:
-            try:
-                self._pattern_lu = PatternLU(self._indptr, self._indices, self._shape[0])
-            except ValueError:  # no diagonal entry somewhere: SuperLU alone
-                self._pattern_lu = False  # type: ignore[assignment]
-        lu = self._pattern_lu.factor(data) if self._pattern_lu else None
+            self._pattern_lu = PatternLU(self._indptr, self._indices, self._shape[0])
+        lu = self._pattern_lu.factor(data)
         if lu is None:
             try:
                 lu = SparseLU.factor(sparse.csc_matrix((data, self._indices, self._indptr),

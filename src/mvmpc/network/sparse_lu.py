@@ -174,17 +174,6 @@ class PatternLU:
         np.cumsum(np.bincount(pc[col], minlength=self.n), out=self._a_ptr[1:])
         self._check_x = np.ones(self.n)
 
-    def matches(self, a: sparse.csc_matrix) -> bool:
-        """Whether ``a`` has this pattern (same order, same compressed-column arrays).
-
-        Parameters
-        ----------
-        a : scipy.sparse.csc_matrix
-        """
-        return (a.shape == (self.n, self.n) and a.indptr.size == self._ptr.size
-                and a.indices.size == self._idx.size and np.array_equal(a.indptr, self._ptr)
-                and np.array_equal(a.indices, self._idx))
-
     def factor(self, data: NDArray[np.float64]) -> SparseLU | None:
         """The LU of the matrix with this pattern and the stored values ``data``; None when a
         pivot is refused or the check solve's backward error is not at round-off level (the

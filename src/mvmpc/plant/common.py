@@ -423,6 +423,9 @@ class PlantBase(EventHandling):
     (MVA), ``_load_bus``, ``_load_v0``, ``_load_on``, ``_load_set`` (system p.u.).
     """
 
+    #: The buses of the last :meth:`measure` and their positions (the same buses every sample).
+    _measured_at: tuple[tuple[str, ...], NDArray[np.intp]] | None = None
+
     def _index_network(self, arr: Any) -> None:
         """Names, name -> position maps, system base (MVA) and DG ratings (MVA) from the network
         arrays (:class:`~mvmpc.network.arrays.NetworkArrays`) of the initial tap.
@@ -597,7 +600,7 @@ class PlantBase(EventHandling):
         """
         v = self._bus_voltages()
         names = self.bus_names if buses is None else tuple(buses)
-        cached = getattr(self, "_measured_at", None)
+        cached = self._measured_at
         if cached is not None and cached[0] == names:  # the same buses every sample
             idx = cached[1]
         else:

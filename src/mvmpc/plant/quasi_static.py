@@ -85,10 +85,12 @@ class _TapNetwork:
         self.v_slacks = np.asarray(arr.v_slacks, dtype=complex)
         self.opos = self.fac.opos  # bus position -> position among the non-slack buses, -1
         self.slack_rows = y[slacks]  # for the grid power
-        # the loads' positions among the non-slack buses, and which loads are there (None: all),
-        # set by the plant on its first solution at this position
-        self.load_pos: NDArray[np.int64] | None = None
-        self.load_mask: NDArray[np.bool_] | None = None
+        # the loads' positions among the non-slack buses, and which loads are there (None: all;
+        # a load at a slack bus does not enter the non-slack buses' equations)
+        lp = self.opos[np.asarray(arr.load_bus)]
+        on = lp >= 0
+        self.load_pos = lp[on]
+        self.load_mask: NDArray[np.bool_] | None = None if on.all() else on
 
 
 class QuasiStaticPlant(PlantBase):
@@ -249,10 +251,6 @@ class QuasiStaticPlant(PlantBase):
         o = tn.others
         v = v0.copy()
         v_o = np.ascontiguousarray(v[o])
-        if tn.load_pos is None:  # once per tap position: where the loads enter the equations
-            lp = tn.opos[self._load_bus]
-            on = lp >= 0  # a load at a slack bus does not enter the non-slack buses' equations
-            tn.load_pos, tn.load_mask = lp[on], (None if on.all() else on)
         on = tn.load_mask
         ld_s, ld_zip = ((self._ld_s, self._ld_zip) if on is None
                         else (self._ld_s[on], self._ld_zip[on]))

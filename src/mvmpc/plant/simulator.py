@@ -29,11 +29,11 @@ Modelling statement
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import pandapower as pp
@@ -118,7 +118,6 @@ class Plant(PlantBase):
         # OLTC and per-tap admittance matrices (built lazily, cached)
         self._attach_oltc(net, oltc)
         self._arrays_by_tap: dict[tuple[int, ...], NetworkArrays] = {}
-        self._slack_rows: dict[tuple[int, ...], Any] = {}
         self._slack_csr: dict[tuple[int, ...], tuple] = {}
         arr = self._arrays(self._tap_key())
         self._index_network(arr)
@@ -660,17 +659,10 @@ class Plant(PlantBase):
         return got
 
     def _grid_powers_at(self, v: NDArray[np.complex128]) -> NDArray[np.complex128]:
-        key = self._tap_key()
-        arr = self._arrays(key)
-        # the slacks' rows of Ybus (columns, values), extracted once per tap: called at every
-        # recorded sample, where a sparse row product costs more than the rest
-        rows = self._slack_rows.get(key)
-        if rows is None:
-            rows = self._slack_rows[key] = [
-                (r.indices.copy(), r.data.copy())
-                for r in (arr.ybus.getrow(int(b)).tocsr() for b in arr.slacks)]
-        i_s = np.array([(vals * v[cols]).sum() for cols, vals in rows], dtype=complex)
-        return v[np.asarray(arr.slacks)] * np.conj(i_s) * self._base
+        slacks, ptr, idx, val = self._slack_rows_at()
+        i_s = np.array([(val[a:b] * v[idx[a:b]]).sum() for a, b in itertools.pairwise(ptr)],
+                       dtype=complex)
+        return v[slacks] * np.conj(i_s) * self._base
 
     def advance(self, t_s: float) -> None:
         """Integrate to absolute time ``t_s`` (s), executing queued events and tap operations.
