@@ -214,7 +214,11 @@ class PolarJacobian:
         """
         data = self._values(v, load_dsdv)
         if self._pattern_lu is None:
-            self._pattern_lu = PatternLU(self._indptr, self._indices, self._shape[0])
+            try:
+                self._pattern_lu = PatternLU(self._indptr, self._indices, self._shape[0])
+            except ValueError as exc:  # structurally singular: every such Jacobian is
+                raise ValueError(f"the power-flow Jacobian is singular at this point ({exc})") \
+                    from None
         lu = self._pattern_lu.factor(data)
         if lu is None:
             try:
