@@ -483,6 +483,16 @@ def newton_direction(nm, g, d):
             d[i, a] += bmat[i, a, 0] * w0 + bmat[i, a, 1] * w1
 
 
+@njit(cache=True)
+def _copy_rows(dst, src):
+    """``dst[:, :] = src`` for two arrays of one shape. An explicit loop: numba's array
+    assignment carries a shape check whose error message compiles its string formatting, about
+    3 s of every fresh compilation of the plant."""
+    for a in range(dst.shape[0]):
+        for b in range(dst.shape[1]):
+            dst[a, b] = src[a, b]
+
+
 @njit(cache=True, nogil=True)
 def network_response(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, net_tol, eps):
     """Linear response of the voltages at buses J to each DG's injection, for warm starts.
@@ -526,7 +536,8 @@ def network_response(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, 
             else:
                 hh = eps
                 xp[i, X_DELTA] += hh
-            vw[:] = v0
+            for a in range(nj):
+                vw[a] = v0[a]
             solve_network(xp, ityp, pp, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vw, net_tol,
                           200)
             if ityp[i] == INVERTER:
@@ -535,8 +546,10 @@ def network_response(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, 
                 dc[m] = _machine_source(ityp[i], xp[i], pp[i], ymach[i]) - c0
             for a in range(nj):
                 dv[m, a] = vw[a] - v0[a]
-            xp[i, :] = x[i, :]
-            pp[i, :] = par[i, :]
+            for c in range(x.shape[1]):
+                xp[i, c] = x[i, c]
+            for c in range(par.shape[1]):
+                pp[i, c] = par[i, c]
         # dv_m = Re(dc_m) resp0 + Im(dc_m) resp1: a 2x2 real system per DG
         a11, a12 = dc[0].real, dc[0].imag
         a21, a22 = dc[1].real, dc[1].imag
@@ -639,7 +652,7 @@ def integrate(x, t0, t1, h, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, 
         d_prev = 0.0
         for it in range(max_newton):
             _predict_voltages(resp, xk, xv, src_v, vj, ityp, par, u, ymach)
-            xv[:, :] = xk
+            _copy_rows(xv, xk)
             st = rhs(xk, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, fk, aux,
                      net_tol)
             total_newton += 1
@@ -670,18 +683,18 @@ def integrate(x, t0, t1, h, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, 
         if not ok:
             return NEWTON_FAILED, t, worst, total_newton, steps
         _predict_voltages(resp, xk, xv, src_v, vj, ityp, par, u, ymach)
-        xv[:, :] = xk
+        _copy_rows(xv, xk)
         st = rhs(xk, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, fk, aux,
                  net_tol)
         if st != OK:
             return st, t, 0, total_newton, steps
         for i in range(nd):
             if ityp[i] != INVERTER and u[i, U_ONLINE] > 0.5 and abs(xk[i, X_OMEGA] - 1.0) > 0.05:
-                x[:, :] = xk
+                _copy_rows(x, xk)
                 return LOST_SYNC, t + hs, i, total_newton, steps
-        f_prev[:, :] = f_n
-        x[:, :] = xk
-        f_n[:, :] = fk
+        _copy_rows(f_prev, f_n)
+        _copy_rows(x, xk)
+        _copy_rows(f_n, fk)
         hist[H_PREV_OK] = 1.0
         hist[H_PREV_H] = hs
         hist[H_SINCE] += 1.0
