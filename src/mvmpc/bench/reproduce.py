@@ -13,8 +13,10 @@ What is timed, on the full :class:`~mvmpc.studies.reproduce.ReproductionPlan` (i
 2. **in this process**: a first pass, then a second (**warm**) pass: everything imported and
    compiled, the content-keyed caches filled by the first pass (benchmark nets, network arrays,
    OPF results); then a third pass like the warm one with the figures drawn in a background
-   thread during the runs (``figure_thread=True``; the default draws them after the runs),
-   which shows what that thread gains in one process (the runs and matplotlib share the GIL).
+   thread during the runs (``figure_thread=True``; the default draws them after the runs when
+   serial, in that thread with worker processes), which shows what that thread gains in one
+   process (the runs and matplotlib share the GIL). ``workers`` (``--workers``) is that of every
+   timed reproduction, cold ones included.
 
 Each pass reports the wall time of every stage, from the reproduction's own progress labels
 (``identification at 7am``, ``OPF references at <hour>``, one per run, ``figures``, ``report``,
@@ -74,7 +76,7 @@ t0 = time.perf_counter()
 import mvmpc.studies.reproduce
 from mvmpc.bench.reproduce import _plan, time_reproduction
 t1 = time.perf_counter()
-out = time_reproduction(sys.argv[1], _plan(sys.argv[2] == "quick"))
+out = time_reproduction(sys.argv[1], _plan(sys.argv[2] == "quick"), workers=int(sys.argv[3]))
 out["import_s"] = t1 - t0
 print(json.dumps(out))
 """
@@ -255,7 +257,8 @@ def time_opf(hours: Iterable[str] = ("1am", "7am", "1pm", "7pm"),
     return out
 
 
-def _cold(mode: str, log: Callable[[str], None], quick: bool) -> dict[str, Any]:
+def _cold(mode: str, log: Callable[[str], None], quick: bool, workers: int = 1
+          ) -> dict[str, Any]:
     """One reproduction in a fresh process (``mode`` in :data:`COLD_MODES`)."""
     env = dict(os.environ)
     with tempfile.TemporaryDirectory(prefix="mvmpc-bench-") as tmp:
@@ -264,7 +267,8 @@ def _cold(mode: str, log: Callable[[str], None], quick: bool) -> dict[str, Any]:
         log(f"cold ({mode}): a fresh process reproduces into a temporary folder")
         w0 = time.perf_counter()
         proc = subprocess.run(
-            [sys.executable, "-c", _CHILD, str(Path(tmp) / "out"), "quick" if quick else "full"],
+            [sys.executable, "-c", _CHILD, str(Path(tmp) / "out"), "quick" if quick else "full",
+             str(workers)],
             env=env, capture_output=True, text=True, check=False)
         process_s = time.perf_counter() - w0
     if proc.returncode != 0:
@@ -302,6 +306,7 @@ def bench_reproduce(
     cold: Iterable[str] = COLD_MODES,
     progress: Callable[[str], None] | None = None,
     quick: bool = False,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Time the reproduction cold and warm with the open-loop baseline; see the module doc.
 
@@ -314,6 +319,8 @@ def bench_reproduce(
     quick : bool
         Time :func:`~mvmpc.studies.reproduce.short_plan` (7am, one 300-s run) instead of the
         full plan: a check of the machinery (tests), not a measurement.
+    workers : int
+        Worker processes of every timed reproduction (``mvmpc reproduce --workers``).
 
     Returns
     -------
@@ -336,7 +343,7 @@ def bench_reproduce(
         raise ValueError(f"unknown cold mode(s) {bad}; allowed: {', '.join(COLD_MODES)}")
     result: dict[str, Any] = {"cold": {}}
     for mode in modes:
-        c = _cold(mode, log, quick)
+        c = _cold(mode, log, quick, workers)
         if "stages" in c:
             c["groups"] = _stage_groups(c["stages"])
             c["cpu_groups"] = _stage_groups(c["stages"], 2)
@@ -346,8 +353,9 @@ def bench_reproduce(
     for name in ("first", "warm", "warm_figure_thread"):
         log(f"{name.replace('_', ' ')} pass in this process")
         with tempfile.TemporaryDirectory(prefix="mvmpc-bench-") as tmp:
-            p = time_reproduction(Path(tmp) / "out", _plan(quick),
-                                  figure_thread=name == "warm_figure_thread")
+            # first and warm: reproduce's default (with workers, a figure thread)
+            p = time_reproduction(Path(tmp) / "out", _plan(quick), workers=workers,
+                                  figure_thread=True if name == "warm_figure_thread" else None)
         p["groups"] = _stage_groups(p["stages"])
         p["cpu_groups"] = _stage_groups(p["stages"], 2)
         passes[name] = p

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mvmpc.cli.checks import UserError, _compare_strategies, _out_file
+from mvmpc.cli.checks import UserError, _check_workers, _compare_strategies, _out_file
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
@@ -34,6 +34,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     ben.add_argument("--strategies", default=None, metavar="A,B,...",
                      help="net: as compare --strategies (default: the configuration's, else "
                           "auto)")
+    ben.add_argument("--workers", type=int, default=1,
+                     help="reproduce: worker processes of each timed reproduction")
     ben.add_argument("--samples", type=int, default=12,
                      help="sweep: Monte Carlo samples (x 2 strategies) per mode")
     ben.add_argument("--cvxpy-solver", default="CLARABEL",
@@ -107,7 +109,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     elif args.what == "reproduce":
         from mvmpc.bench.reproduce import bench_reproduce, format_bench_reproduce
 
+        _check_workers(args.workers)
         result = bench_reproduce(
+            workers=args.workers,
             progress=lambda label: print(f"bench reproduce: {label}", file=sys.stderr))
         print(format_bench_reproduce(result))
     elif args.what == "plant":

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mvmpc.csv_files import write_csv
 from mvmpc.signals import Measurement
 
 
@@ -76,5 +77,5 @@ class TimeSeriesRecorder:
         """Write the table as CSV (full float precision)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        self.to_frame().to_csv(path, index=False, float_format="%.10g")
+        write_csv(self.to_frame(), path)
         return path

@@ -44,6 +44,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from mvmpc.csv_files import write_csv
 from mvmpc.scenarios.provenance import write_json_atomic
 
 __all__ = ["RunLedger", "now_utc", "write_atomic", "write_csv_atomic", "write_parquet_atomic"]
@@ -81,7 +82,7 @@ def write_atomic(path: str | os.PathLike, write: Callable[[Path], None]) -> Path
 
 def write_csv_atomic(frame: Any, path: str | os.PathLike, *,
                      float_format: str = "%.10g") -> Path:
-    """``frame.to_csv`` (no index) atomically.
+    """``frame.to_csv`` (no index) atomically (:func:`mvmpc.csv_files.write_csv`: its bytes).
 
     Parameters
     ----------
@@ -92,7 +93,7 @@ def write_csv_atomic(frame: Any, path: str | os.PathLike, *,
     float_format : str, default ``"%.10g"``
         Format of the floats.
     """
-    return write_atomic(path, lambda p: frame.to_csv(p, index=False, float_format=float_format))
+    return write_atomic(path, lambda p: write_csv(frame, p, float_format=float_format))
 
 
 def write_parquet_atomic(frame: Any, path: str | os.PathLike) -> Path:

@@ -36,7 +36,7 @@ from multiprocessing.reduction import ForkingPickler
 from types import MappingProxyType
 from typing import Any, TypeVar
 
-__all__ = ["Outcome", "check_picklable", "check_workers", "run_jobs"]
+__all__ = ["Outcome", "check_picklable", "check_workers", "prestart", "run_jobs"]
 
 J = TypeVar("J")
 S = TypeVar("S")
@@ -173,6 +173,28 @@ def _one_thread_per_worker() -> Iterator[None]:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def prestart(workers: int) -> None:
+    """Start the fork server now when ``workers`` > 1 (idempotent; no-op otherwise).
+
+    The server imports :data:`PRELOAD` (about 3 s) before it can fork a worker. A study calls
+    this before its serial part (identification, OPF), so that the import runs beside it on the
+    other core instead of before the first job. Its environment is the workers'
+    (:func:`_one_thread_per_worker`).
+
+    Parameters
+    ----------
+    workers : int
+        The study's number of worker processes.
+    """
+    if check_workers(workers) == 1 or "forkserver" not in multiprocessing.get_all_start_methods():
+        return
+    from multiprocessing import forkserver
+
+    _context()  # sets the preload
+    with _one_thread_per_worker():
+        forkserver.ensure_running()
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:

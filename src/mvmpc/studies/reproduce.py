@@ -13,6 +13,7 @@ The paper's figures are drawn from the ``paper`` runs.
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -37,7 +38,7 @@ from mvmpc.scenarios.experiments import (
 )
 from mvmpc.scenarios.provenance import package_versions, provenance, write_json_atomic
 from mvmpc.studies.ledger import RunLedger, now_utc, write_csv_atomic
-from mvmpc.studies.parallel import Outcome, check_workers, run_jobs
+from mvmpc.studies.parallel import Outcome, check_workers, prestart, run_jobs
 
 CONTROLLERS: dict[str, MPCConfig] = {
     "paper": MPCConfig(lam=0.0),
@@ -137,6 +138,7 @@ def reproduce(
     note = progress or (lambda _label: None)
     w0, started = time.perf_counter(), now_utc()
     specs = plan.specs()
+    prestart(workers)  # the workers' fork server starts beside the identification
 
     note("identification at 7am")
     model, ident, model_file, ident_res = _model(out, model_path, setup)
@@ -165,10 +167,13 @@ def reproduce(
     try:
         with ledger.interruptible():
             refs: dict[str, OPFResult] = {}
+            nets = {}
             for h in sorted({s.hour for s in specs}, key=HOURS.index):
                 note(f"OPF references at {h}")
-                refs[h] = opf_references(benchmark_net(h), setup)
-            run_jobs(_run_spec, specs, _Shared(model, setup, refs), workers=workers,
+                nets[h] = benchmark_net(h)
+                refs[h] = opf_references(nets[h], setup)
+            shared = _Shared(model, setup, refs, nets if workers > 1 else None)
+            run_jobs(_run_spec, specs, shared, workers=workers,
                      on_start=runs.start, on_done=runs.done, on_interrupt=runs.interrupted)
             # the runs' order in summary.json is the plan's, whatever order they finished in
             summary["runs"] = {s.name: summary["runs"][s.name] for s in specs
@@ -233,15 +238,21 @@ def _validated(out: Path, summary: dict, res: IdentifyResult | None) -> None:
 
 @dataclass(frozen=True)
 class _Shared:
-    """What every run needs: sent once to each worker process."""
+    """What every run needs: sent once to each worker process. ``nets`` (per hour, the
+    benchmark net as :func:`~mvmpc.network.benchmark_net` gives it) spares each worker building
+    the nets again (about 0.4-0.7 s each); None: the runs build them."""
 
     model: ImpulseResponseModel
     setup: Any
     references: dict[str, OPFResult]
+    nets: dict[str, Any] | None = None
 
 
 def _run_spec(spec: ClosedLoopSpec, shared: _Shared) -> ClosedLoopResult:
-    """One closed-loop run (module level, so that a worker process can run it)."""
+    """One closed-loop run (module level, so that a worker process can run it); on its own copy
+    of the net, as :func:`~mvmpc.network.benchmark_net` would give it."""
+    if shared.nets is not None and spec.net is None:
+        spec = replace(spec, net=copy.deepcopy(shared.nets[spec.hour]))
     return run_closed_loop(spec, shared.model, shared.setup,
                            references=shared.references[spec.hour])
 
