@@ -47,8 +47,13 @@ def test_bench_reproduce_short_plan():
     assert run["ratio"] == pytest.approx(run["closed_s"] / run["open_loop_s"])
     assert run["stage_s"] >= run["closed_s"]  # the stage adds the CSV and the KPIs
     split = res["split"]
+    assert list(res["splits"]) == ["exp1_7am_paper"] and res["splits"]["exp1_7am_paper"] is split
     assert split["plant_wall_s"] + split["other_s"] == pytest.approx(split["wall_s"])
     assert 0 < split["plant_wall_s"] < split["wall_s"]
+    # the replay of the run's own setpoints is the run's trajectory, bit for bit
+    assert split["replay_max_dv_pu"] == 0.0
+    assert split["replay_ratio"] == pytest.approx(split["wall_s"] / split["replay_s"])
+    assert 0 < split["replay_plant_s"] < split["replay_s"]
     b = res["benchmark_net"]
     assert 0 < b["cached_median_s"] <= b["cached_max_s"] and b["build_s"] > 0
     opf = res["opf"]  # the array solver against runopp, 7am only in the quick bench
@@ -59,8 +64,17 @@ def test_bench_reproduce_short_plan():
     assert h["max_dq_mvar"] < 2e-3 and h["dlosses_mw"] <= 1e-9  # never worse than runopp
     text = format_bench_reproduce(res)
     for word in ("cold load", "warm pass", "fig. thread", "exp1_7am_paper", "open-loop plant",
-                 "KPIs", "benchmark_net", "OPF, first solve"):
+                 "KPIs", "benchmark_net", "OPF, first solve", "replaying its own setpoints"):
         assert word in text
+    # with workers the third pass is a serial one, its column found by label whatever the
+    # order the runs finished in
+    par = {k: v for k, v in res.items() if k != "warm_figure_thread"}
+    par["warm_serial"] = dict(res["warm"], stages=res["warm"]["stages"][::-1])
+    text = format_bench_reproduce(par)
+    assert "warm serial" in text and "fig. thread" not in text
+    row = next(line for line in text.splitlines() if line.startswith("exp1_7am_paper"))
+    warm_run = dict((a, b) for a, b, _ in res["warm"]["stages"])["exp1_7am_paper"]
+    assert row.split()[-1] == row.split()[-2] == f"{warm_run:.2f}"
 
 
 def test_open_loop_baseline_runs_the_plan_events():

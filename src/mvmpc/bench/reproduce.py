@@ -30,8 +30,14 @@ the same events** — for each hour and event list of the plan, the RMS
 :class:`~mvmpc.plant.Plant` built as :func:`~mvmpc.scenarios.closed_loop.run_controller` builds
 it (fresh benchmark net, manipulated DGs at unity pf), the same events, measured at the 32 MV
 buses every ``record_s`` up to the run's duration, no controller, no recording. Every warm run's
-wall time is given as a ratio to it. One extra closed-loop run (Experiment 1, 7am, paper MPC)
-splits a run into plant integration (``plant_wall_s``) and the rest. ``benchmark_net("7am")``
+wall time is given as a ratio to it (the serial runs': with ``workers`` > 1 a serial warm pass
+is added for them). Two extra closed-loop runs (Experiment 1, 7am and 1pm, paper MPC) split a
+run into plant integration (``plant_wall_s``) and the rest, and set it against a second named
+baseline, the **replay of its own setpoints**: the same loop, plant and recording with the
+commands the MPC sent, at the same instants, without computing them, i.e. the plant's cost on
+the closed loop's trajectory (where the controller keeps the DGs moving, the plant's Newton
+iteration needs more iterations than on the open-loop plant's settled trajectory). The replay's
+voltages are compared with the run's (``replay_max_dv_pu``). ``benchmark_net("7am")``
 after its first call is timed against building the net (the uncached builder).
 
 The OPF alone, per hour (:func:`time_opf`): ``opf_references`` of each hour's net solved by
@@ -327,11 +333,15 @@ def bench_reproduce(
     dict
         ``cold`` (per mode: ``process_s``, ``import_s``, ``stages``, ``groups``, ``total_s``),
         ``first``, ``warm`` and ``warm_figure_thread`` (the in-process passes: ``stages``,
-        ``groups``, ``total_s``),
-        ``runs`` (per run: ``closed_s`` of the warm pass, ``open_loop_s``, ``ratio``),
-        ``split`` (one run: ``wall_s``, ``plant_wall_s``, ``other_s``, ``open_loop_s``, and CPU
-        times), ``opf`` (:func:`time_opf` at every hour of the plan, 7am only with ``quick``),
-        ``benchmark_net`` (a cached call against the build),
+        ``groups``, ``total_s``; with ``workers`` > 1 ``warm_serial``, one worker, instead of
+        ``warm_figure_thread``),
+        ``runs`` (per run: ``closed_s`` of the warm pass, the serial one with workers,
+        ``open_loop_s``, ``ratio``),
+        ``splits`` (Experiment 1 at 7am and 1pm, paper MPC: ``wall_s``, ``plant_wall_s``,
+        ``other_s``, ``open_loop_s``, CPU times, and the replay of the run's own setpoints:
+        ``replay_s``, ``replay_plant_s``, ``replay_ratio``, ``replay_max_dv_pu``), ``split``
+        (the 7am one), ``opf`` (:func:`time_opf` at every hour of the plan, 7am only with
+        ``quick``), ``benchmark_net`` (a cached call against the build),
         ``kpi_max_abs_diff`` (first vs warm, and vs each cold pass), ``targets_s``, ``machine``.
     """
     from mvmpc.network import control_setup
@@ -350,11 +360,14 @@ def bench_reproduce(
         result["cold"][mode] = c
 
     passes = {}
-    for name in ("first", "warm", "warm_figure_thread"):
+    # first and warm: reproduce's default (with workers, a figure thread); the third pass: the
+    # figure thread in one process, or with workers the serial runs the baseline is set against
+    third = "warm_figure_thread" if workers == 1 else "warm_serial"
+    for name in ("first", "warm", third):
         log(f"{name.replace('_', ' ')} pass in this process")
         with tempfile.TemporaryDirectory(prefix="mvmpc-bench-") as tmp:
-            # first and warm: reproduce's default (with workers, a figure thread)
-            p = time_reproduction(Path(tmp) / "out", _plan(quick), workers=workers,
+            p = time_reproduction(Path(tmp) / "out", _plan(quick),
+                                  workers=1 if name == "warm_serial" else workers,
                                   figure_thread=True if name == "warm_figure_thread" else None)
         p["groups"] = _stage_groups(p["stages"])
         p["cpu_groups"] = _stage_groups(p["stages"], 2)
@@ -364,8 +377,9 @@ def bench_reproduce(
     log("baseline: the open-loop plant on each run's events")
     setup = control_setup()
     specs = _plan(quick).specs()
-    warm_stage = {row[0]: row[1] for row in passes["warm"]["stages"]}
-    warm_wall = passes["warm"]["run_walls"]
+    serial = passes["warm" if workers == 1 else "warm_serial"]  # runs one at a time
+    warm_stage = {row[0]: row[1] for row in serial["stages"]}
+    warm_wall = serial["run_walls"]
     open_by_key: dict[tuple, float] = {}
     runs = {}
     for spec in specs:
@@ -385,12 +399,14 @@ def bench_reproduce(
     log("benchmark_net: a cached call against building the net")
     result["benchmark_net"] = _time_benchmark_net()
 
-    log("one closed-loop run split into plant integration and the rest")
-    result["split"] = _split_run(next(s for s in specs if s.name.startswith("exp1_7am")), setup)
+    log("closed-loop runs split into plant integration and the rest, and replayed")
+    result["splits"] = {s.name: _split_run(s, setup) for s in specs
+                        if s.name in ("exp1_7am_paper", "exp1_1pm_paper")}
+    result["split"] = result["splits"]["exp1_7am_paper"]
 
     diffs = {"first_vs_warm": kpi_max_abs_diff(passes["first"]["kpis"], passes["warm"]["kpis"]),
-             "figure_thread_vs_warm": kpi_max_abs_diff(passes["warm_figure_thread"]["kpis"],
-                                                       passes["warm"]["kpis"])}
+             f"{third.removeprefix('warm_')}_vs_warm": kpi_max_abs_diff(
+                 passes[third]["kpis"], passes["warm"]["kpis"])}
     for mode, c in result["cold"].items():
         if "kpis" in c:
             diffs[f"cold_{mode}_vs_warm"] = kpi_max_abs_diff(c["kpis"], passes["warm"]["kpis"])
@@ -424,23 +440,85 @@ def _time_benchmark_net(n: int = 21) -> dict[str, float]:
             "ratio": build / median}
 
 
+class _Recording:
+    """A controller whose setpoints are kept, one per call, for :class:`_Replay`."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.sampling_time_s = inner.sampling_time_s
+        self.sent: list[Any] = []
+
+    @property
+    def counters(self) -> Any:
+        return getattr(self.inner, "counters", None)
+
+    def initialise(self, m0: Any) -> Any:
+        self.sent.append(self.inner.initialise(m0))
+        return self.sent[-1]
+
+    def step(self, m: Any) -> Any:
+        act = self.inner.step(m)
+        self.sent.append(act.setpoints)
+        return act
+
+    def voltage_references(self) -> Any:
+        return self.inner.voltage_references()
+
+
+class _Replay:
+    """Sends the setpoints a :class:`_Recording` kept, in their order: the same commands at the
+    same instants without computing them."""
+
+    def __init__(self, rec: _Recording) -> None:
+        self.name = f"replay of {rec.name}"
+        self.sampling_time_s = rec.sampling_time_s
+        self._sent = rec.sent
+        self._k = 0
+        self._refs = rec.voltage_references()
+
+    def initialise(self, m0: Any) -> Any:
+        self._k = 1
+        return self._sent[0]
+
+    def step(self, m: Any) -> Any:
+        from mvmpc.control.base import ControlAction
+
+        act = ControlAction(self._sent[self._k])
+        self._k += 1
+        return act
+
+    def voltage_references(self) -> Any:
+        return self._refs
+
+
 def _split_run(spec: Any, setup: Any) -> dict[str, float]:
+    """One closed-loop run split into plant integration and the rest, against the open-loop
+    plant on its events and against a replay of its own setpoints (the same loop, the
+    controller's commands sent without computing them: what the plant costs on the closed
+    loop's trajectory); ``replay_max_dv_pu`` checks that the replay is that trajectory."""
     from mvmpc.control.opf import opf_references
     from mvmpc.identification.run import identify_benchmark
     from mvmpc.network import benchmark_net
-    from mvmpc.scenarios.closed_loop import run_closed_loop
+    from mvmpc.scenarios.closed_loop import paper_controller, run_controller
 
     model = identify_benchmark(spec.hour, setup=setup, validate=False).model
     refs = opf_references(benchmark_net(spec.hour), setup)
+    rec = _Recording(paper_controller(spec, model, setup, refs))
     c0 = time.process_time()
-    res = run_closed_loop(spec, model, setup, references=refs)
+    res = run_controller(spec, rec, setup, references=refs)
     c1 = time.process_time()
     o = time_open_loop(spec, setup)
     c2 = time.process_time()
+    rep = run_controller(spec, _Replay(rec), setup, references=refs)
+    vm = [c for c in res.frame.columns if c.startswith("vm_pu:")]
+    dv = float((res.frame[vm] - rep.frame[vm]).abs().to_numpy().max())
     return {"run": spec.name, "wall_s": res.wall_s, "plant_wall_s": res.plant_wall_s,
             "other_s": res.wall_s - res.plant_wall_s, "open_loop_s": o,
             "ratio": res.wall_s / o, "cpu_s": c1 - c0, "open_loop_cpu_s": c2 - c1,
-            "cpu_ratio": (c1 - c0) / (c2 - c1) if c2 > c1 else None}
+            "cpu_ratio": (c1 - c0) / (c2 - c1) if c2 > c1 else None,
+            "replay_s": rep.wall_s, "replay_plant_s": rep.plant_wall_s,
+            "replay_ratio": res.wall_s / rep.wall_s, "replay_max_dv_pu": dv}
 
 
 def format_bench_reproduce(r: dict[str, Any]) -> str:
@@ -454,15 +532,18 @@ def format_bench_reproduce(r: dict[str, Any]) -> str:
     lines = []
     cols = [("cold " + m, c) for m, c in r["cold"].items()] + [
         ("first pass", r["first"]), ("warm pass", r["warm"])] + (
-        [("fig. thread", r["warm_figure_thread"])] if "warm_figure_thread" in r else [])
+        [("fig. thread", r["warm_figure_thread"])] if "warm_figure_thread" in r else []) + (
+        [("warm serial", r["warm_serial"])] if "warm_serial" in r else [])
     labels = [row[0] for row in r["warm"]["stages"]]
     head = f"{'stage':28s}" + "".join(f"{name:>14s}" for name, _ in cols)
-    lines += ["mvmpc reproduce, stage wall times (s):", head]
-    for i, label in enumerate(labels):
+    # with workers the runs' labels come as they finish: rows by label, not by position
+    lines += ["mvmpc reproduce, stage wall times (s; with workers, a run's stage ends when it "
+              "has finished, the runs overlapping):", head]
+    for label in labels:
         row = f"{label:28s}"
         for _, c in cols:
-            st = c.get("stages")
-            row += f"{st[i][1]:14.2f}" if st and i < len(st) else f"{'—':>14s}"
+            st = {row_[0]: row_[1] for row_ in c.get("stages") or ()}
+            row += f"{st[label]:14.2f}" if label in st else f"{'—':>14s}"
         lines.append(row)
     lines.append(f"{'total (reproduce call)':28s}" + "".join(
         f"{c['total_s']:14.2f}" if "total_s" in c else f"{'error':>14s}" for _, c in cols))
@@ -488,11 +569,15 @@ def format_bench_reproduce(r: dict[str, Any]) -> str:
             continue
         lines.append(f"  {name:22s} {x['closed_s']:6.2f} s vs {x['open_loop_s']:5.2f} s "
                      f"-> {x['ratio']:.2f}x")
-    s = r["split"]
-    lines.append(f"  {s['run']} split: {s['wall_s']:.2f} s = plant integration "
-                 f"{s['plant_wall_s']:.2f} s + the rest {s['other_s']:.2f} s; open loop "
-                 f"{s['open_loop_s']:.2f} s ({s['ratio']:.2f}x; CPU time {s['cpu_s']:.2f} s vs "
-                 f"{s['open_loop_cpu_s']:.2f} s, {s['cpu_ratio']:.2f}x)")
+    for s in r.get("splits", {"": r["split"]}).values():
+        lines.append(f"  {s['run']} split: {s['wall_s']:.2f} s = plant integration "
+                     f"{s['plant_wall_s']:.2f} s + the rest {s['other_s']:.2f} s; open loop "
+                     f"{s['open_loop_s']:.2f} s ({s['ratio']:.2f}x; CPU time {s['cpu_s']:.2f} s "
+                     f"vs {s['open_loop_cpu_s']:.2f} s, {s['cpu_ratio']:.2f}x)")
+        if "replay_s" in s:
+            lines.append(f"    replaying its own setpoints: {s['replay_s']:.2f} s (plant "
+                         f"{s['replay_plant_s']:.2f} s; the run {s['replay_ratio']:.2f}x the "
+                         f"replay; voltages equal to {s['replay_max_dv_pu']:.1e} p.u.)")
     if "opf" in r:
         o = r["opf"]
         lines.append("OPF, first solve of each hour (cache bypassed): array solver vs runopp")

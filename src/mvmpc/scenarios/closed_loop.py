@@ -174,11 +174,18 @@ def run_closed_loop(
     setup = setup or control_setup()
     refs = references or opf_references(
         spec.net if spec.net is not None else benchmark_net(spec.hour), setup)
-    controller = MPCController(
-        model, setup, refs.v_ref_pu, refs.pf_ref, mpc=spec.mpc,
+    controller = paper_controller(spec, model, setup, refs)
+    return run_controller(spec, controller, setup, references=refs, on_step=on_step)
+
+
+def paper_controller(spec: ClosedLoopSpec, model: ImpulseResponseModel, setup: ControlSetup,
+                     references: OPFResult) -> MPCController:
+    """The paper's MPC layer of :func:`run_closed_loop`: ``spec``'s MPC set-up and OLTC logic
+    (if ``spec.oltc_logic``) on ``model``, tracking ``references``."""
+    return MPCController(
+        model, setup, references.v_ref_pu, references.pf_ref, mpc=spec.mpc,
         oltc=spec.oltc if spec.oltc_logic else None,
     )
-    return run_controller(spec, controller, setup, references=refs, on_step=on_step)
 
 
 class LoopHooks(Protocol):
