@@ -153,7 +153,7 @@ from mvmpc.studies.compare_outputs import call_provenance, finish, write_outputs
 from mvmpc.studies.compare_study import CompareStudy, user_study
 from mvmpc.studies.compare_writers import CSV_COLUMNS, TRACE_COLUMNS
 from mvmpc.studies.ledger import RunLedger, now_utc
-from mvmpc.studies.parallel import check_workers
+from mvmpc.studies.parallel import check_workers, prestart
 from mvmpc.studies.strategies import (
     LOCAL_STRATEGIES,
     MPC_STRATEGIES,
@@ -504,6 +504,7 @@ def compare(
               skipped=skipped, quick=quick, workers=workers, source=source, other_dgs=other_dgs,
               ldgs=tuple(local_dgs) if local_dgs is not None else study.setup.manipulated_dgs,
               strategy_choice=chosen)
+    prestart(workers)  # the workers' fork server starts beside the identifications and OPFs
     c.inputs, seeds, c.model_label = _prepare(entries, study, model, c.note)
     labels = [f"{r.name}/{n}" for r in study.runs for n in entries]
     c.ledger = RunLedger(out / "progress.json", jobs=labels, provenance=call_provenance(c, seeds),

@@ -64,9 +64,11 @@ def _run_job(job: tuple[CompareRun, str], shared: _Shared) -> dict[str, Any]:
     ctx = build_context(entry, run=run, setup=shared.setup, net=run_net,
                         local_dgs=shared.local_dgs, inputs=shared.inputs, oltc=shared.oltc)
     log = CommandLog(with_other_dgs(entry.factory(ctx), ctx, shared.other_dgs))
+    # the shared net (the plant works on its own copy): a worker does not build the
+    # benchmark's nets again
     spec = ClosedLoopSpec(name=f"{run.name}_{name}", hour=run.hour, duration_s=run.duration_s,
-                          events=run.events, net=run_net if shared.foreign else None,
-                          buses=shared.recorded, plant=STUDY_PLANT)
+                          events=run.events, net=run_net, buses=shared.recorded,
+                          plant=STUDY_PLANT)
     # the references travel with the result, for the record (MPC variants only, as before)
     with_refs = entry.needs.references or entry.needs.q_references or entry.needs.all_hours
     res = run_controller(spec, log, shared.setup, references=ctx.references if with_refs else None)
