@@ -95,3 +95,4 @@ def test_busy_references_give_the_tightly_converged_trajectory(walks):
     # the iteration matrix followed the references rather than being rebuilt each time
     assert stats.reference_updates >= 45
     assert stats.jacobian_updates <= 10
+

@@ -621,7 +621,14 @@ def integrate(x, t0, t1, h, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, 
       the previous step is continuous with this one (``hist[H_PREV_OK]``: no event, reference
       or network change in between; set here, cleared by the caller), explicit Euler otherwise;
     * the network's warm start is moved with the DGs' source currents (``resp``,
-      :func:`network_response`; an empty array: warm start from the last solution).
+      :func:`network_response`; an empty array: warm start from the last solution);
+    * no evaluation at the accepted point: its derivative is the last evaluation's corrected by
+      the update, ``f(x1) = f(x1 + d) - J d`` with the iteration matrix's ``J d = (2/h) (d -
+      g)`` (``g`` the residual the update ``d`` solved for), which is what the trapezoidal
+      equations give at ``x1``. Its error, the iteration matrix's error times ``d``, moves the
+      next step by the Newton iteration's own order (tested: a busy run against the same run
+      converged to 1e-13). The call ends with one evaluation at the reached state, so the
+      network solution and the outputs read there (measurements) are exactly those of the state.
 
     When an iteration contracts by less than :data:`THETA_REFRESH` (update over the previous
     update) the call sets ``hist[H_REFRESH]`` and returns early (status ``OK``, ``t_reached <
@@ -639,6 +646,7 @@ def integrate(x, t0, t1, h, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, 
     fk = np.zeros((nd, NX))
     g = np.zeros((nd, NX))
     dk = np.zeros((nd, NX))
+    stale = False  # vj and aux are not yet those of x (the last step took f from its update)
     while t < t1 - 1e-12:
         hs = min(h, t1 - t)
         scale = hs / h  # a shorter last step: M ~ I - hs/2 J, corrected below by simple scaling
@@ -682,12 +690,22 @@ def integrate(x, t0, t1, h, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, 
             d_prev = dmax
         if not ok:
             return NEWTON_FAILED, t, worst, total_newton, steps
-        _predict_voltages(resp, xk, xv, src_v, vj, ityp, par, u, ymach)
-        _copy_rows(xv, xk)
-        st = rhs(xk, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, fk, aux,
-                 net_tol)
-        if st != OK:
-            return st, t, 0, total_newton, steps
+        if scale == 1.0:
+            # f at the accepted point from the last evaluation, f(xk + d) - J d with the
+            # iteration matrix's J d = (2/h) (d - g): no further network solution
+            c2 = 2.0 / hs
+            for a in range(nd):
+                for b in range(NX):
+                    fk[a, b] -= c2 * (dk[a, b] - g[a, b])
+            stale = True
+        else:
+            _predict_voltages(resp, xk, xv, src_v, vj, ityp, par, u, ymach)
+            _copy_rows(xv, xk)
+            st = rhs(xk, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, fk, aux,
+                     net_tol)
+            if st != OK:
+                return st, t, 0, total_newton, steps
+            stale = False
         for i in range(nd):
             if ityp[i] != INVERTER and u[i, U_ONLINE] > 0.5 and abs(xk[i, X_OMEGA] - 1.0) > 0.05:
                 _copy_rows(x, xk)
@@ -702,4 +720,10 @@ def integrate(x, t0, t1, h, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, 
         steps += 1
         if hist[H_REFRESH] > 0.5:
             break
+    if stale:
+        # the network, the outputs and f exactly at the reached point, for what is read there
+        _predict_voltages(resp, x, xv, src_v, vj, ityp, par, u, ymach)
+        st = rhs(x, ityp, par, u, net, jdg, ymach, ld_j, ld_s0, ld_par, vj, f_n, aux, net_tol)
+        if st != OK:
+            return st, t, 0, total_newton, steps
     return OK, t, 0, total_newton, steps
