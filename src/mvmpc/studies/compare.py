@@ -91,7 +91,8 @@ controlled nodes (``violation_integral_ctrl_pus`` gives those):
     time with any MV bus outside [0.9, 1.1] p.u. by more than :data:`OUTSIDE_TOL_PU` = 1e-4 p.u.
     (2 V at 20 kV, the slack KPI's threshold) (s): a voltage held *on* a bound by an MPC sits
     there up to solver round-off (1e-12 p.u.), which is not time outside;
-    ``time_outside_strict_s`` is the same without the tolerance;
+    ``time_outside_strict_s`` is the same without the tolerance, so for a run held on a bound it
+    counts round-off (it moves by tens of seconds when a computation's last bits change);
 ``max_violation_pu``
     largest distance outside the band (p.u., 0 if always inside);
 ``max_abs_dev_pu``
