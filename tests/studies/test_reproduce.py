@@ -108,11 +108,13 @@ def test_figures_split_with_a_child_process_are_the_serial_bytes(tmp_path, finis
     """write_figures draws about half of the figures in a forked child: the files are the bytes
     one process writes drawing them all."""
     from mvmpc.network import control_setup
+    from mvmpc.report.fork_split import halves
     from mvmpc.studies import reproduce_figures as rf
 
     results, split = finished_runs
     jobs = [(f, results) for f in rf._figures(tmp_path) if f.ready(results)]
-    assert len(jobs) >= rf.SPLIT_MIN and all(len(h) for h in rf._halves(jobs))
+    costs = [rf._COST.get(f.kind, 1.0) for f, _ in jobs]
+    assert len(jobs) >= rf.SPLIT_MIN and all(len(h) for h in halves(costs))
     assert rf._draw_each(jobs, control_setup()) is None
     assert sorted(p.name for p in split) == sorted(f.path.name for f, _ in jobs)
     for p in split:

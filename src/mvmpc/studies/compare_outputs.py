@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 import pandas as pd
 
 from mvmpc.network.benchmark import OLTC_NAME
+from mvmpc.report.fork_split import run_split
 from mvmpc.scenarios.provenance import file_sha256, package_versions, provenance, write_json_atomic
 from mvmpc.studies.compare_figures import plot_bus, plot_kpis, plot_n18
 from mvmpc.studies.compare_writers import (
@@ -83,28 +84,48 @@ def _save_models(out: Path, inputs: StudyInputs, op: str) -> dict[str, Any]:
     return files
 
 
+#: Relative drawing time of a comparison figure (measured on the benchmark: the bar charts of
+#: every strategy's KPIs take about three times an overlay), to balance the split.
+_FIGURE_COST = {"kpis": 3.0, "n18": 1.0, "worst": 1.0, "pareto": 1.0}
+
+
+class _NotWritten(Exception):
+    """A figure whose error the ledger recorded (:func:`_figures`)."""
+
+
 def _figures(c: _Call) -> list[Path]:
-    """The PNGs of every finished run; a figure that fails is a ``write_errors`` entry."""
+    """The PNGs of every finished run, about half of them drawn by a forked child
+    (:func:`mvmpc.report.fork_split.run_split`: the same bytes); a figure that fails is a
+    ``write_errors`` entry (recorded by this process, which draws again what a failed child
+    drew)."""
     from mvmpc.report.pareto import plot_pareto_png
 
     c.note("figures")
     out, lg, setup, frames_by_run = c.out, c.ledger, c.study.setup, c.res.frames
-    figs: list[Path] = []
+    todo: list[tuple[str, Any]] = []
     for run in [r for r in c.study.runs if r.name in frames_by_run]:
         name, frames = run.name, frames_by_run[run.name]
-        got = [lg.guard(f"kpis_{name}.png",
-                        lambda n=name: plot_kpis(c.table, n, out / f"kpis_{n}.png"))]
+        todo.append((f"kpis_{name}.png",
+                     lambda n=name: plot_kpis(c.table, n, out / f"kpis_{n}.png")))
         if not c.study.foreign:
-            got.append(lg.guard(f"n18_{name}.png", lambda n=name, f=frames: plot_n18(
+            todo.append((f"n18_{name}.png", lambda n=name, f=frames: plot_n18(
                 f, n, out / f"n18_{n}.png", float(setup.v_max_pu))))
         elif c.worst.get(name):
-            got.append(lg.guard(f"worst_{name}.png", lambda n=name, f=frames: plot_bus(
+            todo.append((f"worst_{name}.png", lambda n=name, f=frames: plot_bus(
                 f, n, out / f"worst_{n}.png", float(setup.v_max_pu), str(c.worst[n]),
                 float(setup.v_min_pu), " (worst controlled bus)")))
-        got.append(lg.guard(f"pareto_{name}.png", lambda n=name: plot_pareto_png(
+        todo.append((f"pareto_{name}.png", lambda n=name: plot_pareto_png(
             {"pareto": c.pareto}, n, out / f"pareto_{n}.png")))
-        figs += [x for x in got if x is not None]
-    return figs
+
+    def task(label: str, fn: Any) -> Any:
+        def draw() -> None:
+            if lg.guard(label, fn) is None:
+                raise _NotWritten(label)
+        return draw
+
+    errors = run_split([task(label, fn) for label, fn in todo],
+                       [_FIGURE_COST.get(label.split("_", 1)[0], 1.0) for label, _ in todo])
+    return [out / label for (label, _), e in zip(todo, errors, strict=True) if e is None]
 
 
 def _info(c: _Call) -> dict[str, Any]:

@@ -14,15 +14,15 @@ child fails or hangs, this process draws what the child did not.
 
 from __future__ import annotations
 
-import os
-import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 from mvmpc.network.control_setup import ControlSetup
+from mvmpc.report import fork_split
 from mvmpc.report.figures import plot_oltc_comparison, plot_pf_refs, plot_voltages
+from mvmpc.report.fork_split import run_each, run_split
 from mvmpc.scenarios.closed_loop import ClosedLoopResult
 
 # paper figure numbers of Experiment 1: (voltages, power factors) per hour
@@ -31,14 +31,11 @@ FIGURES_EXP2 = {1: 11, 2: 12}
 
 _Results = Mapping[str, ClosedLoopResult]
 
-SPLIT_MIN = 4
+SPLIT_MIN = fork_split.SPLIT_MIN
 """Fewest figures drawn after the runs for which a child process draws half of them."""
 
 #: Relative drawing time of a figure kind (measured: 0.17, 0.08, 0.25 s), to balance the split.
 _COST = {"voltages": 2.0, "pf": 1.0, "oltc": 3.0}
-
-SPLIT_TIMEOUT_S = 120.0
-"""How long the parent waits for the child's figures before it kills it and draws them."""
 
 
 @dataclass(frozen=True)
@@ -109,68 +106,23 @@ def write_figures(out: Path, results: _Results, setup: ControlSetup) -> list[Pat
     return _draw_split([(f, results) for f in figs], setup)
 
 
-def _wait_child(pid: int, timeout_s: float) -> bool:
-    """Wait for the child; True if it exited with status 0 (else it is killed and reaped)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        done, status = os.waitpid(pid, os.WNOHANG)
-        if done:
-            return os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0
-        if time.monotonic() > deadline:
-            os.kill(pid, 9)
-            os.waitpid(pid, 0)
-            return False
-        time.sleep(0.005)
+def _tasks(jobs: Sequence[tuple[_Figure, _Results]], setup: ControlSetup) -> list:
+    return [lambda f=f, r=r: f.draw(r, setup) for f, r in jobs]
 
 
 def _draw_each(jobs: Sequence[tuple[_Figure, _Results]], setup: ControlSetup,
                ) -> Exception | None:
     """Draw every job, also after a failed one; the first error (or None)."""
-    error: Exception | None = None
-    for f, results in jobs:
-        try:
-            f.draw(results, setup)
-        except Exception as exc:  # keep drawing the others
-            error = error or exc
-    return error
-
-
-def _halves(jobs: Sequence[tuple[_Figure, _Results]],
-            ) -> tuple[list[tuple[_Figure, _Results]], list[tuple[_Figure, _Results]]]:
-    """Two shares of about equal drawing time (costliest first, each to the lighter share)."""
-    shares: tuple[list[int], list[int]] = ([], [])
-    load = [0.0, 0.0]
-    for i in sorted(range(len(jobs)), key=lambda i: -_COST.get(jobs[i][0].kind, 1.0)):
-        k = 0 if load[0] <= load[1] else 1
-        shares[k].append(i)
-        load[k] += _COST.get(jobs[i][0].kind, 1.0)
-    return [jobs[i] for i in sorted(shares[0])], [jobs[i] for i in sorted(shares[1])]
+    return next((e for e in run_each(_tasks(jobs, setup)) if e is not None), None)
 
 
 def _draw_split(jobs: Sequence[tuple[_Figure, _Results]], setup: ControlSetup) -> list[Path]:
-    """Draw every job, about half of them in a forked child process; the paths in job order.
-
-    The child draws its share and exits; the parent draws the rest, waits for the child and
-    draws whatever the child did not finish (an error in the child is raised from the parent's
-    own draw of that figure). Every figure is attempted; the first error is raised at the end.
-    """
-    if len(jobs) < SPLIT_MIN or not hasattr(os, "fork"):
-        error = _draw_each(jobs, setup)
-    else:
-        mine, theirs = _halves(jobs)
-        pid = os.fork()
-        if pid == 0:  # the child: its share, then out without running any exit handler
-            code = 1
-            try:
-                code = 0 if _draw_each(theirs, setup) is None else 1
-            finally:
-                os._exit(code)
-        try:
-            error = _draw_each(mine, setup)
-        finally:
-            child_ok = _wait_child(pid, SPLIT_TIMEOUT_S)
-        if not child_ok:
-            error = _draw_each(theirs, setup) or error
+    """Draw every job, about half of them in a forked child process
+    (:func:`mvmpc.report.fork_split.run_split`); the paths in job order. Every figure is
+    attempted; the first error is raised at the end."""
+    errors = run_split(_tasks(jobs, setup), [_COST.get(f.kind, 1.0) for f, _ in jobs],
+                       min_tasks=SPLIT_MIN)
+    error = next((e for e in errors if e is not None), None)
     if error is not None:
         raise error
     return [f.path for f, _ in jobs]

@@ -1,0 +1,115 @@
+"""Independent drawing tasks shared between this process and one forked child.
+
+matplotlib holds the GIL while it draws, so a thread gains nothing; a forked child draws its share
+on the second core with this process's matplotlib state, so the files are the same bytes
+whichever process writes them. :func:`run_split` gives the child about half of the tasks by their
+estimated cost; the child runs its share and leaves (``os._exit``: no exit handler of this
+process runs in it), with status 0 only if every one of its tasks succeeded. When the child
+fails, hangs past ``timeout_s`` or cannot be forked, this process runs the child's share itself,
+so every task's outcome (its exception, or None) is this process's own. Tasks must be
+idempotent (they write files) and keep nothing in memory that the caller needs from the child.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+__all__ = ["SPLIT_MIN", "SPLIT_TIMEOUT_S", "halves", "run_each", "run_split"]
+
+SPLIT_MIN = 4
+"""Fewest tasks for which a child process takes half of them."""
+
+SPLIT_TIMEOUT_S = 120.0
+"""How long this process waits for the child before it kills it and runs its share."""
+
+
+def run_each(tasks: Sequence[Callable[[], Any]]) -> list[BaseException | None]:
+    """Run every task, also after a failed one: each task's exception, or None.
+
+    Parameters
+    ----------
+    tasks : sequence of callable
+        Called without arguments.
+    """
+    out: list[BaseException | None] = []
+    for task in tasks:
+        try:
+            task()
+            out.append(None)
+        except Exception as exc:  # keep running the others
+            out.append(exc)
+    return out
+
+
+def halves(costs: Sequence[float]) -> tuple[list[int], list[int]]:
+    """Two shares of the task indices of about equal cost (costliest first, each to the
+    lighter share), each in index order.
+
+    Parameters
+    ----------
+    costs : sequence of float
+        Estimated cost of each task (any unit).
+    """
+    shares: tuple[list[int], list[int]] = ([], [])
+    load = [0.0, 0.0]
+    for i in sorted(range(len(costs)), key=lambda i: -costs[i]):
+        k = 0 if load[0] <= load[1] else 1
+        shares[k].append(i)
+        load[k] += costs[i]
+    return sorted(shares[0]), sorted(shares[1])
+
+
+def _wait_child(pid: int, timeout_s: float) -> bool:
+    """Wait for the child; True if it exited with status 0 (else it is killed and reaped)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            return os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0
+        if time.monotonic() > deadline:
+            os.kill(pid, 9)
+            os.waitpid(pid, 0)
+            return False
+        time.sleep(0.005)
+
+
+def run_split(tasks: Sequence[Callable[[], Any]], costs: Sequence[float] | None = None, *,
+              min_tasks: int = SPLIT_MIN, timeout_s: float = SPLIT_TIMEOUT_S,
+              ) -> list[BaseException | None]:
+    """Run every task, about half of them in a forked child process; each task's exception (or
+    None), in task order, as this process saw it.
+
+    Parameters
+    ----------
+    tasks : sequence of callable
+        Independent, idempotent tasks, called without arguments.
+    costs : sequence of float, optional
+        Estimated cost of each task, to balance the shares; default all equal.
+    min_tasks : int
+        With fewer tasks (or without ``os.fork``) everything runs in this process.
+    timeout_s : float
+        How long to wait for the child (s).
+    """
+    if len(tasks) < min_tasks or not hasattr(os, "fork"):
+        return run_each(tasks)
+    mine, theirs = halves(costs if costs is not None else [1.0] * len(tasks))
+    pid = os.fork()
+    if pid == 0:  # the child: its share, then out without running any exit handler
+        code = 1
+        try:
+            code = 0 if not any(run_each([tasks[i] for i in theirs])) else 1
+        finally:
+            os._exit(code)
+    out: list[BaseException | None] = [None] * len(tasks)
+    try:
+        for i, e in zip(mine, run_each([tasks[i] for i in mine]), strict=True):
+            out[i] = e
+    finally:
+        child_ok = _wait_child(pid, timeout_s)
+    if not child_ok:  # its failures are this process's to see (and record)
+        for i, e in zip(theirs, run_each([tasks[i] for i in theirs]), strict=True):
+            out[i] = e
+    return out
