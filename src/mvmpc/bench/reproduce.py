@@ -471,6 +471,9 @@ class _Replay:
     same instants without computing them."""
 
     def __init__(self, rec: _Recording) -> None:
+        from mvmpc.control.base import ControlAction
+
+        self._action = ControlAction
         self.name = f"replay of {rec.name}"
         self.sampling_time_s = rec.sampling_time_s
         self._sent = rec.sent
@@ -482,9 +485,7 @@ class _Replay:
         return self._sent[0]
 
     def step(self, m: Any) -> Any:
-        from mvmpc.control.base import ControlAction
-
-        act = ControlAction(self._sent[self._k])
+        act = self._action(self._sent[self._k])
         self._k += 1
         return act
 

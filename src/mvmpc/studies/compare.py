@@ -505,7 +505,8 @@ def compare(
               skipped=skipped, quick=quick, workers=workers, source=source, other_dgs=other_dgs,
               ldgs=tuple(local_dgs) if local_dgs is not None else study.setup.manipulated_dgs,
               strategy_choice=chosen)
-    prestart(workers)  # the workers' fork server starts beside the identifications and OPFs
+    # the workers' fork server starts beside the identifications and OPFs
+    prestart(workers if len(study.runs) * len(entries) > 1 else 1)
     c.inputs, seeds, c.model_label = _prepare(entries, study, model, c.note)
     labels = [f"{r.name}/{n}" for r in study.runs for n in entries]
     c.ledger = RunLedger(out / "progress.json", jobs=labels, provenance=call_provenance(c, seeds),

@@ -13,7 +13,6 @@ The paper's figures are drawn from the ``paper`` runs.
 
 from __future__ import annotations
 
-import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -138,7 +137,8 @@ def reproduce(
     note = progress or (lambda _label: None)
     w0, started = time.perf_counter(), now_utc()
     specs = plan.specs()
-    prestart(workers)  # the workers' fork server starts beside the identification
+    # the workers' fork server starts beside the identification
+    prestart(workers if len(specs) > 1 else 1)
 
     note("identification at 7am")
     model, ident, model_file, ident_res = _model(out, model_path, setup)
@@ -249,10 +249,10 @@ class _Shared:
 
 
 def _run_spec(spec: ClosedLoopSpec, shared: _Shared) -> ClosedLoopResult:
-    """One closed-loop run (module level, so that a worker process can run it); on its own copy
-    of the net, as :func:`~mvmpc.network.benchmark_net` would give it."""
+    """One closed-loop run (module level, so that a worker process can run it); with
+    ``shared.nets``, on the hour's shared net (the plant works on its own copy)."""
     if shared.nets is not None and spec.net is None:
-        spec = replace(spec, net=copy.deepcopy(shared.nets[spec.hour]))
+        spec = replace(spec, net=shared.nets[spec.hour])
     return run_closed_loop(spec, shared.model, shared.setup,
                            references=shared.references[spec.hour])
 
