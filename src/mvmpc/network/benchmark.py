@@ -84,7 +84,8 @@ def benchmark_net(hour: str = "7am", *, tap_pos: int | None = None) -> pp.pandap
 
     Notes
     -----
-    Building the net through pandapower's ``create_*`` functions takes about a second, so the
+    Building the net through pandapower's ``create_*`` functions (one bulk call per element
+    table, one call per DG) takes 0.15-0.3 s, so the
     built net is kept (:func:`_built_net`, a ``functools.lru_cache``) under a key of the hour, the
     tap and :func:`data_fingerprint` (the content of the data files), and every call returns an
     independent deep copy: callers may modify what they get without affecting later calls.
@@ -123,9 +124,11 @@ def _create_substation(net: pp.pandapowerNet, a: dict[str, Any], tap_pos: int | 
     oltc = a["oltc"]
     bus = {}
     bus["N01"] = pp.create_bus(net, vn_kv=oltc["vn_hv_kv"], name="N01", zone="substation")
-    mv_names = {f"N{i:02d}" for i in range(2, 33)}
-    for name in sorted(mv_names):
-        bus[name] = pp.create_bus(net, vn_kv=oltc["vn_lv_kv"], name=name)
+    mv_names = sorted(f"N{i:02d}" for i in range(2, 33))
+    # one bulk call per element table: pandapower's per-element create_* calls were most of
+    # the build's second
+    idx = pp.create_buses(net, len(mv_names), vn_kv=oltc["vn_lv_kv"], name=mv_names)
+    bus.update(zip(mv_names, (int(i) for i in idx), strict=True))
     pp.create_ext_grid(
         net,
         bus["N01"],
@@ -169,23 +172,24 @@ def _create_lines(net: pp.pandapowerNet, bus: dict[str, int], a: dict[str, Any])
     f = a["lines"]["frequency_hz"]
     lt = {_norm(r["name"]): r for _, r in line_types.iterrows()}
     ratings = {_norm(k): v for k, v in a["lines"]["max_i_ka"].items()}
+    cols: dict[str, list] = {k: [] for k in ("from_buses", "to_buses", "length_km", "r_ohm_per_km",
+                                              "x_ohm_per_km", "c_nf_per_km", "max_i_ka", "name",
+                                              "type")}
     for _, row in lines.iterrows():
         t = lt[_norm(row["type"])]
         m = re.fullmatch(r"D(\d)-(\d\d)_(\d\d)", row["name"])
         if m is None:
             raise ValueError(f"line name {row['name']!r} does not follow D<feeder>-<from>_<to>")
-        pp.create_line_from_parameters(
-            net,
-            bus[f"N{m.group(2)}"],
-            bus[f"N{m.group(3)}"],
-            length_km=float(row["length_km"]),
-            r_ohm_per_km=float(t["r_ohm_per_km"]),
-            x_ohm_per_km=2 * math.pi * f * float(t["l_mh_per_km"]) * 1e-3,
-            c_nf_per_km=float(t["c_uf_per_km"]) * 1e3,
-            max_i_ka=ratings[_norm(t["name"])],
-            name=row["name"],
-            type="cs" if t["kind"] == "cable" else "ol",
-        )
+        cols["from_buses"].append(bus[f"N{m.group(2)}"])
+        cols["to_buses"].append(bus[f"N{m.group(3)}"])
+        cols["length_km"].append(float(row["length_km"]))
+        cols["r_ohm_per_km"].append(float(t["r_ohm_per_km"]))
+        cols["x_ohm_per_km"].append(2 * math.pi * f * float(t["l_mh_per_km"]) * 1e-3)
+        cols["c_nf_per_km"].append(float(t["c_uf_per_km"]) * 1e3)
+        cols["max_i_ka"].append(ratings[_norm(t["name"])])
+        cols["name"].append(row["name"])
+        cols["type"].append("cs" if t["kind"] == "cable" else "ol")
+    pp.create_lines_from_parameters(net, **cols)
 
 
 def _create_mv_lv_transformers(net: pp.pandapowerNet, bus: dict[str, int], a: dict[str, Any]
@@ -195,30 +199,27 @@ def _create_mv_lv_transformers(net: pp.pandapowerNet, bus: dict[str, int], a: di
     lv_types = read_table("mv_lv_transformer_types").set_index("model")
     trafos = read_table("transformers")
     mvlv = a["mv_lv_transformers"]
-    lv_bus_of_load = {}
-    for _, row in trafos.iterrows():
-        if row["name"] == OLTC_NAME:
-            continue
-        ty = lv_types.loc[row["type"]]
-        sn_t = float(ty["sn_kva"]) / 1e3
-        lv_name = "LV" + row["name"][2:]
-        bus[lv_name] = pp.create_bus(net, vn_kv=mvlv["vn_lv_kv"], name=lv_name)
-        pp.create_transformer_from_parameters(
-            net,
-            bus[_mv_node_of_trafo(row["name"])],
-            bus[lv_name],
-            sn_mva=sn_t,
-            vn_hv_kv=mvlv["vn_hv_kv"],
-            vn_lv_kv=mvlv["vn_lv_kv"],
-            vk_percent=float(ty["vk_percent"]),
-            vkr_percent=float(ty["copper_losses_kw"]) / (10 * sn_t),
-            pfe_kw=mvlv["pfe_kw"],
-            i0_percent=mvlv["i0_percent"],
-            shift_degree=0.0,
-            name=row["name"],
-        )
-        lv_bus_of_load[mvlv["lv_load_of"][row["name"]]] = bus[lv_name]
-    return lv_bus_of_load
+    rows = trafos[trafos["name"] != OLTC_NAME]
+    lv_names = ["LV" + n[2:] for n in rows["name"]]
+    idx = pp.create_buses(net, len(lv_names), vn_kv=mvlv["vn_lv_kv"], name=lv_names)
+    bus.update(zip(lv_names, (int(i) for i in idx), strict=True))
+    ty = lv_types.loc[rows["type"]]
+    sn_t = ty["sn_kva"].to_numpy(dtype=float) / 1e3
+    pp.create_transformers_from_parameters(
+        net,
+        [bus[_mv_node_of_trafo(n)] for n in rows["name"]],
+        [bus[n] for n in lv_names],
+        sn_mva=sn_t,
+        vn_hv_kv=mvlv["vn_hv_kv"],
+        vn_lv_kv=mvlv["vn_lv_kv"],
+        vk_percent=ty["vk_percent"].to_numpy(dtype=float),
+        vkr_percent=ty["copper_losses_kw"].to_numpy(dtype=float) / (10 * sn_t),
+        pfe_kw=mvlv["pfe_kw"],
+        i0_percent=mvlv["i0_percent"],
+        shift_degree=0.0,
+        name=list(rows["name"]),
+    )
+    return {mvlv["lv_load_of"][n]: bus[lv] for n, lv in zip(rows["name"], lv_names, strict=True)}
 
 
 def _create_loads(net: pp.pandapowerNet, bus: dict[str, int], lv_bus_of_load: dict[str, int],
@@ -227,23 +228,18 @@ def _create_loads(net: pp.pandapowerNet, bus: dict[str, int], lv_bus_of_load: di
     loads = read_table("loads")
     zip_ = a["loads"]
     mv_of = a["mv_loads"]
+    at = []
     for _, row in loads.iterrows():
         name, kind = row["name"], row["type"]
         if kind.endswith("-LV"):
             if name not in lv_bus_of_load:
                 raise ValueError(f"LV load {name} has no MV/LV transformer in assumptions.toml")
-            b = lv_bus_of_load[name]
+            at.append(lv_bus_of_load[name])
         else:
-            b = bus[mv_of.get(name, name)]
-        pp.create_load(
-            net,
-            b,
-            p_mw=float(row[f"p_{hour}_mw"]),
-            q_mvar=float(row[f"q_{hour}_mvar"]),
-            name=name,
-            type=kind,
-            **zip_,
-        )
+            at.append(bus[mv_of.get(name, name)])
+    pp.create_loads(net, at, p_mw=loads[f"p_{hour}_mw"].to_numpy(dtype=float),
+                    q_mvar=loads[f"q_{hour}_mvar"].to_numpy(dtype=float),
+                    name=list(loads["name"]), type=list(loads["type"]), **zip_)
 
 
 def _create_dgs(net: pp.pandapowerNet, bus: dict[str, int], a: dict[str, Any], hour: str) -> None:
@@ -252,7 +248,7 @@ def _create_dgs(net: pp.pandapowerNet, bus: dict[str, int], a: dict[str, Any], h
     dgs = read_table("dg")
     place = a["placement"]
     pf_rated = a["dgs"]["rated_power_factor"]
-    for _, row in dgs.iterrows():
+    for _, row in dgs.iterrows():  # one by one: create_sgens adds a column create_sgen does not
         pp.create_sgen(
             net,
             bus[place[row["name"]]],
