@@ -141,10 +141,11 @@ def test_experiment1_short_run():
 
 
 @pytest.mark.slow
-def test_experiment1_full_run_applies_dg_steps():
-    out = time_andes_experiment1("7am", h_s=0.1, t_end_s=800.0)
+def test_experiment1_run_applies_every_dg_step():
+    # to 40 s after Table 1's last step (DG8 at 600 s); the bench runs the whole 800 s
+    out = time_andes_experiment1("7am", h_s=0.1, t_end_s=640.0)
     assert out["ok"]
-    assert out["n_chunks"] == 400
+    assert out["n_chunks"] == 320
     p = dict(zip(benchmark_net("7am").sgen["name"], out["p_dg_mw_final"], strict=True))
     # mechanical power steps by (target − P0); Pe differs by the change of stator losses ra·I²
     assert p["DG2"] == pytest.approx(1.75, abs=0.02)
