@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import time
 from pathlib import Path
 
 import pandas as pd
@@ -234,19 +235,37 @@ def test_exception_in_a_task_is_recorded_and_the_others_finish(tmp_path):
 
 
 def _workers_alive() -> list:
-    """This process's descendants other than multiprocessing's resource tracker and fork server
-    (each started once, by the first spawned process or the first ``--workers`` pool of
-    mvmpc.studies.parallel, and kept for the life of the interpreter, cluster or not)."""
+    """This process's descendants other than multiprocessing's resource tracker and the fork
+    server itself (each started once and kept for the life of the interpreter, cluster or not).
+    The fork server's children (the local cluster's workers) carry its command line, so it is
+    told apart by its pid."""
+    import multiprocessing.forkserver as mf
+
     psutil = pytest.importorskip("psutil")
+    server = getattr(mf._forkserver, "_forkserver_pid", None)
     out = []
     for p in psutil.Process().children(recursive=True):
         try:
-            cmd = " ".join(p.cmdline())
-            if "resource_tracker" not in cmd and "forkserver" not in cmd:
+            if p.pid != server and "resource_tracker" not in " ".join(p.cmdline()):
                 out.append(p)
         except psutil.NoSuchProcess:
             pass
     return out
+
+
+def test_the_local_clusters_workers_are_seen_alive_and_gone():
+    from mvmpc.studies.sweep_dask import _local_cluster
+
+    assert _workers_alive() == []
+    cluster = _local_cluster(1)
+    try:
+        assert len(_workers_alive()) >= 1  # the worker forked by the fork server is seen
+    finally:
+        cluster.close()
+    deadline = time.monotonic() + 10
+    while _workers_alive() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _workers_alive() == []
 
 
 def test_ctrl_c_on_dask_cancels_the_rest_and_resumes_to_the_uninterrupted_table(

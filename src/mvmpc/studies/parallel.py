@@ -36,13 +36,14 @@ from multiprocessing.reduction import ForkingPickler
 from types import MappingProxyType
 from typing import Any, TypeVar
 
-__all__ = ["Outcome", "check_picklable", "check_workers", "prestart", "run_jobs"]
+__all__ = ["Outcome", "check_picklable", "check_workers", "forkserver_method", "prestart",
+           "run_jobs"]
 
 J = TypeVar("J")
 S = TypeVar("S")
 
 #: Modules the fork server imports once, so that each worker starts with them loaded.
-PRELOAD = ["mvmpc.studies.compare", "mvmpc.studies.reproduce"]
+PRELOAD = ["mvmpc.studies.compare", "mvmpc.studies.reproduce", "mvmpc.studies.sweep_task"]
 
 _TRACEBACK_LIMIT = 20
 
@@ -195,6 +196,16 @@ def prestart(workers: int) -> None:
     _context()  # sets the preload
     with _one_thread_per_worker():
         forkserver.ensure_running()
+
+
+def forkserver_method() -> str:
+    """``"forkserver"`` with the fork server started (preloading :data:`PRELOAD`, one BLAS
+    thread: :func:`prestart`), for a process pool that takes a start method by name (Dask's
+    local cluster); ``"spawn"`` where there is no fork server."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return "spawn"
+    prestart(2)
+    return "forkserver"
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:

@@ -14,6 +14,7 @@ import uuid
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from mvmpc.studies.parallel import forkserver_method
 from mvmpc.studies.sweep_scenarios import SweepScenario
 from mvmpc.studies.sweep_task import SharedInputs, run_scenario, warm_worker
 
@@ -112,6 +113,19 @@ def connect(address: str, timeout_s: float = 20.0) -> Any:
         raise fail(exc) from None
 
 
+def _local_cluster(n_workers: int) -> Any:
+    """A local Dask cluster of ``n_workers`` single-threaded worker processes, forked from
+    mvmpc's fork server (:func:`mvmpc.studies.parallel.forkserver_method`: mvmpc and the
+    sweep's task module already imported, one BLAS thread) rather than spawned, where a worker
+    imports mvmpc on its first task (about 2.5 s)."""
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.worker.multiprocessing-method": forkserver_method()}):
+        return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                            dashboard_address=None, silence_logs=logging.ERROR)
+
+
 def run_dask(pending: Sequence[SweepScenario], shared: SharedInputs, scheduler: str | None,
              sched: dict[str, Any], timings: dict[str, float],
              finished: Callable[[SweepScenario, dict[str, Any]], None],
@@ -141,7 +155,7 @@ def run_dask(pending: Sequence[SweepScenario], shared: SharedInputs, scheduler: 
     connect_timeout_s : float
         Deadline for the scheduler at ``scheduler`` to answer (s).
     """
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, as_completed
 
     t0 = time.perf_counter()
     cluster = None
@@ -149,9 +163,7 @@ def run_dask(pending: Sequence[SweepScenario], shared: SharedInputs, scheduler: 
     futures = []
     try:  # the cluster is closed even if Ctrl-C comes while the client starts
         if scheduler is None:
-            cluster = LocalCluster(n_workers=int(sched["n_workers"]), threads_per_worker=1,
-                                   processes=True, dashboard_address=None,
-                                   silence_logs=logging.ERROR)
+            cluster = _local_cluster(int(sched["n_workers"]))
             client = Client(cluster)
         else:
             client = connect(scheduler, connect_timeout_s)
