@@ -217,17 +217,7 @@ def test_in_place_vectors_and_fast_bookkeeping_match_the_reference(n_simple):
 
 
 def test_finiteness_screening_is_exact():
-    from mvmpc.control.qp import _all_finite
-
-    big = np.full(5, 1e200)  # the sum of squares overflows: falls back to the element-wise test
-    with np.errstate(over="ignore"):
-        assert _all_finite(big)
-    assert _all_finite(np.zeros(0)) and _all_finite(np.ones((3, 2)))
-    for bad in (np.nan, np.inf, -np.inf):
-        v = np.ones(7)
-        v[3] = bad
-        assert not _all_finite(v)
-        assert not _all_finite(v.reshape(1, 7))
+    # the test itself: tests/control/test_finite.py; here what the solver makes of huge values
     H = np.eye(2)
     solver = DAQPSolver(H, np.zeros(2), np.ones((1, 2)), [-1.0, -1.0, -1.0], [1.0, 1.0, 1.0])
     with np.errstate(over="ignore"):

@@ -99,6 +99,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mvmpc.control.finite import all_finite
 from mvmpc.control.mpc_config import DEFAULT_LAM, SLACK_MODES, MPCConfig, _is_real
 from mvmpc.control.mpc_prediction import (
     IncrementalFreeResponse,
@@ -108,7 +109,7 @@ from mvmpc.control.mpc_prediction import (
 )
 from mvmpc.control.mpc_qp import Slacks, condensed_qp, predicted_slacks, solution_slacks
 from mvmpc.control.mpc_result import MPCStepResult
-from mvmpc.control.qp import DAQPSolver, QPProblem, QPResult, _all_finite
+from mvmpc.control.qp import DAQPSolver, QPProblem, QPResult
 
 __all__ = [
     "DEFAULT_LAM",
@@ -436,7 +437,7 @@ class ImpulseResponseMPC:
             if v.ndim != 0:
                 raise ValueError(f"{name} must be a scalar or have shape ({self.nu},)")
             v = np.full(self.nu, float(v))
-        if not _all_finite(v):
+        if not all_finite(v):
             raise ValueError(f"{name} must be finite, got {value!r}")
         return v
 
@@ -576,7 +577,7 @@ class ImpulseResponseMPC:
                 arr = arr.reshape(1)
             else:
                 raise ValueError(f"{name} must have shape ({n},), got {arr.shape}")
-        if not _all_finite(arr):
+        if not all_finite(arr):
             return self._handle_nonfinite(name, arr)
         return arr
 
@@ -595,7 +596,7 @@ class ImpulseResponseMPC:
         fc = np.asarray(forecast, dtype=float)
         if fc.shape != (self.N, self.nd):
             raise ValueError(f"forecast must have shape ({self.N}, {self.nd}), got {fc.shape}")
-        if not _all_finite(fc):
+        if not all_finite(fc):
             raise ValueError("forecast contains non-finite values")
         D = self._D
         D[: self.nd] = d

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from mvmpc.control.base import ControlAction, StepCounters
+from mvmpc.control.finite import all_finite
 from mvmpc.control.mpc import ImpulseResponseMPC, MPCConfig, MPCStepResult
 from mvmpc.control.oltc import (
     OLTCConfig,
@@ -27,7 +28,6 @@ from mvmpc.control.oltc import (
     SlackOLTCLogic,
     substation_slacks,
 )
-from mvmpc.control.qp import _all_finite
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.signals import Measurement, Setpoints
 
@@ -589,7 +589,7 @@ class QModeMPCController(MPCController):
             Measured active powers (MW, finite) of the manipulated DGs, in their order.
         """
         ratio = np.asarray(p_mw, dtype=float) / self._s_rated
-        if not _all_finite(ratio):
+        if not all_finite(ratio):
             raise ValueError(f"measured P of the manipulated DGs must be finite, got {p_mw}")
         cap = np.sqrt(np.maximum(1.0 - ratio * ratio, 0.0))
         if self._q_max is not None:

@@ -69,7 +69,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mvmpc.control.qp import _all_finite
+from mvmpc.control.finite import all_finite
 
 __all__ = [
     "TAP_STEP_LOWER_VOLTAGE",
@@ -300,7 +300,7 @@ def _node_vector(value: ArrayLike, name: str, n: int | None) -> NDArray[np.float
     if arr.ndim != 1 or arr.size == 0 or (n is not None and arr.size != n):
         want = "a non-empty 1-D array" if n is None else f"shape ({n},)"
         raise ValueError(f"{name} must have {want}, got shape {arr.shape}")
-    if not _all_finite(arr):
+    if not all_finite(arr):
         raise ValueError(f"{name} must be finite, got {arr}")
     return arr
 

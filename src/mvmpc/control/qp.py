@@ -40,6 +40,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from mvmpc.control.finite import all_finite
+
 __all__ = ["DAQP_EXIT_STATUS", "DAQPSolver", "QPProblem", "QPResult", "primal_residual"]
 
 #: DAQP exit flags (``include/constants.h`` of DAQP 0.11) and the status strings used here.
@@ -59,20 +61,6 @@ DAQP_EXIT_STATUS: dict[int, str] = {
 #: Exit flags accepted as a solution.  ``2`` (soft optimal) only arises with soft constraints
 #: (``sense = 8``), which this layer never sets; it is accepted for completeness.
 _SUCCESS_FLAGS = frozenset({1, 2})
-
-_add_reduce = np.add.reduce
-
-
-def _all_finite(a: NDArray[np.float64]) -> bool:
-    """``np.all(np.isfinite(a))`` of a float array, cheaply: a sum is finite only if every term is.
-
-    Exact: a finite sum (of squares, for a 1-D array: one BLAS call) proves all terms finite; a
-    non-finite one (a non-finite term, or an overflow of huge finite terms) falls back to the
-    element-wise test.  (Entries above ~1e154 make numpy warn about the overflow; the answer is
-    still exact.)
-    """
-    s = a.dot(a) if a.ndim == 1 else _add_reduce(a, axis=None)
-    return math.isfinite(s) or bool(np.isfinite(a).all())
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})  # the row sums vectorise
@@ -256,7 +244,7 @@ class QPResult:
         return (
             self.exitflag in _SUCCESS_FLAGS
             and self.x is not None
-            and _all_finite(np.asarray(self.x, dtype=float))
+            and all_finite(np.asarray(self.x, dtype=float))
         )
 
 
@@ -594,7 +582,7 @@ class DAQPSolver:
                 lam = self._unwhiten_lam(lam)
         else:
             x = _fresh(x)
-            found = flag in _SUCCESS_FLAGS and _all_finite(x)
+            found = flag in _SUCCESS_FLAGS and all_finite(x)
             residual = self._primal_residual(x) if found else math.inf
         if found:
             return QPResult(

@@ -52,7 +52,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mvmpc.control.qp import DAQPSolver, QPResult, _all_finite
+from mvmpc.control.finite import all_finite
+from mvmpc.control.qp import DAQPSolver, QPResult
 from mvmpc.control.response_model import ReactiveResponseModel
 from mvmpc.control.voltage_mpc_kernels import (
     assemble_step,
@@ -669,7 +670,7 @@ class VoltageMPC:
             has_off = True
         outside = assemble_step(y, lo, hi, off, has_off, *self._assemble_args)
         if outside < 0:  # the kernel checked them and wrote nothing
-            if not _all_finite(y):
+            if not all_finite(y):
                 raise ValueError(f"measured voltages must be {self.ny} finite values, got "
                                  f"{y_meas!r}")
             raise ValueError("input bounds must be finite with u_lo <= u_hi")
