@@ -108,14 +108,14 @@ def test_figures_split_with_a_child_process_are_the_serial_bytes(tmp_path, finis
     """write_figures draws about half of the figures in a forked child: the files are the bytes
     one process writes drawing them all."""
     from mvmpc.network import control_setup
-    from mvmpc.report.fork_split import halves
+    from mvmpc.report.fork_split import SPLIT_MIN, halves, run_each
     from mvmpc.studies import reproduce_figures as rf
 
     results, split = finished_runs
     jobs = [(f, results) for f in rf._figures(tmp_path) if f.ready(results)]
     costs = [rf._COST.get(f.kind, 1.0) for f, _ in jobs]
-    assert len(jobs) >= rf.SPLIT_MIN and all(len(h) for h in halves(costs))
-    assert rf._draw_each(jobs, control_setup()) is None
+    assert len(jobs) >= SPLIT_MIN and all(len(h) for h in halves(costs))
+    assert run_each(rf._tasks(jobs, control_setup())) == [None] * len(jobs)  # all here
     assert sorted(p.name for p in split) == sorted(f.path.name for f, _ in jobs)
     for p in split:
         assert (tmp_path / p.name).read_bytes() == p.read_bytes(), p.name

@@ -5,11 +5,12 @@ background thread as soon as the runs it shows have finished (what :func:`mvmpc.
 reproduce` uses when its runs are on worker processes), with the same files as a result.
 
 Drawn after the runs (:func:`write_figures`, :meth:`FigureWriter.finish` without the thread),
-the figures are split between this process and one forked child (:func:`_draw_split`): on two
-cores that halves the stage's wall time (matplotlib holds the GIL, so a thread would not), and
-the files are the same bytes whichever process draws them (the child inherits this process's
-matplotlib state). Without ``os.fork``, with fewer than :data:`SPLIT_MIN` figures, or when the
-child fails or hangs, this process draws what the child did not.
+the figures are split between this process and one forked child (:func:`_draw_split`,
+:func:`mvmpc.report.fork_split.run_split`): on two cores that halves the stage's wall time
+(matplotlib holds the GIL, so a thread would not), and the files are the same bytes whichever
+process draws them (the child inherits this process's matplotlib state). Without ``os.fork``,
+with fewer than :data:`~mvmpc.report.fork_split.SPLIT_MIN` figures, or when the child fails or
+hangs, this process draws what the child did not.
 """
 
 from __future__ import annotations
@@ -20,9 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mvmpc.network.control_setup import ControlSetup
-from mvmpc.report import fork_split
 from mvmpc.report.figures import plot_oltc_comparison, plot_pf_refs, plot_voltages
-from mvmpc.report.fork_split import run_each, run_split
+from mvmpc.report.fork_split import run_split
 from mvmpc.scenarios.closed_loop import ClosedLoopResult
 
 # paper figure numbers of Experiment 1: (voltages, power factors) per hour
@@ -30,9 +30,6 @@ FIGURES_EXP1 = {"7am": (3, 4), "1pm": (5, 6), "7pm": (7, 8), "1am": (9, 10)}
 FIGURES_EXP2 = {1: 11, 2: 12}
 
 _Results = Mapping[str, ClosedLoopResult]
-
-SPLIT_MIN = fork_split.SPLIT_MIN
-"""Fewest figures drawn after the runs for which a child process draws half of them."""
 
 #: Relative drawing time of a figure kind (measured: 0.17, 0.08, 0.25 s), to balance the split.
 _COST = {"voltages": 2.0, "pf": 1.0, "oltc": 3.0}
@@ -110,18 +107,11 @@ def _tasks(jobs: Sequence[tuple[_Figure, _Results]], setup: ControlSetup) -> lis
     return [lambda f=f, r=r: f.draw(r, setup) for f, r in jobs]
 
 
-def _draw_each(jobs: Sequence[tuple[_Figure, _Results]], setup: ControlSetup,
-               ) -> Exception | None:
-    """Draw every job, also after a failed one; the first error (or None)."""
-    return next((e for e in run_each(_tasks(jobs, setup)) if e is not None), None)
-
-
 def _draw_split(jobs: Sequence[tuple[_Figure, _Results]], setup: ControlSetup) -> list[Path]:
     """Draw every job, about half of them in a forked child process
     (:func:`mvmpc.report.fork_split.run_split`); the paths in job order. Every figure is
     attempted; the first error is raised at the end."""
-    errors = run_split(_tasks(jobs, setup), [_COST.get(f.kind, 1.0) for f, _ in jobs],
-                       min_tasks=SPLIT_MIN)
+    errors = run_split(_tasks(jobs, setup), [_COST.get(f.kind, 1.0) for f, _ in jobs])
     error = next((e for e in errors if e is not None), None)
     if error is not None:
         raise error
