@@ -189,22 +189,21 @@ def prestart(workers: int) -> None:
     workers : int
         The study's number of worker processes.
     """
-    if check_workers(workers) == 1 or "forkserver" not in multiprocessing.get_all_start_methods():
-        return
+    if check_workers(workers) > 1:
+        forkserver_method()
+
+
+def forkserver_method() -> str:
+    """``"forkserver"`` with the fork server started (preloading :data:`PRELOAD`, one BLAS
+    thread), for a process pool that takes a start method by name (Dask's local cluster);
+    ``"spawn"`` where there is no fork server."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return "spawn"
     from multiprocessing import forkserver
 
     _context()  # sets the preload
     with _one_thread_per_worker():
         forkserver.ensure_running()
-
-
-def forkserver_method() -> str:
-    """``"forkserver"`` with the fork server started (preloading :data:`PRELOAD`, one BLAS
-    thread: :func:`prestart`), for a process pool that takes a start method by name (Dask's
-    local cluster); ``"spawn"`` where there is no fork server."""
-    if "forkserver" not in multiprocessing.get_all_start_methods():
-        return "spawn"
-    prestart(2)
     return "forkserver"
 
 
