@@ -232,6 +232,36 @@ def test_dg_reactive_energy_exact_through_zero():
     assert integrate_abs([0.0, 3600.0], [-1.0, 1.0]) == pytest.approx(1800.0)
 
 
+def test_columns_at_once_equal_each_column_alone():
+    # the KPIs take every node (DG, reference) in one array pass: each column's integral must be
+    # exactly what that column alone gives, in C and in F order, with gaps and band crossings
+    rng = np.random.default_rng(7)
+    t = np.cumsum(rng.uniform(0.1, 3.0, 400))
+    y = 1.0 + 0.08 * np.sin(np.outer(t, rng.uniform(0.01, 0.2, 6))) + rng.normal(0, 0.01, (400, 6))
+    y[rng.random(y.shape) < 0.03] = np.nan
+    for a in (np.ascontiguousarray(y), np.asfortranarray(y)):
+        got = integrate_abs(t, a - 1.0)
+        assert got.shape == (6,)
+        assert [float(g) for g in got] == [integrate_abs(t, a[:, j] - 1.0) for j in range(6)]
+    nodes = ["N03", "N06", "N09", "N18", "N19", "N32"]
+    k = run_kpis(frame(t, dict(zip(nodes, y.T, strict=True))), nodes=nodes, settle_s=100.0)
+    # a node's KPIs do not depend on the others (its sums over samples are added row after
+    # row among several nodes, pairwise alone: equal to round-off)
+    for j, n in enumerate(nodes):
+        alone = run_kpis(frame(t, {n: y[:, j]}), nodes=[n], settle_s=100.0)
+        assert k["max_violation_per_node_pu"][n] == alone["max_violation_per_node_pu"][n]
+        for key in ("time_outside_s", "violation_integral_per_node_pus",
+                    "time_outside_after_settle_s"):
+            assert k[key][n] == pytest.approx(alone[key][n], rel=1e-13, abs=1e-15), (key, n)
+    per_feeder = {}
+    for f, ns in nodes_by_feeder(nodes).items():
+        sub = run_kpis(frame(t, {n: y[:, nodes.index(n)] for n in ns}), nodes=ns)
+        per_feeder[f"feeder{f}"] = sub["time_outside_total_s"]
+    assert k["time_outside_per_feeder_s"] == per_feeder
+    assert len(per_feeder) == 2 and min(per_feeder.values()) > 0
+    assert integrate_abs(t[:1], y[:1]).tolist() == [0.0] * 6
+
+
 def test_tracking_over_the_last_100_s():
     t = np.arange(0.0, 301.0, 2.0)
     v = np.where(t < 150.0, 1.08, 1.03)  # large deviation early, 0.01 in the final window

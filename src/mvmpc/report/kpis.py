@@ -98,9 +98,13 @@ def _positive_part(t: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray
     lengths of the prefix and suffix of the interval where ``e > 0``.
 
     On a linear segment ``{e > 0}`` is empty, the whole interval (reported as a prefix), a prefix
-    or a suffix. Intervals with a non-finite endpoint contribute nothing.
+    or a suffix. Intervals with a non-finite endpoint contribute nothing. ``e`` may be 2-D, one
+    signal per column (samples along axis 0): every column is computed as it would be alone,
+    element by element, in one pass.
     """
     dt = np.diff(t)
+    if e.ndim == 2:
+        dt = dt[:, None]
     e0, e1 = e[:-1], e[1:]
     ok = np.isfinite(e0) & np.isfinite(e1)
     e0 = np.where(ok, e0, 0.0)
@@ -123,16 +127,31 @@ def _band_excursion(
     t: np.ndarray, v: np.ndarray, v_min: float, v_max: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per sample interval: the integral of ``max(0, v - v_max, v_min - v)`` and the prefix/suffix
-    lengths of the interval where ``v`` is outside ``[v_min, v_max]`` (exact, piecewise linear)."""
+    lengths of the interval where ``v`` is outside ``[v_min, v_max]`` (exact, piecewise linear;
+    ``v`` 1-D or one node per column)."""
     i_hi, p_hi, s_hi = _positive_part(t, v - v_max)
     i_lo, p_lo, s_lo = _positive_part(t, v_min - v)
     return i_hi + i_lo, np.maximum(p_hi, p_lo), np.maximum(s_hi, s_lo)
 
 
-def integrate_abs(t: np.ndarray, y: np.ndarray) -> float:
-    """Exact ``∫ |y| dt`` of the piecewise-linear interpolation of the samples ``y(t)``."""
+def _column_sums(a: np.ndarray) -> np.ndarray:
+    """Per column, the sum numpy gives for that column alone (a contiguous 1-D sum, pairwise;
+    ``a.sum(axis=0)`` adds row after row and may differ in the last bits)."""
+    return np.ascontiguousarray(a.T).sum(axis=1)
+
+
+def integrate_abs(t: np.ndarray, y: np.ndarray) -> float | np.ndarray:
+    """Exact ``∫ |y| dt`` of the piecewise-linear interpolation of the samples ``y(t)``.
+
+    ``y`` 1-D gives a float; 2-D (one signal per column) gives one value per column, each
+    the float its column alone would give, bit for bit.
+    """
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
+    if y.ndim == 2:
+        if t.size < 2:
+            return np.zeros(y.shape[1])
+        return _column_sums(_positive_part(t, y)[0]) + _column_sums(_positive_part(t, -y)[0])
     if t.size < 2:
         return 0.0
     return float(_positive_part(t, y)[0].sum() + _positive_part(t, -y)[0].sum())
@@ -153,24 +172,28 @@ def _clip_from(t: np.ndarray, y: np.ndarray, t0: float) -> tuple[np.ndarray, np.
     return np.concatenate(([t0], t[k:])), np.concatenate((y0[None, ...], y[k:]), axis=0)
 
 
-def _outside_stats(
-    t: np.ndarray, vm: np.ndarray, v_min: float, v_max: float
-) -> tuple[np.ndarray, float, np.ndarray]:
+def _outside_stats(t: np.ndarray, vm: np.ndarray, v_min: float, v_max: float,
+                   groups: Sequence[Sequence[int]] = ()) -> tuple[np.ndarray, float, np.ndarray,
+                                                                  list[float]]:
     """Per node time outside the band, total time with any node outside, per node violation
-    integral. ``vm`` has one column per node."""
+    integral, and the total time of each group of columns in ``groups``. ``vm`` has one column
+    per node."""
     n = vm.shape[1]
     if t.size < 2 or n == 0:
-        return np.zeros(n), 0.0, np.zeros(n)
+        return np.zeros(n), 0.0, np.zeros(n), [0.0] * len(groups)
     dt = np.diff(t)
-    integ = np.empty((t.size - 1, n))
-    pre = np.empty_like(integ)
-    suf = np.empty_like(integ)
-    for j in range(n):
-        integ[:, j], pre[:, j], suf[:, j] = _band_excursion(t, vm[:, j], v_min, v_max)
+    # C order, whatever the frame gave: the sums over samples below add row after row, as
+    # they always have (an F-ordered array would be summed pairwise: other last bits)
+    integ, pre, suf = _band_excursion(t, np.ascontiguousarray(vm), v_min, v_max)
     per_node_time = np.minimum(dt[:, None], pre + suf).sum(axis=0)
-    # union over nodes: on each interval the outside set of every node is a prefix and/or a suffix
-    total_time = float(np.minimum(dt, pre.max(axis=1) + suf.max(axis=1)).sum())
-    return per_node_time, total_time, integ.sum(axis=0)
+
+    def union(cols: Any) -> float:
+        # on each interval the outside set of every node is a prefix and/or a suffix
+        p, s = pre[:, cols], suf[:, cols]
+        return float(np.minimum(dt, p.max(axis=1) + s.max(axis=1)).sum())
+
+    total_time = union(slice(None))
+    return per_node_time, total_time, integ.sum(axis=0), [union(list(g)) for g in groups]
 
 
 def _max_violation(vm: np.ndarray, v_min: float, v_max: float) -> np.ndarray:
@@ -227,14 +250,14 @@ def _voltage_kpis(t: NDArray[np.float64], vm: NDArray[np.float64], nodes_: list[
         out["v_min_after_settle_pu"] = dict.fromkeys(nodes_)
         out["v_max_after_settle_pu"] = dict.fromkeys(nodes_)
 
-    groups = nodes_by_feeder(nodes_, feeder_map)
+    groups = sorted(nodes_by_feeder(nodes_, feeder_map).items())
+    cols = [[nodes_.index(n) for n in ns] for _f, ns in groups]
     for suffix, (tt, vv) in (("", (t, vm)), ("_after_settle", (ts, vs))):
-        per_node, total, integ = _outside_stats(tt, vv, v_min, v_max)
+        per_node, total, integ, per_group = _outside_stats(tt, vv, v_min, v_max, cols)
         out[f"time_outside{suffix}_s"] = dict(zip(nodes_, per_node, strict=True))
         out[f"time_outside_total{suffix}_s"] = total
         out[f"time_outside_per_feeder{suffix}_s"] = {
-            f"feeder{f}": _outside_stats(tt, vv[:, [nodes_.index(n) for n in ns]], v_min, v_max)[1]
-            for f, ns in sorted(groups.items())
+            f"feeder{f}": tf for (f, _ns), tf in zip(groups, per_group, strict=True)
         }
         out[f"violation_integral{suffix}_pus"] = float(integ.sum())
         if suffix == "":
@@ -316,8 +339,8 @@ def _reactive_energy_kpis(t: NDArray[np.float64], df: pd.DataFrame,
     out: dict[str, Any] = {}
     dgs = [d for d in setup.manipulated_dgs if f"q_mvar:{d}" in df]
     if dgs:
-        per_dg = {d: integrate_abs(t, df[f"q_mvar:{d}"].to_numpy(dtype=float)) / 3600.0
-                  for d in dgs}
+        q = df[[f"q_mvar:{d}" for d in dgs]].to_numpy(dtype=float)
+        per_dg = dict(zip(dgs, integrate_abs(t, q) / 3600.0, strict=True))
         out["dg_reactive_energy_mvarh"] = float(sum(per_dg.values()))
         out["dg_reactive_energy_per_dg_mvarh"] = per_dg
     else:
@@ -338,7 +361,7 @@ def _tracking_kpis(t: NDArray[np.float64], df: pd.DataFrame, nodes_: list[str], 
         tw, dw = _clip_from(t, dev, t0)
         span = tw[-1] - tw[0] if tw.size >= 2 else 0.0
         if span > 0:
-            mad = {n: integrate_abs(tw, dw[:, j]) / span for j, n in enumerate(ref_nodes)}
+            mad = dict(zip(ref_nodes, integrate_abs(tw, dw) / span, strict=True))
         else:  # a single sample in the window
             mad = {n: float(abs(dw[-1, j])) for j, n in enumerate(ref_nodes)}
         out["tracking_mad_pu"] = mad

@@ -245,9 +245,8 @@ def kpi_row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: CommandL
         "tap_operations": k_all["tap_operations"],
         "tap_operations_per_oltc": k_all.get("tap_operations_per_oltc"),
         "losses_mwh": trapz(t, df["losses_mw"].to_numpy(dtype=float)) / 3600.0,
-        "dg_q_energy_mvarh": sum(
-            integrate_abs(t, df[c].to_numpy(dtype=float)) for c in df.columns
-            if c.startswith("q_mvar:")) / 3600.0,
+        "dg_q_energy_mvarh": float(sum(integrate_abs(t, df[[
+            c for c in df.columns if c.startswith("q_mvar:")]].to_numpy(dtype=float)))) / 3600.0,
     })
     has_eps = df[["eps1", "eps2"]].notna().to_numpy().any()
     row["slack_time_s"] = k_all["slack_time_s"] if has_eps else math.nan
