@@ -4,6 +4,9 @@ consistent (no timed assertion)."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+import time
 
 import pytest
 
@@ -11,6 +14,7 @@ from mvmpc.bench.reproduce import (
     bench_reproduce,
     format_bench_reproduce,
     kpi_max_abs_diff,
+    machine_cpu_s,
     time_open_loop,
 )
 from mvmpc.studies.reproduce import short_plan
@@ -33,6 +37,11 @@ def test_bench_reproduce_short_plan():
         assert sum(row[2] for row in p["stages"]) == pytest.approx(p["cpu_s"], rel=1e-9)
         assert math.isclose(sum(p["groups"].values()), p["total_s"], rel_tol=1e-9)
     assert cold["process_s"] > cold["total_s"] + cold["import_s"] > 0
+    # the whole machine's CPU over a pass holds at least the reproducing process's own (Linux,
+    # where CI runs; 0.05 s: the clock-tick granularity of /proc/stat)
+    assert cold["process_machine_cpu_s"] >= cold["cpu_s"] - 0.05
+    for p in (res["first"], res["warm"]):
+        assert p["machine_cpu_s"] >= p["cpu_s"] - 0.05
     # the caches and the figure thread leave results alone: passes in one process give the
     # same KPIs, bitwise
     assert set(res["kpi_max_abs_diff"]) == {"first_vs_warm", "figure_thread_vs_warm",
@@ -64,7 +73,8 @@ def test_bench_reproduce_short_plan():
     assert h["max_dq_mvar"] < 2e-3 and h["dlosses_mw"] <= 1e-9  # never worse than runopp
     text = format_bench_reproduce(res)
     for word in ("cold load", "warm pass", "fig. thread", "exp1_7am_paper", "open-loop plant",
-                 "KPIs", "benchmark_net", "OPF, first solve", "replaying its own setpoints"):
+                 "KPIs", "benchmark_net", "OPF, first solve", "replaying its own setpoints",
+                 "CPU, every process", "least wall"):
         assert word in text
     # with workers the third pass is a serial one, its column found by label whatever the
     # order the runs finished in
@@ -75,6 +85,16 @@ def test_bench_reproduce_short_plan():
     row = next(line for line in text.splitlines() if line.startswith("exp1_7am_paper"))
     warm_run = dict((a, b) for a, b, _ in res["warm"]["stages"])["exp1_7am_paper"]
     assert row.split()[-1] == row.split()[-2] == f"{warm_run:.2f}"
+
+
+def test_machine_cpu_counts_a_busy_child_process():
+    # a child process that burns CPU is seen by the machine-wide count, not by this process's
+    c0, w0 = machine_cpu_s(), time.process_time()
+    burn = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.5: pass"
+    subprocess.run([sys.executable, "-c", burn], check=True)
+    c1 = machine_cpu_s()
+    assert c0 is not None and c1 is not None  # Linux
+    assert c1 - c0 >= 0.45 > time.process_time() - w0
 
 
 def test_open_loop_baseline_runs_the_plan_events():

@@ -23,7 +23,11 @@ Each pass reports the wall time of every stage, from the reproduction's own prog
 ``HTML report``): a stage lasts from its label to the next one (a run's stage includes writing
 its CSV and computing its KPIs). The CPU time of the reproducing process (with the child process
 that draws about half of the figures) is reported beside it: on a machine shared with other jobs
-it varies far less than the wall time.
+it varies far less than the wall time. So is the CPU time of the whole machine over each
+reproduction (:func:`machine_cpu_s`, Linux): with worker processes the work is spread over
+processes that no ``rusage`` of the reproducing process counts, and on an otherwise idle machine
+that figure divided by the number of cores is the least wall time any schedule of the same work
+could take.
 
 Named baseline, measured in this process right after the warm pass: the **open-loop plant on
 the same events** — for each hour and event list of the plan, the RMS
@@ -66,7 +70,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["COLD_MODES", "bench_reproduce", "format_bench_reproduce", "kpi_max_abs_diff",
-           "time_open_loop", "time_opf", "time_reproduction"]
+           "machine_cpu_s", "time_open_loop", "time_opf", "time_reproduction"]
 
 COLD_MODES = ("compile", "load")
 """The cold variants: numba compiling into an empty cache, or loading the installed cache."""
@@ -95,6 +99,33 @@ def _cpu_s() -> float:
     return time.process_time() + t.children_user + t.children_system
 
 
+def machine_cpu_s() -> float | None:
+    """CPU time (s) the whole machine has spent so far (every process, user + nice + system +
+    interrupts, Linux ``/proc/stat``); None where that file is not readable.
+
+    A difference of two readings around a reproduction is the CPU time of all its processes
+    (worker processes and the fork server included, which no ``rusage`` of this process counts)
+    plus that of anything else running meanwhile: on an otherwise idle machine, the
+    reproduction's work; divided by the number of cores, the least wall time any schedule of
+    it could take there.
+    """
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = f.readline().split()
+        ticks = os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not fields or fields[0] != "cpu" or len(fields) < 8:
+        return None
+    user, nice, system, _idle, _iowait, irq, softirq = (int(x) for x in fields[1:8])
+    return (user + nice + system + irq + softirq) / ticks
+
+
+def _machine_cpu_delta(c0: float | None) -> float | None:
+    c1 = machine_cpu_s()
+    return None if c0 is None or c1 is None else c1 - c0
+
+
 def _plan(quick: bool) -> Any:
     from mvmpc.studies.reproduce import ReproductionPlan, short_plan
 
@@ -120,8 +151,10 @@ def time_reproduction(out_dir: str | Path, plan: Any = None, **kwargs: Any) -> d
         waited-for children]`` in order;
         ``start`` is the time before the first label), ``total_s`` and ``cpu_s`` (the whole
         call), ``wall_s`` (the reproduction's own
-        ``summary["wall_s"]``), ``status``, ``kpis`` (per run, the numeric KPIs) and
-        ``run_walls`` (per run, the closed-loop run's own ``wall_s``).
+        ``summary["wall_s"]``), ``machine_cpu_s`` (:func:`machine_cpu_s` over the call: the
+        CPU time of every process, workers included; None off Linux), ``status``, ``kpis``
+        (per run, the numeric KPIs) and ``run_walls`` (per run, the closed-loop run's own
+        ``wall_s``).
     """
     from mvmpc.studies.reproduce import reproduce
 
@@ -129,14 +162,17 @@ def time_reproduction(out_dir: str | Path, plan: Any = None, **kwargs: Any) -> d
         marks.append((label, time.perf_counter(), _cpu_s()))
 
     marks: list[tuple[str, float, float]] = []
+    c0 = machine_cpu_s()
     mark("start")
     summary = reproduce(out_dir, plan=plan, progress=mark, **kwargs)
     mark("end")
+    machine = _machine_cpu_delta(c0)
     stages = [[label, marks[i + 1][1] - t, marks[i + 1][2] - c]
               for i, (label, t, c) in enumerate(marks[:-1])]
     return {
         "stages": stages, "total_s": marks[-1][1] - marks[0][1],
-        "cpu_s": marks[-1][2] - marks[0][2], "wall_s": float(summary["wall_s"]),
+        "cpu_s": marks[-1][2] - marks[0][2], "machine_cpu_s": machine,
+        "wall_s": float(summary["wall_s"]),
         "status": summary["status"], "kpis": _numeric_kpis(summary),
         "run_walls": {run: float(k["wall_s"]) for run, k in summary.get("runs", {}).items()},
     }
@@ -271,18 +307,19 @@ def _cold(mode: str, log: Callable[[str], None], quick: bool, workers: int = 1
         if mode == "compile":
             env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba-cache")
         log(f"cold ({mode}): a fresh process reproduces into a temporary folder")
-        w0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), machine_cpu_s()
         proc = subprocess.run(
             [sys.executable, "-c", _CHILD, str(Path(tmp) / "out"), "quick" if quick else "full",
              str(workers)],
             env=env, capture_output=True, text=True, check=False)
         process_s = time.perf_counter() - w0
+        process_machine_cpu_s = _machine_cpu_delta(c0)
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
         return {"mode": mode, "error": f"exit status {proc.returncode}: {tail[0]}",
                 "process_s": process_s}
     out = json.loads(proc.stdout.strip().splitlines()[-1])
-    out.update(mode=mode, process_s=process_s)
+    out.update(mode=mode, process_s=process_s, process_machine_cpu_s=process_machine_cpu_s)
     return out
 
 
@@ -331,7 +368,8 @@ def bench_reproduce(
     Returns
     -------
     dict
-        ``cold`` (per mode: ``process_s``, ``import_s``, ``stages``, ``groups``, ``total_s``),
+        ``cold`` (per mode: ``process_s``, ``process_machine_cpu_s`` (:func:`machine_cpu_s`
+        over the whole process), ``import_s``, ``stages``, ``groups``, ``total_s``),
         ``first``, ``warm`` and ``warm_figure_thread`` (the in-process passes: ``stages``,
         ``groups``, ``total_s``; with ``workers`` > 1 ``warm_serial``, one worker, instead of
         ``warm_figure_thread``),
@@ -552,6 +590,13 @@ def format_bench_reproduce(r: dict[str, Any]) -> str:
         f"{c['cpu_s']:14.2f}" if "cpu_s" in c else f"{'error':>14s}" for _, c in cols))
     lines.append(f"{'process (imports incl.)':28s}" + "".join(
         f"{c['process_s']:14.2f}" if "process_s" in c else f"{'':>14s}" for _, c in cols))
+    machine = [c.get("process_machine_cpu_s", c.get("machine_cpu_s")) for _, c in cols]
+    if any(m is not None for m in machine):
+        cpus = (r.get("machine") or {}).get("cpus") or 1
+        lines.append(f"{'CPU, every process':28s}" + "".join(
+            f"{m:14.2f}" if m is not None else f"{'':>14s}" for m in machine))
+        lines.append(f"{f'  / {cpus} cores: least wall':28s}" + "".join(
+            f"{m / cpus:14.2f}" if m is not None else f"{'':>14s}" for m in machine))
     lines.append("")
     lines.append("by kind (s; wall, and CPU time of the reproducing process and its child):")
     for name, c in cols:
