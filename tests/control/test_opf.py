@@ -16,7 +16,13 @@ import pandas as pd
 import pytest
 from pandapower.toolbox import nets_equal
 
-from mvmpc.control.opf import OPFConfig, OPFResult, opf_references
+from mvmpc.control.opf import (
+    OPFConfig,
+    OPFResult,
+    cached_opf_references,
+    opf_references,
+    remember_opf_references,
+)
 from mvmpc.network import benchmark_net, control_setup
 
 SETUP = control_setup()
@@ -343,6 +349,27 @@ def test_unhashable_config_is_solved_without_the_cache(net7):
     a, b = opf_references(net7, SETUP, cfg), opf_references(net7, SETUP, cfg)
     assert not a.cached and not b.cached
     _same_result(a, b)
+
+
+def test_a_look_up_never_solves_and_a_result_from_elsewhere_is_kept(net7):
+    cfg = OPFConfig(band_margin_pu=3e-5)  # a key no other test uses
+    assert cached_opf_references(net7, SETUP, cfg) is None
+    assert cached_opf_references(net7, SETUP, cfg) is None  # the miss left no entry
+    solved = opf_references(net7, SETUP, cfg, cache=False)  # "in another process"
+    remember_opf_references(benchmark_net("7am"), SETUP, cfg, solved)  # an equal net
+    got = cached_opf_references(net7, SETUP, cfg)
+    assert got.cached and got is not solved
+    _same_result(got, solved)
+    again = opf_references(net7, SETUP, cfg)
+    assert again.cached
+    _same_result(again, solved)
+    solved.v_ref_pu["N18"] = 0.0  # the cache holds its own copy
+    _same_result(opf_references(net7, SETUP, cfg), again)
+    # not hashable: never cached, so never found
+    unhashable = OPFConfig(q_mode="capability",
+                           q_capability_mvar={d: 1.0 for d in SETUP.manipulated_dgs})
+    remember_opf_references(net7, SETUP, unhashable, solved)
+    assert cached_opf_references(net7, SETUP, unhashable) is None
 
 
 @pytest.mark.slow

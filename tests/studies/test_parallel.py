@@ -12,9 +12,11 @@ import pandas as pd
 import pytest
 from PIL import Image
 
+from mvmpc.control import opf
 from mvmpc.identification.run import identify_benchmark
+from mvmpc.network import benchmark_net
 from mvmpc.studies.compare import compare
-from mvmpc.studies.parallel import Outcome, run_jobs
+from mvmpc.studies.parallel import Outcome, beside, run_jobs
 from mvmpc.studies.reproduce import ReproductionPlan, reproduce
 
 # wall-clock columns: the only ones allowed to differ between a serial and a parallel run
@@ -64,6 +66,28 @@ def _interrupt(_):
     raise KeyboardInterrupt
 
 
+def test_beside_gives_each_job_s_result_or_its_exception_in_order():
+    with beside(operator.neg, []) as none:
+        assert none == []
+    with beside(abs, [-3, 2.5, "x", -1], workers=2) as futures:
+        assert [f.result() for f in futures[:2]] == [3, 2.5]
+        with pytest.raises(TypeError, match="bad operand"):
+            futures[2].result()
+        assert futures[3].result() == 1
+    with pytest.raises(ValueError, match="workers"), beside(abs, [1], workers=0):
+        pass
+
+
+def test_leaving_beside_on_an_exception_stops_its_workers_at_once():
+    before = set(multiprocessing.active_children())
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt), beside(time.sleep, [60.0, 60.0], workers=2):
+        time.sleep(0.5)  # the workers have started their minute
+        raise KeyboardInterrupt
+    assert time.perf_counter() - t0 < 30.0
+    assert set(multiprocessing.active_children()) - before == set()
+
+
 @pytest.fixture(scope="module")
 def model_7am():
     return identify_benchmark("7am", method="step", validate=False).model
@@ -100,13 +124,25 @@ def _strip(obj):
 
 
 @pytest.mark.slow
-def test_reproduce_on_two_workers_equals_the_serial_run(tmp_path, model_7am):
+def _no_solve_here(*args):
+    raise AssertionError("the OPF was solved in this process")
+
+
+def test_reproduce_on_two_workers_equals_the_serial_run(tmp_path, model_7am, monkeypatch):
     model_7am.save(tmp_path / "model.npz")
     plan = ReproductionPlan(hours=("7am", "1pm"), controllers=("paper",),
                             experiment1_duration_s=60.0, experiment2=False)
     a = reproduce(tmp_path / "serial", plan=plan, model_path=tmp_path / "model.npz")
-    # with workers, the figures are drawn in a thread of this process while the runs go on
-    b = reproduce(tmp_path / "two", plan=plan, model_path=tmp_path / "model.npz", workers=2)
+    # with workers, the OPFs this process has not cached are solved by a worker beside the
+    # identification: emptied, and solving refused here, they must come from there, the same
+    opf._cached_solve.cache_clear()
+    with monkeypatch.context() as m:
+        m.setattr(opf, "_solve", _no_solve_here)
+        # the figures are drawn in a thread of this process while the runs go on
+        b = reproduce(tmp_path / "two", plan=plan, model_path=tmp_path / "model.npz",
+                      workers=2)
+    for h in ("7am", "1pm"):  # kept here, as a solve here would have been
+        assert opf.cached_opf_references(benchmark_net(h)) is not None
     assert a["status"] == b["status"] == "complete"
     assert a["write_errors"] == b["write_errors"] == {}
     figs = sorted(p.name for p in (tmp_path / "serial").glob("fig*.png"))

@@ -65,7 +65,8 @@ from mvmpc.network import ControlSetup, control_setup
 from mvmpc.network.arrays import NetworkModelError
 from mvmpc.network.content import ByContent, net_fingerprint, shared_network_arrays
 
-__all__ = ["Q_MODES", "SOLVERS", "OPFConfig", "OPFResult", "mv_bus_mask", "opf_references"]
+__all__ = ["Q_MODES", "SOLVERS", "OPFConfig", "OPFResult", "cached_opf_references", "mv_bus_mask",
+           "opf_references", "remember_opf_references"]
 
 #: Buses with a nominal voltage in (MV_KV_RANGE[0], MV_KV_RANGE[1]] kV carry the voltage band.
 MV_KV_RANGE = (1.0, 36.0)
@@ -526,26 +527,103 @@ def opf_references(
     object identity: a net modified in place is a new key). Every call returns its own deep
     copy, marked ``cached=True`` on a hit. A configuration with a per-DG
     ``q_capability_mvar`` mapping (not hashable) is always solved.
+    :func:`cached_opf_references` looks a result up without solving, and
+    :func:`remember_opf_references` adds one solved in another process.
     """
     t0 = time.perf_counter()
-    setup = control_setup() if setup is None else setup
-    cfg = OPFConfig() if config is None else config
-    try:
-        hash((setup, cfg))
-    except TypeError:  # a q_capability_mvar mapping
-        cache = False
-    if not cache:
-        return _solve(net, setup, cfg, t0)
+    key = _cache_key(net, setup, config) if cache else None  # None: a q_capability_mvar mapping
+    if key is None:
+        return _solve(net, control_setup() if setup is None else setup,
+                      OPFConfig() if config is None else config, t0)
     hits = _cached_solve.cache_info().hits
-    res = _cached_solve(ByContent(net, net_fingerprint(net)), setup, cfg)
+    res = _cached_solve(ByContent(net, key[0]), key[1], key[2])
     hit = _cached_solve.cache_info().hits > hits
     return replace(copy.deepcopy(res), solve_time_s=time.perf_counter() - t0, cached=hit)
 
 
+def cached_opf_references(net: pp.pandapowerNet, setup: ControlSetup | None = None,
+                          config: OPFConfig | None = None) -> OPFResult | None:
+    """What :func:`opf_references` would return from its cache (its own copy, ``cached=True``),
+    or None when it would have to solve; never solves.
+
+    Parameters
+    ----------
+    net : pandapower.pandapowerNet
+        The network (its content is the key).
+    setup : ControlSetup, optional
+        As in :func:`opf_references`.
+    config : OPFConfig, optional
+        As in :func:`opf_references`.
+    """
+    key = _cache_key(net, setup, config)
+    if key is None:
+        return None
+    try:
+        res = _cached_solve(ByContent(_NOT_CACHED, key[0]), key[1], key[2])
+    except _NotCached:
+        return None
+    return replace(copy.deepcopy(res), solve_time_s=0.0, cached=True)
+
+
+def remember_opf_references(net: pp.pandapowerNet, setup: ControlSetup | None,
+                            config: OPFConfig | None, result: OPFResult) -> None:
+    """Keep ``result``, solved elsewhere (in a worker process) on a net of the same content, in
+    :func:`opf_references`' cache, as if it had been solved here.
+
+    Parameters
+    ----------
+    net : pandapower.pandapowerNet
+        The network it was solved on (or one of equal content).
+    setup : ControlSetup or None
+        As in :func:`opf_references`.
+    config : OPFConfig or None
+        As in :func:`opf_references`.
+    result : OPFResult
+        ``opf_references(net, setup, config)``'s result (copied in).
+    """
+    key = _cache_key(net, setup, config)
+    if key is not None:
+        _cached_solve(ByContent(_Solved(copy.deepcopy(result)), key[0]), key[1], key[2])
+
+
+def _cache_key(net: pp.pandapowerNet, setup: ControlSetup | None, config: OPFConfig | None,
+               ) -> tuple[str, ControlSetup, OPFConfig] | None:
+    """(fingerprint, set-up, configuration), or None for a configuration that is not hashable
+    (always solved)."""
+    setup = control_setup() if setup is None else setup
+    cfg = OPFConfig() if config is None else config
+    try:
+        hash((setup, cfg))
+    except TypeError:
+        return None
+    return net_fingerprint(net), setup, cfg
+
+
+class _NotCached(Exception):
+    """A look-up found nothing (an exception: ``lru_cache`` keeps no entry for it)."""
+
+
+_NOT_CACHED = object()  # the look-up's stand-in for a net: solving it is refused
+
+
+@dataclass(frozen=True)
+class _Solved:
+    """A result solved elsewhere, standing in for the net it was solved on."""
+
+    result: OPFResult
+
+
 @lru_cache(maxsize=32)
 def _cached_solve(net: ByContent, setup: ControlSetup, cfg: OPFConfig) -> OPFResult:
-    """:func:`_solve` by content (the key drops its net once solved); never handed out."""
-    return _solve(net.release(), setup, cfg, time.perf_counter())
+    """:func:`_solve` by content (the key drops its net once solved); never handed out. The key
+    may stand for a look-up instead of a net (:func:`cached_opf_references`: nothing is stored)
+    or for a result solved elsewhere (:func:`remember_opf_references`: it is stored)."""
+    obj = net.release()
+    if obj is _NOT_CACHED:
+        raise _NotCached
+    if isinstance(obj, _Solved):
+        return obj.result
+    return _solve(obj, setup, cfg, time.perf_counter())
 
 
 def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float) -> OPFResult:

@@ -36,8 +36,8 @@ from multiprocessing.reduction import ForkingPickler
 from types import MappingProxyType
 from typing import Any, TypeVar
 
-__all__ = ["Outcome", "check_picklable", "check_workers", "forkserver_method", "prestart",
-           "run_jobs"]
+__all__ = ["Outcome", "beside", "check_picklable", "check_workers", "forkserver_method",
+           "prestart", "run_jobs"]
 
 J = TypeVar("J")
 S = TypeVar("S")
@@ -135,9 +135,13 @@ def _call(fn: Callable[[J, S], Any], job: J, shared: S) -> Outcome:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(fn: Callable[[Any, Any], Any], shared: Any) -> None:
+def _worker_setup() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     _register_reducers()  # the results travel back through the same pickler
+
+
+def _init_worker(fn: Callable[[Any, Any], Any], shared: Any) -> None:
+    _worker_setup()
     _WORKER["fn"] = fn
     _WORKER["shared"] = shared
 
@@ -205,6 +209,50 @@ def forkserver_method() -> str:
     with _one_thread_per_worker():
         forkserver.ensure_running()
     return "forkserver"
+
+
+@contextmanager
+def beside(fn: Callable[[J], Any], jobs: Sequence[J], *, workers: int = 1,
+           ) -> Iterator[list[Future]]:
+    """Start ``fn(job)`` for every job in ``workers`` processes now, while this process goes on
+    with something else (a study's OPFs while it identifies its model); yields their futures in
+    job order.
+
+    The processes come from the same fork server as :func:`run_jobs`' (one BLAS thread each,
+    SIGINT ignored). Leaving the block shuts them down: after the jobs when it ends normally,
+    at once (the workers terminated, what they were computing lost) when it raises, Ctrl-C
+    included. A future's ``result()`` raises what its job raised, or ``BrokenProcessPool`` if
+    the worker died: the caller decides what to do then (compute it here, say). No jobs: no
+    process, an empty list.
+
+    Parameters
+    ----------
+    fn : callable
+        A module-level function of one job (pickled by reference).
+    jobs : sequence
+        Picklable arguments, one per call.
+    workers : int
+        Processes (at most one per job).
+    """
+    workers = check_workers(workers)
+    if not jobs:
+        yield []
+        return
+    check_picklable(fn, "the function run beside")
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=_context(),
+                               initializer=_worker_setup)
+    futures: list[Future] = []
+    try:
+        with _one_thread_per_worker():  # the processes start at the first submissions
+            futures.extend(pool.submit(fn, job) for job in jobs)
+        yield futures
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        _terminate(pool)
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
