@@ -27,9 +27,16 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import threading
 import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import (
+    FIRST_COMPLETED,
+    Future,
+    InvalidStateError,
+    ProcessPoolExecutor,
+    wait,
+)
 from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.reduction import ForkingPickler
@@ -219,7 +226,9 @@ def beside(fn: Callable[[J], Any], jobs: Sequence[J], *, workers: int = 1,
     job order.
 
     The processes come from the same fork server as :func:`run_jobs`' (one BLAS thread each,
-    SIGINT ignored). Leaving the block shuts them down: after the jobs when it ends normally,
+    SIGINT ignored); the jobs are submitted by a thread, since a first process waits for the
+    server to finish its imports, which this process need not. Leaving the block shuts them
+    down: after the jobs when it ends normally,
     at once (the workers terminated, what they were computing lost) when it raises, Ctrl-C
     included. A future's ``result()`` raises what its job raised, or ``BrokenProcessPool`` if
     the worker died: the caller decides what to do then (compute it here, say). No jobs: no
@@ -238,21 +247,60 @@ def beside(fn: Callable[[J], Any], jobs: Sequence[J], *, workers: int = 1,
     if not jobs:
         yield []
         return
-    check_picklable(fn, "the function run beside")
+    check_picklable((fn, list(jobs)), "the function run beside and its jobs")
     pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=_context(),
                                initializer=_worker_setup)
-    futures: list[Future] = []
+    futures = [Future() for _ in jobs]
+    # A process's start waits until the fork server has imported PRELOAD (seconds, when it was
+    # started just before): the submissions are made by a thread, so that this process goes on.
+    forkserver_method()  # the server started with the workers' environment (no-op if running)
+    submitter = threading.Thread(target=_submit_all, args=(pool, fn, jobs, futures),
+                                 name="mvmpc-beside", daemon=True)
+    submitter.start()
     try:
-        with _one_thread_per_worker():  # the processes start at the first submissions
-            futures.extend(pool.submit(fn, job) for job in jobs)
         yield futures
     except BaseException:
+        submitter.join()
         for f in futures:
             f.cancel()
         _terminate(pool)
         pool.shutdown(wait=True, cancel_futures=True)
         raise
+    submitter.join()
     pool.shutdown(wait=True)
+
+
+def _submit_all(pool: ProcessPoolExecutor, fn: Callable[[Any], Any], jobs: Sequence[Any],
+                futures: list[Future]) -> None:
+    """Submit every job, each pool future's outcome forwarded to the caller's future (a failed
+    submission, the pool broken say, is the outcome of the jobs it leaves)."""
+    for job, mine in zip(jobs, futures, strict=True):
+        try:
+            theirs = pool.submit(fn, job)
+        except BaseException as exc:
+            for f in futures[futures.index(mine):]:
+                _settle(f, exc=exc)
+            return
+        theirs.add_done_callback(lambda t, mine=mine: _forward(t, mine))
+
+
+def _forward(theirs: Future, mine: Future) -> None:
+    if theirs.cancelled():
+        mine.cancel()
+        return
+    exc = theirs.exception()
+    _settle(mine, exc=exc, value=None if exc is not None else theirs.result())
+
+
+def _settle(f: Future, *, exc: BaseException | None = None, value: Any = None) -> None:
+    """Give ``f`` its outcome unless it has one already (cancelled by the caller)."""
+    try:
+        if exc is not None:
+            f.set_exception(exc)
+        else:
+            f.set_result(value)
+    except InvalidStateError:  # cancelled meanwhile
+        pass
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
