@@ -93,14 +93,23 @@ def model_7am():
     return identify_benchmark("7am", method="step", validate=False).model
 
 
+def _no_solve_here(*args):
+    raise AssertionError("the OPF was solved in this process")
+
+
 @pytest.mark.slow
-def test_compare_on_two_workers_equals_the_serial_run(tmp_path, model_7am):
+def test_compare_on_two_workers_equals_the_serial_run(tmp_path, model_7am, monkeypatch):
     kw = {"quick": True, "model": model_7am, "figures": False,
-          "strategies": ["no_control", "qu_eu", "relay", "mpc_exact"]}
+          "strategies": ["no_control", "qu_eu", "relay", "mpc_exact", "mpc_q"]}
     a = compare(tmp_path / "serial", **kw)
-    b = compare(tmp_path / "two", workers=2, **kw)
+    # the OPFs (pf and Q mode) come from a worker beside the identification (solving refused
+    # here), the same as solved here
+    opf._cached_solve.cache_clear()
+    with monkeypatch.context() as m:
+        m.setattr(opf, "_solve", _no_solve_here)
+        b = compare(tmp_path / "two", workers=2, **kw)
     ta, tb = (pd.read_csv(tmp_path / d / "compare.csv") for d in ("serial", "two"))
-    assert len(ta) == 8 and list(ta.columns) == list(tb.columns)
+    assert len(ta) == 10 and list(ta.columns) == list(tb.columns)
     pd.testing.assert_frame_equal(ta.drop(columns=list(WALL_CSV)),
                                   tb.drop(columns=list(WALL_CSV)), check_exact=True)
     assert a["verdict"]["lines"] == b["verdict"]["lines"] and a["pareto"] == b["pareto"]
@@ -124,10 +133,6 @@ def _strip(obj):
 
 
 @pytest.mark.slow
-def _no_solve_here(*args):
-    raise AssertionError("the OPF was solved in this process")
-
-
 def test_reproduce_on_two_workers_equals_the_serial_run(tmp_path, model_7am, monkeypatch):
     model_7am.save(tmp_path / "model.npz")
     plan = ReproductionPlan(hours=("7am", "1pm"), controllers=("paper",),

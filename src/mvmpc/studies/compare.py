@@ -130,7 +130,7 @@ from typing import Any
 
 import pandas as pd
 
-from mvmpc.control.opf import OPFConfig, OPFResult, opf_references
+from mvmpc.control.opf import OPFConfig, OPFResult
 from mvmpc.network import HOURS, benchmark_net, control_setup
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.scenarios.experiments import (
@@ -154,6 +154,7 @@ from mvmpc.studies.compare_outputs import call_provenance, finish, write_outputs
 from mvmpc.studies.compare_study import CompareStudy, user_study
 from mvmpc.studies.compare_writers import CSV_COLUMNS, TRACE_COLUMNS
 from mvmpc.studies.ledger import RunLedger, now_utc
+from mvmpc.studies.opf_beside import opf_beside
 from mvmpc.studies.parallel import check_workers, prestart
 from mvmpc.studies.strategies import (
     LOCAL_STRATEGIES,
@@ -288,8 +289,11 @@ def _registry_order(name: str) -> int:
 
 
 def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: Any,
-             note: Callable[[str], None]) -> tuple[StudyInputs, dict[str, Any], str]:
-    """(the study inputs, the identification seeds, the model's label)."""
+             note: Callable[[str], None], workers: int = 1,
+             ) -> tuple[StudyInputs, dict[str, Any], str]:
+    """(the study inputs, the identification seeds, the model's label); with ``workers`` > 1
+    the OPFs are solved by a worker process beside the identifications
+    (:func:`~mvmpc.studies.opf_beside.opf_beside`, the same results)."""
     need = Needs.union(e.needs for e in entries.values())
     setup, op = study.setup, study.op_model
     seeds: dict[str, Any] = {}
@@ -308,41 +312,50 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
                                        for k in ("seed", "validation_seed")}
         return res.model
 
-    if model is None and need.pf_model:
-        note(f"identification at {op}")
-        model = identify("pf")
-        model_label = f"impulse response identified at {op} (step method, {hz})"
-    elif model is not None:
-        model_label = "given"
-    elif need.q_model or need.all_hours:
-        what = f"Q-input impulse response at {op}" if need.q_model else (
-            "pf impulse responses at each of the four hours")
-        model_label = f"{what}, identified (step method, {hz})"
-    else:
-        model_label = "none (no strategy needs an identified model)"
     hours = list(dict.fromkeys(r.hour for r in study.runs))
-    refs: dict[str, OPFResult] = {}
+    q_cfg = OPFConfig(q_mode="capability")
+    cases: dict[tuple[str, str], Any] = {}
     if need.references or need.all_hours:
-        for h in hours:
-            note(f"OPF references at {h}")
-            refs[h] = opf_references(study.net_at(h), setup)
-    q_model = None
-    q_refs: dict[str, OPFResult] = {}
+        cases |= {("pf", h): (study.net_at(h), setup, None) for h in hours}
     if need.q_model or need.q_references:
-        if need.q_model:
-            note(f"Q-mode identification at {op}")
-            q_model = identify("q")
-        for h in hours:
-            note(f"Q-mode OPF references at {h}")
-            q_refs[h] = opf_references(study.net_at(h), setup, OPFConfig(q_mode="capability"))
-    models_by_hour = refs_by_hour = None
-    if need.all_hours:
-        from mvmpc.identification.run import identify_all_hours
+        cases |= {("q", h): (study.net_at(h), setup, q_cfg) for h in hours}
+    if need.all_hours:  # the benchmark's (no user net has hours)
+        cases |= {("pf", h): (benchmark_net(h), setup, None) for h in HOURS
+                  if ("pf", h) not in cases}
+    with opf_beside(cases, workers=workers) as references:
+        if model is None and need.pf_model:
+            note(f"identification at {op}")
+            model = identify("pf")
+            model_label = f"impulse response identified at {op} (step method, {hz})"
+        elif model is not None:
+            model_label = "given"
+        elif need.q_model or need.all_hours:
+            what = f"Q-input impulse response at {op}" if need.q_model else (
+                "pf impulse responses at each of the four hours")
+            model_label = f"{what}, identified (step method, {hz})"
+        else:
+            model_label = "none (no strategy needs an identified model)"
+        refs: dict[str, OPFResult] = {}
+        if need.references or need.all_hours:
+            for h in hours:
+                note(f"OPF references at {h}")
+                refs[h] = references(("pf", h))
+        q_model = None
+        q_refs: dict[str, OPFResult] = {}
+        if need.q_model or need.q_references:
+            if need.q_model:
+                note(f"Q-mode identification at {op}")
+                q_model = identify("q")
+            for h in hours:
+                note(f"Q-mode OPF references at {h}")
+                q_refs[h] = references(("q", h))
+        models_by_hour = refs_by_hour = None
+        if need.all_hours:
+            from mvmpc.identification.run import identify_all_hours
 
-        note("identification at every hour")
-        models_by_hour = identify_all_hours(method="step", setup=setup)
-        refs_by_hour = {h: refs.get(h) or opf_references(benchmark_net(h), setup)
-                        for h in models_by_hour}
+            note("identification at every hour")
+            models_by_hour = identify_all_hours(method="step", setup=setup)
+            refs_by_hour = {h: refs.get(h) or references(("pf", h)) for h in models_by_hour}
     inputs = StudyInputs(model=model, q_model=q_model, references=refs, q_references=q_refs,
                          models_by_hour=models_by_hour, references_by_hour=refs_by_hour)
     return inputs, seeds, model_label
@@ -506,8 +519,10 @@ def compare(
               ldgs=tuple(local_dgs) if local_dgs is not None else study.setup.manipulated_dgs,
               strategy_choice=chosen)
     # the workers' fork server starts beside the identifications and OPFs
-    prestart(workers if len(study.runs) * len(entries) > 1 else 1)
-    c.inputs, seeds, c.model_label = _prepare(entries, study, model, c.note)
+    many = len(study.runs) * len(entries) > 1
+    prestart(workers if many else 1)
+    c.inputs, seeds, c.model_label = _prepare(entries, study, model, c.note,
+                                              workers if many else 1)
     labels = [f"{r.name}/{n}" for r in study.runs for n in entries]
     c.ledger = RunLedger(out / "progress.json", jobs=labels, provenance=call_provenance(c, seeds),
                          t0=w0, started_utc=started)

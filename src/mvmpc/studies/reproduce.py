@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from concurrent.futures import Future
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -24,12 +23,7 @@ import numpy as np
 
 from mvmpc.control.mpc import MPCConfig
 from mvmpc.control.oltc import OLTCConfig
-from mvmpc.control.opf import (
-    OPFResult,
-    cached_opf_references,
-    opf_references,
-    remember_opf_references,
-)
+from mvmpc.control.opf import OPFResult
 from mvmpc.identification.model import ImpulseResponseModel
 from mvmpc.identification.run import IdentifyResult, identify_benchmark
 from mvmpc.network import HOURS, benchmark_net, control_setup
@@ -43,7 +37,8 @@ from mvmpc.scenarios.experiments import (
 )
 from mvmpc.scenarios.provenance import package_versions, provenance, write_json_atomic
 from mvmpc.studies.ledger import RunLedger, now_utc, write_csv_atomic
-from mvmpc.studies.parallel import Outcome, beside, check_workers, prestart, run_jobs
+from mvmpc.studies.opf_beside import opf_beside
+from mvmpc.studies.parallel import Outcome, check_workers, prestart, run_jobs
 
 CONTROLLERS: dict[str, MPCConfig] = {
     "paper": MPCConfig(lam=0.0),
@@ -198,44 +193,19 @@ def _inputs(out: Path, model_path: str | Path | None, setup: Any, specs: list[Cl
             ) -> tuple[ImpulseResponseModel, dict, Path, IdentifyResult | None,
                        dict[str, Any], dict[str, OPFResult]]:
     """What every run needs: the model (:func:`_model`: its ``identification.json`` entry, file
-    and identification too), and each hour's net and OPF references.
-
-    With workers, the OPFs not in this process's cache are solved by a worker process beside the
-    identification (numba compiling the plant's kernels on a first run leaves a core idle),
-    else here after it; the same results either way (:func:`_references`).
-    """
+    and identification too), and each hour's net and OPF references (with workers solved by a
+    worker process beside the identification: :func:`~mvmpc.studies.opf_beside.opf_beside`)."""
     hours = sorted({s.hour for s in specs}, key=HOURS.index)
     nets = {h: benchmark_net(h) for h in hours}
-    early = [h for h in hours if cached_opf_references(nets[h], setup) is None] if (
-        workers > 1 and len(specs) > 1) else []
-    with beside(_opf_job, [(nets[h], setup) for h in early]) as futures:
+    cases = {h: (nets[h], setup, None) for h in hours}
+    with opf_beside(cases, workers=workers if len(specs) > 1 else 1) as references:
         note("identification at 7am")
         model, ident, model_file, ident_res = _model(out, model_path, setup)
-        pending = dict(zip(early, futures, strict=True))
         refs = {}
         for h in hours:
             note(f"OPF references at {h}")
-            refs[h] = _references(nets[h], setup, pending.get(h))
+            refs[h] = references(h)
     return model, ident, model_file, ident_res, nets, refs
-
-
-def _opf_job(job: tuple[Any, Any]) -> OPFResult:
-    """``opf_references(net, setup)`` in a worker process."""
-    return opf_references(*job)
-
-
-def _references(net: Any, setup: Any, early: Future | None) -> OPFResult:
-    """The OPF of ``net``: a worker's result if one was started (then kept in this process's
-    cache, as a solve here would be), else solved (or looked up) here. A worker's failure is
-    not trusted to be the net's: the OPF is solved again here, and its own error raised."""
-    if early is not None:
-        try:
-            res = early.result()
-        except Exception:  # the worker died, or the OPF raised there: again, here
-            return opf_references(net, setup)
-        remember_opf_references(net, setup, None, res)
-        return res
-    return opf_references(net, setup)
 
 
 def _model(out: Path, model_path: str | Path | None, setup: Any,
