@@ -465,8 +465,10 @@ def compare(
         What the net and the configuration came from (files, sha256, parsed content, automatic
         choices), recorded in ``compare.json`` (``network``) and the provenance.
     workers : int
-        Local processes for the run × strategy jobs (1: in this process, one after the other).
-        Results are the same either way, wall-clock columns excepted.
+        Local processes for the run × strategy jobs (1: in this process, one after the other);
+        with more, one more solves the OPFs beside the identifications
+        (:mod:`mvmpc.studies.opf_beside`). Results are the same either way, wall-clock columns
+        excepted.
     candidate : str, optional
         The strategy the verdict is about (default: :func:`mvmpc.studies.verdict.pick_candidate`).
     other_dgs : str

@@ -228,11 +228,10 @@ def beside(fn: Callable[[J], Any], jobs: Sequence[J], *, workers: int = 1,
     The processes come from the same fork server as :func:`run_jobs`' (one BLAS thread each,
     SIGINT ignored); the jobs are submitted by a thread, since a first process waits for the
     server to finish its imports, which this process need not. Leaving the block shuts them
-    down: after the jobs when it ends normally,
-    at once (the workers terminated, what they were computing lost) when it raises, Ctrl-C
-    included. A future's ``result()`` raises what its job raised, or ``BrokenProcessPool`` if
-    the worker died: the caller decides what to do then (compute it here, say). No jobs: no
-    process, an empty list.
+    down: after the jobs when it ends normally, at once (the workers terminated, what they
+    were computing lost) when it raises, Ctrl-C included. A future's ``result()`` raises what
+    its job raised, or ``BrokenProcessPool`` if the worker died: the caller decides what to do
+    then (compute it here, say). No jobs: no process, an empty list.
 
     Parameters
     ----------

@@ -105,8 +105,9 @@ def reproduce(
         Draw the PNG figures.
     workers : int
         Local processes for the closed-loop runs (1: in this process, one after the other;
-        :mod:`mvmpc.studies.parallel`). The KPIs are the same either way, wall-clock times
-        excepted.
+        :mod:`mvmpc.studies.parallel`); with more, one more solves the OPFs beside the
+        identification (:mod:`mvmpc.studies.opf_beside`). The KPIs are the same either way,
+        wall-clock times excepted.
     figure_thread : bool, optional
         Draw each run's figures in a background thread as soon as it has finished
         (:class:`~mvmpc.studies.reproduce_figures.FigureWriter`); default: only with
