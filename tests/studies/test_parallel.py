@@ -14,7 +14,6 @@ from PIL import Image
 
 from mvmpc.control import opf
 from mvmpc.identification.run import identify_benchmark
-from mvmpc.network import benchmark_net
 from mvmpc.studies.compare import compare
 from mvmpc.studies.parallel import Outcome, beside, run_jobs
 from mvmpc.studies.reproduce import ReproductionPlan, reproduce
@@ -133,21 +132,14 @@ def _strip(obj):
 
 
 @pytest.mark.slow
-def test_reproduce_on_two_workers_equals_the_serial_run(tmp_path, model_7am, monkeypatch):
+def test_reproduce_on_two_workers_equals_the_serial_run(tmp_path, model_7am):
     model_7am.save(tmp_path / "model.npz")
     plan = ReproductionPlan(hours=("7am", "1pm"), controllers=("paper",),
                             experiment1_duration_s=60.0, experiment2=False)
     a = reproduce(tmp_path / "serial", plan=plan, model_path=tmp_path / "model.npz")
-    # with workers, the OPFs this process has not cached are solved by a worker beside the
-    # identification: emptied, and solving refused here, they must come from there, the same
-    opf._cached_solve.cache_clear()
-    with monkeypatch.context() as m:
-        m.setattr(opf, "_solve", _no_solve_here)
-        # the figures are drawn in a thread of this process while the runs go on
-        b = reproduce(tmp_path / "two", plan=plan, model_path=tmp_path / "model.npz",
-                      workers=2)
-    for h in ("7am", "1pm"):  # kept here, as a solve here would have been
-        assert opf.cached_opf_references(benchmark_net(h)) is not None
+    # with workers, the figures are drawn in a thread of this process while the runs go on
+    # (the OPFs beside an identification: test_opf_beside.py and the comparison below)
+    b = reproduce(tmp_path / "two", plan=plan, model_path=tmp_path / "model.npz", workers=2)
     assert a["status"] == b["status"] == "complete"
     assert a["write_errors"] == b["write_errors"] == {}
     figs = sorted(p.name for p in (tmp_path / "serial").glob("fig*.png"))

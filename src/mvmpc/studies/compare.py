@@ -322,7 +322,9 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
     if need.all_hours:  # the benchmark's (no user net has hours)
         cases |= {("pf", h): (benchmark_net(h), setup, None) for h in HOURS
                   if ("pf", h) not in cases}
-    with opf_beside(cases, workers=workers) as references:
+    # beside identifications only: without one a worker would just start later
+    identifies = (model is None and need.pf_model) or need.q_model or need.all_hours
+    with opf_beside(cases, workers=workers if identifies else 1) as references:
         if model is None and need.pf_model:
             note(f"identification at {op}")
             model = identify("pf")

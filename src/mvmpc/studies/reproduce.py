@@ -195,11 +195,14 @@ def _inputs(out: Path, model_path: str | Path | None, setup: Any, specs: list[Cl
                        dict[str, Any], dict[str, OPFResult]]:
     """What every run needs: the model (:func:`_model`: its ``identification.json`` entry, file
     and identification too), and each hour's net and OPF references (with workers solved by a
-    worker process beside the identification: :func:`~mvmpc.studies.opf_beside.opf_beside`)."""
+    worker process beside the identification, :func:`~mvmpc.studies.opf_beside.opf_beside`;
+    with a given model, here)."""
     hours = sorted({s.hour for s in specs}, key=HOURS.index)
     nets = {h: benchmark_net(h) for h in hours}
     cases = {h: (nets[h], setup, None) for h in hours}
-    with opf_beside(cases, workers=workers if len(specs) > 1 else 1) as references:
+    # beside an identification only: with a given model a worker would just start later
+    beside_id = workers > 1 and len(specs) > 1 and model_path is None
+    with opf_beside(cases, workers=workers if beside_id else 1) as references:
         note("identification at 7am")
         model, ident, model_file, ident_res = _model(out, model_path, setup)
         refs = {}
