@@ -337,26 +337,28 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
             model_label = f"{what}, identified (step method, {hz})"
         else:
             model_label = "none (no strategy needs an identified model)"
-        refs: dict[str, OPFResult] = {}
-        if need.references or need.all_hours:
-            for h in hours:
-                note(f"OPF references at {h}")
-                refs[h] = references(("pf", h))
+        # every identification first, then the OPFs: the worker has solved them meanwhile
         q_model = None
-        q_refs: dict[str, OPFResult] = {}
-        if need.q_model or need.q_references:
-            if need.q_model:
-                note(f"Q-mode identification at {op}")
-                q_model = identify("q")
-            for h in hours:
-                note(f"Q-mode OPF references at {h}")
-                q_refs[h] = references(("q", h))
+        if need.q_model:
+            note(f"Q-mode identification at {op}")
+            q_model = identify("q")
         models_by_hour = refs_by_hour = None
         if need.all_hours:
             from mvmpc.identification.run import identify_all_hours
 
             note("identification at every hour")
             models_by_hour = identify_all_hours(method="step", setup=setup)
+        refs: dict[str, OPFResult] = {}
+        if need.references or need.all_hours:
+            for h in hours:
+                note(f"OPF references at {h}")
+                refs[h] = references(("pf", h))
+        q_refs: dict[str, OPFResult] = {}
+        if need.q_model or need.q_references:
+            for h in hours:
+                note(f"Q-mode OPF references at {h}")
+                q_refs[h] = references(("q", h))
+        if models_by_hour is not None:
             refs_by_hour = {h: refs.get(h) or references(("pf", h)) for h in models_by_hour}
     inputs = StudyInputs(model=model, q_model=q_model, references=refs, q_references=q_refs,
                          models_by_hour=models_by_hour, references_by_hour=refs_by_hour)
