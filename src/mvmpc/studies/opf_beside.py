@@ -8,9 +8,10 @@ idle. :func:`opf_beside` hands the OPFs this process has not cached to one worke
 asks for it, kept in this process's cache as a solve here would be
 (:func:`mvmpc.control.opf.remember_opf_references`). The references are the same either way:
 the same function of the same net content (the workers' one BLAS thread does not change these
-small problems' arithmetic; the reproduction and comparison tests compare the parallel runs with
-the serial ones exactly). A worker's failure is not taken for the OPF's: that OPF is solved
-again here, so that an error is this process's own.
+small problems' arithmetic: ``tests/studies/test_opf_beside.py`` compares the references, and
+the comparison's parallel test its whole output with the serial run's, exactly). A worker's
+failure is not taken for the OPF's: that OPF is solved again here, so that an error is this
+process's own.
 """
 
 from __future__ import annotations
