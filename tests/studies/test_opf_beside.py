@@ -13,6 +13,7 @@ import pytest
 from mvmpc.control import opf
 from mvmpc.control.opf import OPFConfig, OPFResult, cached_opf_references, opf_references
 from mvmpc.network import benchmark_net, control_setup
+from mvmpc.studies import opf_beside as opf_beside_module
 from mvmpc.studies.opf_beside import opf_beside
 
 SETUP = control_setup()
@@ -49,13 +50,21 @@ def test_the_worker_s_references_are_a_solve_here_and_are_kept(monkeypatch):
     assert got[("pf", "1am")].status == "relaxed" and got[("q", "1pm")].status == "optimal"
 
 
-def test_one_worker_starts_nothing_and_solves_here():
+@pytest.mark.parametrize("fork_server", [True, False])
+def test_one_worker_or_no_fork_server_starts_nothing_and_solves_here(monkeypatch, fork_server):
+    if not fork_server:  # as on Windows: a spawned worker would come later than a solve here
+        monkeypatch.setattr(multiprocessing, "get_all_start_methods", lambda: ["spawn"])
+    sent: list[int] = []
+    real = opf_beside_module.beside
+    monkeypatch.setattr(opf_beside_module, "beside",
+                        lambda fn, jobs, **kw: sent.append(len(jobs)) or real(fn, jobs, **kw))
     before = set(multiprocessing.active_children())
-    cfg = OPFConfig(band_margin_pu=5e-5)
+    cfg = OPFConfig(band_margin_pu=5e-5 if fork_server else 6e-5)
     net = benchmark_net("7pm")
-    with opf_beside({"x": (net, SETUP, cfg)}, workers=1) as references:
+    with opf_beside({"x": (net, SETUP, cfg)}, workers=1 if fork_server else 2) as references:
         assert set(multiprocessing.active_children()) == before
         res = references("x")
+    assert sent == [0] and not res.cached
     _same(res, opf_references(net, SETUP, cfg, cache=False))
 
 

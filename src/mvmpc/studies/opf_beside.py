@@ -16,6 +16,7 @@ process's own.
 
 from __future__ import annotations
 
+import multiprocessing
 from collections.abc import Callable, Hashable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any
@@ -51,10 +52,13 @@ def opf_beside(cases: Mapping[Hashable, Case], *, workers: int,
 
     Notes
     -----
-    Leaving the block stops the worker (at once on an exception, Ctrl-C included).
+    Leaving the block stops the worker (at once on an exception, Ctrl-C included). Where there
+    is no fork server (Windows), a worker would be a spawned interpreter that imports mvmpc
+    first, later than a solve here: nothing is started there.
     """
+    forks = "forkserver" in multiprocessing.get_all_start_methods()
     early = [k for k, (net, setup, cfg) in cases.items()
-             if cached_opf_references(net, setup, cfg) is None] if workers > 1 else []
+             if cached_opf_references(net, setup, cfg) is None] if workers > 1 and forks else []
     with beside(_solve, [cases[k] for k in early]) as futures:
         pending = dict(zip(early, futures, strict=True))
 
