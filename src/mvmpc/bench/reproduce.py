@@ -69,6 +69,8 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from mvmpc.studies.compare_kpis import CommandLog
+
 __all__ = ["COLD_MODES", "bench_reproduce", "format_bench_reproduce", "kpi_max_abs_diff",
            "machine_cpu_s", "time_open_loop", "time_opf", "time_reproduction"]
 
@@ -478,30 +480,13 @@ def _time_benchmark_net(n: int = 21) -> dict[str, float]:
             "ratio": build / median}
 
 
-class _Recording:
-    """A controller whose setpoints are kept, one per call, for :class:`_Replay`."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.name = inner.name
-        self.sampling_time_s = inner.sampling_time_s
-        self.sent: list[Any] = []
-
-    @property
-    def counters(self) -> Any:
-        return getattr(self.inner, "counters", None)
+class _Recording(CommandLog):
+    """The compare's command log of a controller, its initial setpoints kept too, for
+    :class:`_Replay`."""
 
     def initialise(self, m0: Any) -> Any:
-        self.sent.append(self.inner.initialise(m0))
-        return self.sent[-1]
-
-    def step(self, m: Any) -> Any:
-        act = self.inner.step(m)
-        self.sent.append(act.setpoints)
-        return act
-
-    def voltage_references(self) -> Any:
-        return self.inner.voltage_references()
+        self.initial = super().initialise(m0)
+        return self.initial
 
 
 class _Replay:
@@ -514,7 +499,7 @@ class _Replay:
         self._action = ControlAction
         self.name = f"replay of {rec.name}"
         self.sampling_time_s = rec.sampling_time_s
-        self._sent = rec.sent
+        self._sent = [rec.initial, *rec.setpoints]
         self._k = 0
         self._refs = rec.voltage_references()
 
@@ -615,7 +600,7 @@ def format_bench_reproduce(r: dict[str, Any]) -> str:
             continue
         lines.append(f"  {name:22s} {x['closed_s']:6.2f} s vs {x['open_loop_s']:5.2f} s "
                      f"-> {x['ratio']:.2f}x")
-    for s in r.get("splits", {"": r["split"]}).values():
+    for s in r["splits"].values():
         lines.append(f"  {s['run']} split: {s['wall_s']:.2f} s = plant integration "
                      f"{s['plant_wall_s']:.2f} s + the rest {s['other_s']:.2f} s; open loop "
                      f"{s['open_loop_s']:.2f} s ({s['ratio']:.2f}x; CPU time {s['cpu_s']:.2f} s "
