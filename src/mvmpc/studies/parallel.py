@@ -29,7 +29,7 @@ import os
 import signal
 import threading
 import traceback
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import (
     FIRST_COMPLETED,
     Future,
@@ -260,10 +260,7 @@ def beside(fn: Callable[[J], Any], jobs: Sequence[J], *, workers: int = 1,
         yield futures
     except BaseException:
         submitter.join()
-        for f in futures:
-            f.cancel()
-        _terminate(pool)
-        pool.shutdown(wait=True, cancel_futures=True)
+        _abandon(pool, futures)
         raise
     submitter.join()
     pool.shutdown(wait=True)
@@ -300,6 +297,14 @@ def _settle(f: Future, *, exc: BaseException | None = None, value: Any = None) -
             f.set_result(value)
     except InvalidStateError:  # cancelled meanwhile
         pass
+
+
+def _abandon(pool: ProcessPoolExecutor, futures: Iterable[Future]) -> None:
+    """Cancel ``futures``, stop the workers at once and wait for the pool to close."""
+    for f in futures:
+        f.cancel()
+    _terminate(pool)
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
@@ -372,9 +377,6 @@ def run_jobs(fn: Callable[[J, S], Any], jobs: Sequence[J], shared: S, *,
             # "running" here: handed to a worker's queue (at most one queued per worker beyond
             # the job it runs), not yet finished
             on_interrupt([j for f, j in pending.items() if f.running()])
-        for f in pending:
-            f.cancel()
-        _terminate(pool)
-        pool.shutdown(wait=True, cancel_futures=True)
+        _abandon(pool, pending)
         raise
     pool.shutdown(wait=True)
