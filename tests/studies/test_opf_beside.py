@@ -68,9 +68,20 @@ def test_one_worker_or_no_fork_server_starts_nothing_and_solves_here(monkeypatch
     _same(res, opf_references(net, SETUP, cfg, cache=False))
 
 
-def test_a_failure_in_the_worker_is_solved_again_here_and_raises_here():
+def test_a_failure_in_the_worker_is_solved_again_here_and_raises_here(monkeypatch):
+    # the worker's error and this process's are the same ValueError: what is counted is that
+    # the OPF went to the worker and was then solved here (the worker does not see the spies)
+    sent: list[int] = []
+    here: list[object] = []
+    real_beside, real_opf = opf_beside_module.beside, opf_beside_module.opf_references
+    monkeypatch.setattr(opf_beside_module, "beside",
+                        lambda fn, jobs, **kw: sent.append(len(jobs)) or real_beside(fn, jobs,
+                                                                                     **kw))
+    monkeypatch.setattr(opf_beside_module, "opf_references",
+                        lambda *a: here.append(a) or real_opf(*a))
     bad = copy.deepcopy(benchmark_net("7am"))
     bad.load.loc[bad.load.index[0], "p_mw"] = float("nan")
     with opf_beside({"bad": (bad, SETUP, None)}, workers=2) as references, \
             pytest.raises(ValueError, match="must be finite"):
         references("bad")
+    assert sent == [1] and len(here) == 1
