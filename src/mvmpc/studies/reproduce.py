@@ -139,10 +139,10 @@ def reproduce(
     note = progress or (lambda _label: None)
     w0, started = time.perf_counter(), now_utc()
     specs = plan.specs()
-    # the workers' fork server starts beside the identification
+    # the workers' fork server starts beside the identification (one run: no worker)
     prestart(workers if len(specs) > 1 else 1)
-    model, ident, model_file, ident_res, nets, refs = _inputs(out, model_path, setup, specs,
-                                                               workers, note)
+    model, ident, model_file, ident_res, nets, refs = _inputs(
+        out, model_path, setup, specs, workers if len(specs) > 1 else 1, note)
     seeds = {k: ident.get(k) for k in ("seed", "validation_seed")}
     mpc = {c: _mpc_dict(CONTROLLERS[c]) for c in plan.controllers}
     prov = provenance(
@@ -201,7 +201,7 @@ def _inputs(out: Path, model_path: str | Path | None, setup: Any, specs: list[Cl
     nets = {h: benchmark_net(h) for h in hours}
     cases = {h: (nets[h], setup, None) for h in hours}
     # beside an identification only: with a given model a worker would just start later
-    beside_id = workers > 1 and len(specs) > 1 and model_path is None
+    beside_id = workers > 1 and model_path is None
     with opf_beside(cases, workers=workers if beside_id else 1) as references:
         note("identification at 7am")
         model, ident, model_file, ident_res = _model(out, model_path, setup)
