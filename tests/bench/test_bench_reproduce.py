@@ -19,7 +19,8 @@ from mvmpc.bench.reproduce import (
 )
 from mvmpc.studies.reproduce import short_plan
 
-STAGES = ["start", "identification at 7am", "OPF references at 7am", "exp1_7am_paper",
+STAGES = ["start", "identification at 7am", "OPF references at 7am", "closed-loop runs",
+          "exp1_7am_paper",
           "held-out validation",
           "figures", "report", "HTML report"]
 

@@ -19,9 +19,10 @@ What is timed, on the full :class:`~mvmpc.studies.reproduce.ReproductionPlan` (i
    timed reproduction, cold ones included.
 
 Each pass reports the wall time of every stage, from the reproduction's own progress labels
-(``identification at 7am``, ``OPF references at <hour>``, one per run, ``figures``, ``report``,
-``HTML report``): a stage lasts from its label to the next one (a run's stage includes writing
-its CSV and computing its KPIs). The CPU time of the reproducing process (with the child process
+(``identification at 7am``, ``OPF references at <hour>``, ``closed-loop runs``, one per run,
+``figures``, ``report``, ``HTML report``): a stage lasts from its label to the next one (a run's
+stage includes writing its CSV and computing its KPIs; with workers the runs' labels come as
+they end). The CPU time of the reproducing process (with the child process
 that draws about half of the figures) is reported beside it: on a machine shared with other jobs
 it varies far less than the wall time. So is the CPU time of the whole machine over each
 reproduction (:func:`machine_cpu_s`, Linux): with worker processes the work is spread over

@@ -139,8 +139,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         _benchmark_model(args.model)
     _out_dir(args.out)
     plan = short_plan() if args.quick else ReproductionPlan()
-    # identification, the OPF per hour, the runs, the held-out validation, figures, two reports
-    n_stages = 1 + len({s.hour for s in plan.specs()}) + len(plan.specs()) + 4
+    # identification, the OPF per hour, the runs' start and each run, the held-out validation,
+    # figures, two reports
+    n_stages = 1 + len({s.hour for s in plan.specs()}) + 1 + len(plan.specs()) + 4
     bar = _progress_bar(n_stages, "reproduce")
 
     def note(label: str) -> None:

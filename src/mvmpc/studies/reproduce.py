@@ -99,8 +99,8 @@ def reproduce(
     model_path : path, optional
         Use this impulse-response model instead of identifying one.
     progress : callable, optional
-        Called with a short label before each stage (progress bars); with ``workers`` > 1 the
-        run labels come as each run ends.
+        Called with a short label before each stage (progress bars): ``closed-loop runs`` as
+        they start, then one per run (with ``workers`` > 1 as each run ends).
     figures : bool
         Draw the PNG figures.
     workers : int
@@ -168,6 +168,9 @@ def reproduce(
     try:
         with ledger.interruptible():
             shared = _Shared(model, setup, refs, nets if workers > 1 else None)
+            # with workers the runs' labels come as they end: this one marks their start, so
+            # that the OPF stage ends when its last reference has come
+            note("closed-loop runs")
             run_jobs(_run_spec, specs, shared, workers=workers,
                      on_start=runs.start, on_done=runs.done, on_interrupt=runs.interrupted)
             # the runs' order in summary.json is the plan's, whatever order they finished in
