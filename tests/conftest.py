@@ -21,6 +21,9 @@
   files that read ``1-MV-rural--0-sw`` (:data:`SHARED_SCOPES`) are one xdist work unit, run
   one after the other on one worker, so the 7-8 s read happens once, not on both workers
   (:func:`pytest_xdist_make_scheduler`; every other file is its own unit, as ``loadfile``).
+* Every test has its own empty result store (``$MVMPC_CACHE_DIR``, :func:`_own_result_store`),
+  so that no test reads what an earlier one, or an earlier run of the suite, stored, and none
+  writes into the user's ``~/.cache/mvmpc``; the processes a test starts inherit it.
 * One BLAS/OpenMP thread per test process (:data:`THREAD_ENV`, unless set in the environment),
   as mvmpc.studies.parallel gives its workers: the xdist workers are the parallelism, and a
   BLAS pool in each only oversubscribes the cores (the year screen's products took 2.2x the wall
@@ -114,6 +117,13 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[Any]):
         report.outcome = "failed"
         report.longrepr = (f"{item.nodeid} was skipped ({reason}) but {NO_SKIP_ENV}=1 requires "
                            "every test to run: install what it needs (README, 'Tests')")
+
+
+@pytest.fixture(autouse=True)
+def _own_result_store(tmp_path_factory: pytest.TempPathFactory,
+                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """``$MVMPC_CACHE_DIR``: an empty folder of this test's own (module docstring)."""
+    monkeypatch.setenv("MVMPC_CACHE_DIR", str(tmp_path_factory.mktemp("result-store")))
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -27,9 +27,17 @@ STAGES = ["start", "identification at 7am", "OPF references at 7am", "closed-loo
 
 @pytest.mark.slow
 def test_bench_reproduce_short_plan():
-    res = bench_reproduce(cold=("load",), quick=True)
+    res = bench_reproduce(cold=("load", "stored"), quick=True)
     cold = res["cold"]["load"]
     assert "error" not in cold, cold.get("error")
+    # the later process takes the model and the OPF from the store that the first one filled
+    stored = res["cold"]["stored"]
+    assert "error" not in stored, stored.get("error")
+    assert cold["result_store"]["identification"] == "computed"
+    assert cold["result_store"]["opf"] == {"7am": "computed"}
+    assert stored["result_store"]["identification"] == "loaded"
+    assert stored["result_store"]["opf"] == {"7am": "loaded"}
+    assert res["kpi_max_abs_diff"]["cold_stored_vs_warm"] <= 1e-6
     for p in (cold, res["first"], res["warm"], res["warm_figure_thread"]):
         assert [row[0] for row in p["stages"]] == STAGES
         assert p["status"] == "complete"
@@ -46,7 +54,7 @@ def test_bench_reproduce_short_plan():
     # the caches and the figure thread leave results alone: passes in one process give the
     # same KPIs, bitwise
     assert set(res["kpi_max_abs_diff"]) == {"first_vs_warm", "figure_thread_vs_warm",
-                                            "cold_load_vs_warm"}
+                                            "cold_load_vs_warm", "cold_stored_vs_warm"}
     assert res["kpi_max_abs_diff"]["first_vs_warm"] == 0.0
     assert res["kpi_max_abs_diff"]["figure_thread_vs_warm"] == 0.0
     # a fresh process against this one: under xdist, a worker that had run other test files
@@ -114,3 +122,10 @@ def test_kpi_difference():
 def test_unknown_cold_mode():
     with pytest.raises(ValueError, match="cold mode"):
         bench_reproduce(cold=("hot",), quick=True)
+
+
+def test_stored_mode_needs_load_before_it():
+    # 'stored' reads the store that 'load' fills: alone, or before it, it would time a miss
+    for modes in (("stored",), ("stored", "load"), ("compile", "stored")):
+        with pytest.raises(ValueError, match="'load' before it"):
+            bench_reproduce(cold=modes, quick=True)

@@ -5,11 +5,16 @@ What is timed, on the full :class:`~mvmpc.studies.reproduce.ReproductionPlan` (i
 ``report.html``), each reproduction written to a temporary folder:
 
 1. **cold**: a fresh Python process (``sys.executable``) that imports mvmpc and runs one
-   reproduction, as ``mvmpc reproduce`` does. Two variants: ``compile`` with an empty numba cache
-   (``NUMBA_CACHE_DIR`` set to a new folder: the first run after installing from a fresh clone,
-   numba compiles every kernel) and ``load`` with the cache as installed (the kernels are loaded;
-   every later run of the command). ``process_s`` is the process's wall time as seen from
-   outside (interpreter start and imports included), ``import_s`` the import of mvmpc inside it.
+   reproduction, as ``mvmpc reproduce`` does, with a result store
+   (:mod:`mvmpc.studies.result_store`) in a temporary folder. Three variants
+   (:data:`COLD_MODES`): ``compile`` with an empty numba cache (``NUMBA_CACHE_DIR`` set to a
+   new folder) and an empty store: the first run after installing from a fresh clone, numba
+   compiles every kernel; ``load`` with numba's cache as installed (the kernels are loaded) and
+   an empty store: every identification and OPF computed, as with ``--no-cache``; ``stored``
+   with both filled, the store by ``load``: a later run of the command, which takes the model
+   and the OPF references from the store. ``process_s`` is the process's wall time as seen
+   from outside (interpreter start and imports included), ``import_s`` the import of mvmpc
+   inside it.
 2. **in this process**: a first pass, then a second (**warm**) pass: everything imported and
    compiled, the content-keyed caches filled by the first pass (benchmark nets, network arrays,
    OPF results); then a third pass like the warm one with the figures drawn in a background
@@ -75,8 +80,11 @@ from mvmpc.studies.compare_kpis import CommandLog
 __all__ = ["COLD_MODES", "bench_reproduce", "format_bench_reproduce", "kpi_max_abs_diff",
            "machine_cpu_s", "time_open_loop", "time_opf", "time_reproduction"]
 
-COLD_MODES = ("compile", "load")
-"""The cold variants: numba compiling into an empty cache, or loading the installed cache."""
+COLD_MODES = ("compile", "load", "stored")
+"""The fresh-process variants: ``compile`` (numba compiling into an empty cache, an empty result
+store: the first run after installing), ``load`` (numba's installed cache, an empty result
+store: ``--no-cache``, or a first run on a new net), ``stored`` (numba's installed cache and the
+result store that ``load`` filled: a later run; :mod:`mvmpc.studies.result_store`)."""
 
 TARGETS_S = {"warm": 10.0, "cold": 30.0, "identification": 3.0, "opf_per_hour": 0.2,
              "figures_and_report": 3.0, "closed_loop_ratio": 1.5}
@@ -88,8 +96,10 @@ import json, sys, time
 t0 = time.perf_counter()
 import mvmpc.studies.reproduce
 from mvmpc.bench.reproduce import _plan, time_reproduction
+from mvmpc.studies.result_store import ResultStore
 t1 = time.perf_counter()
-out = time_reproduction(sys.argv[1], _plan(sys.argv[2] == "quick"), workers=int(sys.argv[3]))
+out = time_reproduction(sys.argv[1], _plan(sys.argv[2] == "quick"), workers=int(sys.argv[3]),
+                        store=ResultStore(sys.argv[4]))
 out["import_s"] = t1 - t0
 print(json.dumps(out))
 """
@@ -156,8 +166,8 @@ def time_reproduction(out_dir: str | Path, plan: Any = None, **kwargs: Any) -> d
         call), ``wall_s`` (the reproduction's own
         ``summary["wall_s"]``), ``machine_cpu_s`` (:func:`machine_cpu_s` over the call: the
         CPU time of every process, workers included; None off Linux), ``status``, ``kpis``
-        (per run, the numeric KPIs) and ``run_walls`` (per run, the closed-loop run's own
-        ``wall_s``).
+        (per run, the numeric KPIs), ``run_walls`` (per run, the closed-loop run's own
+        ``wall_s``) and ``result_store`` (what came from the store, if one was given).
     """
     from mvmpc.studies.reproduce import reproduce
 
@@ -178,6 +188,7 @@ def time_reproduction(out_dir: str | Path, plan: Any = None, **kwargs: Any) -> d
         "wall_s": float(summary["wall_s"]),
         "status": summary["status"], "kpis": _numeric_kpis(summary),
         "run_walls": {run: float(k["wall_s"]) for run, k in summary.get("runs", {}).items()},
+        "result_store": summary.get("result_store"),
     }
 
 
@@ -302,18 +313,20 @@ def time_opf(hours: Iterable[str] = ("1am", "7am", "1pm", "7pm"),
     return out
 
 
-def _cold(mode: str, log: Callable[[str], None], quick: bool, workers: int = 1
+def _cold(mode: str, log: Callable[[str], None], quick: bool, workers: int, store: Path,
           ) -> dict[str, Any]:
-    """One reproduction in a fresh process (``mode`` in :data:`COLD_MODES`)."""
+    """One reproduction in a fresh process (``mode`` in :data:`COLD_MODES`); ``store``: the
+    result store of ``load`` and ``stored`` (``compile`` has its own, empty)."""
     env = dict(os.environ)
     with tempfile.TemporaryDirectory(prefix="mvmpc-bench-") as tmp:
         if mode == "compile":
             env["NUMBA_CACHE_DIR"] = str(Path(tmp) / "numba-cache")
+            store = Path(tmp) / "result-store"
         log(f"cold ({mode}): a fresh process reproduces into a temporary folder")
         w0, c0 = time.perf_counter(), machine_cpu_s()
         proc = subprocess.run(
             [sys.executable, "-c", _CHILD, str(Path(tmp) / "out"), "quick" if quick else "full",
-             str(workers)],
+             str(workers), str(store)],
             env=env, capture_output=True, text=True, check=False)
         process_s = time.perf_counter() - w0
         process_machine_cpu_s = _machine_cpu_delta(c0)
@@ -392,13 +405,17 @@ def bench_reproduce(
     bad = [m for m in modes if m not in COLD_MODES]
     if bad:
         raise ValueError(f"unknown cold mode(s) {bad}; allowed: {', '.join(COLD_MODES)}")
+    if "stored" in modes and "load" not in modes[:modes.index("stored")]:
+        raise ValueError("cold mode 'stored' reads the result store that 'load' fills: "
+                         "ask for 'load' before it")
     result: dict[str, Any] = {"cold": {}}
-    for mode in modes:
-        c = _cold(mode, log, quick, workers)
-        if "stages" in c:
-            c["groups"] = _stage_groups(c["stages"])
-            c["cpu_groups"] = _stage_groups(c["stages"], 2)
-        result["cold"][mode] = c
+    with tempfile.TemporaryDirectory(prefix="mvmpc-bench-store-") as store:
+        for mode in modes:
+            c = _cold(mode, log, quick, workers, Path(store))
+            if "stages" in c:
+                c["groups"] = _stage_groups(c["stages"])
+                c["cpu_groups"] = _stage_groups(c["stages"], 2)
+            result["cold"][mode] = c
 
     passes = {}
     # first and warm: reproduce's default (with workers, a figure thread); the third pass: the

@@ -127,7 +127,30 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     rep.add_argument("--workers", type=int, default=1,
                      help="local processes for the closed-loop runs (default 1: serial; the "
                           "results are the same)")
+    _add_store_options(rep)
     rep.set_defaults(func=_cmd_reproduce)
+
+
+def _add_store_options(p: argparse.ArgumentParser) -> None:
+    """``--cache-dir`` / ``--no-cache``: the identified models and OPF references kept on disk
+    between runs (:mod:`mvmpc.studies.result_store`)."""
+    p.add_argument("--cache-dir", metavar="DIR", default=None,
+                   help="keep identified models and OPF references here between runs, keyed "
+                        "by the content of net, settings and mvmpc's code (default: "
+                        "$MVMPC_CACHE_DIR, else ~/.cache/mvmpc)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="compute the identification and the OPFs again; keep nothing on disk")
+
+
+def _store(args: argparse.Namespace):
+    """The :class:`~mvmpc.studies.result_store.ResultStore` the options ask for, or None."""
+    from mvmpc.studies.result_store import ResultStore, default_store_dir
+
+    if args.no_cache:
+        if args.cache_dir is not None:
+            raise UserError("--cache-dir and --no-cache contradict each other")
+        return None
+    return ResultStore(args.cache_dir if args.cache_dir is not None else default_store_dir())
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -135,6 +158,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from mvmpc.studies.reproduce import ReproductionPlan, reproduce, short_plan
 
     _check_workers(args.workers)
+    store = _store(args)
     if args.model:
         _benchmark_model(args.model)
     _out_dir(args.out)
@@ -150,7 +174,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     try:
         summary = reproduce(args.out, plan=plan, model_path=args.model, progress=note,
-                            workers=args.workers)
+                            workers=args.workers, store=store)
     except (ModelFileError, ValueError) as exc:
         bar.close()
         raise UserError(str(exc)) from None

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["file_sha256", "git_commit", "jsonable", "package_versions", "provenance",
-           "write_json_atomic", "write_text_atomic"]
+           "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
 
 #: Distributions whose versions are recorded (import name -> distribution name).
 _PACKAGES: dict[str, str] = {
@@ -155,8 +155,7 @@ def provenance(config: Mapping[str, Any], *, model_path: str | os.PathLike | Non
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and ``os.replace``,
-    so that ``path`` always holds either the old or the new content.
+    """Write ``text`` (UTF-8) to ``path`` atomically (:func:`write_bytes_atomic`).
 
     Parameters
     ----------
@@ -165,12 +164,26 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     text : str
         The content.
     """
+    return write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``,
+    so that ``path`` always holds either the old or the new content.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+    data : bytes
+        The content.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

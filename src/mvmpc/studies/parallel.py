@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import pickle
 import signal
 import threading
 import traceback
@@ -44,7 +45,7 @@ from types import MappingProxyType
 from typing import Any, TypeVar
 
 __all__ = ["Outcome", "beside", "check_picklable", "check_workers", "forkserver_method",
-           "prestart", "run_jobs"]
+           "prestart", "record_bytes", "run_jobs"]
 
 J = TypeVar("J")
 S = TypeVar("S")
@@ -109,6 +110,19 @@ def _register_reducers() -> None:
     pickle refuses): mvmpc's frozen records (identified models, OPF results, curves) keep their
     mappings read-only that way. Only multiprocessing's own pickler is extended; idempotent."""
     ForkingPickler.register(MappingProxyType, _reduce_mappingproxy)
+
+
+def record_bytes(obj: Any) -> bytes:
+    """``obj`` pickled as a worker process receives it: read-only mappings included
+    (:func:`_register_reducers`); :func:`pickle.loads` reads it back.
+
+    Parameters
+    ----------
+    obj : object
+        A picklable object (mvmpc's frozen records among them).
+    """
+    _register_reducers()
+    return bytes(ForkingPickler.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
 
 
 def check_picklable(obj: Any, what: str) -> None:

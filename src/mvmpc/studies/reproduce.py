@@ -23,7 +23,7 @@ import numpy as np
 
 from mvmpc.control.mpc import MPCConfig
 from mvmpc.control.oltc import OLTCConfig
-from mvmpc.control.opf import OPFResult
+from mvmpc.control.opf import OPFResult, remember_opf_references
 from mvmpc.identification.model import ImpulseResponseModel
 from mvmpc.identification.run import IdentifyResult, identify_benchmark
 from mvmpc.network import HOURS, benchmark_net, control_setup
@@ -39,6 +39,7 @@ from mvmpc.scenarios.provenance import package_versions, provenance, write_json_
 from mvmpc.studies.ledger import RunLedger, now_utc, write_csv_atomic
 from mvmpc.studies.opf_beside import opf_beside
 from mvmpc.studies.parallel import Outcome, check_workers, prestart, run_jobs
+from mvmpc.studies.result_store import ResultStore, StoreKey, identification_key, opf_key
 
 CONTROLLERS: dict[str, MPCConfig] = {
     "paper": MPCConfig(lam=0.0),
@@ -87,6 +88,7 @@ def reproduce(
     figures: bool = True,
     workers: int = 1,
     figure_thread: bool | None = None,
+    store: ResultStore | None = None,
 ) -> dict:
     """Run the reproduction and write everything under ``out_dir``.
 
@@ -113,6 +115,11 @@ def reproduce(
         (:class:`~mvmpc.studies.reproduce_figures.FigureWriter`); default: only with
         ``workers`` > 1, when this process is idle during the runs (in-process runs and figures
         share the GIL: ``mvmpc bench reproduce`` measures both ways). Same files either way.
+    store : ResultStore, optional
+        Where the identified model (with its held-out validation) and the OPF references are
+        kept between processes (:mod:`mvmpc.studies.result_store`): found there, they are not
+        computed again. Default None: computed (and kept only in this process's caches).
+        ``summary.json``'s ``result_store`` says which came from it.
 
     Returns
     -------
@@ -141,20 +148,23 @@ def reproduce(
     specs = plan.specs()
     # the workers' fork server starts beside the identification (one run: no worker)
     prestart(workers if len(specs) > 1 else 1)
-    model, ident, model_file, ident_res, nets, refs = _inputs(
-        out, model_path, setup, specs, workers if len(specs) > 1 else 1, note)
+    inputs = _inputs(out, model_path, setup, specs, workers if len(specs) > 1 else 1, note,
+                     store)
+    model, ident, refs = inputs.model, inputs.ident, inputs.refs
     seeds = {k: ident.get(k) for k in ("seed", "validation_seed")}
     mpc = {c: _mpc_dict(CONTROLLERS[c]) for c in plan.controllers}
     prov = provenance(
         {"plan": plan, "specs": [s.name for s in specs], "out_dir": str(out),
          "model_path": None if model_path is None else str(model_path),
-         "identified": ident["identified"], "mpc": mpc, "workers": workers},
-        model_path=model_file, seed=seeds,
+         "identified": ident["identified"], "mpc": mpc, "workers": workers,
+         "result_store": None if store is None else str(store.root)},
+        model_path=inputs.model_file, seed=seeds,
     )
     ledger = RunLedger(out / "summary.json", jobs=[s.name for s in specs], provenance=prov,
                        t0=w0, started_utc=started, fields={
                            "finished_utc": None, "runs": {}, "identification": ident,
-                           "versions": package_versions(), "mpc": mpc})
+                           "versions": package_versions(), "mpc": mpc,
+                           "result_store": inputs.from_store})
     summary = ledger.state
     ledger.save()
     writer = None
@@ -167,7 +177,7 @@ def reproduce(
     runs = _Runs(out, ledger, setup, note, workers > 1, writer)
     try:
         with ledger.interruptible():
-            shared = _Shared(model, setup, refs, nets if workers > 1 else None)
+            shared = _Shared(model, setup, refs, inputs.nets if workers > 1 else None)
             # with workers the runs' labels come as they end: this one marks their start, so
             # that the OPF stage ends when its last reference has come
             note("closed-loop runs")
@@ -178,7 +188,7 @@ def reproduce(
                                if s.name in summary["runs"]}
             ledger.close()
         note("held-out validation")  # it ran beside the OPF and the runs
-        _validated(out, summary, ident_res)
+        _validated(out, summary, inputs)
         ledger.save()
         with ledger.interruptible("figures and reports"):
             _finish(out, summary, {s.name: runs.results[s.name] for s in specs
@@ -192,46 +202,121 @@ def reproduce(
     return summary
 
 
+#: The reproduction's identification (:func:`~mvmpc.identification.run.identify_benchmark`).
+_IDENTIFY = {"method": "step", "input_kind": "pf", "validate": True}
+
+
+@dataclass
+class _Inputs:
+    """What every run needs, and where it came from.
+
+    Attributes
+    ----------
+    model : ImpulseResponseModel
+        The 7am model.
+    ident : dict
+        Its ``identification.json`` entry.
+    model_file : Path
+        Its file (given, or written in the output folder).
+    ident_res : IdentifyResult or None
+        The identification made here, its held-out validation possibly still running; None
+        with a given or stored model.
+    nets : dict
+        Per hour, the benchmark net.
+    refs : dict
+        Per hour, the OPF references.
+    from_store : dict
+        ``identification`` and, per hour, ``opf``: ``"loaded"`` or ``"computed"`` (``store``
+        given), None without a store.
+    store : ResultStore or None
+    ident_key : StoreKey or None
+        Where the identification made here is to be stored once validated.
+    """
+
+    model: ImpulseResponseModel
+    ident: dict
+    model_file: Path
+    ident_res: IdentifyResult | None
+    nets: dict[str, Any]
+    refs: dict[str, OPFResult]
+    from_store: dict[str, Any] | None = None
+    store: ResultStore | None = None
+    ident_key: StoreKey | None = None
+
+
 def _inputs(out: Path, model_path: str | Path | None, setup: Any, specs: list[ClosedLoopSpec],
-            workers: int, note: Callable[[str], None],
-            ) -> tuple[ImpulseResponseModel, dict, Path, IdentifyResult | None,
-                       dict[str, Any], dict[str, OPFResult]]:
-    """What every run needs: the model (:func:`_model`: its ``identification.json`` entry, file
-    and identification too), and each hour's net and OPF references (with workers solved by a
-    worker process beside the identification, :func:`~mvmpc.studies.opf_beside.opf_beside`;
-    with a given model, here)."""
+            workers: int, note: Callable[[str], None], store: ResultStore | None) -> _Inputs:
+    """The model (:func:`_model`) and each hour's net and OPF references: from ``store`` when
+    it has them, else with workers solved by a worker process beside the identification
+    (:func:`~mvmpc.studies.opf_beside.opf_beside`), with a given model here."""
     hours = sorted({s.hour for s in specs}, key=HOURS.index)
     nets = {h: benchmark_net(h) for h in hours}
     cases = {h: (nets[h], setup, None) for h in hours}
-    # beside an identification only: with a given model a worker would just start later
-    beside_id = workers > 1 and model_path is None
+    opf_keys, loaded = _stored_opfs(store, nets, setup)
+    stored_model, ident_key = None, None
+    if store is not None and model_path is None:
+        ident_key = identification_key(store, benchmark_net("7am"), "7am", setup=setup,
+                                       **_IDENTIFY)
+        stored_model = store.load(ident_key, IdentifyResult)
+    # beside an identification only: with a given or stored model a worker would start later
+    beside_id = workers > 1 and model_path is None and stored_model is None
     with opf_beside(cases, workers=workers if beside_id else 1) as references:
         note("identification at 7am")
-        model, ident, model_file, ident_res = _model(out, model_path, setup)
+        model, ident, model_file, ident_res = _model(out, model_path, setup, stored_model)
         refs = {}
         for h in hours:
             note(f"OPF references at {h}")
             refs[h] = references(h)
-    return model, ident, model_file, ident_res, nets, refs
+            if store is not None and h not in loaded:
+                store.save(opf_keys[h], refs[h])
+    from_store = None
+    if store is not None:
+        from_store = {"dir": str(store.root), "opf": {
+            h: "loaded" if h in loaded else "computed" for h in hours}}
+        if model_path is None:
+            from_store["identification"] = "loaded" if stored_model is not None else "computed"
+    return _Inputs(model, ident, model_file, ident_res, nets, refs, from_store, store,
+                   ident_key if stored_model is None else None)
+
+
+def _stored_opfs(store: ResultStore | None, nets: dict[str, Any], setup: Any,
+                 ) -> tuple[dict[str, StoreKey], set[str]]:
+    """Each hour's OPF key in ``store`` and the hours found there, which are put in this
+    process's OPF cache (so that no worker solves them again); nothing without a store."""
+    if store is None:
+        return {}, set()
+    keys = {h: opf_key(store, net, setup, None) for h, net in nets.items()}
+    loaded = set()
+    for h, key in keys.items():
+        res = store.load(key, OPFResult)
+        if res is not None:
+            remember_opf_references(nets[h], setup, None, res)
+            loaded.add(h)
+    return keys, loaded
 
 
 def _model(out: Path, model_path: str | Path | None, setup: Any,
+           stored: IdentifyResult | None = None,
            ) -> tuple[ImpulseResponseModel, dict, Path, IdentifyResult | None]:
-    """The 7am model (loaded from ``model_path``, else identified and saved in ``out``), its
-    ``identification.json`` entry (written), its file, and the identification (its held-out
-    validation still running beside the reproduction: :func:`_validated`)."""
+    """The 7am model (loaded from ``model_path``, taken from ``stored``, else identified; saved
+    in ``out`` unless given), its ``identification.json`` entry (written), its file, and the
+    identification made here (its held-out validation still running beside the reproduction:
+    :func:`_validated`)."""
     ident_res = None
     if model_path is not None:
         model = ImpulseResponseModel.load(model_path)
         ident = {"model_file": str(model_path), "identified": False}
         model_file = Path(model_path)
     else:
-        ident_res = identify_benchmark("7am", method="step", setup=setup, validate=True,
-                                       defer_validation=True)
-        model = ident_res.model
+        if stored is not None:
+            res = stored
+        else:
+            ident_res = res = identify_benchmark("7am", setup=setup, defer_validation=True,
+                                                 **_IDENTIFY)
+        model = res.model
         model_file = out / "model_7am.npz"
         model.save(model_file)
-        ident = _ident_entry(ident_res)
+        ident = _ident_entry(res)
     write_json_atomic(out / "identification.json", ident)
     return model, ident, model_file, ident_res
 
@@ -243,16 +328,22 @@ def _ident_entry(res: IdentifyResult) -> dict:
     return ident
 
 
-def _validated(out: Path, summary: dict, res: IdentifyResult | None) -> None:
+def _validated(out: Path, summary: dict, inputs: _Inputs) -> None:
     """Wait for the held-out validation and write it into ``identification.json`` and the
-    summary (a failed validation is recorded there, the reproduction goes on)."""
+    summary (a failed validation is recorded there, the reproduction goes on); a validated
+    identification is then kept in the store (if any)."""
+    res = inputs.ident_res
     if res is None or res.pending is None:
         return
     try:
-        ident = _ident_entry(res.resolved())
+        done = res.resolved()
     except Exception as exc:  # the fit is a report, not a result the runs depend on
         ident = _ident_entry(res)
         ident["validation"] = {"error": f"{type(exc).__name__}: {exc}"}
+    else:
+        ident = _ident_entry(done)
+        if inputs.store is not None and inputs.ident_key is not None:
+            inputs.store.save(inputs.ident_key, done)
     summary["identification"] = ident
     write_json_atomic(out / "identification.json", ident)
 

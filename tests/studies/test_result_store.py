@@ -1,0 +1,168 @@
+"""The result store: keys by content and code, safe fallbacks, and a reproduction that takes its
+model and OPF references from it, equal to one that computes them."""
+
+from __future__ import annotations
+
+import copy
+import json
+import pickle
+import warnings
+
+import pytest
+
+import mvmpc.studies.reproduce as reproduce_module
+from mvmpc.cli import main
+from mvmpc.control import opf
+from mvmpc.identification import run as identification_run
+from mvmpc.network import benchmark_net, control_setup
+from mvmpc.studies import result_store
+from mvmpc.studies.reproduce import reproduce, short_plan
+from mvmpc.studies.result_store import (
+    ResultStore,
+    ResultStoreWarning,
+    identification_key,
+    opf_key,
+    tree_digest,
+)
+
+TIMING_KPIS = {"wall_s", "qp_time_median_s", "qp_time_max_s"}
+
+
+def test_key_follows_the_inputs_and_the_code(monkeypatch):
+    store = ResultStore("unused")
+    net, setup = benchmark_net("7am"), control_setup()
+    k = opf_key(store, net, setup, None)
+    assert k == opf_key(store, benchmark_net("7am"), setup, None)  # content, not identity
+    assert k == opf_key(store, net, setup, opf.OPFConfig())  # None is the default config
+    other = copy.deepcopy(net)
+    other.load.loc[other.load.index[0], "p_mw"] += 1e-6
+    assert opf_key(store, other, setup, None) != k
+    assert opf_key(store, net, setup, opf.OPFConfig(q_mode="capability")) != k
+    from dataclasses import replace
+    assert opf_key(store, net, replace(setup, v_max_pu=1.05), None) != k
+    ident = identification_key(store, net, "7am", method="step", setup=setup, input_kind="pf",
+                               validate=True)
+    assert ident.kind == "identification" and ident.digest != k.digest
+    assert identification_key(store, net, "7am", method="step", setup=setup, input_kind="q",
+                              validate=True) != ident
+    # another version of mvmpc's code (or of numpy, ...) never reads this entry
+    monkeypatch.setattr(result_store, "code_fingerprint", lambda: "another code")
+    assert opf_key(store, net, setup, None) != k
+    with pytest.raises(ValueError, match="kind"):
+        store.key("../up")
+    with pytest.raises(TypeError, match="str"):
+        store.key("opf", 1.0)
+
+
+def test_tree_digest_sees_every_file_but_compiled_caches(tmp_path):
+    (tmp_path / "pkg" / "data").mkdir(parents=True)
+    (tmp_path / "pkg" / "a.py").write_text("x = 1\n")
+    (tmp_path / "pkg" / "data" / "t.csv").write_text("1,2\n")
+    d0 = tree_digest(tmp_path / "pkg")
+    (tmp_path / "pkg" / "__pycache__").mkdir()
+    (tmp_path / "pkg" / "__pycache__" / "a.cpython-311.pyc").write_bytes(b"\0")
+    (tmp_path / "pkg" / "__pycache__" / "k.nbi").write_bytes(b"\0")
+    assert tree_digest(tmp_path / "pkg") == d0
+    (tmp_path / "pkg" / "data" / "t.csv").write_text("1,3\n")
+    d1 = tree_digest(tmp_path / "pkg")
+    assert d1 != d0
+    (tmp_path / "pkg" / "data" / "t.csv").rename(tmp_path / "pkg" / "data" / "u.csv")
+    assert tree_digest(tmp_path / "pkg") not in (d0, d1)
+
+
+def test_unreadable_entries_are_computed_again(tmp_path):
+    store = ResultStore(tmp_path / "store")
+    key, other = store.key("opf", "a"), store.key("opf", "b")
+    assert store.load(key) is None  # nothing stored: no warning
+    assert store.save(key, {"v": [1.0, 2.0]})
+    assert store.load(key) == {"v": [1.0, 2.0]}
+    assert store.load(key, dict) == {"v": [1.0, 2.0]}
+    with pytest.warns(ResultStoreWarning, match="not the result expected"):
+        assert store.load(key, list) is None
+    data = store.path(key).read_bytes()
+    store.path(key).write_bytes(data[: len(data) // 2])  # a truncated file
+    with pytest.warns(ResultStoreWarning, match="unreadable entry"):
+        assert store.load(key) is None
+    store.path(other).parent.mkdir(parents=True, exist_ok=True)
+    store.path(other).write_bytes(data)  # another key's entry under this key's name
+    with pytest.warns(ResultStoreWarning, match="not an entry of this key"):
+        assert store.load(other) is None
+    store.path(key).write_bytes(pickle.dumps({"format": 0, "key": key, "value": 1}))
+    with pytest.warns(ResultStoreWarning, match="not an entry of this key"):
+        assert store.load(key) is None
+    # a new save replaces the bad entry
+    assert store.save(key, 3) and store.load(key) == 3
+
+
+def test_a_folder_that_cannot_be_written_is_reported_once(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    store = ResultStore(blocker)
+    with pytest.warns(ResultStoreWarning, match="going on without storing"):
+        assert not store.save(store.key("opf", "a"), 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert not store.save(store.key("opf", "b"), 2)  # said once
+    with pytest.warns(ResultStoreWarning, match="cannot read"):
+        assert store.load(store.key("opf", "a")) is None
+
+
+def _kpis(summary):
+    return {run: {k: v for k, v in kpis.items() if k not in TIMING_KPIS}
+            for run, kpis in summary["runs"].items()}
+
+
+def test_reproduction_from_the_store_equals_one_that_computes(tmp_path, monkeypatch):
+    store = ResultStore(tmp_path / "store")
+    plan = short_plan()
+    first = reproduce(tmp_path / "a", plan=plan, figures=False, store=store)
+    assert first["result_store"] == {"dir": str(store.root), "opf": {"7am": "computed"},
+                                     "identification": "computed"}
+    assert first["provenance"]["config"]["result_store"] == str(store.root)
+    # a new process: nothing in the in-process caches, and nothing may be computed again
+    identification_run._cached_identify.cache_clear()
+    opf._cached_solve.cache_clear()
+
+    def refuse(*_a, **_k):
+        raise AssertionError("computed again instead of taken from the store")
+
+    with monkeypatch.context() as m:
+        m.setattr(reproduce_module, "identify_benchmark", refuse)
+        m.setattr(opf, "_solve", refuse)
+        second = reproduce(tmp_path / "b", plan=plan, figures=False, store=store)
+    assert second["result_store"] == {"dir": str(store.root), "opf": {"7am": "loaded"},
+                                      "identification": "loaded"}
+    assert second["status"] == "complete"
+    assert _kpis(second) == _kpis(first)
+    ident_a = json.loads((tmp_path / "a" / "identification.json").read_text())
+    ident_b = json.loads((tmp_path / "b" / "identification.json").read_text())
+    assert ident_b == ident_a and isinstance(ident_a["validation"], dict)
+    assert (tmp_path / "b" / "model_7am.npz").read_bytes() == (
+        tmp_path / "a" / "model_7am.npz").read_bytes()
+    # a damaged entry: a warning, computed again (the same), and stored anew
+    key = identification_key(store, benchmark_net("7am"), "7am", method="step",
+                             setup=control_setup(), input_kind="pf", validate=True)
+    store.path(key).write_bytes(b"garbage")
+    identification_run._cached_identify.cache_clear()
+    with pytest.warns(ResultStoreWarning, match="unreadable entry"):
+        third = reproduce(tmp_path / "c", plan=plan, figures=False, store=store)
+    assert third["result_store"]["identification"] == "computed"
+    assert _kpis(third) == _kpis(first)
+    assert isinstance(store.load(key), identification_run.IdentifyResult)
+
+
+def test_cli_stores_in_the_default_folder_unless_told_not_to(tmp_path, monkeypatch):
+    default = tmp_path / "default-store"
+    monkeypatch.setenv("MVMPC_CACHE_DIR", str(default))
+    assert main(["reproduce", "--out", str(tmp_path / "r1"), "--quick", "--no-cache"]) == 0
+    assert not default.exists()
+    summary = json.loads((tmp_path / "r1" / "summary.json").read_text())
+    assert summary["result_store"] is None
+    mine = tmp_path / "my-store"
+    assert main(["reproduce", "--out", str(tmp_path / "r2"), "--quick",
+                 "--cache-dir", str(mine)]) == 0
+    assert len(list((mine / "v1" / "identification").rglob("*.pkl"))) == 1
+    assert len(list((mine / "v1" / "opf").rglob("*.pkl"))) == 1
+    assert not default.exists()
+    assert main(["reproduce", "--out", str(tmp_path / "r3"), "--quick", "--no-cache",
+                 "--cache-dir", str(mine)]) == 2
