@@ -8,6 +8,7 @@ import json
 import pickle
 import warnings
 
+import pandas as pd
 import pytest
 
 import mvmpc.studies.reproduce as reproduce_module
@@ -166,3 +167,37 @@ def test_cli_stores_in_the_default_folder_unless_told_not_to(tmp_path, monkeypat
     assert not default.exists()
     assert main(["reproduce", "--out", str(tmp_path / "r3"), "--quick", "--no-cache",
                  "--cache-dir", str(mine)]) == 2
+
+
+@pytest.mark.slow
+def test_comparison_from_the_store_equals_one_that_computes(tmp_path, monkeypatch):
+    from mvmpc.studies.compare import compare
+
+    store = ResultStore(tmp_path / "store")
+    kw = {"quick": True, "strategies": ["mpc_paper", "mpc_q", "cosphi_p"], "figures": False,
+          "store": store}
+    first = compare(tmp_path / "a", **kw)
+    prov = json.loads((tmp_path / "a" / "compare.json").read_text())["provenance"]
+    origins = prov["result_store"]
+    assert origins["dir"] == str(store.root)
+    assert {k for k in origins if k != "dir"} == {
+        "identification pf 7am", "identification q 7am", "OPF pf 7am", "OPF q 7am"}
+    identification_run._cached_identify.cache_clear()
+    opf._cached_solve.cache_clear()
+
+    def refuse(*_a, **_k):
+        raise AssertionError("computed again instead of taken from the store")
+
+    with monkeypatch.context() as m:
+        m.setattr(identification_run, "_identify", refuse)
+        m.setattr(opf, "_solve", refuse)
+        second = compare(tmp_path / "b", **kw)
+    prov = json.loads((tmp_path / "b" / "compare.json").read_text())["provenance"]
+    assert {v for k, v in prov["result_store"].items() if k != "dir"} == {"loaded"}
+    def results(rows):  # wall-clock columns left out
+        return [{k: v for k, v in r.items()
+                 if k != "wall_s" and not k.startswith(("step_time", "qp_time"))} for r in rows]
+
+    # exactly equal, NaN where NaN (a local law has no QP)
+    pd.testing.assert_frame_equal(pd.DataFrame(results(second["rows"])),
+                                  pd.DataFrame(results(first["rows"])), check_exact=True)

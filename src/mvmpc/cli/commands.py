@@ -215,6 +215,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     cmp_.add_argument("--candidate", default=None, metavar="STRATEGY",
                       help="the strategy the verdict is about (default: mpc if it runs, else "
                            "the best MPC variant; docs/compare.md)")
+    _add_store_options(cmp_)
     cmp_.set_defaults(func=_cmd_compare)
 
 
@@ -223,6 +224,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from mvmpc.studies.strategies import STRATEGIES
 
     _check_workers(args.workers)
+    store = _store(args)
     if args.candidate is not None and args.candidate not in STRATEGIES:
         raise UserError(f"--candidate: {args.candidate!r} is not a strategy compare runs; "
                         f"choose from {', '.join(STRATEGIES)}")
@@ -242,7 +244,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     try:
         kw = {"model": model, "quick": args.quick, "progress": note, "workers": args.workers,
-              "candidate": args.candidate, "strategies": strategies}
+              "candidate": args.candidate, "strategies": strategies, "store": store}
         if cc is None:
             result = compare(args.out, **kw)
         else:

@@ -156,6 +156,7 @@ from mvmpc.studies.compare_writers import CSV_COLUMNS, TRACE_COLUMNS
 from mvmpc.studies.ledger import RunLedger, now_utc
 from mvmpc.studies.opf_beside import opf_beside
 from mvmpc.studies.parallel import check_workers, prestart
+from mvmpc.studies.result_store import ResultStore, identification_key, load_or_compute
 from mvmpc.studies.strategies import (
     LOCAL_STRATEGIES,
     MPC_STRATEGIES,
@@ -289,27 +290,33 @@ def _registry_order(name: str) -> int:
 
 
 def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: Any,
-             note: Callable[[str], None], workers: int = 1,
-             ) -> tuple[StudyInputs, dict[str, Any], str]:
-    """(the study inputs, the identification seeds, the model's label); with ``workers`` > 1
-    the OPFs are solved by a worker process beside the identifications
+             note: Callable[[str], None], workers: int = 1, store: ResultStore | None = None,
+             ) -> tuple[StudyInputs, dict[str, Any], str, dict[str, Any] | None]:
+    """(the study inputs, the identification seeds, the model's label, what came from
+    ``store``: per identification and OPF ``"loaded"`` or ``"computed"``, None without one);
+    with ``workers`` > 1 the OPFs are solved by a worker process beside the identifications
     (:func:`~mvmpc.studies.opf_beside.opf_beside`, the same results)."""
+    from mvmpc.identification.run import IdentifyResult, identify_on_net
+
     need = Needs.union(e.needs for e in entries.values())
     setup, op = study.setup, study.op_model
     seeds: dict[str, Any] = {}
+    origins: dict[str, str] = {}
     hz = f"M = {setup.impulse_response_length}, T = {setup.sampling_time_s:g} s"
 
-    def identify(input_kind: str) -> Any:
-        from mvmpc.identification.run import identify_benchmark, identify_on_net
-
-        if study.foreign:
-            res = identify_on_net(study.net, op, method="step", setup=setup, validate=False,
-                                  input_kind=input_kind)
-        else:
-            res = identify_benchmark("7am", method="step", setup=setup, validate=False,
-                                     input_kind=input_kind)
-        seeds[f"{input_kind}_{op}"] = {k: res.summary().get(k)
-                                       for k in ("seed", "validation_seed")}
+    def identify(input_kind: str, hour: str | None = None) -> Any:
+        net, label = _identified_on(study, hour)
+        key = None if store is None else identification_key(
+            store, net, label, method="step", setup=setup, input_kind=input_kind,
+            validate=False)
+        res, loaded = load_or_compute(store, key, IdentifyResult, lambda: identify_on_net(
+            net, label, method="step", setup=setup, validate=False, input_kind=input_kind))
+        # the first asking tells (the 7am pf model is asked for again among the four hours)
+        origins.setdefault(f"identification {input_kind} {label}",
+                           "loaded" if loaded else "computed")
+        if hour is None:
+            seeds[f"{input_kind}_{op}"] = {k: res.summary().get(k)
+                                           for k in ("seed", "validation_seed")}
         return res.model
 
     hours = list(dict.fromkeys(r.hour for r in study.runs))
@@ -324,7 +331,9 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
                   if ("pf", h) not in cases}
     # beside identifications only: without one a worker would just start later
     identifies = (model is None and need.pf_model) or need.q_model or need.all_hours
-    with opf_beside(cases, workers=workers if identifies else 1) as references:
+    if store is not None:  # what the store holds needs no identification beside it
+        identifies = identifies and not _all_stored(store, study, need, model, setup)
+    with opf_beside(cases, workers=workers if identifies else 1, store=store) as references:
         if model is None and need.pf_model:
             note(f"identification at {op}")
             model = identify("pf")
@@ -344,10 +353,8 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
             q_model = identify("q")
         models_by_hour = refs_by_hour = None
         if need.all_hours:
-            from mvmpc.identification.run import identify_all_hours
-
             note("identification at every hour")
-            models_by_hour = identify_all_hours(method="step", setup=setup)
+            models_by_hour = {h: identify("pf", h) for h in HOURS}
         refs: dict[str, OPFResult] = {}
         if need.references or need.all_hours:
             for h in hours:
@@ -362,7 +369,39 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
             refs_by_hour = {h: refs.get(h) or references(("pf", h)) for h in models_by_hour}
     inputs = StudyInputs(model=model, q_model=q_model, references=refs, q_references=q_refs,
                          models_by_hour=models_by_hour, references_by_hour=refs_by_hour)
-    return inputs, seeds, model_label
+    if store is None:
+        return inputs, seeds, model_label, None
+    origins |= {f"OPF {kind} {h}": "loaded" if (kind, h) in references.loaded else "computed"
+                for kind, h in cases}
+    return inputs, seeds, model_label, {"dir": str(store.root), **origins}
+
+
+def _identified_on(study: CompareStudy, hour: str | None) -> tuple[Any, str]:
+    """The net a model is identified on and its operating-point label: the user's net, or the
+    benchmark at ``hour`` (None: 7am, the paper's model)."""
+    if study.foreign:
+        return study.net, study.op_model
+    return benchmark_net(hour or "7am"), hour or "7am"
+
+
+def _all_stored(store: ResultStore, study: CompareStudy, need: Needs, model: Any,
+                setup: ControlSetup) -> bool:
+    """Whether ``store`` holds every identification the study needs (then no worker is started
+    beside them: it would only start later than the OPFs are solved here)."""
+    asked = []
+    if model is None and need.pf_model:
+        asked.append(("pf", None))
+    if need.q_model:
+        asked.append(("q", None))
+    if need.all_hours:
+        asked += [("pf", h) for h in HOURS]
+    for kind, hour in asked:
+        net, label = _identified_on(study, hour)
+        key = identification_key(store, net, label, method="step", setup=setup,
+                                 input_kind=kind, validate=False)
+        if not store.path(key).is_file():
+            return False
+    return True
 
 
 # --------------------------------------------------------------------------------------------
@@ -394,6 +433,7 @@ class _Call:
     figures: list[Path] = field(default_factory=list)
     worst: dict[str, str | None] = field(default_factory=dict)
     pareto: dict[str, Any] | None = None
+    from_store: dict[str, Any] | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -418,6 +458,7 @@ def compare(
     workers: int = 1,
     candidate: str | None = None,
     other_dgs: str = "unity",
+    store: ResultStore | None = None,
 ) -> dict[str, Any]:
     """Run every strategy on every run and write the comparison.
 
@@ -479,6 +520,10 @@ def compare(
         What the DGs outside the set-up's manipulated ones do in every strategy
         (:data:`~mvmpc.studies.strategies.OTHER_DG_LAWS`, applied by
         :func:`~mvmpc.studies.strategies.with_other_dgs`): ``"unity"`` (default) or a local law.
+    store : ResultStore, optional
+        Where identified models and OPF references are kept between processes
+        (:mod:`mvmpc.studies.result_store`): found there, they are not computed again. Default
+        None: computed. ``compare.json``'s provenance (``result_store``) says which came from it.
 
     Returns
     -------
@@ -527,8 +572,8 @@ def compare(
     # the workers' fork server starts beside the identifications and OPFs
     many = len(study.runs) * len(entries) > 1
     prestart(workers if many else 1)
-    c.inputs, seeds, c.model_label = _prepare(entries, study, model, c.note,
-                                              workers if many else 1)
+    c.inputs, seeds, c.model_label, c.from_store = _prepare(
+        entries, study, model, c.note, workers if many else 1, store)
     labels = [f"{r.name}/{n}" for r in study.runs for n in entries]
     c.ledger = RunLedger(out / "progress.json", jobs=labels, provenance=call_provenance(c, seeds),
                          t0=w0, started_utc=started)

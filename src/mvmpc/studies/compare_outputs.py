@@ -68,6 +68,7 @@ def call_provenance(c: _Call, seeds: Mapping[str, Any]) -> dict[str, Any]:
         seed=dict(seeds) or None,
     )
     prov["model_files"] = model_files
+    prov["result_store"] = c.from_store
     return prov
 
 

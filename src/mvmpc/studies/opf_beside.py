@@ -17,7 +17,7 @@ process's own.
 from __future__ import annotations
 
 import multiprocessing
-from collections.abc import Callable, Hashable, Iterator, Mapping
+from collections.abc import Hashable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any
 
@@ -29,18 +29,54 @@ from mvmpc.control.opf import (
     remember_opf_references,
 )
 from mvmpc.studies.parallel import beside
+from mvmpc.studies.result_store import ResultStore, StoreKey, opf_key
 
-__all__ = ["opf_beside"]
+__all__ = ["References", "opf_beside"]
 
 #: One OPF: the net, the control set-up and the configuration (None: the default).
 Case = tuple[Any, Any, OPFConfig | None]
 
 
+class References:
+    """``references(key)``: the OPF of ``cases[key]``, as :func:`opf_beside` yields it.
+
+    Attributes
+    ----------
+    loaded : frozenset
+        The keys whose results came from the result store.
+    """
+
+    def __init__(self, cases: Mapping[Hashable, Case], pending: dict[Hashable, Any],
+                 store: ResultStore | None, keys: Mapping[Hashable, StoreKey],
+                 loaded: frozenset) -> None:
+        self._cases, self._pending = cases, pending
+        self._store, self._keys = store, keys
+        self.loaded = loaded
+
+    def __call__(self, key: Hashable) -> OPFResult:
+        net, setup, cfg = self._cases[key]
+        fut = self._pending.pop(key, None)
+        res = None
+        if fut is not None:
+            try:
+                res = fut.result()
+            except Exception:  # the worker died, or the OPF raised there: again, here
+                res = None
+            else:
+                remember_opf_references(net, setup, cfg, res)
+        if res is None:
+            res = opf_references(net, setup, cfg)
+        if self._store is not None and key not in self.loaded:
+            self._store.save(self._keys[key], res)
+        return res
+
+
 @contextmanager
 def opf_beside(cases: Mapping[Hashable, Case], *, workers: int,
-               ) -> Iterator[Callable[[Hashable], OPFResult]]:
+               store: ResultStore | None = None) -> Iterator[References]:
     """Start the uncached OPFs of ``cases`` in a worker process when ``workers`` > 1; yields
-    ``references(key)``, the OPF of ``cases[key]`` (``opf_references(net, setup, config)``).
+    ``references(key)`` (:class:`References`), the OPF of ``cases[key]``
+    (``opf_references(net, setup, config)``).
 
     Parameters
     ----------
@@ -49,6 +85,10 @@ def opf_beside(cases: Mapping[Hashable, Case], *, workers: int,
     workers : int
         The study's worker processes; 1: nothing is started, every OPF is solved (or looked up)
         here when asked for.
+    store : ResultStore, optional
+        Looked up first (:mod:`mvmpc.studies.result_store`): what it holds is put in this
+        process's OPF cache, neither sent to the worker nor solved; what is solved is stored
+        there when asked for.
 
     Notes
     -----
@@ -56,25 +96,21 @@ def opf_beside(cases: Mapping[Hashable, Case], *, workers: int,
     is no fork server (Windows), a worker would be a spawned interpreter that imports mvmpc
     first, later than a solve here: nothing is started there.
     """
+    keys = ({k: opf_key(store, net, setup, cfg) for k, (net, setup, cfg) in cases.items()}
+            if store is not None else {})
+    loaded = set()
+    for k, skey in keys.items():
+        res = store.load(skey, OPFResult)  # type: ignore[union-attr]
+        if res is not None:
+            net, setup, cfg = cases[k]
+            remember_opf_references(net, setup, cfg, res)
+            loaded.add(k)
     forks = "forkserver" in multiprocessing.get_all_start_methods()
     early = [k for k, (net, setup, cfg) in cases.items()
              if cached_opf_references(net, setup, cfg) is None] if workers > 1 and forks else []
     with beside(_solve, [cases[k] for k in early]) as futures:
-        pending = dict(zip(early, futures, strict=True))
-
-        def references(key: Hashable) -> OPFResult:
-            net, setup, cfg = cases[key]
-            fut = pending.pop(key, None)
-            if fut is not None:
-                try:
-                    res = fut.result()
-                except Exception:  # the worker died, or the OPF raised there: again, here
-                    return opf_references(net, setup, cfg)
-                remember_opf_references(net, setup, cfg, res)
-                return res
-            return opf_references(net, setup, cfg)
-
-        yield references
+        yield References(cases, dict(zip(early, futures, strict=True)), store, keys,
+                         frozenset(loaded))
 
 
 def _solve(case: Case) -> OPFResult:

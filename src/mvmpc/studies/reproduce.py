@@ -23,7 +23,7 @@ import numpy as np
 
 from mvmpc.control.mpc import MPCConfig
 from mvmpc.control.oltc import OLTCConfig
-from mvmpc.control.opf import OPFResult, remember_opf_references
+from mvmpc.control.opf import OPFResult
 from mvmpc.identification.model import ImpulseResponseModel
 from mvmpc.identification.run import IdentifyResult, identify_benchmark
 from mvmpc.network import HOURS, benchmark_net, control_setup
@@ -39,7 +39,7 @@ from mvmpc.scenarios.provenance import package_versions, provenance, write_json_
 from mvmpc.studies.ledger import RunLedger, now_utc, write_csv_atomic
 from mvmpc.studies.opf_beside import opf_beside
 from mvmpc.studies.parallel import Outcome, check_workers, prestart, run_jobs
-from mvmpc.studies.result_store import ResultStore, StoreKey, identification_key, opf_key
+from mvmpc.studies.result_store import ResultStore, StoreKey, identification_key
 
 CONTROLLERS: dict[str, MPCConfig] = {
     "paper": MPCConfig(lam=0.0),
@@ -248,11 +248,10 @@ def _inputs(out: Path, model_path: str | Path | None, setup: Any, specs: list[Cl
             workers: int, note: Callable[[str], None], store: ResultStore | None) -> _Inputs:
     """The model (:func:`_model`) and each hour's net and OPF references: from ``store`` when
     it has them, else with workers solved by a worker process beside the identification
-    (:func:`~mvmpc.studies.opf_beside.opf_beside`), with a given model here."""
+    (:func:`~mvmpc.studies.opf_beside.opf_beside`), with a given or stored model here."""
     hours = sorted({s.hour for s in specs}, key=HOURS.index)
     nets = {h: benchmark_net(h) for h in hours}
     cases = {h: (nets[h], setup, None) for h in hours}
-    opf_keys, loaded = _stored_opfs(store, nets, setup)
     stored_model, ident_key = None, None
     if store is not None and model_path is None:
         ident_key = identification_key(store, benchmark_net("7am"), "7am", setup=setup,
@@ -260,39 +259,21 @@ def _inputs(out: Path, model_path: str | Path | None, setup: Any, specs: list[Cl
         stored_model = store.load(ident_key, IdentifyResult)
     # beside an identification only: with a given or stored model a worker would start later
     beside_id = workers > 1 and model_path is None and stored_model is None
-    with opf_beside(cases, workers=workers if beside_id else 1) as references:
+    with opf_beside(cases, workers=workers if beside_id else 1, store=store) as references:
         note("identification at 7am")
         model, ident, model_file, ident_res = _model(out, model_path, setup, stored_model)
         refs = {}
         for h in hours:
             note(f"OPF references at {h}")
             refs[h] = references(h)
-            if store is not None and h not in loaded:
-                store.save(opf_keys[h], refs[h])
     from_store = None
     if store is not None:
         from_store = {"dir": str(store.root), "opf": {
-            h: "loaded" if h in loaded else "computed" for h in hours}}
+            h: "loaded" if h in references.loaded else "computed" for h in hours}}
         if model_path is None:
             from_store["identification"] = "loaded" if stored_model is not None else "computed"
     return _Inputs(model, ident, model_file, ident_res, nets, refs, from_store, store,
                    ident_key if stored_model is None else None)
-
-
-def _stored_opfs(store: ResultStore | None, nets: dict[str, Any], setup: Any,
-                 ) -> tuple[dict[str, StoreKey], set[str]]:
-    """Each hour's OPF key in ``store`` and the hours found there, which are put in this
-    process's OPF cache (so that no worker solves them again); nothing without a store."""
-    if store is None:
-        return {}, set()
-    keys = {h: opf_key(store, net, setup, None) for h, net in nets.items()}
-    loaded = set()
-    for h, key in keys.items():
-        res = store.load(key, OPFResult)
-        if res is not None:
-            remember_opf_references(nets[h], setup, None, res)
-            loaded.add(h)
-    return keys, loaded
 
 
 def _model(out: Path, model_path: str | Path | None, setup: Any,
@@ -333,7 +314,7 @@ def _validated(out: Path, summary: dict, inputs: _Inputs) -> None:
     summary (a failed validation is recorded there, the reproduction goes on); a validated
     identification is then kept in the store (if any)."""
     res = inputs.ident_res
-    if res is None or res.pending is None:
+    if res is None:
         return
     try:
         done = res.resolved()

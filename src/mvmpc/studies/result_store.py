@@ -32,6 +32,7 @@ import os
 import pickle
 import platform
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -41,7 +42,8 @@ from mvmpc.scenarios.provenance import package_versions, write_bytes_atomic
 from mvmpc.studies.parallel import record_bytes
 
 __all__ = ["ResultStore", "ResultStoreWarning", "StoreKey", "code_fingerprint",
-           "default_store_dir", "identification_key", "opf_key", "tree_digest"]
+           "default_store_dir", "identification_key", "load_or_compute", "opf_key",
+           "tree_digest"]
 
 #: Layout version of the folder (a new one starts a new subfolder).
 _FORMAT = 1
@@ -212,6 +214,31 @@ class ResultStore:
                 self._warned_write = True
             return False
         return True
+
+
+def load_or_compute(store: ResultStore | None, key: StoreKey | None, expected: type,
+                    compute: Callable[[], Any]) -> tuple[Any, bool]:
+    """``(value, loaded)``: the stored value of ``key``, else ``compute()`` (then stored).
+
+    Parameters
+    ----------
+    store : ResultStore or None
+        None (or ``key`` None): just ``compute()``.
+    key : StoreKey or None
+        From :meth:`ResultStore.key`.
+    expected : type
+        What the value is (:meth:`ResultStore.load`).
+    compute : callable
+        Computes the value when the store has none.
+    """
+    if store is None or key is None:
+        return compute(), False
+    value = store.load(key, expected)
+    if value is not None:
+        return value, True
+    value = compute()
+    store.save(key, value)
+    return value, False
 
 
 def identification_key(store: ResultStore, net: Any, operating_point: str, *, method: str,
