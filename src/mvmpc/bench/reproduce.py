@@ -94,6 +94,8 @@ TARGETS_S = {"warm": 10.0, "cold": 30.0, "identification": 3.0, "opf_per_hour": 
 _CHILD = """
 import json, sys, time
 t0 = time.perf_counter()
+from mvmpc.studies.parallel import prestart
+prestart(1 if sys.argv[2] == "quick" else int(sys.argv[3]))  # as the CLI does, before imports
 import mvmpc.studies.reproduce
 from mvmpc.bench.reproduce import _plan, time_reproduction
 from mvmpc.studies.result_store import ResultStore

@@ -142,6 +142,17 @@ def _add_store_options(p: argparse.ArgumentParser) -> None:
                    help="compute the identification and the OPFs again; keep nothing on disk")
 
 
+def _early_workers(workers: int) -> None:
+    """Start the workers' fork server before this process imports the study (seconds of
+    pandapower, scipy and numba): its own imports then run on the other core at the same time.
+    Measured with ``--workers 2`` (eight runs each way, docs/benchmarks.md): a reproduction
+    that takes its model from the result store 15.4 s instead of 18.4 s (median), one that
+    computes it 20.7 s instead of 21.1 s."""
+    from mvmpc.studies.parallel import prestart
+
+    prestart(workers)
+
+
 def _store(args: argparse.Namespace):
     """The :class:`~mvmpc.studies.result_store.ResultStore` the options ask for, or None."""
     from mvmpc.studies.result_store import ResultStore, default_store_dir
@@ -154,11 +165,13 @@ def _store(args: argparse.Namespace):
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
+    _check_workers(args.workers)
+    store = _store(args)
+    _early_workers(1 if args.quick else args.workers)  # --quick: one run, no worker
+
     from mvmpc.identification.model import ModelFileError
     from mvmpc.studies.reproduce import ReproductionPlan, reproduce, short_plan
 
-    _check_workers(args.workers)
-    store = _store(args)
     if args.model:
         _benchmark_model(args.model)
     _out_dir(args.out)
@@ -225,6 +238,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     _check_workers(args.workers)
     store = _store(args)
+    _early_workers(args.workers)
     if args.candidate is not None and args.candidate not in STRATEGIES:
         raise UserError(f"--candidate: {args.candidate!r} is not a strategy compare runs; "
                         f"choose from {', '.join(STRATEGIES)}")
