@@ -64,7 +64,10 @@ def test_a_matrix_that_needs_pivoting_is_handed_back():
     assert plan.factor(a.data) is None
     lu = SparseLU.factor(a)  # the caller's fallback
     b = np.array([1.0, 2.0, 3.0])
-    np.testing.assert_allclose(lu.solve(b), np.linalg.solve(a.toarray(), b), rtol=1e-12)
+    # the exact solution is (0, 1, 1): an absolute tolerance, since LAPACK's answer for the
+    # zero entry is 0 or -2.2e-16 depending on the machine's BLAS kernels
+    np.testing.assert_allclose(lu.solve(b), [0.0, 1.0, 1.0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(lu.solve(b), np.linalg.solve(a.toarray(), b), rtol=0, atol=1e-12)
     bad = a.data.copy()
     bad[0] = np.nan
     assert plan.factor(bad) is None

@@ -40,6 +40,19 @@ Case = tuple[Any, Any, OPFConfig | None]
 class References:
     """``references(key)``: the OPF of ``cases[key]``, as :func:`opf_beside` yields it.
 
+    Parameters
+    ----------
+    cases : mapping
+        Key -> ``(net, setup, config)``.
+    pending : dict
+        Key -> the worker's future, for the OPFs sent to it.
+    store : ResultStore or None
+        Where what is solved is stored.
+    keys : mapping
+        Key -> its :class:`~mvmpc.studies.result_store.StoreKey` (with a store).
+    loaded : frozenset
+        The keys whose results came from the store.
+
     Attributes
     ----------
     loaded : frozenset
