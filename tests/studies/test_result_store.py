@@ -201,3 +201,26 @@ def test_comparison_from_the_store_equals_one_that_computes(tmp_path, monkeypatc
     # exactly equal, NaN where NaN (a local law has no QP)
     pd.testing.assert_frame_equal(pd.DataFrame(results(second["rows"])),
                                   pd.DataFrame(results(first["rows"])), check_exact=True)
+
+
+def test_cache_command_lists_and_clears_only_the_stores_own_files(tmp_path, capsys):
+    store = ResultStore(tmp_path / "dir")
+    store.save(store.key("opf", "a"), 1)
+    store.save(store.key("opf", "b"), 2)
+    store.save(store.key("identification", "c"), 3)
+    (tmp_path / "dir" / "notes.txt").write_text("mine")  # a --cache-dir with other files
+    (tmp_path / "dir" / "v1" / "opf" / "zz.pkl").write_text("not an entry")
+    assert store.entries() == {"identification": (1, store.path(store.key(
+        "identification", "c")).stat().st_size), "opf": (2, sum(
+            store.path(store.key("opf", k)).stat().st_size for k in "ab"))}
+    assert main(["cache", "--cache-dir", str(store.root)]) == 0
+    out = capsys.readouterr().out
+    assert "identification" in out and "    2 entries" in out
+    assert main(["cache", "--cache-dir", str(store.root), "--clear"]) == 0
+    assert "3 entries removed" in capsys.readouterr().out
+    assert store.entries() == {} and store.load(store.key("opf", "a")) is None
+    assert (tmp_path / "dir" / "notes.txt").read_text() == "mine"
+    assert (tmp_path / "dir" / "v1" / "opf" / "zz.pkl").exists()
+    assert not (tmp_path / "dir" / "v1" / "identification").exists()  # left empty: removed
+    assert main(["cache", "--cache-dir", str(store.root)]) == 0
+    assert "empty" in capsys.readouterr().out

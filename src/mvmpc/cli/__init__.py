@@ -2,7 +2,8 @@
 
 User errors (bad files, unknown names, values out of range) print one clear line and exit with
 status 2; no traceback (:mod:`mvmpc.cli.checks`). The sub-commands are in
-:mod:`mvmpc.cli.commands` and, for ``mvmpc bench``, :mod:`mvmpc.cli.bench`.
+:mod:`mvmpc.cli.commands`, for ``mvmpc bench`` in :mod:`mvmpc.cli.bench`, for ``mvmpc cache``
+(and the studies' ``--cache-dir`` / ``--no-cache``) in :mod:`mvmpc.cli.cache`.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from collections.abc import Callable, Sequence
 
 from mvmpc import __version__
 from mvmpc.cli.bench import _add_bench
+from mvmpc.cli.cache import _add_cache
 from mvmpc.cli.checks import UserError, _Parser
 from mvmpc.cli.commands import (
     _add_compare,
@@ -45,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_summarize(sub)
     _add_sweep(sub)
     _add_identify(sub)
+    _add_cache(sub)
     _add_bench(sub)
     return p
 

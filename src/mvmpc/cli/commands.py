@@ -11,6 +11,7 @@ import contextlib
 import sys
 from pathlib import Path
 
+from mvmpc.cli.cache import _add_store_options, _store
 from mvmpc.cli.checks import (
     _NET_FORMS,
     UserError,
@@ -131,17 +132,6 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     rep.set_defaults(func=_cmd_reproduce)
 
 
-def _add_store_options(p: argparse.ArgumentParser) -> None:
-    """``--cache-dir`` / ``--no-cache``: the identified models and OPF references kept on disk
-    between runs (:mod:`mvmpc.studies.result_store`)."""
-    p.add_argument("--cache-dir", metavar="DIR", default=None,
-                   help="keep identified models and OPF references here between runs, keyed "
-                        "by the content of net, settings and mvmpc's code (default: "
-                        "$MVMPC_CACHE_DIR, else ~/.cache/mvmpc)")
-    p.add_argument("--no-cache", action="store_true",
-                   help="compute the identification and the OPFs again; keep nothing on disk")
-
-
 def _early_workers(workers: int) -> None:
     """Start the workers' fork server before this process imports the study (seconds of
     pandapower, scipy and numba): its own imports then run on the other core at the same time.
@@ -151,17 +141,6 @@ def _early_workers(workers: int) -> None:
     from mvmpc.studies.parallel import prestart
 
     prestart(workers)
-
-
-def _store(args: argparse.Namespace):
-    """The :class:`~mvmpc.studies.result_store.ResultStore` the options ask for, or None."""
-    from mvmpc.studies.result_store import ResultStore, default_store_dir
-
-    if args.no_cache:
-        if args.cache_dir is not None:
-            raise UserError("--cache-dir and --no-cache contradict each other")
-        return None
-    return ResultStore(args.cache_dir if args.cache_dir is not None else default_store_dir())
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:

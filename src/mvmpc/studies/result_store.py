@@ -192,6 +192,35 @@ class ResultStore:
                           f"{exc}); computing it again", ResultStoreWarning, stacklevel=2)
             return None
 
+    def entries(self) -> dict[str, tuple[int, int]]:
+        """Per kind, the number of entries and their size (bytes), of this layout only."""
+        out: dict[str, tuple[int, int]] = {}
+        for path in self._entry_files():
+            n, size = out.get(path.parent.parent.name, (0, 0))
+            out[path.parent.parent.name] = (n + 1, size + path.stat().st_size)
+        return dict(sorted(out.items()))
+
+    def clear(self) -> int:
+        """Remove every entry (only files of this layout, ``v<N>/<kind>/<xx>/<sha256>.pkl``,
+        and the folders they leave empty: a ``--cache-dir`` pointed at a folder holding other
+        files loses none of them). Returns the number of entries removed."""
+        n = 0
+        for path in self._entry_files():
+            path.unlink()
+            n += 1
+        for d in sorted((p for p in self.root.glob("v*/*/*") if p.is_dir()), reverse=True):
+            for parent in (d, d.parent, d.parent.parent):
+                try:
+                    parent.rmdir()  # only when empty
+                except OSError:
+                    break
+        return n
+
+    def _entry_files(self) -> list[Path]:
+        return sorted(p for p in self.root.glob("v*/*/*/*.pkl")
+                      if p.is_file() and p.parent.name == p.stem[:2]
+                      and len(p.stem) == 64 and all(c in "0123456789abcdef" for c in p.stem))
+
     def save(self, key: StoreKey, value: Any) -> bool:
         """Store ``value`` under ``key`` (atomically: a reader sees the old entry or the new
         one). Returns False, with a :class:`ResultStoreWarning` the first time, when the folder

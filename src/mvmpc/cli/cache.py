@@ -1,0 +1,58 @@
+"""The result store on the command line: ``--cache-dir`` / ``--no-cache`` of ``reproduce`` and
+``compare``, and ``mvmpc cache`` (what the store holds; ``--clear``).
+See :mod:`mvmpc.studies.result_store`."""
+
+from __future__ import annotations
+
+import argparse
+
+from mvmpc.cli.checks import UserError
+
+
+def _add_store_options(p: argparse.ArgumentParser) -> None:
+    """``--cache-dir`` / ``--no-cache``: the identified models and OPF references kept on disk
+    between runs."""
+    p.add_argument("--cache-dir", metavar="DIR", default=None,
+                   help="keep identified models and OPF references here between runs, keyed "
+                        "by the content of net, settings and mvmpc's code (default: "
+                        "$MVMPC_CACHE_DIR, else ~/.cache/mvmpc)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="compute the identification and the OPFs again; keep nothing on disk")
+
+
+def _store(args: argparse.Namespace):
+    """The :class:`~mvmpc.studies.result_store.ResultStore` the options ask for, or None."""
+    from mvmpc.studies.result_store import ResultStore, default_store_dir
+
+    if args.no_cache:
+        if args.cache_dir is not None:
+            raise UserError("--cache-dir and --no-cache contradict each other")
+        return None
+    return ResultStore(args.cache_dir if args.cache_dir is not None else default_store_dir())
+
+
+def _add_cache(sub: argparse._SubParsersAction) -> None:
+    """The ``mvmpc cache`` sub-command's arguments."""
+    c = sub.add_parser("cache", help="what the result store holds (identified models, OPF "
+                                     "references kept between runs); --clear empties it")
+    c.add_argument("--cache-dir", metavar="DIR", default=None,
+                   help="the store (default: $MVMPC_CACHE_DIR, else ~/.cache/mvmpc)")
+    c.add_argument("--clear", action="store_true",
+                   help="remove every entry (only the store's own files)")
+    c.set_defaults(func=_cmd_cache, no_cache=False)
+
+
+def _cmd_cache(args: argparse.Namespace) -> int:
+    store = _store(args)
+    if args.clear:
+        n = store.clear()
+        print(f"{store.root}: {n} entries removed")
+        return 0
+    entries = store.entries()
+    if not entries:
+        print(f"{store.root}: empty")
+        return 0
+    print(f"{store.root}:")
+    for kind, (n, size) in entries.items():
+        print(f"  {kind:16s} {n:5d} entries {size / 1e3:10.1f} kB")
+    return 0
