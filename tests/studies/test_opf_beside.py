@@ -85,3 +85,31 @@ def test_a_failure_in_the_worker_is_solved_again_here_and_raises_here(monkeypatc
             pytest.raises(ValueError, match="must be finite"):
         references("bad")
     assert sent == [1] and len(here) == 1
+
+
+def test_what_the_store_holds_is_neither_sent_nor_solved(monkeypatch, tmp_path):
+    from mvmpc.studies.result_store import ResultStore
+
+    store = ResultStore(tmp_path / "store")
+    net = benchmark_net("7pm")
+    # a mapping of capabilities: not hashable, so outside this process's OPF cache
+    caps = {d: 0.5 for d in SETUP.manipulated_dgs}
+    cases = {"pf": (net, SETUP, OPFConfig(band_margin_pu=3e-5)),
+             "q": (net, SETUP, OPFConfig(q_mode="capability", q_capability_mvar=caps))}
+    with opf_beside(cases, workers=1, store=store) as references:
+        first = {k: references(k) for k in cases}
+        assert references.loaded == frozenset()
+    sent: list[int] = []
+    real = opf_beside_module.beside
+    with monkeypatch.context() as m:
+        m.setattr(opf, "_solve", _refused)
+        m.setattr(opf_beside_module, "beside",
+                  lambda fn, jobs, **kw: sent.append(len(jobs)) or real(fn, jobs, **kw))
+        with opf_beside(cases, workers=2, store=store) as references:
+            again = {k: references(k) for k in cases}
+            assert references.loaded == frozenset(cases)
+            assert references("q") is not again["q"]  # each call its own copy
+    assert sent == [0]
+    for k in cases:
+        _same(again[k], first[k])
+        _same(again[k], opf_references(*cases[k], cache=False))

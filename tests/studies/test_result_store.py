@@ -3,6 +3,7 @@ model and OPF references from it, equal to one that computes them."""
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import pickle
@@ -11,7 +12,6 @@ import warnings
 import pandas as pd
 import pytest
 
-import mvmpc.studies.reproduce as reproduce_module
 from mvmpc.cli import main
 from mvmpc.control import opf
 from mvmpc.identification import run as identification_run
@@ -108,6 +108,22 @@ def test_a_folder_that_cannot_be_written_is_reported_once(tmp_path):
         assert store.load(store.key("opf", "a")) is None
 
 
+@contextlib.contextmanager
+def _nothing_computed(monkeypatch):
+    """As in a new process, nothing in the in-process caches; and no identification or OPF may
+    be computed inside the block."""
+    identification_run._cached_identify.cache_clear()
+    opf._cached_solve.cache_clear()
+
+    def refuse(*_a, **_k):
+        raise AssertionError("computed again instead of taken from the store")
+
+    with monkeypatch.context() as m:
+        m.setattr(identification_run, "_identify", refuse)
+        m.setattr(opf, "_solve", refuse)
+        yield
+
+
 def _kpis(summary):
     return {run: {k: v for k, v in kpis.items() if k not in TIMING_KPIS}
             for run, kpis in summary["runs"].items()}
@@ -120,16 +136,7 @@ def test_reproduction_from_the_store_equals_one_that_computes(tmp_path, monkeypa
     assert first["result_store"] == {"dir": str(store.root), "opf": {"7am": "computed"},
                                      "identification": "computed"}
     assert first["provenance"]["config"]["result_store"] == str(store.root)
-    # a new process: nothing in the in-process caches, and nothing may be computed again
-    identification_run._cached_identify.cache_clear()
-    opf._cached_solve.cache_clear()
-
-    def refuse(*_a, **_k):
-        raise AssertionError("computed again instead of taken from the store")
-
-    with monkeypatch.context() as m:
-        m.setattr(reproduce_module, "identify_benchmark", refuse)
-        m.setattr(opf, "_solve", refuse)
+    with _nothing_computed(monkeypatch):
         second = reproduce(tmp_path / "b", plan=plan, figures=False, store=store)
     assert second["result_store"] == {"dir": str(store.root), "opf": {"7am": "loaded"},
                                       "identification": "loaded"}
@@ -182,15 +189,7 @@ def test_comparison_from_the_store_equals_one_that_computes(tmp_path, monkeypatc
     assert origins["dir"] == str(store.root)
     assert {k for k in origins if k != "dir"} == {
         "identification pf 7am", "identification q 7am", "OPF pf 7am", "OPF q 7am"}
-    identification_run._cached_identify.cache_clear()
-    opf._cached_solve.cache_clear()
-
-    def refuse(*_a, **_k):
-        raise AssertionError("computed again instead of taken from the store")
-
-    with monkeypatch.context() as m:
-        m.setattr(identification_run, "_identify", refuse)
-        m.setattr(opf, "_solve", refuse)
+    with _nothing_computed(monkeypatch):
         second = compare(tmp_path / "b", **kw)
     prov = json.loads((tmp_path / "b" / "compare.json").read_text())["provenance"]
     assert {v for k, v in prov["result_store"].items() if k != "dir"} == {"loaded"}

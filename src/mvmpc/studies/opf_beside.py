@@ -16,6 +16,7 @@ process's own.
 
 from __future__ import annotations
 
+import copy
 import multiprocessing
 from collections.abc import Hashable, Iterator, Mapping
 from contextlib import contextmanager
@@ -50,8 +51,8 @@ class References:
         Where what is solved is stored.
     keys : mapping
         Key -> its :class:`~mvmpc.studies.result_store.StoreKey` (with a store).
-    loaded : frozenset
-        The keys whose results came from the store.
+    loaded : dict
+        Key -> the result found in the store.
 
     Attributes
     ----------
@@ -61,13 +62,16 @@ class References:
 
     def __init__(self, cases: Mapping[Hashable, Case], pending: dict[Hashable, Any],
                  store: ResultStore | None, keys: Mapping[Hashable, StoreKey],
-                 loaded: frozenset) -> None:
+                 loaded: Mapping[Hashable, OPFResult]) -> None:
         self._cases, self._pending = cases, pending
         self._store, self._keys = store, keys
-        self.loaded = loaded
+        self._loaded = dict(loaded)
+        self.loaded = frozenset(loaded)
 
     def __call__(self, key: Hashable) -> OPFResult:
         net, setup, cfg = self._cases[key]
+        if key in self._loaded:  # its own copy, as opf_references gives
+            return copy.deepcopy(self._loaded[key])
         fut = self._pending.pop(key, None)
         res = None
         if fut is not None:
@@ -79,7 +83,7 @@ class References:
                 remember_opf_references(net, setup, cfg, res)
         if res is None:
             res = opf_references(net, setup, cfg)
-        if self._store is not None and key not in self.loaded:
+        if self._store is not None:
             self._store.save(self._keys[key], res)
         return res
 
@@ -111,19 +115,19 @@ def opf_beside(cases: Mapping[Hashable, Case], *, workers: int,
     """
     keys = ({k: opf_key(store, net, setup, cfg) for k, (net, setup, cfg) in cases.items()}
             if store is not None else {})
-    loaded = set()
+    loaded = {}
     for k, skey in keys.items():
         res = store.load(skey, OPFResult)  # type: ignore[union-attr]
-        if res is not None:
+        if res is not None:  # in this process's cache too: not sent to the worker below
             net, setup, cfg = cases[k]
             remember_opf_references(net, setup, cfg, res)
-            loaded.add(k)
+            loaded[k] = res
     forks = "forkserver" in multiprocessing.get_all_start_methods()
     early = [k for k, (net, setup, cfg) in cases.items()
-             if cached_opf_references(net, setup, cfg) is None] if workers > 1 and forks else []
+             if k not in loaded and cached_opf_references(net, setup, cfg) is None
+             ] if workers > 1 and forks else []
     with beside(_solve, [cases[k] for k in early]) as futures:
-        yield References(cases, dict(zip(early, futures, strict=True)), store, keys,
-                         frozenset(loaded))
+        yield References(cases, dict(zip(early, futures, strict=True)), store, keys, loaded)
 
 
 def _solve(case: Case) -> OPFResult:
