@@ -34,3 +34,18 @@ def test_bad_workers_and_candidate_are_user_errors(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--candidate: 'mpc_magic' is not a strategy compare runs" in err and "qu_eu" in err
     assert not (tmp_path / "c").exists() and not (tmp_path / "r").exists()  # nothing started
+
+
+def test_compare_on_two_workers_from_the_command_line(tmp_path, capsys):
+    # the CLI starts the workers' fork server before it imports the study
+    import pandas as pd
+
+    out = tmp_path / "c"
+    assert main(["compare", "--out", str(out), "--quick", "--workers", "2", "--no-cache",
+                 "--strategies", "no_control,cosphi_p"]) == 0
+    table = pd.read_csv(out / "compare.csv")
+    assert sorted(zip(table["run"], table["strategy"], strict=True)) == [
+        ("exp1_7am", "cosphi_p"), ("exp1_7am", "no_control"),
+        ("exp2_7am", "cosphi_p"), ("exp2_7am", "no_control")]
+    assert set(table["status"]) == {"ok"}
+    assert "results in" in capsys.readouterr().out

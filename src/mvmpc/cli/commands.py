@@ -217,10 +217,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     _check_workers(args.workers)
     store = _store(args)
-    _early_workers(args.workers)
     if args.candidate is not None and args.candidate not in STRATEGIES:
         raise UserError(f"--candidate: {args.candidate!r} is not a strategy compare runs; "
                         f"choose from {', '.join(STRATEGIES)}")
+    _early_workers(args.workers)
     cc = _user_net(args)
     strategies = _compare_strategies(args.strategies) if args.strategies else (
         cc.strategies if cc is not None else None)
