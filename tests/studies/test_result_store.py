@@ -223,3 +223,30 @@ def test_cache_command_lists_and_clears_only_the_stores_own_files(tmp_path, caps
     assert not (tmp_path / "dir" / "v1" / "identification").exists()  # left empty: removed
     assert main(["cache", "--cache-dir", str(store.root)]) == 0
     assert "empty" in capsys.readouterr().out
+
+
+def test_day_from_the_store_equals_one_that_computes(tmp_path, monkeypatch):
+    from mvmpc.scenarios.day_profile import DayProfileConfig
+    from mvmpc.studies.day import run_days
+
+    store = ResultStore(tmp_path / "store")
+    cfg = DayProfileConfig(seed=3, start_h=12.0, hours=0.1)
+    kw = {"strategies": ["mpc_paper", "mpc_scheduled", "mpc_q"], "config": cfg,
+          "figures": False, "store": store}
+    first = run_days(tmp_path / "a", **kw)
+    day = json.loads((tmp_path / "a" / "day.json").read_text())
+    assert set(day["result_store"]) == {
+        "dir", "identification pf 7am", "identification q 7am", "identification pf 1am",
+        "identification pf 1pm", "identification pf 7pm",
+        *(f"OPF {k} {h}" for k in ("pf", "q") for h in ("1am", "7am", "1pm", "7pm"))}
+    with _nothing_computed(monkeypatch):
+        second = run_days(tmp_path / "b", **kw)
+    day = json.loads((tmp_path / "b" / "day.json").read_text())
+    assert {v for k, v in day["result_store"].items() if k != "dir"} == {"loaded"}
+
+    def results(rows):  # wall-clock columns left out
+        return [{k: v for k, v in r.items() if k not in ("wall_s", "steps_per_s")}
+                for r in rows]
+
+    pd.testing.assert_frame_equal(pd.DataFrame(results(second["rows"])),
+                                  pd.DataFrame(results(first["rows"])), check_exact=True)

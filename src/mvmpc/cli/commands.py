@@ -284,6 +284,7 @@ def _add_day(sub: argparse._SubParsersAction) -> None:
                      help="length of the run (h, default 24)")
     day.add_argument("--start-h", type=float, default=0.0,
                      help="time of day at the start (h, default 0 = midnight)")
+    _add_store_options(day)
     day.set_defaults(func=_cmd_day)
 
 
@@ -308,7 +309,8 @@ def _net_day(args: argparse.Namespace, names: tuple[str, ...] | None, note):
         src = load_source(args.net)
         user = load_control_config(args.config, src.net)
         nd = prepare_net_day(src, user, date=date, worst_day=args.worst_day, strategies=names,
-                             hours=args.hours_of_day, start_h=args.start_h, progress=note)
+                             hours=args.hours_of_day, start_h=args.start_h, progress=note,
+                             store=_store(args))
     except (ConfigError, NetworkFileError, ValueError) as exc:
         raise UserError(str(exc)) from None
     return src, user, nd
@@ -319,6 +321,7 @@ def _cmd_day(args: argparse.Namespace) -> int:
     from mvmpc.studies.day import DAY_STRATEGIES, run_days
     from mvmpc.studies.strategies import REGISTRY
 
+    _store(args)  # --cache-dir and --no-cache checked before anything starts
     names = None
     if args.strategies:
         names = tuple(s.strip() for s in args.strategies.split(",") if s.strip())
@@ -352,7 +355,8 @@ def _cmd_day(args: argparse.Namespace) -> int:
 
             result = run_net_days(args.out, nd, source=src, user=user, progress=note)
         else:
-            result = run_days(args.out, names or DAY_STRATEGIES, cfg, progress=note)
+            result = run_days(args.out, names or DAY_STRATEGIES, cfg, progress=note,
+                              store=_store(args))
     except ValueError as exc:
         bar.close()
         raise UserError(str(exc)) from None

@@ -156,7 +156,7 @@ from mvmpc.studies.compare_writers import CSV_COLUMNS, TRACE_COLUMNS
 from mvmpc.studies.ledger import RunLedger, now_utc
 from mvmpc.studies.opf_beside import opf_beside
 from mvmpc.studies.parallel import check_workers, prestart
-from mvmpc.studies.result_store import ResultStore, identification_key, load_or_compute
+from mvmpc.studies.result_store import ResultStore, identification_key, stored_identification
 from mvmpc.studies.strategies import (
     LOCAL_STRATEGIES,
     MPC_STRATEGIES,
@@ -296,8 +296,6 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
     ``store``: per identification and OPF ``"loaded"`` or ``"computed"``, None without one);
     with ``workers`` > 1 the OPFs are solved by a worker process beside the identifications
     (:func:`~mvmpc.studies.opf_beside.opf_beside`, the same results)."""
-    from mvmpc.identification.run import IdentifyResult, identify_on_net
-
     need = Needs.union(e.needs for e in entries.values())
     setup, op = study.setup, study.op_model
     seeds: dict[str, Any] = {}
@@ -306,11 +304,8 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
 
     def identify(input_kind: str, hour: str | None = None) -> Any:
         net, label = _identified_on(study, hour)
-        key = None if store is None else identification_key(
-            store, net, label, method="step", setup=setup, input_kind=input_kind,
-            validate=False)
-        res, loaded = load_or_compute(store, key, IdentifyResult, lambda: identify_on_net(
-            net, label, method="step", setup=setup, validate=False, input_kind=input_kind))
+        res, loaded = stored_identification(store, net, label, setup=setup,
+                                            input_kind=input_kind)
         # the first asking tells (the 7am pf model is asked for again among the four hours)
         origins.setdefault(f"identification {input_kind} {label}",
                            "loaded" if loaded else "computed")

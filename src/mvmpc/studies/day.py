@@ -64,7 +64,7 @@ import pandas as pd
 
 from mvmpc.control.base import Controller
 from mvmpc.control.mpc_controller import QModeMPCController
-from mvmpc.control.opf import OPFConfig, OPFResult, opf_references
+from mvmpc.control.opf import OPFConfig, OPFResult
 from mvmpc.network import HOURS, benchmark_net, control_setup
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.report.day_figure import plot_day
@@ -83,6 +83,7 @@ from mvmpc.scenarios.day_profile import (
 from mvmpc.scenarios.provenance import provenance
 from mvmpc.studies.day_references import REFERENCE_UPDATE_S, DayReferences, FollowDayReferences
 from mvmpc.studies.ledger import RunLedger, now_utc, write_atomic
+from mvmpc.studies.result_store import ResultStore, stored_identification, stored_opf
 from mvmpc.studies.strategies import (
     REGISTRY,
     STRATEGY_LABELS,
@@ -252,6 +253,9 @@ class DayContext:
     fixed_references : bool
         The MPC variants keep the references of ``opf_pf[hour]`` / ``opf_q[hour]`` all day
         (no :class:`DayReferences`); a user's net has one operating point.
+    from_store : dict or None
+        With a result store (:mod:`mvmpc.studies.result_store`): its folder and, per
+        identification and OPF, ``"loaded"`` or ``"computed"``; None without one.
     """
 
     profile: DayProfile
@@ -273,11 +277,13 @@ class DayContext:
     drive: Callable[[Any, float], None] | None = None
     other_dgs: str = "unity"
     fixed_references: bool = False
+    from_store: dict[str, Any] | None = None
 
 
 def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES, *,
                 setup: ControlSetup | None = None, model: Any = None,
-                progress: Callable[[str], None] | None = None) -> DayContext:
+                progress: Callable[[str], None] | None = None,
+                store: ResultStore | None = None) -> DayContext:
     """Identify the models and solve the OPFs the ``strategies`` need (once for the day).
 
     Parameters
@@ -290,6 +296,9 @@ def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES,
         The 7am pf model; default identified (step method, no validation).
     progress : callable, optional
         Called with a short label before each stage.
+    store : ResultStore, optional
+        Where models and OPF references are kept between processes (taken from it when there;
+        ``ctx.from_store`` says which).
     """
     w0 = time.perf_counter()
     note = progress or (lambda _label: None)
@@ -299,34 +308,45 @@ def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES,
         raise ValueError(f"unknown strategies {unknown}; choose from {list(REGISTRY)}")
     ctx = DayContext(profile=profile, setup=setup, net=day_net(profile))
     need = Needs.union(REGISTRY[s].needs for s in strategies)
-    from mvmpc.identification.run import identify_all_hours, identify_benchmark
+    origins: dict[str, str] = {}
+
+    def identify(hour: str, kind: str = "pf", seeds: bool = True) -> Any:
+        res, loaded = stored_identification(store, benchmark_net(hour), hour, setup=setup,
+                                            input_kind=kind)
+        origins.setdefault(f"identification {kind} {hour}", "loaded" if loaded else "computed")
+        if seeds:
+            ctx.seeds[f"{kind}_{hour}"] = {k: res.summary().get(k)
+                                           for k in ("seed", "validation_seed")}
+        return res.model
+
+    def opf(hour: str, kind: str) -> OPFResult:
+        cfg = OPFConfig(q_mode="capability") if kind == "q" else None
+        res, loaded = stored_opf(store, benchmark_net(hour), setup, cfg)
+        origins[f"OPF {kind} {hour}"] = "loaded" if loaded else "computed"
+        return res
 
     if model is None and need.pf_model:
         note("identification at 7am")
-        res = identify_benchmark("7am", method="step", setup=setup, validate=False)
-        model = res.model
-        ctx.seeds["pf_7am"] = {k: res.summary().get(k) for k in ("seed", "validation_seed")}
+        model = identify("7am")
     ctx.model = model
     if need.references or need.all_hours:
         for h in HOURS:
             note(f"OPF references at {h}")
-            ctx.opf_pf[h] = opf_references(benchmark_net(h), setup)
+            ctx.opf_pf[h] = opf(h, "pf")
         ctx.references_pf = DayReferences(ctx.opf_pf, setup, "pf")
     if need.q_model:
         note("Q-mode identification at 7am")
-        res = identify_benchmark("7am", method="step", setup=setup, validate=False,
-                                 input_kind="q")
-        ctx.q_model = res.model
-        ctx.seeds["q_7am"] = {k: res.summary().get(k) for k in ("seed", "validation_seed")}
+        ctx.q_model = identify("7am", "q")
     if need.q_references:
         for h in HOURS:
             note(f"Q-mode OPF references at {h}")
-            ctx.opf_q[h] = opf_references(benchmark_net(h), setup,
-                                          OPFConfig(q_mode="capability"))
+            ctx.opf_q[h] = opf(h, "q")
         ctx.references_q = DayReferences(ctx.opf_q, setup, "q")
     if need.all_hours:
         note("identification at every hour")
-        ctx.models_by_hour = identify_all_hours(method="step", setup=setup)
+        ctx.models_by_hour = {h: identify(h, seeds=False) for h in HOURS}
+    if store is not None:
+        ctx.from_store = {"dir": str(store.root), **origins}
     ctx.prepare_s = time.perf_counter() - w0
     return ctx
 
@@ -509,6 +529,7 @@ def run_days(
     model: Any = None,
     progress: Callable[[str], None] | None = None,
     figures: bool = True,
+    store: ResultStore | None = None,
 ) -> dict[str, Any]:
     """Run every strategy over the day and write the results, each strategy as it finishes.
 
@@ -538,6 +559,10 @@ def run_days(
         Called with a progress message.
     figures : bool, default True
         Also draw ``day.png``.
+    store : ResultStore, optional
+        Where the models and OPF references are kept between processes
+        (:mod:`mvmpc.studies.result_store`); ``day.json``'s ``result_store`` says which came
+        from it.
 
     Returns
     -------
@@ -559,14 +584,16 @@ def run_days(
     note("day profile")
     profile = build_day_profile(cfg)
     write_atomic(out / "profile.parquet", lambda p: profile.to_frame().to_parquet(p))
-    ctx = prepare_day(profile, strategies, model=model, progress=note)
+    ctx = prepare_day(profile, strategies, model=model, progress=note, store=store)
     prov = provenance(
         {"strategies": strategies, "profile": profile.meta["config"],
          "record_s": 2.0, "reference_update_s": REFERENCE_UPDATE_S,
-         "plant": "quasi_static", "out_dir": str(out)},
+         "plant": "quasi_static", "out_dir": str(out),
+         "result_store": None if store is None else str(store.root)},
         seed={"profile": cfg.seed, **ctx.seeds},
     )
     fields = {
+        "result_store": ctx.from_store,
         "profile": {k: v for k, v in profile.meta.items() if k != "config"},
         "references": {
             "pf": ctx.references_pf.status if ctx.references_pf else None,

@@ -58,7 +58,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mvmpc.control.opf import OPFConfig, opf_references
+from mvmpc.control.opf import OPFConfig
 from mvmpc.scenarios.provenance import provenance
 from mvmpc.scenarios.simbench_profiles import (
     STEP_S,
@@ -69,6 +69,7 @@ from mvmpc.scenarios.simbench_profiles import (
 )
 from mvmpc.studies.day import DayContext, write_day_runs
 from mvmpc.studies.ledger import now_utc, write_atomic
+from mvmpc.studies.result_store import ResultStore, stored_identification, stored_opf
 from mvmpc.studies.strategies import REGISTRY, Needs, unmet_needs
 
 __all__ = [
@@ -287,6 +288,7 @@ def prepare_net_day(
     start_h: float = 0.0,
     year: YearProfiles | None = None,
     progress: Callable[[str], None] | None = None,
+    store: ResultStore | None = None,
 ) -> NetDay:
     """Pick the date, resample its profiles, build the initial net and what the strategies need.
 
@@ -312,6 +314,9 @@ def prepare_net_day(
         The year, if already read (default :func:`simbench_year` of ``source.raw``).
     progress : callable, optional
         Called with a short label before each stage.
+    store : ResultStore, optional
+        Where the models and OPF references are kept between processes
+        (:mod:`mvmpc.studies.result_store`; ``ctx.from_store`` says which came from it).
 
     Raises
     ------
@@ -380,7 +385,7 @@ def prepare_net_day(
     ctx = DayContext(profile=profile, setup=setup, net=net, recorded=study.recorded,
                      assessed=tuple(study.assessed), oltc=study.oltc_arg(), hour="base",
                      drive=drive, other_dgs=user.spec.other_dgs, fixed_references=True)
-    refs_info = _prepare_identified(ctx, names, note)
+    refs_info = _prepare_identified(ctx, names, note, store)
     ctx.prepare_s = time.perf_counter() - w0
     info = {"references": refs_info,
             "strategies_default": strategies is None,
@@ -390,8 +395,8 @@ def prepare_net_day(
     return NetDay(ctx=ctx, strategies=names, date=date, date_rule=rule, info=info)
 
 
-def _prepare_identified(ctx: DayContext, names: Sequence[str],
-                        note: Callable[[str], None]) -> dict[str, Any]:
+def _prepare_identified(ctx: DayContext, names: Sequence[str], note: Callable[[str], None],
+                        store: ResultStore | None = None) -> dict[str, Any]:
     """Models and OPF references of the named identified-model strategies, on the initial net
     (module docstring); what was prepared, for ``day.json``."""
     need = Needs.union(REGISTRY[s].needs for s in names)
@@ -401,30 +406,38 @@ def _prepare_identified(ctx: DayContext, names: Sequence[str],
         "at the day's start (step method)"}
     if not any(getattr(need, n) for n in IDENTIFIED_NEEDS):
         return out
-    from mvmpc.identification.run import identify_on_net
+    origins: dict[str, str] = {}
 
     def identify(kind: str) -> Any:
-        res = identify_on_net(ctx.net, ctx.hour, method="step", setup=ctx.setup,
-                              validate=False, input_kind=kind)
+        res, loaded = stored_identification(store, ctx.net, ctx.hour, setup=ctx.setup,
+                                            input_kind=kind)
+        origins[f"identification {kind} {ctx.hour}"] = "loaded" if loaded else "computed"
         ctx.seeds[f"{kind}_{ctx.hour}"] = {k: res.summary().get(k)
                                            for k in ("seed", "validation_seed")}
         return res.model
+
+    def opf(kind: str) -> Any:
+        cfg = OPFConfig(q_mode="capability") if kind == "q" else None
+        res, loaded = stored_opf(store, ctx.net, ctx.setup, cfg)
+        origins[f"OPF {kind} {ctx.hour}"] = "loaded" if loaded else "computed"
+        return res
 
     if need.pf_model:
         note("identification at the day's start")
         ctx.model = identify("pf")
     if need.references:
         note("OPF references at the day's start")
-        ctx.opf_pf = {ctx.hour: opf_references(ctx.net, ctx.setup)}
+        ctx.opf_pf = {ctx.hour: opf("pf")}
         out["pf"] = ctx.opf_pf[ctx.hour].status
     if need.q_model:
         note("Q-mode identification at the day's start")
         ctx.q_model = identify("q")
     if need.q_references:
         note("Q-mode OPF references at the day's start")
-        ctx.opf_q = {ctx.hour: opf_references(ctx.net, ctx.setup,
-                                              OPFConfig(q_mode="capability"))}
+        ctx.opf_q = {ctx.hour: opf("q")}
         out["q"] = ctx.opf_q[ctx.hour].status
+    if store is not None:
+        ctx.from_store = {"dir": str(store.root), **origins}
     return out
 
 
@@ -502,6 +515,7 @@ def run_net_days(out_dir: str | Path, nd: NetDay, *, source: Any = None, user: A
         seed=dict(ctx.seeds) or None,
     )
     fields = {
+        "result_store": ctx.from_store,
         "network": network,
         "date": nd.date.isoformat(), "date_rule": nd.date_rule,
         "profile": {k: v for k, v in prof.meta.items()},

@@ -43,7 +43,7 @@ from mvmpc.studies.parallel import record_bytes
 
 __all__ = ["ResultStore", "ResultStoreWarning", "StoreKey", "code_fingerprint",
            "default_store_dir", "identification_key", "load_or_compute", "opf_key",
-           "tree_digest"]
+           "stored_identification", "stored_opf", "tree_digest"]
 
 #: Layout version of the folder (a new one starts a new subfolder).
 _FORMAT = 1
@@ -311,3 +311,45 @@ def opf_key(store: ResultStore, net: Any, setup: Any, config: Any) -> StoreKey:
 
     return store.key("opf", net_fingerprint(net), repr(setup),
                      repr(OPFConfig() if config is None else config))
+
+
+def stored_identification(store: ResultStore | None, net: Any, operating_point: str, *,
+                          setup: Any, input_kind: str = "pf") -> tuple[Any, bool]:
+    """``(result, loaded)``: :func:`~mvmpc.identification.run.identify_on_net` (step method,
+    no held-out validation) of ``net`` through ``store`` (None: just identified).
+
+    Parameters
+    ----------
+    store : ResultStore or None
+    net : pandapowerNet
+    operating_point : str
+        The model's label.
+    setup : ControlSetup
+    input_kind : {"pf", "q"}
+    """
+    from mvmpc.identification.run import IdentifyResult, identify_on_net
+
+    key = None if store is None else identification_key(
+        store, net, operating_point, method="step", setup=setup, input_kind=input_kind,
+        validate=False)
+    return load_or_compute(store, key, IdentifyResult, lambda: identify_on_net(
+        net, operating_point, method="step", setup=setup, validate=False,
+        input_kind=input_kind))  # type: ignore[arg-type]
+
+
+def stored_opf(store: ResultStore | None, net: Any, setup: Any, config: Any = None,
+               ) -> tuple[Any, bool]:
+    """``(result, loaded)``: :func:`~mvmpc.control.opf.opf_references` ``(net, setup, config)``
+    through ``store`` (None: just solved).
+
+    Parameters
+    ----------
+    store : ResultStore or None
+    net : pandapowerNet
+    setup : ControlSetup
+    config : OPFConfig, optional
+    """
+    from mvmpc.control.opf import OPFResult, opf_references
+
+    key = None if store is None else opf_key(store, net, setup, config)
+    return load_or_compute(store, key, OPFResult, lambda: opf_references(net, setup, config))
