@@ -147,16 +147,7 @@ def test_reproduction_from_the_store_equals_one_that_computes(tmp_path, monkeypa
     assert ident_b == ident_a and isinstance(ident_a["validation"], dict)
     assert (tmp_path / "b" / "model_7am.npz").read_bytes() == (
         tmp_path / "a" / "model_7am.npz").read_bytes()
-    # a damaged entry: a warning, computed again (the same), and stored anew
-    key = identification_key(store, benchmark_net("7am"), "7am", method="step",
-                             setup=control_setup(), input_kind="pf", validate=True)
-    store.path(key).write_bytes(b"garbage")
-    identification_run._cached_identify.cache_clear()
-    with pytest.warns(ResultStoreWarning, match="unreadable entry"):
-        third = reproduce(tmp_path / "c", plan=plan, figures=False, store=store)
-    assert third["result_store"]["identification"] == "computed"
-    assert _kpis(third) == _kpis(first)
-    assert isinstance(store.load(key), identification_run.IdentifyResult)
+    # (a damaged entry is a miss with a warning: test_unreadable_entries_are_computed_again)
 
 
 def test_cli_stores_in_the_default_folder_unless_told_not_to(tmp_path, monkeypatch):
