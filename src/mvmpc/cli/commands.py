@@ -288,7 +288,7 @@ def _add_day(sub: argparse._SubParsersAction) -> None:
     day.set_defaults(func=_cmd_day)
 
 
-def _net_day(args: argparse.Namespace, names: tuple[str, ...] | None, note):
+def _net_day(args: argparse.Namespace, names: tuple[str, ...] | None, note, store):
     """``mvmpc day --net``: the SimBench day prepared (source, configuration, date, context)."""
     from mvmpc.network.io import NetworkFileError
     from mvmpc.network.sources import load_source
@@ -310,7 +310,7 @@ def _net_day(args: argparse.Namespace, names: tuple[str, ...] | None, note):
         user = load_control_config(args.config, src.net)
         nd = prepare_net_day(src, user, date=date, worst_day=args.worst_day, strategies=names,
                              hours=args.hours_of_day, start_h=args.start_h, progress=note,
-                             store=_store(args))
+                             store=store)
     except (ConfigError, NetworkFileError, ValueError) as exc:
         raise UserError(str(exc)) from None
     return src, user, nd
@@ -321,7 +321,7 @@ def _cmd_day(args: argparse.Namespace) -> int:
     from mvmpc.studies.day import DAY_STRATEGIES, run_days
     from mvmpc.studies.strategies import REGISTRY
 
-    _store(args)  # --cache-dir and --no-cache checked before anything starts
+    store = _store(args)  # --cache-dir and --no-cache checked before anything starts
     names = None
     if args.strategies:
         names = tuple(s.strip() for s in args.strategies.split(",") if s.strip())
@@ -349,14 +349,14 @@ def _cmd_day(args: argparse.Namespace) -> int:
 
     try:
         if args.net:
-            src, user, nd = _net_day(args, names, note)
+            src, user, nd = _net_day(args, names, note, store)
             bar.write(f"mvmpc day: {nd.date.isoformat()} ({nd.date_rule})")
             from mvmpc.studies.day_net import run_net_days
 
             result = run_net_days(args.out, nd, source=src, user=user, progress=note)
         else:
             result = run_days(args.out, names or DAY_STRATEGIES, cfg, progress=note,
-                              store=_store(args))
+                              store=store)
     except ValueError as exc:
         bar.close()
         raise UserError(str(exc)) from None
