@@ -67,6 +67,7 @@ class References:
         self._store, self._keys = store, keys
         self._loaded = dict(loaded)
         self.loaded = frozenset(loaded)
+        self._stored: set[Hashable] = set()  # asked for again: stored once
 
     def __call__(self, key: Hashable) -> OPFResult:
         net, setup, cfg = self._cases[key]
@@ -83,8 +84,9 @@ class References:
                 remember_opf_references(net, setup, cfg, res)
         if res is None:
             res = opf_references(net, setup, cfg)
-        if self._store is not None:
+        if self._store is not None and key not in self._stored:
             self._store.save(self._keys[key], res)
+            self._stored.add(key)
         return res
 
 
