@@ -33,10 +33,10 @@ def test_bench_reproduce_short_plan():
     # the later process takes the model and the OPF from the store that the first one filled
     stored = res["cold"]["stored"]
     assert "error" not in stored, stored.get("error")
-    assert cold["result_store"]["identification"] == "computed"
-    assert cold["result_store"]["opf"] == {"7am": "computed"}
-    assert stored["result_store"]["identification"] == "loaded"
-    assert stored["result_store"]["opf"] == {"7am": "loaded"}
+    assert cold["result_store"]["identification pf 7am"] == "computed"
+    assert cold["result_store"]["OPF pf 7am"] == "computed"
+    assert stored["result_store"]["identification pf 7am"] == "loaded"
+    assert stored["result_store"]["OPF pf 7am"] == "loaded"
     assert res["kpi_max_abs_diff"]["cold_stored_vs_warm"] <= 1e-6
     for p in (cold, res["first"], res["warm"], res["warm_figure_thread"]):
         assert [row[0] for row in p["stages"]] == STAGES

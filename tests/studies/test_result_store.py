@@ -133,13 +133,13 @@ def test_reproduction_from_the_store_equals_one_that_computes(tmp_path, monkeypa
     store = ResultStore(tmp_path / "store")
     plan = short_plan()
     first = reproduce(tmp_path / "a", plan=plan, figures=False, store=store)
-    assert first["result_store"] == {"dir": str(store.root), "opf": {"7am": "computed"},
-                                     "identification": "computed"}
+    assert first["result_store"] == {"dir": str(store.root), "OPF pf 7am": "computed",
+                                     "identification pf 7am": "computed"}
     assert first["provenance"]["config"]["result_store"] == str(store.root)
     with _nothing_computed(monkeypatch):
         second = reproduce(tmp_path / "b", plan=plan, figures=False, store=store)
-    assert second["result_store"] == {"dir": str(store.root), "opf": {"7am": "loaded"},
-                                      "identification": "loaded"}
+    assert second["result_store"] == {"dir": str(store.root), "OPF pf 7am": "loaded",
+                                      "identification pf 7am": "loaded"}
     assert second["status"] == "complete"
     assert _kpis(second) == _kpis(first)
     ident_a = json.loads((tmp_path / "a" / "identification.json").read_text())

@@ -156,7 +156,7 @@ from mvmpc.studies.compare_writers import CSV_COLUMNS, TRACE_COLUMNS
 from mvmpc.studies.ledger import RunLedger, now_utc
 from mvmpc.studies.opf_beside import opf_beside
 from mvmpc.studies.parallel import check_workers, prestart
-from mvmpc.studies.result_store import ResultStore, identification_key, stored_identification
+from mvmpc.studies.result_store import Origins, ResultStore, stored_identification
 from mvmpc.studies.strategies import (
     LOCAL_STRATEGIES,
     MPC_STRATEGIES,
@@ -299,7 +299,7 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
     need = Needs.union(e.needs for e in entries.values())
     setup, op = study.setup, study.op_model
     seeds: dict[str, Any] = {}
-    origins: dict[str, str] = {}
+    origins = Origins(store)
     hz = f"M = {setup.impulse_response_length}, T = {setup.sampling_time_s:g} s"
 
     def identify(input_kind: str, hour: str | None = None) -> Any:
@@ -307,8 +307,7 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
         res, loaded = stored_identification(store, net, label, setup=setup,
                                             input_kind=input_kind)
         # the first asking tells (the 7am pf model is asked for again among the four hours)
-        origins.setdefault(f"identification {input_kind} {label}",
-                           "loaded" if loaded else "computed")
+        origins.add("identification", input_kind, label, loaded)
         if hour is None:
             seeds[f"{input_kind}_{op}"] = {k: res.summary().get(k)
                                            for k in ("seed", "validation_seed")}
@@ -326,8 +325,6 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
                   if ("pf", h) not in cases}
     # beside identifications only: without one a worker would just start later
     identifies = (model is None and need.pf_model) or need.q_model or need.all_hours
-    if store is not None:  # what the store holds needs no identification beside it
-        identifies = identifies and not _all_stored(store, study, need, model, setup)
     with opf_beside(cases, workers=workers if identifies else 1, store=store) as references:
         if model is None and need.pf_model:
             note(f"identification at {op}")
@@ -364,11 +361,9 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
             refs_by_hour = {h: refs.get(h) or references(("pf", h)) for h in models_by_hour}
     inputs = StudyInputs(model=model, q_model=q_model, references=refs, q_references=q_refs,
                          models_by_hour=models_by_hour, references_by_hour=refs_by_hour)
-    if store is None:
-        return inputs, seeds, model_label, None
-    origins |= {f"OPF {kind} {h}": "loaded" if (kind, h) in references.loaded else "computed"
-                for kind, h in cases}
-    return inputs, seeds, model_label, {"dir": str(store.root), **origins}
+    for kind, h in cases:
+        origins.add("OPF", kind, h, (kind, h) in references.loaded)
+    return inputs, seeds, model_label, origins.record()
 
 
 def _identified_on(study: CompareStudy, hour: str | None) -> tuple[Any, str]:
@@ -377,26 +372,6 @@ def _identified_on(study: CompareStudy, hour: str | None) -> tuple[Any, str]:
     if study.foreign:
         return study.net, study.op_model
     return benchmark_net(hour or "7am"), hour or "7am"
-
-
-def _all_stored(store: ResultStore, study: CompareStudy, need: Needs, model: Any,
-                setup: ControlSetup) -> bool:
-    """Whether ``store`` holds every identification the study needs (then no worker is started
-    beside them: it would only start later than the OPFs are solved here)."""
-    asked = []
-    if model is None and need.pf_model:
-        asked.append(("pf", None))
-    if need.q_model:
-        asked.append(("q", None))
-    if need.all_hours:
-        asked += [("pf", h) for h in HOURS]
-    for kind, hour in asked:
-        net, label = _identified_on(study, hour)
-        key = identification_key(store, net, label, method="step", setup=setup,
-                                 input_kind=kind, validate=False)
-        if not store.path(key).is_file():
-            return False
-    return True
 
 
 # --------------------------------------------------------------------------------------------

@@ -83,7 +83,7 @@ from mvmpc.scenarios.day_profile import (
 from mvmpc.scenarios.provenance import provenance
 from mvmpc.studies.day_references import REFERENCE_UPDATE_S, DayReferences, FollowDayReferences
 from mvmpc.studies.ledger import RunLedger, now_utc, write_atomic
-from mvmpc.studies.result_store import ResultStore, stored_identification, stored_opf
+from mvmpc.studies.result_store import Origins, ResultStore, stored_identification, stored_opf
 from mvmpc.studies.strategies import (
     REGISTRY,
     STRATEGY_LABELS,
@@ -308,12 +308,12 @@ def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES,
         raise ValueError(f"unknown strategies {unknown}; choose from {list(REGISTRY)}")
     ctx = DayContext(profile=profile, setup=setup, net=day_net(profile))
     need = Needs.union(REGISTRY[s].needs for s in strategies)
-    origins: dict[str, str] = {}
+    origins = Origins(store)
 
     def identify(hour: str, kind: str = "pf", seeds: bool = True) -> Any:
         res, loaded = stored_identification(store, benchmark_net(hour), hour, setup=setup,
                                             input_kind=kind)
-        origins.setdefault(f"identification {kind} {hour}", "loaded" if loaded else "computed")
+        origins.add("identification", kind, hour, loaded)
         if seeds:
             ctx.seeds[f"{kind}_{hour}"] = {k: res.summary().get(k)
                                            for k in ("seed", "validation_seed")}
@@ -322,7 +322,7 @@ def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES,
     def opf(hour: str, kind: str) -> OPFResult:
         cfg = OPFConfig(q_mode="capability") if kind == "q" else None
         res, loaded = stored_opf(store, benchmark_net(hour), setup, cfg)
-        origins[f"OPF {kind} {hour}"] = "loaded" if loaded else "computed"
+        origins.add("OPF", kind, hour, loaded)
         return res
 
     if model is None and need.pf_model:
@@ -345,8 +345,7 @@ def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES,
     if need.all_hours:
         note("identification at every hour")
         ctx.models_by_hour = {h: identify(h, seeds=False) for h in HOURS}
-    if store is not None:
-        ctx.from_store = {"dir": str(store.root), **origins}
+    ctx.from_store = origins.record()
     ctx.prepare_s = time.perf_counter() - w0
     return ctx
 

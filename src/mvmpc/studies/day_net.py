@@ -69,7 +69,7 @@ from mvmpc.scenarios.simbench_profiles import (
 )
 from mvmpc.studies.day import DayContext, write_day_runs
 from mvmpc.studies.ledger import now_utc, write_atomic
-from mvmpc.studies.result_store import ResultStore, stored_identification, stored_opf
+from mvmpc.studies.result_store import Origins, ResultStore, stored_identification, stored_opf
 from mvmpc.studies.strategies import REGISTRY, Needs, unmet_needs
 
 __all__ = [
@@ -406,12 +406,12 @@ def _prepare_identified(ctx: DayContext, names: Sequence[str], note: Callable[[s
         "at the day's start (step method)"}
     if not any(getattr(need, n) for n in IDENTIFIED_NEEDS):
         return out
-    origins: dict[str, str] = {}
+    origins = Origins(store)
 
     def identify(kind: str) -> Any:
         res, loaded = stored_identification(store, ctx.net, ctx.hour, setup=ctx.setup,
                                             input_kind=kind)
-        origins[f"identification {kind} {ctx.hour}"] = "loaded" if loaded else "computed"
+        origins.add("identification", kind, ctx.hour, loaded)
         ctx.seeds[f"{kind}_{ctx.hour}"] = {k: res.summary().get(k)
                                            for k in ("seed", "validation_seed")}
         return res.model
@@ -419,7 +419,7 @@ def _prepare_identified(ctx: DayContext, names: Sequence[str], note: Callable[[s
     def opf(kind: str) -> Any:
         cfg = OPFConfig(q_mode="capability") if kind == "q" else None
         res, loaded = stored_opf(store, ctx.net, ctx.setup, cfg)
-        origins[f"OPF {kind} {ctx.hour}"] = "loaded" if loaded else "computed"
+        origins.add("OPF", kind, ctx.hour, loaded)
         return res
 
     if need.pf_model:
@@ -436,8 +436,7 @@ def _prepare_identified(ctx: DayContext, names: Sequence[str], note: Callable[[s
         note("Q-mode OPF references at the day's start")
         ctx.opf_q = {ctx.hour: opf("q")}
         out["q"] = ctx.opf_q[ctx.hour].status
-    if store is not None:
-        ctx.from_store = {"dir": str(store.root), **origins}
+    ctx.from_store = origins.record()
     return out
 
 

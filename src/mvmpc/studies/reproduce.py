@@ -39,7 +39,7 @@ from mvmpc.scenarios.provenance import package_versions, provenance, write_json_
 from mvmpc.studies.ledger import RunLedger, now_utc, write_csv_atomic
 from mvmpc.studies.opf_beside import opf_beside
 from mvmpc.studies.parallel import Outcome, check_workers, prestart, run_jobs
-from mvmpc.studies.result_store import ResultStore, StoreKey, identification_key
+from mvmpc.studies.result_store import Origins, ResultStore, StoreKey, identification_key
 
 CONTROLLERS: dict[str, MPCConfig] = {
     "paper": MPCConfig(lam=0.0),
@@ -226,11 +226,11 @@ class _Inputs:
     refs : dict
         Per hour, the OPF references.
     from_store : dict
-        ``identification`` and, per hour, ``opf``: ``"loaded"`` or ``"computed"`` (``store``
-        given), None without a store.
+        The store's ``dir``, and ``"loaded"`` or ``"computed"`` for ``identification pf 7am``
+        and each ``OPF pf <hour>`` (``store`` given); None without a store.
     store : ResultStore or None
     ident_key : StoreKey or None
-        Where the identification made here is to be stored once validated.
+        The identification's key in ``store``: where ``ident_res``, once validated, is kept.
     """
 
     model: ImpulseResponseModel
@@ -266,14 +266,13 @@ def _inputs(out: Path, model_path: str | Path | None, setup: Any, specs: list[Cl
         for h in hours:
             note(f"OPF references at {h}")
             refs[h] = references(h)
-    from_store = None
-    if store is not None:
-        from_store = {"dir": str(store.root), "opf": {
-            h: "loaded" if h in references.loaded else "computed" for h in hours}}
-        if model_path is None:
-            from_store["identification"] = "loaded" if stored_model is not None else "computed"
-    return _Inputs(model, ident, model_file, ident_res, nets, refs, from_store, store,
-                   ident_key if stored_model is None else None)
+    origins = Origins(store)
+    if model_path is None:
+        origins.add("identification", "pf", "7am", stored_model is not None)
+    for h in hours:
+        origins.add("OPF", "pf", h, h in references.loaded)
+    return _Inputs(model, ident, model_file, ident_res, nets, refs, origins.record(), store,
+                   ident_key)
 
 
 def _model(out: Path, model_path: str | Path | None, setup: Any,

@@ -41,7 +41,7 @@ from typing import Any
 from mvmpc.scenarios.provenance import package_versions, write_bytes_atomic
 from mvmpc.studies.parallel import record_bytes
 
-__all__ = ["ResultStore", "ResultStoreWarning", "StoreKey", "code_fingerprint",
+__all__ = ["Origins", "ResultStore", "ResultStoreWarning", "StoreKey", "code_fingerprint",
            "default_store_dir", "identification_key", "load_or_compute", "opf_key",
            "stored_identification", "stored_opf", "tree_digest"]
 
@@ -243,6 +243,41 @@ class ResultStore:
                 self._warned_write = True
             return False
         return True
+
+
+class Origins:
+    """Where a study's identifications and OPFs came from, as its output files record it
+    (``result_store`` in ``summary.json``, ``compare.json``'s provenance, ``day.json``): the
+    store's ``dir`` and, per ``identification <kind> <label>`` and ``OPF <kind> <label>``,
+    ``"loaded"`` or ``"computed"`` (the first record of a name stands).
+
+    Parameters
+    ----------
+    store : ResultStore or None
+        None: nothing is recorded (:meth:`record` is None).
+    """
+
+    def __init__(self, store: ResultStore | None) -> None:
+        self._store = store
+        self._items: dict[str, str] = {}
+
+    def add(self, what: str, kind: str, label: str, loaded: bool) -> None:
+        """One result: ``what`` (``"identification"`` or ``"OPF"``) with ``kind`` inputs or
+        references (``pf``, ``q``) at operating point ``label``.
+
+        Parameters
+        ----------
+        what : {"identification", "OPF"}
+        kind : str
+        label : str
+        loaded : bool
+            Taken from the store (else computed).
+        """
+        self._items.setdefault(f"{what} {kind} {label}", "loaded" if loaded else "computed")
+
+    def record(self) -> dict[str, str] | None:
+        """The JSON-ready record; None without a store."""
+        return None if self._store is None else {"dir": str(self._store.root), **self._items}
 
 
 def load_or_compute(store: ResultStore | None, key: StoreKey | None, expected: type,
