@@ -91,7 +91,11 @@ def test_bench_plant_short_horizon_keys_numbers_and_table():
     assert mv["real_time_factor"] == pytest.approx(40.0 / mv["wall_s"])
     for key in ("steps", "newton_iterations", "jacobian_updates"):
         assert isinstance(mv["stats"][key], int) and mv["stats"][key] > 0
-    assert mv["stats"]["steps"] == round(40.0 / mv["step_s"])
+    # every step of h, but for the time the plant spent at rest (not integrated)
+    at_rest = mv["stats"]["rest_s"]
+    # the settled start up to the first event is at rest; what follows the event is integrated
+    assert 20.0 - 1e-9 <= at_rest <= 36.0
+    assert mv["stats"]["steps"] == round((40.0 - at_rest) / mv["step_s"])
     assert "constant power" in mv["load_model"]
     assert "skipped" in r["andes"]
     assert r["ratios"]["andes_wall_over_mvmpc_wall"] is None

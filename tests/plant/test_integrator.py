@@ -11,6 +11,7 @@ import pytest
 from mvmpc.network import benchmark_net, control_setup
 from mvmpc.plant import Plant, PlantConfig
 from mvmpc.plant import kernel as K
+from mvmpc.plant.events import DGPowerStep, LoadScale
 from mvmpc.signals import Setpoints
 
 MANIPULATED = list(control_setup().manipulated_dgs)
@@ -42,7 +43,7 @@ def test_reference_update_of_the_device_blocks_equals_new_blocks():
 
 
 def test_network_warm_start_is_second_order_in_the_voltage_change():
-    plant = _plant()
+    plant = _plant(PlantConfig(rest_tol=0.0))  # integrated though at rest: builds the response
     plant.advance(1.0)
     x0 = plant._x.copy()
     v0 = plant._vj.copy()
@@ -96,3 +97,45 @@ def test_busy_references_give_the_tightly_converged_trajectory(walks):
     assert stats.reference_updates >= 45
     assert stats.jacobian_updates <= 10
 
+
+
+def _events_at_rest_between(config):
+    """A load step at 5 s and a DG power step at 70 s, each followed by a long settled stretch;
+    voltages measured every second up to 150 s."""
+    plant = Plant(benchmark_net("7am"), config, initial_pf=dict.fromkeys(MANIPULATED, 0.95))
+    load = str(plant.load_names[3])
+    plant.schedule([LoadScale(t_s=5.0, load=load, factor=1.5),
+                    DGPowerStep(t_s=70.0, dg=plant.dg_names[0], p_mw=0.5)])
+    v0 = plant.measure().vm_pu
+    out = [plant.advance(float(k)) or plant.measure().vm_pu for k in range(1, 151)]
+    return v0, np.array(out), plant.stats
+
+
+def test_a_settled_plant_is_not_integrated_and_stays_exactly_where_it_is():
+    plant = _plant()
+    v0 = plant.measure().vm_pu
+    plant.advance(60.0)
+    assert plant.stats.rest_s == pytest.approx(60.0)
+    assert plant.stats.steps == 0
+    assert np.array_equal(plant.measure().vm_pu, v0)
+    # the same 60 s integrated: the initial state is an equilibrium, it does not move either
+    busy = _plant(PlantConfig(rest_tol=0.0))
+    busy.advance(60.0)
+    assert busy.stats.steps >= 3000 and busy.stats.rest_s == 0.0
+    assert np.abs(busy.measure().vm_pu - v0).max() < 1e-10
+
+
+def test_the_rest_left_out_moves_voltages_by_less_than_its_bound():
+    v0, v, stats = _events_at_rest_between(PlantConfig())
+    _, v_all, stats_all = _events_at_rest_between(PlantConfig(rest_tol=0.0))
+    # both events moved the voltages and were followed by rest that was not integrated
+    assert np.abs(v[10] - v0).max() > 1e-3 and np.abs(v[100] - v[60]).max() > 1e-4
+    assert stats.rest_s > 60.0 and stats.steps < 0.6 * stats_all.steps
+    # what rest_tol = 1e-9 p.u./s leaves out: far below the integrator's own error (1e-5 p.u.)
+    assert np.abs(v - v_all).max() < 1e-8
+
+
+@pytest.mark.parametrize("tol", [-1e-9, float("nan"), float("inf")])
+def test_rest_tol_must_be_a_finite_non_negative_number(tol):
+    with pytest.raises(ValueError, match="rest_tol"):
+        PlantConfig(rest_tol=tol)

@@ -197,6 +197,7 @@ def test_build_plant_applies_initial_point_and_options(tmp_path):
           load_model: {exponential: {n_p: 1, n_q: 2}}
           dg_models: {DG1: inverter}
           tap_operating_time_s: 2
+          rest_tol: 0
         initial: {tap: -1, pf: {DG4: 0.95, DG6: 1}}
         """)
     sc = load_scenario(path)
@@ -209,7 +210,7 @@ def test_build_plant_applies_initial_point_and_options(tmp_path):
     assert refs["DG6"]["pf_ref"] == pytest.approx(1.0)
     assert "q_ref_mvar" in refs["DG5"]
     cfg = plant.config
-    assert cfg.step_s == 0.05 and cfg.tap_operating_time_s == 2.0
+    assert cfg.step_s == 0.05 and cfg.tap_operating_time_s == 2.0 and cfg.rest_tol == 0.0
     assert cfg.dg_models == {"DG1": "inverter"}
     assert (cfg.load_model.n_p, cfg.load_model.n_q, cfg.load_model.i_p) == (1.0, 2.0, 0.0)
 
@@ -267,7 +268,8 @@ def test_docs_complete_example_loads_and_uses_every_event_type(tmp_path):
 # ----------------------------------------------------------------------------- fuzzing
 _KEYS = [
     "description", "network", "hour", "duration_s", "sample_s", "record_buses", "plant",
-    "initial", "events", "step_s", "load_model", "dg_models", "tap_operating_time_s", "tap", "pf",
+    "initial", "events", "step_s", "load_model", "dg_models", "tap_operating_time_s", "rest_tol",
+    "tap", "pf",
     "t", "type", "load", "dg", "factor", "p_mw", "q_mvar", "step", "file", "oltc", "exponential",
     "n_p", "n_q", "z_p", "i_p", "bogus",
 ]

@@ -174,6 +174,7 @@ def time_mvmpc_plant(
             jacobian_updates=st.jacobian_updates,
             network_rebuilds=st.network_rebuilds,
             step_halvings=st.step_halvings,
+            rest_s=st.rest_s,
         ),
         step_s=float(cfg.step_s),
         nodes=list(nodes),

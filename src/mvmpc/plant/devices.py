@@ -6,6 +6,7 @@ unit on the DG's own rating (``sn_mva`` of its pandapower sgen) or in seconds.
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass, field, fields
 from functools import cache
@@ -186,6 +187,15 @@ class PlantConfig:
         paper gives no ratings or limiters; only the field limits bound the machine); the
         comparison of strategies runs every strategy with True (:mod:`mvmpc.studies.compare`),
         so no strategy wins by driving a DG beyond its rating.
+    rest_tol : float
+        The plant is at rest when no state derivative exceeds this (p.u./s and rad/s, the
+        states' own units); an integration interval that starts at rest, with nothing changing
+        inside it (events, tap operations and new references split the intervals, and each
+        change is evaluated before the test), is not integrated: the states stay where they
+        are. What is left out is the rest of a decaying motion, at most ``rest_tol`` times the
+        slowest time constant (a few seconds here): 5e-10 p.u. in the reproduction's voltages
+        (docs/modelling.md), against 1e-5 p.u. of the trapezoidal rule's own error at ``step_s``.
+        0 integrates every interval.
     """
 
     step_s: float = 0.02
@@ -197,8 +207,11 @@ class PlantConfig:
     newton_tol: float = 1e-9
     max_newton: int = 8
     reactive_capability: bool = False
+    rest_tol: float = 1e-9
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.rest_tol) and self.rest_tol >= 0):
+            raise ValueError(f"PlantConfig.rest_tol must be a number >= 0, got {self.rest_tol}")
         if not 0 < self.step_s <= 0.5:
             raise ValueError(f"PlantConfig.step_s must be in (0, 0.5] s, got {self.step_s}")
         if self.tap_operating_time_s < 0:

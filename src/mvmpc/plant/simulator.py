@@ -73,6 +73,9 @@ class SolverStats:
     reference_updates: int = 0
     network_rebuilds: int = 0
     step_halvings: int = 0
+    #: Simulated time (s) not integrated because the plant was at rest
+    #: (:attr:`~mvmpc.plant.devices.PlantConfig.rest_tol`).
+    rest_s: float = 0.0
     taps_refused: int = 0
     #: Tap commands refused because the OLTC was stuck (:class:`~mvmpc.plant.events.TapStuck`;
     #: also counted in ``taps_refused``).
@@ -704,6 +707,10 @@ class Plant(PlantBase):
             return
         if self._dirty:
             self._eval()
+        if self._at_rest():
+            self.stats.rest_s += t1 - self._t
+            self._t = float(t1)
+            return
         if self._minv is None:
             self._update_jacobian()
         else:
@@ -749,6 +756,13 @@ class Plant(PlantBase):
             self._raise(st, t_reached, worst)
         if halvings or refreshed:
             self._minv = None if halvings else self._minv
+
+    def _at_rest(self) -> bool:
+        """No state moves faster than ``config.rest_tol``: ``self._f`` is the derivative at
+        the present state and inputs, exactly (after :meth:`_eval`, or from the kernel's closing
+        evaluation), so an interval without changes would leave the states where they are."""
+        tol = self.config.rest_tol
+        return tol > 0.0 and float(np.abs(self._f).max(initial=0.0)) <= tol
 
     def _raise(self, status: int, t: float, worst: int) -> None:
         try:

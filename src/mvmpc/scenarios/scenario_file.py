@@ -193,6 +193,7 @@ class PlantOptions(StrictModel):
     load_model: LoadModelSpec = Field(default_factory=ZipLoad)
     dg_models: dict[str, DGModelName] = Field(default_factory=dict)
     tap_operating_time_s: Seconds = _PLANT_DEFAULTS.tap_operating_time_s
+    rest_tol: Annotated[float, in_range(0.0, None, what="p.u./s")] = _PLANT_DEFAULTS.rest_tol
 
     def to_config(self) -> PlantConfig:
         """The :class:`~mvmpc.plant.PlantConfig` these options describe."""
@@ -201,6 +202,7 @@ class PlantOptions(StrictModel):
             dg_models=dict(self.dg_models),
             load_model=self.load_model.to_load_model(),
             tap_operating_time_s=self.tap_operating_time_s,
+            rest_tol=self.rest_tol,
         )
 
 
