@@ -142,8 +142,10 @@ def test_experiment1_short_run():
 
 @pytest.mark.slow
 def test_experiment1_run_applies_every_dg_step():
-    # to 40 s after Table 1's last step (DG8 at 600 s); the bench runs the whole 800 s
-    out = time_andes_experiment1("7am", h_s=0.1, t_end_s=640.0)
+    # to 40 s after Table 1's last step (DG8 at 600 s); the bench runs the whole 800 s. What is
+    # checked is that the bridge applies every step, in settled powers: ANDES's step of 0.5 s
+    # gives them to 1e-4 MW of its 0.1-s step (tried) in a quarter of the time
+    out = time_andes_experiment1("7am", h_s=0.5, t_end_s=640.0)
     assert out["ok"]
     assert out["n_chunks"] == 320
     p = dict(zip(benchmark_net("7am").sgen["name"], out["p_dg_mw_final"], strict=True))
