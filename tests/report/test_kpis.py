@@ -10,6 +10,7 @@ import pytest
 
 from mvmpc.network import benchmark_net, control_setup
 from mvmpc.report.kpis import (
+    OUTSIDE_TOL_PU,
     SLACK_THRESHOLD_PU,
     integrate_abs,
     kpi_table,
@@ -52,6 +53,20 @@ def test_linear_ramp_through_vmax(t):
     assert k["time_outside_total_s"] == pytest.approx(20.0, abs=1e-12)
     assert k["violation_integral_pus"] == pytest.approx(0.2, abs=1e-12)
     assert k["max_violation_pu"] == pytest.approx(0.02, abs=1e-12)
+
+
+def test_time_outside_beyond_the_tolerance_leaves_out_a_voltage_held_on_the_bound():
+    """1.08 -> 1.12 over 40 s is beyond 1.1 + 1e-4 from 20.1 s on (19.9 s); a voltage held on
+    the bound, 1e-12 above it, is outside by the strict measure all the time and not at all by
+    the tolerant one."""
+    t = np.arange(0.0, 41.0, 2.0)
+    k = run_kpis(frame(t, {"N18": ramp(t, 1.08, 1.12), "N03": 1.1 + 1e-12}),
+                 nodes=["N03", "N18"], settle_s=30.0)
+    assert OUTSIDE_TOL_PU == 1e-4
+    assert k["time_outside_s"]["N03"] == pytest.approx(40.0)
+    assert k["time_outside_total_s"] == pytest.approx(40.0)
+    assert k["time_outside_beyond_tol_s"] == pytest.approx(19.9, abs=1e-9)
+    assert k["time_outside_beyond_tol_after_settle_s"] == pytest.approx(10.0, abs=1e-9)
 
 
 def test_crossing_inside_a_sample_interval():

@@ -23,12 +23,11 @@ import pandas as pd
 
 from mvmpc.network import control_setup
 from mvmpc.network.control_setup import ControlSetup
+from mvmpc.report.kpis import OUTSIDE_TOL_PU
 
 __all__ = ["KPI_COLUMNS", "MV_BUSES", "OUTSIDE_TOL_PU", "SETTLE_S", "SLACK_THRESHOLD_PU",
            "day_kpis", "outside_by_hour", "tap_columns"]
 
-OUTSIDE_TOL_PU = 1e-4
-"""Excursions beyond the band smaller than this (p.u.) do not count in ``time_outside_s``."""
 
 SETTLE_S = 600.0
 """Start-up excluded from ``max_violation_settled_pu`` (s)."""

@@ -37,6 +37,13 @@ from mvmpc.network import ControlSetup, control_setup
 SLACK_THRESHOLD_PU = 1e-4
 """A slack above this (p.u.) counts as non-zero; the default threshold of the OLTC logic."""
 
+OUTSIDE_TOL_PU = 1e-4
+"""Excursions beyond the band smaller than this (p.u.; 2 V at 20 kV, the slack KPI's threshold)
+do not count in the tolerant times outside (``time_outside_beyond_tol*_s`` here, compare's and
+the day's ``time_outside_s``): a voltage an MPC holds *on* a bound sits there up to solver
+round-off (1e-12 p.u.), which is not time outside, while the strict time counts it and moves
+by hundreds of seconds when a computation's last bits change."""
+
 TRACKING_WINDOW_S = 100.0
 """Length of the final window over which tracking of the voltage references is measured (s)."""
 
@@ -260,6 +267,8 @@ def _voltage_kpis(t: NDArray[np.float64], vm: NDArray[np.float64], nodes_: list[
             f"feeder{f}": tf for (f, _ns), tf in zip(groups, per_group, strict=True)
         }
         out[f"violation_integral{suffix}_pus"] = float(integ.sum())
+        out[f"time_outside_beyond_tol{suffix}_s"] = _outside_stats(
+            tt, vv, v_min - OUTSIDE_TOL_PU, v_max + OUTSIDE_TOL_PU)[1]
         if suffix == "":
             out["violation_integral_per_node_pus"] = dict(zip(nodes_, integ, strict=True))
         mv = _max_violation(vv, v_min, v_max)
@@ -408,6 +417,9 @@ def run_kpis(
         ``v_min_after_settle_pu`` / ``v_max_after_settle_pu`` ({node: p.u.});
         ``time_outside_s`` ({node: s}), ``time_outside_total_s`` (any node outside, s),
         ``time_outside_per_feeder_s`` ({"feeder1": s, ...}) and the same ``*_after_settle``;
+        ``time_outside_beyond_tol_s`` and ``time_outside_beyond_tol_after_settle_s`` (any node
+        outside by more than :data:`OUTSIDE_TOL_PU`, s: the time outside that round-off does not
+        move);
         ``violation_integral_pus`` (∫ Σ_nodes max(0, v − v_max, v_min − v) dt, p.u.·s, exact for
         the piecewise-linear signal), ``violation_integral_per_node_pus``,
         ``violation_integral_after_settle_pus``; ``max_violation_pu`` (largest distance outside the

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from mvmpc.control.base import ControlAction, Controller
 from mvmpc.network.control_setup import ControlSetup
+from mvmpc.report.kpis import OUTSIDE_TOL_PU
 from mvmpc.scenarios.closed_loop import ClosedLoopResult
 from mvmpc.signals import Measurement, Setpoints
 from mvmpc.studies.strategies import CompareRun
@@ -38,8 +38,6 @@ OSC_HYSTERESIS = 1e-3
 """Reversal hysteresis of the oscillation metric (pf, or p.u. of rating for Q commands)."""
 OSC_LIMIT = 3
 """A run oscillates when some DG's command reverses at least this often in the window."""
-OUTSIDE_TOL_PU = 1e-4
-"""Excursions beyond the band smaller than this (p.u.) do not count in ``time_outside_s``."""
 
 MV_BUSES = tuple(f"N{i:02d}" for i in range(2, 33))
 """Buses whose voltages are assessed: the MV busbar and both feeders (N01 is the 132 kV bus)."""
@@ -227,14 +225,11 @@ def kpi_row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: CommandL
     fmap = None if buses is None else dict.fromkeys([*mv, *setup.controlled_nodes], 1)
     k_all = run_kpis(df, setup, nodes=mv, feeder_map=fmap)
     k_ctrl = run_kpis(df, setup, feeder_map=fmap)
-    loose = replace(setup, v_min_pu=setup.v_min_pu - OUTSIDE_TOL_PU,
-                    v_max_pu=setup.v_max_pu + OUTSIDE_TOL_PU)
-    k_tol = run_kpis(df, loose, nodes=mv, feeder_map=fmap)
     vm = df[[f"vm_pu:{b}" for b in mv]].to_numpy(dtype=float)
     row.update({
         "violation_integral_pus": k_all["violation_integral_pus"],
         "violation_integral_ctrl_pus": k_ctrl["violation_integral_pus"],
-        "time_outside_s": k_tol["time_outside_total_s"],
+        "time_outside_s": k_all["time_outside_beyond_tol_s"],
         "time_outside_strict_s": k_all["time_outside_total_s"],
         "max_violation_pu": k_all["max_violation_pu"],
         "max_abs_dev_pu": float(np.nanmax(np.abs(vm - 1.0))),

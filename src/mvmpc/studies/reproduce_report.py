@@ -202,15 +202,20 @@ def _runs_table(summary: dict) -> list[str]:
     lines = [
         "## Runs\n",
         "| run | status | max violation after 60 s (p.u.) | violation integral (p.u.·s) | "
-        "time outside (s) | slack time (s) | taps | QP median (µs) | QP max (µs) | fallbacks |",
+        "time outside by > 1e-4 p.u. (s) | slack time (s) | taps | QP median (µs) | "
+        "QP max (µs) | fallbacks |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, k in summary["runs"].items():
         lines.append(
             f"| {name} | {k['status']} | {_fmt(k['max_violation_after_settle_pu'])} | "
-            f"{k['violation_integral_pus']:.3f} | {k['time_outside_total_s']:.0f} | "
+            f"{k['violation_integral_pus']:.3f} | {k['time_outside_beyond_tol_s']:.0f} | "
             f"{_fmt(k['slack_time_s'], '.0f')} | {k['tap_operations']} | "
             f"{_fmt(_us(k['qp_time_median_s']), '.1f')} | "
             f"{_fmt(_us(k['qp_time_max_s']), '.1f')} | {k['fallbacks']} |")
+    lines.append("\nTime outside: some controlled node outside the band by more than 1e-4 p.u. "
+                 "`summary.json` also has the strict time (`time_outside_total_s`), which counts "
+                 "a voltage the MPC holds on a bound whenever round-off puts it 1e-12 p.u. "
+                 "beyond.")
     lines.append(f"\nWhole reproduction: {summary['wall_s']:.1f} s wall.")
     return lines
