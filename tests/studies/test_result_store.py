@@ -8,6 +8,7 @@ import copy
 import json
 import pickle
 import warnings
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -27,6 +28,7 @@ from mvmpc.studies.result_store import (
 )
 
 TIMING_KPIS = {"wall_s", "qp_time_median_s", "qp_time_max_s"}
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 def test_key_follows_the_inputs_and_the_code(monkeypatch):
@@ -241,3 +243,48 @@ def test_day_from_the_store_equals_one_that_computes(tmp_path, monkeypatch):
 
     pd.testing.assert_frame_equal(pd.DataFrame(results(second["rows"])),
                                   pd.DataFrame(results(first["rows"])), check_exact=True)
+
+
+def test_a_sweep_in_a_new_folder_takes_its_model_and_opfs_from_the_store(tmp_path, monkeypatch):
+    from mvmpc.studies.sweep import KPIS_FILE, SWEEP_JSON, VOLATILE_COLUMNS, sweep
+    from mvmpc.studies.sweep_spec import sweep_spec_from_mapping
+
+    spec = sweep_spec_from_mapping({
+        "name": "t_store", "seed": 3, "n_samples": 2, "duration_s": 30.0,
+        "operating_points": ["7am", "1pm"], "strategies": ["qu_eu", "mpc_exact"],
+        "plant": "quasi_static",
+        "disturbances": [{"kind": "dg_step", "dg": ["DG5"], "final_mw": {"uniform": [1.0, 3.5]},
+                          "t_s": {"uniform": [5.0, 20.0]}}],
+    })
+    store = ResultStore(tmp_path / "store")
+
+    def run(folder, **kw):
+        sweep(spec, tmp_path / folder, serial=True, report=False, store=store, **kw)
+        prov = json.loads((tmp_path / folder / SWEEP_JSON).read_text())["provenance"]
+        kpis = pd.read_parquet(tmp_path / folder / KPIS_FILE).drop(columns=list(VOLATILE_COLUMNS))
+        return prov, kpis
+
+    first, kpis_a = run("a")
+    assert first["result_store"] == {"dir": str(store.root), "identification pf 7am": "computed",
+                                     "OPF pf 7am": "computed", "OPF pf 1pm": "computed"}
+    assert first["model_files"]["pf"]["identified_now"] is True
+    with _nothing_computed(monkeypatch):
+        second, kpis_b = run("b")
+    assert second["result_store"] == {"dir": str(store.root), "identification pf 7am": "loaded",
+                                      "OPF pf 7am": "loaded", "OPF pf 1pm": "loaded"}
+    assert second["model_files"]["pf"]["identified_now"] is False
+    assert (tmp_path / "b" / "model_pf_7am.npz").read_bytes() == (
+        tmp_path / "a" / "model_pf_7am.npz").read_bytes()
+    pd.testing.assert_frame_equal(kpis_b, kpis_a)
+    # --force identifies anew and neither reads nor writes the store (the OPFs still come from it)
+    forced, _ = run("b", force=True)
+    assert forced["result_store"]["identification pf 7am"] == "computed"
+    assert forced["result_store"]["OPF pf 7am"] == "loaded"
+
+
+def test_sweep_cli_refuses_cache_dir_with_no_cache_before_making_the_folder(tmp_path, capsys):
+    out = tmp_path / "s"
+    code = main(["sweep", str(EXAMPLES / "sweep" / "small.yaml"), "--out", str(out),
+                 "--no-cache", "--cache-dir", str(tmp_path / "store")])
+    assert code == 2 and "--no-cache" in capsys.readouterr().err
+    assert not out.exists()

@@ -1,5 +1,5 @@
-"""The result store on the command line: ``--cache-dir`` / ``--no-cache`` of ``reproduce`` and
-``compare``, and ``mvmpc cache`` (what the store holds; ``--clear``).
+"""The result store on the command line: ``--cache-dir`` / ``--no-cache`` of ``reproduce``,
+``compare``, ``day`` and ``sweep``, and ``mvmpc cache`` (what the store holds; ``--clear``).
 See :mod:`mvmpc.studies.result_store`."""
 
 from __future__ import annotations

@@ -519,6 +519,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     swp.add_argument("--force", action="store_true",
                      help="run every scenario again and re-identify the models")
     swp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_store_options(swp)
     swp.set_defaults(func=_cmd_sweep)
 
 
@@ -541,13 +542,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.config and not args.net and spec.net is None:
         raise UserError("--config needs a user's net: --net FILE.json, simbench:CODE or "
                         "pandapower:NAME (or net: in the sweep file)")
+    store = _store(args)
     fresh = not Path(args.out).exists()
     _out_dir(args.out)
     try:  # a net, configuration or name error is a ValueError of one line
         res = sweep(args.spec, args.out, scheduler=args.scheduler, n_workers=args.workers,
                     force=args.force, progress=not args.no_progress,
                     connect_timeout_s=args.connect_timeout, net=args.net, config=args.config,
-                    note=lambda label: print(f"sweep: {label}", file=sys.stderr))
+                    note=lambda label: print(f"sweep: {label}", file=sys.stderr),
+                    store=store)
     except ValueError as exc:
         if fresh:  # a folder made for a sweep that could not start: leave nothing behind
             with contextlib.suppress(OSError):

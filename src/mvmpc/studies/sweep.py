@@ -3,7 +3,8 @@
 :func:`sweep` expands the spec into scenarios (sample × operating point × strategy), skips those
 that already have an ``ok`` result in the folder, identifies the models it needs once on the
 client (saved in the folder with their sha256, shipped to the workers once), computes the OPF
-references once per operating point, and runs one Dask task per scenario — on a
+references once per operating point (both through the result store, ``store``: a new folder
+takes what an earlier study on the same inputs computed), and runs one Dask task per scenario — on a
 :class:`distributed.LocalCluster` (processes, one thread each) by default, on an existing cluster
 with ``scheduler=ADDRESS``, or in this process with ``serial=True``. The task is
 :func:`~mvmpc.studies.sweep_task.run_scenario`; :mod:`mvmpc.studies.sweep_dask` starts or reaches
@@ -67,6 +68,7 @@ from mvmpc.scenarios.sweep_layout import (
     VOLATILE_COLUMNS,
 )
 from mvmpc.studies.ledger import RunLedger, now_utc, write_parquet_atomic
+from mvmpc.studies.result_store import Origins, ResultStore, stored_identification, stored_opf
 from mvmpc.studies.sweep_dask import connect, run_dask, scheduler_record
 from mvmpc.studies.sweep_net import NET_OP, SweepNet
 from mvmpc.studies.sweep_scenarios import SweepScenario, expand
@@ -155,9 +157,11 @@ def _read_runs(folder: Path) -> dict[str, dict[str, Any]]:
 
 def _models(spec: SweepSpec, folder: Path, setup: ControlSetup, force: bool,
             note: Callable[[str], None], user_net: SweepNet | None = None,
+            store: ResultStore | None = None, origins: Origins | None = None,
             ) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
-    """The models the strategies need: read from the folder, or identified (at 7am; on a user's
-    net at ``base``, its file named with the net's key) and saved."""
+    """The models the strategies need: read from the folder, else taken from ``store`` or
+    identified (at 7am; on a user's net at ``base``, its file named with the net's key), and
+    saved in the folder. ``force`` identifies them anew, the store neither read nor written."""
     from mvmpc.identification.model import ImpulseResponseModel, ModelFileError
 
     kinds = sorted({k for s in spec.strategies if (k := model_kind(s)) is not None})
@@ -176,18 +180,15 @@ def _models(spec: SweepSpec, folder: Path, setup: ControlSetup, force: bool,
                 raise ValueError(f"{path}: the sweep folder's model cannot be read ({exc}); "
                                  "delete it (it is identified again) or use --force") from None
         else:
-            from mvmpc.identification.run import identify_benchmark, identify_on_net
-
             note(f"identification at {op} ({kind} inputs)")
-            if user_net is None:
-                res = identify_benchmark("7am", method="step", setup=setup, validate=False,
-                                         input_kind=kind)  # type: ignore[arg-type]
-            else:
-                res = identify_on_net(user_net.nets[NET_OP], op, method="step", setup=setup,
-                                      validate=False, input_kind=kind)  # type: ignore[arg-type]
+            net = _benchmark(op) if user_net is None else user_net.nets[NET_OP]
+            res, loaded = stored_identification(None if force else store, net, op,
+                                                setup=setup, input_kind=kind)
+            if origins is not None:
+                origins.add("identification", kind, op, loaded)
             models[kind] = res.model
             res.model.save(path)
-            identified = True
+            identified = not loaded
             seeds = {k: res.summary().get(k) for k in ("seed", "validation_seed")}
         info[kind] = {"file": path.name, "sha256": file_sha256(path),
                       "content_sha256": models[kind].content_hash(),
@@ -198,12 +199,19 @@ def _models(spec: SweepSpec, folder: Path, setup: ControlSetup, force: bool,
 
 def _references(pending: Sequence[SweepScenario], setup: ControlSetup,
                 note: Callable[[str], None], nets: Mapping[str, Any] | None = None,
+                store: ResultStore | None = None, origins: Origins | None = None,
                 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """OPF references per hour, only for the hours where a pending scenario needs them (its
     registry entry's ``needs.references`` / ``needs.q_references``), on ``nets`` (a user's
-    net per operating point) or the benchmark."""
-    from mvmpc.control.opf import OPFConfig, opf_references
+    net per operating point) or the benchmark; through ``store``."""
+    from mvmpc.control.opf import OPFConfig
     from mvmpc.studies.strategies import REGISTRY
+
+    def solve(kind: str, hour: str, config: Any = None) -> Any:
+        res, loaded = stored_opf(store, at(hour), setup, config)
+        if origins is not None:
+            origins.add("OPF", kind, hour, loaded)
+        return res
 
     refs: dict[str, Any] = {}
     q_refs: dict[str, Any] = {}
@@ -212,11 +220,10 @@ def _references(pending: Sequence[SweepScenario], setup: ControlSetup,
         needs = REGISTRY[sc.strategy].needs
         if needs.references and sc.hour not in refs:
             note(f"OPF references at {sc.hour}")
-            refs[sc.hour] = opf_references(at(sc.hour), setup)
+            refs[sc.hour] = solve("pf", sc.hour)
         if needs.q_references and sc.hour not in q_refs:
             note(f"Q-mode OPF references at {sc.hour}")
-            q_refs[sc.hour] = opf_references(at(sc.hour), setup,
-                                             OPFConfig(q_mode="capability"))
+            q_refs[sc.hour] = solve("q", sc.hour, OPFConfig(q_mode="capability"))
     return refs, q_refs
 
 
@@ -378,6 +385,7 @@ def sweep(
     connect_timeout_s: float = 20.0,
     net: str | None = None,
     config: str | None = None,
+    store: ResultStore | None = None,
 ) -> SweepResult:
     """Run every scenario of a sweep that has no ``ok`` result in ``out_dir`` yet.
 
@@ -414,6 +422,11 @@ def sweep(
         ``config`` too (:mod:`mvmpc.studies.sweep_net`).
     config : str, optional
         The net's control configuration (YAML) instead of the spec's ``config``.
+    store : ResultStore, optional
+        Where the identified models (when the folder has none) and the OPF references are
+        taken from and kept between runs (:mod:`mvmpc.studies.result_store`; the CLI's
+        default folder); None computes them and keeps nothing but the folder's model files.
+        ``sweep.json``'s provenance (``result_store``) says what was loaded.
 
     Returns
     -------
@@ -446,7 +459,8 @@ def sweep(
     (folder / RUNS_DIR).mkdir(exist_ok=True)
     setup = control_setup() if user_net is None else user_net.setup
 
-    models, model_info = _models(run_spec, folder, setup, force, say, user_net)
+    origins = Origins(store)
+    models, model_info = _models(run_spec, folder, setup, force, say, user_net, store, origins)
     scenarios = expand(run_spec, {k: v["content_sha256"] for k, v in model_info.items()},
                        net_key=None if user_net is None else user_net.key,
                        ratings=None if user_net is None else user_net.names.ratings)
@@ -458,7 +472,8 @@ def sweep(
     done_before = {k for k, r in existing.items() if k in ids and r.get("status") == "ok"}
     pending = [sc for sc in scenarios if force or sc.scenario_id not in done_before]
     results: dict[str, dict[str, Any]] = {k: existing[k] for k in ids if k in existing}
-    refs, q_refs = _references(pending, setup, say, user_net.nets if user_net else None)
+    refs, q_refs = _references(pending, setup, say, user_net.nets if user_net else None,
+                               store, origins)
     on_net: dict[str, Any] = {} if user_net is None else {
         "nets": user_net.nets, "assessed": user_net.assessed, "recorded": user_net.recorded,
         "oltc": user_net.oltc, "other_dgs": user_net.user.spec.other_dgs}
@@ -467,6 +482,7 @@ def sweep(
     timings: dict[str, float] = {"setup_s": time.perf_counter() - w0}
     network = None if user_net is None else user_net.record()
     prov = _sweep_provenance(spec, spec_file, folder, sched, force, network, model_info)
+    prov["result_store"] = origins.record()
     record = _SweepRecord(spec, spec_file, scenarios, results, len(pending), stale, timings,
                           sched, prov, param_cols, started, network)
     counts = record.counts
