@@ -49,3 +49,16 @@ def test_compare_on_two_workers_from_the_command_line(tmp_path, capsys):
         ("exp2_7am", "cosphi_p"), ("exp2_7am", "no_control")]
     assert set(table["status"]) == {"ok"}
     assert "results in" in capsys.readouterr().out
+
+
+def test_python_dash_m_mvmpc_is_the_command(tmp_path):
+    import subprocess
+    import sys
+
+    # run from an empty folder: the installed package, not the source tree on sys.path
+    ok = subprocess.run([sys.executable, "-m", "mvmpc", "--help"], cwd=tmp_path,
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0 and "reproduce" in ok.stdout
+    bad = subprocess.run([sys.executable, "-m", "mvmpc", "network", "--pf", "2"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.startswith("mvmpc: error:")

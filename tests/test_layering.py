@@ -29,6 +29,7 @@ ALLOWED: dict[str, set[str]] = {
     "bench": {"network", "plant", "identification", "control", "scenarios", "report", "studies"},
     "cli": {"network", "plant", "identification", "control", "scenarios", "report", "studies",
             "bench"},
+    "__main__": {"cli"},  # python -m mvmpc
 }
 
 
