@@ -66,6 +66,7 @@ def test_bench_reproduce_short_plan():
     assert run["stage_s"] >= run["closed_s"]  # the stage adds the CSV and the KPIs
     split = res["split"]
     assert list(res["splits"]) == ["exp1_7am_paper"] and res["splits"]["exp1_7am_paper"] is split
+    assert split["repeats"] == 1  # the quick bench times each once (the full one: the fastest of 3)
     assert split["plant_wall_s"] + split["other_s"] == pytest.approx(split["wall_s"])
     assert 0 < split["plant_wall_s"] < split["wall_s"]
     # the replay of the run's own setpoints is the run's trajectory, bit for bit

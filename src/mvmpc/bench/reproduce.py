@@ -107,6 +107,10 @@ print(json.dumps(out))
 """
 
 
+SPLIT_REPEATS = 3
+"""Repeats of each timed run of a split (:func:`_split_run`); the fastest is kept."""
+
+
 def _cpu_s() -> float:
     """CPU time of this process and of the child processes it has waited for (the figures
     drawn after the runs are split with a forked child: its CPU time belongs to the stage)."""
@@ -393,7 +397,8 @@ def bench_reproduce(
         ``warm_figure_thread``),
         ``runs`` (per run: ``closed_s`` of the warm pass, the serial one with workers,
         ``open_loop_s``, ``ratio``),
-        ``splits`` (Experiment 1 at 7am and 1pm, paper MPC: ``wall_s``, ``plant_wall_s``,
+        ``splits`` (Experiment 1 at 7am and 1pm, paper MPC, each timing the fastest of
+        :data:`SPLIT_REPEATS`, of one with ``quick``: ``repeats``, ``wall_s``, ``plant_wall_s``,
         ``other_s``, ``open_loop_s``, CPU times, and the replay of the run's own setpoints:
         ``replay_s``, ``replay_plant_s``, ``replay_ratio``, ``replay_max_dv_pu``), ``split``
         (the 7am one), ``opf`` (:func:`time_opf` at every hour of the plan, 7am only with
@@ -460,7 +465,8 @@ def bench_reproduce(
     result["benchmark_net"] = _time_benchmark_net()
 
     log("closed-loop runs split into plant integration and the rest, and replayed")
-    result["splits"] = {s.name: _split_run(s, setup) for s in specs
+    repeats = 1 if quick else SPLIT_REPEATS
+    result["splits"] = {s.name: _split_run(s, setup, repeats) for s in specs
                         if s.name in ("exp1_7am_paper", "exp1_1pm_paper")}
     result["split"] = result["splits"]["exp1_7am_paper"]
 
@@ -536,11 +542,14 @@ class _Replay:
         return self._refs
 
 
-def _split_run(spec: Any, setup: Any) -> dict[str, float]:
+def _split_run(spec: Any, setup: Any, repeats: int = SPLIT_REPEATS) -> dict[str, float]:
     """One closed-loop run split into plant integration and the rest, against the open-loop
     plant on its events and against a replay of its own setpoints (the same loop, the
     controller's commands sent without computing them: what the plant costs on the closed
-    loop's trajectory); ``replay_max_dv_pu`` checks that the replay is that trajectory."""
+    loop's trajectory); ``replay_max_dv_pu`` checks that the replay is that trajectory. Each
+    of the three is timed ``repeats`` times, one after the other, and its fastest repeat kept:
+    a single first run of this process's many is slowed by what came before it (0.71 s
+    against 0.54 s for the same run repeated)."""
     from mvmpc.control.opf import opf_references
     from mvmpc.identification.run import identify_benchmark
     from mvmpc.network import benchmark_net
@@ -548,21 +557,29 @@ def _split_run(spec: Any, setup: Any) -> dict[str, float]:
 
     model = identify_benchmark(spec.hour, setup=setup, validate=False).model
     refs = opf_references(benchmark_net(spec.hour), setup)
-    rec = _Recording(paper_controller(spec, model, setup, refs))
-    c0 = time.process_time()
-    res = run_controller(spec, rec, setup, references=refs)
-    c1 = time.process_time()
-    o = time_open_loop(spec, setup)
-    c2 = time.process_time()
-    rep = run_controller(spec, _Replay(rec), setup, references=refs)
+    runs, opens, replays = [], [], []
+    for _ in range(repeats):
+        rec = _Recording(paper_controller(spec, model, setup, refs))
+        c0 = time.process_time()
+        res = run_controller(spec, rec, setup, references=refs)
+        runs.append((res.wall_s, time.process_time() - c0, res, rec))
+    for _ in range(repeats):
+        c0 = time.process_time()
+        opens.append((time_open_loop(spec, setup), time.process_time() - c0))
+    rec = runs[0][3]
+    for _ in range(repeats):
+        replays.append(run_controller(spec, _Replay(rec), setup, references=refs))
+    wall, cpu, res, _ = min(runs, key=lambda r: r[0])
+    o, o_cpu = min(opens)
+    rep = min(replays, key=lambda r: r.wall_s)
     vm = [c for c in res.frame.columns if c.startswith("vm_pu:")]
     dv = float((res.frame[vm] - rep.frame[vm]).abs().to_numpy().max())
-    return {"run": spec.name, "wall_s": res.wall_s, "plant_wall_s": res.plant_wall_s,
-            "other_s": res.wall_s - res.plant_wall_s, "open_loop_s": o,
-            "ratio": res.wall_s / o, "cpu_s": c1 - c0, "open_loop_cpu_s": c2 - c1,
-            "cpu_ratio": (c1 - c0) / (c2 - c1) if c2 > c1 else None,
+    return {"run": spec.name, "repeats": repeats, "wall_s": wall,
+            "plant_wall_s": res.plant_wall_s, "other_s": wall - res.plant_wall_s,
+            "open_loop_s": o, "ratio": wall / o, "cpu_s": cpu, "open_loop_cpu_s": o_cpu,
+            "cpu_ratio": cpu / o_cpu if o_cpu > 0 else None,
             "replay_s": rep.wall_s, "replay_plant_s": rep.plant_wall_s,
-            "replay_ratio": res.wall_s / rep.wall_s, "replay_max_dv_pu": dv}
+            "replay_ratio": wall / rep.wall_s, "replay_max_dv_pu": dv}
 
 
 def format_bench_reproduce(r: dict[str, Any]) -> str:
@@ -621,7 +638,8 @@ def format_bench_reproduce(r: dict[str, Any]) -> str:
         lines.append(f"  {name:22s} {x['closed_s']:6.2f} s vs {x['open_loop_s']:5.2f} s "
                      f"-> {x['ratio']:.2f}x")
     for s in r["splits"].values():
-        lines.append(f"  {s['run']} split: {s['wall_s']:.2f} s = plant integration "
+        lines.append(f"  {s['run']} split (fastest of {s.get('repeats', 1)}): "
+                     f"{s['wall_s']:.2f} s = plant integration "
                      f"{s['plant_wall_s']:.2f} s + the rest {s['other_s']:.2f} s; open loop "
                      f"{s['open_loop_s']:.2f} s ({s['ratio']:.2f}x; CPU time {s['cpu_s']:.2f} s "
                      f"vs {s['open_loop_cpu_s']:.2f} s, {s['cpu_ratio']:.2f}x)")
