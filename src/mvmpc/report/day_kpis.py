@@ -28,7 +28,6 @@ from mvmpc.report.kpis import OUTSIDE_TOL_PU
 __all__ = ["KPI_COLUMNS", "MV_BUSES", "OUTSIDE_TOL_PU", "SETTLE_S", "SLACK_THRESHOLD_PU",
            "day_kpis", "outside_by_hour", "tap_columns"]
 
-
 SETTLE_S = 600.0
 """Start-up excluded from ``max_violation_settled_pu`` (s)."""
 
