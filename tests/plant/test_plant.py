@@ -290,3 +290,29 @@ def test_a_deep_copy_is_an_independent_plant(plant7):
     b.advance(60.0)
     np.testing.assert_array_equal(a.measure().vm_pu, b.measure().vm_pu)
     np.testing.assert_array_equal(base.measure().vm_pu, ref.measure().vm_pu)
+
+
+@pytest.mark.parametrize("kind", ["rms", "quasi_static"])
+def test_a_copy_shares_what_is_read_only_and_runs_apart_from_the_original(kind):
+    from mvmpc.plant.common import losses_kernel
+    from mvmpc.plant.quasi_static import QuasiStaticPlant
+
+    cls = Plant if kind == "rms" else QuasiStaticPlant
+    plant = cls(benchmark_net("7am"))
+    plant.advance(2.0)
+    v0 = plant.measure().vm_pu
+    loss0 = plant.losses_mw()
+    compiled = len(losses_kernel.signatures)
+    twin = copy.deepcopy(plant)
+    # the net and the read-only arrays are shared, the states are not
+    assert twin._net is plant._net and twin._load_bus is plant._load_bus
+    assert not twin._load_bus.flags.writeable
+    if kind == "rms":
+        assert twin._x is not plant._x and np.array_equal(twin._x, plant._x)
+        # the copy's read-only arguments are the original's: numba compiles nothing new
+        assert twin.losses_mw() == loss0 and len(losses_kernel.signatures) == compiled
+    twin.schedule([LoadScale(t_s=3.0, load="N18", factor=2.0)])
+    twin.advance(10.0)
+    plant.advance(10.0)
+    assert np.abs(twin.measure().vm_pu - v0).max() > 1e-3  # the copy moved ...
+    assert np.abs(plant.measure().vm_pu - v0).max() < 1e-9  # ... the original did not

@@ -16,6 +16,7 @@ state hooks each plant implements: ``_bus_voltages()``, ``_dg_output_mw()``, ``_
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
@@ -422,6 +423,45 @@ class PlantBase(EventHandling):
     (:class:`~mvmpc.plant.devices.PlantConfig`), ``_t`` (s), ``_tap``, ``_bus_pos``, ``_base``
     (MVA), ``_load_bus``, ``_load_v0``, ``_load_on``, ``_load_set`` (system p.u.).
     """
+
+    def __deepcopy__(self, memo: dict) -> PlantBase:
+        """An independent plant in the same state (identification starts every experiment from
+        a copy of one plant; the studies copy a plant to try what-ifs).
+
+        What the plant never modifies is shared, not copied: the pandapower net (only read,
+        to build the arrays of a new tap on a copy of its own), whatever :meth:`_shared_on_copy`
+        names, and every read-only numpy array among its attributes (tuples, lists, dicts and
+        dataclasses searched): a copy of one would be writable, and numba compiles its kernels
+        once more for a writable argument where they had a read-only one. Every state and
+        parameter array is copied.
+        """
+        for obj in (self._net, *self._shared_on_copy()):
+            memo[id(obj)] = obj
+        stack: list[Any] = list(self.__dict__.values())
+        seen: set[int] = set()
+        while stack:
+            value = stack.pop()
+            if id(value) in seen:
+                continue
+            seen.add(id(value))
+            if isinstance(value, np.ndarray):
+                if not value.flags.writeable:
+                    memo[id(value)] = value
+            elif isinstance(value, tuple | list):
+                stack.extend(value)
+            elif isinstance(value, dict):
+                stack.extend(value.values())
+            elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+                stack.extend(getattr(value, f.name) for f in dataclasses.fields(value))
+        new = type(self).__new__(type(self))
+        memo[id(self)] = new
+        for key, value in self.__dict__.items():
+            setattr(new, key, copy.deepcopy(value, memo))
+        return new
+
+    def _shared_on_copy(self) -> tuple[Any, ...]:
+        """Objects a copy of this plant shares (read-only by construction); none here."""
+        return ()
 
     #: The buses of the last :meth:`measure` and their positions (the same buses every sample).
     _measured_at: tuple[tuple[str, ...], NDArray[np.intp]] | None = None

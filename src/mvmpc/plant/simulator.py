@@ -183,22 +183,9 @@ class Plant(PlantBase):
         self._dirty = True
         self._check_equilibrium()
 
-    def __deepcopy__(self, memo: dict) -> Plant:
-        """An independent plant in the same state (identification starts every experiment from
-        a copy of one plant).
-
-        The pandapower net and the per-tap network arrays are shared, not copied: the plant
-        never modifies them after construction (the arrays are read-only, the net is only read
-        to build the arrays of a new tap, on a copy). Every state and parameter array is copied.
-        """
-        memo[id(self._net)] = self._net
-        for arr in self._arrays_by_tap.values():
-            memo[id(arr)] = arr
-        new = type(self).__new__(type(self))
-        memo[id(self)] = new
-        for key, value in self.__dict__.items():
-            setattr(new, key, copy.deepcopy(value, memo))
-        return new
+    def _shared_on_copy(self) -> tuple[NetworkArrays, ...]:
+        """The per-tap network arrays (read-only, cached by content): shared by copies."""
+        return tuple(self._arrays_by_tap.values())
 
     # ------------------------------------------------------------------ set-up helpers
     def _arrays(self, taps: tuple[int, ...]) -> NetworkArrays:
