@@ -506,7 +506,9 @@ class VoltageMPC:
             # N - Nu + 1 samples the last planned input is in force (the steady state)
             idc = np.arange(nU + 2 * ne, t0)
             H[idc, idc] = 2.0 * self._wm[-1] * np.tile(self._q_c, 2)
-        self._f_prev = -2.0 * cfg.r_delta * D.T[:, :nu]  # f_U += f_prev @ u_prev (moves)
+        # f_U += f_prev @ u_prev (moves); C order whatever the sizes, so the compiled step
+        # kernel sees one array type
+        self._f_prev = np.ascontiguousarray(-2.0 * cfg.r_delta * D.T[:, :nu])
         self._qv = qv
         # slack maps: row (t, i) relaxed by eps[group(t), i]
         group = np.where(self._early, 0, ng - 1)

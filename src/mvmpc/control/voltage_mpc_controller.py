@@ -141,7 +141,9 @@ class VoltageMPCController:
             raise ValueError(f"controlled nodes {missing} are not in the network")
         pos = {d: j for j, d in enumerate(network.dg_names)}
         self._manip_cols = np.array([pos[d] for d in self._manip], dtype=np.int64)
-        self._s_all = np.asarray(network.dg_sn_mva, dtype=float)
+        # an own (writable) copy, whatever the network's flags: the compiled step-reserve
+        # kernel sees one array type
+        self._s_all = np.array(network.dg_sn_mva, dtype=float)
         self._s = self._s_all[self._manip_cols]
         if not (np.all(np.isfinite(self._s)) and np.all(self._s > 0)):
             raise ValueError("every manipulated DG needs a rating sn_mva > 0")

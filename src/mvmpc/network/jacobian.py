@@ -30,6 +30,7 @@ FloatArray = NDArray[np.float64]
 
 _NO_LOAD = np.zeros(0, dtype=np.complex128)
 _NO_LOAD_BUS = np.zeros(0, dtype=np.int64)
+_NO_LOAD_BUS.setflags(write=False)  # read-only, as every load-bus array passed (one signature)
 
 
 @njit(cache=True, nogil=True)
@@ -152,8 +153,10 @@ class PolarJacobian:
         self._indices = (uniq % size).astype(np.int32)
         self._indptr = np.searchsorted(uniq // size, np.arange(size + 1)).astype(np.int32)
         self._shape = (size, size)
-        self._load_bus = (np.zeros(0, dtype=np.int64) if load_bus is None
-                          else np.asarray(load_bus, dtype=np.int64).ravel())
+        # a read-only copy whatever it came from: the compiled kernel sees one array type
+        self._load_bus = (_NO_LOAD_BUS if load_bus is None
+                          else np.array(load_bus, dtype=np.int64).ravel())
+        self._load_bus.setflags(write=False)
         # the entries of the slack buses' rows on non-slack columns: how the slack's power
         # moves with x = (θ, |V|), for :meth:`sensitivities`' ``slack_power``
         at_slack = np.zeros(n, dtype=bool)
