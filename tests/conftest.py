@@ -27,7 +27,8 @@
 * On a cold numba cache (a fresh clone, as in CI) the xdist controller first fills it with two
   processes side by side (``tests/numba_warmup.py``, :func:`pytest_sessionstart`), so that the
   workers and the processes the tests start load the kernels instead of each compiling them
-  (291 s against 219 s for the suite on this 2-core machine). Skipped when the cache already
+  (on this 2-core machine the whole suite took 292 s of wall time from an empty cache without
+  it, 272 s with it, about 220 s from a full cache). Skipped when the cache already
   holds the plant's integrator, and outside xdist; a failure there only costs the time.
 * One BLAS/OpenMP thread per test process (:data:`THREAD_ENV`, unless set in the environment),
   as mvmpc.studies.parallel gives its workers: the xdist workers are the parallelism, and a

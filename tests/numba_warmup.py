@@ -3,9 +3,10 @@ file twice, side by side, when the suite runs on xdist workers).
 
 On a fresh clone nothing is compiled yet, and every process of the suite that reaches a kernel
 before some other process has cached it compiles it again: the two xdist workers, the fresh
-processes of the bench tests, the fork server's and Dask's workers. Measured on the 2-core
-machine: 291 s for the suite on an empty cache against 219 s on a full one. Two processes, one
-per part below, compile the kernels once instead; the tests then load them.
+processes of the bench tests, the fork server's and Dask's workers. Two processes, one per part
+below, compile the kernels once instead, in about 21 s side by side; the tests then load them.
+Measured on the 2-core machine, wall time of the whole suite from an empty cache: 292 s
+without this, 272 s with it (about 220 s from a full cache).
 
 Usage: ``python numba_warmup.py plant|rest``. A failure here is harmless: a kernel left out is
 compiled by the first test that needs it, as without this file.
