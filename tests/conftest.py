@@ -24,12 +24,6 @@
 * Every test has its own empty result store (``$MVMPC_CACHE_DIR``, :func:`_own_result_store`),
   so that no test reads what an earlier one, or an earlier run of the suite, stored, and none
   writes into the user's ``~/.cache/mvmpc``; the processes a test starts inherit it.
-* On a cold numba cache (a fresh clone, as in CI) the xdist controller first fills it with two
-  processes side by side (``tests/numba_warmup.py``, :func:`pytest_sessionstart`), so that the
-  workers and the processes the tests start load the kernels instead of each compiling them
-  (on this 2-core machine the whole suite took 292 s of wall time from an empty cache without
-  it, 272 s with it, about 220 s from a full cache). Skipped when the cache already
-  holds the plant's integrator, and outside xdist; a failure there only costs the time.
 * One BLAS/OpenMP thread per test process (:data:`THREAD_ENV`, unless set in the environment),
   as mvmpc.studies.parallel gives its workers: the xdist workers are the parallelism, and a
   BLAS pool in each only oversubscribes the cores (the year screen's products took 2.2x the wall
@@ -48,7 +42,6 @@ import re
 import shutil
 import signal
 import subprocess
-import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -102,46 +95,6 @@ def pytest_xdist_make_scheduler(config: pytest.Config, log: Any) -> Any:
             return SHARED_SCOPES.get(path, path)
 
     return SharedFileScheduling(config, log)
-
-
-def _numba_cache_is_warm() -> bool:
-    """Whether numba's cache holds the plant's integrator (where numba puts it: under
-    ``$NUMBA_CACHE_DIR``, else beside the installed source)."""
-    spec = importlib.util.find_spec("mvmpc")
-    if spec is None or not spec.submodule_search_locations:
-        return False
-    plant = Path(next(iter(spec.submodule_search_locations))) / "plant"
-    root = os.environ.get("NUMBA_CACHE_DIR")
-    where = Path(root).rglob("kernel.integrate-*.nbi") if root else (
-        plant / "__pycache__").glob("kernel.integrate-*.nbi")
-    return any(True for _ in where)
-
-
-@pytest.hookimpl(tryfirst=True)
-def pytest_sessionstart(session: pytest.Session) -> None:
-    """Fill numba's cache before xdist starts its workers (module docstring); runs in the
-    controller only, before xdist's own hook."""
-    config = session.config
-    workers = config.getoption("numprocesses", default=None)
-    if hasattr(config, "workerinput") or not workers or _numba_cache_is_warm():
-        return
-    script = Path(__file__).with_name("numba_warmup.py")
-    # (what it runs keeps nothing on disk but numba's cache: no result store is passed)
-    procs = [subprocess.Popen([sys.executable, str(script), part], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.PIPE, text=True)
-             for part in ("plant", "rest")]
-    failed = []
-    for part, proc in zip(("plant", "rest"), procs, strict=True):
-        try:
-            _, err = proc.communicate(timeout=600)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            _, err = proc.communicate()
-        if proc.returncode:
-            failed.append(f"{part}: {(err or '').strip().splitlines()[-1:] or ['killed']}")
-    reporter = config.pluginmanager.get_plugin("terminalreporter")
-    if failed and reporter is not None:
-        reporter.write_line(f"numba warm-up failed (the tests compile what it left): {failed}")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
