@@ -309,8 +309,8 @@ def test_a_copy_shares_what_is_read_only_and_runs_apart_from_the_original(kind):
     assert not twin._load_bus.flags.writeable
     if kind == "rms":
         assert twin._x is not plant._x and np.array_equal(twin._x, plant._x)
-        # the copy's read-only arguments are the original's: numba compiles nothing new
-        assert twin.losses_mw() == loss0 and len(losses_kernel.signatures) == compiled
+    # the copy's read-only arguments are the original's: numba compiles nothing new
+    assert twin.losses_mw() == loss0 and len(losses_kernel.signatures) == compiled
     twin.schedule([LoadScale(t_s=3.0, load="N18", factor=2.0)])
     twin.advance(10.0)
     plant.advance(10.0)

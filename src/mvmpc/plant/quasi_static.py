@@ -207,6 +207,10 @@ class QuasiStaticPlant(PlantBase):
             self._by_tap[taps] = _TapNetwork(shared_network_arrays(self._net_at_taps(taps)))
         return self._by_tap[taps]
 
+    def _shared_on_copy(self) -> tuple[_TapNetwork, ...]:
+        """The per-tap networks (built once, only read afterwards): shared by copies."""
+        return tuple(self._by_tap.values())
+
     def _load_fractions(self) -> None:
         """Per load, the kernel's ZIP form of the plant's load model (depends on V0 only).
 
