@@ -156,7 +156,7 @@ from mvmpc.studies.compare_writers import CSV_COLUMNS, TRACE_COLUMNS
 from mvmpc.studies.ledger import RunLedger, now_utc
 from mvmpc.studies.opf_beside import opf_beside
 from mvmpc.studies.parallel import check_workers, prestart
-from mvmpc.studies.result_store import Origins, ResultStore, stored_identification
+from mvmpc.studies.result_store import Origins, ResultStore
 from mvmpc.studies.strategies import (
     LOCAL_STRATEGIES,
     MPC_STRATEGIES,
@@ -304,10 +304,8 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
 
     def identify(input_kind: str, hour: str | None = None) -> Any:
         net, label = _identified_on(study, hour)
-        res, loaded = stored_identification(store, net, label, setup=setup,
-                                            input_kind=input_kind)
         # the first asking tells (the 7am pf model is asked for again among the four hours)
-        origins.add("identification", input_kind, label, loaded)
+        res, _ = origins.identification(net, label, setup=setup, input_kind=input_kind)
         if hour is None:
             seeds[f"{input_kind}_{op}"] = {k: res.summary().get(k)
                                            for k in ("seed", "validation_seed")}

@@ -83,7 +83,7 @@ from mvmpc.scenarios.day_profile import (
 from mvmpc.scenarios.provenance import provenance
 from mvmpc.studies.day_references import REFERENCE_UPDATE_S, DayReferences, FollowDayReferences
 from mvmpc.studies.ledger import RunLedger, now_utc, write_atomic
-from mvmpc.studies.result_store import Origins, ResultStore, stored_identification, stored_opf
+from mvmpc.studies.result_store import Origins, ResultStore
 from mvmpc.studies.strategies import (
     REGISTRY,
     STRATEGY_LABELS,
@@ -311,9 +311,8 @@ def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES,
     origins = Origins(store)
 
     def identify(hour: str, kind: str = "pf", seeds: bool = True) -> Any:
-        res, loaded = stored_identification(store, benchmark_net(hour), hour, setup=setup,
-                                            input_kind=kind)
-        origins.add("identification", kind, hour, loaded)
+        res, _ = origins.identification(benchmark_net(hour), hour, setup=setup,
+                                        input_kind=kind)
         if seeds:
             ctx.seeds[f"{kind}_{hour}"] = {k: res.summary().get(k)
                                            for k in ("seed", "validation_seed")}
@@ -321,9 +320,7 @@ def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES,
 
     def opf(hour: str, kind: str) -> OPFResult:
         cfg = OPFConfig(q_mode="capability") if kind == "q" else None
-        res, loaded = stored_opf(store, benchmark_net(hour), setup, cfg)
-        origins.add("OPF", kind, hour, loaded)
-        return res
+        return origins.opf(benchmark_net(hour), setup, kind, hour, cfg)[0]
 
     if model is None and need.pf_model:
         note("identification at 7am")

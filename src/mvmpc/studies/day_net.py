@@ -69,7 +69,7 @@ from mvmpc.scenarios.simbench_profiles import (
 )
 from mvmpc.studies.day import DayContext, write_day_runs
 from mvmpc.studies.ledger import now_utc, write_atomic
-from mvmpc.studies.result_store import Origins, ResultStore, stored_identification, stored_opf
+from mvmpc.studies.result_store import Origins, ResultStore
 from mvmpc.studies.strategies import REGISTRY, Needs, unmet_needs
 
 __all__ = [
@@ -409,18 +409,14 @@ def _prepare_identified(ctx: DayContext, names: Sequence[str], note: Callable[[s
     origins = Origins(store)
 
     def identify(kind: str) -> Any:
-        res, loaded = stored_identification(store, ctx.net, ctx.hour, setup=ctx.setup,
-                                            input_kind=kind)
-        origins.add("identification", kind, ctx.hour, loaded)
+        res, _ = origins.identification(ctx.net, ctx.hour, setup=ctx.setup, input_kind=kind)
         ctx.seeds[f"{kind}_{ctx.hour}"] = {k: res.summary().get(k)
                                            for k in ("seed", "validation_seed")}
         return res.model
 
     def opf(kind: str) -> Any:
         cfg = OPFConfig(q_mode="capability") if kind == "q" else None
-        res, loaded = stored_opf(store, ctx.net, ctx.setup, cfg)
-        origins.add("OPF", kind, ctx.hour, loaded)
-        return res
+        return origins.opf(ctx.net, ctx.setup, kind, ctx.hour, cfg)[0]
 
     if need.pf_model:
         note("identification at the day's start")

@@ -279,6 +279,45 @@ class Origins:
         """The JSON-ready record; None without a store."""
         return None if self._store is None else {"dir": str(self._store.root), **self._items}
 
+    def identification(self, net: Any, label: str, *, setup: Any, input_kind: str = "pf",
+                       use_store: bool = True) -> tuple[Any, bool]:
+        """:func:`stored_identification` through this record's store, recorded; ``(result,
+        loaded)``.
+
+        Parameters
+        ----------
+        net : pandapowerNet
+        label : str
+            The model's operating point.
+        setup : ControlSetup
+        input_kind : {"pf", "q"}
+        use_store : bool
+            False: identified anew, the store neither read nor written (recorded computed).
+        """
+        res, loaded = stored_identification(self._store if use_store else None, net, label,
+                                            setup=setup, input_kind=input_kind)
+        self.add("identification", input_kind, label, loaded)
+        return res, loaded
+
+    def opf(self, net: Any, setup: Any, kind: str, label: str, config: Any = None,
+            ) -> tuple[Any, bool]:
+        """:func:`stored_opf` through this record's store, recorded as ``OPF <kind> <label>``;
+        ``(result, loaded)``.
+
+        Parameters
+        ----------
+        net : pandapowerNet
+        setup : ControlSetup
+        kind : str
+            ``pf`` or ``q`` references.
+        label : str
+            The operating point.
+        config : OPFConfig, optional
+        """
+        res, loaded = stored_opf(self._store, net, setup, config)
+        self.add("OPF", kind, label, loaded)
+        return res, loaded
+
 
 def load_or_compute(store: ResultStore | None, key: StoreKey | None, expected: type,
                     compute: Callable[[], Any]) -> tuple[Any, bool]:

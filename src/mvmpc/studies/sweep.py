@@ -68,7 +68,7 @@ from mvmpc.scenarios.sweep_layout import (
     VOLATILE_COLUMNS,
 )
 from mvmpc.studies.ledger import RunLedger, now_utc, write_parquet_atomic
-from mvmpc.studies.result_store import Origins, ResultStore, stored_identification, stored_opf
+from mvmpc.studies.result_store import Origins, ResultStore
 from mvmpc.studies.sweep_dask import connect, run_dask, scheduler_record
 from mvmpc.studies.sweep_net import NET_OP, SweepNet
 from mvmpc.studies.sweep_scenarios import SweepScenario, expand
@@ -156,12 +156,12 @@ def _read_runs(folder: Path) -> dict[str, dict[str, Any]]:
 
 
 def _models(spec: SweepSpec, folder: Path, setup: ControlSetup, force: bool,
-            note: Callable[[str], None], user_net: SweepNet | None = None,
-            store: ResultStore | None = None, origins: Origins | None = None,
+            note: Callable[[str], None], user_net: SweepNet | None, origins: Origins,
             ) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
-    """The models the strategies need: read from the folder, else taken from ``store`` or
-    identified (at 7am; on a user's net at ``base``, its file named with the net's key), and
-    saved in the folder. ``force`` identifies them anew, the store neither read nor written."""
+    """The models the strategies need: read from the folder, else taken from the store of
+    ``origins`` or identified (at 7am; on a user's net at ``base``, its file named with the
+    net's key), and saved in the folder. ``force`` identifies them anew, the store neither read
+    nor written."""
     from mvmpc.identification.model import ImpulseResponseModel, ModelFileError
 
     kinds = sorted({k for s in spec.strategies if (k := model_kind(s)) is not None})
@@ -182,10 +182,8 @@ def _models(spec: SweepSpec, folder: Path, setup: ControlSetup, force: bool,
         else:
             note(f"identification at {op} ({kind} inputs)")
             net = _benchmark(op) if user_net is None else user_net.nets[NET_OP]
-            res, loaded = stored_identification(None if force else store, net, op,
-                                                setup=setup, input_kind=kind)
-            if origins is not None:
-                origins.add("identification", kind, op, loaded)
+            res, loaded = origins.identification(net, op, setup=setup, input_kind=kind,
+                                                 use_store=not force)
             models[kind] = res.model
             res.model.save(path)
             identified = not loaded
@@ -198,20 +196,16 @@ def _models(spec: SweepSpec, folder: Path, setup: ControlSetup, force: bool,
 
 
 def _references(pending: Sequence[SweepScenario], setup: ControlSetup,
-                note: Callable[[str], None], nets: Mapping[str, Any] | None = None,
-                store: ResultStore | None = None, origins: Origins | None = None,
-                ) -> tuple[dict[str, Any], dict[str, Any]]:
+                note: Callable[[str], None], nets: Mapping[str, Any] | None,
+                origins: Origins) -> tuple[dict[str, Any], dict[str, Any]]:
     """OPF references per hour, only for the hours where a pending scenario needs them (its
     registry entry's ``needs.references`` / ``needs.q_references``), on ``nets`` (a user's
-    net per operating point) or the benchmark; through ``store``."""
+    net per operating point) or the benchmark; through the store of ``origins``."""
     from mvmpc.control.opf import OPFConfig
     from mvmpc.studies.strategies import REGISTRY
 
     def solve(kind: str, hour: str, config: Any = None) -> Any:
-        res, loaded = stored_opf(store, at(hour), setup, config)
-        if origins is not None:
-            origins.add("OPF", kind, hour, loaded)
-        return res
+        return origins.opf(at(hour), setup, kind, hour, config)[0]
 
     refs: dict[str, Any] = {}
     q_refs: dict[str, Any] = {}
@@ -460,7 +454,7 @@ def sweep(
     setup = control_setup() if user_net is None else user_net.setup
 
     origins = Origins(store)
-    models, model_info = _models(run_spec, folder, setup, force, say, user_net, store, origins)
+    models, model_info = _models(run_spec, folder, setup, force, say, user_net, origins)
     scenarios = expand(run_spec, {k: v["content_sha256"] for k, v in model_info.items()},
                        net_key=None if user_net is None else user_net.key,
                        ratings=None if user_net is None else user_net.names.ratings)
@@ -473,7 +467,7 @@ def sweep(
     pending = [sc for sc in scenarios if force or sc.scenario_id not in done_before]
     results: dict[str, dict[str, Any]] = {k: existing[k] for k in ids if k in existing}
     refs, q_refs = _references(pending, setup, say, user_net.nets if user_net else None,
-                               store, origins)
+                               origins)
     on_net: dict[str, Any] = {} if user_net is None else {
         "nets": user_net.nets, "assessed": user_net.assessed, "recorded": user_net.recorded,
         "oltc": user_net.oltc, "other_dgs": user_net.user.spec.other_dgs}
