@@ -15,7 +15,7 @@ import numpy as np
 
 from mvmpc.control.base import ControlAction, Controller
 from mvmpc.network.control_setup import ControlSetup
-from mvmpc.report.kpis import OUTSIDE_TOL_PU
+from mvmpc.report.kpis import OUTSIDE_TOL_PU, integrate_abs, run_kpis
 from mvmpc.scenarios.closed_loop import ClosedLoopResult
 from mvmpc.signals import Measurement, Setpoints
 from mvmpc.studies.strategies import CompareRun
@@ -208,8 +208,6 @@ def kpi_row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: CommandL
     buses : sequence of str, optional
         Buses whose voltages are assessed; default :data:`MV_BUSES`.
     """
-    from mvmpc.report.kpis import integrate_abs, run_kpis
-
     df = res.frame
     t = df["t_s"].to_numpy(dtype=float)
     row: dict[str, Any] = {
