@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 
 import numpy as np
 import pandas as pd
 import pytest
 
+from mvmpc.identification.config import IdentificationConfig
 from mvmpc.studies.compare import (
     CSV_COLUMNS,
     LOCAL_STRATEGIES,
@@ -53,6 +56,16 @@ def test_quick_compare_writes_csv_markdown_and_figures(quick):
     assert {"identification at 7am", "OPF references at 7am", "exp1_7am mpc_exact",
             "figures", "report"} <= set(labels)
     assert len(result["rows"]) == len(df)
+
+
+@pytest.mark.slow
+def test_provenance_records_each_model_s_identification_seeds(quick):
+    out, _, _ = quick
+    prov = json.loads((out / "compare.json").read_text(encoding="utf-8"))["provenance"]
+    # compare identifies with the configuration's default seeds
+    seeds = {f.name: f.default for f in dataclasses.fields(IdentificationConfig)
+             if f.name in ("seed", "validation_seed")}
+    assert prov["seed"] == {"pf_7am": seeds, "q_7am": seeds}
 
 
 @pytest.mark.slow

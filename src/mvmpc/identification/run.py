@@ -73,6 +73,11 @@ class IdentifyResult:
         return replace(self, validation=copy.deepcopy(val), validation_wall_s=wall_s,
                        pending=None)
 
+    def seeds(self) -> dict[str, int]:
+        """The random seeds of the experiments (``seed``) and of the held-out one
+        (``validation_seed``), as a study's provenance records them."""
+        return {"seed": self.config.seed, "validation_seed": self.config.validation_seed}
+
     def summary(self) -> dict:
         """JSON-ready summary: method, operating point, fit per output, wall time."""
         out = {
@@ -85,8 +90,7 @@ class IdentifyResult:
             "input_kind": self.config.input_kind,
             "q_input_step_pu": self.config.q_input_step_pu,
             "validation_noise_std_vm_pu": self.config.noise_std_vm_pu,
-            "seed": self.config.seed,
-            "validation_seed": self.config.validation_seed,
+            **self.seeds(),
         }
         if self.pending is not None:
             out["validation"] = "pending"

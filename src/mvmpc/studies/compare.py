@@ -307,8 +307,7 @@ def _prepare(entries: Mapping[str, StrategyEntry], study: CompareStudy, model: A
         # the first asking tells (the 7am pf model is asked for again among the four hours)
         res, _ = origins.identification(net, label, setup=setup, input_kind=input_kind)
         if hour is None:
-            seeds[f"{input_kind}_{op}"] = {k: res.summary().get(k)
-                                           for k in ("seed", "validation_seed")}
+            seeds[f"{input_kind}_{op}"] = res.seeds()
         return res.model
 
     hours = list(dict.fromkeys(r.hour for r in study.runs))

@@ -314,8 +314,7 @@ def prepare_day(profile: DayProfile, strategies: Sequence[str] = DAY_STRATEGIES,
         res, _ = origins.identification(benchmark_net(hour), hour, setup=setup,
                                         input_kind=kind)
         if seeds:
-            ctx.seeds[f"{kind}_{hour}"] = {k: res.summary().get(k)
-                                           for k in ("seed", "validation_seed")}
+            ctx.seeds[f"{kind}_{hour}"] = res.seeds()
         return res.model
 
     def opf(hour: str, kind: str) -> OPFResult:

@@ -410,8 +410,7 @@ def _prepare_identified(ctx: DayContext, names: Sequence[str], note: Callable[[s
 
     def identify(kind: str) -> Any:
         res, _ = origins.identification(ctx.net, ctx.hour, setup=ctx.setup, input_kind=kind)
-        ctx.seeds[f"{kind}_{ctx.hour}"] = {k: res.summary().get(k)
-                                           for k in ("seed", "validation_seed")}
+        ctx.seeds[f"{kind}_{ctx.hour}"] = res.seeds()
         return res.model
 
     def opf(kind: str) -> Any:

@@ -187,7 +187,7 @@ def _models(spec: SweepSpec, folder: Path, setup: ControlSetup, force: bool,
             models[kind] = res.model
             res.model.save(path)
             identified = not loaded
-            seeds = {k: res.summary().get(k) for k in ("seed", "validation_seed")}
+            seeds = res.seeds()
         info[kind] = {"file": path.name, "sha256": file_sha256(path),
                       "content_sha256": models[kind].content_hash(),
                       "identified_now": identified, "seeds": seeds,
