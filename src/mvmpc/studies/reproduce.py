@@ -254,8 +254,8 @@ def _inputs(out: Path, model_path: str | Path | None, setup: Any, specs: list[Cl
     cases = {h: (nets[h], setup, None) for h in hours}
     stored_model, ident_key = None, None
     if store is not None and model_path is None:
-        ident_key = identification_key(store, benchmark_net("7am"), "7am", setup=setup,
-                                       **_IDENTIFY)
+        net_7am = nets["7am"] if "7am" in nets else benchmark_net("7am")  # the model's hour
+        ident_key = identification_key(store, net_7am, "7am", setup=setup, **_IDENTIFY)
         stored_model = store.load(ident_key, IdentifyResult)
     # beside an identification only: with a given or stored model a worker would start later
     beside_id = workers > 1 and model_path is None and stored_model is None
