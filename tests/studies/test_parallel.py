@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import multiprocessing
 import operator
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -155,3 +157,35 @@ def test_reproduce_on_two_workers_equals_the_serial_run(tmp_path, model_7am):
         fa, fb = (pd.read_csv(tmp_path / d / name / "timeseries.csv") for d in ("serial", "two"))
         pd.testing.assert_frame_equal(fa.drop(columns=list(WALL_SERIES)),
                                       fb.drop(columns=list(WALL_SERIES)), check_exact=True)
+
+
+UNGUARDED = """
+import json
+from mvmpc.studies.parallel import run_jobs
+
+def double(job, shared):
+    return 2 * job
+
+out = []
+run_jobs(double, [1, 2, 3], None, workers=2, on_done=lambda job, o: out.append(o))
+print(json.dumps([[o.error_type, o.error, o.value] for o in out]))
+"""
+
+
+@pytest.mark.slow
+def test_a_script_without_the_main_guard_gets_each_job_failed_with_the_reason(tmp_path):
+    """The workers import the main module; an unguarded script would start the jobs again in
+    each of them, which multiprocessing refuses: each job fails and says what to change. (The
+    guarded case is every other test here: pytest's own main module is guarded.)"""
+    script = tmp_path / "study_script.py"
+    script.write_text(UNGUARDED, encoding="utf-8")
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         timeout=300, cwd=tmp_path)
+    # each worker dies importing the script, before its print: the last line is this process's
+    outcomes = json.loads(run.stdout.strip().splitlines()[-1])
+    assert run.returncode == 0, run.stderr
+    assert [o[0] for o in outcomes] == ["BrokenProcessPool"] * 3
+    for _, error, value in outcomes:
+        assert value is None
+        assert 'if __name__ == "__main__":' in error and str(script) in error
+    assert "bootstrapping phase" in run.stderr  # multiprocessing's own RuntimeError, in a worker

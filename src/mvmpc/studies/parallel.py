@@ -28,6 +28,7 @@ import multiprocessing
 import os
 import pickle
 import signal
+import sys
 import threading
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -38,6 +39,7 @@ from concurrent.futures import (
     ProcessPoolExecutor,
     wait,
 )
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.reduction import ForkingPickler
@@ -332,11 +334,40 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
             p.terminate()
 
 
+def _worker_failure(exc: BaseException) -> Outcome:
+    """The outcome of a job whose worker failed rather than the job; a worker that died gets
+    the likeliest reason of a death at its start said (:func:`_main_module_hint`)."""
+    error = str(exc)
+    if isinstance(exc, BrokenProcessPool):
+        error = f"{error} {_main_module_hint()}".rstrip()
+    return Outcome(error_type=type(exc).__name__, error=error,
+                   traceback="".join(traceback.format_exception(exc, limit=_TRACEBACK_LIMIT)))
+
+
+def _main_module_hint() -> str:
+    """What to check when a worker died, if this process runs a script: a worker process
+    imports the main module before its first job (``forkserver`` and ``spawn`` alike), so a
+    script that starts a study at its top level starts it again in every worker, which
+    multiprocessing refuses with a RuntimeError printed by the worker (its parent only sees the
+    worker die). Empty when the main module is no file (an interactive session)."""
+    path = getattr(sys.modules.get("__main__"), "__file__", None)
+    if not path:
+        return ""
+    return (f"Worker processes import the main module ({path}) first: if it starts the study "
+            "at its top level, put that call under `if __name__ == \"__main__\":`; otherwise "
+            "the worker was killed (out of memory, a signal).")
+
+
 def run_jobs(fn: Callable[[J, S], Any], jobs: Sequence[J], shared: S, *,
              on_done: Callable[[J, Outcome], None], workers: int = 1,
              on_start: Callable[[J], None] | None = None,
              on_interrupt: Callable[[list[J]], None] | None = None) -> None:
     """Run ``fn(job, shared)`` for every job, serially or on ``workers`` processes.
+
+    Worker processes import the main module before their first job: a script that calls this
+    (or a study with ``workers`` > 1) at its top level must put the call under ``if __name__ ==
+    "__main__":``, else every worker dies at its start and each job's outcome is
+    ``BrokenProcessPool``, its error saying so.
 
     Parameters
     ----------
@@ -382,9 +413,7 @@ def run_jobs(fn: Callable[[J, S], Any], jobs: Sequence[J], shared: S, *,
                 if exc is None:
                     outcome = fut.result()
                 else:  # the worker itself failed (died, could not unpickle the inputs, ...)
-                    outcome = Outcome(error_type=type(exc).__name__, error=str(exc),
-                                      traceback="".join(traceback.format_exception(
-                                          exc, limit=_TRACEBACK_LIMIT)))
+                    outcome = _worker_failure(exc)
                 on_done(job, outcome)
     except BaseException as exc:
         if isinstance(exc, KeyboardInterrupt) and on_interrupt is not None:
