@@ -162,6 +162,7 @@ def test_reproduce_on_two_workers_equals_the_serial_run(tmp_path, model_7am):
 UNGUARDED = """
 import json
 from mvmpc.studies.parallel import run_jobs
+from mvmpc.studies.sweep_dask import _local_cluster
 
 def double(job, shared):
     return 2 * job
@@ -169,23 +170,31 @@ def double(job, shared):
 out = []
 run_jobs(double, [1, 2, 3], None, workers=2, on_done=lambda job, o: out.append(o))
 print(json.dumps([[o.error_type, o.error, o.value] for o in out]))
+try:  # a sweep's local Dask cluster: its workers come from the same fork server
+    _local_cluster(1).close()
+except RuntimeError as exc:
+    print(json.dumps(str(exc)))
 """
 
 
 @pytest.mark.slow
 def test_a_script_without_the_main_guard_gets_each_job_failed_with_the_reason(tmp_path):
     """The workers import the main module; an unguarded script would start the jobs again in
-    each of them, which multiprocessing refuses: each job fails and says what to change. (The
-    guarded case is every other test here: pytest's own main module is guarded.)"""
+    each of them, which multiprocessing refuses: each job fails and says what to change, and so
+    does a sweep's local Dask cluster. (The guarded case is every other test here: pytest's own
+    main module is guarded.)"""
     script = tmp_path / "study_script.py"
     script.write_text(UNGUARDED, encoding="utf-8")
     run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
                          timeout=300, cwd=tmp_path)
-    # each worker dies importing the script, before its print: the last line is this process's
-    outcomes = json.loads(run.stdout.strip().splitlines()[-1])
+    # each worker dies importing the script, before its prints: the lines are this process's
     assert run.returncode == 0, run.stderr
+    lines = run.stdout.strip().splitlines()
+    outcomes, cluster_error = json.loads(lines[-2]), json.loads(lines[-1])
     assert [o[0] for o in outcomes] == ["BrokenProcessPool"] * 3
     for _, error, value in outcomes:
         assert value is None
         assert 'if __name__ == "__main__":' in error and str(script) in error
     assert "bootstrapping phase" in run.stderr  # multiprocessing's own RuntimeError, in a worker
+    assert "failed to start" in cluster_error  # Dask's words, then the same hint
+    assert 'if __name__ == "__main__":' in cluster_error and str(script) in cluster_error

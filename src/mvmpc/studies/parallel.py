@@ -47,7 +47,7 @@ from types import MappingProxyType
 from typing import Any, TypeVar
 
 __all__ = ["Outcome", "beside", "check_picklable", "check_workers", "forkserver_method",
-           "prestart", "record_bytes", "run_jobs"]
+           "main_module_hint", "prestart", "record_bytes", "run_jobs"]
 
 J = TypeVar("J")
 S = TypeVar("S")
@@ -336,16 +336,16 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
 
 def _worker_failure(exc: BaseException) -> Outcome:
     """The outcome of a job whose worker failed rather than the job; a worker that died gets
-    the likeliest reason of a death at its start said (:func:`_main_module_hint`)."""
+    the likeliest reason of a death at its start said (:func:`main_module_hint`)."""
     error = str(exc)
     if isinstance(exc, BrokenProcessPool):
-        error = f"{error} {_main_module_hint()}".rstrip()
+        error = f"{error} {main_module_hint()}".rstrip()
     return Outcome(error_type=type(exc).__name__, error=error,
                    traceback="".join(traceback.format_exception(exc, limit=_TRACEBACK_LIMIT)))
 
 
-def _main_module_hint() -> str:
-    """What to check when a worker died, if this process runs a script: a worker process
+def main_module_hint() -> str:
+    """What to check when a worker process died, if this process runs a script: a worker
     imports the main module before its first job (``forkserver`` and ``spawn`` alike), so a
     script that starts a study at its top level starts it again in every worker, which
     multiprocessing refuses with a RuntimeError printed by the worker (its parent only sees the
@@ -353,9 +353,10 @@ def _main_module_hint() -> str:
     path = getattr(sys.modules.get("__main__"), "__file__", None)
     if not path:
         return ""
-    return (f"Worker processes import the main module ({path}) first: if it starts the study "
-            "at its top level, put that call under `if __name__ == \"__main__\":`; otherwise "
-            "the worker was killed (out of memory, a signal).")
+    return (f"Worker processes import the main module ({path}) before their first job: if it "
+            "starts the study at its top level, put that call under `if __name__ == "
+            "\"__main__\":`. A worker's own error, if it printed one, is in this process's "
+            "error output.")
 
 
 def run_jobs(fn: Callable[[J, S], Any], jobs: Sequence[J], shared: S, *,

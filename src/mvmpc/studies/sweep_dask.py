@@ -14,7 +14,7 @@ import uuid
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from mvmpc.studies.parallel import forkserver_method
+from mvmpc.studies.parallel import forkserver_method, main_module_hint
 from mvmpc.studies.sweep_scenarios import SweepScenario
 from mvmpc.studies.sweep_task import SharedInputs, run_scenario, warm_worker
 
@@ -122,8 +122,14 @@ def _local_cluster(n_workers: int) -> Any:
     from distributed import LocalCluster
 
     with dask.config.set({"distributed.worker.multiprocessing-method": forkserver_method()}):
-        return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                            dashboard_address=None, silence_logs=logging.ERROR)
+        try:
+            return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                dashboard_address=None, silence_logs=logging.ERROR)
+        except RuntimeError as exc:  # "Nanny failed to start.": a worker died at its start
+            hint = main_module_hint()
+            if not hint:
+                raise
+            raise RuntimeError(f"{exc} {hint}") from exc
 
 
 def run_dask(pending: Sequence[SweepScenario], shared: SharedInputs, scheduler: str | None,
