@@ -475,10 +475,60 @@ class VoltageMPC:
             self._stale_A[id(self._lean[0])] = A[self._lean_rows][:, :self._q0]
 
     def _build_qp(self) -> None:
+        """Build the QP (:meth:`_qp_layout`, :meth:`_qp_cost`, :meth:`_qp_rows`,
+        :meth:`_qp_bounds`) and its solvers; an existing solver of the same structure and costs
+        keeps its factorisation and working set and only takes the new constraint matrix."""
+        self._qp_layout()
+        n, nU, nY, nc, nt, nr, q0 = (self._n, self._nU, self._nY, self._nc, self._nt, self._nr,
+                                     self._q0)
+        H, f = self._qp_cost()
+        A = self._qp_rows()
+        nA = A.shape[0]
+        bl, bu = self._qp_bounds(nA)
+        H = 0.5 * (H + H.T)
+        R = self._R
+        self._F = np.empty(nY)
+        self._no_offset = np.zeros(nY)
+        self._y_min_rows = np.tile(self._y_min, R)
+        self._y_max_rows = np.tile(self._y_max, R)
+        keep = np.ones(nA, dtype=bool)  # the lean QP's rows (below)
+        keep[:self.ny] = False
+        keep[nY + nc + 2 * nt:] = False
+        rows = np.nonzero(keep)[0]
+        self._A_built, self._lean_rows = A, rows
+        old = getattr(self, "_solver", None)
+        if (old is not None and old.problem_shape == (n, A.shape[0]) and np.array_equal(old.H, H)
+                and np.array_equal(old.vectors[0][nU:], f[nU:])
+                and (self._lean is None) == (nr == 0)):
+            # the same structure and costs (a new band; a new model goes through _refresh_qp):
+            # only A changes, and DAQP keeps its factorisation of H and its working set
+            self._queue_constraint_matrix(A)
+            return
         cfg = self.config
-        ny, nu, R = self.ny, self.nu, self._R
-        Nu = cfg.control_horizon
-        nU = Nu * nu
+        self._stale_A: dict[int, FloatArray] = {}
+        self._solver = DAQPSolver(H, f, A, bl, bu, primal_tol=cfg.primal_tol,
+                                  iter_limit=cfg.qp_iter_limit, whiten=True)
+        self._qf, self._qbl, self._qbu = self._solver.vectors
+        # the same QP without the half-sample and recovery rows and the recovery variables, for
+        # the steps with every node inside the band: there those rows are released and the
+        # recovery variables are zero, so both QPs have the same solution, and the smaller one
+        # takes DAQP less than half the time
+        self._lean: tuple[DAQPSolver, NDArray[np.int64]] | None = None
+        if nr:
+            bidx = np.concatenate([np.arange(q0), n + rows])
+            lean = DAQPSolver(H[:q0, :q0], f[:q0], A[rows][:, :q0], bl[bidx], bu[bidx],
+                              primal_tol=cfg.primal_tol, iter_limit=cfg.qp_iter_limit,
+                              whiten=True)
+            self._lean = (lean, bidx)
+
+    def _qp_layout(self) -> None:
+        """The QP's variables, in this order: the planned inputs (``nU``), the output slacks of
+        each group, lower then upper (``2 ne``), the band excursions (``2 nc``), the inputs'
+        magnitudes (``nt``, from ``t0``) and the recovery shortfalls (``2 nr``, from ``q0``);
+        ``n`` in all, ``nY`` predicted outputs."""
+        cfg = self.config
+        ny, nu = self.ny, self.nu
+        nU = cfg.control_horizon * nu
         ng = 2 if np.any(~self._early) else 1
         ne = ng * ny
         nc = ny if np.any(self._q_c > 0) else 0  # operating-band excursions, per side
@@ -486,11 +536,19 @@ class VoltageMPC:
         # recovery shortfalls (above / below the recovery target half a sample on), per node
         nr = ny if (cfg.intersample and cfg.recovery_weight > 0) else 0
         n = nU + 2 * ne + 2 * nc + nt + 2 * nr
-        nY = R * ny
-        self._ng, self._ne, self._nc, self._nU, self._n, self._nY = ng, ne, nc, nU, n, nY
-        t0 = nU + 2 * ne + 2 * nc
-        q0 = t0 + nt
-        self._nr, self._q0 = nr, q0
+        self._ng, self._ne, self._nc, self._nU, self._n, self._nY = ng, ne, nc, nU, n, self._R * ny
+        self._nt, self._nr = nt, nr
+        self._t0 = nU + 2 * ne + 2 * nc
+        self._q0 = self._t0 + nt
+
+    def _qp_cost(self) -> tuple[FloatArray, FloatArray]:
+        """The QP's Hessian (not yet symmetrised) and linear cost, for :meth:`_qp_layout`'s
+        variables; sets the input-move cost's term of the previous input and the tracking
+        weights, which the steps use."""
+        cfg = self.config
+        ny, nu, n, nU, ne, nc, nt = (self.ny, self.nu, self._n, self._nU, self._ne, self._nc,
+                                     self._nt)
+        t0, q0 = self._t0, self._q0
         D = np.eye(nU) - np.eye(nU, k=-nu)
         wr = np.repeat(self._wm, nu) * cfg.r_q
         H = np.zeros((n, n))
@@ -510,6 +568,22 @@ class VoltageMPC:
         # kernel sees one array type
         self._f_prev = np.ascontiguousarray(-2.0 * cfg.r_delta * D.T[:, :nu])
         self._qv = qv
+        f = np.zeros(n)
+        f[nU:nU + 2 * ne] = cfg.lam
+        if nt:
+            f[t0:q0] = cfg.r_l * np.repeat(self._wm, nu) * np.tile(self._l1_scale,
+                                                                    cfg.control_horizon)
+        if self._nr:
+            f[q0:] = cfg.recovery_weight
+        return H, f
+
+    def _qp_rows(self) -> FloatArray:
+        """The QP's constraint matrix: the output rows, then the band, magnitude and recovery
+        rows (each present or not as :meth:`_qp_layout` sized them); sets where the recovery
+        rows start."""
+        ny, R, nU, ne, nc, nt, nr = (self.ny, self._R, self._nU, self._ne, self._nc, self._nt,
+                                     self._nr)
+        nY, t0, q0, ng = self._nY, self._t0, self._q0, self._ng
         # slack maps: row (t, i) relaxed by eps[group(t), i]
         group = np.where(self._early, 0, ng - 1)
         S = np.zeros((nY, ne))
@@ -522,7 +596,7 @@ class VoltageMPC:
         # the recovery rows. (A node predicted outside on both sides within one slack group,
         # a swing of a whole band width in 20 s, would make this one infeasible: a fallback.)
         nA = nY + nc + 2 * nt + nr
-        A = np.zeros((nA, n))
+        A = np.zeros((nA, self._n))
         A[:nY, :nU] = self._psi_u
         A[:nY, nU:nU + ne] = S
         A[:nY, nU + ne:nU + 2 * ne] = -S
@@ -543,13 +617,15 @@ class VoltageMPC:
             A[r0:, :nU] = self._psi_u[:ny]
             A[r0:, q0:q0 + nr] = -np.eye(nr)
             A[r0:, q0 + nr:] = np.eye(nr)
-        self._rec_row0 = n + nY + nc + 2 * nt  # the recovery rows (if any)
-        f = np.zeros(n)
-        f[nU:nU + 2 * ne] = cfg.lam
-        if nt:
-            f[t0:q0] = cfg.r_l * np.repeat(self._wm, nu) * np.tile(self._l1_scale, Nu)
-        if nr:
-            f[q0:] = cfg.recovery_weight
+        self._rec_row0 = self._n + nY + nc + 2 * nt  # the recovery rows (if any)
+        return A
+
+    def _qp_bounds(self, nA: int) -> tuple[FloatArray, FloatArray]:
+        """Lower and upper bounds of the variables, then of the ``nA`` rows of
+        :meth:`_qp_rows`."""
+        cfg = self.config
+        n, nU, nY, nc, nt, t0, q0 = (self._n, self._nU, self._nY, self._nc, self._nt, self._t0,
+                                     self._q0)
         bl = np.full(n + nA, -np.inf)
         bu = np.full(n + nA, np.inf)
         bl[:nU], bu[:nU] = -1.0, 1.0
@@ -561,41 +637,9 @@ class VoltageMPC:
         bl[n:n + nY + nc], bu[n:n + nY + nc] = -1.0, 1.0
         if nt:
             bl[n + nY + nc:n + nY + nc + 2 * nt] = 0.0
-        if nr:  # released until a node is outside the band (step sets the targets)
+        if self._nr:  # released until a node is outside the band (step sets the targets)
             bl[self._rec_row0:], bu[self._rec_row0:] = -1.0, 1.0
-        H = 0.5 * (H + H.T)
-        self._F = np.empty(nY)
-        self._no_offset = np.zeros(nY)
-        self._y_min_rows = np.tile(self._y_min, R)
-        self._y_max_rows = np.tile(self._y_max, R)
-        keep = np.ones(nA, dtype=bool)  # the lean QP's rows (below)
-        keep[:ny] = False
-        keep[nY + nc + 2 * nt:] = False
-        rows = np.nonzero(keep)[0]
-        self._A_built, self._lean_rows = A, rows
-        old = getattr(self, "_solver", None)
-        if (old is not None and old.problem_shape == (n, A.shape[0]) and np.array_equal(old.H, H)
-                and np.array_equal(old.vectors[0][nU:], f[nU:])
-                and (self._lean is None) == (nr == 0)):
-            # the same structure and costs (a new band; a new model goes through _refresh_qp):
-            # only A changes, and DAQP keeps its factorisation of H and its working set
-            self._queue_constraint_matrix(A)
-            return
-        self._stale_A: dict[int, FloatArray] = {}
-        self._solver = DAQPSolver(H, f, A, bl, bu, primal_tol=cfg.primal_tol,
-                                  iter_limit=cfg.qp_iter_limit, whiten=True)
-        self._qf, self._qbl, self._qbu = self._solver.vectors
-        # the same QP without the half-sample and recovery rows and the recovery variables, for
-        # the steps with every node inside the band: there those rows are released and the
-        # recovery variables are zero, so both QPs have the same solution, and the smaller one
-        # takes DAQP less than half the time
-        self._lean: tuple[DAQPSolver, NDArray[np.int64]] | None = None
-        if nr:
-            bidx = np.concatenate([np.arange(q0), n + rows])
-            lean = DAQPSolver(H[:q0, :q0], f[:q0], A[rows][:, :q0], bl[bidx], bu[bidx],
-                              primal_tol=cfg.primal_tol, iter_limit=cfg.qp_iter_limit,
-                              whiten=True)
-            self._lean = (lean, bidx)
+        return bl, bu
 
     # ------------------------------------------------------------------ lifecycle
     def initialise(self, u0: ArrayLike) -> None:
