@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import re
 import textwrap
+import typing
 from pathlib import Path
 
 import pandapower as pp
@@ -13,11 +14,12 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mvmpc.network import benchmark_net
+from mvmpc.network import HOURS, benchmark_net
 from mvmpc.plant.events import DGReference, LoadScale, TapCommand
 from mvmpc.scenarios.experiments import EXPERIMENT1_DURATION_S, experiment1_events
 from mvmpc.scenarios.scenario_file import (
     EVENT_TYPES,
+    HourName,
     Scenario,
     ScenarioError,
     load_scenario,
@@ -26,6 +28,12 @@ from mvmpc.scenarios.scenario_file import (
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = ROOT / "examples"
+
+
+def test_a_scenario_s_hours_are_the_benchmark_s():
+    """The scenario schema spells the hours out for type checkers; they must stay the
+    benchmark's, in its order."""
+    assert typing.get_args(HourName) == HOURS
 
 GOOD = """\
 hour: 7am

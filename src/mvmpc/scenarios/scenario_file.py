@@ -86,8 +86,7 @@ NonNegativeMW = Annotated[float, in_range(0.0, None, what="MW")]
 Fraction = Annotated[float, in_range(0.0, 1.0)]
 
 DGModelName = Literal["sync5", "sync2", "inverter"]
-HourName = Literal["1am", "7am", "1pm", "7pm"]
-assert tuple(HourName.__args__) == HOURS  # the Literal mirrors mvmpc.network.HOURS
+HourName = Literal["1am", "7am", "1pm", "7pm"]  # mvmpc.network.HOURS (tested)
 
 _PLANT_DEFAULTS = PlantConfig()
 _LOAD_DEFAULTS = LoadModel()
