@@ -8,6 +8,7 @@ import pytest
 
 from mvmpc.conventions import q_from_pf
 from mvmpc.network import HOURS, benchmark_net, control_setup
+from mvmpc.network import benchmark as bm
 from mvmpc.network.benchmark import OLTC_NAME
 
 
@@ -168,3 +169,16 @@ def test_cache_key_holds_the_data_content(monkeypatch):
     benchmark_net("7am")
     assert bm._built_net.cache_info().misses >= before + 1
     assert bm._built_net.cache_info().hits >= 1
+
+
+def test_a_build_on_the_kept_empty_network_is_a_build_on_a_fresh_one(monkeypatch):
+    """The builds copy one empty network per process (pandapower's is slow to create): the
+    nets, as pandapower writes them, are those built on a fresh empty network, and the kept
+    one is left empty by the builds."""
+    fp = bm.data_fingerprint()
+    hours = ("1am", "1pm")
+    kept = {h: pp.to_json(bm._built_net.__wrapped__(h, 2, fp)) for h in hours}
+    assert pp.to_json(bm._empty_net(50.0)) == pp.to_json(pp.create_empty_network(f_hz=50.0))
+    monkeypatch.setattr(bm, "_empty_net", lambda f_hz: pp.create_empty_network(f_hz=f_hz))
+    for h in hours:
+        assert pp.to_json(bm._built_net.__wrapped__(h, 2, fp)) == kept[h]

@@ -85,10 +85,11 @@ def benchmark_net(hour: str = "7am", *, tap_pos: int | None = None) -> pp.pandap
     Notes
     -----
     Building the net through pandapower's ``create_*`` functions (one bulk call per element
-    table, one call per DG) takes 0.15-0.3 s, so the
-    built net is kept (:func:`_built_net`, a ``functools.lru_cache``) under a key of the hour, the
-    tap and :func:`data_fingerprint` (the content of the data files), and every call returns an
-    independent deep copy: callers may modify what they get without affecting later calls.
+    table, one call per DG, on a copy of one empty network per process: :func:`_empty_net`)
+    takes about 0.15 s, 0.4 s more the first time, so the built net is kept (:func:`_built_net`,
+    a ``functools.lru_cache``) under a key of the hour, the tap and :func:`data_fingerprint`
+    (the content of the data files), and every call returns an independent deep copy: callers
+    may modify what they get without affecting later calls.
     """
     check_hour(hour)
     tap = None if tap_pos is None else int(tap_pos)
@@ -103,9 +104,8 @@ def _built_net(hour: str, tap_pos: int | None, fingerprint: str) -> pp.pandapowe
     that changed data files (an editable install being edited) give a new build.
     """
     a = assumptions()
-    net = pp.create_empty_network(
-        name=f"Farina MV benchmark {hour}", f_hz=a["lines"]["frequency_hz"]
-    )
+    net = copy.deepcopy(_empty_net(float(a["lines"]["frequency_hz"])))
+    net.name = f"Farina MV benchmark {hour}"
     bus = _create_substation(net, a, tap_pos)
     _create_lines(net, bus, a)
     lv_bus_of_load = _create_mv_lv_transformers(net, bus, a)
@@ -113,6 +113,13 @@ def _built_net(hour: str, tap_pos: int | None, fingerprint: str) -> pp.pandapowe
     _create_dgs(net, bus, a, hour)
     _annotate_feeders(net)
     return net
+
+
+@lru_cache(maxsize=2)
+def _empty_net(f_hz: float) -> pp.pandapowerNet:
+    """pandapower's empty network (its standard types included), only copied: creating one is
+    about 0.4 s of pandas tables, two thirds of a benchmark build, the same for every hour."""
+    return pp.create_empty_network(f_hz=f_hz)
 
 
 def _create_substation(net: pp.pandapowerNet, a: dict[str, Any], tap_pos: int | None,
