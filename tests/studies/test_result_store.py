@@ -218,6 +218,39 @@ def test_cache_command_lists_and_clears_only_the_stores_own_files(tmp_path, caps
     assert "empty" in capsys.readouterr().out
 
 
+def test_prune_removes_only_what_this_code_cannot_use(tmp_path, monkeypatch, capsys):
+    store = ResultStore(tmp_path / "dir")
+    store.save(store.key("opf", "a"), 1)
+    store.save(store.key("identification", "b"), 2)
+    # an entry of this layout written before entries recorded their code
+    old = store.key("opf", "old")
+    for key, data in ((old, pickle.dumps({"format": 1, "key": old, "value": 3})),
+                      (store.key("opf", "garbled"), b"not a pickle")):
+        store.path(key).parent.mkdir(parents=True, exist_ok=True)
+        store.path(key).write_bytes(data)
+    (tmp_path / "dir" / "notes.txt").write_text("mine")
+    with monkeypatch.context() as m:  # another version of mvmpc's code
+        m.setattr(result_store, "code_fingerprint", lambda: "another code")
+        other = store.key("opf", "a")
+        store.save(other, 4)
+        store.save(store.key("identification", "c"), 5)
+    assert store.load(store.key("opf", "a")) == 1  # this code's key, this code's entry
+    assert main(["cache", "--cache-dir", str(store.root)]) == 0
+    assert "4 of them from other versions" in capsys.readouterr().out
+    assert main(["cache", "--cache-dir", str(store.root), "--prune"]) == 0
+    assert "4 entries removed" in capsys.readouterr().out
+    assert store.load(store.key("opf", "a")) == 1
+    assert store.load(store.key("identification", "b")) == 2
+    assert {k: n for k, (n, _) in store.entries().items()} == {"identification": 1, "opf": 1}
+    assert store.stale_entries() == [] and store.prune() == 0
+    assert (tmp_path / "dir" / "notes.txt").read_text() == "mine"
+    assert main(["cache", "--cache-dir", str(store.root)]) == 0
+    assert "other versions" not in capsys.readouterr().out
+    # one or the other: a one-line user error
+    assert main(["cache", "--cache-dir", str(store.root), "--prune", "--clear"]) == 2
+    assert "not allowed with" in capsys.readouterr().err
+
+
 def test_day_from_the_store_equals_one_that_computes(tmp_path, monkeypatch):
     from mvmpc.scenarios.day_profile import DayProfileConfig
     from mvmpc.studies.day import run_days

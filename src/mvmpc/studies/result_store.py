@@ -13,7 +13,8 @@ What a key holds (:meth:`ResultStore.key`): the kind of result, the caller's par
 :func:`code_fingerprint` — the sha256 of every file of the installed mvmpc package (code and
 data) with the versions of Python and of the numerical packages. Any change to mvmpc's code,
 data or those packages gives new keys: an entry is never used by code other than the code that
-computed it. Entries are not removed; the folder can be deleted at any time.
+computed it. Entries are not removed by the studies: :meth:`ResultStore.prune` (``mvmpc cache
+--prune``) removes those of other code, and the folder can be deleted at any time.
 
 Safe fallbacks, never silent garbage: an entry that cannot be read (truncated, written by
 another pickle protocol, its classes changed) is reported with a :class:`ResultStoreWarning` and
@@ -204,17 +205,40 @@ class ResultStore:
         """Remove every entry (only files of this layout, ``v<N>/<kind>/<xx>/<sha256>.pkl``,
         and the folders they leave empty: a ``--cache-dir`` pointed at a folder holding other
         files loses none of them). Returns the number of entries removed."""
-        n = 0
+        return self._remove(self._entry_files())
+
+    def stale_entries(self) -> list[Path]:
+        """The entries no run of this code can use: written by another version of mvmpc's code
+        or of the numerical packages (:func:`code_fingerprint`), by a version that did not say
+        which (before the entries recorded it), or unreadable. Each entry is read.
+        """
+        here = code_fingerprint()
+        stale = []
         for path in self._entry_files():
-            path.unlink()
-            n += 1
+            try:
+                entry = pickle.loads(path.read_bytes())
+                current = isinstance(entry, dict) and entry.get("code") == here
+            except Exception:  # unreadable: a run would compute it again anyway
+                current = False
+            if not current:
+                stale.append(path)
+        return stale
+
+    def prune(self) -> int:
+        """Remove :meth:`stale_entries` (and the folders they leave empty); the entries of this
+        code stay. Returns the number of entries removed."""
+        return self._remove(self.stale_entries())
+
+    def _remove(self, paths: list[Path]) -> int:
+        for path in paths:
+            path.unlink(missing_ok=True)  # another process may have removed it meanwhile
         for d in sorted((p for p in self.root.glob("v*/*/*") if p.is_dir()), reverse=True):
             for parent in (d, d.parent, d.parent.parent):
                 try:
                     parent.rmdir()  # only when empty
                 except OSError:
                     break
-        return n
+        return len(paths)
 
     def _entry_files(self) -> list[Path]:
         return sorted(p for p in self.root.glob("v*/*/*/*.pkl")
@@ -233,7 +257,8 @@ class ResultStore:
         value : object
             The result (picklable, read-only mappings included).
         """
-        data = record_bytes({"format": _FORMAT, "key": key, "value": value})
+        data = record_bytes({"format": _FORMAT, "key": key, "code": code_fingerprint(),
+                             "value": value})
         try:
             write_bytes_atomic(self.path(key), data)
         except OSError as exc:
