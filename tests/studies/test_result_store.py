@@ -93,6 +93,10 @@ def test_unreadable_entries_are_computed_again(tmp_path):
     store.path(key).write_bytes(pickle.dumps({"format": 0, "key": key, "value": 1}))
     with pytest.warns(ResultStoreWarning, match="not an entry of this key"):
         assert store.load(key) is None
+    # the first layout's single pickle under this layout's name
+    store.path(key).write_bytes(pickle.dumps({"format": 1, "key": key, "value": 1}))
+    with pytest.warns(ResultStoreWarning, match="not an entry of this key"):
+        assert store.load(key) is None
     # a new save replaces the bad entry
     assert store.save(key, 3) and store.load(key) == 3
 
@@ -162,8 +166,8 @@ def test_cli_stores_in_the_default_folder_unless_told_not_to(tmp_path, monkeypat
     mine = tmp_path / "my-store"
     assert main(["reproduce", "--out", str(tmp_path / "r2"), "--quick",
                  "--cache-dir", str(mine)]) == 0
-    assert len(list((mine / "v1" / "identification").rglob("*.pkl"))) == 1
-    assert len(list((mine / "v1" / "opf").rglob("*.pkl"))) == 1
+    assert len(list((mine / "v2" / "identification").rglob("*.pkl"))) == 1
+    assert len(list((mine / "v2" / "opf").rglob("*.pkl"))) == 1
     assert not default.exists()
     assert main(["reproduce", "--out", str(tmp_path / "r3"), "--quick", "--no-cache",
                  "--cache-dir", str(mine)]) == 2
@@ -201,7 +205,7 @@ def test_cache_command_lists_and_clears_only_the_stores_own_files(tmp_path, caps
     store.save(store.key("opf", "b"), 2)
     store.save(store.key("identification", "c"), 3)
     (tmp_path / "dir" / "notes.txt").write_text("mine")  # a --cache-dir with other files
-    (tmp_path / "dir" / "v1" / "opf" / "zz.pkl").write_text("not an entry")
+    (tmp_path / "dir" / "v2" / "opf" / "zz.pkl").write_text("not an entry")
     assert store.entries() == {"identification": (1, store.path(store.key(
         "identification", "c")).stat().st_size), "opf": (2, sum(
             store.path(store.key("opf", k)).stat().st_size for k in "ab"))}
@@ -212,22 +216,46 @@ def test_cache_command_lists_and_clears_only_the_stores_own_files(tmp_path, caps
     assert "3 entries removed" in capsys.readouterr().out
     assert store.entries() == {} and store.load(store.key("opf", "a")) is None
     assert (tmp_path / "dir" / "notes.txt").read_text() == "mine"
-    assert (tmp_path / "dir" / "v1" / "opf" / "zz.pkl").exists()
-    assert not (tmp_path / "dir" / "v1" / "identification").exists()  # left empty: removed
+    assert (tmp_path / "dir" / "v2" / "opf" / "zz.pkl").exists()
+    assert not (tmp_path / "dir" / "v2" / "identification").exists()  # left empty: removed
     assert main(["cache", "--cache-dir", str(store.root)]) == 0
     assert "empty" in capsys.readouterr().out
+
+
+def _refuse_to_load():
+    raise RuntimeError("the value was unpickled")
+
+
+class _LoadsLoudly:
+    """Pickles fine; unpickling it raises."""
+
+    def __reduce__(self):
+        return _refuse_to_load, ()
+
+
+def test_listing_reads_the_headers_and_not_the_values(tmp_path):
+    """``mvmpc cache`` and prune classify an entry by its header alone: a value that cannot be
+    unpickled is never touched (a model's value would import pandapower and the rest)."""
+    store = ResultStore(tmp_path / "dir")
+    key = store.key("opf", "loud")
+    assert store.save(key, _LoadsLoudly())
+    assert store.stale_entries() == [] and store.prune() == 0
+    assert store.entries()["opf"][0] == 1
+    with pytest.warns(ResultStoreWarning, match="the value was unpickled"):
+        assert store.load(key) is None  # reading the value does unpickle it
 
 
 def test_prune_removes_only_what_this_code_cannot_use(tmp_path, monkeypatch, capsys):
     store = ResultStore(tmp_path / "dir")
     store.save(store.key("opf", "a"), 1)
     store.save(store.key("identification", "b"), 2)
-    # an entry of this layout written before entries recorded their code
+    # an entry of the first layout (one pickle, no code recorded) and a garbled one
     old = store.key("opf", "old")
-    for key, data in ((old, pickle.dumps({"format": 1, "key": old, "value": 3})),
-                      (store.key("opf", "garbled"), b"not a pickle")):
-        store.path(key).parent.mkdir(parents=True, exist_ok=True)
-        store.path(key).write_bytes(data)
+    old_path = store.root / "v1" / "opf" / old.digest[:2] / f"{old.digest}.pkl"
+    for path, data in ((old_path, pickle.dumps({"format": 1, "key": old, "value": 3})),
+                       (store.path(store.key("opf", "garbled")), b"not a pickle")):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
     (tmp_path / "dir" / "notes.txt").write_text("mine")
     with monkeypatch.context() as m:  # another version of mvmpc's code
         m.setattr(result_store, "code_fingerprint", lambda: "another code")
@@ -244,6 +272,7 @@ def test_prune_removes_only_what_this_code_cannot_use(tmp_path, monkeypatch, cap
     assert {k: n for k, (n, _) in store.entries().items()} == {"identification": 1, "opf": 1}
     assert store.stale_entries() == [] and store.prune() == 0
     assert (tmp_path / "dir" / "notes.txt").read_text() == "mine"
+    assert not (tmp_path / "dir" / "v1").exists()  # left empty: removed
     assert main(["cache", "--cache-dir", str(store.root)]) == 0
     assert "other versions" not in capsys.readouterr().out
     # one or the other: a one-line user error

@@ -29,6 +29,7 @@ The default folder (:func:`default_store_dir`): ``$MVMPC_CACHE_DIR``, else
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 import pickle
 import platform
@@ -46,8 +47,10 @@ __all__ = ["Origins", "ResultStore", "ResultStoreWarning", "StoreKey", "code_fin
            "default_store_dir", "identification_key", "load_or_compute", "opf_key",
            "stored_identification", "stored_opf", "tree_digest"]
 
-#: Layout version of the folder (a new one starts a new subfolder).
-_FORMAT = 1
+#: Layout version of the folder (a new one starts a new subfolder). 2: an entry file is two
+#: pickles, a header (format, key, the code's fingerprint) and the value, so that the header
+#: is read without unpickling the value (and importing what it needs).
+_FORMAT = 2
 
 
 class ResultStoreWarning(UserWarning):
@@ -180,11 +183,12 @@ class ResultStore:
                           ResultStoreWarning, stacklevel=2)
             return None
         try:
-            entry = pickle.loads(data)
-            if not (isinstance(entry, dict) and entry.get("format") == _FORMAT
-                    and entry.get("key") == key):
+            f = io.BytesIO(data)
+            header = pickle.load(f)
+            if not (isinstance(header, dict) and header.get("format") == _FORMAT
+                    and header.get("key") == key):
                 raise ValueError("not an entry of this key")
-            value = entry["value"]
+            value = pickle.load(f)
             if not isinstance(value, expected):
                 raise TypeError(f"a {type(value).__name__}, not the result expected")
             return value
@@ -209,17 +213,20 @@ class ResultStore:
 
     def stale_entries(self) -> list[Path]:
         """The entries no run of this code can use: written by another version of mvmpc's code
-        or of the numerical packages (:func:`code_fingerprint`), by a version that did not say
-        which (before the entries recorded it), or unreadable. Each entry is read.
+        or of the numerical packages (:func:`code_fingerprint`), in another layout, or
+        unreadable. Only each entry's header is read.
         """
         here = code_fingerprint()
         stale = []
         for path in self._entry_files():
-            try:
-                entry = pickle.loads(path.read_bytes())
-                current = isinstance(entry, dict) and entry.get("code") == here
-            except Exception:  # unreadable: a run would compute it again anyway
-                current = False
+            current = False
+            if path.parent.parent.parent.name == f"v{_FORMAT}":  # another layout: stale unread
+                try:
+                    with path.open("rb") as f:  # the header only, not the value
+                        header = pickle.load(f)
+                    current = isinstance(header, dict) and header.get("code") == here
+                except Exception:  # unreadable: a run would compute it again anyway
+                    pass
             if not current:
                 stale.append(path)
         return stale
@@ -257,8 +264,8 @@ class ResultStore:
         value : object
             The result (picklable, read-only mappings included).
         """
-        data = record_bytes({"format": _FORMAT, "key": key, "code": code_fingerprint(),
-                             "value": value})
+        data = (record_bytes({"format": _FORMAT, "key": key, "code": code_fingerprint()})
+                + record_bytes(value))
         try:
             write_bytes_atomic(self.path(key), data)
         except OSError as exc:
