@@ -204,12 +204,13 @@ def _references(pending: Sequence[SweepScenario], setup: ControlSetup,
     from mvmpc.control.opf import OPFConfig
     from mvmpc.studies.strategies import REGISTRY
 
+    at = (lambda h: nets[h]) if nets else _benchmark
+
     def solve(kind: str, hour: str, config: Any = None) -> Any:
         return origins.opf(at(hour), setup, kind, hour, config)[0]
 
     refs: dict[str, Any] = {}
     q_refs: dict[str, Any] = {}
-    at = (lambda h: nets[h]) if nets else _benchmark
     for sc in pending:
         needs = REGISTRY[sc.strategy].needs
         if needs.references and sc.hour not in refs:
