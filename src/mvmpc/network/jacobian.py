@@ -154,9 +154,11 @@ class PolarJacobian:
         self._indptr = np.searchsorted(uniq // size, np.arange(size + 1)).astype(np.int32)
         self._shape = (size, size)
         # a read-only copy whatever it came from: the compiled kernel sees one array type
-        self._load_bus = (_NO_LOAD_BUS if load_bus is None
-                          else np.array(load_bus, dtype=np.int64).ravel())
-        self._load_bus.setflags(write=False)
+        if load_bus is None:
+            self._load_bus = _NO_LOAD_BUS
+        else:
+            self._load_bus = np.array(load_bus, dtype=np.int64).ravel()
+            self._load_bus.setflags(write=False)
         # the entries of the slack buses' rows on non-slack columns: how the slack's power
         # moves with x = (θ, |V|), for :meth:`sensitivities`' ``slack_power``
         at_slack = np.zeros(n, dtype=bool)
