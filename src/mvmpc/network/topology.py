@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import pandapower as pp
 
 __all__ = ["MV_KV_RANGE", "closed_branches", "feeder_ends", "mv_buses", "network_parts",
@@ -32,27 +33,35 @@ def closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[
     net : pandapowerNet
         The network.
     """
+    # whole columns at once: a per-line filter of the switch table took 0.1 s on mv_oberrhein
+    # (181 lines, 322 switches), and the topology is read several times per study
     sw = net.switch if "switch" in net and len(net.switch) else None
-
-    def opened(et: str, element: int) -> bool:
-        if sw is None:
-            return False
-        s = sw[(sw.et == et) & (sw.element == element)]
-        return bool(len(s)) and not bool(s.closed.astype(bool).all())
-
-    def in_service(df: Any) -> Any:
-        return df[df.in_service.astype(bool)] if "in_service" in df else df
-
-    buses_on = set(in_service(net.bus).index.tolist())
-    lines = [(int(r.from_bus), int(r.to_bus)) for i, r in in_service(net.line).iterrows()
-             if not opened("l", i)]
-    trafos = [(int(r.hv_bus), int(r.lv_bus)) for i, r in in_service(net.trafo).iterrows()
-              if not opened("t", i)]
     if sw is not None:
-        bb = sw[(sw.et == "b") & sw.closed.astype(bool)]
-        lines += [(int(r.bus), int(r.element)) for _, r in bb.iterrows()]
+        et = sw.et.to_numpy()
+        closed = sw.closed.astype(bool).to_numpy()
+        element = sw.element.to_numpy()
+    buses_on = set(_in_service(net.bus).index.tolist())
+
+    def pairs(df: Any, a: str, b: str, et_code: str) -> list[tuple[int, int]]:
+        df = _in_service(df)
+        keep = np.ones(len(df), dtype=bool)
+        if sw is not None:  # opened: a switch of the element that is not closed
+            keep &= ~np.isin(df.index.to_numpy(), element[(et == et_code) & ~closed])
+        return [(int(x), int(y)) for x, y in zip(df[a].to_numpy()[keep], df[b].to_numpy()[keep],
+                                                 strict=True)]
+
+    lines = pairs(net.line, "from_bus", "to_bus", "l")
+    trafos = pairs(net.trafo, "hv_bus", "lv_bus", "t")
+    if sw is not None:
+        bb = (et == "b") & closed
+        lines += [(int(x), int(y)) for x, y in zip(sw.bus.to_numpy()[bb], element[bb],
+                                                   strict=True)]
     keep = [(a, b) for a, b in lines if a in buses_on and b in buses_on and a != b]
     return keep, [(a, b) for a, b in trafos if a in buses_on and b in buses_on]
+
+
+def _in_service(df: Any) -> Any:
+    return df[df.in_service.astype(bool)] if "in_service" in df else df
 
 
 def mv_buses(net: pp.pandapowerNet) -> set[int]:
