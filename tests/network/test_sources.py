@@ -199,3 +199,23 @@ def test_operating_point_that_breaks_the_power_flow_is_one_config_error():
     with pytest.raises(ConfigError, match=r"operating_point: .*does not converge"):
         control_config_from_mapping({"operating_point": {"loads": 10.0}}, src.net,
                                     net_label="pandapower:cigre_mv")
+
+
+def test_a_pandapower_net_read_again_is_a_fresh_build():
+    """pandapower's builders run once per process: every read equals the builder's net and is
+    the caller's own copy."""
+    from pandapower.toolbox import nets_equal
+
+    from mvmpc.network.sources import _pandapower_net
+
+    spec = parse_net_spec("pandapower:cigre_mv")
+    first = _pandapower_net(spec)
+    first.load.loc[first.load.index[0], "p_mw"] = 99.0  # the caller's copy, changed in place
+    first.switch["closed"] = True
+    again = _pandapower_net(spec)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fresh = pn.create_cigre_network_mv(with_der="pv_wind")
+    assert again is not first and again.load is not first.load
+    assert nets_equal(again, fresh, check_only_results=False)
+    assert not nets_equal(first, fresh, check_only_results=False)

@@ -181,23 +181,28 @@ def _shipped_simbench_net(code: str) -> Any:
 
 
 def _pandapower_net(spec: NetSpec) -> Any:
-    import pandapower.networks as pn
-
-    makers = {
-        "mv_oberrhein": lambda: _mv_oberrhein("load"),
-        "mv_oberrhein_generation": lambda: _mv_oberrhein("generation"),
-        "cigre_mv": lambda: pn.create_cigre_network_mv(with_der="pv_wind"),
-    }
-    if spec.name not in makers:
+    if spec.name not in PANDAPOWER_NETS:
         raise NetworkFileError(
             f"{spec.text}: unknown pandapower net {spec.name!r}; choose from "
-            f"{', '.join('pandapower:' + k for k in makers)} (or save any net with "
+            f"{', '.join('pandapower:' + k for k in PANDAPOWER_NETS)} (or save any net with "
             f"pandapower.to_json and pass the file)", path=spec.text)
+    return copy.deepcopy(_shipped_pandapower_net(spec.name))
+
+
+@functools.lru_cache(maxsize=len(PANDAPOWER_NETS))
+def _shipped_pandapower_net(name: str) -> Any:
+    """pandapower's net ``name`` (:data:`PANDAPOWER_NETS`), built once per process (reading
+    mv_oberrhein's JSON file takes 0.7 s; a deep copy 11 ms): callers get copies, as from
+    :func:`_shipped_simbench_net`."""
     import warnings
+
+    import pandapower.networks as pn
 
     with warnings.catch_warnings():  # pandapower's own builders run a power flow on old data
         warnings.simplefilter("ignore")
-        return makers[spec.name]()
+        if name == "cigre_mv":
+            return pn.create_cigre_network_mv(with_der="pv_wind")
+        return _mv_oberrhein("load" if name == "mv_oberrhein" else "generation")
 
 
 def _mv_oberrhein(scenario: str) -> Any:
