@@ -496,19 +496,21 @@ class ScheduledMPCController:
     def _nearest(self, dist: Mapping[str, float]) -> str:
         return min(self.operating_points, key=lambda h: dist[h])  # ties: first in order
 
-    def _target(self, dist: Mapping[str, float], first: bool) -> dict[str, float] | None:
-        """Weights to switch to now, or None to keep the model in use."""
+    def _first_target(self, dist: Mapping[str, float]) -> dict[str, float]:
+        """Weights of the first model, from the initial distances."""
         if self.policy == "nearest":
             cand = self._nearest(dist)
-            if first:
-                return {h: float(h == cand) for h in self.operating_points}
-            assert self.active is not None
-            if cand == self.active or not dist[cand] < dist[self.active] - self.hysteresis_pu:
+            return {h: float(h == cand) for h in self.operating_points}
+        return inverse_distance_weights(dist, self.blend_power)
+
+    def _target(self, dist: Mapping[str, float], active: str) -> dict[str, float] | None:
+        """Weights to switch to now from the model of ``active``, or None to keep it."""
+        if self.policy == "nearest":
+            cand = self._nearest(dist)
+            if cand == active or not dist[cand] < dist[active] - self.hysteresis_pu:
                 return None
             return {h: float(h == cand) for h in self.operating_points}
         w = inverse_distance_weights(dist, self.blend_power)
-        if first:
-            return w
         change = max(abs(w[h] - self.weights[h]) for h in self.operating_points)
         return w if change > self.blend_threshold else None
 
@@ -597,9 +599,7 @@ class ScheduledMPCController:
         if self.logic is not None:
             self.logic.reset()
         self.distances = self.distances_to(m0)
-        target = self._target(self.distances, first=True)
-        assert target is not None
-        self._use(target, m0)
+        self._use(self._first_target(self.distances), m0)
         return Setpoints()
 
     def step(self, m: Measurement) -> ControlAction:
@@ -616,11 +616,11 @@ class ScheduledMPCController:
         RuntimeError
             If called before :meth:`initialise`.
         """
-        if self.controller is None:
+        if self.controller is None or self.active is None:
             raise RuntimeError("ScheduledMPCController.step called before initialise")
         self.distances = self.distances_to(m)
         if m.t_s - self._last_change_s >= self.min_dwell_s - _TIME_TOL_S:
-            target = self._target(self.distances, first=False)
+            target = self._target(self.distances, self.active)
             if target is not None:
                 self._use(target, m)
                 self.n_switches += 1

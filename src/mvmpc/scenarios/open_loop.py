@@ -208,7 +208,8 @@ def simulate(scenario: Scenario, out_dir: str | Path, progress: bool = True) -> 
     if error is not None:
         error.add_note(f"partial results ({len(frame)} samples) written to {out}")
         raise error
-    assert plant is not None
+    if plant is None:  # not reached: a run without an error has built its plant
+        raise RuntimeError("the open-loop run ended with neither a plant nor an error")
     return OpenLoopResult(
         status=status, out_dir=out, timeseries_csv=csv_path, run_json=json_path, frame=frame,
         wall_s=wall, n_samples=len(frame), tap_operations=int(plant.tap_operations),

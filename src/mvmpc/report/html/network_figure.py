@@ -250,7 +250,8 @@ def _snapshots(run: _Run, names: Sequence[str], instants: Sequence[float],
                ) -> list[tuple[list[float], str]]:
     """Per instant: the buses' |V| (NaN where not recorded) and the OLTC's label."""
     df = run.frame
-    assert df is not None
+    if df is None:
+        raise ValueError(f"run {run.name!r} has no time series to plot")
     t = df["t_s"].to_numpy(dtype=float)
     vm = df.reindex(columns=[f"vm_pu:{n}" for n in names]).to_numpy(dtype=float)
     taps = df["tap_pos"].to_numpy(dtype=float) if "tap_pos" in df else None

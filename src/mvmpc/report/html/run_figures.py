@@ -224,7 +224,8 @@ def _run_figure(
     Returned as a plotly figure dict (:class:`_FigureDict`), for :func:`_fig_html`.
     """
     df = run.frame
-    assert df is not None
+    if df is None:
+        raise ValueError(f"run {run.name!r} has no time series to plot")
     p = _panels(df, setup, bus_feeder, v_min, v_max)
     gap = 62
     total = sum(h for _, _, h in p.rows) + gap * (len(p.rows) - 1) + 120
