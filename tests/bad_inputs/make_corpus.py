@@ -58,6 +58,15 @@ def _networks(out: Path) -> None:
          "sgen", "sn_mva")
     save("sgen_unknown_bus.json", setv("sgen", 1, "bus", 999), "sgen", "bus", "unknown bus")
     save("load_unknown_bus.json", setv("load", 4, "bus", 777), "load", "bus", "unknown bus")
+
+    def switch_closed_nan(net):
+        line = net.line.index[4]
+        pp.create_switch(net, int(net.line.at[line, "from_bus"]), line, et="l", closed=True,
+                         name="S5")
+        setv("switch", net.switch.index[0], "closed", float("nan"))(net)
+
+    save("switch_closed_nan.json", switch_closed_nan, "switch 'S5'", "closed",
+         "must be true or false")
     save("load_p_nan.json", setv("load", 0, "p_mw", float("nan")), "load", "p_mw")
     save("bus_duplicate_name.json", setv("bus", 5, "name", "N03"), "bus", "name", "duplicate")
     save("bus_missing_name.json", setv("bus", 6, "name", None), "bus", "name")

@@ -161,8 +161,8 @@ def validate_net(net: Any, label: str = "<net>") -> None:
     NetworkFileError
         Not a pandapower net, a missing table or column, no in-service external grid, a
         non-positive line length, negative r/x, a missing or non-positive sgen ``sn_mva``,
-        duplicate or missing bus names, an element at an unknown bus, or NaN/non-numeric values
-        in a required column.
+        duplicate or missing bus names, an element at an unknown bus, NaN/non-numeric values
+        in a required column, or a switch whose ``closed`` is not true or false.
     """
 
     def fail(msg: str, element: str | None = None, fld: str | None = None) -> None:
@@ -234,6 +234,21 @@ def validate_net(net: Any, label: str = "<net>") -> None:
             if not _bus_known(b, bus_idx):
                 fail(f"unknown bus {_short(b)}; must be the index of a row of the bus table "
                      f"(0..{len(bus) - 1} here)", element=_row_label(table, df, idx), fld=col)
+
+    # a switch that is neither open nor closed: the topology and the preparation would each
+    # have to guess (pandapower itself writes a bool column)
+    sw = net.get("switch")
+    if isinstance(sw, pd.DataFrame) and len(sw) and "closed" in sw.columns:
+        for idx, v in sw["closed"].items():
+            if not _is_bool(v):
+                fail(f"must be true or false, got {_short(v)}",
+                     element=_row_label("switch", sw, idx), fld="closed")
+
+
+def _is_bool(v: Any) -> bool:
+    if isinstance(v, bool | np.bool_):
+        return True
+    return isinstance(v, int | np.integer | float | np.floating) and v in (0, 1)
 
 
 def _bus_known(b: Any, bus_idx: set[Any]) -> bool:
