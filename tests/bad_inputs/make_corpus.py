@@ -67,6 +67,18 @@ def _networks(out: Path) -> None:
 
     save("switch_closed_nan.json", switch_closed_nan, "switch 'S5'", "closed",
          "must be true or false")
+
+    def switch(et: str, element: int):
+        def edit(net):
+            pp.create_switch(net, int(net.line.from_bus.iloc[4]), int(net.line.index[4]),
+                             et="l", closed=True, name="S5")
+            net.switch["element"] = element
+            net.switch["et"] = et
+        return edit
+
+    save("switch_unknown_line.json", switch("l", 99), "switch 'S5'", "element",
+         "no line with index 99")
+    save("switch_bad_kind.json", switch("x", 4), "switch 'S5'", "et", "got 'x'")
     save("load_p_nan.json", setv("load", 0, "p_mw", float("nan")), "load", "p_mw")
     save("bus_duplicate_name.json", setv("bus", 5, "name", "N03"), "bus", "name", "duplicate")
     save("bus_missing_name.json", setv("bus", 6, "name", None), "bus", "name")

@@ -19,6 +19,7 @@ import math
 import os
 import threading
 from collections import OrderedDict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -98,7 +99,7 @@ class NetworkFileError(ValueError):
 
 
 def _short(v: Any, n: int = 60) -> str:
-    s = repr(v)
+    s = repr(v.item() if isinstance(v, np.generic) else v)  # 99, not np.int64(99)
     return s if len(s) <= n else s[: n - 3] + "..."
 
 
@@ -162,7 +163,8 @@ def validate_net(net: Any, label: str = "<net>") -> None:
         Not a pandapower net, a missing table or column, no in-service external grid, a
         non-positive line length, negative r/x, a missing or non-positive sgen ``sn_mva``,
         duplicate or missing bus names, an element at an unknown bus, NaN/non-numeric values
-        in a required column, or a switch whose ``closed`` is not true or false.
+        in a required column, or a switch at an unknown bus, of an unknown kind (``et``), on a
+        missing element, or whose ``closed`` is not true or false.
     """
 
     def fail(msg: str, element: str | None = None, fld: str | None = None) -> None:
@@ -231,18 +233,45 @@ def validate_net(net: Any, label: str = "<net>") -> None:
     for table, col in _BUS_REFS:
         df = net[table]
         for idx, b in df[col].items():
-            if not _bus_known(b, bus_idx):
+            if not _index_known(b, bus_idx):
                 fail(f"unknown bus {_short(b)}; must be the index of a row of the bus table "
                      f"(0..{len(bus) - 1} here)", element=_row_label(table, df, idx), fld=col)
 
-    # a switch that is neither open nor closed: the topology and the preparation would each
-    # have to guess (pandapower itself writes a bool column)
     sw = net.get("switch")
-    if isinstance(sw, pd.DataFrame) and len(sw) and "closed" in sw.columns:
-        for idx, v in sw["closed"].items():
-            if not _is_bool(v):
-                fail(f"must be true or false, got {_short(v)}",
-                     element=_row_label("switch", sw, idx), fld="closed")
+    if isinstance(sw, pd.DataFrame) and len(sw):
+        _check_switches(sw, net, bus_idx, fail)
+
+
+#: A switch's ``et`` -> the table its ``element`` indexes.
+_SWITCH_TABLES = {"l": "line", "t": "trafo", "b": "bus", "t3": "trafo3w"}
+
+
+def _check_switches(sw: pd.DataFrame, net: Any, bus_idx: set[Any],
+                    fail: Callable[..., None]) -> None:
+    """Every switch at a known bus, of a known kind, on an existing element, open or closed: a
+    switch the topology cannot place would otherwise be ignored without a word, and one neither
+    open nor closed read as open by the preparation and as closed by the topology."""
+    for col in ("bus", "element", "et", "closed"):
+        if col not in sw.columns:
+            fail("missing column; the switch table needs the columns bus, element, et, closed",
+                 element="switch", fld=col)
+    rows = {t: set(net[t].index.tolist()) if isinstance(net.get(t), pd.DataFrame) else set()
+            for t in set(_SWITCH_TABLES.values())}
+    for idx in sw.index:
+        row = _row_label("switch", sw, idx)
+        closed, b, et, el = (sw.at[idx, c] for c in ("closed", "bus", "et", "element"))
+        if not _is_bool(closed):
+            fail(f"must be true or false, got {_short(closed)}", element=row, fld="closed")
+        if not _index_known(b, bus_idx):
+            fail(f"unknown bus {_short(b)}; must be the index of a row of the bus table",
+                 element=row, fld="bus")
+        table = _SWITCH_TABLES.get(et) if isinstance(et, str) else None
+        if table is None:
+            fail(f"must be 'l' (line), 't' (transformer), 'b' (bus) or 't3' (three-winding "
+                 f"transformer), got {_short(et)}", element=row, fld="et")
+        elif not _index_known(el, rows[table]):
+            fail(f"no {table} with index {_short(el)} (the element a switch of kind {et!r} "
+                 f"sits on)", element=row, fld="element")
 
 
 def _is_bool(v: Any) -> bool:
@@ -251,7 +280,7 @@ def _is_bool(v: Any) -> bool:
     return isinstance(v, int | np.integer | float | np.floating) and v in (0, 1)
 
 
-def _bus_known(b: Any, bus_idx: set[Any]) -> bool:
+def _index_known(b: Any, bus_idx: set[Any]) -> bool:
     if isinstance(b, bool | np.bool_):
         return False
     if isinstance(b, int | np.integer):
