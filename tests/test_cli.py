@@ -62,3 +62,19 @@ def test_python_dash_m_mvmpc_is_the_command(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "mvmpc", "network", "--pf", "2"], cwd=tmp_path,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and bad.stderr.startswith("mvmpc: error:")
+
+
+def test_no_progress_leaves_stderr_to_the_errors(tmp_path, capsys):
+    """``--no-progress`` (reproduce, compare, day, simulate, sweep): no bar on stderr."""
+    from mvmpc.cli import build_parser
+
+    argv = ["day", "--strategies", "no_control", "--hours-of-day", "0.05", "--start-h", "12"]
+    assert main([*argv, "--out", str(tmp_path / "bar")]) == 0
+    assert "day: " in capsys.readouterr().err  # the bar, by default
+    assert main([*argv, "--out", str(tmp_path / "quiet"), "--no-progress"]) == 0
+    assert capsys.readouterr().err == ""
+    assert (tmp_path / "quiet" / "day_kpis.csv").is_file()
+    parser = build_parser()
+    for cmd in ("reproduce", "compare", "day", "sweep", "simulate"):
+        extra = ["spec.yaml"] if cmd in ("sweep", "simulate") else []
+        assert parser.parse_args([cmd, *extra, "--out", "x", "--no-progress"]).no_progress

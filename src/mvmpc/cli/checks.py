@@ -96,10 +96,11 @@ def _benchmark_model(path: str, setup=None, net=None):
     return model
 
 
-def _progress_bar(total: int | None, desc: str):
+def _progress_bar(total: int | None, desc: str, enabled: bool = True):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="stage", leave=True, dynamic_ncols=True)
+    return tqdm(total=total, desc=desc, unit="stage", leave=True, dynamic_ncols=True,
+                disable=not enabled)
 
 
 def _user_net(args: argparse.Namespace):

@@ -128,6 +128,7 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     rep.add_argument("--workers", type=int, default=1,
                      help="local processes for the closed-loop runs (default 1: serial; the "
                           "results are the same)")
+    rep.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_store_options(rep)
     rep.set_defaults(func=_cmd_reproduce)
 
@@ -158,7 +159,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     # identification, the OPF per hour, the runs' start and each run, the held-out validation,
     # figures, two reports
     n_stages = 1 + len({s.hour for s in plan.specs()}) + 1 + len(plan.specs()) + 4
-    bar = _progress_bar(n_stages, "reproduce")
+    bar = _progress_bar(n_stages, "reproduce", not args.no_progress)
 
     def note(label: str) -> None:
         bar.set_postfix_str(label)
@@ -207,6 +208,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     cmp_.add_argument("--candidate", default=None, metavar="STRATEGY",
                       help="the strategy the verdict is about (default: mpc if it runs, else "
                            "the best MPC variant; docs/compare.md)")
+    cmp_.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_store_options(cmp_)
     cmp_.set_defaults(func=_cmd_compare)
 
@@ -229,7 +231,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     else:
         model = _benchmark_model(args.model, cc.setup, cc.net) if args.model else None
     _out_dir(args.out)
-    bar = _progress_bar(None, "compare")
+    bar = _progress_bar(None, "compare", not args.no_progress)
 
     def note(label: str) -> None:
         bar.set_postfix_str(label)
@@ -284,6 +286,7 @@ def _add_day(sub: argparse._SubParsersAction) -> None:
                      help="length of the run (h, default 24)")
     day.add_argument("--start-h", type=float, default=0.0,
                      help="time of day at the start (h, default 0 = midnight)")
+    day.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_store_options(day)
     day.set_defaults(func=_cmd_day)
 
@@ -341,7 +344,7 @@ def _cmd_day(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise UserError(f"--seed/--hours-of-day/--start-h: {exc}") from None
     _out_dir(args.out)
-    bar = _progress_bar(None, "day")
+    bar = _progress_bar(None, "day", not args.no_progress)
 
     def note(label: str) -> None:
         bar.set_postfix_str(label)
