@@ -322,6 +322,11 @@ def _foreign(out: Path) -> None:
         pp.create_switch(net, int(net.bus.index[5]), b, et="b", closed=True, z_ohm=2.0,
                          name="S34")
 
+    def bb_switch_to_nowhere(net):  # checked before the preparation, which fuses bus pairs
+        pp.create_switch(net, int(net.bus.index[5]), int(net.bus.index[6]), et="b", closed=True,
+                         name="S99")
+        net.switch.loc[net.switch.index[-1], "element"] = 999
+
     def gen(net):
         pp.create_gen(net, int(net.bus.index[10]), 0.2, vm_pu=1.0, name="PV bus")
 
@@ -333,6 +338,8 @@ def _foreign(out: Path) -> None:
     save("foreign_dg_no_rating.json", no_rating, "sgen", "sn_mva", "give the DG a rating")
     save("foreign_bb_switch_impedance.json", bb_impedance, "z_ohm", "bus-bus switch")
     save("foreign_gen.json", gen, "cannot model", "'gen'")
+    save("foreign_switch_to_no_bus.json", bb_switch_to_nowhere, "switch 'S99'", "element",
+         "no bus with index 999")
 
 
 def main() -> None:

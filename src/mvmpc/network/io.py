@@ -19,7 +19,6 @@ import math
 import os
 import threading
 from collections import OrderedDict
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +26,8 @@ import numpy as np
 import pandapower as pp
 import pandas as pd
 
-__all__ = ["NetworkFileError", "check_tables", "load_net", "read_json_net", "validate_net"]
+__all__ = ["NetworkFileError", "check_switches", "check_tables", "load_net", "read_json_net",
+           "validate_net"]
 
 #: Columns every table must have (the pandapower JSON format always writes them).
 _REQUIRED: dict[str, tuple[str, ...]] = {
@@ -237,41 +237,65 @@ def validate_net(net: Any, label: str = "<net>") -> None:
                 fail(f"unknown bus {_short(b)}; must be the index of a row of the bus table "
                      f"(0..{len(bus) - 1} here)", element=_row_label(table, df, idx), fld=col)
 
-    sw = net.get("switch")
-    if isinstance(sw, pd.DataFrame) and len(sw):
-        _check_switches(sw, net, bus_idx, fail)
+    check_switches(net, label)
 
 
 #: A switch's ``et`` -> the table its ``element`` indexes.
 _SWITCH_TABLES = {"l": "line", "t": "trafo", "b": "bus", "t3": "trafo3w"}
 
 
-def _check_switches(sw: pd.DataFrame, net: Any, bus_idx: set[Any],
-                    fail: Callable[..., None]) -> None:
-    """Every switch at a known bus, of a known kind, on an existing element, open or closed: a
-    switch the topology cannot place would otherwise be ignored without a word, and one neither
-    open nor closed read as open by the preparation and as closed by the topology."""
+def check_switches(net: Any, label: str = "<net>") -> None:
+    """Check that every switch of ``net`` is at a known bus, of a known kind, on an existing
+    element, and open or closed.
+
+    A switch the topology cannot place would otherwise be ignored without a word, one neither
+    open nor closed be read as open by the preparation and as closed by the topology, and a
+    bus-bus switch to a missing bus stop the preparation (:mod:`mvmpc.network.prepare`), which
+    is why :func:`mvmpc.network.sources.load_source` checks before preparing, and
+    :func:`validate_net` again after.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The net (its ``switch`` table may be missing or empty).
+    label : str
+        How messages name the source.
+
+    Raises
+    ------
+    NetworkFileError
+        A missing column of a non-empty switch table, or the first switch that breaks a rule.
+    """
+    sw = net.get("switch") if hasattr(net, "get") else None
+    if not isinstance(sw, pd.DataFrame) or not len(sw):
+        return
+
+    def fail(msg: str, element: str, fld: str) -> None:
+        raise NetworkFileError(f"{label}: {element}: {fld}: {msg}", path=label, element=element,
+                               field=fld)
+
     for col in ("bus", "element", "et", "closed"):
         if col not in sw.columns:
             fail("missing column; the switch table needs the columns bus, element, et, closed",
-                 element="switch", fld=col)
+                 "switch", col)
     rows = {t: set(net[t].index.tolist()) if isinstance(net.get(t), pd.DataFrame) else set()
             for t in set(_SWITCH_TABLES.values())}
+    bus_idx = rows["bus"]
     for idx in sw.index:
         row = _row_label("switch", sw, idx)
         closed, b, et, el = (sw.at[idx, c] for c in ("closed", "bus", "et", "element"))
         if not _is_bool(closed):
-            fail(f"must be true or false, got {_short(closed)}", element=row, fld="closed")
+            fail(f"must be true or false, got {_short(closed)}", row, "closed")
         if not _index_known(b, bus_idx):
-            fail(f"unknown bus {_short(b)}; must be the index of a row of the bus table",
-                 element=row, fld="bus")
+            fail(f"unknown bus {_short(b)}; must be the index of a row of the bus table", row,
+                 "bus")
         table = _SWITCH_TABLES.get(et) if isinstance(et, str) else None
         if table is None:
             fail(f"must be 'l' (line), 't' (transformer), 'b' (bus) or 't3' (three-winding "
-                 f"transformer), got {_short(et)}", element=row, fld="et")
+                 f"transformer), got {_short(et)}", row, "et")
         elif not _index_known(el, rows[table]):
             fail(f"no {table} with index {_short(el)} (the element a switch of kind {et!r} "
-                 f"sits on)", element=row, fld="element")
+                 f"sits on)", row, "element")
 
 
 def _is_bool(v: Any) -> bool:

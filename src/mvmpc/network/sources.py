@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from mvmpc.network.arrays import NetworkModelError, network_arrays
-from mvmpc.network.io import NetworkFileError, read_json_net, validate_net
+from mvmpc.network.io import NetworkFileError, check_switches, read_json_net, validate_net
 from mvmpc.network.powerflow import solve_power_flow
 from mvmpc.network.prepare import PreparationStep, check_connected, prepare_net
 
@@ -393,6 +393,7 @@ def load_source(text: str | os.PathLike[str], *,
         raw = _simbench_net(spec)
     else:
         raw = _pandapower_net(spec)
+    check_switches(raw, label)  # a switch the preparation could not place stops it
     prepared = prepare_net(raw, label, case=spec.case, substation=spec.substation,
                            base_label=spec.base)
     net = prepared.net
