@@ -330,6 +330,12 @@ def _foreign(out: Path) -> None:
     def gen(net):
         pp.create_gen(net, int(net.bus.index[10]), 0.2, vm_pu=1.0, name="PV bus")
 
+    def storage_named_like_a_load(net):  # storage units become loads of their own name
+        pp.create_storage(net, int(net.bus.index[10]), -0.1, 0.2, name=str(net.load.name.iloc[3]))
+
+    def storage_p_nan(net):
+        pp.create_storage(net, int(net.bus.index[10]), float("nan"), 0.2, name="Battery 1")
+
     save("foreign_meshed_substations.json", meshed_substations, "meshed substations",
          "foreign_meshed_substations.json:sub0")
     save("foreign_island.json", island, "not connected to the external grid", "island")
@@ -340,6 +346,9 @@ def _foreign(out: Path) -> None:
     save("foreign_gen.json", gen, "cannot model", "'gen'")
     save("foreign_switch_to_no_bus.json", bb_switch_to_nowhere, "switch 'S99'", "element",
          "no bus with index 999")
+    save("foreign_storage_named_like_a_load.json", storage_named_like_a_load, "storage unit",
+         "has the name of a load")
+    save("foreign_storage_p_nan.json", storage_p_nan, "storage unit 'Battery 1'", "finite")
 
 
 def main() -> None:

@@ -219,3 +219,56 @@ def test_a_pandapower_net_read_again_is_a_fresh_build():
     assert again is not first and again.load is not first.load
     assert nets_equal(again, fresh, check_only_results=False)
     assert not nets_equal(first, fresh, check_only_results=False)
+
+
+def test_simbench_storage_grid_has_runpp_voltages_of_the_shipped_net():
+    """A future-scenario grid (storage units, a zero-rated wind sgen): pandapower's power flow
+    of the net as shipped, storage units as its own PQ model, against the prepared net's (the
+    storage units its loads) and mvmpc's own power flow."""
+    src = load_source("simbench:1-MV-comm--1-sw")
+    st = src.raw.storage[src.raw.storage.in_service.astype(bool)]
+    assert len(st) == 52 and len(src.net.storage) == 0
+    steps = {s.name: s.detail for s in src.steps}
+    assert steps["storage_as_loads"].startswith("52 storage unit(s)")
+    assert "'MV4.101 MV SGen 7'" in steps["zero_rated_sgens"]
+    assert len(src.net.sgen) == len(src.raw.sgen) - 1
+    loads = src.net.load.set_index("name")
+    for _, row in st.iterrows():  # each unit a load at its bus, with its P and Q
+        assert loads.at[row["name"], "p_mw"] == row.p_mw and loads.at[row["name"], "q_mvar"] == 0
+        bus = src.raw.bus.name[row.bus]
+        assert src.net.bus.name[loads.at[row["name"], "bus"]] == src.fused_buses.get(bus, bus)
+    shipped = _vm_by_name(_runpp(src.raw))
+    prepared = _vm_by_name(_runpp(src.net))
+    arr = network_arrays(src.net)
+    own = dict(zip(arr.bus_names, solve_power_flow(arr).vm_pu, strict=True))
+    without = copy.deepcopy(src.raw)
+    without.storage["in_service"] = False
+    dropped = _vm_by_name(_runpp(without))
+    assert max(abs(dropped[n] - shipped[n]) for n in prepared) > 1e-3  # the units matter
+    for name in prepared:
+        assert abs(prepared[name] - shipped[name]) < 1e-6, name
+        assert abs(own[name] - shipped[name]) < 1e-6, name
+
+
+def test_storage_preparation_rules():
+    from mvmpc.network.io import NetworkFileError
+    from mvmpc.network.prepare import prepare_net
+
+    net = pp.create_empty_network()
+    b0, b1 = pp.create_bus(net, 110.0, name="HV"), pp.create_bus(net, 20.0, name="MV")
+    b2 = pp.create_bus(net, 20.0, name="MV2")
+    pp.create_ext_grid(net, b0)
+    pp.create_transformer(net, b0, b1, "25 MVA 110/20 kV")
+    pp.create_line(net, b1, b2, 2.0, "NA2XS2Y 1x185 RM/25 12/20 kV")
+    pp.create_load(net, b2, 1.0, 0.2, name="L")
+    pp.create_storage(net, b2, -0.3, 1.0, q_mvar=0.05, scaling=0.5)  # unnamed
+    pp.create_storage(net, b1, 0.4, 1.0, name="off", in_service=False)
+    prep = prepare_net(net, "small")
+    ld = prep.net.load.set_index("name")
+    assert list(ld.index) == ["L", "storage 0"]  # the out-of-service unit is gone
+    assert (ld.at["storage 0", "p_mw"], ld.at["storage 0", "q_mvar"]) == (-0.15, 0.025)
+    assert "1 out of service dropped" in {s.name: s.detail for s in prep.steps}[
+        "storage_as_loads"]
+    net.storage.loc[0, "name"] = "L"
+    with pytest.raises(NetworkFileError, match="'L' has the name of a load"):
+        prepare_net(net, "small")

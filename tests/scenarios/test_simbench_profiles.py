@@ -117,3 +117,29 @@ def test_profile_errors(year):
         day_on_grid(year, dt.date(2016, 7, 1), hours=1.0, start_h=12.0001)
     with pytest.raises(ProfileError, match=r"\[0, 24\)"):
         day_on_grid(year, dt.date(2016, 7, 1), hours=1.0, start_h=-1.0)
+
+
+def test_storage_units_are_loads_with_the_package_profile():
+    """A future-scenario grid: its storage units follow the loads, named as the units, their P
+    the reference power x the relative storage profile straight from net.profiles, Q constant;
+    a study case leaves them as they are (SimBench's study cases have no storage factor)."""
+    from mvmpc.network.prepare import study_case_factors
+
+    raw = simbench.get_simbench_net("1-MV-rural--1-sw")
+    year = simbench_year(raw)
+    st = raw.storage
+    n_load = len(raw.load)
+    assert year.meta["storage_as_loads"] == len(st) == 53
+    assert year.load_names == tuple(raw.load.name) + tuple(st.name)
+    prof = raw.profiles["storage"]
+    want = np.column_stack([st.at[i, "p_mw"] * prof[st.at[i, "profile"]].to_numpy(float)
+                            for i in st.index])
+    np.testing.assert_allclose(year.load_p_mw[:, n_load:], want, rtol=1e-12, atol=0)
+    assert (year.load_q_mvar[:, n_load:] == 0.0).all() and want.min() < -0.05
+    np.testing.assert_allclose(year.load_p_mw[:, :n_load], _package_values(raw, "load", "p_mw"),
+                               rtol=1e-12)
+    f = study_case_factors(raw, "lW", "rural--1")
+    scaled = simbench_year(raw, case="lW")
+    np.testing.assert_array_equal(scaled.load_p_mw[:, n_load:], year.load_p_mw[:, n_load:])
+    np.testing.assert_allclose(scaled.load_p_mw[:, :n_load], year.load_p_mw[:, :n_load] * 0.1)
+    assert f["load_p"] == 0.1

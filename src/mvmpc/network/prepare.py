@@ -25,24 +25,33 @@ reasons are repeated in ``docs/networks.md`` ("Net preparation").
    Ratings (``sn_mva``) are installed capacity and are not scaled.
 4. **Out-of-service buses dropped** with the elements attached to them: they carry nothing, and
    pandapower's internal model leaves them out of its admittance matrix.
-5. **Numeric limit columns**: object-dtype columns holding only numbers and NaN (SimBench's
+5. **Elements the plant has no model for, carrying nothing else**: every in-service storage unit
+   (SimBench's home PV batteries of the ``--1-``/``--2-`` scenarios) becomes a load at its bus
+   with its scheduled ``p_mw`` and ``q_mvar`` (pandapower's sign, consumption positive: a
+   discharging battery is a negative load), named as the storage unit: pandapower's power flow
+   models a storage unit as exactly that (a PQ injection), and so does the plant, with the loads'
+   voltage dependence; charge limits are not modelled (a scheduled P, not a state of charge).
+   Out-of-service storage units are dropped. An sgen with a zero rating (``sn_mva`` 0) at zero
+   P and Q is dropped (SimBench ``1-MV-comm--1-``/``--2-`` ship one): a DG of no size carries
+   nothing, and the plant cannot give it a machine base.
+6. **Numeric limit columns**: object-dtype columns holding only numbers and NaN (SimBench's
    ``min_p_mw``, ``max_q_mvar``, ... of sgens, loads and external grids, ``max_loading_percent``
    ...) become float: pandapower's ``runopp`` calls ``isnan`` on them ("ufunc 'isnan' not
    supported for the input types").
-6. **Bus-bus switches**: each closed one (impedance ``z_ohm`` 0 or missing) fuses its two buses
+7. **Bus-bus switches**: each closed one (impedance ``z_ohm`` 0 or missing) fuses its two buses
    into one (pandapower's own power flow does the same internally), the bus that survives being
    the external grid's, else the lower index; each open one is removed (it connects nothing). A
    closed one with ``z_ohm > 0`` is an impedance pandapower models and the plant does not: error.
    Loads, DGs, lines and transformers of a fused bus move to the surviving bus; the fused bus's
    name is gone (listed in the step).
-7. **Tap changer type**: a transformer with a usable ratio tap changer (``tap_step_percent > 0``,
+8. **Tap changer type**: a transformer with a usable ratio tap changer (``tap_step_percent > 0``,
    ``tap_min < tap_max``, no ``tap_step_degree``) but no ``tap_changer_type`` gets "Ratio".
    pandapower >= 3 ignores the tap position of a transformer without a type, and SimBench's data
    (written for pandapower 2, where a tap was a ratio tap unless flagged a phase shifter) has none:
    as shipped, a SimBench transformer at tap -1 (1-MV-urban) is computed at tap 0. Here the tap is
    what the data says; at tap 0 nothing changes. A missing ``tap_dependency_table`` column
    (pandapower 3's, absent from mv_oberrhein) is added as False, what pandapower assumes.
-8. **Parallel transformers**: in-service transformers between the same two buses (after step 6),
+9. **Parallel transformers**: in-service transformers between the same two buses (after step 7),
    not opened by a switch and with identical data (every electrical and tap column, tap position
    included) become one transformer with ``parallel`` = their number: SimBench's twin HV/MV
    transformers behind bus-bus switches. pandapower models ``parallel = n`` as n identical units
@@ -50,7 +59,7 @@ reasons are repeated in ``docs/networks.md`` ("Net preparation").
    moves both units together, which is how twin transformers of one substation are operated (one
    OLTC group); tapping one against its twin would drive a circulating current. Parallel
    transformers whose data differ are kept (the OLTC choice then asks which to control).
-9. **Phase shifts**: a transformer group's shift (Dyn5/YNd5: 150 degrees, every SimBench MV
+10. **Phase shifts**: a transformer group's shift (Dyn5/YNd5: 150 degrees, every SimBench MV
    grid and mv_oberrhein) that no loop of the net closes over (checked: the angle offsets
    propagated from the slack agree on every branch) only rotates every angle behind it, so it
    is set to 0: voltage magnitudes and every branch flow are unchanged (to rounding; the tests
@@ -61,7 +70,7 @@ reasons are repeated in ``docs/networks.md`` ("Net preparation").
    (:func:`mvmpc.network.arrays.ybus_of` from pandapower's DC start, 16 Newton iterations
    from a flat start otherwise; :class:`mvmpc.network.powerflow.FactorisedNetwork` from the
    no-load solution).
-10. **Islands** (:func:`check_connected`, after validation): an in-service bus that no
+11. **Islands** (:func:`check_connected`, after validation): an in-service bus that no
     in-service, closed branch connects to the external grid is an error naming the buses (the
     plant needs one connected net).
 
@@ -91,15 +100,16 @@ __all__ = [
     "check_connected",
     "prepare_net",
     "select_substation",
+    "storage_load_name",
     "study_case_factors",
 ]
 
-#: Columns step 5 converts to float when they are object-dtype and hold only numbers and NaN.
+#: Columns step 6 converts to float when they are object-dtype and hold only numbers and NaN.
 NUMERIC_LIMIT_COLUMNS = ("min_p_mw", "max_p_mw", "min_q_mvar", "max_q_mvar", "min_vm_pu",
                          "max_vm_pu", "max_loading_percent", "max_i_ka", "p_disp_mw", "sn_mva",
                          "slack_weight", "rx_max", "rx_min", "s_sc_max_mva", "s_sc_min_mva")
 
-#: Transformer columns that must agree for two parallel transformers to be merged (step 8).
+#: Transformer columns that must agree for two parallel transformers to be merged (step 9).
 _TRAFO_DATA = ("sn_mva", "vn_hv_kv", "vn_lv_kv", "vk_percent", "vkr_percent", "pfe_kw",
                "i0_percent", "shift_degree", "tap_side", "tap_neutral", "tap_min", "tap_max",
                "tap_step_percent", "tap_step_degree", "tap_pos", "tap_changer_type", "df")
@@ -139,7 +149,7 @@ class PreparedNet:
     steps : tuple of PreparationStep
         The steps that changed something, in order.
     fused_buses : dict
-        Name of each bus fused away (step 6) -> name of the bus it became.
+        Name of each bus fused away (step 7) -> name of the bus it became.
     """
 
     net: Any
@@ -324,7 +334,7 @@ def apply_study_case(net: Any, case: str, label: str) -> PreparationStep:
         f"{', '.join(f'{v:g}' for v in sorted(set(f['sgen'].tolist())))} by type{vm}")
 
 
-# ------------------------------------------------------------------------ 3.-5.
+# ------------------------------------------------------------------------ 3.-6.
 def _fold_scaling(net: Any) -> PreparationStep | None:
     parts = []
     for table in ("load", "sgen", "storage"):
@@ -363,6 +373,82 @@ def _drop_out_of_service_buses(net: Any) -> PreparationStep | None:
                            f"dropped {len(off)} with their elements: {names}")
 
 
+def storage_load_name(index: Any, name: Any) -> str:
+    """The name of the load a storage unit becomes (step 5): its own, else ``storage <index>``.
+
+    Parameters
+    ----------
+    index : int
+        The storage unit's row in ``net.storage``.
+    name : object
+        Its ``name`` (a missing or blank name gives ``storage <index>``).
+    """
+    return str(name) if isinstance(name, str) and name.strip() else f"storage {index}"
+
+
+def _storage_as_loads(net: Any, label: str) -> PreparationStep | None:
+    st = net.get("storage")
+    if not isinstance(st, pd.DataFrame) or st.empty:
+        return None
+    on = _on(st)
+    loads = net.load
+    taken = set(loads.name.astype(str)) if "name" in loads else set()
+    names = []
+    for i, name in zip(st.index, st.get("name", pd.Series(None, index=st.index)), strict=True):
+        if not on[i]:
+            continue
+        n = storage_load_name(i, name)
+        if n in taken:
+            _fail(label, f"storage unit {n!r} has the name of a load; storage units become loads "
+                         "of that name (preparation), so give it a name of its own",
+                  element=f"storage {n!r}", fld="name")
+        taken.add(n)
+        names.append(n)
+    kept = st[on]
+    p = pd.to_numeric(kept.get("p_mw", pd.Series(0.0, index=kept.index)), errors="coerce")
+    q = pd.to_numeric(kept.get("q_mvar", pd.Series(0.0, index=kept.index)), errors="coerce")
+    bad = kept.index[~(np.isfinite(p.to_numpy(float)) & np.isfinite(q.to_numpy(float)))]
+    if len(bad):
+        _fail(label, f"storage unit {names[kept.index.get_loc(bad[0])]!r}: p_mw and q_mvar must "
+                     "be finite numbers (MW, Mvar; pandapower's sign, charging positive)",
+              element=f"storage {bad[0]}", fld="p_mw")
+    if len(kept):
+        import pandapower as pp
+
+        sn = pd.to_numeric(kept["sn_mva"], errors="coerce").to_numpy(float) \
+            if "sn_mva" in kept else np.full(len(kept), np.nan)
+        pp.create_loads(net, kept.bus.astype(int).to_numpy(), p.to_numpy(float),
+                        q_mvar=q.to_numpy(float), name=names, sn_mva=sn, type="storage")
+    net.storage = st.iloc[0:0]
+    detail = f"{len(kept)} storage unit(s) made loads at their scheduled P and Q " \
+             f"({float(p.sum()):+.4g} MW in all, consumption positive)"
+    if len(kept) < len(st):
+        detail += f"; {len(st) - len(kept)} out of service dropped"
+    return PreparationStep(
+        "storage_as_loads", "the plant models no storage: a storage unit is a PQ injection in "
+                            "pandapower's power flow, a load of its scheduled P and Q here",
+        detail)
+
+
+def _zero_rated_sgens(net: Any) -> PreparationStep | None:
+    sg = net.sgen
+    if sg.empty or "sn_mva" not in sg:
+        return None
+    sn = pd.to_numeric(sg.sn_mva, errors="coerce")
+    p = pd.to_numeric(sg.p_mw, errors="coerce")
+    q = pd.to_numeric(sg.q_mvar, errors="coerce")
+    idle = sg.index[(sn == 0.0) & (p == 0.0) & (q == 0.0)]
+    if not len(idle):
+        return None
+    names = [repr(str(n)) for n in sg.name.loc[idle[:5]]]
+    more = f" and {len(idle) - 5} more" if len(idle) > 5 else ""
+    net.sgen = sg.drop(index=idle)
+    return PreparationStep(
+        "zero_rated_sgens", "an sgen of zero rating at zero P and Q carries nothing, and a "
+                            "machine of no size has no per-unit base",
+        f"dropped {len(idle)}: {', '.join(names)}{more}")
+
+
 def _numeric_columns(net: Any) -> PreparationStep | None:
     done = []
     for table in ("bus", "load", "sgen", "ext_grid", "line", "trafo", "gen", "storage", "shunt"):
@@ -385,7 +471,7 @@ def _numeric_columns(net: Any) -> PreparationStep | None:
                            ", ".join(done))
 
 
-# ------------------------------------------------------------------------ 6. bus-bus switches
+# ------------------------------------------------------------------------ 7. bus-bus switches
 def _bus_bus_switches(net: Any, label: str) -> tuple[PreparationStep | None, dict[str, str]]:
     sw = net.get("switch")
     if not isinstance(sw, pd.DataFrame) or sw.empty or "et" not in sw:
@@ -441,7 +527,7 @@ def _bus_bus_switches(net: Any, label: str) -> tuple[PreparationStep | None, dic
                            detail), fused
 
 
-# ------------------------------------------------------------------------ 7.-8. transformers
+# ------------------------------------------------------------------------ 8.-10. transformers
 def _num(v: Any) -> float:
     try:
         return float(v)
@@ -604,9 +690,9 @@ def _phase_shift(net: Any) -> PreparationStep | None:
                            "angles are those of the shipped net minus the group's shift")
 
 
-# ------------------------------------------------------------------------ 10. islands
+# ------------------------------------------------------------------------ 11. islands
 def check_connected(net: Any, label: str) -> None:
-    """Step 10: every in-service bus connected to an external grid (run after validation).
+    """Step 11: every in-service bus connected to an external grid (run after validation).
 
     Parameters
     ----------
@@ -662,7 +748,7 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
     NetworkFileError
         Missing tables or columns, no or several usable slacks, an unknown study case or a closed
         bus-bus switch with an impedance; one line naming the net, the cause and what to try.
-        Islands (step 10) are checked by :func:`check_connected`, after validation.
+        Islands (step 11) are checked by :func:`check_connected`, after validation.
     """
     check_tables(net, label, optional=(("sgen", "sn_mva"),))
     net = copy.deepcopy(net)
@@ -676,6 +762,8 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
     steps.append(_fold_scaling(net))
     steps.append(_drop_out_of_service_buses(net))
     _check_slack(net, label, base_label or label)
+    steps.append(_storage_as_loads(net, label))
+    steps.append(_zero_rated_sgens(net))
     steps.append(_numeric_columns(net))
     step, fused = _bus_bus_switches(net, label)
     steps.append(step)

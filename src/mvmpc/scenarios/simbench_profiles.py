@@ -4,7 +4,10 @@ Every SimBench grid ships relative profiles for 2016 (a leap year: 366 days x 96
 35,136 values per profile, ``net.profiles``); :func:`simbench_year` turns them into absolute
 powers with the package's own ``simbench.get_absolute_values(net,
 profiles_instead_of_study_cases=True)`` (reference power x relative profile) and keeps them as
-numpy arrays (:class:`YearProfiles`), named like the net's loads and sgens. The time column is
+numpy arrays (:class:`YearProfiles`), named like the net's loads and sgens; storage units
+(SimBench's ``--1-``/``--2-`` home PV batteries) are loads of the prepared net
+(:func:`mvmpc.network.prepare.prepare_net`, step 5) and appear among the loads, with the
+package's storage profile as their P and their constant ``q_mvar``. The time column is
 the package's (``"01.01.2016 00:00"`` ...): local clock time with daylight saving, so 27 March
 2016 has 92 quarter hours (02:00-02:45 skipped) and 30 October 100 (02:00-02:45 twice); the
 values are one every 15 min of physical time throughout. A *day* here is the 96 quarter hours
@@ -34,8 +37,9 @@ Study cases as scalings (``case``)
 A SimBench study case (``net.loadcases``: hL, n1, hW, hPV, lW, lPV) is a set of factors on the
 reference powers (:func:`mvmpc.network.prepare.study_case_factors`). With ``case`` the year's
 powers are multiplied by those factors (loads P by ``pload``, Q by ``qload``, sgens by
-``Wind_p``/``PV_p``/``RES_p`` by type): a what-if ("this year with the load of the low-load case")
-for stress tests, not a SimBench convention.
+``Wind_p``/``PV_p``/``RES_p`` by type; storage units, for which a study case has no factor,
+unscaled): a what-if ("this year with the load of the low-load case") for stress tests, not a
+SimBench convention.
 """
 
 from __future__ import annotations
@@ -79,7 +83,8 @@ class YearProfiles:
         every 15 min.
     load_names, sgen_names : tuple of str
     load_p_mw, load_q_mvar : numpy.ndarray, shape (n, n_loads)
-        Load consumption (MW, Mvar; consumption positive, Q may be negative).
+        Load consumption (MW, Mvar; consumption positive, Q may be negative). Storage units
+        follow the loads, named as the storage units (a discharging battery is negative).
     sgen_p_mw : numpy.ndarray, shape (n, n_sgens)
         Generation (MW, injection positive; SimBench's wind profiles dip to -2e-5 of the rating
         at standstill, kept as given).
@@ -142,22 +147,25 @@ class YearProfiles:
                                f"that range")
         return int(hit[0])
 
-    def scaled(self, load_p: float, load_q: float, sgen: NDArray[np.float64],
-               label: str) -> YearProfiles:
+    def scaled(self, load_p: float | NDArray[np.float64], load_q: float | NDArray[np.float64],
+               sgen: NDArray[np.float64], label: str) -> YearProfiles:
         """A copy with loads' P x ``load_p``, Q x ``load_q`` and sgen j's P x ``sgen[j]``.
 
         Parameters
         ----------
-        load_p, load_q : float
-            Factors of the loads' P and Q.
+        load_p, load_q : float or ndarray
+            Factors of the loads' P and Q: one for all, or one per load in
+            :attr:`load_names` order.
         sgen : ndarray
             Factor of each sgen's P, in :attr:`sgen_names` order.
         label : str
             Recorded in ``meta["scaled"]``.
         """
         meta = dict(self.meta, scaled=label)
-        return YearProfiles(self.time, self.load_names, self.load_p_mw * load_p,
-                            self.load_q_mvar * load_q, self.sgen_names,
+        fp = np.asarray(load_p, dtype=float)
+        fq = np.asarray(load_q, dtype=float)
+        return YearProfiles(self.time, self.load_names, self.load_p_mw * fp,
+                            self.load_q_mvar * fq, self.sgen_names,
                             self.sgen_p_mw * np.asarray(sgen, dtype=float)[None, :], meta)
 
 
@@ -215,18 +223,55 @@ def simbench_year(raw: Any, *, case: str | None = None, label: str = "<net>") ->
             raise ProfileError(f"{label}: no {what} profile for "
                                f"{', '.join(missing[:5]) or 'every time step'}")
     li, si = raw.load.index, raw.sgen.index
+    names = [str(n) for n in raw.load.name]
+    load_p, load_q = lp[li].to_numpy(float), lq[li].to_numpy(float)
+    storage = _storage_columns(raw, av, len(t), label)
+    if storage is not None:  # storage units are loads of the prepared net (preparation step 5)
+        names += storage[0]
+        load_p = np.hstack([load_p, storage[1]])
+        load_q = np.hstack([load_q, np.broadcast_to(storage[2], storage[1].shape)])
+    n_storage = 0 if storage is None else len(storage[0])
     year = YearProfiles(
-        time=t, load_names=tuple(str(n) for n in raw.load.name),
-        load_p_mw=lp[li].to_numpy(float), load_q_mvar=lq[li].to_numpy(float),
+        time=t, load_names=tuple(names), load_p_mw=load_p, load_q_mvar=load_q,
         sgen_names=tuple(str(n) for n in raw.sgen.name), sgen_p_mw=sp[si].to_numpy(float),
         meta={"source": "simbench.get_absolute_values(net, profiles_instead_of_study_cases=True)",
-              "step_s": STEP_S})
+              "step_s": STEP_S, "storage_as_loads": n_storage})
     if case is not None:
         from mvmpc.network.prepare import study_case_factors
 
         f = study_case_factors(raw, case, label)
-        year = year.scaled(f["load_p"], f["load_q"], f["sgen"], f"study case {case}")
+        # a study case has no factor for storage units (SimBench's rule): they keep theirs
+        keep = np.r_[np.ones(len(li)), np.zeros(n_storage)].astype(bool)
+        year = year.scaled(np.where(keep, f["load_p"], 1.0), np.where(keep, f["load_q"], 1.0),
+                           f["sgen"], f"study case {case}")
     return year
+
+
+def _storage_columns(raw: Any, av: dict, n: int, label: str
+                     ) -> tuple[list[str], NDArray[np.float64], NDArray[np.float64]] | None:
+    """The in-service storage units as load columns: names, P (n, k) and the constant Q (k,).
+
+    P is SimBench's storage profile (``av[("storage", "p_mw")]``, pandapower's sign: charging
+    positive); Q stays at the unit's ``q_mvar`` (SimBench has no storage Q profile).
+    """
+    from mvmpc.network.prepare import storage_load_name
+
+    st = raw.get("storage") if hasattr(raw, "get") else None
+    if not isinstance(st, pd.DataFrame) or st.empty:
+        return None
+    on = st.in_service.fillna(False).astype(bool) if "in_service" in st else \
+        pd.Series(True, index=st.index)
+    st = st[on]
+    if st.empty:
+        return None
+    prof = av.get(("storage", "p_mw"))
+    missing = [] if prof is None else [str(x) for i, x in st.name.items() if i not in prof.columns]
+    if prof is None or missing or len(prof) != n:
+        raise ProfileError(f"{label}: no storage P profile for "
+                           f"{', '.join(missing[:5]) or 'every time step'}")
+    names = [storage_load_name(i, x) for i, x in st.name.items()]
+    q = pd.to_numeric(st.q_mvar, errors="coerce").fillna(0.0).to_numpy(float)
+    return names, prof[st.index].to_numpy(float), q
 
 
 @dataclass(frozen=True, eq=False)
