@@ -134,8 +134,9 @@ def test_other_user_errors_are_one_line(argv, capsys):
 
 @pytest.mark.parametrize(("argv", "fragments"), [
     (["identify", "--net", "simbench:1-MV-nowhere--0-sw"], ["unknown SimBench MV code",
-                                                           "simbench_mv_codes"]),
-    (["identify", "--net", "simbench:1-HVMV-mixed-all-0-sw"], ["not one of the pure MV"]),
+                                                           "simbench_codes"]),
+    (["identify", "--net", "simbench:1-HVMV-mixed-all-0-sw"], ["not an MV grid"]),
+    (["identify", "--net", "simbench:1-LV-rural1--0-sw"], ["not an MV grid", "1-MVLV-"]),
     (["compare", "--net", "pandapower:mv_oberrhein:sub7", "--quick"], [":sub0 to :sub1"]),
     (["identify", "--net", "pandapower:case9"], ["unknown pandapower net", "mv_oberrhein"]),
     (["identify", "--net", "cim:grid.xml"], ["unknown network source", "simbench:CODE"]),

@@ -20,6 +20,7 @@ from mvmpc.network.sources import load_source, parse_net_spec
 
 RURAL = "simbench:1-MV-rural--0-sw"
 SEMIURB = "simbench:1-MV-semiurb--0-sw"
+MVLV = "simbench:1-MVLV-semiurb-3.202-0-sw"  # the semiurb MV grid with one LV grid
 
 
 @pytest.fixture(scope="module")
@@ -272,3 +273,35 @@ def test_storage_preparation_rules():
     net.storage.loc[0, "name"] = "L"
     with pytest.raises(NetworkFileError, match="'L' has the name of a load"):
         prepare_net(net, "small")
+
+
+def test_simbench_mv_grid_with_an_lv_grid_has_runpp_voltages_of_the_shipped_net():
+    """An MV/LV code: the MV grid, its twin HV/MV transformers merged, and one LV grid behind its
+    own MV/LV transformer; every bus, LV ones included, at runpp's voltage of the shipped net."""
+    src = load_source(MVLV)
+    shipped = _vm_by_name(_runpp(src.raw))
+    prepared = _vm_by_name(_runpp(src.net))
+    arr = network_arrays(src.net)
+    own = dict(zip(arr.bus_names, solve_power_flow(arr).vm_pu, strict=True))
+    lv = set(src.net.bus.name[src.net.bus.vn_kv < 1.0])
+    assert len(lv) > 10 and set(prepared) < set(shipped)
+    for name in prepared:
+        assert abs(prepared[name] - shipped[name]) < 1e-6, name
+        assert abs(own[name] - shipped[name]) < 1e-6, name
+    hv_mv = src.net.trafo[src.net.trafo.vn_hv_kv > 100]
+    assert len(hv_mv) == 1 and int(hv_mv.parallel.iloc[0]) == 2
+    assert len(src.net.trafo) == len(src.raw.trafo) - 1  # the MV/LV one kept
+
+
+def test_simbench_codes_are_the_mv_and_mv_lv_grids():
+    from mvmpc.network.io import NetworkFileError
+    from mvmpc.network.sources import simbench_codes, simbench_mv_codes
+
+    codes = simbench_codes()
+    assert len(simbench_mv_codes()) == 24 and len(codes) == 24 + 96
+    assert set(simbench_mv_codes()) < set(codes)
+    assert all(c.startswith(("1-MV-", "1-MVLV-")) for c in codes)
+    every = set(simbench.collect_all_simbench_codes())
+    assert {c for c in every if c.startswith("1-MVLV-")} <= set(codes)
+    with pytest.raises(NetworkFileError, match="not an MV grid"):
+        load_source("simbench:1-HV-mixed--0-sw")

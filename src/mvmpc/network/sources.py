@@ -3,7 +3,8 @@
 Syntax (``docs/networks.md``, "Network sources")::
 
     FILE.json                 a pandapower JSON net (pandapower.to_json)
-    simbench:CODE             a SimBench MV grid, e.g. simbench:1-MV-rural--0-sw (the simbench
+    simbench:CODE             a SimBench MV grid, e.g. simbench:1-MV-rural--0-sw, or one with
+                              its LV grids, e.g. simbench:1-MVLV-rural-1.108-0-sw (the simbench
                               package ships its data: no download)
     pandapower:NAME           a net of pandapower.networks: mv_oberrhein (scenario 'load'),
                               mv_oberrhein_generation (scenario 'generation'), cigre_mv
@@ -52,6 +53,7 @@ __all__ = [
     "fill_ratings",
     "load_source",
     "parse_net_spec",
+    "simbench_codes",
     "simbench_mv_codes",
 ]
 
@@ -148,21 +150,32 @@ def simbench_mv_codes() -> list[str]:
     return [c for c in simbench.collect_all_simbench_codes() if c.startswith("1-MV-")]
 
 
+def simbench_codes() -> list[str]:
+    """The SimBench codes ``--net simbench:CODE`` takes: the 24 pure MV grids and the 96 MV grids
+    with their LV grids (``1-MVLV-...``: one LV grid, or ``all`` of them), in the package's order.
+    The HV, EHV and LV-only grids are not MV networks under one HV/MV substation."""
+    import simbench
+
+    return [c for c in simbench.collect_all_simbench_codes()
+            if c.startswith(("1-MV-", "1-MVLV-"))]
+
+
 def _simbench_net(spec: NetSpec) -> Any:
     try:
         import simbench
     except ImportError:  # a declared dependency; a broken install still gets a sentence
         raise NetworkFileError(f"{spec.text}: the simbench package is not installed "
                                "(pip install simbench)", path=spec.text) from None
-    codes = simbench_mv_codes()
+    codes = simbench_codes()
     if spec.name not in codes:
         other = spec.name in simbench.collect_all_simbench_codes()
-        why = ("is a SimBench code but not one of the pure MV grids" if other
-               else "unknown SimBench MV code")
+        why = ("is a SimBench code but not an MV grid (HV, EHV and LV-only grids are not run)"
+               if other else "unknown SimBench MV code")
         raise NetworkFileError(
             f"{spec.text}: {why}; the MV grids are 1-MV-{{rural,semiurb,urban,comm}}--{{0,1,2}}-"
-            f"{{sw,no_sw}}, e.g. simbench:1-MV-rural--0-sw (list them: python -c \"import "
-            f"mvmpc.network.sources as s; print(s.simbench_mv_codes())\")", path=spec.text)
+            f"{{sw,no_sw}}, e.g. simbench:1-MV-rural--0-sw, and the same with their LV grids, "
+            f"1-MVLV-..., e.g. simbench:1-MVLV-rural-1.108-0-sw (list them: python -c \"import "
+            f"mvmpc.network.sources as s; print(s.simbench_codes())\")", path=spec.text)
     return copy.deepcopy(_shipped_simbench_net(spec.name))
 
 

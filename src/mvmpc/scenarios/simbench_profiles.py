@@ -55,12 +55,14 @@ from numpy.typing import NDArray
 from scipy.interpolate import PchipInterpolator
 
 __all__ = [
+    "MAX_YEAR_BYTES",
     "STEP_S",
     "DayOnGrid",
     "ProfileError",
     "YearProfiles",
     "day_on_grid",
     "simbench_year",
+    "year_bytes",
 ]
 
 STEP_S = 900.0
@@ -178,7 +180,37 @@ def _times(raw: Any) -> NDArray[np.datetime64]:
     raise ProfileError("the net has no profile time column (net.profiles)")
 
 
-def simbench_year(raw: Any, *, case: str | None = None, label: str = "<net>") -> YearProfiles:
+MAX_YEAR_BYTES = 2 * 1024**3
+"""Largest year :func:`simbench_year` builds (bytes of its arrays, 2 GiB). Building it takes about
+2.5 times as much at the peak (the package's ``get_absolute_values`` frames beside the arrays:
+21.4 GiB resident for the 8.7 GiB year of ``1-MVLV-urban-all-2-sw``, 15,875 loads and storage
+units, measured on this 24-GiB machine), and ``screen`` adds its voltages, so a larger year is
+refused before it is built instead of exhausting the memory. Every MV grid and every MV grid
+with one LV grid is below it (at most 0.26 GiB, every code measured); the ``-all-`` MV/LV
+grids, 3.0 to 8.7 GiB, are above it."""
+
+
+def year_bytes(raw: Any) -> int:
+    """Bytes of the arrays :func:`simbench_year` would build for ``raw``: 15-min steps x (P and
+    Q of every load and storage unit + P of every sgen) x 8.
+
+    Parameters
+    ----------
+    raw : pandapowerNet
+        The SimBench net as shipped.
+    """
+    n = 0
+    for key in ("load", "renewables", "powerplants"):
+        df = raw.profiles.get(key) if isinstance(getattr(raw, "profiles", None), dict) else None
+        if isinstance(df, pd.DataFrame):
+            n = max(n, len(df))
+    st = raw.get("storage") if hasattr(raw, "get") else None
+    n_st = len(st) if isinstance(st, pd.DataFrame) else 0
+    return 8 * n * (2 * (len(raw.load) + n_st) + len(raw.sgen))
+
+
+def simbench_year(raw: Any, *, case: str | None = None, label: str = "<net>",
+                  max_bytes: int = MAX_YEAR_BYTES) -> YearProfiles:
     """The year of absolute 15-min powers of a SimBench net as shipped.
 
     Parameters
@@ -190,6 +222,9 @@ def simbench_year(raw: Any, *, case: str | None = None, label: str = "<net>") ->
         Multiply by this study case's factors (module docstring).
     label : str
         How messages name the net.
+    max_bytes : int
+        Refuse a year whose arrays would be larger (:func:`year_bytes`; default
+        :data:`MAX_YEAR_BYTES`).
 
     Returns
     -------
@@ -199,12 +234,20 @@ def simbench_year(raw: Any, *, case: str | None = None, label: str = "<net>") ->
     Raises
     ------
     ProfileError
-        The net has no profiles, or not for every load and sgen.
+        The net has no profiles, not for every load and sgen, or too many for ``max_bytes``.
     """
     profiles = getattr(raw, "profiles", None) if hasattr(raw, "profiles") else None
     if not isinstance(profiles, dict) or not profiles:
         raise ProfileError(f"{label}: the net has no time series (net.profiles); only SimBench "
                            "nets (simbench:CODE) ship a year of profiles")
+    need = year_bytes(raw)
+    if need > max_bytes:
+        raise ProfileError(
+            f"{label}: its year of profiles would take {need / 1024**3:.1f} GiB as arrays "
+            f"({len(raw.load)} loads, {len(raw.sgen)} sgens; at most "
+            f"{max_bytes / 1024**3:.1f} GiB, and 2.5 times that while it is built); "
+            "screen and day need the year: take a code with one LV grid (1-MVLV-...-<grid>-...) "
+            "or the MV grid alone (1-MV-...); compare needs no year")
     import copy
     import warnings
 
