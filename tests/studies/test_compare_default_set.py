@@ -66,6 +66,10 @@ def test_default_set_on_a_user_net_identifies_nothing(make_nets, tmp_path, monke
     assert "missing" not in out["statement"]
     assert ("mpc_paper, mpc_exact, mpc_smooth, mpc_per_node (needs a plant identification"
             in out["statement"])
+    # the hint to stress the net comes exactly when nothing ever left the band
+    calm = all(r["violation_integral_pus"] == 0.0 for r in out["rows"])
+    assert bool(out["hint"]) == calm
+    assert ("Nothing left" in (tmp_path / "compare.md").read_text(encoding="utf-8")) == calm
 
 
 def test_a_named_variant_runs_on_its_identified_model(make_nets, tmp_path, monkeypatch):

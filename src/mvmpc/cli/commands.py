@@ -250,6 +250,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     bar.close()
     print(result["statement"])
+    if result.get("hint"):
+        print(result["hint"])
     figs = "n18_*.png" if cc is None else "worst_*.png"
     print(f"results in {args.out}/ (compare.md, compare.csv, kpis_*.png, {figs}, report.html) "
           f"after {result['wall_s']:.0f} s")

@@ -496,9 +496,10 @@ def compare(
     -------
     dict
         ``rows`` (list of dicts, the CSV rows), ``verdict`` (``best_mpc``, ``holds``, ``lines``,
-        ``failures``, ``runs``, ...), ``statement`` (markdown text), ``pareto`` (rows of the
-        front), ``status``, ``failures`` (runs that raised), ``files`` (paths written),
-        ``wall_s``.
+        ``failures``, ``runs``, ...), ``statement`` (markdown text), ``hint`` (on a user's
+        net where no strategy left the band: how to stress it, else empty;
+        :func:`~mvmpc.studies.compare_writers.calm_hint`), ``pareto`` (rows of the front),
+        ``status``, ``failures`` (runs that raised), ``files`` (paths written), ``wall_s``.
 
     Notes
     -----

@@ -22,6 +22,7 @@ from mvmpc.scenarios.provenance import file_sha256, package_versions, provenance
 from mvmpc.studies.compare_figures import plot_bus, plot_kpis, plot_n18
 from mvmpc.studies.compare_writers import (
     CSV_COLUMNS,
+    calm_hint,
     compare_md,
     kpi_table,
     plain_json,
@@ -287,6 +288,9 @@ def finish(c: _Call) -> dict[str, Any]:
         "rows": c.table.to_dict(orient="records"),
         "verdict": v.as_dict(),
         "statement": "\n".join(v.lines),
+        "hint": "\n".join(calm_hint(c.table, (float(c.study.setup.v_min_pu),
+                                               float(c.study.setup.v_max_pu)))).strip()
+        if c.study.foreign else "",
         "pareto": (c.pareto or {}).get("rows", []),
         "status": c.ledger.status,
         "failures": c.ledger.state["failures"],

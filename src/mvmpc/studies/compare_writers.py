@@ -20,11 +20,12 @@ from mvmpc.control.mpc_controller import MPCController
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.studies.compare_kpis import MV_BUSES, OSC_HYSTERESIS, OSC_LIMIT, OSC_WINDOW_S, trapz
 from mvmpc.studies.strategies import strategy_label
-from mvmpc.studies.verdict import PARETO_OBJECTIVES, Verdict, group_reasons
+from mvmpc.studies.verdict import PARETO_OBJECTIVES, TIE_TOL_PUS, Verdict, group_reasons
 
 __all__ = [
     "CSV_COLUMNS",
     "TRACE_COLUMNS",
+    "calm_hint",
     "compare_md",
     "controller_settings",
     "kpi_table",
@@ -139,6 +140,39 @@ def md_table(table: pd.DataFrame) -> list[str]:
     return lines
 
 
+def calm_hint(table: pd.DataFrame, band: tuple[float, float]) -> list[str]:
+    """A paragraph for a user's net on which no strategy ever left the band (else nothing).
+
+    With every violation integral zero (within :data:`~mvmpc.studies.verdict.TIE_TOL_PUS`) the
+    comparison says nothing about voltage control: the verdict turns on reactive energy and tap
+    operations alone. The paragraph says so and names the ways to stress the net.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        The KPI table (``compare.csv``), with ``violation_integral_pus``.
+    band : (float, float)
+        The band (p.u.).
+    """
+    if "violation_integral_pus" not in table or table.empty:
+        return []
+    vi = pd.to_numeric(table["violation_integral_pus"], errors="coerce").to_numpy(float)
+    if not np.isfinite(vi).all() or float(np.abs(vi).max()) > TIE_TOL_PUS:
+        return []  # a violation somewhere, or a failed run: the verdict speaks for itself
+    lo, hi = band
+    return [
+        "",
+        f"**Nothing left [{lo:g}, {hi:g}] p.u. in any run, with or without control**: on this "
+        "operating point every strategy holds the band, so the verdict above is decided by "
+        "reactive energy and tap operations alone. To see the controllers at work, stress the "
+        "net in a configuration file (`--config`): a narrower `band_pu` (e.g. `[0.95, 1.05]`, "
+        "the band the MV level is often planned with), an `operating_point` with less load and "
+        "more generation (e.g. `{loads: 0.3, dgs: 2.0}`) or explicit `runs`; on SimBench, a "
+        "study case (`--net simbench:CODE@lW`: low load, high wind) (docs/networks.md, "
+        "\"Configuration reference\").",
+    ]
+
+
 def _intro(table: pd.DataFrame, info: Mapping[str, Any]) -> tuple[str, str, str, str]:
     """(intro, setting, where the voltages are assessed, the controlled nodes) of compare.md."""
     runs = list(dict.fromkeys(table.run))
@@ -229,6 +263,7 @@ def compare_md(table: pd.DataFrame, v: Verdict, info: Mapping[str, Any],
         "## Verdict (machine-generated)",
         "",
         *v.lines,
+        *(calm_hint(table, (lo, hi)) if foreign is not None else []),
         "",
         "## Results",
         "",
