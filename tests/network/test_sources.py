@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import itertools
+import pathlib
 import warnings
 
 import numpy as np
@@ -305,3 +306,33 @@ def test_simbench_codes_are_the_mv_and_mv_lv_grids():
     assert {c for c in every if c.startswith("1-MVLV-")} <= set(codes)
     with pytest.raises(NetworkFileError, match="not an MV grid"):
         load_source("simbench:1-HV-mixed--0-sw")
+
+
+def test_motors_and_shunts_are_what_runpp_makes_of_them(tmp_path):
+    """A motor becomes the PQ load pandapower's power flow makes of it (preparation step 5), a
+    shunt stays a shunt of the admittance matrix: both against runpp on the net as given."""
+
+    net = pp.from_json(str(pathlib.Path(__file__).parents[1] / "bad_inputs" / "configs"
+                           / "net.json"))
+    pp.create_motor(net, int(net.bus.index[10]), pn_mech_mw=0.5, cos_phi=0.85,
+                    efficiency_percent=95.0, loading_percent=80.0, scaling=0.9, name="M1")
+    pp.create_motor(net, int(net.bus.index[12]), 0.3, 0.9, name="off", in_service=False)
+    pp.create_shunt(net, int(net.bus.index[17]), q_mvar=-0.5, p_mw=0.01, name="cap")
+    path = tmp_path / "net.json"
+    pp.to_json(net, str(path))
+    src = load_source(str(path))
+    ld = src.net.load.set_index("name")
+    p = 0.5 / 0.95 * 0.8 * 0.9
+    assert ld.at["M1", "p_mw"] == pytest.approx(p, rel=1e-12)
+    assert ld.at["M1", "q_mvar"] == pytest.approx(p * np.tan(np.arccos(0.85)), rel=1e-12)
+    assert "off" not in ld.index and len(src.net.motor) == 0
+    assert "1 out of service dropped" in {s.name: s.detail for s in src.steps}["motors_as_loads"]
+    ref = _vm_by_name(_runpp(net))
+    arr = network_arrays(src.net)
+    own = dict(zip(arr.bus_names, solve_power_flow(arr).vm_pu, strict=True))
+    without = copy.deepcopy(net)
+    without.motor["in_service"] = False
+    without.shunt["in_service"] = False
+    assert max(abs(_vm_by_name(_runpp(without))[n] - ref[n]) for n in ref) > 0.01  # they matter
+    for name, v in own.items():
+        assert abs(v - ref[name]) < 1e-8, name

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandapower as pp
+import pandas as pd
 from numpy.typing import NDArray
 from scipy import sparse
 
@@ -86,15 +87,44 @@ class NetworkArrays:
             raise KeyError(f"unknown bus {name!r}") from None
 
 
+MODELLED_TABLES = ("bus", "ext_grid", "line", "trafo", "switch", "load", "sgen", "shunt")
+"""The element tables the plant models. Storage units and motors become loads in preparation
+(:mod:`mvmpc.network.prepare`, step 5)."""
+
+#: columns by which a table of a pandapower net is an element connected to the grid
+_CONNECTING = ("bus", "hv_bus", "from_bus", "bus_dc", "from_bus_dc")
+
+
+def _unmodelled_tables(net: pp.pandapowerNet) -> list[str]:
+    """Element tables of ``net`` with in-service rows that the plant does not model: any table
+    connected to a bus (``gen``, ``trafo3w``, ``motor``, ``asymmetric_load``, ``ward``, the DC
+    and FACTS devices, and whatever a later pandapower adds), so that none is ignored silently."""
+    out = []
+    for name in net.keys():
+        df = net[name]
+        if (name in MODELLED_TABLES or name.startswith(("res_", "_"))
+                or not isinstance(df, pd.DataFrame) or df.empty
+                or not any(c in df.columns for c in _CONNECTING)):
+            continue
+        on = df["in_service"].fillna(False).astype(bool) if "in_service" in df else \
+            pd.Series(True, index=df.index)
+        if on.any():
+            out.append(str(name))
+    return out
+
+
 def _check_supported(net: pp.pandapowerNet) -> None:
     eg = net.ext_grid[net.ext_grid.in_service.astype(bool)]
     if len(eg) == 0:
         raise NetworkModelError("need at least one in-service ext_grid (the slack)")
     if eg.bus.duplicated().any():
         raise NetworkModelError("two in-service ext_grids at one bus; keep one")
-    for table in ("gen", "trafo3w", "impedance", "ward", "xward", "dcline", "storage", "svc"):
-        if table in net and len(net[table]) and net[table].get("in_service", True).any():
-            raise NetworkModelError(f"pandapower element table {table!r} is not supported")
+    bad = _unmodelled_tables(net)
+    if bad:
+        what = ", ".join(repr(t) for t in bad)
+        raise NetworkModelError(f"pandapower element table{'s' if len(bad) > 1 else ''} {what} "
+                                f"{'are' if len(bad) > 1 else 'is'} not supported (the plant "
+                                f"models {', '.join(MODELLED_TABLES)})")
     names = net.bus.name
     if names.isna().any() or names.duplicated().any():
         raise NetworkModelError("every bus needs a unique name")

@@ -25,13 +25,15 @@ reasons are repeated in ``docs/networks.md`` ("Net preparation").
    Ratings (``sn_mva``) are installed capacity and are not scaled.
 4. **Out-of-service buses dropped** with the elements attached to them: they carry nothing, and
    pandapower's internal model leaves them out of its admittance matrix.
-5. **Elements the plant has no model for, carrying nothing else**: every in-service storage unit
+5. **Elements the plant has no model of its own for**: every in-service storage unit
    (SimBench's home PV batteries of the ``--1-``/``--2-`` scenarios) becomes a load at its bus
    with its scheduled ``p_mw`` and ``q_mvar`` (pandapower's sign, consumption positive: a
    discharging battery is a negative load), named as the storage unit: pandapower's power flow
    models a storage unit as exactly that (a PQ injection), and so does the plant, with the loads'
    voltage dependence; charge limits are not modelled (a scheduled P, not a state of charge).
-   Out-of-service storage units are dropped. An sgen with a zero rating (``sn_mva`` 0) at zero
+   Out-of-service storage units are dropped. Every in-service motor becomes the PQ load
+   pandapower's power flow makes of it (``pn_mech_mw`` / efficiency x loading x ``scaling``, Q
+   from ``cos_phi``), named as the motor. An sgen with a zero rating (``sn_mva`` 0) at zero
    P and Q is dropped (SimBench ``1-MV-comm--1-``/``--2-`` ship one): a DG of no size carries
    nothing, and the plant cannot give it a machine base.
 6. **Numeric limit columns**: object-dtype columns holding only numbers and NaN (SimBench's
@@ -386,48 +388,93 @@ def storage_load_name(index: Any, name: Any) -> str:
     return str(name) if isinstance(name, str) and name.strip() else f"storage {index}"
 
 
-def _storage_as_loads(net: Any, label: str) -> PreparationStep | None:
-    st = net.get("storage")
-    if not isinstance(st, pd.DataFrame) or st.empty:
+def _loads_from(net: Any, label: str, table: str, what: str,
+                pq: Any) -> tuple[int, int, float] | None:
+    """Replace the in-service rows of ``net[table]`` by loads of the same name (step 5).
+
+    ``pq(rows)`` gives their P and Q (MW, Mvar, consumption positive) as two Series; ``what``
+    names one row in messages. Returns (loads made, rows dropped out of service, total P), or
+    None without rows.
+    """
+    df = net.get(table)
+    if not isinstance(df, pd.DataFrame) or df.empty:
         return None
-    on = _on(st)
-    loads = net.load
-    taken = set(loads.name.astype(str)) if "name" in loads else set()
+    on = _on(df)
+    taken = set(net.load.name.astype(str)) if "name" in net.load else set()
     names = []
-    for i, name in zip(st.index, st.get("name", pd.Series(None, index=st.index)), strict=True):
+    for i, name in zip(df.index, df.get("name", pd.Series(None, index=df.index)), strict=True):
         if not on[i]:
             continue
-        n = storage_load_name(i, name)
+        n = storage_load_name(i, name) if table == "storage" else \
+            (str(name) if isinstance(name, str) and name.strip() else f"{table} {i}")
         if n in taken:
-            _fail(label, f"storage unit {n!r} has the name of a load; storage units become loads "
-                         "of that name (preparation), so give it a name of its own",
-                  element=f"storage {n!r}", fld="name")
+            _fail(label, f"{what} {n!r} has the name of a load; {what}s become loads of that name "
+                         "(preparation), so give it a name of its own",
+                  element=f"{table} {n!r}", fld="name")
         taken.add(n)
         names.append(n)
-    kept = st[on]
-    p = pd.to_numeric(kept.get("p_mw", pd.Series(0.0, index=kept.index)), errors="coerce")
-    q = pd.to_numeric(kept.get("q_mvar", pd.Series(0.0, index=kept.index)), errors="coerce")
-    bad = kept.index[~(np.isfinite(p.to_numpy(float)) & np.isfinite(q.to_numpy(float)))]
-    if len(bad):
-        _fail(label, f"storage unit {names[kept.index.get_loc(bad[0])]!r}: p_mw and q_mvar must "
-                     "be finite numbers (MW, Mvar; pandapower's sign, charging positive)",
-              element=f"storage {bad[0]}", fld="p_mw")
+    kept = df[on]
+    p, q = pq(kept)
+    ok = np.isfinite(p.to_numpy(float)) & np.isfinite(q.to_numpy(float))
+    if not ok.all():
+        k = int(np.flatnonzero(~ok)[0])
+        _fail(label, f"{what} {names[k]!r}: its P and Q must be finite numbers (MW, Mvar; "
+                     f"pandapower's sign, consumption positive)", element=f"{table} {names[k]!r}",
+              fld="p_mw")
     if len(kept):
         import pandapower as pp
 
         sn = pd.to_numeric(kept["sn_mva"], errors="coerce").to_numpy(float) \
             if "sn_mva" in kept else np.full(len(kept), np.nan)
         pp.create_loads(net, kept.bus.astype(int).to_numpy(), p.to_numpy(float),
-                        q_mvar=q.to_numpy(float), name=names, sn_mva=sn, type="storage")
-    net.storage = st.iloc[0:0]
-    detail = f"{len(kept)} storage unit(s) made loads at their scheduled P and Q " \
-             f"({float(p.sum()):+.4g} MW in all, consumption positive)"
-    if len(kept) < len(st):
-        detail += f"; {len(st) - len(kept)} out of service dropped"
+                        q_mvar=q.to_numpy(float), name=names, sn_mva=sn, type=table)
+    net[table] = df.iloc[0:0]
+    return len(kept), len(df) - len(kept), float(p.sum())
+
+
+def _column(df: pd.DataFrame, col: str, default: float) -> pd.Series:
+    return pd.to_numeric(df[col], errors="coerce").astype(float) if col in df else \
+        pd.Series(default, index=df.index, dtype=float)
+
+
+def _motor_pq(m: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
+    """pandapower's PQ of a motor (``build_bus._get_motor_pq``): P = pn_mech / efficiency x
+    loading x scaling, Q from cos_phi (scaling is not folded by step 3, so it applies here)."""
+    p = (_column(m, "pn_mech_mw", math.nan) / _column(m, "efficiency_percent", math.nan) * 100.0
+         * _column(m, "loading_percent", 100.0) / 100.0 * _column(m, "scaling", 1.0))
+    cos = _column(m, "cos_phi", math.nan)
+    q = np.sqrt((p / cos) ** 2 - p ** 2)
+    return p, q.where(cos <= 1.0)
+
+
+def _storage_as_loads(net: Any, label: str) -> PreparationStep | None:
+    got = _loads_from(net, label, "storage", "storage unit",
+                      lambda d: (_column(d, "p_mw", 0.0), _column(d, "q_mvar", 0.0)))
+    if got is None:
+        return None
+    made, off, p_sum = got
+    detail = (f"{made} storage unit(s) made loads at their scheduled P and Q "
+              f"({p_sum:+.4g} MW in all, consumption positive)")
+    if off:
+        detail += f"; {off} out of service dropped"
     return PreparationStep(
         "storage_as_loads", "the plant models no storage: a storage unit is a PQ injection in "
                             "pandapower's power flow, a load of its scheduled P and Q here",
         detail)
+
+
+def _motors_as_loads(net: Any, label: str) -> PreparationStep | None:
+    got = _loads_from(net, label, "motor", "motor", _motor_pq)
+    if got is None:
+        return None
+    made, off, p_sum = got
+    detail = f"{made} motor(s) made loads of pandapower's P and Q ({p_sum:.4g} MW in all)"
+    if off:
+        detail += f"; {off} out of service dropped"
+    return PreparationStep(
+        "motors_as_loads", "pandapower's power flow models a motor as a PQ load (P from its "
+                           "mechanical rating, efficiency and loading, Q from cos phi); so does "
+                           "the plant, with the loads' voltage dependence", detail)
 
 
 def _zero_rated_sgens(net: Any) -> PreparationStep | None:
@@ -763,6 +810,7 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
     steps.append(_drop_out_of_service_buses(net))
     _check_slack(net, label, base_label or label)
     steps.append(_storage_as_loads(net, label))
+    steps.append(_motors_as_loads(net, label))
     steps.append(_zero_rated_sgens(net))
     steps.append(_numeric_columns(net))
     step, fused = _bus_bus_switches(net, label)
