@@ -145,11 +145,11 @@ def test_storage_units_are_loads_with_the_package_profile():
     assert f["load_p"] == 0.1
 
 
-def test_a_year_too_large_for_memory_is_refused_before_it_is_built(raw):
+def test_a_year_too_large_for_memory_is_refused_before_it_is_built(raw, year):
     from mvmpc.scenarios.simbench_profiles import MAX_YEAR_BYTES, year_bytes
 
     need = year_bytes(raw)  # 35,136 quarter hours x (P, Q of 96 loads + P of 102 sgens) x 8 B
     assert need == 8 * 366 * 96 * (2 * len(raw.load) + len(raw.sgen)) < MAX_YEAR_BYTES
+    assert need == 8 * (year.load_p_mw.size + year.load_q_mvar.size + year.sgen_p_mw.size)
     with pytest.raises(ProfileError, match=r"would take 0\.1 GiB .*one LV grid"):
         simbench_year(raw, label=CODE, max_bytes=need - 1)
-    assert simbench_year(raw, max_bytes=need).n_steps == 366 * 96
