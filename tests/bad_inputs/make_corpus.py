@@ -333,8 +333,8 @@ def _foreign(out: Path) -> None:
     def storage_named_like_a_load(net):  # storage units become loads of their own name
         pp.create_storage(net, int(net.bus.index[10]), -0.1, 0.2, name=str(net.load.name.iloc[3]))
 
-    def asymmetric_load(net):  # an element the plant does not model is refused, never ignored
-        pp.create_asymmetric_load(net, int(net.bus.index[10]), p_a_mw=0.1, name="single phase")
+    def asymmetric_sgen(net):  # an element the plant does not model is refused, never ignored
+        pp.create_asymmetric_sgen(net, int(net.bus.index[10]), p_a_mw=0.1, name="single phase")
 
     def storage_p_nan(net):
         pp.create_storage(net, int(net.bus.index[10]), float("nan"), 0.2, name="Battery 1")
@@ -352,8 +352,8 @@ def _foreign(out: Path) -> None:
     save("foreign_storage_named_like_a_load.json", storage_named_like_a_load, "storage unit",
          "has the name of a load")
     save("foreign_storage_p_nan.json", storage_p_nan, "storage unit 'Battery 1'", "finite")
-    save("foreign_asymmetric_load.json", asymmetric_load, "cannot model",
-         "'asymmetric_load' is not supported")
+    save("foreign_asymmetric_sgen.json", asymmetric_sgen, "cannot model",
+         "'asymmetric_sgen' is not supported")
 
 
 def main() -> None:

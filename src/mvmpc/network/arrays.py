@@ -88,8 +88,8 @@ class NetworkArrays:
 
 
 MODELLED_TABLES = ("bus", "ext_grid", "line", "trafo", "switch", "load", "sgen", "shunt")
-"""The element tables the plant models. Storage units and motors become loads in preparation
-(:mod:`mvmpc.network.prepare`, step 5)."""
+"""The element tables the plant models. Storage units, motors, asymmetric loads and wards become
+loads (and shunts) in preparation (:mod:`mvmpc.network.prepare`, step 5)."""
 
 #: columns by which a table of a pandapower net is an element connected to the grid
 _CONNECTING = ("bus", "hv_bus", "from_bus", "bus_dc", "from_bus_dc")

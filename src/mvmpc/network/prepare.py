@@ -33,7 +33,10 @@ reasons are repeated in ``docs/networks.md`` ("Net preparation").
    voltage dependence; charge limits are not modelled (a scheduled P, not a state of charge).
    Out-of-service storage units are dropped. Every in-service motor becomes the PQ load
    pandapower's power flow makes of it (``pn_mech_mw`` / efficiency x loading x ``scaling``, Q
-   from ``cos_phi``), named as the motor. An sgen with a zero rating (``sn_mva`` 0) at zero
+   from ``cos_phi``), named as the motor; every asymmetric load the load of its three phases'
+   sum (the plant is balanced, as pandapower's ``runpp``, which sums them too); every ward a
+   load of its ``ps_mw``, ``qs_mvar`` and a shunt of its ``pz_mw``, ``qz_mvar`` (pandapower's
+   model of a ward). An sgen with a zero rating (``sn_mva`` 0) at zero
    P and Q is dropped (SimBench ``1-MV-comm--1-``/``--2-`` ship one): a DG of no size carries
    nothing, and the plant cannot give it a machine base.
 6. **Numeric limit columns**: object-dtype columns holding only numbers and NaN (SimBench's
@@ -477,6 +480,56 @@ def _motors_as_loads(net: Any, label: str) -> PreparationStep | None:
                            "the plant, with the loads' voltage dependence", detail)
 
 
+def _asymmetric_loads_as_loads(net: Any, label: str) -> PreparationStep | None:
+    def pq(d: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
+        k = _column(d, "scaling", 1.0)
+        p = sum(_column(d, f"p_{ph}_mw", 0.0) for ph in "abc") * k
+        return p, sum(_column(d, f"q_{ph}_mvar", 0.0) for ph in "abc") * k
+
+    got = _loads_from(net, label, "asymmetric_load", "asymmetric load", pq)
+    if got is None:
+        return None
+    made, off, p_sum = got
+    detail = f"{made} asymmetric load(s) made loads of their three phases' sum " \
+             f"({p_sum:.4g} MW in all)"
+    if off:
+        detail += f"; {off} out of service dropped"
+    return PreparationStep(
+        "asymmetric_loads_as_loads", "the plant is a balanced (positive-sequence) model, like "
+                                     "pandapower's runpp, which takes an asymmetric load as the "
+                                     "sum of its phases", detail)
+
+
+def _wards_as_loads_and_shunts(net: Any, label: str) -> PreparationStep | None:
+    wards = net.get("ward")
+    if not isinstance(wards, pd.DataFrame) or wards.empty:
+        return None
+    on = wards[_on(wards)]
+    got = _loads_from(net, label, "ward", "ward",
+                      lambda d: (_column(d, "ps_mw", 0.0), _column(d, "qs_mvar", 0.0)))
+    if got is None:
+        return None
+    pz, qz = _column(on, "pz_mw", 0.0), _column(on, "qz_mvar", 0.0)
+    if not (np.isfinite(pz.to_numpy(float)).all() and np.isfinite(qz.to_numpy(float)).all()):
+        _fail(label, "ward: pz_mw and qz_mvar must be finite numbers (MW, Mvar at 1 p.u.)",
+              element="ward", fld="pz_mw")
+    if len(on):
+        import pandapower as pp
+
+        for i, row in on.iterrows():  # a handful at most: set-up, not a loop over time
+            name = str(row["name"]) if isinstance(row.get("name"), str) and row["name"].strip() \
+                else f"ward {i}"
+            pp.create_shunt(net, int(row.bus), q_mvar=float(qz[i]), p_mw=float(pz[i]),
+                            vn_kv=float(net.bus.vn_kv[int(row.bus)]), name=name)
+    made, off, _ = got
+    detail = f"{made} ward(s) made a load (ps, qs) and a shunt (pz, qz at 1 p.u.) each"
+    if off:
+        detail += f"; {off} out of service dropped"
+    return PreparationStep(
+        "wards_as_loads_and_shunts", "pandapower models a ward as a PQ load plus a constant-"
+                                     "impedance shunt; so does the plant", detail)
+
+
 def _zero_rated_sgens(net: Any) -> PreparationStep | None:
     sg = net.sgen
     if sg.empty or "sn_mva" not in sg:
@@ -811,6 +864,8 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
     _check_slack(net, label, base_label or label)
     steps.append(_storage_as_loads(net, label))
     steps.append(_motors_as_loads(net, label))
+    steps.append(_asymmetric_loads_as_loads(net, label))
+    steps.append(_wards_as_loads_and_shunts(net, label))
     steps.append(_zero_rated_sgens(net))
     steps.append(_numeric_columns(net))
     step, fused = _bus_bus_switches(net, label)
