@@ -21,7 +21,7 @@ from mvmpc.network.sources import load_source, parse_net_spec
 
 RURAL = "simbench:1-MV-rural--0-sw"
 SEMIURB = "simbench:1-MV-semiurb--0-sw"
-MVLV = "simbench:1-MVLV-semiurb-3.202-0-sw"  # the semiurb MV grid with one LV grid
+FUTURE_MVLV = "simbench:1-MVLV-comm-5.401-1-sw"  # comm MV grid, one LV grid, storage
 
 
 @pytest.fixture(scope="module")
@@ -223,15 +223,16 @@ def test_a_pandapower_net_read_again_is_a_fresh_build():
     assert not nets_equal(first, fresh, check_only_results=False)
 
 
-def test_simbench_storage_grid_has_runpp_voltages_of_the_shipped_net():
-    """A future-scenario grid (storage units, a zero-rated wind sgen): pandapower's power flow
-    of the net as shipped, storage units as its own PQ model, against the prepared net's (the
-    storage units its loads) and mvmpc's own power flow."""
-    src = load_source("simbench:1-MV-comm--1-sw")
+def test_simbench_future_mv_lv_grid_has_runpp_voltages_of_the_shipped_net():
+    """A future-scenario MV/LV code: storage units (pandapower's PQ model of them), a zero-rated
+    wind sgen, twin HV/MV transformers and one LV grid behind its own MV/LV transformer.
+    pandapower's power flow of the net as shipped against the prepared net's (the storage units
+    its loads) and mvmpc's own power flow, on every bus, the LV ones included."""
+    src = load_source(FUTURE_MVLV)
     st = src.raw.storage[src.raw.storage.in_service.astype(bool)]
-    assert len(st) == 52 and len(src.net.storage) == 0
+    assert len(st) == 61 and len(src.net.storage) == 0
     steps = {s.name: s.detail for s in src.steps}
-    assert steps["storage_as_loads"].startswith("52 storage unit(s)")
+    assert steps["storage_as_loads"].startswith("61 storage unit(s)")
     assert "'MV4.101 MV SGen 7'" in steps["zero_rated_sgens"]
     assert len(src.net.sgen) == len(src.raw.sgen) - 1
     loads = src.net.load.set_index("name")
@@ -247,9 +248,14 @@ def test_simbench_storage_grid_has_runpp_voltages_of_the_shipped_net():
     without.storage["in_service"] = False
     dropped = _vm_by_name(_runpp(without))
     assert max(abs(dropped[n] - shipped[n]) for n in prepared) > 1e-3  # the units matter
+    lv = set(src.net.bus.name[src.net.bus.vn_kv < 1.0])
+    assert len(lv) > 100 and set(prepared) < set(shipped) and lv <= set(prepared)
     for name in prepared:
         assert abs(prepared[name] - shipped[name]) < 1e-6, name
         assert abs(own[name] - shipped[name]) < 1e-6, name
+    hv_mv = src.net.trafo[src.net.trafo.vn_hv_kv > 100]
+    assert len(hv_mv) == 1 and int(hv_mv.parallel.iloc[0]) == 2
+    assert len(src.net.trafo) == len(src.raw.trafo) - 1  # the MV/LV one kept
 
 
 def test_storage_preparation_rules():
@@ -274,24 +280,6 @@ def test_storage_preparation_rules():
     net.storage.loc[0, "name"] = "L"
     with pytest.raises(NetworkFileError, match="'L' has the name of a load"):
         prepare_net(net, "small")
-
-
-def test_simbench_mv_grid_with_an_lv_grid_has_runpp_voltages_of_the_shipped_net():
-    """An MV/LV code: the MV grid, its twin HV/MV transformers merged, and one LV grid behind its
-    own MV/LV transformer; every bus, LV ones included, at runpp's voltage of the shipped net."""
-    src = load_source(MVLV)
-    shipped = _vm_by_name(_runpp(src.raw))
-    prepared = _vm_by_name(_runpp(src.net))
-    arr = network_arrays(src.net)
-    own = dict(zip(arr.bus_names, solve_power_flow(arr).vm_pu, strict=True))
-    lv = set(src.net.bus.name[src.net.bus.vn_kv < 1.0])
-    assert len(lv) > 10 and set(prepared) < set(shipped)
-    for name in prepared:
-        assert abs(prepared[name] - shipped[name]) < 1e-6, name
-        assert abs(own[name] - shipped[name]) < 1e-6, name
-    hv_mv = src.net.trafo[src.net.trafo.vn_hv_kv > 100]
-    assert len(hv_mv) == 1 and int(hv_mv.parallel.iloc[0]) == 2
-    assert len(src.net.trafo) == len(src.raw.trafo) - 1  # the MV/LV one kept
 
 
 def test_simbench_codes_are_the_mv_and_mv_lv_grids():
