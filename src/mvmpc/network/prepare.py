@@ -388,7 +388,11 @@ def storage_load_name(index: Any, name: Any) -> str:
     name : object
         Its ``name`` (a missing or blank name gives ``storage <index>``).
     """
-    return str(name) if isinstance(name, str) and name.strip() else f"storage {index}"
+    return _load_name("storage", index, name)
+
+
+def _load_name(table: str, index: Any, name: Any) -> str:
+    return str(name) if isinstance(name, str) and name.strip() else f"{table} {index}"
 
 
 def _loads_from(net: Any, label: str, table: str, what: str,
@@ -408,8 +412,7 @@ def _loads_from(net: Any, label: str, table: str, what: str,
     for i, name in zip(df.index, df.get("name", pd.Series(None, index=df.index)), strict=True):
         if not on[i]:
             continue
-        n = storage_load_name(i, name) if table == "storage" else \
-            (str(name) if isinstance(name, str) and name.strip() else f"{table} {i}")
+        n = _load_name(table, i, name)
         if n in taken:
             _fail(label, f"{what} {n!r} has the name of a load; {what}s become loads of that name "
                          "(preparation), so give it a name of its own",
@@ -450,84 +453,75 @@ def _motor_pq(m: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
     return p, q.where(cos <= 1.0)
 
 
-def _storage_as_loads(net: Any, label: str) -> PreparationStep | None:
-    got = _loads_from(net, label, "storage", "storage unit",
-                      lambda d: (_column(d, "p_mw", 0.0), _column(d, "q_mvar", 0.0)))
+def _as_loads(net: Any, label: str, table: str, what: str, pq: Any, step: str, reason: str,
+              made: str) -> PreparationStep | None:
+    """Step 5 for one table (:func:`_loads_from`), recorded as ``step`` with ``reason``;
+    ``made`` is the detail's start, with ``{n}`` (loads made) and ``{p}`` (their total MW)."""
+    got = _loads_from(net, label, table, what, pq)
     if got is None:
         return None
-    made, off, p_sum = got
-    detail = (f"{made} storage unit(s) made loads at their scheduled P and Q "
-              f"({p_sum:+.4g} MW in all, consumption positive)")
+    n, off, p_sum = got
+    detail = made.format(n=n, p=p_sum)
     if off:
         detail += f"; {off} out of service dropped"
-    return PreparationStep(
-        "storage_as_loads", "the plant models no storage: a storage unit is a PQ injection in "
-                            "pandapower's power flow, a load of its scheduled P and Q here",
-        detail)
+    return PreparationStep(step, reason, detail)
 
 
-def _motors_as_loads(net: Any, label: str) -> PreparationStep | None:
-    got = _loads_from(net, label, "motor", "motor", _motor_pq)
-    if got is None:
-        return None
-    made, off, p_sum = got
-    detail = f"{made} motor(s) made loads of pandapower's P and Q ({p_sum:.4g} MW in all)"
-    if off:
-        detail += f"; {off} out of service dropped"
-    return PreparationStep(
-        "motors_as_loads", "pandapower's power flow models a motor as a PQ load (P from its "
-                           "mechanical rating, efficiency and loading, Q from cos phi); so does "
-                           "the plant, with the loads' voltage dependence", detail)
+def _asymmetric_pq(d: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
+    """The three phases' sum x scaling, what pandapower's balanced runpp takes."""
+    k = _column(d, "scaling", 1.0)
+    return (sum(_column(d, f"p_{ph}_mw", 0.0) for ph in "abc") * k,
+            sum(_column(d, f"q_{ph}_mvar", 0.0) for ph in "abc") * k)
 
 
-def _asymmetric_loads_as_loads(net: Any, label: str) -> PreparationStep | None:
-    def pq(d: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
-        k = _column(d, "scaling", 1.0)
-        p = sum(_column(d, f"p_{ph}_mw", 0.0) for ph in "abc") * k
-        return p, sum(_column(d, f"q_{ph}_mvar", 0.0) for ph in "abc") * k
-
-    got = _loads_from(net, label, "asymmetric_load", "asymmetric load", pq)
-    if got is None:
-        return None
-    made, off, p_sum = got
-    detail = f"{made} asymmetric load(s) made loads of their three phases' sum " \
-             f"({p_sum:.4g} MW in all)"
-    if off:
-        detail += f"; {off} out of service dropped"
-    return PreparationStep(
-        "asymmetric_loads_as_loads", "the plant is a balanced (positive-sequence) model, like "
-                                     "pandapower's runpp, which takes an asymmetric load as the "
-                                     "sum of its phases", detail)
-
-
-def _wards_as_loads_and_shunts(net: Any, label: str) -> PreparationStep | None:
+def _ward_shunts(net: Any, label: str) -> None:
+    """Each in-service ward's constant-impedance part (pz, qz at 1 p.u.) as a shunt of its name;
+    its PQ part becomes a load (:func:`_as_loads`)."""
     wards = net.get("ward")
     if not isinstance(wards, pd.DataFrame) or wards.empty:
-        return None
+        return
     on = wards[_on(wards)]
-    got = _loads_from(net, label, "ward", "ward",
-                      lambda d: (_column(d, "ps_mw", 0.0), _column(d, "qs_mvar", 0.0)))
-    if got is None:
-        return None
     pz, qz = _column(on, "pz_mw", 0.0), _column(on, "qz_mvar", 0.0)
     if not (np.isfinite(pz.to_numpy(float)).all() and np.isfinite(qz.to_numpy(float)).all()):
         _fail(label, "ward: pz_mw and qz_mvar must be finite numbers (MW, Mvar at 1 p.u.)",
               element="ward", fld="pz_mw")
-    if len(on):
-        import pandapower as pp
+    import pandapower as pp
 
-        for i, row in on.iterrows():  # a handful at most: set-up, not a loop over time
-            name = str(row["name"]) if isinstance(row.get("name"), str) and row["name"].strip() \
-                else f"ward {i}"
-            pp.create_shunt(net, int(row.bus), q_mvar=float(qz[i]), p_mw=float(pz[i]),
-                            vn_kv=float(net.bus.vn_kv[int(row.bus)]), name=name)
-    made, off, _ = got
-    detail = f"{made} ward(s) made a load (ps, qs) and a shunt (pz, qz at 1 p.u.) each"
-    if off:
-        detail += f"; {off} out of service dropped"
-    return PreparationStep(
-        "wards_as_loads_and_shunts", "pandapower models a ward as a PQ load plus a constant-"
-                                     "impedance shunt; so does the plant", detail)
+    for i, row in on.iterrows():  # a handful at most: set-up, not a loop over time
+        pp.create_shunt(net, int(row.bus), q_mvar=float(qz[i]), p_mw=float(pz[i]),
+                        vn_kv=float(net.bus.vn_kv[int(row.bus)]),
+                        name=_load_name("ward", i, row.get("name")))
+
+
+def _elements_as_loads(net: Any, label: str) -> list[PreparationStep | None]:
+    """Step 5's conversions, one recorded step per table that had rows."""
+    steps = [
+        _as_loads(net, label, "storage", "storage unit",
+                  lambda d: (_column(d, "p_mw", 0.0), _column(d, "q_mvar", 0.0)),
+                  "storage_as_loads", "the plant models no storage: a storage unit is a PQ "
+                  "injection in pandapower's power flow, a load of its scheduled P and Q here",
+                  "{n} storage unit(s) made loads at their scheduled P and Q ({p:+.4g} MW in "
+                  "all, consumption positive)"),
+        _as_loads(net, label, "motor", "motor", _motor_pq, "motors_as_loads",
+                  "pandapower's power flow models a motor as a PQ load (P from its mechanical "
+                  "rating, efficiency and loading, Q from cos phi); so does the plant, with the "
+                  "loads' voltage dependence",
+                  "{n} motor(s) made loads of pandapower's P and Q ({p:.4g} MW in all)"),
+        _as_loads(net, label, "asymmetric_load", "asymmetric load", _asymmetric_pq,
+                  "asymmetric_loads_as_loads", "the plant is a balanced (positive-sequence) "
+                  "model, like pandapower's runpp, which takes an asymmetric load as the sum of "
+                  "its phases",
+                  "{n} asymmetric load(s) made loads of their three phases' sum ({p:.4g} MW in "
+                  "all)"),
+    ]
+    _ward_shunts(net, label)
+    steps.append(_as_loads(
+        net, label, "ward", "ward",
+        lambda d: (_column(d, "ps_mw", 0.0), _column(d, "qs_mvar", 0.0)),
+        "wards_as_loads_and_shunts", "pandapower models a ward as a PQ load plus a "
+        "constant-impedance shunt; so does the plant",
+        "{n} ward(s) made a load (ps, qs) and a shunt (pz, qz at 1 p.u.) each"))
+    return steps
 
 
 def _zero_rated_sgens(net: Any) -> PreparationStep | None:
@@ -862,10 +856,7 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
     steps.append(_fold_scaling(net))
     steps.append(_drop_out_of_service_buses(net))
     _check_slack(net, label, base_label or label)
-    steps.append(_storage_as_loads(net, label))
-    steps.append(_motors_as_loads(net, label))
-    steps.append(_asymmetric_loads_as_loads(net, label))
-    steps.append(_wards_as_loads_and_shunts(net, label))
+    steps += _elements_as_loads(net, label)
     steps.append(_zero_rated_sgens(net))
     steps.append(_numeric_columns(net))
     step, fused = _bus_bus_switches(net, label)
