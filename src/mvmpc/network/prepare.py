@@ -104,8 +104,8 @@ __all__ = [
     "apply_study_case",
     "check_connected",
     "prepare_net",
+    "rows_as_loads",
     "select_substation",
-    "storage_load_name",
     "study_case_factors",
 ]
 
@@ -378,17 +378,27 @@ def _drop_out_of_service_buses(net: Any) -> PreparationStep | None:
                            f"dropped {len(off)} with their elements: {names}")
 
 
-def storage_load_name(index: Any, name: Any) -> str:
-    """The name of the load a storage unit becomes (step 5): its own, else ``storage <index>``.
+def rows_as_loads(net: Any, table: str) -> tuple[pd.DataFrame, list[str]]:
+    """The rows of ``net[table]`` that step 5 turns into loads, and the loads' names.
+
+    The in-service rows (``in_service`` missing: all; NaN: out of service, as everywhere in the
+    preparation), each named as the element, or ``<table> <index>`` when its name is missing or
+    blank. :func:`mvmpc.scenarios.simbench_profiles.simbench_year` names the storage units'
+    profile columns with it.
 
     Parameters
     ----------
-    index : int
-        The storage unit's row in ``net.storage``.
-    name : object
-        Its ``name`` (a missing or blank name gives ``storage <index>``).
+    net : pandapowerNet
+        The net (``net[table]`` may be missing or empty).
+    table : str
+        ``"storage"``, ``"motor"``, ``"asymmetric_load"`` or ``"ward"``.
     """
-    return _load_name("storage", index, name)
+    df = net.get(table) if hasattr(net, "get") else None
+    if not isinstance(df, pd.DataFrame) or df.empty:
+        return pd.DataFrame(), []
+    kept = df[_on(df)]
+    names = kept.get("name", pd.Series(None, index=kept.index))
+    return kept, [_load_name(table, i, n) for i, n in names.items()]
 
 
 def _load_name(table: str, index: Any, name: Any) -> str:
@@ -406,20 +416,14 @@ def _loads_from(net: Any, label: str, table: str, what: str,
     df = net.get(table)
     if not isinstance(df, pd.DataFrame) or df.empty:
         return None
-    on = _on(df)
+    kept, names = rows_as_loads(net, table)
     taken = set(net.load.name.astype(str)) if "name" in net.load else set()
-    names = []
-    for i, name in zip(df.index, df.get("name", pd.Series(None, index=df.index)), strict=True):
-        if not on[i]:
-            continue
-        n = _load_name(table, i, name)
+    for n in names:
         if n in taken:
             _fail(label, f"{what} {n!r} has the name of a load; {what}s become loads of that name "
                          "(preparation), so give it a name of its own",
                   element=f"{table} {n!r}", fld="name")
         taken.add(n)
-        names.append(n)
-    kept = df[on]
     p, q = pq(kept)
     ok = np.isfinite(p.to_numpy(float)) & np.isfinite(q.to_numpy(float))
     if not ok.all():
@@ -477,20 +481,18 @@ def _asymmetric_pq(d: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
 def _ward_shunts(net: Any, label: str) -> None:
     """Each in-service ward's constant-impedance part (pz, qz at 1 p.u.) as a shunt of its name;
     its PQ part becomes a load (:func:`_as_loads`)."""
-    wards = net.get("ward")
-    if not isinstance(wards, pd.DataFrame) or wards.empty:
+    on, names = rows_as_loads(net, "ward")
+    if on.empty:
         return
-    on = wards[_on(wards)]
     pz, qz = _column(on, "pz_mw", 0.0), _column(on, "qz_mvar", 0.0)
     if not (np.isfinite(pz.to_numpy(float)).all() and np.isfinite(qz.to_numpy(float)).all()):
         _fail(label, "ward: pz_mw and qz_mvar must be finite numbers (MW, Mvar at 1 p.u.)",
               element="ward", fld="pz_mw")
     import pandapower as pp
 
-    for i, row in on.iterrows():  # a handful at most: set-up, not a loop over time
-        pp.create_shunt(net, int(row.bus), q_mvar=float(qz[i]), p_mw=float(pz[i]),
-                        vn_kv=float(net.bus.vn_kv[int(row.bus)]),
-                        name=_load_name("ward", i, row.get("name")))
+    buses = on.bus.astype(int).to_numpy()
+    pp.create_shunts(net, buses, q_mvar=qz.to_numpy(float), p_mw=pz.to_numpy(float),
+                     vn_kv=net.bus.vn_kv.loc[buses].to_numpy(float), name=names)
 
 
 def _elements_as_loads(net: Any, label: str) -> list[PreparationStep | None]:

@@ -192,7 +192,7 @@ grids, 3.0 to 8.7 GiB, are above it."""
 
 def year_bytes(raw: Any) -> int:
     """Bytes of the arrays :func:`simbench_year` would build for ``raw``: 15-min steps x (P and
-    Q of every load and storage unit + P of every sgen) x 8.
+    Q of every load and in-service storage unit + P of every sgen) x 8.
 
     Parameters
     ----------
@@ -204,8 +204,9 @@ def year_bytes(raw: Any) -> int:
         df = raw.profiles.get(key) if isinstance(getattr(raw, "profiles", None), dict) else None
         if isinstance(df, pd.DataFrame):
             n = max(n, len(df))
-    st = raw.get("storage") if hasattr(raw, "get") else None
-    n_st = len(st) if isinstance(st, pd.DataFrame) else 0
+    from mvmpc.network.prepare import rows_as_loads
+
+    n_st = len(rows_as_loads(raw, "storage")[0])
     return 8 * n * (2 * (len(raw.load) + n_st) + len(raw.sgen))
 
 
@@ -297,22 +298,17 @@ def _storage_columns(raw: Any, av: dict, n: int, label: str
     P is SimBench's storage profile (``av[("storage", "p_mw")]``, pandapower's sign: charging
     positive); Q stays at the unit's ``q_mvar`` (SimBench has no storage Q profile).
     """
-    from mvmpc.network.prepare import storage_load_name
+    from mvmpc.network.prepare import rows_as_loads
 
-    st = raw.get("storage") if hasattr(raw, "get") else None
-    if not isinstance(st, pd.DataFrame) or st.empty:
-        return None
-    on = st.in_service.fillna(False).astype(bool) if "in_service" in st else \
-        pd.Series(True, index=st.index)
-    st = st[on]
+    st, names = rows_as_loads(raw, "storage")
     if st.empty:
         return None
     prof = av.get(("storage", "p_mw"))
-    missing = [] if prof is None else [str(x) for i, x in st.name.items() if i not in prof.columns]
+    missing = [] if prof is None else [x for i, x in zip(st.index, names, strict=True)
+                                       if i not in prof.columns]
     if prof is None or missing or len(prof) != n:
         raise ProfileError(f"{label}: no storage P profile for "
                            f"{', '.join(missing[:5]) or 'every time step'}")
-    names = [storage_load_name(i, x) for i, x in st.name.items()]
     q = pd.to_numeric(st.q_mvar, errors="coerce").fillna(0.0).to_numpy(float)
     return names, prof[st.index].to_numpy(float), q
 
