@@ -25,8 +25,9 @@ reasons are repeated in ``docs/networks.md`` ("Net preparation").
    Ratings (``sn_mva``) are installed capacity and are not scaled.
 4. **Out-of-service buses dropped** with the elements attached to them: they carry nothing, and
    pandapower's internal model leaves them out of its admittance matrix.
-5. **Elements the plant has no model of its own for**: every in-service storage unit
-   (SimBench's home PV batteries of the ``--1-``/``--2-`` scenarios) becomes a load at its bus
+5. **Elements the plant has no model of its own for**
+   (:mod:`mvmpc.network.element_loads`): every in-service storage unit (SimBench's home PV
+   batteries of the ``--1-``/``--2-`` scenarios) becomes a load at its bus
    with its scheduled ``p_mw`` and ``q_mvar`` (pandapower's sign, consumption positive: a
    discharging battery is a negative load), named as the storage unit: pandapower's power flow
    models a storage unit as exactly that (a PQ injection), and so does the plant, with the loads'
@@ -88,14 +89,20 @@ from __future__ import annotations
 import copy
 import math
 import warnings
-from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from mvmpc.network.io import NetworkFileError, check_tables
+from mvmpc.network.element_loads import elements_as_loads, zero_rated_sgens
+from mvmpc.network.io import check_tables
+from mvmpc.network.preparation_record import (
+    PreparationStep,
+    PreparedNet,
+    bus_names,
+    fail,
+    in_service,
+)
 
 __all__ = [
     "NUMERIC_LIMIT_COLUMNS",
@@ -104,7 +111,6 @@ __all__ = [
     "apply_study_case",
     "check_connected",
     "prepare_net",
-    "rows_as_loads",
     "select_substation",
     "study_case_factors",
 ]
@@ -119,67 +125,6 @@ _TRAFO_DATA = ("sn_mva", "vn_hv_kv", "vn_lv_kv", "vk_percent", "vkr_percent", "p
                "i0_percent", "shift_degree", "tap_side", "tap_neutral", "tap_min", "tap_max",
                "tap_step_percent", "tap_step_degree", "tap_pos", "tap_changer_type", "df")
 
-
-@dataclass(frozen=True)
-class PreparationStep:
-    """One preparation step applied to a net.
-
-    Attributes
-    ----------
-    name : str
-        Short key (``"bus_bus_switches"``, ``"scaling"``, ...).
-    reason : str
-        Why the step exists (one sentence, the same for every net).
-    detail : str
-        What it did on this net.
-    """
-
-    name: str
-    reason: str
-    detail: str
-
-    def as_dict(self) -> dict[str, str]:
-        """JSON-ready form."""
-        return {"step": self.name, "reason": self.reason, "detail": self.detail}
-
-
-@dataclass(frozen=True)
-class PreparedNet:
-    """A prepared net and the steps that made it.
-
-    Attributes
-    ----------
-    net : pandapowerNet
-        The prepared copy (the input is not modified).
-    steps : tuple of PreparationStep
-        The steps that changed something, in order.
-    fused_buses : dict
-        Name of each bus fused away (step 7) -> name of the bus it became.
-    """
-
-    net: Any
-    steps: tuple[PreparationStep, ...]
-    fused_buses: dict[str, str]
-
-    def record(self) -> list[dict[str, str]]:
-        """The steps as JSON-ready data."""
-        return [s.as_dict() for s in self.steps]
-
-
-def _fail(label: str, msg: str, element: str | None = None, fld: str | None = None):
-    raise NetworkFileError(f"{label}: {msg}", path=label, element=element, field=fld)
-
-
-def _names(net: Any, buses: Sequence[int], n: int = 5) -> str:
-    names = [repr(str(net.bus.name.get(b, f"index {b}"))) for b in list(buses)[:n]]
-    more = len(buses) - n
-    return ", ".join(names) + (f" and {more} more" if more > 0 else "")
-
-
-def _on(df: pd.DataFrame) -> pd.Series:
-    if "in_service" not in df:
-        return pd.Series(True, index=df.index)
-    return df.in_service.fillna(False).astype(bool)
 
 
 # ------------------------------------------------------------------------ 1. substation
@@ -209,19 +154,19 @@ def select_substation(net: Any, k: int, label: str) -> tuple[Any, PreparationSte
     NetworkFileError
         ``k`` out of range, or that part holds several external grids.
     """
-    eg = net.ext_grid[_on(net.ext_grid)]
+    eg = net.ext_grid[in_service(net.ext_grid)]
     if not 0 <= k < len(eg):
-        _fail(label, f"substation {k} requested (:sub{k}) but the net has {len(eg)} in-service "
-                     f"external grid(s): use :sub0"
-                     + (f" to :sub{len(eg) - 1}" if len(eg) > 1 else ""), element="ext_grid")
+        fail(label, f"substation {k} requested (:sub{k}) but the net has {len(eg)} in-service "
+                    f"external grid(s): use :sub0"
+                    + (f" to :sub{len(eg) - 1}" if len(eg) > 1 else ""), element="ext_grid")
     row = eg.iloc[k]
     keep = _graph_component(net, int(row.bus))
     others = [int(b) for b in eg.bus if int(b) in keep and int(b) != int(row.bus)]
     if others:
-        _fail(label, f"external grid {k} ({str(row.get('name', ''))!r}) shares its part of the "
-                     f"net with {len(others)} other external grid(s) (at {_names(net, others)}): "
-                     "meshed substations are not supported yet; open the switches between "
-                     "them", element="ext_grid")
+        fail(label, f"external grid {k} ({str(row.get('name', ''))!r}) shares its part of the "
+                    f"net with {len(others)} other external grid(s) (at "
+                    f"{bus_names(net, others)}): meshed substations are not supported yet; "
+                    "open the switches between them", element="ext_grid")
     drop = sorted(set(net.bus.index.astype(int)) - keep)
     import pandapower.toolbox as tb
 
@@ -237,35 +182,35 @@ def select_substation(net: Any, k: int, label: str) -> tuple[Any, PreparationSte
 
 
 def _check_slack(net: Any, label: str, base_label: str) -> None:
-    eg = net.ext_grid[_on(net.ext_grid)]
+    eg = net.ext_grid[in_service(net.ext_grid)]
     if len(eg) == 0:
-        _fail(label, "no usable slack: the net has no in-service external grid (ext_grid); "
-                     "add one at the HV side of the HV/MV transformer (pandapower.create_ext_grid)",
-              element="ext_grid")
+        fail(label, "no usable slack: the net has no in-service external grid (ext_grid); "
+                    "add one at the HV side of the HV/MV transformer (pandapower.create_ext_grid)",
+             element="ext_grid")
     buses = []
     for bus in eg.bus:
         try:
             bus_i = int(bus)
         except (TypeError, ValueError):
             return  # validate_net names an unknown bus
-        if bus_i in net.bus.index and not bool(_on(net.bus).get(bus_i, True)):
-            _fail(label, f"no usable slack: the external grid is at bus "
-                         f"{str(net.bus.at[bus_i, 'name'])!r}, which is out of service; put the "
-                         "bus in service or move the external grid", element="ext_grid")
+        if bus_i in net.bus.index and not bool(in_service(net.bus).get(bus_i, True)):
+            fail(label, f"no usable slack: the external grid is at bus "
+                        f"{str(net.bus.at[bus_i, 'name'])!r}, which is out of service; put the "
+                        "bus in service or move the external grid", element="ext_grid")
         buses.append(bus_i)
     if len(set(buses)) != len(buses):
-        _fail(label, "two in-service external grids at one bus; keep one", element="ext_grid")
+        fail(label, "two in-service external grids at one bus; keep one", element="ext_grid")
     if len(buses) > 1 and all(b in net.bus.index for b in buses):
         seen: set[int] = set()
         for b in buses:
             if b in seen:
                 part = _graph_component(net, b)
                 shared = [x for x in buses if x in part]
-                _fail(label, f"external grids at {_names(net, shared)} share one connected "
-                             "part of the net (meshed substations): each substation must supply "
-                             "feeders of its own; open the switches between them, or keep one "
-                             f"substation with {base_label}:sub0 (or :sub1, ...)",
-                      element="ext_grid")
+                fail(label, f"external grids at {bus_names(net, shared)} share one connected "
+                            "part of the net (meshed substations): each substation must supply "
+                            "feeders of its own; open the switches between them, or keep one "
+                            f"substation with {base_label}:sub0 (or :sub1, ...)",
+                     element="ext_grid")
             seen |= _graph_component(net, b)
 
 
@@ -295,11 +240,11 @@ def study_case_factors(net: Any, case: str, label: str) -> dict[str, Any]:
     """
     lc = net.get("loadcases") if hasattr(net, "get") else None
     if not isinstance(lc, pd.DataFrame) or lc.empty:
-        _fail(label, f"study case {case!r} requested (@{case}) but the net has no study cases "
-                     "(net.loadcases, shipped with SimBench nets); drop the @ part")
+        fail(label, f"study case {case!r} requested (@{case}) but the net has no study cases "
+                    "(net.loadcases, shipped with SimBench nets); drop the @ part")
     if case not in lc.index:
-        _fail(label, f"unknown study case {case!r}; this net's study cases: "
-                     f"{', '.join(map(str, lc.index))}")
+        fail(label, f"unknown study case {case!r}; this net's study cases: "
+                    f"{', '.join(map(str, lc.index))}")
     row = lc.loc[case]
     typ = net.sgen.type.astype(str) if "type" in net.sgen else pd.Series("", index=net.sgen.index)
     wind = typ.str.contains("Wind") | typ.str.contains("WP")
@@ -366,183 +311,17 @@ def _fold_scaling(net: Any) -> PreparationStep | None:
 
 
 def _drop_out_of_service_buses(net: Any) -> PreparationStep | None:
-    off = net.bus.index[~_on(net.bus)]
+    off = net.bus.index[~in_service(net.bus)]
     if not len(off):
         return None
     import pandapower.toolbox as tb
 
-    names = _names(net, [int(b) for b in off])
+    names = bus_names(net, [int(b) for b in off])
     tb.drop_buses(net, [int(b) for b in off], drop_elements=True)
     return PreparationStep("out_of_service_buses", "out-of-service buses carry nothing and are "
                            "not in pandapower's admittance matrix",
                            f"dropped {len(off)} with their elements: {names}")
 
-
-def rows_as_loads(net: Any, table: str) -> tuple[pd.DataFrame, list[str]]:
-    """The rows of ``net[table]`` that step 5 turns into loads, and the loads' names.
-
-    The in-service rows (``in_service`` missing: all; NaN: out of service, as everywhere in the
-    preparation), each named as the element, or ``<table> <index>`` when its name is missing or
-    blank. :func:`mvmpc.scenarios.simbench_profiles.simbench_year` names the storage units'
-    profile columns with it.
-
-    Parameters
-    ----------
-    net : pandapowerNet
-        The net (``net[table]`` may be missing or empty).
-    table : str
-        ``"storage"``, ``"motor"``, ``"asymmetric_load"`` or ``"ward"``.
-    """
-    df = net.get(table) if hasattr(net, "get") else None
-    if not isinstance(df, pd.DataFrame) or df.empty:
-        return pd.DataFrame(), []
-    kept = df[_on(df)]
-    names = kept.get("name", pd.Series(None, index=kept.index))
-    return kept, [_load_name(table, i, n) for i, n in names.items()]
-
-
-def _load_name(table: str, index: Any, name: Any) -> str:
-    return str(name) if isinstance(name, str) and name.strip() else f"{table} {index}"
-
-
-def _loads_from(net: Any, label: str, table: str, what: str,
-                pq: Any) -> tuple[int, int, float] | None:
-    """Replace the in-service rows of ``net[table]`` by loads of the same name (step 5).
-
-    ``pq(rows)`` gives their P and Q (MW, Mvar, consumption positive) as two Series; ``what``
-    names one row in messages. Returns (loads made, rows dropped out of service, total P), or
-    None without rows.
-    """
-    df = net.get(table)
-    if not isinstance(df, pd.DataFrame) or df.empty:
-        return None
-    kept, names = rows_as_loads(net, table)
-    taken = set(net.load.name.astype(str)) if "name" in net.load else set()
-    for n in names:
-        if n in taken:
-            _fail(label, f"{what} {n!r} has the name of a load; {what}s become loads of that name "
-                         "(preparation), so give it a name of its own",
-                  element=f"{table} {n!r}", fld="name")
-        taken.add(n)
-    p, q = pq(kept)
-    ok = np.isfinite(p.to_numpy(float)) & np.isfinite(q.to_numpy(float))
-    if not ok.all():
-        k = int(np.flatnonzero(~ok)[0])
-        _fail(label, f"{what} {names[k]!r}: its P and Q must be finite numbers (MW, Mvar; "
-                     f"pandapower's sign, consumption positive)", element=f"{table} {names[k]!r}",
-              fld="p_mw")
-    if len(kept):
-        import pandapower as pp
-
-        sn = pd.to_numeric(kept["sn_mva"], errors="coerce").to_numpy(float) \
-            if "sn_mva" in kept else np.full(len(kept), np.nan)
-        pp.create_loads(net, kept.bus.astype(int).to_numpy(), p.to_numpy(float),
-                        q_mvar=q.to_numpy(float), name=names, sn_mva=sn, type=table)
-    net[table] = df.iloc[0:0]
-    return len(kept), len(df) - len(kept), float(p.sum())
-
-
-def _column(df: pd.DataFrame, col: str, default: float) -> pd.Series:
-    return pd.to_numeric(df[col], errors="coerce").astype(float) if col in df else \
-        pd.Series(default, index=df.index, dtype=float)
-
-
-def _motor_pq(m: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
-    """pandapower's PQ of a motor (``build_bus._get_motor_pq``): P = pn_mech / efficiency x
-    loading x scaling, Q from cos_phi (scaling is not folded by step 3, so it applies here)."""
-    p = (_column(m, "pn_mech_mw", math.nan) / _column(m, "efficiency_percent", math.nan) * 100.0
-         * _column(m, "loading_percent", 100.0) / 100.0 * _column(m, "scaling", 1.0))
-    cos = _column(m, "cos_phi", math.nan)
-    q = np.sqrt((p / cos) ** 2 - p ** 2)
-    return p, q.where(cos <= 1.0)
-
-
-def _as_loads(net: Any, label: str, table: str, what: str, pq: Any, step: str, reason: str,
-              made: str) -> PreparationStep | None:
-    """Step 5 for one table (:func:`_loads_from`), recorded as ``step`` with ``reason``;
-    ``made`` is the detail's start, with ``{n}`` (loads made) and ``{p}`` (their total MW)."""
-    got = _loads_from(net, label, table, what, pq)
-    if got is None:
-        return None
-    n, off, p_sum = got
-    detail = made.format(n=n, p=p_sum)
-    if off:
-        detail += f"; {off} out of service dropped"
-    return PreparationStep(step, reason, detail)
-
-
-def _asymmetric_pq(d: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
-    """The three phases' sum x scaling, what pandapower's balanced runpp takes."""
-    k = _column(d, "scaling", 1.0)
-    return (sum(_column(d, f"p_{ph}_mw", 0.0) for ph in "abc") * k,
-            sum(_column(d, f"q_{ph}_mvar", 0.0) for ph in "abc") * k)
-
-
-def _ward_shunts(net: Any, label: str) -> None:
-    """Each in-service ward's constant-impedance part (pz, qz at 1 p.u.) as a shunt of its name;
-    its PQ part becomes a load (:func:`_as_loads`)."""
-    on, names = rows_as_loads(net, "ward")
-    if on.empty:
-        return
-    pz, qz = _column(on, "pz_mw", 0.0), _column(on, "qz_mvar", 0.0)
-    if not (np.isfinite(pz.to_numpy(float)).all() and np.isfinite(qz.to_numpy(float)).all()):
-        _fail(label, "ward: pz_mw and qz_mvar must be finite numbers (MW, Mvar at 1 p.u.)",
-              element="ward", fld="pz_mw")
-    import pandapower as pp
-
-    buses = on.bus.astype(int).to_numpy()
-    pp.create_shunts(net, buses, q_mvar=qz.to_numpy(float), p_mw=pz.to_numpy(float),
-                     vn_kv=net.bus.vn_kv.loc[buses].to_numpy(float), name=names)
-
-
-def _elements_as_loads(net: Any, label: str) -> list[PreparationStep | None]:
-    """Step 5's conversions, one recorded step per table that had rows."""
-    steps = [
-        _as_loads(net, label, "storage", "storage unit",
-                  lambda d: (_column(d, "p_mw", 0.0), _column(d, "q_mvar", 0.0)),
-                  "storage_as_loads", "the plant models no storage: a storage unit is a PQ "
-                  "injection in pandapower's power flow, a load of its scheduled P and Q here",
-                  "{n} storage unit(s) made loads at their scheduled P and Q ({p:+.4g} MW in "
-                  "all, consumption positive)"),
-        _as_loads(net, label, "motor", "motor", _motor_pq, "motors_as_loads",
-                  "pandapower's power flow models a motor as a PQ load (P from its mechanical "
-                  "rating, efficiency and loading, Q from cos phi); so does the plant, with the "
-                  "loads' voltage dependence",
-                  "{n} motor(s) made loads of pandapower's P and Q ({p:.4g} MW in all)"),
-        _as_loads(net, label, "asymmetric_load", "asymmetric load", _asymmetric_pq,
-                  "asymmetric_loads_as_loads", "the plant is a balanced (positive-sequence) "
-                  "model, like pandapower's runpp, which takes an asymmetric load as the sum of "
-                  "its phases",
-                  "{n} asymmetric load(s) made loads of their three phases' sum ({p:.4g} MW in "
-                  "all)"),
-    ]
-    _ward_shunts(net, label)
-    steps.append(_as_loads(
-        net, label, "ward", "ward",
-        lambda d: (_column(d, "ps_mw", 0.0), _column(d, "qs_mvar", 0.0)),
-        "wards_as_loads_and_shunts", "pandapower models a ward as a PQ load plus a "
-        "constant-impedance shunt; so does the plant",
-        "{n} ward(s) made a load (ps, qs) and a shunt (pz, qz at 1 p.u.) each"))
-    return steps
-
-
-def _zero_rated_sgens(net: Any) -> PreparationStep | None:
-    sg = net.sgen
-    if sg.empty or "sn_mva" not in sg:
-        return None
-    sn = pd.to_numeric(sg.sn_mva, errors="coerce")
-    p = pd.to_numeric(sg.p_mw, errors="coerce")
-    q = pd.to_numeric(sg.q_mvar, errors="coerce")
-    idle = sg.index[(sn == 0.0) & (p == 0.0) & (q == 0.0)]
-    if not len(idle):
-        return None
-    names = [repr(str(n)) for n in sg.name.loc[idle[:5]]]
-    more = f" and {len(idle) - 5} more" if len(idle) > 5 else ""
-    net.sgen = sg.drop(index=idle)
-    return PreparationStep(
-        "zero_rated_sgens", "an sgen of zero rating at zero P and Q carries nothing, and a "
-                            "machine of no size has no per-unit base",
-        f"dropped {len(idle)}: {', '.join(names)}{more}")
 
 
 def _numeric_columns(net: Any) -> PreparationStep | None:
@@ -581,11 +360,11 @@ def _bus_bus_switches(net: Any, label: str) -> tuple[PreparationStep | None, dic
     bad = bb[closed & (z > 0)]
     if len(bad):
         i = bad.index[0]
-        _fail(label, f"switch index {i} ({str(bad.at[i, 'name'])!r}): a closed bus-bus switch "
-                     f"with z_ohm = {z[i]:g} is an impedance the plant does not model; set its "
-                     "z_ohm to 0 (an ideal switch) or replace it by a line", element="switch",
-                     fld="z_ohm")
-    slack = {int(b) for b in net.ext_grid.bus[_on(net.ext_grid)]}
+        fail(label, f"switch index {i} ({str(bad.at[i, 'name'])!r}): a closed bus-bus switch "
+                    f"with z_ohm = {z[i]:g} is an impedance the plant does not model; set its "
+                    "z_ohm to 0 (an ideal switch) or replace it by a line", element="switch",
+                    fld="z_ohm")
+    slack = {int(b) for b in net.ext_grid.bus[in_service(net.ext_grid)]}
     parent: dict[int, int] = {}
 
     def root(b: int) -> int:
@@ -682,7 +461,7 @@ def _parallel_transformers(net: Any) -> PreparationStep | None:
     if len(t) < 2:
         return None
     opened = _opened_trafos(net)
-    cand = t[_on(t) & ~t.index.isin(list(opened))]
+    cand = t[in_service(t) & ~t.index.isin(list(opened))]
     merged, kept_apart = [], []
     for (_hv, _lv), grp in cand.groupby(["hv_bus", "lv_bus"]):
         if len(grp) < 2:
@@ -735,18 +514,18 @@ def _shift_offsets(net: Any) -> dict[int, float] | None:
         edges.setdefault(a, []).append((b, shift))
         edges.setdefault(b, []).append((a, -shift))
 
-    ln = net.line[_on(net.line)]
+    ln = net.line[in_service(net.line)]
     off_l = _opened_lines(net)
     for i, r in ln.iterrows():
         if int(i) not in off_l:
             add(int(r.from_bus), int(r.to_bus), 0.0)
-    tr = net.trafo[_on(net.trafo)]
+    tr = net.trafo[in_service(net.trafo)]
     off_t = _opened_trafos(net)
     for i, r in tr.iterrows():
         if int(i) not in off_t:
             add(int(r.hv_bus), int(r.lv_bus), _num(r.get("shift_degree", 0.0)) or 0.0)
     offset: dict[int, float] = {}
-    for start in (int(b) for b in net.ext_grid.bus[_on(net.ext_grid)]):
+    for start in (int(b) for b in net.ext_grid.bus[in_service(net.ext_grid)]):
         if start in offset:
             continue
         offset[start] = 0.0  # every substation's part from its own external grid
@@ -802,18 +581,18 @@ def check_connected(net: Any, label: str) -> None:
     NetworkFileError
         Naming the island's buses and what to try.
     """
-    eg = net.ext_grid[_on(net.ext_grid)]
+    eg = net.ext_grid[in_service(net.ext_grid)]
     reach: set[int] = set()
     for b in eg.bus:
         if int(b) not in reach:
             reach |= _graph_component(net, int(b))
-    on = set(net.bus.index[_on(net.bus)].astype(int))
+    on = set(net.bus.index[in_service(net.bus)].astype(int))
     island = sorted(on - reach)
     if island:
-        _fail(label, f"{len(island)} in-service bus(es) not connected to the external grid "
-                     f"(an island: {_names(net, island)}); close the switch or put in service "
-                     "the line that feeds them, or set those buses out of service",
-              element="bus")
+        fail(label, f"{len(island)} in-service bus(es) not connected to the external grid "
+                    f"(an island: {bus_names(net, island)}); close the switch or put in service "
+                    "the line that feeds them, or set those buses out of service",
+             element="bus")
 
 
 # ------------------------------------------------------------------------ entry point
@@ -858,8 +637,8 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
     steps.append(_fold_scaling(net))
     steps.append(_drop_out_of_service_buses(net))
     _check_slack(net, label, base_label or label)
-    steps += _elements_as_loads(net, label)
-    steps.append(_zero_rated_sgens(net))
+    steps += elements_as_loads(net, label)
+    steps.append(zero_rated_sgens(net))
     steps.append(_numeric_columns(net))
     step, fused = _bus_bus_switches(net, label)
     steps.append(step)

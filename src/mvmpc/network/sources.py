@@ -42,7 +42,8 @@ import numpy as np
 from mvmpc.network.arrays import NetworkModelError, network_arrays
 from mvmpc.network.io import NetworkFileError, check_switches, read_json_net, validate_net
 from mvmpc.network.powerflow import solve_power_flow
-from mvmpc.network.prepare import PreparationStep, check_connected, prepare_net
+from mvmpc.network.preparation_record import PreparationStep
+from mvmpc.network.prepare import check_connected, prepare_net
 
 __all__ = [
     "DEFAULT_RATING_PF",

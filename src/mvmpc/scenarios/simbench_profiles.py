@@ -204,7 +204,7 @@ def year_bytes(raw: Any) -> int:
         df = raw.profiles.get(key) if isinstance(getattr(raw, "profiles", None), dict) else None
         if isinstance(df, pd.DataFrame):
             n = max(n, len(df))
-    from mvmpc.network.prepare import rows_as_loads
+    from mvmpc.network.element_loads import rows_as_loads
 
     n_st = len(rows_as_loads(raw, "storage")[0])
     return 8 * n * (2 * (len(raw.load) + n_st) + len(raw.sgen))
@@ -298,7 +298,7 @@ def _storage_columns(raw: Any, av: dict, n: int, label: str
     P is SimBench's storage profile (``av[("storage", "p_mw")]``, pandapower's sign: charging
     positive); Q stays at the unit's ``q_mvar`` (SimBench has no storage Q profile).
     """
-    from mvmpc.network.prepare import rows_as_loads
+    from mvmpc.network.element_loads import rows_as_loads
 
     st, names = rows_as_loads(raw, "storage")
     if st.empty:
