@@ -336,6 +336,19 @@ def _foreign(out: Path) -> None:
     def asymmetric_sgen(net):  # an element the plant does not model is refused, never ignored
         pp.create_asymmetric_sgen(net, int(net.bus.index[10]), p_a_mw=0.1, name="single phase")
 
+    def trafo3w_negative_leg(net):  # the pairwise vk break the triangle rule: a leg < 0
+        hv = pp.create_bus(net, 110.0, name="HV2")
+        mv, lv = pp.create_bus(net, 20.0, name="MV2"), pp.create_bus(net, 10.0, name="LV2")
+        pp.create_transformer3w_from_parameters(
+            net, hv, mv, lv, 110.0, 20.0, 10.0, 40.0, 40.0, 40.0, vk_hv_percent=2.0,
+            vk_mv_percent=20.0, vk_lv_percent=2.0, vkr_hv_percent=0.3, vkr_mv_percent=0.3,
+            vkr_lv_percent=0.3, pfe_kw=30.0, i0_percent=0.1, name="T3W")
+        pp.create_line(net, int(net.bus.index[5]), mv, 1.0, "NA2XS2Y 1x185 RM/25 12/20 kV")
+
+    def impedance_nan(net):  # a series impedance is a branch of the plant: its data checked
+        pp.create_impedance(net, int(net.bus.index[5]), int(net.bus.index[6]), rft_pu=0.01,
+                            xft_pu=float("nan"), sn_mva=10.0, name="reactor")
+
     def storage_p_nan(net):
         pp.create_storage(net, int(net.bus.index[10]), float("nan"), 0.2, name="Battery 1")
 
@@ -352,6 +365,9 @@ def _foreign(out: Path) -> None:
     save("foreign_storage_named_like_a_load.json", storage_named_like_a_load, "storage unit",
          "has the name of a load")
     save("foreign_storage_p_nan.json", storage_p_nan, "storage unit 'Battery 1'", "finite")
+    save("foreign_impedance_nan.json", impedance_nan, "impedance 'reactor'", "xft_pu",
+         "finite")
+    save("foreign_trafo3w_negative_leg.json", trafo3w_negative_leg, "'T3W'", "triangle rule")
     save("foreign_asymmetric_sgen.json", asymmetric_sgen, "cannot model",
          "'asymmetric_sgen' is not supported")
 

@@ -443,8 +443,9 @@ def runopp_extras(net: Any, dg_idx: ArrayLike) -> str | None:
     curves of the manipulated DGs (``runopp`` takes their Q limits from the curve) and
     three-winding transformer loading limits. Line and two-winding transformer loading limits
     are not in this list: the array solver's optimum is checked against them afterwards
-    (:func:`branch_limit_excess`). What the arrays cannot represent at all (gen, trafo3w, ...)
-    is refused by :func:`mvmpc.network.arrays.network_arrays`.
+    (:func:`branch_limit_excess`). What the arrays cannot represent at all (gen, xward, a
+    three-winding transformer not yet made its star equivalent, ...) is refused by
+    :func:`mvmpc.network.arrays.network_arrays`.
 
     Parameters
     ----------

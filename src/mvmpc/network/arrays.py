@@ -87,9 +87,12 @@ class NetworkArrays:
             raise KeyError(f"unknown bus {name!r}") from None
 
 
-MODELLED_TABLES = ("bus", "ext_grid", "line", "trafo", "switch", "load", "sgen", "shunt")
-"""The element tables the plant models. Storage units, motors, asymmetric loads and wards become
-loads (and shunts) in preparation (:mod:`mvmpc.network.prepare`, step 5)."""
+MODELLED_TABLES = ("bus", "ext_grid", "line", "trafo", "impedance", "switch", "load", "sgen",
+                   "shunt")
+"""The element tables the plant models (an impedance as the branch of pandapower's admittance
+matrix). Storage units, motors, asymmetric loads and wards become loads (and shunts), a
+three-winding transformer its star equivalent of three transformers, in preparation
+(:mod:`mvmpc.network.prepare`, step 5)."""
 
 #: columns by which a table of a pandapower net is an element connected to the grid
 _CONNECTING = ("bus", "hv_bus", "from_bus", "bus_dc", "from_bus_dc")
@@ -97,8 +100,9 @@ _CONNECTING = ("bus", "hv_bus", "from_bus", "bus_dc", "from_bus_dc")
 
 def _unmodelled_tables(net: pp.pandapowerNet) -> list[str]:
     """Element tables of ``net`` with in-service rows that the plant does not model: any table
-    connected to a bus (``gen``, ``trafo3w``, ``motor``, ``asymmetric_load``, ``ward``, the DC
-    and FACTS devices, and whatever a later pandapower adds), so that none is ignored silently."""
+    connected to a bus (``gen``, ``xward``, the DC and FACTS devices; ``trafo3w``, ``motor`` and
+    ``ward`` before preparation; whatever a later pandapower adds), so that none is ignored
+    silently."""
     out = []
     for name in net.keys():
         df = net[name]

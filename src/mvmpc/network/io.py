@@ -55,6 +55,11 @@ _NUMERIC: tuple[tuple[str, str, str, str], ...] = (
     ("trafo", "vn_hv_kv", ">0", "kV"),
     ("trafo", "vn_lv_kv", ">0", "kV"),
     ("trafo", "vk_percent", ">0", "%"),
+    ("impedance", "rft_pu", "finite", "p.u. on its sn_mva"),
+    ("impedance", "xft_pu", "finite", "p.u. on its sn_mva"),
+    ("impedance", "rtf_pu", "finite", "p.u. on its sn_mva"),
+    ("impedance", "xtf_pu", "finite", "p.u. on its sn_mva"),
+    ("impedance", "sn_mva", ">0", "MVA"),
 )
 
 _BUS_REFS: tuple[tuple[str, str], ...] = (
@@ -65,6 +70,8 @@ _BUS_REFS: tuple[tuple[str, str], ...] = (
     ("sgen", "bus"),
     ("trafo", "hv_bus"),
     ("trafo", "lv_bus"),
+    ("impedance", "from_bus"),
+    ("impedance", "to_bus"),
 )
 
 _RULE_TEXT = {">0": "must be finite and > 0", ">=0": "must be finite and >= 0",
@@ -209,8 +216,8 @@ def validate_net(net: Any, label: str = "<net>") -> None:
                  element=f"{table} index {dup.index[0]}", fld="name")
 
     for table, col, rule, unit in _NUMERIC:
-        df = net[table]
-        if len(df) == 0:
+        df = net[table] if table in _REQUIRED else net.get(table)
+        if not isinstance(df, pd.DataFrame) or len(df) == 0:
             continue
         try:
             vals = pd.to_numeric(df[col], errors="coerce").astype(float)
@@ -231,7 +238,9 @@ def validate_net(net: Any, label: str = "<net>") -> None:
 
     bus_idx = set(bus.index.tolist())
     for table, col in _BUS_REFS:
-        df = net[table]
+        df = net[table] if table in _REQUIRED else net.get(table)
+        if not isinstance(df, pd.DataFrame) or len(df) == 0:
+            continue
         for idx, b in df[col].items():
             if not _index_known(b, bus_idx):
                 fail(f"unknown bus {_short(b)}; must be the index of a row of the bus table "

@@ -40,6 +40,9 @@ reasons are repeated in ``docs/networks.md`` ("Net preparation").
    model of a ward). An sgen with a zero rating (``sn_mva`` 0) at zero
    P and Q is dropped (SimBench ``1-MV-comm--1-``/``--2-`` ship one): a DG of no size carries
    nothing, and the plant cannot give it a machine base.
+   Every in-service three-winding transformer becomes its star equivalent, three two-winding
+   transformers and a star-point bus, pandapower's own model of it
+   (:mod:`mvmpc.network.three_winding`).
 6. **Numeric limit columns**: object-dtype columns holding only numbers and NaN (SimBench's
    ``min_p_mw``, ``max_q_mvar``, ... of sgens, loads and external grids, ``max_loading_percent``
    ...) become float: pandapower's ``runopp`` calls ``isnan`` on them ("ufunc 'isnan' not
@@ -103,6 +106,7 @@ from mvmpc.network.preparation_record import (
     fail,
     in_service,
 )
+from mvmpc.network.three_winding import trafo3w_as_trafos
 
 __all__ = [
     "NUMERIC_LIMIT_COLUMNS",
@@ -124,7 +128,6 @@ NUMERIC_LIMIT_COLUMNS = ("min_p_mw", "max_p_mw", "min_q_mvar", "max_q_mvar", "mi
 _TRAFO_DATA = ("sn_mva", "vn_hv_kv", "vn_lv_kv", "vk_percent", "vkr_percent", "pfe_kw",
                "i0_percent", "shift_degree", "tap_side", "tap_neutral", "tap_min", "tap_max",
                "tap_step_percent", "tap_step_degree", "tap_pos", "tap_changer_type", "df")
-
 
 
 # ------------------------------------------------------------------------ 1. substation
@@ -506,8 +509,8 @@ def _opened_lines(net: Any) -> set[int]:
 
 def _shift_offsets(net: Any) -> dict[int, float] | None:
     """Angle offset (degrees) of every bus reachable from the slack through in-service, closed
-    lines and transformers (a transformer adds its shift from HV to LV); None if some loop
-    closes over a net shift (the offsets disagree)."""
+    lines, impedances and transformers (a transformer adds its shift from HV to LV); None if
+    some loop closes over a net shift (the offsets disagree)."""
     edges: dict[int, list[tuple[int, float]]] = {}
 
     def add(a: int, b: int, shift: float) -> None:
@@ -518,6 +521,10 @@ def _shift_offsets(net: Any) -> dict[int, float] | None:
     off_l = _opened_lines(net)
     for i, r in ln.iterrows():
         if int(i) not in off_l:
+            add(int(r.from_bus), int(r.to_bus), 0.0)
+    imp = net.get("impedance")
+    if isinstance(imp, pd.DataFrame) and not imp.empty:
+        for _, r in imp[in_service(imp)].iterrows():
             add(int(r.from_bus), int(r.to_bus), 0.0)
     tr = net.trafo[in_service(net.trafo)]
     off_t = _opened_trafos(net)
@@ -638,6 +645,7 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
     steps.append(_drop_out_of_service_buses(net))
     _check_slack(net, label, base_label or label)
     steps += elements_as_loads(net, label)
+    steps.append(trafo3w_as_trafos(net, label))
     steps.append(zero_rated_sgens(net))
     steps.append(_numeric_columns(net))
     step, fused = _bus_bus_switches(net, label)

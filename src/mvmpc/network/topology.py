@@ -1,7 +1,7 @@
 """Topology of a pandapower net as the control set-up sees it: feeders, ends, substations.
 
-The graph is the in-service buses joined by the in-service lines and transformers no switch
-opens, plus the closed bus-bus switches. :func:`feeder_ends` gives the automatic controlled
+The graph is the in-service buses joined by the in-service lines, impedances and transformers no
+switch opens, plus the closed bus-bus switches. :func:`feeder_ends` gives the automatic controlled
 buses their ends, :func:`oltc_candidates` the transformers fed from a slack (the substations),
 :func:`supplied_buses` the feeders each substation transformer supplies and
 :func:`network_parts` the parts of the net once the slack buses are taken out (one per
@@ -17,7 +17,7 @@ import numpy as np
 import pandapower as pp
 
 __all__ = ["MV_KV_RANGE", "closed_branches", "feeder_ends", "mv_buses", "network_parts",
-           "oltc_candidates", "supplied_buses"]
+           "oltc_busbar", "oltc_candidates", "supplied_buses"]
 
 MV_KV_RANGE = (1.0, 36.0)
 """Nominal voltages (kV, open-closed interval) of the buses counted as MV (as
@@ -26,7 +26,8 @@ MV_KV_RANGE = (1.0, 36.0)
 
 def closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
     """(lines, transformers) in service and not opened by a switch, as (from, to) bus pairs
-    (transformers as (hv, lv)).
+    (transformers as (hv, lv)); the lines include the closed bus-bus switches and the series
+    impedances (``net.impedance``).
 
     Parameters
     ----------
@@ -42,15 +43,18 @@ def closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[
         element = sw.element.to_numpy()
     buses_on = set(_in_service(net.bus).index.tolist())
 
-    def pairs(df: Any, a: str, b: str, et_code: str) -> list[tuple[int, int]]:
+    def pairs(df: Any, a: str, b: str, et_code: str | None) -> list[tuple[int, int]]:
         df = _in_service(df)
         keep = np.ones(len(df), dtype=bool)
-        if sw is not None:  # opened: a switch of the element that is not closed
+        if sw is not None and et_code is not None:  # opened: a switch of it that is not closed
             keep &= ~np.isin(df.index.to_numpy(), element[(et == et_code) & ~closed])
         return [(int(x), int(y)) for x, y in zip(df[a].to_numpy()[keep], df[b].to_numpy()[keep],
                                                  strict=True)]
 
     lines = pairs(net.line, "from_bus", "to_bus", "l")
+    imp = net.get("impedance")
+    if imp is not None and len(imp):  # a series impedance joins its buses as a line does
+        lines += pairs(imp, "from_bus", "to_bus", None)  # no switch opens one
     trafos = pairs(net.trafo, "hv_bus", "lv_bus", "t")
     if sw is not None:
         bb = (et == "b") & closed
@@ -163,6 +167,33 @@ def oltc_candidates(net: pp.pandapowerNet) -> list[int]:
     return [int(i) for i in t.index
             if int(t.at[i, "hv_bus"]) in slack and (int(t.at[i, "hv_bus"]),
                                                      int(t.at[i, "lv_bus"])) in closed]
+
+
+def oltc_busbar(net: pp.pandapowerNet, trafo: int) -> int:
+    """The bus a busbar relay on transformer ``trafo`` regulates: its LV bus, or, where that is
+    the star point of a three-winding transformer's equivalent
+    (:mod:`mvmpc.network.three_winding`: not an MV bus, no line, two legs leaving it), the MV
+    bus of the leg from it with the highest nominal voltage (the MV winding's terminal).
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    trafo : int
+        Index in ``net.trafo``.
+    """
+    lv = int(net.trafo.at[trafo, "lv_bus"])
+    mv = mv_buses(net)
+    if lv in mv:
+        return lv
+    t = _in_service(net.trafo)
+    legs = t[(t.hv_bus == lv) & t.lv_bus.isin(list(mv))]
+    lines, _ = closed_branches(net)
+    # a star point: two legs leave it, no line reaches it (not an HV/HV transformer's bus)
+    if len(t[t.hv_bus == lv]) != 2 or legs.empty or any(lv in e for e in lines):
+        return lv
+    vn = net.bus.vn_kv.astype(float)
+    return int(max(legs.lv_bus, key=lambda b: (float(vn.at[int(b)]), -int(b))))
 
 
 def network_parts(net: pp.pandapowerNet) -> dict[str, int]:

@@ -44,6 +44,7 @@ from mvmpc.network.sources import (
 )
 from mvmpc.network.topology import (
     feeder_ends,
+    oltc_busbar,
     oltc_candidates,
     supplied_buses,
 )
@@ -684,7 +685,7 @@ def _prepare_oltcs(net: pp.pandapowerNet, oltc_idxs: list[int], bus_name: dict[i
             net.trafo.at[i, "tap_changer_type"] = "Ratio"
         choices.append(OLTCChoice(
             name=str(net.trafo.at[i, "name"]), transformer=original,
-            busbar=bus_name[int(net.trafo.at[i, "lv_bus"])],
+            busbar=bus_name[oltc_busbar(net, i)],
             tap_range=(int(net.trafo.at[i, "tap_min"]), int(net.trafo.at[i, "tap_max"])),
             buses=tuple(bus_name[b] for b in sorted(parts[i]))))
     if len(oltc_idxs) > 1:

@@ -202,6 +202,7 @@ def oltc_infos(net: Any) -> tuple[OLTCInfo, ...]:
     net : pandapowerNet
         The prepared net.
     """
+    from mvmpc.network.topology import oltc_busbar
     from mvmpc.network.user_config import supplied_buses
 
     names = oltc_names(net)
@@ -211,7 +212,7 @@ def oltc_infos(net: Any) -> tuple[OLTCInfo, ...]:
     for n in names:
         i = idx[n]
         rng = (int(net.trafo.at[i, "tap_min"]), int(net.trafo.at[i, "tap_max"]))
-        bus = str(net.bus.at[int(net.trafo.at[i, "lv_bus"]), "name"])
+        bus = str(net.bus.at[oltc_busbar(net, i), "name"])
         if len(names) == 1:
             out.append(OLTCInfo(True, rng, bus))
         else:

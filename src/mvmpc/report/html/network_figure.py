@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from mvmpc.network import ControlSetup
+from mvmpc.network.topology import MV_KV_RANGE, oltc_busbar
 from mvmpc.report.html.common import (
     _DISTURBANCE_COLOUR,
     _MANIPULATED_COLOUR,
@@ -48,7 +49,7 @@ def _oltc_buses(net: Any, oltc_name: str | None) -> tuple[int, int] | None:
         big = int(np.argmax(trafo["sn_mva"].to_numpy())) if "sn_mva" in trafo else 0
         sel = trafo.iloc[[big]]
     row = sel.iloc[0]
-    return int(row["hv_bus"]), int(row["lv_bus"])
+    return int(row["hv_bus"]), oltc_busbar(net, sel.index[0])
 
 
 def _schematic(net: Any, oltc_name: str | None) -> _Diagram:
@@ -68,13 +69,19 @@ def _schematic(net: Any, oltc_name: str | None) -> _Diagram:
         hv = None
         root = int(net.ext_grid["bus"].iloc[0])
         mv_kv = float(bus.at[root, "vn_kv"])
-    mv = {int(i) for i in bus.index[bus["vn_kv"] >= 0.999 * mv_kv]}
+    # the busbar's level and up to the MV range's top: not the HV side, nor the star point of
+    # a three-winding transformer's equivalent (at the HV voltage)
+    vn = bus["vn_kv"].astype(float)
+    mv = {int(i) for i in bus.index[(vn >= 0.999 * mv_kv)
+                                    & (vn <= 1.001 * max(mv_kv, MV_KV_RANGE[1]))]}
     adj: dict[int, list[tuple[int, float]]] = {b: [] for b in mv}
     edges: list[tuple[int, int]] = []
-    for _, ln in net.line.iterrows():
+    imp = net.get("impedance")
+    rows = list(net.line.iterrows()) + (list(imp.iterrows()) if imp is not None else [])
+    for _, ln in rows:  # an impedance is a branch of no length
         a, b = int(ln["from_bus"]), int(ln["to_bus"])
         if a in mv and b in mv and bool(ln.get("in_service", True)):
-            length = float(ln.get("length_km", 1.0))
+            length = float(ln.get("length_km", 0.0))
             adj[a].append((b, length))
             adj[b].append((a, length))
             edges.append((a, b))
