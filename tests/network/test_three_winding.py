@@ -171,6 +171,7 @@ def test_compare_on_a_three_winding_substation_taps_it(tmp_path):
     df = pd.read_csv(out / "compare.csv").set_index("strategy")
     assert df.at["no_control", "tap_operations"] == 0
     assert df.at["relay", "tap_operations"] >= 1
+    assert (df.osc_window_s == 50.0).all()  # --quick: 800 s -> 200 s, the window 200 s -> 50 s
     # the first sample of the run without control: runpp at the configured operating point
     stressed = copy.deepcopy(net)
     stressed.load[["p_mw", "q_mvar"]] *= 0.3

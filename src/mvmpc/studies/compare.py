@@ -115,6 +115,11 @@ controlled nodes (``violation_integral_ctrl_pus`` gives those):
     command, after rising (falling), falls (rises) more than 1e-3 below (above) its running
     extremum. The column holds the largest count over the DGs; a run **oscillates** when it is
     >= :data:`OSC_LIMIT` = 3 (a single overshoot-and-settle gives at most 2);
+``osc_window_s``
+    the window of ``osc_reversals`` (s): :data:`OSC_WINDOW_S`, or for a run ``--quick``
+    compressed in time that window compressed by the same factor
+    (:func:`~mvmpc.studies.compare_config.quick_runs`: Table 1's 800 s and 200-s window become
+    200 s and 50 s, the window still after the last disturbance);
 ``pf_tv``
     total variation Σ_DG Σ_k |pf_k − pf_{k−1}| of the pf commands over the same window (-);
 plus ``violation_integral_ctrl_pus``, ``v_max_pu``, ``v_min_pu``, ``n18_max_pu``,

@@ -33,6 +33,7 @@ from mvmpc.network.user_config import (
 from mvmpc.plant.events import DGPowerStep, Event, LoadScale, TapCommand
 from mvmpc.scenarios.scenario_file import EVENT_TYPES, DGReferenceSpec, EventSpec, TapSpec
 from mvmpc.studies.compare import CompareRun
+from mvmpc.studies.compare_kpis import OSC_WINDOW_S
 from mvmpc.user_input import (
     StrictModel,
     in_range,
@@ -221,8 +222,12 @@ def auto_runs(net: pp.pandapowerNet, setup: ControlSetup) -> tuple[list[CompareR
 
 def quick_runs(runs: list[CompareRun], duration_s: float = QUICK_DURATION_S,
                ) -> list[CompareRun]:
-    """The runs compressed to ``duration_s``: event times scaled by ``duration_s / duration``
-    (runs already shorter are kept as they are).
+    """The runs compressed to ``duration_s``: event times scaled by ``duration_s / duration``,
+    and the oscillation window with them (runs already shorter are kept as they are).
+
+    The window of a full run follows its last disturbance (Table 1's last event is at 600 s of
+    800, the window the last 200 s); compressed by the same factor it still does, instead of
+    covering the whole quick run, start-up transient included.
 
     Parameters
     ----------
@@ -237,8 +242,10 @@ def quick_runs(runs: list[CompareRun], duration_s: float = QUICK_DURATION_S,
             out.append(r)
             continue
         f = duration_s / r.duration_s
+        window = OSC_WINDOW_S if r.oscillation_window_s is None else r.oscillation_window_s
         out.append(replace(r, duration_s=duration_s,
-                           events=tuple(replace(e, t_s=e.t_s * f) for e in r.events)))
+                           events=tuple(replace(e, t_s=e.t_s * f) for e in r.events),
+                           oscillation_window_s=window * f))
     return out
 
 

@@ -245,8 +245,9 @@ def kpi_row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: CommandL
     row["slack_time_s"] = k_all["slack_time_s"] if has_eps else math.nan
     st = df["step_time_s"].dropna().to_numpy(dtype=float)
     row["step_time_median_us"] = float(np.median(st)) * 1e6 if st.size else math.nan
-    t0 = float(t[-1]) - OSC_WINDOW_S
-    series = log.command_series(ratings, t0)
+    window = OSC_WINDOW_S if run.oscillation_window_s is None else run.oscillation_window_s
+    row["osc_window_s"] = float(window)
+    series = log.command_series(ratings, float(t[-1]) - window)
     row["osc_reversals"] = max((reversals(v) for _, v in series.values()), default=0)
     row["pf_tv"] = float(sum(np.abs(np.diff(v)).sum() for k, v in series.values() if k == "pf"))
     return row

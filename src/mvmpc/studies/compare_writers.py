@@ -41,7 +41,7 @@ CSV_COLUMNS: tuple[str, ...] = (
     "violation_integral_ctrl_pus", "time_outside_s", "time_outside_strict_s", "max_violation_pu",
     "max_abs_dev_pu", "v_max_pu", "v_min_pu", "n18_max_pu", "n18_final_pu", "tap_operations",
     "losses_mwh", "dg_q_energy_mvarh", "slack_time_s", "step_time_median_us", "osc_reversals",
-    "pf_tv", "fallbacks", "wall_s", "error",
+    "osc_window_s", "pf_tv", "fallbacks", "wall_s", "error",
 )
 """Columns of ``compare.csv``, in order (definitions: :mod:`mvmpc.studies.compare`)."""
 
@@ -88,8 +88,21 @@ _MD_COLUMNS = (
     ("dg_q_energy_mvarh", "DG Q energy (Mvarh)", 4),
     ("slack_time_s", "slack time (s)", 4),
     ("step_time_median_us", "step (µs, median)", 3),
-    ("osc_reversals", "reversals (last 200 s)", None),
+    ("osc_reversals", "reversals (window)", None),
 )
+
+
+def _quick_window(table: pd.DataFrame) -> str:
+    """The oscillation windows of runs that ``--quick`` compressed, for the metric's paragraph."""
+    if "osc_window_s" not in table:
+        return ""
+    w = pd.to_numeric(table.osc_window_s, errors="coerce")
+    short = sorted({float(x) for x in w[w < OSC_WINDOW_S]})
+    if not short:
+        return ""
+    return (f" (a run `--quick` compressed in time: the window compressed with it, "
+            f"{', '.join(f'{x:g}' for x in short)} s, so that it still follows the last "
+            "disturbance)")
 
 
 def taps_per_oltc_lines(table: pd.DataFrame) -> list[str]:
@@ -282,7 +295,8 @@ def compare_md(table: pd.DataFrame, v: Verdict, info: Mapping[str, Any],
         "## Oscillation metric",
         "",
         f"For each DG a strategy commands, count the direction reversals of its reactive-power "
-        f"command over the last {OSC_WINDOW_S:g} s of the run, with a hysteresis of "
+        f"command over the last {OSC_WINDOW_S:g} s of the run{_quick_window(table)}, with a "
+        "hysteresis of "
         f"{OSC_HYSTERESIS:g} in the command's own unit (power factor for pf references, p.u. of "
         "rating for Q references): after rising (falling), a reversal is counted when the "
         f"command falls (rises) more than {OSC_HYSTERESIS:g} from its running extremum. The "

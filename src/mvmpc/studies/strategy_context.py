@@ -66,6 +66,11 @@ class CompareRun:
         Operating point (``1am`` ... ``7pm``, ``base`` for a user's net).
     duration_s : float
     events : tuple of Event
+    oscillation_window_s : float, optional
+        The window (s) at the run's end over which the oscillation metric counts command
+        reversals; None: :data:`~mvmpc.studies.compare_kpis.OSC_WINDOW_S`. A ``--quick`` run
+        compressed in time has it compressed by the same factor
+        (:func:`~mvmpc.studies.compare_config.quick_runs`).
     """
 
     name: str
@@ -73,6 +78,7 @@ class CompareRun:
     hour: str
     duration_s: float
     events: tuple[Event, ...] = ()
+    oscillation_window_s: float | None = None
 
 
 @dataclass(frozen=True)

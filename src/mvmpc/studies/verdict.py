@@ -231,8 +231,10 @@ def _cond_b(run: str, c: str, sub: pd.DataFrame, failures: list[str]) -> Conditi
     if not math.isfinite(osc):
         return Condition("b", None, "no reactive-power command recorded (not assessed)")
     if osc >= OSC_LIMIT:
+        window = _value(sub, run, c, "osc_window_s")
+        window = window if math.isfinite(window) else OSC_WINDOW_S
         text = (f"{c} oscillates ({int(osc)} reversals of a reactive-power command in the last "
-                f"{OSC_WINDOW_S:g} s; at most {OSC_LIMIT - 1} allowed)")
+                f"{window:g} s; at most {OSC_LIMIT - 1} allowed)")
         failures.append(f"{run}: {text}")
         return Condition("b", False, text, osc - (OSC_LIMIT - 1))
     return Condition("b", True, f"{int(osc)} reversals (< {OSC_LIMIT})")

@@ -73,8 +73,12 @@ _COMPARE_COLUMNS: dict[str, tuple[str, str, str]] = {
     "step_time_median_us": ("step (µs, median)", ".1f", "median controller wall time per step"),
     "osc_reversals": ("reversals", ".0f",
                       "largest number of reversals of a DG's reactive-power command over the "
-                      "last 200 s (oscillation metric)"),
-    "pf_tv": ("pf total variation", ".4f", "Σ_DG Σ_k |pf_k − pf_k−1| over the last 200 s"),
+                      "oscillation window (oscillation metric)"),
+    "osc_window_s": ("osc. window (s)", ".0f",
+                     "the oscillation window: the run's last 200 s (a --quick run's compressed "
+                     "with its time axis)"),
+    "pf_tv": ("pf total variation", ".4f",
+              "Σ_DG Σ_k |pf_k − pf_k−1| over the oscillation window"),
     "fallbacks": ("fallbacks", ".0f", "controller steps that fell back to the last command"),
     "wall_s": ("wall (s)", ".2f", "wall time of the run"),
     "error": ("error", "", "why the run failed"),
