@@ -172,6 +172,11 @@ def test_compare_on_a_three_winding_substation_taps_it(tmp_path):
     assert df.at["no_control", "tap_operations"] == 0
     assert df.at["relay", "tap_operations"] >= 1
     assert (df.osc_window_s == 50.0).all()  # --quick: 800 s -> 200 s, the window 200 s -> 50 s
+    # condition (d)'s floor: 1 % of the manipulated DGs' ratings over 200 s (the net's sn_mva,
+    # doubled by operating_point.dgs, which scales installed capacity with P)
+    assert rec["network"]["auto"]["manipulated_dgs"].endswith(": DG5, DG6, DGT3")
+    rated = 2.0 * net.sgen.set_index("name").sn_mva[["DG5", "DG6", "DGT3"]].sum()
+    assert df.q_energy_tie_mvarh.to_numpy() == pytest.approx(0.01 * rated * 200.0 / 3600.0)
     # the first sample of the run without control: runpp at the configured operating point
     stressed = copy.deepcopy(net)
     stressed.load[["p_mw", "q_mvar"]] *= 0.3

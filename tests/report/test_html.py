@@ -357,7 +357,7 @@ def synthetic_compare_table() -> pd.DataFrame:
                 "losses_mwh": 0.02 + 0.001 * i, "dg_q_energy_mvarh": 0.1 * i,
                 "slack_time_s": 12.0 if s.startswith("mpc") else np.nan,
                 "step_time_median_us": 3.0 + 10 * i, "osc_reversals": 1 if i == 3 else 0,
-                "osc_window_s": 200.0,
+                "osc_window_s": 200.0, "q_energy_tie_mvarh": 0.005,
                 "pf_tv": 0.01 * i, "fallbacks": 0, "wall_s": 0.5,
             })
             if (run, s) == CMP_FAILED:

@@ -103,6 +103,28 @@ def test_a_tie_with_doing_nothing_is_lost_on_any_reactive_energy():
     assert d.holds is False and "infinitely more than no_control" in d.detail
 
 
+@pytest.mark.parametrize(("floor", "wins"), [
+    (None, False),   # no floor in the table: 0.0017 is 70 % more than 0.0010
+    (0.0005, False),  # 0.0007 more than the least: beyond 10 % and beyond the floor
+    (0.0067, True),   # SimBench rural --quick's floor: the difference is no difference
+])
+def test_a_reactive_energy_difference_below_the_runs_floor_is_a_tie(floor, wins):
+    # a net where nothing leaves the band: AVR transients of a few thousandths of an Mvarh
+    rows = {("r1", s): {"violation_integral_pus": 0.0, "dg_q_energy_mvarh": q}
+            for s, q in zip(EXPECTED, (0.0010, 0.0030, 0.0012, 0.0017, 0.0020), strict=True)}
+    if floor is not None:
+        for kv in rows.values():
+            kv["q_energy_tie_mvarh"] = floor
+    v = verdict(_table(rows), candidate="mpc_exact", expected=EXPECTED)
+    d, _ = _cond(v, "r1", "d")
+    assert d.holds is wins and v.holds is wins
+    assert ("Mvarh more (1 % of the manipulated DGs' rating over the run)" in d.detail) is (
+        floor is not None)
+    if not wins:
+        assert d.excess == pytest.approx(0.0017 - max(0.0011, 0.0010 + (floor or 0.0)),
+                                         abs=1e-8)
+
+
 def test_an_oscillating_winner_is_rejected():
     v = verdict(_table(_base(osc_reversals=OSC_LIMIT + 2)), candidate="mpc_exact",
                 expected=EXPECTED)

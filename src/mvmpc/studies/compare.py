@@ -115,6 +115,10 @@ controlled nodes (``violation_integral_ctrl_pus`` gives those):
     command, after rising (falling), falls (rises) more than 1e-3 below (above) its running
     extremum. The column holds the largest count over the DGs; a run **oscillates** when it is
     >= :data:`OSC_LIMIT` = 3 (a single overshoot-and-settle gives at most 2);
+``q_energy_tie_mvarh``
+    the reactive-energy difference the verdict's condition (d) counts as none (Mvarh):
+    :data:`~mvmpc.studies.compare_kpis.Q_ENERGY_TIE_SHARE` = 1 % of the manipulated DGs' total
+    rating held over the run;
 ``osc_window_s``
     the window of ``osc_reversals`` (s): :data:`OSC_WINDOW_S`, or for a run ``--quick``
     compressed in time that window compressed by the same factor

@@ -26,6 +26,7 @@ __all__ = [
     "OSC_LIMIT",
     "OSC_WINDOW_S",
     "OUTSIDE_TOL_PU",
+    "Q_ENERGY_TIE_SHARE",
     "CommandLog",
     "kpi_row",
     "reversals",
@@ -38,6 +39,13 @@ OSC_HYSTERESIS = 1e-3
 """Reversal hysteresis of the oscillation metric (pf, or p.u. of rating for Q commands)."""
 OSC_LIMIT = 3
 """A run oscillates when some DG's command reverses at least this often in the window."""
+Q_ENERGY_TIE_SHARE = 0.01
+"""The verdict's condition (d) counts two DG reactive energies as equal when they differ by less
+than this share of the manipulated DGs' total rating held over the whole run
+(``q_energy_tie_mvarh``): 1 % of rating is below the resolution of any DG's reactive-power command
+(a pf command's step of 0.001 near pf 1 moves Q by 4.5 % of P), so a smaller difference is no
+difference a DSO would pay for. Without it a net where no strategy ever leaves the band is decided
+by a few thousandths of an Mvarh of AVR transients."""
 
 MV_BUSES = tuple(f"N{i:02d}" for i in range(2, 33))
 """Buses whose voltages are assessed: the MV busbar and both feeders (N01 is the 132 kV bus)."""
@@ -247,6 +255,8 @@ def kpi_row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: CommandL
     row["step_time_median_us"] = float(np.median(st)) * 1e6 if st.size else math.nan
     window = OSC_WINDOW_S if run.oscillation_window_s is None else run.oscillation_window_s
     row["osc_window_s"] = float(window)
+    rated = sum(float(ratings.get(d, 0.0)) for d in setup.manipulated_dgs)
+    row["q_energy_tie_mvarh"] = Q_ENERGY_TIE_SHARE * rated * float(t[-1] - t[0]) / 3600.0
     series = log.command_series(ratings, float(t[-1]) - window)
     row["osc_reversals"] = max((reversals(v) for _, v in series.values()), default=0)
     row["pf_tv"] = float(sum(np.abs(np.diff(v)).sum() for k, v in series.values() if k == "pf"))

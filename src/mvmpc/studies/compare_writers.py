@@ -40,8 +40,8 @@ CSV_COLUMNS: tuple[str, ...] = (
     "strategy", "run", "experiment", "hour", "status", "violation_integral_pus",
     "violation_integral_ctrl_pus", "time_outside_s", "time_outside_strict_s", "max_violation_pu",
     "max_abs_dev_pu", "v_max_pu", "v_min_pu", "n18_max_pu", "n18_final_pu", "tap_operations",
-    "losses_mwh", "dg_q_energy_mvarh", "slack_time_s", "step_time_median_us", "osc_reversals",
-    "osc_window_s", "pf_tv", "fallbacks", "wall_s", "error",
+    "losses_mwh", "dg_q_energy_mvarh", "q_energy_tie_mvarh", "slack_time_s",
+    "step_time_median_us", "osc_reversals", "osc_window_s", "pf_tv", "fallbacks", "wall_s", "error",
 )
 """Columns of ``compare.csv``, in order (definitions: :mod:`mvmpc.studies.compare`)."""
 

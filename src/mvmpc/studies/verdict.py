@@ -11,9 +11,11 @@ smallest violation integral summed over the runs). The candidate **wins a run** 
 (c) it makes no more tap operations than the voltage relay (when the relay ran; on a net without
     an OLTC the condition does not apply, and the verdict says so);
 (d) among the strategies tied with it on (a) it uses at most :data:`Q_ENERGY_TOL` (10 %) more DG
-    reactive energy (``dg_q_energy_mvarh``) than the least of them (a tie is won by the cheaper
-    strategy: zero violation bought with more reactive energy than a law that also has zero
-    violation is no win).
+    reactive energy (``dg_q_energy_mvarh``) than the least of them, or no more than the run's
+    ``q_energy_tie_mvarh`` more (:data:`~mvmpc.studies.compare_kpis.Q_ENERGY_TIE_SHARE`: 1 % of
+    the manipulated DGs' rating over the run, below any command's resolution): a tie is won by
+    the cheaper strategy, so zero violation bought with more reactive energy than a law that
+    also has zero violation is no win.
 
 The statement holds when the candidate wins every run, every expected strategy was run (or is
 skipped on the net with its reason) and no run failed. Per run the verdict says which condition
@@ -36,7 +38,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mvmpc.studies.compare_kpis import OSC_LIMIT, OSC_WINDOW_S
+from mvmpc.studies.compare_kpis import OSC_LIMIT, OSC_WINDOW_S, Q_ENERGY_TIE_SHARE
 from mvmpc.studies.strategies import LOCAL_STRATEGIES, MPC_STRATEGIES, STRATEGIES
 
 __all__ = [
@@ -179,6 +181,7 @@ class Verdict:
                 "holds": self.holds, "lines": self.lines, "failures": self.failures,
                 "runs": [r.as_dict() for r in self.runs],
                 "rules": {"tie_tol_pus": TIE_TOL_PUS, "q_energy_tol": Q_ENERGY_TOL,
+                          "q_energy_tie_share": Q_ENERGY_TIE_SHARE,
                           "osc_limit": OSC_LIMIT, "osc_window_s": OSC_WINDOW_S}}
 
 
@@ -270,14 +273,20 @@ def _cond_d(run: str, c: str, tied: Sequence[str], sub: pd.DataFrame,
     finite = {s: v for s, v in q.items() if math.isfinite(v)}
     least = min(finite, key=lambda s: (finite[s], s != c))
     q_min = finite[least]
-    limit = (1.0 + Q_ENERGY_TOL) * q_min + Q_ENERGY_ABS_TOL_MVARH
+    floor = _value(sub, run, c, "q_energy_tie_mvarh")
+    floor = floor if math.isfinite(floor) and floor > 0 else 0.0
+    limit = max((1.0 + Q_ENERGY_TOL) * q_min, q_min + floor) + Q_ENERGY_ABS_TOL_MVARH
+    allowed = (f"at most {Q_ENERGY_TOL * 100:g} % more" + (
+        f", or {_fmt(floor)} Mvarh more ({Q_ENERGY_TIE_SHARE * 100:g} % of the manipulated DGs' "
+        "rating over the run)"
+        if floor else ""))
     if q[c] <= limit:
-        return Condition("d", True, f"{_fmt(q[c])} Mvarh, at most {Q_ENERGY_TOL * 100:g} % above "
-                                    f"the least of the tied ({least}, {_fmt(q_min)} Mvarh)")
+        return Condition("d", True, f"{_fmt(q[c])} Mvarh against the least of the tied ({least}, "
+                                    f"{_fmt(q_min)} Mvarh; {allowed} allowed)")
     pct = f"{100.0 * (q[c] / q_min - 1.0):.0f} %" if q_min > 0 else "infinitely"
     text = (f"{c} is tied with {', '.join(tied)} on the violation integral but uses "
             f"{_fmt(q[c])} Mvarh of DG reactive energy, {pct} more than {least} "
-            f"({_fmt(q_min)} Mvarh; at most {Q_ENERGY_TOL * 100:g} % more allowed)")
+            f"({_fmt(q_min)} Mvarh; {allowed} allowed)")
     failures.append(f"{run}: {text}")
     return Condition("d", False, text, q[c] - limit)
 
@@ -408,7 +417,8 @@ def verdict(table: pd.DataFrame, skipped: Mapping[str, str] | None = None, *,
 def _statement(v: Verdict, c: str, no_oltc: bool) -> list[str]:
     claim = (f"{c} beats or ties every other strategy on the violation integral in every run "
              f"(a tie: within {TIE_TOL_PUS:g} p.u.·s, and then at most {Q_ENERGY_TOL * 100:g} % "
-             "more DG reactive energy than the least of the tied), without oscillations "
+             f"more DG reactive energy than the least of the tied, or {Q_ENERGY_TIE_SHARE * 100:g} "
+             "% of the manipulated DGs' rating over the run), without oscillations "
              f"(< {OSC_LIMIT} reversals), with no more tap operations than the voltage relay")
     if no_oltc:
         claim = claim.replace(", with no more tap operations than the voltage relay", "")

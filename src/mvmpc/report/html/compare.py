@@ -69,6 +69,9 @@ _COMPARE_COLUMNS: dict[str, tuple[str, str, str]] = {
     "tap_operations": ("tap operations", ".0f", "executed tap changes"),
     "losses_mwh": ("losses (MWh)", ".4f", "∫ network losses dt"),
     "dg_q_energy_mvarh": ("DG Q energy (Mvarh)", ".3f", "∫ Σ_all DGs |Q| dt"),
+    "q_energy_tie_mvarh": ("Q energy tie (Mvarh)", ".3g",
+                           "DG reactive energies closer than this are equal for the verdict's "
+                           "condition (d): 1 % of the manipulated DGs' rating over the run"),
     "slack_time_s": ("slack time (s)", ".0f", "time with an MPC slack above 1e-4 p.u."),
     "step_time_median_us": ("step (µs, median)", ".1f", "median controller wall time per step"),
     "osc_reversals": ("reversals", ".0f",
