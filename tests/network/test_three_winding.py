@@ -186,3 +186,21 @@ def test_compare_on_a_three_winding_substation_taps_it(tmp_path):
     cols = [c for c in ts.columns if c.startswith("vm_pu:")]
     assert {c[6:] for c in cols} == set(ref) - {"HV"}  # every MV bus, not the star point
     assert max(abs(float(ts[c].iloc[0]) - ref[c[6:]]) for c in cols) < 1e-6
+
+
+def test_a_tap_changer_on_the_mv_winding_is_modelled_but_no_oltc(tmp_path):
+    from mvmpc.network.user_config import load_control_config
+
+    net = _net()
+    net.trafo3w.loc[0, "tap_side"] = "mv"
+    path = _as_file(net, tmp_path)
+    src = load_source(path)
+    t = src.net.trafo.set_index("name")
+    assert t.at["TR3 (MV)", "tap_pos"] == -2 and t.at["TR3 (HV)", "tap_side"] is None
+    ref = _runpp_vm(net)
+    arr = network_arrays(src.net)
+    own = dict(zip(arr.bus_names, solve_power_flow(arr).vm_pu, strict=True))
+    assert max(abs(own[n] - v) for n, v in ref.items()) < 1e-8
+    cfg = load_control_config(None, path)
+    assert not cfg.oltcs
+    assert "HV winding of a three-winding transformer" in cfg.info["oltc"]

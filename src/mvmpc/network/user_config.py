@@ -363,6 +363,10 @@ def _tap_problem(net: pp.pandapowerNet, idx: int) -> str | None:
 
     lo, hi, pos, step = num("tap_min"), num("tap_max"), num("tap_pos"), num("tap_step_percent")
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        if oltc_busbar(net, idx) != int(t["lv_bus"]):  # the HV leg of a star equivalent
+            return ("has no tap changer: it is the HV winding of a three-winding transformer "
+                    "whose tap changer, if any, is on another winding, and only an HV-side one "
+                    "can be the OLTC")
         return "has no tap changer (tap_min < tap_max needed)"
     if not (math.isfinite(pos) and lo <= pos <= hi):
         return f"tap_pos {t.get('tap_pos')!r} is not in [{lo:g}, {hi:g}]"
