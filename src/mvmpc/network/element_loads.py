@@ -16,7 +16,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mvmpc.network.preparation_record import PreparationStep, fail, in_service
+from mvmpc.network.preparation_record import (
+    PreparationStep,
+    fail,
+    in_service,
+    number_column,
+)
 
 __all__ = ["elements_as_loads", "rows_as_loads", "zero_rated_sgens"]
 
@@ -85,17 +90,13 @@ def _loads_from(net: Any, label: str, table: str, what: str,
     return len(kept), len(df) - len(kept), float(p.sum())
 
 
-def _column(df: pd.DataFrame, col: str, default: float) -> pd.Series:
-    return pd.to_numeric(df[col], errors="coerce").astype(float) if col in df else \
-        pd.Series(default, index=df.index, dtype=float)
-
-
 def _motor_pq(m: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
     """pandapower's PQ of a motor (``build_bus._get_motor_pq``): P = pn_mech / efficiency x
     loading x scaling, Q from cos_phi (scaling is not folded by step 3, so it applies here)."""
-    p = (_column(m, "pn_mech_mw", math.nan) / _column(m, "efficiency_percent", math.nan) * 100.0
-         * _column(m, "loading_percent", 100.0) / 100.0 * _column(m, "scaling", 1.0))
-    cos = _column(m, "cos_phi", math.nan)
+    col = number_column
+    p = (col(m, "pn_mech_mw", math.nan) / col(m, "efficiency_percent", math.nan) * 100.0
+         * col(m, "loading_percent", 100.0) / 100.0 * col(m, "scaling", 1.0))
+    cos = number_column(m, "cos_phi", math.nan)
     q = np.sqrt((p / cos) ** 2 - p ** 2)
     return p, q.where(cos <= 1.0)
 
@@ -116,9 +117,9 @@ def _as_loads(net: Any, label: str, table: str, what: str, pq: Any, step: str, r
 
 def _asymmetric_pq(d: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
     """The three phases' sum x scaling, what pandapower's balanced runpp takes."""
-    k = _column(d, "scaling", 1.0)
-    return (sum(_column(d, f"p_{ph}_mw", 0.0) for ph in "abc") * k,
-            sum(_column(d, f"q_{ph}_mvar", 0.0) for ph in "abc") * k)
+    k = number_column(d, "scaling", 1.0)
+    return (sum(number_column(d, f"p_{ph}_mw", 0.0) for ph in "abc") * k,
+            sum(number_column(d, f"q_{ph}_mvar", 0.0) for ph in "abc") * k)
 
 
 def _ward_shunts(net: Any, label: str) -> None:
@@ -127,7 +128,7 @@ def _ward_shunts(net: Any, label: str) -> None:
     on, names = rows_as_loads(net, "ward")
     if on.empty:
         return
-    pz, qz = _column(on, "pz_mw", 0.0), _column(on, "qz_mvar", 0.0)
+    pz, qz = number_column(on, "pz_mw", 0.0), number_column(on, "qz_mvar", 0.0)
     if not (np.isfinite(pz.to_numpy(float)).all() and np.isfinite(qz.to_numpy(float)).all()):
         fail(label, "ward: pz_mw and qz_mvar must be finite numbers (MW, Mvar at 1 p.u.)",
              element="ward", fld="pz_mw")
@@ -160,7 +161,7 @@ def elements_as_loads(net: Any, label: str) -> list[PreparationStep | None]:
     """
     steps = [
         _as_loads(net, label, "storage", "storage unit",
-                  lambda d: (_column(d, "p_mw", 0.0), _column(d, "q_mvar", 0.0)),
+                  lambda d: (number_column(d, "p_mw", 0.0), number_column(d, "q_mvar", 0.0)),
                   "storage_as_loads", "the plant models no storage: a storage unit is a PQ "
                   "injection in pandapower's power flow, a load of its scheduled P and Q here",
                   "{n} storage unit(s) made loads at their scheduled P and Q ({p:+.4g} MW in "
@@ -180,7 +181,7 @@ def elements_as_loads(net: Any, label: str) -> list[PreparationStep | None]:
     _ward_shunts(net, label)
     steps.append(_as_loads(
         net, label, "ward", "ward",
-        lambda d: (_column(d, "ps_mw", 0.0), _column(d, "qs_mvar", 0.0)),
+        lambda d: (number_column(d, "ps_mw", 0.0), number_column(d, "qs_mvar", 0.0)),
         "wards_as_loads_and_shunts", "pandapower models a ward as a PQ load plus a "
         "constant-impedance shunt; so does the plant",
         "{n} ward(s) made a load (ps, qs) and a shunt (pz, qz at 1 p.u.) each"))

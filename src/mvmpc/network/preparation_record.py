@@ -15,7 +15,7 @@ import pandas as pd
 
 from mvmpc.network.io import NetworkFileError
 
-__all__ = ["PreparationStep", "PreparedNet", "bus_names", "fail", "in_service"]
+__all__ = ["PreparationStep", "PreparedNet", "bus_names", "fail", "in_service", "number_column"]
 
 
 @dataclass(frozen=True)
@@ -110,3 +110,19 @@ def in_service(df: pd.DataFrame) -> pd.Series:
         return pd.Series(True, index=df.index)
     return df.in_service.fillna(False).astype(bool)
 
+
+def number_column(df: pd.DataFrame, col: str, default: float) -> pd.Series:
+    """``df[col]`` as floats (anything not a number: NaN), or ``default`` on every row when the
+    table has no such column.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        An element table.
+    col : str
+        The column.
+    default : float
+        The value of a missing column.
+    """
+    return pd.to_numeric(df[col], errors="coerce").astype(float) if col in df else \
+        pd.Series(default, index=df.index, dtype=float)

@@ -31,7 +31,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mvmpc.network.preparation_record import PreparationStep, fail, in_service
+from mvmpc.network.preparation_record import (
+    PreparationStep,
+    fail,
+    in_service,
+    number_column,
+)
 
 __all__ = ["SIDES", "trafo3w_as_trafos"]
 
@@ -49,16 +54,11 @@ def _name(t3: pd.DataFrame, i: Any) -> str:
     return str(n) if isinstance(n, str) and n.strip() else f"trafo3w {i}"
 
 
-def _column(t3: pd.DataFrame, col: str, default: float) -> pd.Series:
-    return pd.to_numeric(t3[col], errors="coerce").astype(float) if col in t3 else \
-        pd.Series(default, index=t3.index, dtype=float)
-
-
 def _check(t3: pd.DataFrame, label: str) -> None:
     for i in t3.index:
         what = f"three-winding transformer {_name(t3, i)!r}"
         for col in _POSITIVE + _FINITE:
-            v = float(_column(t3, col, np.nan).at[i])
+            v = float(number_column(t3, col, np.nan).at[i])
             if not np.isfinite(v) or (col in _POSITIVE and v <= 0):
                 fail(label, f"{what}: {col} must be a finite number"
                             f"{' > 0' if col in _POSITIVE else ''}, got {v!r}",
@@ -112,9 +112,9 @@ def _legs(t3: pd.DataFrame) -> dict[str, np.ndarray]:
     t2["vn_hv_kv"] = {s: t3.vn_hv_kv.to_numpy(float) for s in SIDES}
     t2["vn_lv_kv"] = {s: t3[f"vn_{s}_kv"].to_numpy(float) for s in SIDES}
     t2["shift_degree"] = {"hv": zeros,
-                          "mv": _column(t3, "shift_mv_degree", 0.0).fillna(0.0).to_numpy(),
-                          "lv": _column(t3, "shift_lv_degree", 0.0).fillna(0.0).to_numpy()}
-    limit = _column(t3, "max_loading_percent", np.nan).to_numpy()
+                          "mv": number_column(t3, "shift_mv_degree", 0.0).fillna(0.0).to_numpy(),
+                          "lv": number_column(t3, "shift_lv_degree", 0.0).fillna(0.0).to_numpy()}
+    limit = number_column(t3, "max_loading_percent", np.nan).to_numpy()
     t2["max_loading_percent"] = {s: limit for s in SIDES}
     typ = t3["tap_changer_type"] if "tap_changer_type" in t3 else pd.Series(None, t3.index)
     t2["tap_changer_type"] = {s: np.where(t3.get("tap_side", pd.Series(None, t3.index))
