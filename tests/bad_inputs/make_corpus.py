@@ -317,11 +317,6 @@ def _foreign(out: Path) -> None:
         net.sgen["sn_mva"] = net.sgen.sn_mva.astype(float)
         net.sgen.loc[net.sgen.index[1], ["p_mw", "sn_mva"]] = [0.0, float("nan")]
 
-    def bb_impedance(net):
-        b = pp.create_bus(net, 12.66, name="B34")
-        pp.create_switch(net, int(net.bus.index[5]), b, et="b", closed=True, z_ohm=2.0,
-                         name="S34")
-
     def bb_switch_to_nowhere(net):  # checked before the preparation, which fuses bus pairs
         pp.create_switch(net, int(net.bus.index[5]), int(net.bus.index[6]), et="b", closed=True,
                          name="S99")
@@ -358,7 +353,6 @@ def _foreign(out: Path) -> None:
     save("foreign_no_slack.json", slack_off, "no usable slack", "ext_grid")
     save("foreign_pf_diverges.json", heavy, "power flow does not converge", "try")
     save("foreign_dg_no_rating.json", no_rating, "sgen", "sn_mva", "give the DG a rating")
-    save("foreign_bb_switch_impedance.json", bb_impedance, "z_ohm", "bus-bus switch")
     save("foreign_gen.json", gen, "cannot model", "'gen'")
     save("foreign_switch_to_no_bus.json", bb_switch_to_nowhere, "switch 'S99'", "element",
          "no bus with index 999")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import itertools
+import pathlib
 import warnings
 
 import numpy as np
@@ -269,3 +270,32 @@ def test_simbench_codes_are_the_mv_and_mv_lv_grids():
     assert {c for c in every if c.startswith("1-MVLV-")} <= set(codes)
     with pytest.raises(NetworkFileError, match="not an MV grid"):
         load_source("simbench:1-HV-mixed--0-sw")
+
+
+def test_a_closed_bus_bus_switch_with_an_impedance_is_the_branch_runpp_makes_of_it(tmp_path):
+    """Step 7 fuses an ideal closed bus-bus switch and keeps one with ``z_ohm > 0``: pandapower's
+    power flow makes the latter a branch (``switch_rx_ratio``), and so does the plant's."""
+    from mvmpc.network.topology import feeder_ends
+
+    net = pp.from_json(str(pathlib.Path(__file__).parents[1] / "bad_inputs" / "configs"
+                           / "net.json"))
+    far = pp.create_bus(net, 12.66, name="B34")
+    pp.create_switch(net, int(net.bus.index[17]), far, et="b", closed=True, z_ohm=8.0,
+                     name="reactor")
+    pp.create_load(net, far, 0.4, 0.2, name="L34")
+    twin = pp.create_bus(net, 12.66, name="B35")  # fused into bus index 5 by an ideal switch
+    pp.create_switch(net, int(net.bus.index[5]), twin, et="b", closed=True, name="coupler")
+    path = tmp_path / "net.json"
+    pp.to_json(net, str(path))
+    src = load_source(str(path))
+    assert list(src.net.switch.name[src.net.switch.et == "b"]) == ["reactor"]
+    assert src.fused_buses == {"B35": str(net.bus.name.iloc[5])}
+    assert "kept as branches" in {s.name: s.detail for s in src.steps}["bus_bus_switches"]
+    ref = _vm_by_name(_runpp(net))
+    arr = network_arrays(src.net)
+    own = dict(zip(arr.bus_names, solve_power_flow(arr).vm_pu, strict=True))
+    assert set(own) == set(ref) - {"B35"}
+    for name, v in own.items():
+        assert abs(v - ref[name]) < 1e-8, name
+    assert ref[str(net.bus.name.iloc[17])] - ref["B34"] > 0.005  # the switch's drop matters
+    assert far in feeder_ends(src.net)

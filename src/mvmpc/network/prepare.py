@@ -50,7 +50,8 @@ reasons are repeated in ``docs/networks.md`` ("Net preparation").
 7. **Bus-bus switches**: each closed one (impedance ``z_ohm`` 0 or missing) fuses its two buses
    into one (pandapower's own power flow does the same internally), the bus that survives being
    the external grid's, else the lower index; each open one is removed (it connects nothing). A
-   closed one with ``z_ohm > 0`` is an impedance pandapower models and the plant does not: error.
+   closed one with ``z_ohm > 0`` is kept: pandapower's power flow makes it a branch (R and X from
+   ``z_ohm`` and ``switch_rx_ratio``), and the plant takes pandapower's admittance matrix.
    Loads, DGs, lines and transformers of a fused bus move to the surviving bus; the fused bus's
    name is gone (listed in the step).
 8. **Tap changer type**: a transformer with a usable ratio tap changer (``tap_step_percent > 0``,
@@ -360,13 +361,10 @@ def _bus_bus_switches(net: Any, label: str) -> tuple[PreparationStep | None, dic
     closed = bb.closed.fillna(False).astype(bool) if "closed" in bb else pd.Series(True, bb.index)
     z = pd.to_numeric(bb.z_ohm, errors="coerce").fillna(0.0) if "z_ohm" in bb else \
         pd.Series(0.0, index=bb.index)
-    bad = bb[closed & (z > 0)]
-    if len(bad):
-        i = bad.index[0]
-        fail(label, f"switch index {i} ({str(bad.at[i, 'name'])!r}): a closed bus-bus switch "
-                    f"with z_ohm = {z[i]:g} is an impedance the plant does not model; set its "
-                    "z_ohm to 0 (an ideal switch) or replace it by a line", element="switch",
-                    fld="z_ohm")
+    # a closed switch with an impedance is a branch of pandapower's admittance matrix (R and X
+    # from z_ohm and the power flow's switch_rx_ratio): kept, as a line of the topology
+    branch = closed & (z > 0)
+    closed = closed & ~branch
     slack = {int(b) for b in net.ext_grid.bus[in_service(net.ext_grid)]}
     parent: dict[int, int] = {}
 
@@ -391,8 +389,8 @@ def _bus_bus_switches(net: Any, label: str) -> tuple[PreparationStep | None, dic
             groups.setdefault(r, []).append(b)
     import pandapower.toolbox as tb
 
-    n_open = int((~closed).sum())
-    net.switch = sw.drop(index=bb.index)
+    n_open = int((~closed & ~branch).sum())
+    net.switch = sw.drop(index=bb.index[~branch])
     for keep, gone in groups.items():
         for g in gone:
             fused[str(net.bus.at[g, "name"])] = str(net.bus.at[keep, "name"])
@@ -400,9 +398,11 @@ def _bus_bus_switches(net: Any, label: str) -> tuple[PreparationStep | None, dic
     detail = (f"{int(closed.sum())} closed: {len(fused)} buses fused "
               f"({', '.join(f'{a!r} -> {b!r}' for a, b in list(fused.items())[:6])}"
               f"{' ...' if len(fused) > 6 else ''}); {n_open} open: removed")
+    if branch.any():
+        detail += f"; {int(branch.sum())} closed with an impedance (z_ohm > 0): kept as branches"
     return PreparationStep("bus_bus_switches", "closed bus-bus switches fuse their buses (as "
-                           "pandapower's own power flow does); open ones connect nothing",
-                           detail), fused
+                           "pandapower's own power flow does; one with an impedance is a branch "
+                           "there, and here); open ones connect nothing", detail), fused
 
 
 # ------------------------------------------------------------------------ 8.-10. transformers
@@ -526,6 +526,10 @@ def _shift_offsets(net: Any) -> dict[int, float] | None:
     if isinstance(imp, pd.DataFrame) and not imp.empty:
         for _, r in imp[in_service(imp)].iterrows():
             add(int(r.from_bus), int(r.to_bus), 0.0)
+    sw = net.get("switch")
+    if isinstance(sw, pd.DataFrame) and not sw.empty:  # closed bus-bus ones left by step 7
+        for _, r in sw[(sw.et == "b") & sw.closed.fillna(False).astype(bool)].iterrows():
+            add(int(r.bus), int(r.element), 0.0)
     tr = net.trafo[in_service(net.trafo)]
     off_t = _opened_trafos(net)
     for i, r in tr.iterrows():
@@ -628,8 +632,9 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
     Raises
     ------
     NetworkFileError
-        Missing tables or columns, no or several usable slacks, an unknown study case or a closed
-        bus-bus switch with an impedance; one line naming the net, the cause and what to try.
+        Missing tables or columns, no or several usable slacks, an unknown study case, an element
+        named like a load or without a finite P and Q (step 5) or a three-winding transformer
+        its star equivalent cannot carry; one line naming the net, the cause and what to try.
         Islands (step 11) are checked by :func:`check_connected`, after validation.
     """
     check_tables(net, label, optional=(("sgen", "sn_mva"),))

@@ -77,9 +77,14 @@ def _schematic(net: Any, oltc_name: str | None) -> _Diagram:
     adj: dict[int, list[tuple[int, float]]] = {b: [] for b in mv}
     edges: list[tuple[int, int]] = []
     imp = net.get("impedance")
-    rows = list(net.line.iterrows()) + (list(imp.iterrows()) if imp is not None else [])
-    for _, ln in rows:  # an impedance is a branch of no length
-        a, b = int(ln["from_bus"]), int(ln["to_bus"])
+    rows = [(int(r["from_bus"]), int(r["to_bus"]), r) for _, r in net.line.iterrows()]
+    if imp is not None:
+        rows += [(int(r["from_bus"]), int(r["to_bus"]), r) for _, r in imp.iterrows()]
+    sw = net.get("switch")
+    if sw is not None and len(sw):  # closed bus-bus switches left by preparation (z_ohm > 0)
+        bb = sw[(sw["et"] == "b") & sw["closed"].astype(bool)]
+        rows += [(int(r["bus"]), int(r["element"]), r) for _, r in bb.iterrows()]
+    for a, b, ln in rows:  # an impedance or a switch is a branch of no length
         if a in mv and b in mv and bool(ln.get("in_service", True)):
             length = float(ln.get("length_km", 0.0))
             adj[a].append((b, length))
