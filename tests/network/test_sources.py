@@ -299,3 +299,34 @@ def test_a_closed_bus_bus_switch_with_an_impedance_is_the_branch_runpp_makes_of_
         assert abs(v - ref[name]) < 1e-8, name
     assert ref[str(net.bus.name.iloc[17])] - ref["B34"] > 0.005  # the switch's drop matters
     assert far in feeder_ends(src.net)
+
+
+def test_unnamed_and_shared_names_are_named_by_table_and_index(tmp_path):
+    """Step 0: pandapower's create_* leave elements unnamed; a user's net runs without renaming
+    anything by hand, and a name two elements share is told apart."""
+    from mvmpc.network.user_config import load_control_config
+
+    net = pp.from_json(str(pathlib.Path(__file__).parents[1] / "bad_inputs" / "configs"
+                           / "net.json"))
+    net.bus["name"] = None
+    net.bus.loc[7, "name"] = "bus 3"  # taken: the generated name of bus 3 gets a suffix
+    net.load.loc[[2, 5], "name"] = "shop"
+    net.load.loc[6, "name"] = "  "
+    net.sgen["name"] = None
+    path = tmp_path / "net.json"
+    pp.to_json(net, str(path))
+    src = load_source(str(path))
+    bus, load = src.net.bus.name, src.net.load.name
+    assert bus.at[0] == "bus 0" and bus.at[7] == "bus 3" and bus.at[3] == "bus 3 #2"
+    assert (load.at[2], load.at[5], load.at[6]) == ("shop (load 2)", "shop (load 5)", "load 6")
+    assert load.drop(index=[2, 5, 6]).equals(net.load.name.drop(index=[2, 5, 6]))
+    assert list(src.net.sgen.name) == [f"sgen {i}" for i in net.sgen.index]
+    step = {s.name: s.detail for s in src.steps}["names"]
+    assert "bus: 32 unnamed" in step and "load: 1 unnamed and 2 sharing a name" in step
+    assert not bus.duplicated().any() and not load.duplicated().any()
+    ref = _runpp(net)  # the same net: its voltages by index
+    arr = network_arrays(src.net)
+    vm = solve_power_flow(arr).vm_pu
+    assert np.abs(vm - ref.res_bus.vm_pu.loc[arr.bus_index].to_numpy()).max() < 1e-8
+    cfg = load_control_config(None, str(path))
+    assert set(cfg.setup.controlled_nodes) <= set(bus)
