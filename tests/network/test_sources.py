@@ -330,3 +330,23 @@ def test_unnamed_and_shared_names_are_named_by_table_and_index(tmp_path):
     assert np.abs(vm - ref.res_bus.vm_pu.loc[arr.bus_index].to_numpy()).max() < 1e-8
     cfg = load_control_config(None, str(path))
     assert set(cfg.setup.controlled_nodes) <= set(bus)
+
+
+def test_pandapower_controllers_are_dropped_and_listed(tmp_path):
+    from pandapower.control import DiscreteTapControl
+
+    net = pp.from_json(str(pathlib.Path(__file__).parents[1] / "bad_inputs" / "configs"
+                           / "net.json"))
+    hv = pp.create_bus(net, 110.0, name="HV")
+    net.ext_grid.loc[:, "bus"] = hv
+    t = pp.create_transformer(net, hv, int(net.bus.index[0]), "25 MVA 110/20 kV", name="T1")
+    net.trafo.loc[t, "vn_lv_kv"] = 12.66
+    DiscreteTapControl(net, t, vm_lower_pu=0.99, vm_upper_pu=1.01)
+    DiscreteTapControl(net, t, vm_lower_pu=0.98, vm_upper_pu=1.02, in_service=False)
+    path = tmp_path / "net.json"
+    pp.to_json(net, str(path))
+    src = load_source(str(path))
+    step = {s.name: s.detail for s in src.steps}["controllers"]
+    assert step.startswith("1 in service dropped: DiscreteTapControl of trafo")
+    assert step.endswith("; 1 out of service")
+    assert len(src.net.controller) == 0 and len(src.raw.controller) == 2

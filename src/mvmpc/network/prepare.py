@@ -12,7 +12,11 @@ reasons are repeated in ``docs/networks.md`` ("Net preparation").
    ``"<table> <index>"`` (``"bus 12"``), and every member of a group sharing one name gets its
    index appended (``"Busbar (bus 3)"``, ``"Busbar (bus 17)"``): a configuration could not say
    which one it meant. A generated name that is taken gets a suffix. Named, unique elements are
-   left as they are (SimBench, mv_oberrhein, the benchmark).
+   left as they are (SimBench, mv_oberrhein, the benchmark). **Controllers**: pandapower
+   controllers in ``net.controller`` (a ``DiscreteTapControl``, a ``ConstControl`` of a time
+   series) belong to pandapower's own control loop and are not run: in mvmpc the strategies
+   compared are the control (the conventional tap relay is the ``relay`` strategy). They are
+   dropped and listed (:func:`drop_controllers`), never run in silence nor ignored in silence.
 1. **Substations** (``:subK`` in the source, :func:`select_substation`): every in-service
    external grid is a slack of the plant, one per HV/MV substation (mv_oberrhein has two), each
    supplying the part of the net connected to it. With ``:subK`` only the part connected
@@ -122,6 +126,7 @@ __all__ = [
     "PreparedNet",
     "apply_study_case",
     "check_connected",
+    "drop_controllers",
     "name_elements",
     "prepare_net",
     "select_substation",
@@ -191,6 +196,34 @@ def name_elements(net: Any) -> PreparationStep | None:
         return None
     return PreparationStep("names", "configurations, results and messages name buses, loads, "
                            "DGs and transformers: each needs a name of its own", "; ".join(parts))
+
+
+def drop_controllers(net: Any) -> PreparationStep | None:
+    """Step 0, in place: drop pandapower's controllers (``net.controller``), listing them.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The net being prepared.
+
+    Returns
+    -------
+    PreparationStep or None
+        The controllers dropped; None if the net has none.
+    """
+    ctrl = net.get("controller")
+    if not isinstance(ctrl, pd.DataFrame) or ctrl.empty:
+        return None
+    on = in_service(ctrl)
+    what = [str(o) for o in ctrl["object"][on]] if "object" in ctrl else []
+    net.controller = ctrl.iloc[0:0]
+    listed = ", ".join(what[:4]) + (f" and {len(what) - 4} more" if len(what) > 4 else "")
+    detail = f"{int(on.sum())} in service dropped" + (f": {listed}" if listed else "")
+    if len(ctrl) > int(on.sum()):
+        detail += f"; {len(ctrl) - int(on.sum())} out of service"
+    return PreparationStep("controllers", "pandapower's controllers belong to its own control "
+                           "loop; in mvmpc the compared strategies are the control (the tap "
+                           "relay is the 'relay' strategy): not run", detail)
 
 
 # ------------------------------------------------------------------------ 1. substation
@@ -701,7 +734,7 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
     """
     check_tables(net, label, optional=(("sgen", "sn_mva"),))
     net = copy.deepcopy(net)
-    steps: list[PreparationStep | None] = [name_elements(net)]
+    steps: list[PreparationStep | None] = [name_elements(net), drop_controllers(net)]
     if substation is not None:
         net, step = select_substation(net, substation, label)
         steps.append(step)
