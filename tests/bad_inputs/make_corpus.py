@@ -328,8 +328,9 @@ def _foreign(out: Path) -> None:
     def storage_named_like_a_load(net):  # storage units become loads of their own name
         pp.create_storage(net, int(net.bus.index[10]), -0.1, 0.2, name=str(net.load.name.iloc[3]))
 
-    def asymmetric_sgen(net):  # an element the plant does not model is refused, never ignored
-        pp.create_asymmetric_sgen(net, int(net.bus.index[10]), p_a_mw=0.1, name="single phase")
+    def xward(net):  # an element the plant does not model is refused, never ignored
+        pp.create_xward(net, int(net.bus.index[10]), 0.1, 0.05, 0.0, 0.0, 0.01, 0.1, 1.0,
+                        name="equivalent")
 
     def trafo3w_negative_leg(net):  # the pairwise vk break the triangle rule: a leg < 0
         hv = pp.create_bus(net, 110.0, name="HV2")
@@ -362,8 +363,7 @@ def _foreign(out: Path) -> None:
     save("foreign_impedance_nan.json", impedance_nan, "impedance 'reactor'", "xft_pu",
          "finite")
     save("foreign_trafo3w_negative_leg.json", trafo3w_negative_leg, "'T3W'", "triangle rule")
-    save("foreign_asymmetric_sgen.json", asymmetric_sgen, "cannot model",
-         "'asymmetric_sgen' is not supported")
+    save("foreign_xward.json", xward, "cannot model", "'xward' is not supported")
 
 
 def main() -> None:

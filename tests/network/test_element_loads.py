@@ -50,10 +50,10 @@ def test_storage_preparation_rules():
         prepare_net(net, "small")
 
 
-def test_motors_asymmetric_loads_wards_and_shunts_are_what_runpp_makes_of_them(tmp_path):
-    """A motor becomes the PQ load pandapower's power flow makes of it, an asymmetric load the
-    load of its phases' sum, a ward a load and a shunt (preparation step 5); a shunt stays a
-    shunt of the admittance matrix: all against runpp on the net as given."""
+def test_motors_asymmetric_elements_wards_and_shunts_are_what_runpp_makes_of_them(tmp_path):
+    """A motor becomes the PQ load pandapower's power flow makes of it, an asymmetric load (sgen)
+    the load (sgen) of its phases' sum, a ward a load and a shunt (preparation step 5); a shunt
+    stays a shunt of the admittance matrix: all against runpp on the net as given."""
 
     net = pp.from_json(str(pathlib.Path(__file__).parents[1] / "bad_inputs" / "configs"
                            / "net.json"))
@@ -64,6 +64,8 @@ def test_motors_asymmetric_loads_wards_and_shunts_are_what_runpp_makes_of_them(t
     pp.create_asymmetric_load(net, int(net.bus.index[20]), p_a_mw=0.3, p_b_mw=0.1, p_c_mw=0.2,
                               q_a_mvar=0.05, scaling=0.5, name="single phase")
     pp.create_ward(net, int(net.bus.index[24]), 0.2, 0.1, 0.05, -0.3, name="W")
+    pp.create_asymmetric_sgen(net, int(net.bus.index[22]), p_a_mw=0.2, p_b_mw=0.1,
+                              q_c_mvar=-0.05, scaling=0.8, sn_mva=0.5, name="1ph PV")
     path = tmp_path / "net.json"
     pp.to_json(net, str(path))
     src = load_source(str(path))
@@ -78,12 +80,16 @@ def test_motors_asymmetric_loads_wards_and_shunts_are_what_runpp_makes_of_them(t
     assert (ld.at["W", "p_mw"], ld.at["W", "q_mvar"]) == (0.2, 0.1)
     sh = src.net.shunt.set_index("name")
     assert (sh.at["W", "p_mw"], sh.at["W", "q_mvar"]) == (0.05, -0.3)
-    assert len(src.net.ward) == len(src.net.asymmetric_load) == 0
+    assert len(src.net.ward) == len(src.net.asymmetric_load) == len(src.net.asymmetric_sgen) == 0
+    sg = src.net.sgen.set_index("name")
+    assert sg.at["1ph PV", "p_mw"] == pytest.approx(0.24, rel=1e-12)  # (0.2 + 0.1) x 0.8
+    assert sg.at["1ph PV", "q_mvar"] == pytest.approx(-0.04, rel=1e-12)
+    assert sg.at["1ph PV", "sn_mva"] == 0.5
     ref = _runpp_vm(net)
     arr = network_arrays(src.net)
     own = dict(zip(arr.bus_names, solve_power_flow(arr).vm_pu, strict=True))
     without = copy.deepcopy(net)
-    for table in ("motor", "shunt", "asymmetric_load", "ward"):
+    for table in ("motor", "shunt", "asymmetric_load", "ward", "asymmetric_sgen"):
         without[table]["in_service"] = False
     assert max(abs(_runpp_vm(without)[n] - ref[n]) for n in ref) > 0.01  # they matter
     for name, v in own.items():

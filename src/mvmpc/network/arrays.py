@@ -90,9 +90,9 @@ class NetworkArrays:
 MODELLED_TABLES = ("bus", "ext_grid", "line", "trafo", "impedance", "switch", "load", "sgen",
                    "shunt")
 """The element tables the plant models (an impedance as the branch of pandapower's admittance
-matrix). Storage units, motors, asymmetric loads and wards become loads (and shunts), a
-three-winding transformer its star equivalent of three transformers, in preparation
-(:mod:`mvmpc.network.prepare`, step 5)."""
+matrix). Storage units, motors, asymmetric loads and wards become loads (and shunts), an
+asymmetric sgen an sgen, a three-winding transformer its star equivalent of three transformers,
+in preparation (:mod:`mvmpc.network.prepare`, step 5)."""
 
 #: columns by which a table of a pandapower net is an element connected to the grid
 _CONNECTING = ("bus", "hv_bus", "from_bus", "bus_dc", "from_bus_dc")

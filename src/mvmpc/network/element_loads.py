@@ -4,8 +4,10 @@ pandapower's balanced power flow models a storage unit, a motor and an asymmetri
 injection, and a ward as a PQ injection plus a constant-impedance shunt; the plant models loads
 (with their voltage dependence) and shunts, so each in-service element becomes the load (and
 shunt) pandapower's power flow makes of it, named as the element (:func:`rows_as_loads`). The
-rules and their reasons: :mod:`mvmpc.network.prepare`, step 5, and ``docs/networks.md``. An sgen of
-zero rating at zero P and Q is dropped here too (:func:`zero_rated_sgens`).
+rules and their reasons: :mod:`mvmpc.network.prepare`, step 5, and ``docs/networks.md``. An
+asymmetric sgen becomes the sgen of its phases' sum (:func:`asymmetric_sgens_as_sgens`, what the
+balanced power flow takes), a DG like any other, and an sgen of zero rating at zero P and Q is
+dropped (:func:`zero_rated_sgens`).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from mvmpc.network.preparation_record import (
     number_column,
 )
 
-__all__ = ["elements_as_loads", "rows_as_loads", "zero_rated_sgens"]
+__all__ = ["asymmetric_sgens_as_sgens", "elements_as_loads", "rows_as_loads", "zero_rated_sgens"]
 
 
 def rows_as_loads(net: Any, table: str) -> tuple[pd.DataFrame, list[str]]:
@@ -39,7 +41,8 @@ def rows_as_loads(net: Any, table: str) -> tuple[pd.DataFrame, list[str]]:
     net : pandapowerNet
         The net (``net[table]`` may be missing or empty).
     table : str
-        ``"storage"``, ``"motor"``, ``"asymmetric_load"`` or ``"ward"``.
+        ``"storage"``, ``"motor"``, ``"asymmetric_load"``, ``"ward"`` or ``"asymmetric_sgen"``
+        (which becomes an sgen of that name).
     """
     df = net.get(table) if hasattr(net, "get") else None
     if not isinstance(df, pd.DataFrame) or df.empty:
@@ -186,6 +189,60 @@ def elements_as_loads(net: Any, label: str) -> list[PreparationStep | None]:
         "constant-impedance shunt; so does the plant",
         "{n} ward(s) made a load (ps, qs) and a shunt (pz, qz at 1 p.u.) each"))
     return steps
+
+
+def asymmetric_sgens_as_sgens(net: Any, label: str) -> PreparationStep | None:
+    """Every in-service asymmetric sgen made the sgen of its three phases' sum x ``scaling``
+    (pandapower's balanced runpp takes it so), named as it, with its ``sn_mva`` and ``type``;
+    out-of-service ones dropped. In place.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The net being prepared.
+    label : str
+        How messages name the net.
+
+    Returns
+    -------
+    PreparationStep or None
+        What was converted; None if the net has no asymmetric sgen.
+
+    Raises
+    ------
+    NetworkFileError
+        One named like an sgen, or whose phases' P or Q is not a finite number.
+    """
+    df = net.get("asymmetric_sgen")
+    if not isinstance(df, pd.DataFrame) or df.empty:
+        return None
+    kept, names = rows_as_loads(net, "asymmetric_sgen")
+    taken = set(net.sgen.name.astype(str)) if "name" in net.sgen else set()
+    p, q = _asymmetric_pq(kept)
+    for k, n in enumerate(names):
+        if n in taken:
+            fail(label, f"asymmetric sgen {n!r} has the name of an sgen; it becomes an sgen of "
+                        "that name (preparation), so give it a name of its own",
+                 element=f"asymmetric_sgen {n!r}", fld="name")
+        if not (math.isfinite(float(p.iloc[k])) and math.isfinite(float(q.iloc[k]))):
+            fail(label, f"asymmetric sgen {n!r}: its phases' P and Q must be finite numbers "
+                        "(MW, Mvar)", element=f"asymmetric_sgen {n!r}", fld="p_a_mw")
+        taken.add(n)
+    if len(kept):
+        import pandapower as pp
+
+        sn = number_column(kept, "sn_mva", math.nan).to_numpy(float)
+        typ = kept["type"].astype(object).where(kept["type"].notna(), None).tolist() \
+            if "type" in kept else None
+        pp.create_sgens(net, kept.bus.astype(int).to_numpy(), p.to_numpy(float),
+                        q_mvar=q.to_numpy(float), sn_mva=sn, name=names, type=typ)
+    net.asymmetric_sgen = df.iloc[0:0]
+    detail = f"{len(kept)} made sgens of their three phases' sum ({float(p.sum()):.4g} MW in all)"
+    if len(df) > len(kept):
+        detail += f"; {len(df) - len(kept)} out of service dropped"
+    return PreparationStep("asymmetric_sgens_as_sgens", "the plant is a balanced model, like "
+                           "pandapower's runpp, which takes an asymmetric sgen as the sum of its "
+                           "phases", detail)
 
 
 def zero_rated_sgens(net: Any) -> PreparationStep | None:

@@ -46,7 +46,8 @@ reasons are repeated in ``docs/networks.md`` ("Net preparation").
    Out-of-service storage units are dropped. Every in-service motor becomes the PQ load
    pandapower's power flow makes of it (``pn_mech_mw`` / efficiency x loading x ``scaling``, Q
    from ``cos_phi``), named as the motor; every asymmetric load the load of its three phases'
-   sum (the plant is balanced, as pandapower's ``runpp``, which sums them too); every ward a
+   sum (the plant is balanced, as pandapower's ``runpp``, which sums them too), every asymmetric
+   sgen likewise an sgen; every ward a
    load of its ``ps_mw``, ``qs_mvar`` and a shunt of its ``pz_mw``, ``qz_mvar`` (pandapower's
    model of a ward). An sgen with a zero rating (``sn_mva`` 0) at zero
    P and Q is dropped (SimBench ``1-MV-comm--1-``/``--2-`` ship one): a DG of no size carries
@@ -109,7 +110,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mvmpc.network.element_loads import elements_as_loads, zero_rated_sgens
+from mvmpc.network.element_loads import (
+    asymmetric_sgens_as_sgens,
+    elements_as_loads,
+    zero_rated_sgens,
+)
 from mvmpc.network.io import check_tables
 from mvmpc.network.preparation_record import (
     PreparationStep,
@@ -745,6 +750,7 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
     steps.append(_drop_out_of_service_buses(net))
     _check_slack(net, label, base_label or label)
     steps += elements_as_loads(net, label)
+    steps.append(asymmetric_sgens_as_sgens(net, label))
     steps.append(trafo3w_as_trafos(net, label))
     steps.append(zero_rated_sgens(net))
     steps.append(_numeric_columns(net))
