@@ -137,3 +137,35 @@ def test_the_compiled_reading_equals_the_checked_one_and_hands_bad_values_back(c
                           dg_names=m.dg_names[1:], p_mw=m.p_mw[1:], q_mvar=m.q_mvar[1:],
                           tap_pos=None)
     assert ctl._read_fast(partial) is None  # a DG not reported keeps the net's value there
+
+
+@pytest.mark.parametrize(("moved", "offset_expected"), [(True, False), (False, True)])
+def test_a_tap_step_the_measurement_shows_is_not_predicted_again(case, moved, offset_expected):
+    """A commanded tap step is added to the MPC's prediction until the measurement shows it
+    (then its effect is in the measured voltages) and no longer: the sample after the change
+    predicted it twice, which released the DGs' reactive power and overshot."""
+    from dataclasses import replace as dc_replace
+
+    from mvmpc.control.tap_coordination import TapCoordinationConfig
+    from mvmpc.network.benchmark import OLTC_NAME
+
+    net, _lin, _rows, vm0 = case
+    lin = NetworkLinearisation(net, oltc=OLTC_NAME)
+    own = int(net.trafo.tap_pos[net.trafo.name == OLTC_NAME].iloc[0])
+    ctl = VoltageMPCController(lin, SETUP, tap=TapCoordinationConfig(busbar=None))
+    m0 = dc_replace(_measurement(lin, vm0), tap_pos=own)
+    ctl.initialise(m0)
+    (coord,) = ctl._taps
+    coord.pending, coord._tap_at_command = (0.0, +1), own  # commanded at t = 0
+    offsets = []
+    inner = ctl.mpc.step
+
+    def spy(y, lo, hi, offset=None):
+        offsets.append(offset)
+        return inner(y, lo, hi, offset)
+
+    ctl.mpc.step = spy
+    # 6 s later: past the 5-s operating time, within its sample of grace
+    ctl.step(dc_replace(m0, t_s=6.0, tap_pos=own + 1 if moved else own))
+    assert (offsets[0] is not None) is offset_expected
+    assert (coord.pending is None) is moved

@@ -164,6 +164,25 @@ class TapCoordinator:
         if self._relay is not None and m0 is not None:
             self._relay.initialise(m0)
 
+    def refresh(self, m: Measurement) -> None:
+        """Forget the pending command once the measurement shows its tap change (or its time,
+        the operating time plus one sample, has run out: the OLTC refused it).
+
+        The controller calls this before it predicts with the pending step's effect
+        (:attr:`pending`): a step already in the measured voltages must not be added again.
+
+        Parameters
+        ----------
+        m : Measurement
+            This sample's measurement (its tap position).
+        """
+        if self.pending is None:
+            return
+        t_c, _ = self.pending
+        if m.tap(self.config.oltc) != self._tap_at_command or \
+                float(m.t_s) >= t_c + self.config.operating_time_s + self.sampling_time_s - 1e-9:
+            self.pending = None
+
     def _slack_proposal(self, t: float, eps_lo: np.ndarray, eps_hi: np.ndarray) -> int:
         thr = self.config.slack_threshold_pu
         hi = eps_hi.size > 0 and max(eps_hi.tolist()) > thr
@@ -202,13 +221,9 @@ class TapCoordinator:
         """
         t = float(m.t_s)
         pos = m.tap(self.config.oltc)
+        self.refresh(m)
         if self.pending is not None:
-            t_c, _ = self.pending
-            if pos != self._tap_at_command or \
-                    t >= t_c + self.config.operating_time_s + self.sampling_time_s - 1e-9:
-                self.pending = None
-            else:
-                return 0
+            return 0
         bus = 0
         if self._relay is not None:
             bus = self._relay.command(m)

@@ -363,6 +363,8 @@ class VoltageMPCController:
             self._refresh_s += time.perf_counter() - t0
         if self.config.operating_band == "step_reserve":
             self.mpc.set_step_reserve(self._dv_dp, self._s_all, p, self._load_reserve)
+        for c in self._taps:  # a step the measurement already shows is no longer ahead
+            c.refresh(m)
         res = self.mpc.step(y, lo, hi, self._offset(m.t_s))
         st.last = res
         tap = 0
