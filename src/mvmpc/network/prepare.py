@@ -6,17 +6,18 @@ handles each of them here, in this order, and records what it did on the net at 
 (:class:`PreparationStep`, listed in ``compare.json`` under ``network.auto.preparation``). The
 reasons are repeated in ``docs/networks.md`` ("Net preparation").
 
-0. **Names** (:func:`name_elements`): mvmpc names buses, loads, DGs and transformers in its
-   configurations, results and messages, and pandapower's ``create_*`` leave them unnamed by
-   default. Every bus, load, sgen and transformer without a name (missing, NaN, blank) is named
-   ``"<table> <index>"`` (``"bus 12"``), and every member of a group sharing one name gets its
-   index appended (``"Busbar (bus 3)"``, ``"Busbar (bus 17)"``): a configuration could not say
-   which one it meant. A generated name that is taken gets a suffix. Named, unique elements are
-   left as they are (SimBench, mv_oberrhein, the benchmark). **Controllers**: pandapower
-   controllers in ``net.controller`` (a ``DiscreteTapControl``, a ``ConstControl`` of a time
-   series) belong to pandapower's own control loop and are not run: in mvmpc the strategies
-   compared are the control (the conventional tap relay is the ``relay`` strategy). They are
-   dropped and listed (:func:`drop_controllers`), never run in silence nor ignored in silence.
+0. **Names** (:func:`mvmpc.network.naming.name_elements`): mvmpc names buses, loads, DGs and
+   transformers in its configurations, results and messages, and pandapower's ``create_*`` leave
+   them unnamed by default. Every bus, load, sgen and transformer without a name (missing, NaN,
+   blank) is named ``"<table> <index>"`` (``"bus 12"``), and every member of a group sharing one
+   name gets its index appended (``"Busbar (bus 3)"``, ``"Busbar (bus 17)"``): a configuration
+   could not say which one it meant. A generated name that is taken gets a suffix. Named, unique
+   elements are left as they are (SimBench, mv_oberrhein, the benchmark). **Controllers**:
+   pandapower controllers in ``net.controller`` (a ``DiscreteTapControl``, a ``ConstControl`` of
+   a time series) belong to pandapower's own control loop and are not run: in mvmpc the
+   strategies compared are the control (the conventional tap relay is the ``relay`` strategy).
+   They are dropped and listed (:func:`drop_controllers`), never run in silence nor ignored in
+   silence.
 1. **Substations** (``:subK`` in the source, :func:`select_substation`): every in-service
    external grid is a slack of the plant, one per HV/MV substation (mv_oberrhein has two), each
    supplying the part of the net connected to it. With ``:subK`` only the part connected
@@ -116,6 +117,7 @@ from mvmpc.network.element_loads import (
     zero_rated_sgens,
 )
 from mvmpc.network.io import check_tables
+from mvmpc.network.naming import name_elements
 from mvmpc.network.preparation_record import (
     PreparationStep,
     PreparedNet,
@@ -132,7 +134,6 @@ __all__ = [
     "apply_study_case",
     "check_connected",
     "drop_controllers",
-    "name_elements",
     "prepare_net",
     "select_substation",
     "study_case_factors",
@@ -149,60 +150,7 @@ _TRAFO_DATA = ("sn_mva", "vn_hv_kv", "vn_lv_kv", "vk_percent", "vkr_percent", "p
                "tap_step_percent", "tap_step_degree", "tap_pos", "tap_changer_type", "df")
 
 
-# ------------------------------------------------------------------------ 0. names
-#: The tables whose rows step 0 names, with the word of a generated name.
-_NAMED_TABLES = (("bus", "bus"), ("load", "load"), ("sgen", "sgen"), ("trafo", "trafo"))
-
-
-def name_elements(net: Any) -> PreparationStep | None:
-    """Step 0, in place: name every unnamed bus, load, sgen and transformer, and tell apart those
-    sharing a name (module docstring).
-
-    Parameters
-    ----------
-    net : pandapowerNet
-        The net being prepared.
-
-    Returns
-    -------
-    PreparationStep or None
-        What was named; None if every element had a name of its own.
-    """
-    parts = []
-    for table, word in _NAMED_TABLES:
-        df = net.get(table)
-        if not isinstance(df, pd.DataFrame) or df.empty:
-            continue
-        raw = df["name"] if "name" in df else pd.Series(None, index=df.index, dtype=object)
-        blank = raw.map(lambda v: not (isinstance(v, str) and v.strip()))
-        text = raw.where(~blank, None)
-        shared = text.notna() & text.duplicated(keep=False)
-        if not (blank.any() or shared.any()):
-            continue
-        names = text.astype(object).copy()
-        taken = set(text[text.notna() & ~shared].astype(str))
-        for i in df.index[blank | shared]:
-            want = f"{text.at[i]} ({word} {i})" if shared.at[i] else f"{word} {i}"
-            name, k = want, 1
-            while name in taken:
-                k += 1
-                name = f"{want} #{k}"
-            taken.add(name)
-            names.at[i] = name
-        df["name"] = names.astype(str)
-        what = []
-        if blank.any():
-            what.append(f"{int(blank.sum())} unnamed")
-        if shared.any():
-            what.append(f"{int(shared.sum())} sharing a name")
-        parts.append(f"{table}: {' and '.join(what)} of {len(df)} named "
-                     f"(e.g. {str(names.at[df.index[blank | shared][0]])!r})")
-    if not parts:
-        return None
-    return PreparationStep("names", "configurations, results and messages name buses, loads, "
-                           "DGs and transformers: each needs a name of its own", "; ".join(parts))
-
-
+# ------------------------------------------------------------------------ 0. controllers
 def drop_controllers(net: Any) -> PreparationStep | None:
     """Step 0, in place: drop pandapower's controllers (``net.controller``), listing them.
 
