@@ -354,7 +354,7 @@ def _foreign(out: Path) -> None:
     save("foreign_no_slack.json", slack_off, "no usable slack", "ext_grid")
     save("foreign_pf_diverges.json", heavy, "power flow does not converge", "try")
     save("foreign_dg_no_rating.json", no_rating, "sgen", "sn_mva", "give the DG a rating")
-    save("foreign_gen.json", gen, "cannot model", "'gen'")
+    save("foreign_gen.json", gen, "cannot model", "'gen'", "replace_gen_by_sgen")
     save("foreign_switch_to_no_bus.json", bb_switch_to_nowhere, "switch 'S99'", "element",
          "no bus with index 999")
     save("foreign_storage_named_like_a_load.json", storage_named_like_a_load, "storage unit",

@@ -350,3 +350,20 @@ def test_pandapower_controllers_are_dropped_and_listed(tmp_path):
     assert step.startswith("1 in service dropped: DiscreteTapControl of trafo")
     assert step.endswith("; 1 out of service")
     assert len(src.net.controller) == 0 and len(src.raw.controller) == 2
+
+
+def test_the_conversion_a_refused_gen_names_makes_a_net_that_runs(tmp_path):
+    """The refusal of a gen names pandapower's replace_gen_by_sgen; the net it makes runs."""
+    import pandapower.toolbox as tb
+
+    from mvmpc.network.io import NetworkFileError
+
+    corpus = pathlib.Path(__file__).parents[1] / "bad_inputs" / "networks" / "foreign_gen.json"
+    with pytest.raises(NetworkFileError, match="replace_gen_by_sgen"):
+        load_source(str(corpus))
+    net = pp.from_json(str(corpus))
+    tb.replace_gen_by_sgen(net)
+    path = tmp_path / "net.json"
+    pp.to_json(net, str(path))
+    src = load_source(str(path))
+    assert "PV bus" in set(src.net.sgen.name) and len(src.net.gen) == 0

@@ -94,6 +94,13 @@ matrix). Storage units, motors, asymmetric loads and wards become loads (and shu
 asymmetric sgen an sgen, a three-winding transformer its star equivalent of three transformers,
 in preparation (:mod:`mvmpc.network.prepare`, step 5)."""
 
+#: what a user can do about a refused table, where pandapower has a conversion (it changes the
+#: model: the user's decision, never made here)
+_WHAT_TO_TRY = {
+    "gen": "a gen holds its bus voltage, which the plant's DGs do not; if that voltage control "
+           "may be left out, pandapower.toolbox.replace_gen_by_sgen makes it a PQ DG",
+}
+
 #: columns by which a table of a pandapower net is an element connected to the grid
 _CONNECTING = ("bus", "hv_bus", "from_bus", "bus_dc", "from_bus_dc")
 
@@ -126,9 +133,10 @@ def _check_supported(net: pp.pandapowerNet) -> None:
     bad = _unmodelled_tables(net)
     if bad:
         what = ", ".join(repr(t) for t in bad)
+        hints = "".join(f"; {_WHAT_TO_TRY[t]}" for t in bad if t in _WHAT_TO_TRY)
         raise NetworkModelError(f"pandapower element table{'s' if len(bad) > 1 else ''} {what} "
                                 f"{'are' if len(bad) > 1 else 'is'} not supported (the plant "
-                                f"models {', '.join(MODELLED_TABLES)})")
+                                f"models {', '.join(MODELLED_TABLES)}){hints}")
     names = net.bus.name
     if names.isna().any() or names.duplicated().any():
         raise NetworkModelError("every bus needs a unique name")
