@@ -126,6 +126,7 @@ from mvmpc.network.preparation_record import (
     in_service,
 )
 from mvmpc.network.three_winding import trafo3w_as_trafos
+from mvmpc.network.topology import closed_branches
 
 __all__ = [
     "NUMERIC_LIMIT_COLUMNS",
@@ -547,37 +548,19 @@ def _parallel_transformers(net: Any) -> PreparationStep | None:
                            "moves every unit (exact for identical units)", detail)
 
 
-def _opened_lines(net: Any) -> set[int]:
-    sw = net.get("switch")
-    if not isinstance(sw, pd.DataFrame) or sw.empty:
-        return set()
-    t = sw[(sw.et == "l") & ~sw.closed.fillna(False).astype(bool)]
-    return {int(e) for e in t.element}
-
-
 def _shift_offsets(net: Any) -> dict[int, float] | None:
     """Angle offset (degrees) of every bus reachable from the slack through in-service, closed
-    lines, impedances and transformers (a transformer adds its shift from HV to LV); None if
-    some loop closes over a net shift (the offsets disagree)."""
+    branches (:func:`mvmpc.network.topology.closed_branches`; a transformer adds its shift from
+    HV to LV); None if some loop closes over a net shift (the offsets disagree)."""
     edges: dict[int, list[tuple[int, float]]] = {}
 
     def add(a: int, b: int, shift: float) -> None:
         edges.setdefault(a, []).append((b, shift))
         edges.setdefault(b, []).append((a, -shift))
 
-    ln = net.line[in_service(net.line)]
-    off_l = _opened_lines(net)
-    for i, r in ln.iterrows():
-        if int(i) not in off_l:
-            add(int(r.from_bus), int(r.to_bus), 0.0)
-    imp = net.get("impedance")
-    if isinstance(imp, pd.DataFrame) and not imp.empty:
-        for _, r in imp[in_service(imp)].iterrows():
-            add(int(r.from_bus), int(r.to_bus), 0.0)
-    sw = net.get("switch")
-    if isinstance(sw, pd.DataFrame) and not sw.empty:  # closed bus-bus ones left by step 7
-        for _, r in sw[(sw.et == "b") & sw.closed.fillna(False).astype(bool)].iterrows():
-            add(int(r.bus), int(r.element), 0.0)
+    lines, _ = closed_branches(net)  # lines, impedances, bus-bus switches left by step 7
+    for a, b in lines:
+        add(a, b, 0.0)
     tr = net.trafo[in_service(net.trafo)]
     off_t = _opened_trafos(net)
     for i, r in tr.iterrows():
