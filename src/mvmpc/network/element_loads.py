@@ -5,8 +5,8 @@ injection, and a ward as a PQ injection plus a constant-impedance shunt; the pla
 (with their voltage dependence) and shunts, so each in-service element becomes the load (and
 shunt) pandapower's power flow makes of it, named as the element (:func:`rows_as_loads`). The
 rules and their reasons: :mod:`mvmpc.network.prepare`, step 5, and ``docs/networks.md``. An
-asymmetric sgen becomes the sgen of its phases' sum (:func:`asymmetric_sgens_as_sgens`, what the
-balanced power flow takes), a DG like any other, and an sgen of zero rating at zero P and Q is
+asymmetric sgen becomes the sgen of its phases' sum (what the balanced power flow takes), a DG
+like any other, and an sgen of zero rating at zero P and Q is
 dropped (:func:`zero_rated_sgens`).
 """
 
@@ -25,7 +25,7 @@ from mvmpc.network.preparation_record import (
     number_column,
 )
 
-__all__ = ["asymmetric_sgens_as_sgens", "elements_as_loads", "rows_as_loads", "zero_rated_sgens"]
+__all__ = ["elements_as_loads", "rows_as_loads", "zero_rated_sgens"]
 
 
 def rows_as_loads(net: Any, table: str) -> tuple[pd.DataFrame, list[str]]:
@@ -56,23 +56,28 @@ def _load_name(table: str, index: Any, name: Any) -> str:
     return str(name) if isinstance(name, str) and name.strip() else f"{table} {index}"
 
 
-def _loads_from(net: Any, label: str, table: str, what: str,
-                pq: Any) -> tuple[int, int, float] | None:
-    """Replace the in-service rows of ``net[table]`` by loads of the same name (step 5).
+def _loads_from(net: Any, label: str, table: str, what: str, pq: Any,
+                into: str = "load") -> tuple[int, int, float] | None:
+    """Replace the in-service rows of ``net[table]`` by loads (``into`` "load") or sgens
+    (``into`` "sgen") of the same name (step 5).
 
-    ``pq(rows)`` gives their P and Q (MW, Mvar, consumption positive) as two Series; ``what``
-    names one row in messages. Returns (loads made, rows dropped out of service, total P), or
-    None without rows.
+    ``pq(rows)`` gives their P and Q (MW, Mvar, pandapower's sign of the element made: a load's
+    consumption, an sgen's generation positive) as two Series; ``what`` names one row in
+    messages. A load made has the type ``table``, an sgen the row's own ``type``; both keep
+    ``sn_mva``. Returns (elements made, rows dropped out of service, total P), or None without
+    rows.
     """
     df = net.get(table)
     if not isinstance(df, pd.DataFrame) or df.empty:
         return None
     kept, names = rows_as_loads(net, table)
-    taken = set(net.load.name.astype(str)) if "name" in net.load else set()
+    target = net[into]
+    one = {"load": "a load", "sgen": "an sgen"}[into]
+    taken = set(target.name.astype(str)) if "name" in target else set()
     for n in names:
         if n in taken:
-            fail(label, f"{what} {n!r} has the name of a load; {what}s become loads of that name "
-                        "(preparation), so give it a name of its own",
+            fail(label, f"{what} {n!r} has the name of {one}; {what}s become "
+                        f"{into}s of that name (preparation), so give it a name of its own",
                  element=f"{table} {n!r}", fld="name")
         taken.add(n)
     p, q = pq(kept)
@@ -80,15 +85,19 @@ def _loads_from(net: Any, label: str, table: str, what: str,
     if not ok.all():
         k = int(np.flatnonzero(~ok)[0])
         fail(label, f"{what} {names[k]!r}: its P and Q must be finite numbers (MW, Mvar; "
-                    f"pandapower's sign, consumption positive)", element=f"{table} {names[k]!r}",
+                    f"pandapower's sign of {one})", element=f"{table} {names[k]!r}",
              fld="p_mw")
     if len(kept):
         import pandapower as pp
 
-        sn = pd.to_numeric(kept["sn_mva"], errors="coerce").to_numpy(float) \
-            if "sn_mva" in kept else np.full(len(kept), np.nan)
-        pp.create_loads(net, kept.bus.astype(int).to_numpy(), p.to_numpy(float),
-                        q_mvar=q.to_numpy(float), name=names, sn_mva=sn, type=table)
+        sn = number_column(kept, "sn_mva", math.nan).to_numpy(float)
+        args = (net, kept.bus.astype(int).to_numpy(), p.to_numpy(float))
+        if into == "load":
+            pp.create_loads(*args, q_mvar=q.to_numpy(float), name=names, sn_mva=sn, type=table)
+        else:
+            typ = kept["type"].astype(object).where(kept["type"].notna(), None).tolist() \
+                if "type" in kept else None
+            pp.create_sgens(*args, q_mvar=q.to_numpy(float), name=names, sn_mva=sn, type=typ)
     net[table] = df.iloc[0:0]
     return len(kept), len(df) - len(kept), float(p.sum())
 
@@ -105,10 +114,10 @@ def _motor_pq(m: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
 
 
 def _as_loads(net: Any, label: str, table: str, what: str, pq: Any, step: str, reason: str,
-              made: str) -> PreparationStep | None:
+              made: str, into: str = "load") -> PreparationStep | None:
     """Step 5 for one table (:func:`_loads_from`), recorded as ``step`` with ``reason``;
-    ``made`` is the detail's start, with ``{n}`` (loads made) and ``{p}`` (their total MW)."""
-    got = _loads_from(net, label, table, what, pq)
+    ``made`` is the detail's start, with ``{n}`` (elements made) and ``{p}`` (their total MW)."""
+    got = _loads_from(net, label, table, what, pq, into)
     if got is None:
         return None
     n, off, p_sum = got
@@ -143,7 +152,8 @@ def _ward_shunts(net: Any, label: str) -> None:
 
 
 def elements_as_loads(net: Any, label: str) -> list[PreparationStep | None]:
-    """Step 5's conversions, in place: storage units, motors, asymmetric loads, wards.
+    """Step 5's conversions, in place: storage units, motors, asymmetric loads and wards made
+    loads (wards and shunts), asymmetric sgens made sgens.
 
     Parameters
     ----------
@@ -160,7 +170,8 @@ def elements_as_loads(net: Any, label: str) -> list[PreparationStep | None]:
     Raises
     ------
     NetworkFileError
-        An element named like a load, or with a P or Q that is not a finite number.
+        An element named like the load (sgen) it becomes, or with a P or Q that is not a finite
+        number.
     """
     steps = [
         _as_loads(net, label, "storage", "storage unit",
@@ -188,61 +199,12 @@ def elements_as_loads(net: Any, label: str) -> list[PreparationStep | None]:
         "wards_as_loads_and_shunts", "pandapower models a ward as a PQ load plus a "
         "constant-impedance shunt; so does the plant",
         "{n} ward(s) made a load (ps, qs) and a shunt (pz, qz at 1 p.u.) each"))
+    steps.append(_as_loads(
+        net, label, "asymmetric_sgen", "asymmetric sgen", _asymmetric_pq,
+        "asymmetric_sgens_as_sgens", "the plant is a balanced model, like pandapower's runpp, "
+        "which takes an asymmetric sgen as the sum of its phases",
+        "{n} made sgens of their three phases' sum ({p:.4g} MW in all)", into="sgen"))
     return steps
-
-
-def asymmetric_sgens_as_sgens(net: Any, label: str) -> PreparationStep | None:
-    """Every in-service asymmetric sgen made the sgen of its three phases' sum x ``scaling``
-    (pandapower's balanced runpp takes it so), named as it, with its ``sn_mva`` and ``type``;
-    out-of-service ones dropped. In place.
-
-    Parameters
-    ----------
-    net : pandapowerNet
-        The net being prepared.
-    label : str
-        How messages name the net.
-
-    Returns
-    -------
-    PreparationStep or None
-        What was converted; None if the net has no asymmetric sgen.
-
-    Raises
-    ------
-    NetworkFileError
-        One named like an sgen, or whose phases' P or Q is not a finite number.
-    """
-    df = net.get("asymmetric_sgen")
-    if not isinstance(df, pd.DataFrame) or df.empty:
-        return None
-    kept, names = rows_as_loads(net, "asymmetric_sgen")
-    taken = set(net.sgen.name.astype(str)) if "name" in net.sgen else set()
-    p, q = _asymmetric_pq(kept)
-    for k, n in enumerate(names):
-        if n in taken:
-            fail(label, f"asymmetric sgen {n!r} has the name of an sgen; it becomes an sgen of "
-                        "that name (preparation), so give it a name of its own",
-                 element=f"asymmetric_sgen {n!r}", fld="name")
-        if not (math.isfinite(float(p.iloc[k])) and math.isfinite(float(q.iloc[k]))):
-            fail(label, f"asymmetric sgen {n!r}: its phases' P and Q must be finite numbers "
-                        "(MW, Mvar)", element=f"asymmetric_sgen {n!r}", fld="p_a_mw")
-        taken.add(n)
-    if len(kept):
-        import pandapower as pp
-
-        sn = number_column(kept, "sn_mva", math.nan).to_numpy(float)
-        typ = kept["type"].astype(object).where(kept["type"].notna(), None).tolist() \
-            if "type" in kept else None
-        pp.create_sgens(net, kept.bus.astype(int).to_numpy(), p.to_numpy(float),
-                        q_mvar=q.to_numpy(float), sn_mva=sn, name=names, type=typ)
-    net.asymmetric_sgen = df.iloc[0:0]
-    detail = f"{len(kept)} made sgens of their three phases' sum ({float(p.sum()):.4g} MW in all)"
-    if len(df) > len(kept):
-        detail += f"; {len(df) - len(kept)} out of service dropped"
-    return PreparationStep("asymmetric_sgens_as_sgens", "the plant is a balanced model, like "
-                           "pandapower's runpp, which takes an asymmetric sgen as the sum of its "
-                           "phases", detail)
 
 
 def zero_rated_sgens(net: Any) -> PreparationStep | None:

@@ -111,11 +111,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mvmpc.network.element_loads import (
-    asymmetric_sgens_as_sgens,
-    elements_as_loads,
-    zero_rated_sgens,
-)
+from mvmpc.network.element_loads import elements_as_loads, zero_rated_sgens
 from mvmpc.network.io import check_tables
 from mvmpc.network.naming import name_elements
 from mvmpc.network.preparation_record import (
@@ -681,7 +677,6 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
     steps.append(_drop_out_of_service_buses(net))
     _check_slack(net, label, base_label or label)
     steps += elements_as_loads(net, label)
-    steps.append(asymmetric_sgens_as_sgens(net, label))
     steps.append(trafo3w_as_trafos(net, label))
     steps.append(zero_rated_sgens(net))
     steps.append(_numeric_columns(net))
