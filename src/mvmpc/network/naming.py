@@ -12,17 +12,18 @@ from typing import Any
 
 import pandas as pd
 
-from mvmpc.network.preparation_record import PreparationStep
+from mvmpc.network.preparation_record import PreparationStep, unique_name
 
 __all__ = ["name_elements"]
 
-#: The tables whose rows step 0 names, with the word of a generated name.
-_NAMED_TABLES = (("bus", "bus"), ("load", "load"), ("sgen", "sgen"), ("trafo", "trafo"))
+#: The tables whose rows step 0 names (a generated name: ``"<table> <index>"``).
+_NAMED_TABLES = ("bus", "load", "sgen", "trafo", "trafo3w")
 
 
 def name_elements(net: Any) -> PreparationStep | None:
-    """Step 0, in place: name every unnamed bus, load, sgen and transformer, and tell apart those
-    sharing a name (the rule: :mod:`mvmpc.network.prepare`, step 0).
+    """Step 0, in place: name every unnamed bus, load, sgen and (two- or three-winding)
+    transformer, and tell apart those sharing a name (the rule: :mod:`mvmpc.network.prepare`,
+    step 0).
 
     Parameters
     ----------
@@ -35,7 +36,7 @@ def name_elements(net: Any) -> PreparationStep | None:
         What was named; None if every element had a name of its own.
     """
     parts = []
-    for table, word in _NAMED_TABLES:
+    for table in _NAMED_TABLES:
         df = net.get(table)
         if not isinstance(df, pd.DataFrame) or df.empty:
             continue
@@ -48,11 +49,8 @@ def name_elements(net: Any) -> PreparationStep | None:
         names = text.astype(object).copy()
         taken = set(text[text.notna() & ~shared].astype(str))
         for i in df.index[blank | shared]:
-            want = f"{text.at[i]} ({word} {i})" if shared.at[i] else f"{word} {i}"
-            name, k = want, 1
-            while name in taken:
-                k += 1
-                name = f"{want} #{k}"
+            name = unique_name(f"{text.at[i]} ({table} {i})" if shared.at[i] else f"{table} {i}",
+                               taken)
             taken.add(name)
             names.at[i] = name
         df["name"] = names.astype(str)

@@ -15,7 +15,8 @@ import pandas as pd
 
 from mvmpc.network.io import NetworkFileError
 
-__all__ = ["PreparationStep", "PreparedNet", "bus_names", "fail", "in_service", "number_column"]
+__all__ = ["PreparationStep", "PreparedNet", "bus_names", "fail", "in_service", "number_column",
+           "unique_name"]
 
 
 @dataclass(frozen=True)
@@ -126,3 +127,20 @@ def number_column(df: pd.DataFrame, col: str, default: float) -> pd.Series:
     """
     return pd.to_numeric(df[col], errors="coerce").astype(float) if col in df else \
         pd.Series(default, index=df.index, dtype=float)
+
+
+def unique_name(want: str, taken: set[str]) -> str:
+    """``want``, or ``"<want> #2"``, ``"#3"``, ... if that is in ``taken`` (not added to it).
+
+    Parameters
+    ----------
+    want : str
+        The name wanted.
+    taken : set of str
+        The names in use.
+    """
+    name, k = want, 1
+    while name in taken:
+        k += 1
+        name = f"{want} #{k}"
+    return name

@@ -8,16 +8,16 @@ reasons are repeated in ``docs/networks.md`` ("Net preparation").
 
 0. **Names** (:func:`mvmpc.network.naming.name_elements`): mvmpc names buses, loads, DGs and
    transformers in its configurations, results and messages, and pandapower's ``create_*`` leave
-   them unnamed by default. Every bus, load, sgen and transformer without a name (missing, NaN,
-   blank) is named ``"<table> <index>"`` (``"bus 12"``), and every member of a group sharing one
-   name gets its index appended (``"Busbar (bus 3)"``, ``"Busbar (bus 17)"``): a configuration
-   could not say which one it meant. A generated name that is taken gets a suffix. Named, unique
-   elements are left as they are (SimBench, mv_oberrhein, the benchmark). **Controllers**:
-   pandapower controllers in ``net.controller`` (a ``DiscreteTapControl``, a ``ConstControl`` of
-   a time series) belong to pandapower's own control loop and are not run: in mvmpc the
-   strategies compared are the control (the conventional tap relay is the ``relay`` strategy).
-   They are dropped and listed (:func:`drop_controllers`), never run in silence nor ignored in
-   silence.
+   them unnamed by default. Every bus, load, sgen and (two- or three-winding) transformer
+   without a name (missing, NaN, blank) is named ``"<table> <index>"`` (``"bus 12"``), and every
+   member of a group sharing one name gets its index appended (``"Busbar (bus 3)"``, ``"Busbar
+   (bus 17)"``): a configuration could not say which one it meant. A generated name that is
+   taken gets a suffix. Named, unique elements are left as they are (SimBench, mv_oberrhein, the
+   benchmark). **Controllers**: pandapower controllers in ``net.controller`` (a
+   ``DiscreteTapControl``, a ``ConstControl`` of a time series) belong to pandapower's own
+   control loop and are not run: in mvmpc the strategies compared are the control (the
+   conventional tap relay is the ``relay`` strategy). They are dropped and listed
+   (:func:`drop_controllers`), never run in silence nor ignored in silence.
 1. **Substations** (``:subK`` in the source, :func:`select_substation`): every in-service
    external grid is a slack of the plant, one per HV/MV substation (mv_oberrhein has two), each
    supplying the part of the net connected to it. With ``:subK`` only the part connected

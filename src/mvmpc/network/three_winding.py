@@ -36,6 +36,7 @@ from mvmpc.network.preparation_record import (
     fail,
     in_service,
     number_column,
+    unique_name,
 )
 
 __all__ = ["SIDES", "trafo3w_as_trafos"]
@@ -55,10 +56,11 @@ def _name(t3: pd.DataFrame, i: Any) -> str:
 
 
 def _check(t3: pd.DataFrame, label: str) -> None:
+    values = {col: number_column(t3, col, np.nan) for col in _POSITIVE + _FINITE}
     for i in t3.index:
         what = f"three-winding transformer {_name(t3, i)!r}"
         for col in _POSITIVE + _FINITE:
-            v = float(number_column(t3, col, np.nan).at[i])
+            v = float(values[col].at[i])
             if not np.isfinite(v) or (col in _POSITIVE and v <= 0):
                 fail(label, f"{what}: {col} must be a finite number"
                             f"{' > 0' if col in _POSITIVE else ''}, got {v!r}",
@@ -122,15 +124,6 @@ def _legs(t3: pd.DataFrame) -> dict[str, np.ndarray]:
     return {k: np.concatenate([np.asarray(v[s]) for s in SIDES]) for k, v in t2.items()}
 
 
-def _unique_bus_name(net: Any, want: str) -> str:
-    taken = set(net.bus.name.astype(str))
-    name, k = want, 1
-    while name in taken:
-        k += 1
-        name = f"{want} {k}"
-    return name
-
-
 def trafo3w_as_trafos(net: Any, label: str) -> PreparationStep | None:
     """Replace every three-winding transformer by its star equivalent, in place.
 
@@ -182,7 +175,8 @@ def trafo3w_as_trafos(net: Any, label: str) -> PreparationStep | None:
             name = _name(on, i)
             row = on.loc[i]
             star = pp.create_bus(net, float(row.vn_hv_kv),
-                                 name=_unique_bus_name(net, f"{name} star point"),
+                                 name=unique_name(f"{name} star point",
+                                                  set(net.bus.name.astype(str))),
                                  zone=net.bus.at[int(row.hv_bus), "zone"]
                                  if "zone" in net.bus else None)
             ends = {"hv": (int(row.hv_bus), star), "mv": (star, int(row.mv_bus)),
