@@ -100,7 +100,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mvmpc.control.finite import all_finite
-from mvmpc.control.mpc_config import DEFAULT_LAM, SLACK_MODES, MPCConfig, _is_real
+from mvmpc.control.mpc_config import (
+    DEFAULT_LAM,
+    SLACK_MODES,
+    MPCConfig,
+    checked_model,
+    per_channel,
+)
 from mvmpc.control.mpc_prediction import (
     IncrementalFreeResponse,
     _dense_free_response_map,
@@ -122,51 +128,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-
-
-def _broadcast(value: float | tuple[float, ...], n: int, name: str, dim: str) -> FloatArray:
-    """A config scalar / per-channel tuple as an array of length ``n``."""
-    if isinstance(value, tuple):
-        if len(value) != n:
-            raise ValueError(f"{name} has {len(value)} entries, expected {dim} = {n}")
-        return np.array(value, dtype=float)
-    return np.full(n, float(value))
-
-
-def _checked_model(
-    config: MPCConfig | None, g: ArrayLike, gamma: ArrayLike | None, sampling_time_s: float
-) -> tuple[MPCConfig, FloatArray, FloatArray]:
-    """The constructor's config and coefficients, checked: ``(config, g, gamma)`` as arrays
-    (``gamma`` of shape (M, ny, 0) when there is none); ValueError naming the first problem."""
-    cfg = MPCConfig() if config is None else config
-    if not isinstance(cfg, MPCConfig):
-        raise ValueError(f"config must be an MPCConfig, got {type(cfg).__name__}")
-    g_arr = np.array(g, dtype=float)
-    if g_arr.ndim != 3 or min(g_arr.shape) < 1:
-        raise ValueError(f"g must have shape (M, ny, nu) with all > 0, got {g_arr.shape}")
-    M, ny = g_arr.shape[:2]
-    if gamma is None:
-        gamma_arr = np.zeros((M, ny, 0))
-    else:
-        gamma_arr = np.array(gamma, dtype=float)
-        if gamma_arr.ndim != 3 or gamma_arr.shape[:2] != (M, ny):
-            raise ValueError(f"gamma must have shape ({M}, {ny}, nd), got {gamma_arr.shape}")
-    if not (np.all(np.isfinite(g_arr)) and np.all(np.isfinite(gamma_arr))):
-        raise ValueError("g and gamma must be finite")
-    if (
-        not _is_real(sampling_time_s)
-        or not np.isfinite(sampling_time_s)
-        or (sampling_time_s <= 0)
-    ):
-        raise ValueError(
-            f"sampling_time_s must be a finite number > 0, got {sampling_time_s!r}"
-        )
-    N = cfg.prediction_horizon
-    if N > M:
-        raise ValueError(
-            f"prediction_horizon (N = {N}) must not exceed the impulse-response length M = {M}"
-        )
-    return cfg, g_arr, gamma_arr
 
 
 def _ro(a: ArrayLike) -> FloatArray:
@@ -232,7 +193,7 @@ class ImpulseResponseMPC:
         pf_ref: ArrayLike | None = None,
         u_ref: ArrayLike | None = None,
     ) -> None:
-        cfg, g_arr, gamma_arr = _checked_model(config, g, gamma, sampling_time_s)
+        cfg, g_arr, gamma_arr = checked_model(config, g, gamma, sampling_time_s)
         M, ny, nu = g_arr.shape
         nd = gamma_arr.shape[2]
         N, Nu = cfg.prediction_horizon, cfg.control_horizon
@@ -243,14 +204,14 @@ class ImpulseResponseMPC:
         self._gamma = _ro(gamma_arr)
 
         # --- per-channel parameters -----------------------------------------------------------
-        self._q = _broadcast(cfg.q, ny, "q", "ny")
-        self._r = _broadcast(cfg.r, nu, "r", "nu")
-        self._v_min = _broadcast(cfg.v_min_pu, ny, "v_min_pu", "ny")
-        self._v_max = _broadcast(cfg.v_max_pu, ny, "v_max_pu", "ny")
+        self._q = per_channel(cfg.q, ny, "q", "ny")
+        self._r = per_channel(cfg.r, nu, "r", "nu")
+        self._v_min = per_channel(cfg.v_min_pu, ny, "v_min_pu", "ny")
+        self._v_max = per_channel(cfg.v_max_pu, ny, "v_max_pu", "ny")
         lo_name, hi_name = ("pf_min", "pf_max") if cfg.pf_inputs else ("u_min", "u_max")
-        self._in_min = _broadcast(cfg.input_min, nu, lo_name, "nu")  # absolute input bounds
-        self._in_max = _broadcast(cfg.input_max, nu, hi_name, "nu")
-        self._r_delta = _broadcast(cfg.r_delta, nu, "r_delta", "nu")
+        self._in_min = per_channel(cfg.input_min, nu, lo_name, "nu")  # absolute input bounds
+        self._in_max = per_channel(cfg.input_max, nu, hi_name, "nu")
+        self._r_delta = per_channel(cfg.r_delta, nu, "r_delta", "nu")
         if pf_ref is not None and u_ref is not None:
             raise ValueError("give pf_ref or u_ref (aliases of the input reference), not both")
         ref_arg = pf_ref if u_ref is None else u_ref
@@ -377,8 +338,8 @@ class ImpulseResponseMPC:
             raise ValueError(f"{name} must be a scalar or have shape ({self.nu},)") from None
         if not np.all(np.isfinite(p)):
             raise ValueError(f"{name} must be finite, got {u_ref!r}")
-        lo_cfg = _broadcast(cfg.input_min, self.nu, lo, "nu")
-        hi_cfg = _broadcast(cfg.input_max, self.nu, hi, "nu")
+        lo_cfg = per_channel(cfg.input_min, self.nu, lo, "nu")
+        hi_cfg = per_channel(cfg.input_max, self.nu, hi, "nu")
         if np.any(p < lo_cfg - 1e-12) or np.any(p > hi_cfg + 1e-12):
             raise ValueError(
                 f"{name} must lie in [{lo}, {hi}] = [{cfg.input_min}, {cfg.input_max}], "

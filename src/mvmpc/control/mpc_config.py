@@ -12,7 +12,7 @@ from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["DEFAULT_LAM", "SLACK_MODES", "MPCConfig"]
 
@@ -260,3 +260,89 @@ class MPCConfig:
                     "pf_min / pf_max bound power-factor inputs and cannot be combined with "
                     f"u_min / u_max; got pf_min={self.pf_min!r}, pf_max={self.pf_max!r}"
                 )
+
+
+def per_channel(value: float | tuple[float, ...], n: int, name: str, dim: str) -> FloatArray:
+    """A config field given as one number or as a tuple per channel, as an array.
+
+    Parameters
+    ----------
+    value : float or tuple of float
+        The field's value (:class:`MPCConfig`).
+    n : int
+        Number of channels (outputs or inputs).
+    name, dim : str
+        The field's name and the dimension's (``"ny"``, ``"nu"``), for the error message.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+
+    Raises
+    ------
+    ValueError
+        If a tuple does not have ``n`` entries.
+    """
+    if isinstance(value, tuple):
+        if len(value) != n:
+            raise ValueError(f"{name} has {len(value)} entries, expected {dim} = {n}")
+        return np.array(value, dtype=float)
+    return np.full(n, float(value))
+
+
+def checked_model(
+    config: MPCConfig | None, g: ArrayLike, gamma: ArrayLike | None, sampling_time_s: float
+) -> tuple[MPCConfig, FloatArray, FloatArray]:
+    """The MPC's configuration and impulse-response coefficients, checked against each other.
+
+    Parameters
+    ----------
+    config : MPCConfig or None
+        None: the defaults.
+    g, gamma : array_like
+        Input and disturbance coefficients, shapes (M, ny, nu) and (M, ny, nd); ``gamma`` None:
+        no measured disturbance.
+    sampling_time_s : float
+        Sampling time (s), > 0.
+
+    Returns
+    -------
+    (MPCConfig, ndarray, ndarray)
+        The configuration, ``g`` and ``gamma`` as float arrays (``gamma`` of shape (M, ny, 0)
+        when there is none).
+
+    Raises
+    ------
+    ValueError
+        Naming the first problem: shapes, non-finite coefficients, the sampling time, or a
+        prediction horizon longer than M.
+    """
+    cfg = MPCConfig() if config is None else config
+    if not isinstance(cfg, MPCConfig):
+        raise ValueError(f"config must be an MPCConfig, got {type(cfg).__name__}")
+    g_arr = np.array(g, dtype=float)
+    if g_arr.ndim != 3 or min(g_arr.shape) < 1:
+        raise ValueError(f"g must have shape (M, ny, nu) with all > 0, got {g_arr.shape}")
+    M, ny = g_arr.shape[:2]
+    if gamma is None:
+        gamma_arr = np.zeros((M, ny, 0))
+    else:
+        gamma_arr = np.array(gamma, dtype=float)
+        if gamma_arr.ndim != 3 or gamma_arr.shape[:2] != (M, ny):
+            raise ValueError(f"gamma must have shape ({M}, {ny}, nd), got {gamma_arr.shape}")
+    if not (np.all(np.isfinite(g_arr)) and np.all(np.isfinite(gamma_arr))):
+        raise ValueError("g and gamma must be finite")
+    if (
+        not _is_real(sampling_time_s)
+        or not np.isfinite(sampling_time_s)
+        or (sampling_time_s <= 0)
+    ):
+        raise ValueError(
+            f"sampling_time_s must be a finite number > 0, got {sampling_time_s!r}"
+        )
+    N = cfg.prediction_horizon
+    if N > M:
+        raise ValueError(
+            f"prediction_horizon (N = {N}) must not exceed the impulse-response length M = {M}"
+        )
+    return cfg, g_arr, gamma_arr
