@@ -30,7 +30,7 @@ def _direct_runpp(changes_load, changes_dg):
         net.load.loc[m, "q_mvar"] *= f
     for name, p in changes_dg.items():
         net.sgen.loc[net.sgen.name == name, "p_mw"] = p
-    pp.runpp(net)
+    pp.runpp(net, numba=False)
     return net.res_bus.set_index(net.bus.name).loc[list(NODES), "vm_pu"].to_numpy()
 
 

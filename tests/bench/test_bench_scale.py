@@ -18,7 +18,7 @@ from mvmpc.network import benchmark_net
 
 
 def _vm(net):
-    pp.runpp(net)
+    pp.runpp(net, numba=False)
     return net.res_bus.vm_pu.set_axis(net.bus.name)
 
 

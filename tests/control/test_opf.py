@@ -46,7 +46,7 @@ def _runpp_with_q(net, q_by_dg: dict[str, float]):
     m = copy.deepcopy(net)
     for name, q in q_by_dg.items():
         m.sgen.loc[m.sgen.name == name, "q_mvar"] = q
-    pp.runpp(m)
+    pp.runpp(m, numba=False)
     return m
 
 
@@ -241,7 +241,7 @@ def test_band_defaults_follow_the_control_setup(net1):
 
 def test_callers_net_is_unchanged():
     net = benchmark_net("1am")  # the relaxed path touches the most code
-    pp.runpp(net)
+    pp.runpp(net, numba=False)
     before = copy.deepcopy(net)
     opf_references(net, SETUP)
     assert nets_equal(net, before, check_only_results=False)

@@ -28,7 +28,7 @@ def _measurement(lin: NetworkLinearisation, vm: np.ndarray) -> Measurement:
 @pytest.fixture(scope="module")
 def case():
     net = benchmark_net("7am")
-    pp.runpp(net)
+    pp.runpp(net, numba=False)
     # pandapower's own load model (constant P and Q) in both the linearisation and the reference
     lin = NetworkLinearisation(net)
     bus_of = dict(zip(net.bus.name, net.bus.index, strict=True))
@@ -42,7 +42,7 @@ def _rise(net, rows, vm0, dg: str, p_mw: float, table: str = "sgen") -> np.ndarr
     (pandapower)."""
     n = copy.deepcopy(net)
     getattr(n, table).loc[getattr(n, table).name == dg, "p_mw"] = p_mw
-    pp.runpp(n)
+    pp.runpp(n, numba=False)
     return n.res_bus.vm_pu.loc[rows].to_numpy() - vm0
 
 

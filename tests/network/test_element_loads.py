@@ -22,7 +22,7 @@ def _runpp_vm(net):
     net = copy.deepcopy(net)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        pp.runpp(net, init="dc", tolerance_mva=1e-11, max_iteration=30)
+        pp.runpp(net, init="dc", tolerance_mva=1e-11, max_iteration=30, numba=False)
     return dict(zip(net.bus.name.astype(str), net.res_bus.vm_pu.to_numpy(float), strict=True))
 
 

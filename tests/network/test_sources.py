@@ -33,7 +33,7 @@ def _runpp(net):
     net = copy.deepcopy(net)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        pp.runpp(net, init="dc", tolerance_mva=1e-11, max_iteration=30)
+        pp.runpp(net, init="dc", tolerance_mva=1e-11, max_iteration=30, numba=False)
     return net
 
 
@@ -104,7 +104,7 @@ def test_phase_shifting_group_power_flow_matches_runpp():
     pp.create_load(net, buses[2], 3.0, 1.0, name="L")
     pp.create_sgen(net, buses[1], 1.0, 0.0, sn_mva=1.2, name="G")
     with pytest.raises(pp.LoadflowNotConverged):  # the shipped defaults: flat start, 10 iter.
-        pp.runpp(copy.deepcopy(net), init="flat", calculate_voltage_angles=True)
+        pp.runpp(copy.deepcopy(net), init="flat", calculate_voltage_angles=True, numba=False)
     ref = _vm_by_name(_runpp(net))
     arr = network_arrays(net)
     res = solve_power_flow(arr)

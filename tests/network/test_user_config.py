@@ -153,7 +153,7 @@ def test_operating_point_scaling_and_plant_start_equal_runpp(cigre):
     np.testing.assert_allclose(c.net.sgen.sn_mva, 2.0 * cigre.sgen.sn_mva)
     np.testing.assert_allclose(c.net.sgen.p_mw, 2.0 * cigre.sgen.p_mw)
     ref = copy.deepcopy(c.net)
-    pp.runpp(ref)
+    pp.runpp(ref, numba=False)
     m0 = Plant(c.net).measure()
     vm = ref.res_bus.vm_pu.to_numpy()[[list(ref.bus.name).index(b) for b in m0.bus_names]]
     assert np.max(np.abs(m0.vm_pu - vm)) < 1e-6

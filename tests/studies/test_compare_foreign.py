@@ -82,7 +82,7 @@ def test_example_configs_load(nets):
 def _initial_voltages_equal_runpp(out: Path, run: str, prepared) -> float:
     ts = pd.read_csv(out / "timeseries" / run / "no_control.csv")
     ref = copy.deepcopy(prepared)
-    pp.runpp(ref)
+    pp.runpp(ref, numba=False)
     vm = dict(zip(ref.bus.name.astype(str), ref.res_bus.vm_pu, strict=True))
     cols = [c for c in ts.columns if c.startswith("vm_pu:")]
     return max(abs(float(ts[c].iloc[0]) - vm[c[6:]]) for c in cols)
@@ -120,7 +120,7 @@ def test_compare_case33bw_end_to_end(nets, tmp_path, capsys):
     ss = copy.deepcopy(prepared)
     ss.sgen.loc[ss.sgen.name == "DG18", "p_mw"] = 0.95
     ss.load.loc[ss.load.name == "L18", ["p_mw", "q_mvar"]] *= 0.5
-    pp.runpp(ss)
+    pp.runpp(ss, numba=False)
     assert float(ss.res_bus.vm_pu[17]) > 1.05
     # ... so without control the band is left, and the MPC spends less time outside it
     none, mpc = df.loc[("dg_rise", "no_control")], df.loc[("dg_rise", "mpc_exact")]

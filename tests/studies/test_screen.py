@@ -44,7 +44,7 @@ def test_screen_equals_runpp_on_the_shipped_net(screened):
         net.sgen["p_mw"] = av[("sgen", "p_mw")].loc[k, net.sgen.index].to_numpy()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            pp.runpp(net, tolerance_mva=1e-10)
+            pp.runpp(net, tolerance_mva=1e-10, numba=False)
         vm = net.res_bus.vm_pu.loc[mv]
         row = res.steps.iloc[k]
         assert abs(row.v_max_pu - vm.max()) < 1e-7, k
@@ -79,7 +79,7 @@ def _two_bus_net():
 def _vm_at(net, p_sgen):
     n = copy.deepcopy(net)
     n.sgen["p_mw"] = p_sgen
-    pp.runpp(n)
+    pp.runpp(n, numba=False)
     return float(n.res_bus.vm_pu.iloc[1])
 
 

@@ -103,7 +103,7 @@ def _reference_vm(net, events) -> dict[str, float]:
     net.sgen["q_mvar"] = 0.0
     for c in ("const_z_p_percent", "const_i_p_percent", "const_z_q_percent", "const_i_q_percent"):
         net.load[c] = 0.0
-    pp.runpp(net, tolerance_mva=1e-10)
+    pp.runpp(net, tolerance_mva=1e-10, numba=False)
     v0 = net.res_bus.vm_pu.loc[net.load.bus].to_numpy()
     p0 = net.load.p_mw.to_numpy(dtype=float).copy()
     q0 = net.load.q_mvar.to_numpy(dtype=float).copy()
@@ -120,7 +120,7 @@ def _reference_vm(net, events) -> dict[str, float]:
     for _ in range(100):
         net.load["p_mw"] = p0 * v / v0
         net.load["q_mvar"] = q0 * (v / v0) ** 2
-        pp.runpp(net, tolerance_mva=1e-10)
+        pp.runpp(net, tolerance_mva=1e-10, numba=False)
         v_new = net.res_bus.vm_pu.loc[net.load.bus].to_numpy()
         done = np.max(np.abs(v_new - v)) < 1e-12
         v = v_new
