@@ -8,6 +8,7 @@ import copy
 import warnings
 
 import pandapower as pp
+import pandapower.toolbox
 import pytest
 
 from mvmpc.network.arrays import network_arrays
@@ -140,6 +141,23 @@ def test_what_the_star_equivalent_cannot_carry_is_one_line(tmp_path, column, val
     with pytest.raises(NetworkFileError, match=match) as err:
         load_source(_as_file(net, tmp_path))
     assert "'TR3'" in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("reindex", [False, True])
+def test_an_element_at_an_unknown_bus_is_named_with_the_users_bus_indices(tmp_path, reindex):
+    # the preparation adds a star-point bus; the message gives the bus table the user wrote,
+    # with its own indices (pandapower's need not run from 0 without gaps)
+    net = _net()
+    n = len(net.bus)
+    if reindex:
+        pp.toolbox.reindex_buses(net, {int(b): 100 + 2 * int(b) for b in net.bus.index})
+    net.sgen.loc[net.sgen.name == "DG6", "bus"] = 999
+    with pytest.raises(NetworkFileError, match="unknown bus 999") as err:
+        load_source(_as_file(net, tmp_path))
+    text = str(err.value)
+    assert "sgen 'DG6'" in text and "\n" not in text
+    rows = f"{n} rows, indices 100..{100 + 2 * (n - 1)}" if reindex else f"indices 0..{n - 1}"
+    assert f"({rows} here)" in text
 
 
 def test_an_open_switch_at_a_terminal_opens_that_leg(tmp_path):

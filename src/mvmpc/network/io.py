@@ -19,6 +19,7 @@ import math
 import os
 import threading
 from collections import OrderedDict
+from numbers import Integral
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +73,18 @@ _BUS_REFS: tuple[tuple[str, str], ...] = (
     ("trafo", "lv_bus"),
     ("impedance", "from_bus"),
     ("impedance", "to_bus"),
+    # the elements the preparation converts or refuses: checked on the user's net
+    ("trafo3w", "hv_bus"),
+    ("trafo3w", "mv_bus"),
+    ("trafo3w", "lv_bus"),
+    ("gen", "bus"),
+    ("shunt", "bus"),
+    ("ward", "bus"),
+    ("xward", "bus"),
+    ("motor", "bus"),
+    ("storage", "bus"),
+    ("asymmetric_load", "bus"),
+    ("asymmetric_sgen", "bus"),
 )
 
 _RULE_TEXT = {">0": "must be finite and > 0", ">=0": "must be finite and >= 0",
@@ -236,17 +249,56 @@ def validate_net(net: Any, label: str = "<net>") -> None:
                 fail(f"{_RULE_TEXT[rule]} ({unit}), got {_short(r)}",
                      element=_row_label(table, df, idx), fld=col)
 
+    check_bus_references(net, label)
+    check_switches(net, label)
+
+
+def _bus_indices_text(bus: pd.DataFrame) -> str:
+    """What the bus table's indices are, for a message: ``"0..12"``, or with their count where
+    they have gaps (``"4 rows, indices 10..19"``)."""
+    idx = [int(i) for i in bus.index if isinstance(i, Integral)]
+    if not idx:
+        return f"{len(bus)} rows"
+    lo, hi = min(idx), max(idx)
+    if hi - lo + 1 == len(bus) == len(idx):
+        return f"indices {lo}..{hi}"
+    return f"{len(bus)} rows, indices {lo}..{hi}"
+
+
+def check_bus_references(net: Any, label: str = "<net>") -> None:
+    """Check that every element of ``net`` is at a bus of its bus table.
+
+    :func:`mvmpc.network.sources.load_source` checks the net as the user gave it before the
+    preparation adds buses of its own (the star points of three-winding transformers), so that
+    the message gives the user's bus indices; :func:`validate_net` checks again after.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The net to check (its bus table and the tables of elements at buses).
+    label : str
+        How messages name the source.
+
+    Raises
+    ------
+    NetworkFileError
+        Naming the first element at an unknown bus, and the bus table's indices.
+    """
+    bus = net.get("bus") if isinstance(net, dict) else getattr(net, "bus", None)
+    if not isinstance(bus, pd.DataFrame):
+        return  # no bus table: validate_net names it
     bus_idx = set(bus.index.tolist())
     for table, col in _BUS_REFS:
-        df = net[table] if table in _REQUIRED else net.get(table)
-        if not isinstance(df, pd.DataFrame) or len(df) == 0:
+        df = net.get(table)
+        if not isinstance(df, pd.DataFrame) or len(df) == 0 or col not in df.columns:
             continue
         for idx, b in df[col].items():
             if not _index_known(b, bus_idx):
-                fail(f"unknown bus {_short(b)}; must be the index of a row of the bus table "
-                     f"(0..{len(bus) - 1} here)", element=_row_label(table, df, idx), fld=col)
-
-    check_switches(net, label)
+                element = _row_label(table, df, idx)
+                raise NetworkFileError(
+                    f"{label}: {element}: {col}: unknown bus {_short(b)}; must be the index of "
+                    f"a row of the bus table ({_bus_indices_text(bus)} here)",
+                    path=label, element=element, field=col)
 
 
 #: A switch's ``et`` -> the table its ``element`` indexes.

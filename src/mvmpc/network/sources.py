@@ -40,7 +40,13 @@ from typing import Any
 import numpy as np
 
 from mvmpc.network.arrays import NetworkModelError, network_arrays
-from mvmpc.network.io import NetworkFileError, check_switches, read_json_net, validate_net
+from mvmpc.network.io import (
+    NetworkFileError,
+    check_bus_references,
+    check_switches,
+    read_json_net,
+    validate_net,
+)
 from mvmpc.network.powerflow import solve_power_flow
 from mvmpc.network.preparation_record import PreparationStep
 from mvmpc.network.prepare import check_connected, prepare_net
@@ -407,7 +413,10 @@ def load_source(text: str | os.PathLike[str], *,
         raw = _simbench_net(spec)
     else:
         raw = _pandapower_net(spec)
-    check_switches(raw, label)  # a switch the preparation could not place stops it
+    # an element or a switch the preparation could not place stops it; and the messages give
+    # the user's bus indices, before the preparation adds buses
+    check_bus_references(raw, label)
+    check_switches(raw, label)
     prepared = prepare_net(raw, label, case=spec.case, substation=spec.substation,
                            base_label=spec.base)
     net = prepared.net
