@@ -33,6 +33,9 @@ def _numeric_frame(rng):
         "tap_pos": rng.integers(-6, 7, n), "flag": rng.random(n) > 0.5,
         "u8": rng.integers(0, 255, n).astype(np.uint8), "f32": rng.random(n).astype(np.float32),
         "name, with comma": np.full(n, 1.5), 'quote"d': np.full(n, np.nan),
+        # held values, as a resting plant's: each distinct value is formatted once, so the
+        # repeats, the two zeros and NaN among them must come out as pandas writes each
+        "held": np.tile([1.0 + 1e-12, -0.0, 0.0, np.nan, 1.0, 0.1 + 0.2], n // 6 + 1)[:n],
     })
 
 

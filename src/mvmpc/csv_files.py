@@ -7,13 +7,19 @@ with one ``%`` per cell and writes the rows with the standard library's ``csv`` 
 frames whose columns are all numbers or booleans under a plain header; any other frame (text or
 object columns, a multi-level header, non-default options) goes to ``to_csv`` itself. The tests
 hold the two to the same bytes, NaN, infinities, signed zeros and integer columns included.
+
+Two things make it fast: a float column's distinct values are formatted once each (a time
+series repeats its values: a resting plant, held setpoints and taps; two thirds of a comparison's
+cells are repeats), told apart by their bits so that ``-0.0`` stays ``-0``; and the rows are
+joined with commas, not passed through the ``csv`` module, which is safe because no cell of
+such a frame (a number, an empty NaN, True or False) can hold a comma, a quote or a line break.
+Only the header, whose names can, is written by ``csv``.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import math
 import os
 from typing import Any
 
@@ -39,9 +45,8 @@ def write_csv(frame: Any, path: str | os.PathLike, *, float_format: str = "%.10g
         frame.to_csv(path, index=False, float_format=float_format)
         return
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow([str(c) for c in frame.columns])
-    w.writerows(zip(*columns, strict=True))
+    csv.writer(buf, lineterminator="\n").writerow([str(c) for c in frame.columns])
+    buf.write("".join([",".join(row) + "\n" for row in zip(*columns, strict=True)]))
     with open(path, "w", encoding="utf-8", newline="") as f:
         f.write(buf.getvalue())
 
@@ -60,7 +65,7 @@ def _fast_columns(frame: Any, float_format: str) -> list[list[str]] | None:
         v = col.to_numpy()
         kind = v.dtype.kind
         if kind == "f":
-            out.append([float_format % x if not math.isnan(x) else "" for x in v.tolist()])
+            out.append(_formatted(v, float_format))
         elif kind in "iu":
             out.append([str(x) for x in v.tolist()])
         elif kind == "b":
@@ -68,3 +73,14 @@ def _fast_columns(frame: Any, float_format: str) -> list[list[str]] | None:
         else:
             return None
     return out
+
+
+def _formatted(v: np.ndarray, float_format: str) -> list[str]:
+    """``float_format % x`` of each value of ``v``, NaN as an empty cell: each distinct value
+    (by its bits: ``-0.0`` is not ``0.0``) formatted once."""
+    bits = np.ascontiguousarray(v, dtype=np.float64).view(np.int64)
+    distinct, where = np.unique(bits, return_inverse=True)
+    values = distinct.view(np.float64)
+    text = np.array(list(map(float_format.__mod__, values.tolist())), dtype=object)
+    text[np.isnan(values)] = ""
+    return text[where.ravel()].tolist()
