@@ -138,7 +138,16 @@ def test_other_user_errors_are_one_line(argv, capsys):
     (["identify", "--net", "simbench:1-HVMV-mixed-all-0-sw"], ["not an MV grid"]),
     (["identify", "--net", "simbench:1-LV-rural1--0-sw"], ["not an MV grid", "1-MVLV-"]),
     (["compare", "--net", "pandapower:mv_oberrhein:sub7", "--quick"], [":sub0 to :sub1"]),
-    (["identify", "--net", "pandapower:case9"], ["unknown pandapower net", "mv_oberrhein"]),
+    (["identify", "--net", "pandapower:no_such_net"], ["unknown pandapower net", "mv_oberrhein",
+                                                      "pandapower.networks"]),
+    (["identify", "--net", "pandapower:create_bus"], ["unknown pandapower net"]),
+    (["identify", "--net", "pandapower:create_dickert_lv_feeders"], [
+        "needs the argument(s) net, busbar_index", "pandapower.to_json"]),
+    # any builder of pandapower.networks runs, and the net it builds is judged like a file
+    (["identify", "--net", "pandapower:case9"], ["'gen' is not supported",
+                                                 "replace_gen_by_sgen"]),
+    (["compare", "--net", "pandapower:create_synthetic_voltage_control_lv_network", "--quick"],
+     ["no MV bus", "25 at 0.4 kV"]),
     (["identify", "--net", "cim:grid.xml"], ["unknown network source", "simbench:CODE"]),
     (["screen", "--net", "simbench:1-MV-rural--0-sw@xW"], ["unknown study case", "lW"]),
     (["screen", "--net", "pandapower:mv_oberrhein:sub0"], ["no time series",

@@ -175,7 +175,7 @@ def choose_dgs(effects: DGEffects, effect: np.ndarray, among: Sequence[str], *,
             if k < len(parts[p]) and len(picked) < cap:
                 picked.append(parts[p][k])
         k += 1
-    if not picked and at_least_one and among:
+    if not picked and at_least_one and among and e.size:
         j = int(np.argmax(e.max(axis=0)))
         picked = [among[j]]
         top_bus[among[j]] = effects.buses[int(np.argmax(e[:, j]))]

@@ -8,7 +8,9 @@ Syntax (``docs/networks.md``, "Network sources")::
                               package ships its data: no download)
     pandapower:NAME           a net of pandapower.networks: mv_oberrhein (scenario 'load'),
                               mv_oberrhein_generation (scenario 'generation'), cigre_mv
-                              (create_cigre_network_mv(with_der="pv_wind"))
+                              (create_cigre_network_mv(with_der="pv_wind")), or any other
+                              function of pandapower.networks that needs no argument, called
+                              without one (e.g. pandapower:case33bw)
 
     any of them + @CASE       apply a study case of net.loadcases (SimBench: hL, n1, hW, hPV,
                               lW, lPV)
@@ -33,6 +35,7 @@ import hashlib
 import math
 import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -76,7 +79,8 @@ PANDAPOWER_NETS: dict[str, str] = {
     "mv_oberrhein_generation": "pandapower.networks.mv_oberrhein(scenario='generation')",
     "cigre_mv": "pandapower.networks.create_cigre_network_mv(with_der='pv_wind')",
 }
-"""The built-in nets ``pandapower:NAME`` names, with how each is made."""
+"""The built-in nets ``pandapower:NAME`` names, with how each is made; any other name is the
+function of ``pandapower.networks`` of that name, called without arguments."""
 
 _SUB = re.compile(r"^(?P<base>.+?):sub(?P<k>\d+)$")
 _CASE = re.compile(r"^(?P<base>.+?)@(?P<case>[A-Za-z0-9_.-]+)$")
@@ -202,18 +206,43 @@ def _shipped_simbench_net(code: str) -> Any:
 
 def _pandapower_net(spec: NetSpec) -> Any:
     if spec.name not in PANDAPOWER_NETS:
-        raise NetworkFileError(
-            f"{spec.text}: unknown pandapower net {spec.name!r}; choose from "
-            f"{', '.join('pandapower:' + k for k in PANDAPOWER_NETS)} (or save any net with "
-            f"pandapower.to_json and pass the file)", path=spec.text)
+        _builder(spec)  # the one-line error for a name that builds no net
     return copy.deepcopy(_shipped_pandapower_net(spec.name))
 
 
-@functools.lru_cache(maxsize=len(PANDAPOWER_NETS))
+def _builder(spec: NetSpec) -> Callable[[], Any]:
+    """The function of ``pandapower.networks`` that ``pandapower:NAME`` names, when it needs no
+    argument; :class:`NetworkFileError` otherwise."""
+    import inspect
+
+    import pandapower.networks as pn
+
+    hint = (f"choose one of {', '.join('pandapower:' + k for k in PANDAPOWER_NETS)} or any "
+            f"network builder of pandapower.networks that needs no argument (such as case9), "
+            f"or save any net with pandapower.to_json and pass the file")
+    fn = getattr(pn, spec.name, None) if not spec.name.startswith("_") else None
+    # a builder is defined in pandapower.networks; the package also re-exports pandapower's
+    # create_* functions, runpp and json helpers, which build no network
+    if not (inspect.isfunction(fn) and fn.__module__.startswith("pandapower.networks")):
+        raise NetworkFileError(f"{spec.text}: unknown pandapower net {spec.name!r}; {hint}",
+                               path=spec.text)
+    needs = [p.name for p in inspect.signature(fn).parameters.values()
+             if p.default is inspect.Parameter.empty
+             and p.kind not in (inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD)]
+    if needs:
+        raise NetworkFileError(
+            f"{spec.text}: pandapower.networks.{spec.name} needs the argument(s) "
+            f"{', '.join(needs)}; build the net in Python, save it with pandapower.to_json and "
+            f"pass the file", path=spec.text)
+    return fn
+
+
+@functools.lru_cache(maxsize=8)
 def _shipped_pandapower_net(name: str) -> Any:
-    """pandapower's net ``name`` (:data:`PANDAPOWER_NETS`), built once per process (reading
-    mv_oberrhein's JSON file takes 0.7 s; a deep copy 11 ms): callers get copies, as from
-    :func:`_shipped_simbench_net`."""
+    """pandapower's net ``name`` (:data:`PANDAPOWER_NETS`, or the function of
+    ``pandapower.networks`` of that name called without arguments), built once per process
+    (reading mv_oberrhein's JSON file takes 0.7 s; a deep copy 11 ms): callers get copies, as
+    from :func:`_shipped_simbench_net`."""
     import warnings
 
     import pandapower.networks as pn
@@ -222,7 +251,16 @@ def _shipped_pandapower_net(name: str) -> Any:
         warnings.simplefilter("ignore")
         if name == "cigre_mv":
             return pn.create_cigre_network_mv(with_der="pv_wind")
-        return _mv_oberrhein("load" if name == "mv_oberrhein" else "generation")
+        if name in ("mv_oberrhein", "mv_oberrhein_generation"):
+            return _mv_oberrhein("load" if name == "mv_oberrhein" else "generation")
+        net = getattr(pn, name)()
+    import pandapower as pp
+
+    if not isinstance(net, pp.pandapowerNet):
+        raise NetworkFileError(f"pandapower:{name}: pandapower.networks.{name}() returned "
+                               f"{type(net).__name__}, not a pandapower net",
+                               path=f"pandapower:{name}")
+    return net
 
 
 def _mv_oberrhein(scenario: str) -> Any:

@@ -43,7 +43,9 @@ from mvmpc.network.sources import (
     load_source,
 )
 from mvmpc.network.topology import (
+    MV_KV_RANGE,
     feeder_ends,
+    mv_buses,
     oltc_busbar,
     oltc_candidates,
     supplied_buses,
@@ -454,6 +456,13 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
     if len(sg_on) == 0:
         _raise(label, [("manipulated_dgs", f"the net {net_label} has no in-service sgen (DG) "
                                            "to manipulate")])
+    if not mv_buses(net) - {int(b) for b in net.ext_grid.bus}:
+        levels = net.bus.vn_kv.astype(float).value_counts().sort_index(ascending=False)
+        _raise(label, [("(net)", f"the net {net_label} has no MV bus (nominal voltage in "
+                                 f"({MV_KV_RANGE[0]:g}, {MV_KV_RANGE[1]:g}] kV) but its "
+                                 f"external-grid bus: mvmpc controls MV voltages, and this net's "
+                                 f"buses are " + ", ".join(f"{n} at {kv:g} kV"
+                                                           for kv, n in levels.items()))])
     bus_name = {int(i): str(n) for i, n in net.bus.name.items()}
     name_to_bus = {v: k for k, v in bus_name.items()}
     dgs = [str(n) for n in sg_on.name]
