@@ -351,6 +351,7 @@ def synthetic_compare_table() -> pd.DataFrame:
                 "error": np.nan, "violation_integral_pus": 0.0123456 * scale,
                 "violation_integral_ctrl_pus": 0.01 * scale, "time_outside_s": 10.0 * scale,
                 "time_outside_strict_s": 10.5 * scale, "max_violation_pu": 0.001 * scale,
+                "max_violation_settled_pu": 0.0004 * scale, "settle_s": 60.0,
                 "max_abs_dev_pu": 0.09 + 0.001 * scale, "v_max_pu": 1.1 + 0.001 * scale,
                 "v_min_pu": 0.98, "n18_max_pu": 1.1 + 0.001 * scale, "n18_final_pu": 1.09,
                 "tap_operations": 2 if s in ("relay", "mpc_exact") else 0,

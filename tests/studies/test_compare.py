@@ -95,6 +95,26 @@ def test_quick_compare_physics(quick):
                                                                   ].n18_max_pu + 0.01
 
 
+def test_settled_max_violation_is_the_time_series_from_the_first_minute_on(quick):
+    # recomputed from each job's recorded MV voltages: max(0, V - 1.1, 0.9 - V) over the buses
+    # N02-N32 and the samples at t >= 60 s (the CSV keeps 10 digits: 1e-9 p.u. at 1.1 p.u.)
+    out, result, _ = quick
+    df = pd.DataFrame(result["rows"]).set_index(["run", "strategy"])
+    earlier = 0
+    for (run, strategy), row in df.iterrows():
+        ts = pd.read_csv(out / "timeseries" / run / f"{strategy}.csv")
+        vm = ts[[f"vm_pu:N{k:02d}" for k in range(2, 33)]].to_numpy(float)
+        viol = np.maximum(0.0, np.maximum(vm - 1.1, 0.9 - vm)).max(axis=1)
+        settled = viol[ts.t_s.to_numpy(float) >= 60.0].max()
+        assert row.settle_s == 60.0
+        assert row.max_violation_settled_pu == pytest.approx(settled, abs=2e-9)
+        assert row.max_violation_pu == pytest.approx(viol.max(), abs=2e-9)
+        earlier += row.max_violation_settled_pu < row.max_violation_pu - 1e-4
+    # at 7am N18 starts above 1.1 for every strategy: the controlled ones bring it down, so
+    # their largest violation is the initial one and the settled figure is smaller
+    assert earlier >= len(MPC_STRATEGIES)
+
+
 def test_subset_without_mpc_needs_no_model(tmp_path):
     labels: list[str] = []
     res = compare(tmp_path, quick=True, strategies=["no_control", "relay"], figures=False,

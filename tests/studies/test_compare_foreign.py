@@ -56,6 +56,7 @@ def test_auto_runs_on_case33bw_follow_table1(make_nets):
     assert [e.t_s for e in q.events] == [5.0, 37.5, 50.0, 75.0, 150.0]
     assert run.oscillation_window_s is None  # the default, OSC_WINDOW_S = 200 s
     assert q.oscillation_window_s == 50.0  # compressed with the time axis: after 150 s
+    assert run.settle_s is None and q.settle_s == 15.0  # SETTLE_S = 60 s, compressed too
 
 
 def test_auto_runs_with_one_manipulated_dg_step_it_down_and_back(make_nets):

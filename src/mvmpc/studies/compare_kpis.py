@@ -27,6 +27,7 @@ __all__ = [
     "OSC_WINDOW_S",
     "OUTSIDE_TOL_PU",
     "Q_ENERGY_TIE_SHARE",
+    "SETTLE_S",
     "CommandLog",
     "kpi_row",
     "reversals",
@@ -35,6 +36,11 @@ __all__ = [
 
 OSC_WINDOW_S = 200.0
 """Window (s) at the end of each run over which the oscillation metric is computed."""
+SETTLE_S = 60.0
+"""Start (s) of a run's settled part (``max_violation_settled_pu``): every strategy starts from the
+same uncontrolled point, so the largest violation of the whole run is often the same for all of
+them, the one at t = 0; from the first minute on it shows how well each holds the band (the
+reproduction's ``*_after_settle`` KPIs start there too)."""
 OSC_HYSTERESIS = 1e-3
 """Reversal hysteresis of the oscillation metric (pf, or p.u. of rating for Q commands)."""
 OSC_LIMIT = 3
@@ -229,7 +235,8 @@ def kpi_row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: CommandL
     # a user's bus names do not follow the benchmark's feeder numbering: one group (the
     # per-feeder KPIs are not part of compare.csv)
     fmap = None if buses is None else dict.fromkeys([*mv, *setup.controlled_nodes], 1)
-    k_all = run_kpis(df, setup, nodes=mv, feeder_map=fmap)
+    settle = SETTLE_S if run.settle_s is None else run.settle_s
+    k_all = run_kpis(df, setup, nodes=mv, feeder_map=fmap, settle_s=settle)
     k_ctrl = run_kpis(df, setup, feeder_map=fmap)
     vm = df[[f"vm_pu:{b}" for b in mv]].to_numpy(dtype=float)
     row.update({
@@ -238,6 +245,8 @@ def kpi_row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: CommandL
         "time_outside_s": k_all["time_outside_beyond_tol_s"],
         "time_outside_strict_s": k_all["time_outside_total_s"],
         "max_violation_pu": k_all["max_violation_pu"],
+        "max_violation_settled_pu": k_all["max_violation_after_settle_pu"],
+        "settle_s": float(settle),
         "max_abs_dev_pu": float(np.nanmax(np.abs(vm - 1.0))),
         "v_max_pu": float(np.nanmax(vm)),
         "v_min_pu": float(np.nanmin(vm)),

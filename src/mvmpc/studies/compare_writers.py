@@ -18,7 +18,14 @@ import pandas as pd
 
 from mvmpc.control.mpc_controller import MPCController
 from mvmpc.network.control_setup import ControlSetup
-from mvmpc.studies.compare_kpis import MV_BUSES, OSC_HYSTERESIS, OSC_LIMIT, OSC_WINDOW_S, trapz
+from mvmpc.studies.compare_kpis import (
+    MV_BUSES,
+    OSC_HYSTERESIS,
+    OSC_LIMIT,
+    OSC_WINDOW_S,
+    SETTLE_S,
+    trapz,
+)
 from mvmpc.studies.strategies import strategy_label
 from mvmpc.studies.verdict import PARETO_OBJECTIVES, TIE_TOL_PUS, Verdict, group_reasons
 
@@ -39,7 +46,8 @@ __all__ = [
 CSV_COLUMNS: tuple[str, ...] = (
     "strategy", "run", "experiment", "hour", "status", "violation_integral_pus",
     "violation_integral_ctrl_pus", "time_outside_s", "time_outside_strict_s", "max_violation_pu",
-    "max_abs_dev_pu", "v_max_pu", "v_min_pu", "n18_max_pu", "n18_final_pu", "tap_operations",
+    "max_violation_settled_pu", "settle_s", "max_abs_dev_pu", "v_max_pu", "v_min_pu",
+    "n18_max_pu", "n18_final_pu", "tap_operations",
     "losses_mwh", "dg_q_energy_mvarh", "q_energy_tie_mvarh", "slack_time_s",
     "step_time_median_us", "osc_reversals", "osc_window_s", "pf_tv", "fallbacks", "wall_s", "error",
 )
@@ -82,6 +90,7 @@ _MD_COLUMNS = (
     ("violation_integral_pus", "viol. integral (p.u.·s)", 4),
     ("time_outside_s", "time outside (s)", 4),
     ("max_violation_pu", "max viol. (p.u.)", 3),
+    ("max_violation_settled_pu", "max viol. settled (p.u.)", 3),
     ("max_abs_dev_pu", "max abs(V−1) (p.u.)", 4),
     ("tap_operations", "taps", None),
     ("losses_mwh", "losses (MWh)", 4),
@@ -90,6 +99,16 @@ _MD_COLUMNS = (
     ("step_time_median_us", "step (µs, median)", 3),
     ("osc_reversals", "reversals (window)", None),
 )
+
+
+def _settle_text(table: pd.DataFrame) -> str:
+    """When the settled part of the runs starts, for the results' paragraph: ``"60 s"``, or
+    each time a ``--quick`` run compressed."""
+    if "settle_s" not in table:
+        return f"{SETTLE_S:g} s"
+    times = sorted({float(x) for x in pd.to_numeric(table.settle_s, errors="coerce")
+                    if math.isfinite(float(x))}) or [SETTLE_S]
+    return " or ".join(f"{x:g} s" for x in times)
 
 
 def _quick_window(table: pd.DataFrame) -> str:
@@ -285,7 +304,10 @@ def compare_md(table: pd.DataFrame, v: Verdict, info: Mapping[str, Any],
         f"[{lo:g}, {hi:g}] "
         "(a voltage held on a bound sits there within solver round-off; `compare.csv` has the "
         "strict figure too). Max viol.: "
-        "largest distance outside the band. Losses: ∫ losses_mw dt (trapezoid). DG Q energy: "
+        "largest distance outside the band; settled: the same from "
+        f"{_settle_text(table)} on (every strategy starts from the same uncontrolled point, so "
+        "the whole run's largest violation is often the same for all of them, the one at "
+        "t = 0). Losses: ∫ losses_mw dt (trapezoid). DG Q energy: "
         "∫ Σ_all DGs |Q| dt. Slack time: MPC slack > 1e-4 p.u. (– without slacks). Step: median "
         "controller wall time per step. Reversals: oscillation metric, below.",
         "",

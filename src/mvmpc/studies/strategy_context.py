@@ -71,6 +71,10 @@ class CompareRun:
         reversals; None: :data:`~mvmpc.studies.compare_kpis.OSC_WINDOW_S`. A ``--quick`` run
         compressed in time has it compressed by the same factor
         (:func:`~mvmpc.studies.compare_config.quick_runs`).
+    settle_s : float, optional
+        Start (s) of the run's settled part, over which ``max_violation_settled_pu`` is taken
+        (every strategy starts from the same uncontrolled point); None:
+        :data:`~mvmpc.studies.compare_kpis.SETTLE_S`. Compressed by ``--quick`` as the window.
     """
 
     name: str
@@ -79,6 +83,7 @@ class CompareRun:
     duration_s: float
     events: tuple[Event, ...] = ()
     oscillation_window_s: float | None = None
+    settle_s: float | None = None
 
 
 @dataclass(frozen=True)

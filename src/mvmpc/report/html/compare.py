@@ -61,6 +61,11 @@ _COMPARE_COLUMNS: dict[str, tuple[str, str, str]] = {
     "time_outside_strict_s": ("time outside, strict (s)", ".1f",
                               "time with any MV bus outside the band (no tolerance)"),
     "max_violation_pu": ("max violation (p.u.)", ".4f", "largest distance outside the band"),
+    "max_violation_settled_pu": ("max violation, settled (p.u.)", ".4f",
+                                 "the same from the run's settle time on (every strategy "
+                                 "starts from the same uncontrolled point)"),
+    "settle_s": ("settle time (s)", ".0f",
+                 "start of the settled part: 60 s, compressed in a --quick run"),
     "max_abs_dev_pu": ("max |V − 1| (p.u.)", ".4f", "largest |V − 1| over the MV buses"),
     "v_max_pu": ("V max (p.u.)", ".4f", "highest MV bus voltage"),
     "v_min_pu": ("V min (p.u.)", ".4f", "lowest MV bus voltage"),
