@@ -16,7 +16,9 @@ __all__ = ["figure", "plot_bus", "plot_kpis", "plot_n18"]
 _KPI_PANELS = (
     ("violation_integral_pus", "violation integral (p.u.·s)"),
     ("time_outside_s", "time outside the band (s)"),
-    ("max_violation_pu", "max violation (p.u.)"),
+    # from the first minute on: over the whole run every strategy has the same maximum when
+    # the run starts outside the band (compare_kpis.SETTLE_S)
+    ("max_violation_settled_pu", "max violation, settled (p.u.)"),
     ("tap_operations", "tap operations"),
     ("dg_q_energy_mvarh", "DG reactive energy (Mvarh)"),
     ("losses_mwh", "network losses (MWh)"),
@@ -65,6 +67,8 @@ def plot_kpis(table: pd.DataFrame, run: str, path: Path) -> Path:
     axes = fig.subplots(2, 3).ravel()
     y = np.arange(len(names))
     for ax, (key, label) in zip(axes, _KPI_PANELS, strict=True):
+        if key not in sub:  # a table from before the settled maximum was written
+            key, label = "max_violation_pu", "max violation (p.u.)"
         vals = pd.to_numeric(sub[key], errors="coerce").fillna(0.0).to_numpy(dtype=float)
         ax.barh(y, vals, color=cols)
         ax.set_yticks(y, names if ax in (axes[0], axes[3]) else [""] * len(names), fontsize=8)
