@@ -2,18 +2,17 @@
 
 ``DataFrame.to_csv(float_format=...)`` formats every float cell through a chain of Python
 calls (about 3.5 µs a cell): the 801 x 75 time series of one closed-loop run took 0.2 s to
-write, 2.6 s of a reproduction's twelve runs. :func:`write_csv` formats each float column
-with one ``%`` per cell and writes the rows with the standard library's ``csv`` module, for
+write, 2.6 s of a reproduction's twelve runs. :func:`write_csv` formats the cells itself, for
 frames whose columns are all numbers or booleans under a plain header; any other frame (text or
 object columns, a multi-level header, non-default options) goes to ``to_csv`` itself. The tests
 hold the two to the same bytes, NaN, infinities, signed zeros and integer columns included.
 
-Two things make it fast: a float column's distinct values are formatted once each (a time
-series repeats its values: a resting plant, held setpoints and taps; two thirds of a comparison's
-cells are repeats), told apart by their bits so that ``-0.0`` stays ``-0``; and the rows are
-joined with commas, not passed through the ``csv`` module, which is safe because no cell of
-such a frame (a number, an empty NaN, True or False) can hold a comma, a quote or a line break.
-Only the header, whose names can, is written by ``csv``.
+What makes it fast: each distinct value of a float column is formatted once, with one ``%`` (a
+time series repeats its values: a resting plant, held setpoints and taps; two thirds of a
+comparison's cells are repeats), the values told apart by their bits so that ``-0.0`` stays
+``-0``; and the rows are joined with commas, not passed through the ``csv`` module, which is
+safe because no cell of such a frame (a number, an empty NaN, True or False) can hold a comma,
+a quote or a line break. Only the header, whose names can, is written by ``csv``.
 """
 
 from __future__ import annotations

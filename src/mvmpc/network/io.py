@@ -254,8 +254,8 @@ def validate_net(net: Any, label: str = "<net>") -> None:
 
 
 def _bus_indices_text(bus: pd.DataFrame) -> str:
-    """What the bus table's indices are, for a message: ``"0..12"``, or with their count where
-    they have gaps (``"4 rows, indices 10..19"``)."""
+    """What the bus table's indices are, for a message: ``"indices 0..12"``, or with their count
+    where they have gaps (``"4 rows, indices 10..19"``)."""
     idx = [int(i) for i in bus.index if isinstance(i, Integral)]
     if not idx:
         return f"{len(bus)} rows"
@@ -284,9 +284,9 @@ def check_bus_references(net: Any, label: str = "<net>") -> None:
     NetworkFileError
         Naming the first element at an unknown bus, and the bus table's indices.
     """
-    bus = net.get("bus") if isinstance(net, dict) else getattr(net, "bus", None)
+    bus = net.get("bus") if isinstance(net, dict) else None
     if not isinstance(bus, pd.DataFrame):
-        return  # no bus table: validate_net names it
+        return  # not a net with a bus table: validate_net names what is missing
     bus_idx = set(bus.index.tolist())
     for table, col in _BUS_REFS:
         df = net.get(table)

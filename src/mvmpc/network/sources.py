@@ -9,8 +9,8 @@ Syntax (``docs/networks.md``, "Network sources")::
     pandapower:NAME           a net of pandapower.networks: mv_oberrhein (scenario 'load'),
                               mv_oberrhein_generation (scenario 'generation'), cigre_mv
                               (create_cigre_network_mv(with_der="pv_wind")), or any other
-                              function of pandapower.networks that needs no argument, called
-                              without one (e.g. pandapower:case33bw)
+                              network builder of pandapower.networks that needs no argument,
+                              called without one, its net judged like a file's
 
     any of them + @CASE       apply a study case of net.loadcases (SimBench: hL, n1, hW, hPV,
                               lW, lPV)
@@ -245,6 +245,7 @@ def _shipped_pandapower_net(name: str) -> Any:
     from :func:`_shipped_simbench_net`."""
     import warnings
 
+    import pandapower as pp
     import pandapower.networks as pn
 
     with warnings.catch_warnings():  # pandapower's own builders run a power flow on old data
@@ -254,8 +255,6 @@ def _shipped_pandapower_net(name: str) -> Any:
         if name in ("mv_oberrhein", "mv_oberrhein_generation"):
             return _mv_oberrhein("load" if name == "mv_oberrhein" else "generation")
         net = getattr(pn, name)()
-    import pandapower as pp
-
     if not isinstance(net, pp.pandapowerNet):
         raise NetworkFileError(f"pandapower:{name}: pandapower.networks.{name}() returned "
                                f"{type(net).__name__}, not a pandapower net",

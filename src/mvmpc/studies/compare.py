@@ -97,7 +97,7 @@ controlled nodes (``violation_integral_ctrl_pus`` gives those):
     largest distance outside the band (p.u., 0 if always inside);
 ``max_violation_settled_pu``
     the same from ``settle_s`` on (:data:`~mvmpc.studies.compare_kpis.SETTLE_S` = 60 s,
-    compressed with the time axis in a ``--quick`` run compressed): every strategy starts from
+    compressed with the time axis in a run ``--quick`` compresses): every strategy starts from
     the same uncontrolled point, so the whole run's largest violation is often the same for all
     of them, the one at t = 0;
 ``max_abs_dev_pu``
