@@ -31,21 +31,31 @@ from mvmpc.cli.checks import (
 
 def _add_network(sub: argparse._SubParsersAction) -> None:
     """The ``mvmpc network`` sub-command's arguments."""
-    net = sub.add_parser("network", help="steady state of the paper's benchmark network")
-    net.add_argument("--hour", default="7am", choices=["1am", "7am", "1pm", "7pm"])
+    net = sub.add_parser("network", help="steady state of the paper's benchmark network, or "
+                                          "what mvmpc makes of your net (--net)")
+    net.add_argument("--hour", default=None, choices=["1am", "7am", "1pm", "7pm"],
+                     help="operating point of the benchmark (default 7am)")
     net.add_argument("--pf", type=float, default=None,
                      help="absorbing power factor of the manipulated DGs (default: unity)")
     net.add_argument("--tap", type=int, default=None, help="OLTC position (default -3)")
+    net.add_argument("--net", default=None,
+                     help="your net (FILE.json, simbench:CODE, pandapower:NAME): its "
+                          "preparation, control set-up and steady state, as compare --net "
+                          "reads them")
+    net.add_argument("--config", default=None, help="its configuration file (with --net)")
     net.add_argument("--plot", metavar="FILE.png", default=None, help="save a voltage profile")
     net.set_defaults(func=_cmd_network)
 
 
 def _cmd_network(args: argparse.Namespace) -> int:
+    if args.net or args.config:
+        return _network_overview(args)
     from mvmpc.conventions import q_from_pf
     from mvmpc.network import benchmark_net, control_setup
     from mvmpc.network.summary import run_steady_state
 
     setup = control_setup()
+    args.hour = args.hour or "7am"
     if args.plot:
         _out_file(args.plot, "--plot")
     try:
@@ -85,6 +95,28 @@ def _cmd_network(args: argparse.Namespace) -> int:
             net, ss.profile, args.plot, title=f"Voltage profile at {args.hour} ({pf_txt})",
             v_min=setup.v_min_pu, v_max=setup.v_max_pu, controlled=setup.controlled_nodes,
         )
+        print(f"\nvoltage profile written to {out}")
+    return 0
+
+
+def _network_overview(args: argparse.Namespace) -> int:
+    """``mvmpc network --net``: what mvmpc makes of the user's net (studies.net_overview)."""
+    given = [f"--{k}" for k in ("hour", "pf", "tap") if getattr(args, k) is not None]
+    if given:
+        raise UserError(f"{', '.join(given)} set the benchmark's operating point; with --net the "
+                        "operating point is the net's own (operating_point in --config)")
+    if args.plot:
+        _out_file(args.plot, "--plot")
+    from mvmpc.studies.net_overview import format_overview, net_overview, plot_overview
+
+    cfg = _user_net(args)
+    try:
+        overview = net_overview(cfg)
+    except RuntimeError as exc:
+        raise UserError(str(exc)) from None
+    print(format_overview(overview))
+    if args.plot:
+        out = plot_overview(overview, cfg.net, args.plot)
         print(f"\nvoltage profile written to {out}")
     return 0
 
