@@ -4,11 +4,14 @@ pandapower's power flow on the net as built and distances summed by hand."""
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 import struct
 import warnings
 from pathlib import Path
 
 import pandapower as pp
+import pandas as pd
 import pytest
 
 from mvmpc.cli import main
@@ -83,14 +86,35 @@ def test_an_open_line_leaves_its_far_end_to_the_other_path(tmp_path):
 
 def test_cli_network_on_an_example_net(tmp_path, capsys):
     out = tmp_path / "profile.png"
-    code = main(["network", "--net", str(EXAMPLES / "case33bw" / "net.json"), "--config",
-                 str(EXAMPLES / "case33bw" / "config.yaml"), "--plot", str(out)])
+    net_file = EXAMPLES / "case33bw" / "net.json"
+    code = main(["network", "--net", str(net_file), "--config",
+                 str(EXAMPLES / "case33bw" / "config.yaml"), "--plot", str(out),
+                 "--out", str(tmp_path / "ov")])
     text = capsys.readouterr().out
     assert code == 0
     for fragment in ("Net ", "Preparation", "Control set-up:", "manipulated dgs",
                      "Steady state at the operating point", "Controlled buses", "DGs ("):
         assert fragment in text, fragment
     assert out.read_bytes()[:8] == PNG
+    # the files: the bus table is runpp's on the file as given (the example's config scales no
+    # operating point), the record agrees with it, the DG table has the config's four DGs
+    ref = pp.from_json(str(net_file))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        pp.runpp(ref, numba=False, tolerance_mva=1e-10)
+    vm = dict(zip(ref.bus.name, ref.res_bus.vm_pu, strict=True))
+    buses = pd.read_csv(tmp_path / "ov" / "buses.csv").set_index("bus")
+    assert len(buses) == len(ref.bus)
+    for bus, v in buses.vm_pu.items():
+        assert v == pytest.approx(vm[bus], abs=1e-8)
+    rec = json.loads((tmp_path / "ov" / "network.json").read_text(encoding="utf-8"))
+    assert rec["steady_state"]["v_max_pu"] == pytest.approx(buses.vm_pu.max())
+    assert rec["steady_state"]["v_max_bus"] == buses.vm_pu.idxmax()
+    assert rec["source"]["net_sha256"] == hashlib.sha256(
+        net_file.read_bytes()).hexdigest()
+    dgs = pd.read_csv(tmp_path / "ov" / "dgs.csv")
+    assert sorted(dgs.dg[dgs.role == "manipulated"]) == ["DG14", "DG18", "DG24", "DG30"]
+    assert (tmp_path / "ov" / "profile.png").read_bytes()[:8] == PNG
 
 
 def test_cli_network_refuses_the_benchmarks_options_with_a_net(capsys):

@@ -43,12 +43,15 @@ def _add_network(sub: argparse._SubParsersAction) -> None:
                           "preparation, control set-up and steady state, as compare --net "
                           "reads them")
     net.add_argument("--config", default=None, help="its configuration file (with --net)")
+    net.add_argument("--out", default=None,
+                     help="with --net: also write network.json, buses.csv, dgs.csv and "
+                          "profile.png into this folder")
     net.add_argument("--plot", metavar="FILE.png", default=None, help="save a voltage profile")
     net.set_defaults(func=_cmd_network)
 
 
 def _cmd_network(args: argparse.Namespace) -> int:
-    if args.net or args.config:
+    if args.net or args.config or args.out:
         return _network_overview(args)
     from mvmpc.conventions import q_from_pf
     from mvmpc.network import benchmark_net, control_setup
@@ -105,9 +108,18 @@ def _network_overview(args: argparse.Namespace) -> int:
     if given:
         raise UserError(f"{', '.join(given)} set the benchmark's operating point; with --net the "
                         "operating point is the net's own (operating_point in --config)")
+    if args.out and not args.net:
+        raise UserError("--out writes the overview of a net: give the net with --net")
     if args.plot:
         _out_file(args.plot, "--plot")
-    from mvmpc.studies.net_overview import format_overview, net_overview, plot_overview
+    if args.out:
+        _out_dir(args.out)
+    from mvmpc.studies.net_overview import (
+        format_overview,
+        net_overview,
+        plot_overview,
+        write_overview,
+    )
 
     cfg = _user_net(args)
     try:
@@ -118,6 +130,9 @@ def _network_overview(args: argparse.Namespace) -> int:
     if args.plot:
         out = plot_overview(overview, cfg.net, args.plot)
         print(f"\nvoltage profile written to {out}")
+    if args.out:
+        files = write_overview(overview, cfg, args.out)
+        print(f"\n{', '.join(p.name for p in files.values())} written to {args.out}")
     return 0
 
 

@@ -6,7 +6,8 @@ the automatic choices) and tells what came of them: the preparation's steps, whi
 controllers manipulate and which are measured, with the reasons, the controlled buses, the OLTCs,
 and the steady state at the operating point from pandapower's ``runpp`` (the MV voltages against
 the band, the losses, the exchange with the grid). :func:`plot_overview` draws the MV voltages
-against the electrical distance from the slack, line by line.
+against the electrical distance from the slack, line by line; :func:`write_overview` writes it
+all as files (``network.json``, ``buses.csv``, ``dgs.csv``, ``profile.png``).
 
 Sign conventions: DG and grid powers as pandapower's ``res_sgen`` and ``res_ext_grid`` give them
 (a DG's P and Q positive when injected, the grid's positive when it supplies the net).
@@ -26,7 +27,7 @@ import pandas as pd
 from mvmpc.network.topology import closed_branches, mv_buses
 from mvmpc.studies.compare_config import CompareConfig
 
-__all__ = ["NetOverview", "format_overview", "net_overview", "plot_overview"]
+__all__ = ["NetOverview", "format_overview", "net_overview", "plot_overview", "write_overview"]
 
 
 @dataclass(frozen=True)
@@ -259,5 +260,52 @@ def plot_overview(o: NetOverview, net: Any, path: str | Path) -> Path:
     ax.grid(True, alpha=0.35)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")  # PNG whatever the name (an atomic write's is .tmp)
     return path
+
+
+def write_overview(o: NetOverview, config: CompareConfig, out: str | Path) -> dict[str, Path]:
+    """The overview as files in ``out``: ``network.json`` (sizes, preparation, choices, band,
+    steady state, and the source as ``compare.json`` records it: files with their SHA-256 and
+    the parsed configuration), ``buses.csv`` and ``dgs.csv`` (the tables, index first) and
+    ``profile.png`` (:func:`plot_overview`); each written atomically.
+
+    Parameters
+    ----------
+    o : NetOverview
+        The overview (:func:`net_overview`).
+    config : CompareConfig
+        What it was made of.
+    out : str or Path
+        The folder (created if missing).
+
+    Returns
+    -------
+    dict of str to Path
+        ``json``, ``buses``, ``dgs``, ``plot``.
+    """
+    from mvmpc.scenarios.provenance import write_json_atomic
+    from mvmpc.studies.ledger import write_atomic, write_csv_atomic
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    b = o.buses
+    record = {
+        "net": o.label, "source": config.source(), "sizes": o.sizes,
+        "preparation": o.preparation, "choices": o.choices, "band_pu": list(o.band_pu),
+        "steady_state": {
+            "v_min_pu": float(b.vm_pu.min()) if len(b) else None,
+            "v_min_bus": str(b.vm_pu.idxmin()) if len(b) else None,
+            "v_max_pu": float(b.vm_pu.max()) if len(b) else None,
+            "v_max_bus": str(b.vm_pu.idxmax()) if len(b) else None,
+            "mv_buses_outside_band": int((~b.in_band).sum()),
+            "losses_mw": o.losses_mw, "grid_p_mw": o.grid_p_mw, "grid_q_mvar": o.grid_q_mvar,
+        },
+    }
+    files = {
+        "json": write_json_atomic(out / "network.json", record),
+        "buses": write_csv_atomic(b.reset_index(), out / "buses.csv"),
+        "dgs": write_csv_atomic(o.dgs.reset_index(), out / "dgs.csv"),
+        "plot": write_atomic(out / "profile.png", lambda p: plot_overview(o, config.net, p)),
+    }
+    return files
