@@ -15,7 +15,7 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src" / "mvmpc"
 
 #: Top-level modules every layer may use (plain data and conventions, no behaviour of a layer).
-BASE = {"signals", "conventions", "yaml_files", "csv_files", "user_input"}
+BASE = {"signals", "conventions", "yaml_files", "csv_files", "user_input", "atomic_files"}
 
 #: What each package may import besides itself and BASE.
 ALLOWED: dict[str, set[str]] = {

@@ -24,7 +24,6 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -37,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mvmpc import __version__ as _MVMPC_VERSION
+from mvmpc.atomic_files import temp_beside
 
 __all__ = [
     "FILE_FORMAT",
@@ -459,7 +459,7 @@ class ImpulseResponseModel:
         """
         target = Path(path)
         meta = json.dumps(self._metadata(), sort_keys=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+        fd, tmp = temp_beside(target)  # mode 0666 less the umask, as open() would make it
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez(fh, g=self.g, gamma=self.gamma, metadata=np.array(meta))

@@ -13,12 +13,13 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
 from typing import Any
+
+from mvmpc.atomic_files import temp_beside
 
 __all__ = ["file_sha256", "git_commit", "jsonable", "package_versions", "provenance",
            "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
@@ -180,7 +181,7 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = temp_beside(path)  # mode 0666 less the umask, as open() would make it
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
