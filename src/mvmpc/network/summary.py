@@ -41,6 +41,33 @@ class SteadyState:
     profile: pd.DataFrame
 
 
+def solved_copy(net: pp.pandapowerNet, label: str = "") -> pp.pandapowerNet:
+    """A copy of ``net`` with pandapower's ``runpp`` results (Newton-Raphson to 1e-10 MVA,
+    without numba's JIT); ``net`` itself is not touched.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The net.
+    label : str, default ""
+        Names the net in the error message.
+
+    Raises
+    ------
+    RuntimeError
+        If the power flow does not converge.
+    """
+    work = copy.deepcopy(net)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            pp.runpp(work, numba=False, tolerance_mva=1e-10, max_iteration=30)
+        except pp.LoadflowNotConverged as exc:
+            where = f"{label}: " if label else ""
+            raise RuntimeError(f"{where}power flow did not converge: {exc}") from None
+    return work
+
+
 def run_steady_state(net: pp.pandapowerNet, setup: ControlSetup | None = None) -> SteadyState:
     """Run ``runpp`` on a copy of ``net`` and tabulate what an operator looks at.
 
@@ -50,13 +77,7 @@ def run_steady_state(net: pp.pandapowerNet, setup: ControlSetup | None = None) -
         If the power flow does not converge.
     """
     setup = setup or control_setup()
-    work = copy.deepcopy(net)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            pp.runpp(work, numba=False, tolerance_mva=1e-10, max_iteration=30)
-        except pp.LoadflowNotConverged as exc:
-            raise RuntimeError(f"power flow did not converge: {exc}") from None
+    work = solved_copy(net)
     bus = work.bus.assign(vm_pu=work.res_bus.vm_pu)
     by_name = bus.set_index("name")
     missing = [n for n in setup.controlled_nodes if n not in by_name.index]

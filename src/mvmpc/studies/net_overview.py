@@ -15,15 +15,14 @@ Sign conventions: DG and grid powers as pandapower's ``res_sgen`` and ``res_ext_
 
 from __future__ import annotations
 
-import copy
 import math
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from mvmpc.network.summary import solved_copy
 from mvmpc.network.topology import closed_branches, mv_buses
 from mvmpc.studies.compare_config import CompareConfig
 
@@ -111,16 +110,8 @@ def net_overview(config: CompareConfig) -> NetOverview:
         If pandapower's power flow does not converge at the operating point (the preparation
         checked it once already, so this is not expected).
     """
-    import pandapower as pp
-
     user, setup = config.user, config.setup
-    work = copy.deepcopy(user.net)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            pp.runpp(work, numba=False, tolerance_mva=1e-10, max_iteration=30)
-        except pp.LoadflowNotConverged as exc:
-            raise RuntimeError(f"{config.net_path}: power flow did not converge: {exc}") from None
+    work = solved_copy(user.net, str(config.net_path))
     name = work.bus.name.astype(str)
     on_sg = work.sgen.in_service.astype(bool)
     sg = work.sgen[on_sg]
