@@ -5,18 +5,20 @@ switch opens, plus the closed bus-bus switches. :func:`feeder_ends` gives the au
 buses their ends, :func:`oltc_candidates` the transformers fed from a slack (the substations),
 :func:`supplied_buses` the feeders each substation transformer supplies and
 :func:`network_parts` the parts of the net once the slack buses are taken out (one per
-substation).
+substation), :func:`distances_km` each bus's distance from the slack along the lines.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import pandapower as pp
 
-__all__ = ["MV_KV_RANGE", "closed_branches", "feeder_ends", "mv_buses", "network_parts",
+__all__ = ["MV_KV_RANGE", "closed_branches", "distances_km", "feeder_ends", "mv_buses",
+           "network_parts",
            "oltc_busbar", "oltc_candidates", "supplied_buses"]
 
 MV_KV_RANGE = (1.0, 36.0)
@@ -62,6 +64,37 @@ def closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[
                                                    strict=True)]
     keep = [(a, b) for a, b in lines if a in buses_on and b in buses_on and a != b]
     return keep, [(a, b) for a, b in trafos if a in buses_on and b in buses_on]
+
+
+def distances_km(net: pp.pandapowerNet) -> dict[int, float]:
+    """Each bus's distance (km) from the nearest external grid along the closed branches
+    (:func:`closed_branches`): a line counts its ``length_km``, a transformer, a series
+    impedance or a bus-bus switch 0 km; buses with no path are left out.
+
+    Parameters
+    ----------
+    net : pandapowerNet
+        The network.
+    """
+    import networkx as nx
+
+    lines, trafos = closed_branches(net)
+    length: dict[tuple[int, int], float] = {}
+    for f, t, km in zip(net.line.from_bus, net.line.to_bus, net.line.length_km, strict=True):
+        key = (int(f), int(t))
+        length[key] = min(length.get(key, math.inf), float(km))
+    g = nx.Graph()
+    for a, b in lines:
+        km = length.get((a, b), length.get((b, a), 0.0))
+        km = 0.0 if not math.isfinite(km) else km  # an impedance or a switch: no line length
+        if not g.has_edge(a, b) or g[a][b]["km"] > km:
+            g.add_edge(a, b, km=km)
+    for a, b in trafos:
+        g.add_edge(a, b, km=0.0)
+    sources = [int(b) for b in net.ext_grid.bus if int(b) in g]
+    if not sources:
+        return {}
+    return nx.multi_source_dijkstra_path_length(g, sources, weight="km")
 
 
 def _in_service(df: Any) -> Any:

@@ -23,7 +23,7 @@ from typing import Any
 import pandas as pd
 
 from mvmpc.network.summary import solved_copy
-from mvmpc.network.topology import closed_branches, mv_buses
+from mvmpc.network.topology import closed_branches, distances_km, mv_buses
 from mvmpc.studies.compare_config import CompareConfig
 
 __all__ = ["NetOverview", "format_overview", "net_overview", "plot_overview", "write_overview"]
@@ -71,30 +71,6 @@ class NetOverview:
     grid_q_mvar: float
 
 
-def _distances_km(net: Any) -> dict[int, float]:
-    """Each bus's distance (km) from the nearest external grid along the closed lines; the
-    transformers, impedances and bus-bus switches count 0 km."""
-    import networkx as nx
-
-    lines, trafos = closed_branches(net)
-    length: dict[tuple[int, int], float] = {}
-    for f, t, km in zip(net.line.from_bus, net.line.to_bus, net.line.length_km, strict=True):
-        key = (int(f), int(t))
-        length[key] = min(length.get(key, math.inf), float(km))
-    g = nx.Graph()
-    for a, b in lines:
-        km = length.get((a, b), length.get((b, a), 0.0))
-        km = 0.0 if not math.isfinite(km) else km  # an impedance or a switch: no line length
-        if not g.has_edge(a, b) or g[a][b]["km"] > km:
-            g.add_edge(a, b, km=km)
-    for a, b in trafos:
-        g.add_edge(a, b, km=0.0)
-    sources = [int(b) for b in net.ext_grid.bus if int(b) in g]
-    if not sources:
-        return {}
-    return nx.multi_source_dijkstra_path_length(g, sources, weight="km")
-
-
 def net_overview(config: CompareConfig) -> NetOverview:
     """The overview of a user's prepared net and its control set-up.
 
@@ -127,7 +103,7 @@ def net_overview(config: CompareConfig) -> NetOverview:
                    for d in dgs.index]
     dgs["reason"] = [str(reasons.get(d, "")) for d in dgs.index]
     mv = sorted(mv_buses(work) & set(work.bus.index[work.bus.in_service.astype(bool)].tolist()))
-    dist = _distances_km(work)
+    dist = distances_km(work)
     lo, hi = float(setup.v_min_pu), float(setup.v_max_pu)
     vm = work.res_bus.vm_pu.loc[mv].to_numpy(float)
     buses = pd.DataFrame({
