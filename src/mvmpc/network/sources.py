@@ -35,7 +35,6 @@ import hashlib
 import math
 import os
 import re
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -206,13 +205,14 @@ def _shipped_simbench_net(code: str) -> Any:
 
 def _pandapower_net(spec: NetSpec) -> Any:
     if spec.name not in PANDAPOWER_NETS:
-        _builder(spec)  # the one-line error for a name that builds no net
+        _check_builder(spec)  # the one-line error for a name that builds no net
     return copy.deepcopy(_shipped_pandapower_net(spec.name))
 
 
-def _builder(spec: NetSpec) -> Callable[[], Any]:
-    """The function of ``pandapower.networks`` that ``pandapower:NAME`` names, when it needs no
-    argument; :class:`NetworkFileError` otherwise."""
+def _check_builder(spec: NetSpec) -> None:
+    """Check that ``pandapower:NAME`` names a network builder of ``pandapower.networks`` that
+    needs no argument (:func:`_shipped_pandapower_net` calls it); :class:`NetworkFileError`
+    otherwise."""
     import inspect
 
     import pandapower.networks as pn
@@ -234,7 +234,6 @@ def _builder(spec: NetSpec) -> Callable[[], Any]:
             f"{spec.text}: pandapower.networks.{spec.name} needs the argument(s) "
             f"{', '.join(needs)}; build the net in Python, save it with pandapower.to_json and "
             f"pass the file", path=spec.text)
-    return fn
 
 
 @functools.lru_cache(maxsize=8)
