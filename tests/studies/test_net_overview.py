@@ -72,13 +72,14 @@ def test_voltages_are_runpp_and_distances_the_line_lengths():
 def test_an_open_line_leaves_its_far_end_to_the_other_path(tmp_path):
     net = _feeder()
     # close a loop D-E (0.8 km) and open the line C-D: D is now fed through E
-    e, d = (int(net.bus.index[net.bus.name == n][0]) for n in "ED")
+    c, d, e = (int(net.bus.index[net.bus.name == n][0]) for n in "CDE")
     pp.create_line(net, e, d, 0.8, "NA2XS2Y 1x185 RM/25 12/20 kV")
-    c_d = int(net.line.index[(net.line.from_bus == d - 1) & (net.line.to_bus == d)][0])
+    c_d = int(net.line.index[(net.line.from_bus == c) & (net.line.to_bus == d)][0])
     pp.create_switch(net, d, c_d, "l", closed=False)
-    o = net_overview(compare_config_from_mapping({}, net))
+    cfg = compare_config_from_mapping({}, net)
+    o = net_overview(cfg)
     assert o.buses.dist_km["D"] == pytest.approx(1.5 + 1.0 + 0.8)
-    png = plot_overview(o, compare_config_from_mapping({}, net).net, tmp_path / "p.png")
+    png = plot_overview(o, cfg.net, tmp_path / "p.png")
     data = png.read_bytes()
     assert data[:8] == PNG and struct.unpack(">II", data[16:24])[0] > 500
     assert len(data) > 5_000
