@@ -281,14 +281,18 @@ SORT_PROBE = sort_probe("final tap")
 
 
 def test_report_renders_in_headless_chromium(repro_dir: Path, tmp_path: Path, chromium):
-    url = (repro_dir / HTML_FILE).resolve().as_uri()
     # a copy of the page with a probe at its end that sorts the KPI table by clicking headers
     probe = repro_dir / "report_probe.html"
     page = (repro_dir / HTML_FILE).read_text(encoding="utf-8")
     probe.write_text(page.replace("</body>", SORT_PROBE + "</body>"), encoding="utf-8")
 
-    rc, dom, err = chromium.run(tmp_path / "profile-dom",
-                                ["--dump-dom", probe.resolve().as_uri()])
+    # one browser run writes the DOM after the page's scripts and a screenshot of the page
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shot = ARTIFACTS / "report_screenshot.png"
+    shot.unlink(missing_ok=True)
+    rc, dom, err = chromium.run(tmp_path / "profile",
+                                ["--dump-dom", f"--screenshot={shot}", "--window-size=1400,3000",
+                                 probe.resolve().as_uri()])
     probe.unlink()
     assert rc == 0, err[-2000:]
     # the page's error recorder ran (it stamps data-count) and recorded nothing
@@ -311,12 +315,6 @@ def test_report_renders_in_headless_chromium(repro_dir: Path, tmp_path: Path, ch
     expected = "asc:exp1_7am_paper,exp2_oltc_paper;desc:exp2_oltc_paper,exp1_7am_paper"
     assert sorted_runs.group(1) == expected
 
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    shot = ARTIFACTS / "report_screenshot.png"
-    shot.unlink(missing_ok=True)
-    rc, _out, err = chromium.run(tmp_path / "profile-shot",
-                                 [f"--screenshot={shot}", "--window-size=1400,3000", url])
-    assert rc == 0, err[-2000:]
     data = shot.read_bytes()
     assert data[:8] == PNG
     width, height = struct.unpack(">II", data[16:24])
@@ -599,8 +597,12 @@ def test_compare_report_renders_in_headless_chromium(compare_dir: Path, tmp_path
     page = (compare_dir / HTML_FILE).read_text(encoding="utf-8")
     probe.write_text(page.replace("</body>", sort_probe(header, 2) + "</body>"),
                      encoding="utf-8")
-    rc, dom, err = chromium.run(tmp_path / "profile-dom",
-                                ["--dump-dom", probe.resolve().as_uri()])
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shot = ARTIFACTS / "compare_report_screenshot.png"
+    shot.unlink(missing_ok=True)
+    rc, dom, err = chromium.run(tmp_path / "profile",
+                                ["--dump-dom", f"--screenshot={shot}", "--window-size=1400,4000",
+                                 probe.resolve().as_uri()])
     probe.unlink()
     assert rc == 0, err[-2000:]
     errors = re.search(r'<pre id="js-errors"([^>]*)>(.*?)</pre>', dom, re.S)
@@ -630,14 +632,6 @@ def test_compare_report_renders_in_headless_chromium(compare_dir: Path, tmp_path
     sorted_rows = re.search(r'data-sorted="([^"]*)"', dom)
     assert sorted_rows is not None
     assert sorted_rows.group(1) == f"asc:{asc};desc:{desc}"
-
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    shot = ARTIFACTS / "compare_report_screenshot.png"
-    shot.unlink(missing_ok=True)
-    rc, _out, err = chromium.run(tmp_path / "profile-shot",
-                                 [f"--screenshot={shot}", "--window-size=1400,4000",
-                                  (compare_dir / HTML_FILE).resolve().as_uri()])
-    assert rc == 0, err[-2000:]
     assert shot.read_bytes()[:8] == PNG
 
 
