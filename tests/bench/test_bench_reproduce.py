@@ -38,7 +38,7 @@ def test_bench_reproduce_short_plan():
     assert stored["result_store"]["identification pf 7am"] == "loaded"
     assert stored["result_store"]["OPF pf 7am"] == "loaded"
     assert res["kpi_max_abs_diff"]["cold_stored_vs_warm"] <= 1e-6
-    for p in (cold, res["first"], res["warm"], res["warm_figure_thread"]):
+    for p in (cold, res["first"], res["warm"], res["warm_figures_after"]):
         assert [row[0] for row in p["stages"]] == STAGES
         assert p["status"] == "complete"
         # the stages tile the reproduce call
@@ -51,12 +51,12 @@ def test_bench_reproduce_short_plan():
     assert cold["process_machine_cpu_s"] >= cold["cpu_s"] - 0.05
     for p in (res["first"], res["warm"]):
         assert p["machine_cpu_s"] >= p["cpu_s"] - 0.05
-    # the caches and the figure thread leave results alone: passes in one process give the
-    # same KPIs, bitwise
-    assert set(res["kpi_max_abs_diff"]) == {"first_vs_warm", "figure_thread_vs_warm",
+    # the caches and when the figures are drawn leave results alone: passes in one process
+    # give the same KPIs, bitwise
+    assert set(res["kpi_max_abs_diff"]) == {"first_vs_warm", "figures_after_vs_warm",
                                             "cold_load_vs_warm", "cold_stored_vs_warm"}
     assert res["kpi_max_abs_diff"]["first_vs_warm"] == 0.0
-    assert res["kpi_max_abs_diff"]["figure_thread_vs_warm"] == 0.0
+    assert res["kpi_max_abs_diff"]["figures_after_vs_warm"] == 0.0
     # a fresh process against this one: under xdist, a worker that had run other test files
     # first differed from a fresh process by 6e-11 to 1.2e-7 (a few runs in many, one at load
     # 7; never in isolation; origin not found, recorded on the issue), so the bound is 1e-6
@@ -82,16 +82,16 @@ def test_bench_reproduce_short_plan():
     assert h["ratio"] == pytest.approx(h["pandapower_s"] / h["arrays_s"])
     assert h["max_dq_mvar"] < 2e-3 and h["dlosses_mw"] <= 1e-9  # never worse than runopp
     text = format_bench_reproduce(res)
-    for word in ("cold load", "warm pass", "fig. thread", "exp1_7am_paper", "open-loop plant",
+    for word in ("cold load", "warm pass", "fig. after", "exp1_7am_paper", "open-loop plant",
                  "KPIs", "benchmark_net", "OPF, first solve", "replaying its own setpoints",
                  "CPU, every process", "least wall"):
         assert word in text
     # with workers the third pass is a serial one, its column found by label whatever the
     # order the runs finished in
-    par = {k: v for k, v in res.items() if k != "warm_figure_thread"}
+    par = {k: v for k, v in res.items() if k != "warm_figures_after"}
     par["warm_serial"] = dict(res["warm"], stages=res["warm"]["stages"][::-1])
     text = format_bench_reproduce(par)
-    assert "warm serial" in text and "fig. thread" not in text
+    assert "warm serial" in text and "fig. after" not in text
     row = next(line for line in text.splitlines() if line.startswith("exp1_7am_paper"))
     warm_run = dict((a, b) for a, b, _ in res["warm"]["stages"])["exp1_7am_paper"]
     assert row.split()[-1] == row.split()[-2] == f"{warm_run:.2f}"

@@ -65,9 +65,8 @@ def finished_runs(tmp_path_factory, synthetic_frame):
     return results, write_figures(tmp_path_factory.mktemp("after"), results, control_setup())
 
 
-@pytest.mark.parametrize("background", [True, False])
-def test_figures_drawn_during_the_runs_are_those_drawn_after(tmp_path, finished_runs,
-                                                             background):
+@pytest.mark.parametrize("mode", ["thread", "child", "after"])
+def test_figures_drawn_during_the_runs_are_those_drawn_after(tmp_path, finished_runs, mode):
     import numpy as np
     from PIL import Image
 
@@ -75,7 +74,7 @@ def test_figures_drawn_during_the_runs_are_those_drawn_after(tmp_path, finished_
     from mvmpc.studies.reproduce_figures import FigureWriter
 
     results, serial = finished_runs
-    writer = FigureWriter(tmp_path, control_setup(), background=background)
+    writer = FigureWriter(tmp_path, control_setup(), mode=mode)
     for n, res in results.items():
         writer.add(n, res)
     during = writer.finish()
@@ -88,14 +87,14 @@ def test_figures_drawn_during_the_runs_are_those_drawn_after(tmp_path, finished_
             assert np.array_equal(np.asarray(ia), np.asarray(ib))
 
 
-@pytest.mark.parametrize("background", [True, False])
-def test_a_failing_figure_does_not_stop_the_others(tmp_path, synthetic_frame, background):
+@pytest.mark.parametrize("mode", ["thread", "child", "after"])
+def test_a_failing_figure_does_not_stop_the_others(tmp_path, synthetic_frame, mode):
     import types
 
     from mvmpc.network import control_setup
     from mvmpc.studies.reproduce_figures import FigureWriter
 
-    writer = FigureWriter(tmp_path, control_setup(), background=background)
+    writer = FigureWriter(tmp_path, control_setup(), mode=mode)
     broken = synthetic_frame(t_end=60.0).drop(columns=["t_s"])
     writer.add("exp1_7am_paper", types.SimpleNamespace(frame=broken))
     writer.add("exp1_1pm_paper", types.SimpleNamespace(frame=synthetic_frame(t_end=60.0)))
@@ -136,3 +135,11 @@ def test_a_failing_figure_in_a_split_draw_is_raised_and_the_others_written(tmp_p
         write_figures(tmp_path, results, control_setup())
     written = sorted(p.name for p in tmp_path.glob("*.png"))
     assert len(written) == 6 and not any("7am" in n for n in written)
+
+
+def test_an_unknown_figure_mode_is_refused(tmp_path):
+    from mvmpc.network import control_setup
+    from mvmpc.studies.reproduce_figures import FigureWriter
+
+    with pytest.raises(ValueError, match="figure mode must be one of after, thread, child"):
+        FigureWriter(tmp_path, control_setup(), mode="fork")

@@ -17,10 +17,10 @@ What is timed, on the full :class:`~mvmpc.studies.reproduce.ReproductionPlan` (i
    inside it.
 2. **in this process**: a first pass, then a second (**warm**) pass: everything imported and
    compiled, the content-keyed caches filled by the first pass (benchmark nets, network arrays,
-   OPF results); then a third pass like the warm one with the figures drawn in a background
-   thread during the runs (``figure_thread=True``; the default draws them after the runs when
-   serial, in that thread with worker processes), which shows what that thread gains in one
-   process (the runs and matplotlib share the GIL). ``workers`` (``--workers``) is that of every
+   OPF results); then a third pass like the warm one with the figures drawn after the runs
+   (``figure_mode="after"``; the default draws each run's figures in a forked child process
+   while the next runs compute when serial, in a background thread with worker processes),
+   which shows what drawing beside the runs gains. ``workers`` (``--workers``) is that of every
    timed reproduction, cold ones included.
 
 Each pass reports the wall time of every stage, from the reproduction's own progress labels
@@ -392,9 +392,9 @@ def bench_reproduce(
     dict
         ``cold`` (per mode: ``process_s``, ``process_machine_cpu_s`` (:func:`machine_cpu_s`
         over the whole process), ``import_s``, ``stages``, ``groups``, ``total_s``),
-        ``first``, ``warm`` and ``warm_figure_thread`` (the in-process passes: ``stages``,
+        ``first``, ``warm`` and ``warm_figures_after`` (the in-process passes: ``stages``,
         ``groups``, ``total_s``; with ``workers`` > 1 ``warm_serial``, one worker, instead of
-        ``warm_figure_thread``),
+        ``warm_figures_after``),
         ``runs`` (per run: ``closed_s`` of the warm pass, the serial one with workers,
         ``open_loop_s``, ``ratio``),
         ``splits`` (Experiment 1 at 7am and 1pm, paper MPC, each timing the fastest of
@@ -425,15 +425,15 @@ def bench_reproduce(
             result["cold"][mode] = c
 
     passes = {}
-    # first and warm: reproduce's default (with workers, a figure thread); the third pass: the
-    # figure thread in one process, or with workers the serial runs the baseline is set against
-    third = "warm_figure_thread" if workers == 1 else "warm_serial"
+    # first and warm: reproduce's default (figures beside the runs); the third pass: the figures
+    # after the runs in one process, or with workers the serial runs the baseline is set against
+    third = "warm_figures_after" if workers == 1 else "warm_serial"
     for name in ("first", "warm", third):
         log(f"{name.replace('_', ' ')} pass in this process")
         with tempfile.TemporaryDirectory(prefix="mvmpc-bench-") as tmp:
             p = time_reproduction(Path(tmp) / "out", _plan(quick),
                                   workers=1 if name == "warm_serial" else workers,
-                                  figure_thread=True if name == "warm_figure_thread" else None)
+                                  figure_mode="after" if name == "warm_figures_after" else None)
         p["groups"] = _stage_groups(p["stages"])
         p["cpu_groups"] = _stage_groups(p["stages"], 2)
         passes[name] = p
@@ -593,7 +593,7 @@ def format_bench_reproduce(r: dict[str, Any]) -> str:
     lines = []
     cols = [("cold " + m, c) for m, c in r["cold"].items()] + [
         ("first pass", r["first"]), ("warm pass", r["warm"])] + (
-        [("fig. thread", r["warm_figure_thread"])] if "warm_figure_thread" in r else []) + (
+        [("fig. after", r["warm_figures_after"])] if "warm_figures_after" in r else []) + (
         [("warm serial", r["warm_serial"])] if "warm_serial" in r else [])
     labels = [row[0] for row in r["warm"]["stages"]]
     head = f"{'stage':28s}" + "".join(f"{name:>14s}" for name, _ in cols)

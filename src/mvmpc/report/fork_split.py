@@ -17,7 +17,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["SPLIT_MIN", "SPLIT_TIMEOUT_S", "halves", "run_each", "run_split"]
+__all__ = ["SPLIT_MIN", "SPLIT_TIMEOUT_S", "halves", "run_each", "run_split", "start_child",
+           "wait_child"]
 
 SPLIT_MIN = 4
 """Fewest tasks for which a child process takes half of them."""
@@ -62,8 +63,36 @@ def halves(costs: Sequence[float]) -> tuple[list[int], list[int]]:
     return sorted(shares[0]), sorted(shares[1])
 
 
-def _wait_child(pid: int, timeout_s: float) -> bool:
-    """Wait for the child; True if it exited with status 0 (else it is killed and reaped)."""
+def start_child(tasks: Sequence[Callable[[], Any]]) -> int:
+    """Fork a child process that runs every task (:func:`run_each`) and leaves with status 0 if
+    none raised, 1 otherwise, without running any exit handler of this process; its pid.
+
+    Parameters
+    ----------
+    tasks : sequence of callable
+        Called without arguments, in the child; nothing they return reaches this process.
+    """
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            code = 0 if not any(run_each(tasks)) else 1
+        finally:
+            os._exit(code)
+    return pid
+
+
+def wait_child(pid: int, timeout_s: float) -> bool:
+    """Wait for a child of :func:`start_child`; True if it exited with status 0 (else, past
+    ``timeout_s`` seconds, it is killed and reaped, and False).
+
+    Parameters
+    ----------
+    pid : int
+        The child's process id.
+    timeout_s : float
+        How long to wait (s); 0 ends a child that is still running at once.
+    """
     deadline = time.monotonic() + timeout_s
     while True:
         done, status = os.waitpid(pid, os.WNOHANG)
@@ -96,19 +125,13 @@ def run_split(tasks: Sequence[Callable[[], Any]], costs: Sequence[float] | None 
     if len(tasks) < min_tasks or not hasattr(os, "fork"):
         return run_each(tasks)
     mine, theirs = halves(costs if costs is not None else [1.0] * len(tasks))
-    pid = os.fork()
-    if pid == 0:  # the child: its share, then out without running any exit handler
-        code = 1
-        try:
-            code = 0 if not any(run_each([tasks[i] for i in theirs])) else 1
-        finally:
-            os._exit(code)
+    pid = start_child([tasks[i] for i in theirs])
     out: list[BaseException | None] = [None] * len(tasks)
     try:
         for i, e in zip(mine, run_each([tasks[i] for i in mine]), strict=True):
             out[i] = e
     finally:
-        child_ok = _wait_child(pid, timeout_s)
+        child_ok = wait_child(pid, timeout_s)
     if not child_ok:  # its failures are this process's to see (and record)
         for i, e in zip(theirs, run_each([tasks[i] for i in theirs]), strict=True):
             out[i] = e

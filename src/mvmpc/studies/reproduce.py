@@ -87,7 +87,7 @@ def reproduce(
     progress: Callable[[str], None] | None = None,
     figures: bool = True,
     workers: int = 1,
-    figure_thread: bool | None = None,
+    figure_mode: str | None = None,
     store: ResultStore | None = None,
 ) -> dict:
     """Run the reproduction and write everything under ``out_dir``.
@@ -110,11 +110,14 @@ def reproduce(
         :mod:`mvmpc.studies.parallel`); with more, one more solves the OPFs beside the
         identification (:mod:`mvmpc.studies.opf_beside`). The KPIs are the same either way,
         wall-clock times excepted.
-    figure_thread : bool, optional
-        Draw each run's figures in a background thread as soon as it has finished
-        (:class:`~mvmpc.studies.reproduce_figures.FigureWriter`); default: only with
-        ``workers`` > 1, when this process is idle during the runs (in-process runs and figures
-        share the GIL: ``mvmpc bench reproduce`` measures both ways). Same files either way.
+    figure_mode : str, optional
+        When the figures are drawn (:data:`~mvmpc.studies.reproduce_figures.FIGURE_MODES`,
+        :class:`~mvmpc.studies.reproduce_figures.FigureWriter`): ``"after"`` the runs,
+        ``"thread"`` (a background thread as each run finishes) or ``"child"`` (a forked child
+        process per finished run). Default: ``"thread"`` with ``workers`` > 1, when this process
+        is idle during the runs; ``"child"`` otherwise (in-process runs and a thread share the
+        GIL; a child draws on the other core: ``mvmpc bench reproduce`` measures the modes).
+        Same files either way.
     store : ResultStore, optional
         Where the identified model (with its held-out validation) and the OPF references are
         kept between processes (:mod:`mvmpc.studies.result_store`): found there, they are not
@@ -172,8 +175,8 @@ def reproduce(
         from mvmpc.studies.reproduce_figures import FigureWriter
 
         # with worker processes this process is idle during the runs: it draws their figures
-        writer = FigureWriter(out, setup, background=workers > 1 if figure_thread is None
-                              else figure_thread)
+        writer = FigureWriter(out, setup, mode=figure_mode or ("thread" if workers > 1
+                                                               else "child"))
     runs = _Runs(out, ledger, setup, note, workers > 1, writer)
     try:
         with ledger.interruptible():

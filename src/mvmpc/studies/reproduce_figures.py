@@ -15,6 +15,7 @@ hangs, this process draws what the child did not.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ from pathlib import Path
 
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.report.figures import plot_oltc_comparison, plot_pf_refs, plot_voltages
-from mvmpc.report.fork_split import run_split
+from mvmpc.report.fork_split import SPLIT_TIMEOUT_S, run_each, run_split, start_child, wait_child
 from mvmpc.scenarios.closed_loop import ClosedLoopResult
 
 # paper figure numbers of Experiment 1: (voltages, power factors) per hour
@@ -118,20 +119,34 @@ def _draw_split(jobs: Sequence[tuple[_Figure, _Results]], setup: ControlSetup) -
     return [f.path for f, _ in jobs]
 
 
+FIGURE_MODES = ("after", "thread", "child")
+"""When :class:`FigureWriter` draws: after the runs (split with one forked child), in one
+background thread as the runs finish, or in a forked child process per finished run."""
+
+
 class FigureWriter:
-    """The figures of :func:`write_figures`, queued as the runs finish; with ``background``,
-    each is drawn in one background thread as soon as the runs it shows have finished.
+    """The figures of :func:`write_figures`, queued as the runs finish and drawn according to
+    ``mode``:
 
-    A thread pays only while this process is idle: with the runs on worker processes
-    (``reproduce(..., workers=2)``) the main thread waits for them and the figures are drawn in
-    the meantime. With the runs in this process it gains nothing — matplotlib holds the GIL
-    while it draws and so does most of the closed loop's Python step: measured, the runs slowed
-    down by what the figures stage saved (docs/benchmarks.md) — so there the figures are drawn
-    by :meth:`finish`, after the runs.
+    * ``"after"``: by :meth:`finish`, after the runs, about half of them in a forked child
+      (:func:`_draw_split`);
+    * ``"thread"``: in one background thread as soon as the runs a figure shows have finished.
+      A thread pays only while this process is idle: with the runs on worker processes
+      (``reproduce(..., workers=2)``) the main thread waits for them and the figures are drawn in
+      the meantime. With the runs in this process it gains nothing — matplotlib holds the GIL
+      while it draws and so does most of the closed loop's Python step (docs/benchmarks.md);
+    * ``"child"``: as soon as a run's figures are ready, a forked child process draws them and
+      exits while this process goes on with the next run: on two cores the drawing moves off the
+      runs' core (the child inherits the finished runs' frames; nothing is sent back but its
+      exit status). Of the last figures, which nothing is left to overlap, this process draws
+      half in :meth:`finish`. :meth:`finish` waits for the children and draws again, in this
+      process, the figures of a child that failed or hung (so that the error is this process's
+      to raise).
+      Without ``os.fork`` this is ``"after"``.
 
-    Every matplotlib call of the writer happens in one thread, through the object API
-    (:mod:`mvmpc.report.figures`: a ``Figure`` with its own Agg canvas, no pyplot state); the
-    files are those :func:`write_figures` writes for the same runs.
+    Every matplotlib call of the writer goes through the object API (:mod:`mvmpc.report.figures`:
+    a ``Figure`` with its own Agg canvas, no pyplot state); the files are those
+    :func:`write_figures` writes for the same runs, whichever process or thread draws them.
 
     Parameters
     ----------
@@ -139,18 +154,24 @@ class FigureWriter:
         Output folder (exists).
     setup : ControlSetup
         Controlled nodes and DGs of the figures.
-    background : bool
-        Draw in a background thread while the runs go on (else in :meth:`finish`).
+    mode : str
+        One of :data:`FIGURE_MODES`.
     """
 
-    def __init__(self, out: Path, setup: ControlSetup, *, background: bool = True) -> None:
+    def __init__(self, out: Path, setup: ControlSetup, *, mode: str = "thread") -> None:
+        if mode not in FIGURE_MODES:
+            raise ValueError(f"figure mode must be one of {', '.join(FIGURE_MODES)}, got {mode!r}")
+        if mode == "child" and not hasattr(os, "fork"):
+            mode = "after"
+        self.mode = mode
         self._setup = setup
         self._pending = _figures(Path(out))
         self._results: dict[str, ClosedLoopResult] = {}
         self._pool = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="mvmpc-figures")
-                      if background else None)
+                      if mode == "thread" else None)
         self._futures: list[Future[Path]] = []
         self._ready: list[tuple[_Figure, dict[str, ClosedLoopResult]]] = []
+        self._children: list[tuple[int, list[tuple[_Figure, dict[str, ClosedLoopResult]]]]] = []
 
     def add(self, name: str, result: ClosedLoopResult) -> None:
         """A run has finished: queue the figures that now have all their runs."""
@@ -158,11 +179,18 @@ class FigureWriter:
         snapshot = dict(self._results)
         ready = [f for f in self._pending if f.ready(snapshot)]
         self._pending = [f for f in self._pending if not f.ready(snapshot)]
-        for f in ready:
-            if self._pool is not None:
-                self._futures.append(self._pool.submit(f.draw, snapshot, self._setup))
-            else:
-                self._ready.append((f, snapshot))
+        jobs = [(f, snapshot) for f in ready]
+        if self.mode == "thread" and self._pool is not None:
+            self._futures += [self._pool.submit(f.draw, r, self._setup) for f, r in jobs]
+        elif self.mode == "child" and jobs:
+            # the last figures: half of them are this process's, drawn by finish() while the
+            # child draws the others (nothing else is left to overlap with)
+            mine = jobs[: len(jobs) // 2] if not self._pending else []
+            theirs = jobs[len(mine):]
+            self._children.append((start_child(_tasks(theirs, self._setup)), theirs))
+            self._ready += mine
+        else:
+            self._ready += jobs
 
     def finish(self) -> list[Path]:
         """Draw (or wait for) every queued figure and stop the thread.
@@ -178,9 +206,11 @@ class FigureWriter:
             The first figure's error, once every other figure is drawn.
         """
         try:
-            if self._pool is None:  # after the runs: split with a child process
+            if self.mode == "after":  # split with a child process
                 ready, self._ready = self._ready, []
                 return _draw_split(ready, self._setup)
+            if self.mode == "child":
+                return self._finish_children()
             paths: list[Path] = []
             error: Exception | None = None
             for fut in self._futures:
@@ -194,9 +224,30 @@ class FigureWriter:
         finally:
             self.close()
 
+    def _finish_children(self) -> list[Path]:
+        """Draw this process's share of the last figures, wait for each child, and draw here
+        what a failed one should have drawn."""
+        children, self._children = self._children, []
+        ready, self._ready = self._ready, []
+        errors = run_each(_tasks(ready, self._setup))
+        paths = [f.path for f, _ in ready]
+        error = next((e for e in errors if e is not None), None)
+        for pid, jobs in children:
+            if not wait_child(pid, SPLIT_TIMEOUT_S):
+                errors = run_each(_tasks(jobs, self._setup))
+                error = error or next((e for e in errors if e is not None), None)
+            paths += [f.path for f, _ in jobs]
+        if error is not None:
+            raise error
+        return paths
+
     def close(self) -> None:
         """Stop the thread without drawing what is still queued (the figure being drawn is
-        finished). Idempotent; :meth:`finish` calls it."""
+        finished), or end the children that are still drawing. Idempotent; :meth:`finish`
+        calls it."""
         self._ready = []
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
+        children, self._children = self._children, []
+        for pid, _ in children:
+            wait_child(pid, 0.0)
