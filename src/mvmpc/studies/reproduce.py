@@ -27,6 +27,7 @@ from mvmpc.control.opf import OPFResult
 from mvmpc.identification.model import ImpulseResponseModel
 from mvmpc.identification.run import IdentifyResult, identify_benchmark
 from mvmpc.network import HOURS, benchmark_net, control_setup
+from mvmpc.report.fork_split import wait_child
 from mvmpc.scenarios.closed_loop import ClosedLoopResult, ClosedLoopSpec, run_closed_loop
 from mvmpc.scenarios.experiments import (
     EXPERIMENT1_DURATION_S,
@@ -36,6 +37,7 @@ from mvmpc.scenarios.experiments import (
     experiment2_events,
 )
 from mvmpc.scenarios.provenance import package_versions, provenance, write_json_atomic
+from mvmpc.studies.kernel_warmup import compile_beside
 from mvmpc.studies.ledger import RunLedger, now_utc, write_csv_atomic
 from mvmpc.studies.opf_beside import opf_beside
 from mvmpc.studies.parallel import Outcome, check_workers, prestart, run_jobs
@@ -149,10 +151,16 @@ def reproduce(
     note = progress or (lambda _label: None)
     w0, started = time.perf_counter(), now_utc()
     specs = plan.specs()
-    # the workers' fork server starts beside the identification (one run: no worker)
+    # the workers' fork server starts beside the identification (one run: no worker); in one
+    # process, a child compiles the OPF's and the QP's kernels there if this process lacks them
     prestart(workers if len(specs) > 1 else 1)
-    inputs = _inputs(out, model_path, setup, specs, workers if len(specs) > 1 else 1, note,
-                     store)
+    compiling = compile_beside(benchmark_net(specs[0].hour), setup) if workers == 1 else None
+    try:
+        inputs = _inputs(out, model_path, setup, specs, workers if len(specs) > 1 else 1, note,
+                         store)
+    finally:
+        if compiling is not None:  # finished during the identification, else not needed now
+            wait_child(compiling, 0.0)
     model, ident, refs = inputs.model, inputs.ident, inputs.refs
     seeds = {k: ident.get(k) for k in ("seed", "validation_seed")}
     mpc = {c: _mpc_dict(CONTROLLERS[c]) for c in plan.controllers}
