@@ -172,6 +172,24 @@ def test_bad_inputs(plant7):
         PlantConfig(step_s=0.0)
 
 
+@pytest.mark.parametrize("bad", [
+    Setpoints(pf_ref={"DG4": 0.9, "DG5": math.nan}),
+    Setpoints(pf_ref={"DG4": 0.9}, q_ref_mvar={"DG9": 0.1}),
+    Setpoints(pf_ref={"DG4": 0.9}, p_ref_mw={"DG5": -1.0}),
+    Setpoints(pf_ref={"DG4": 0.9}, tap_steps={"no such OLTC": 1}),
+])
+def test_a_refused_apply_changes_nothing(plant7, bad):
+    """A call with one bad entry raises before any reference moves: the plant then runs exactly
+    as a copy that was never sent the call."""
+    refused, untouched = copy.deepcopy(plant7), copy.deepcopy(plant7)
+    with pytest.raises((KeyError, ValueError)):
+        refused.apply(bad)
+    assert refused.references() == untouched.references()
+    for p in (refused, untouched):
+        p.advance(plant7.t_s + 5.0)
+    assert np.array_equal(refused.measure().vm_pu, untouched.measure().vm_pu)
+
+
 @pytest.mark.parametrize("model", ["sync2", "inverter"])
 def test_other_dg_models_start_in_equilibrium_and_respond(model):
     cfg = PlantConfig(dg_models={f"DG{i}": model for i in range(1, 9)})

@@ -58,16 +58,18 @@ def kpf(pf: float) -> float:
     return math.tan(math.acos(pf))
 
 
-def check_pf(pf: float, name: str) -> None:
-    """ValueError unless ``pf`` is a number in (0, 1]."""
+def check_pf(pf: float, name: str) -> float:
+    """``pf``; ValueError unless it is a number in (0, 1]."""
     if not (isinstance(pf, int | float) and math.isfinite(pf) and 0.0 < pf <= 1.0):
         raise ValueError(f"power factor of {name} must be in (0, 1] (absorbing), got {pf!r}")
+    return pf
 
 
-def check_finite(v: float, what: str) -> None:
-    """ValueError unless ``v`` is a finite number."""
+def check_finite(v: float, what: str) -> float:
+    """``v``; ValueError unless it is a finite number."""
     if not (isinstance(v, int | float) and math.isfinite(v)):
         raise ValueError(f"{what} must be a finite number, got {v!r}")
+    return v
 
 
 @njit(cache=True, nogil=True)
@@ -715,22 +717,27 @@ class PlantBase(EventHandling):
         ValueError
             For a non-finite value or a power factor outside (0, 1].
         """
-        for name, pf in setpoints.pf_ref.items():
-            i = self._dg(name)
-            check_pf(pf, name)
-            self._set_dg_pf(i, kpf(pf))
-        for name, q in setpoints.q_ref_mvar.items():
-            i = self._dg(name)
-            check_finite(q, f"q_ref_mvar[{name}]")
-            self._set_dg_q(i, q)
-        for name, p in setpoints.p_ref_mw.items():
-            i = self._dg(name)
-            check_finite(p, f"p_ref_mw[{name}]")
+        # everything is checked before anything changes: a refused call leaves the plant as it
+        # was (a partial update would also bypass _refs_changed)
+        pf_i = [(self._dg(name), kpf(check_pf(pf, name)))
+                for name, pf in setpoints.pf_ref.items()]
+        q_i = [(self._dg(name), check_finite(q, f"q_ref_mvar[{name}]"))
+               for name, q in setpoints.q_ref_mvar.items()]
+        p_i = [(self._dg(name), check_finite(p, f"p_ref_mw[{name}]"))
+               for name, p in setpoints.p_ref_mw.items()]
+        for (_, p), name in zip(p_i, setpoints.p_ref_mw, strict=True):
             if p < 0:
                 raise ValueError(f"p_ref_mw[{name}] must be >= 0 MW, got {p}")
-            self._set_dg_p(i, p)
         for name in setpoints.tap_steps:
             self._oltc(name)  # an unknown OLTC raises before anything is commanded
+        if setpoints.tap_step:
+            self._oltc(None)  # no OLTC: raises before anything is commanded
+        for i, k in pf_i:
+            self._set_dg_pf(i, k)
+        for i, q in q_i:
+            self._set_dg_q(i, q)
+        for i, p in p_i:
+            self._set_dg_p(i, p)
         if setpoints.tap_step:
             self._command_tap(int(setpoints.tap_step))
         for name, step in setpoints.tap_steps.items():
