@@ -126,6 +126,28 @@ def test_subset_without_mpc_needs_no_model(tmp_path):
     assert "No MPC variant" in (tmp_path / "compare.md").read_text(encoding="utf-8")
 
 
+def test_given_runs_are_the_benchmark_comparison_s_runs(tmp_path):
+    """compare(runs=...) on the benchmark runs those runs (it used to run Experiments 1 and 2
+    whatever was given): one 30-s run at 1pm, its load step at 10 s."""
+    from mvmpc.plant.events import LoadScale
+    from mvmpc.studies.strategy_context import CompareRun
+
+    run = CompareRun("step_1pm", 1, "1pm", 30.0, (LoadScale(10.0, "N18", 1.5),))
+    compare(tmp_path, runs=[run], strategies=["no_control"], figures=False)
+    df = pd.read_csv(tmp_path / "compare.csv")
+    assert list(df.run) == ["step_1pm"] and list(df.strategy) == ["no_control"]
+    frame = pd.read_csv(tmp_path / "timeseries" / "step_1pm" / "no_control.csv")
+    assert frame.t_s.iloc[-1] == pytest.approx(30.0)
+    # the load step shows: N18's voltage moves at 10 s and not before
+    v = frame["vm_pu:N18"]
+    before, after = v[frame.t_s < 10.0], v[frame.t_s > 10.5]
+    assert before.max() - before.min() < 1e-6 < abs(after.iloc[-1] - before.iloc[-1])
+    with pytest.raises(ValueError, match=r"run hour\(s\) \['3am'\] not among"):
+        compare(tmp_path / "bad", runs=[CompareRun("x", 1, "3am", 30.0)])
+    with pytest.raises(ValueError, match="runs is empty"):
+        compare(tmp_path / "bad", runs=[])
+
+
 def test_unknown_strategy_is_named(tmp_path):
     with pytest.raises(ValueError, match="mpc_magic"):
         compare(tmp_path, quick=True, strategies=["mpc_magic"])

@@ -246,6 +246,25 @@ def compare_runs(hours: Sequence[str] = HOURS, *, quick: bool = False) -> list[C
     return out
 
 
+def _benchmark_runs(hours: Sequence[str], runs: Sequence[CompareRun] | None,
+                    quick: bool) -> list[CompareRun]:
+    """The benchmark's runs: :func:`compare_runs`, or the given ones (each at one of ``hours``;
+    ``quick`` compresses them as a user net's, :func:`~mvmpc.studies.compare_config.quick_runs`).
+    """
+    if runs is None:
+        return compare_runs(hours, quick=quick)
+    runs = list(runs)
+    if not runs:
+        raise ValueError("compare: runs is empty; give at least one CompareRun or None")
+    bad = sorted({r.hour for r in runs if r.hour not in hours})
+    if bad:
+        raise ValueError(f"compare: run hour(s) {bad} not among the benchmark's hours "
+                         f"{tuple(hours)}")
+    from mvmpc.studies.compare_config import quick_runs
+
+    return quick_runs(runs) if quick else runs
+
+
 STRATEGY_GROUPS: Mapping[str, str] = {
     "auto": "the default set of the net: the registry's defaults on the benchmark; on a user's "
             "net those without a model identified on the plant (the others are named to run)",
@@ -464,7 +483,7 @@ def compare(
     progress : callable, optional
         Called with a short label before each stage (with ``workers`` > 1: as each job ends).
     quick : bool
-        7am only, 200 s per experiment (tests).
+        7am only, 200 s per experiment (tests); given ``runs`` are compressed to 200 s.
     local_dgs : sequence of str, optional
         DGs the local laws drive; default the MPC's manipulated DGs (DG4-DG8).
     figures : bool
@@ -485,8 +504,10 @@ def compare(
     setup : ControlSetup, optional
         With ``net``: required (its controlled buses, DGs, band, T, M, N, Nu).
     runs : sequence of CompareRun, optional
-        With ``net``: the runs (default :func:`mvmpc.studies.compare_config.auto_runs`);
-        ``quick`` compresses them to 200 s (:func:`~mvmpc.studies.compare_config.quick_runs`).
+        The runs; default on the benchmark :func:`compare_runs` of ``hours`` (each given run's
+        hour must be one of ``hours``), with ``net`` :func:`mvmpc.studies.compare_config.
+        auto_runs`. ``quick`` compresses given or automatic runs to 200 s
+        (:func:`~mvmpc.studies.compare_config.quick_runs`).
     source : mapping, optional
         What the net and the configuration came from (files, sha256, parsed content, automatic
         choices), recorded in ``compare.json`` (``network``) and the provenance.
@@ -538,8 +559,8 @@ def compare(
     if net is not None:
         study = user_study(net, setup, runs, quick)
     else:
-        study = CompareStudy(setup=control_setup(), runs=compare_runs(hours, quick=quick),
-                       hours=tuple(hours), op_model="7am")
+        study = CompareStudy(setup=control_setup(), runs=_benchmark_runs(hours, runs, quick),
+                             hours=tuple(hours), op_model="7am")
     entries, left_out, chosen = _choose_strategies(strategies, study, model)
     skipped = {n: why for n, e in entries.items() if (why := unmet_needs(e, study.unavailable))}
     entries = {n: e for n, e in entries.items() if n not in skipped}
