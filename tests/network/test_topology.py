@@ -84,3 +84,28 @@ def test_closed_branches_are_pandapowers_graph(nets, name):
                       for i, _ in sorted(want_trafos)]
     if name == "benchmark, switches":  # the case actually has something to leave out
         assert len(lines) == len(net.line) - 2 + 1 and len(trafos) == len(net.trafo)
+
+
+@pytest.mark.parametrize("how", ["switch", "out_of_service"])
+@pytest.mark.parametrize("reverse", [False, True])
+def test_distance_along_a_closed_line_not_a_shorter_parallel_one_that_is_open(how, reverse):
+    """Two lines join A and B, 3.0 km closed and 1.0 km open (a switch, or out of service, in
+    either direction): B is 3.0 km from the slack, and an impedance beside an open line is 0 km
+    (the open line's length used to count: lengths were taken from every line by bus pair)."""
+    from mvmpc.network.topology import distances_km
+
+    net = pp.create_empty_network()
+    a, b, c = (pp.create_bus(net, 20.0, name=n) for n in "ABC")
+    pp.create_ext_grid(net, a)
+    std = "NA2XS2Y 1x185 RM/25 12/20 kV"
+    pp.create_line(net, a, b, 3.0, std)
+    short = pp.create_line(net, b, a, 1.0, std) if reverse else pp.create_line(net, a, b, 1.0, std)
+    far = pp.create_line(net, b, c, 2.0, std)
+    pp.create_impedance(net, b, c, 0.01, 0.01, 10.0)
+    for line in (short, far):
+        if how == "switch":
+            pp.create_switch(net, b, line, "l", closed=False)
+        else:
+            net.line.loc[line, "in_service"] = False
+    d = distances_km(net)
+    assert d == {a: 0.0, b: 3.0, c: 3.0}

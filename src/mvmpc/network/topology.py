@@ -36,6 +36,14 @@ def closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[
     net : pandapowerNet
         The network.
     """
+    lines, trafos = _closed_branches_km(net)
+    return [(a, b) for a, b, _ in lines], trafos
+
+
+def _closed_branches_km(net: pp.pandapowerNet
+                        ) -> tuple[list[tuple[int, int, float]], list[tuple[int, int]]]:
+    """:func:`closed_branches` with each line's length (km; 0 for an impedance or a bus-bus
+    switch, and for a line without a finite length)."""
     # whole columns at once: a per-line filter of the switch table took 0.1 s on mv_oberrhein
     # (181 lines, 322 switches), and the topology is read several times per study
     sw = net.switch if "switch" in net and len(net.switch) else None
@@ -45,31 +53,35 @@ def closed_branches(net: pp.pandapowerNet) -> tuple[list[tuple[int, int]], list[
         element = sw.element.to_numpy()
     buses_on = set(_in_service(net.bus).index.tolist())
 
-    def pairs(df: Any, a: str, b: str, et_code: str | None) -> list[tuple[int, int]]:
+    def pairs(df: Any, a: str, b: str, et_code: str | None,
+              km: str | None = None) -> list[tuple[int, int, float]]:
         df = _in_service(df)
         keep = np.ones(len(df), dtype=bool)
         if sw is not None and et_code is not None:  # opened: a switch of it that is not closed
             keep &= ~np.isin(df.index.to_numpy(), element[(et == et_code) & ~closed])
-        return [(int(x), int(y)) for x, y in zip(df[a].to_numpy()[keep], df[b].to_numpy()[keep],
-                                                 strict=True)]
+        length = (df[km].to_numpy(dtype=float) if km is not None else np.zeros(len(df)))[keep]
+        return [(int(x), int(y), float(d) if math.isfinite(d) else 0.0)
+                for x, y, d in zip(df[a].to_numpy()[keep], df[b].to_numpy()[keep], length,
+                                   strict=True)]
 
-    lines = pairs(net.line, "from_bus", "to_bus", "l")
+    lines = pairs(net.line, "from_bus", "to_bus", "l", "length_km")
     imp = net.get("impedance")
     if imp is not None and len(imp):  # a series impedance joins its buses as a line does
         lines += pairs(imp, "from_bus", "to_bus", None)  # no switch opens one
-    trafos = pairs(net.trafo, "hv_bus", "lv_bus", "t")
+    trafos = [(a, b) for a, b, _ in pairs(net.trafo, "hv_bus", "lv_bus", "t")]
     if sw is not None:
         bb = (et == "b") & closed
-        lines += [(int(x), int(y)) for x, y in zip(sw.bus.to_numpy()[bb], element[bb],
-                                                   strict=True)]
-    keep = [(a, b) for a, b in lines if a in buses_on and b in buses_on and a != b]
+        lines += [(int(x), int(y), 0.0) for x, y in zip(sw.bus.to_numpy()[bb], element[bb],
+                                                        strict=True)]
+    keep = [(a, b, d) for a, b, d in lines if a in buses_on and b in buses_on and a != b]
     return keep, [(a, b) for a, b in trafos if a in buses_on and b in buses_on]
 
 
 def distances_km(net: pp.pandapowerNet) -> dict[int, float]:
     """Each bus's distance (km) from the nearest external grid along the closed branches
     (:func:`closed_branches`): a line counts its ``length_km``, a transformer, a series
-    impedance or a bus-bus switch 0 km; buses with no path are left out.
+    impedance or a bus-bus switch 0 km; of parallel closed branches the shortest counts (an
+    open or out-of-service line counts for nothing); buses with no path are left out.
 
     Parameters
     ----------
@@ -78,15 +90,9 @@ def distances_km(net: pp.pandapowerNet) -> dict[int, float]:
     """
     import networkx as nx
 
-    lines, trafos = closed_branches(net)
-    length: dict[tuple[int, int], float] = {}
-    for f, t, km in zip(net.line.from_bus, net.line.to_bus, net.line.length_km, strict=True):
-        key = (int(f), int(t))
-        length[key] = min(length.get(key, math.inf), float(km))
+    lines, trafos = _closed_branches_km(net)
     g = nx.Graph()
-    for a, b in lines:
-        km = length.get((a, b), length.get((b, a), 0.0))
-        km = 0.0 if not math.isfinite(km) else km  # an impedance or a switch: no line length
+    for a, b, km in lines:
         if not g.has_edge(a, b) or g[a][b]["km"] > km:
             g.add_edge(a, b, km=km)
     for a, b in trafos:
