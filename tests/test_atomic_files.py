@@ -40,3 +40,31 @@ def test_temporary_files_are_new_and_distinct(tmp_path):
     for fd, p in fds:
         os.close(fd)
         assert p.parent == tmp_path and p.name.startswith(".out.json.") and p.stat().st_size == 0
+
+
+def test_a_failed_write_keeps_the_old_content_and_leaves_no_temporary_file(tmp_path):
+    import pytest
+
+    from mvmpc.atomic_files import write_atomic, write_bytes_atomic
+
+    target = tmp_path / "table.csv"
+    write_bytes_atomic(target, b"old\n")
+
+    def half(p):
+        p.write_bytes(b"ne")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        write_atomic(target, half)
+    assert target.read_bytes() == b"old\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["table.csv"]
+    # durable or not, a successful write replaces the content; the model loads back
+    for durable in (False, True):
+        write_atomic(target, lambda p, d=durable: p.write_text(f"new {d}\n"), durable=durable)
+        assert target.read_text() == f"new {durable}\n"
+    model = ImpulseResponseModel(g=np.ones((3, 2, 1)), gamma=np.zeros((3, 2, 0)),
+                                 sampling_time_s=2.0, output_names=["N1", "N2"],
+                                 input_names=["pf_ref:DG4"])
+    back = ImpulseResponseModel.load(model.save(tmp_path / "m.npz"))
+    assert np.array_equal(back.g, model.g) and (tmp_path / "m.npz").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.npz", "table.csv"]

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mvmpc import __version__ as _MVMPC_VERSION
-from mvmpc.atomic_files import temp_beside
+from mvmpc.atomic_files import write_atomic
 
 __all__ = [
     "FILE_FORMAT",
@@ -459,15 +459,12 @@ class ImpulseResponseModel:
         """
         target = Path(path)
         meta = json.dumps(self._metadata(), sort_keys=True)
-        fd, tmp = temp_beside(target)  # mode 0666 less the umask, as open() would make it
-        try:
-            with os.fdopen(fd, "wb") as fh:
+
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as fh:  # a file object: np.savez would add ".npz" to a path
                 np.savez(fh, g=self.g, gamma=self.gamma, metadata=np.array(meta))
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return target
+
+        return write_atomic(target, write)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> ImpulseResponseModel:

@@ -19,10 +19,10 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from mvmpc.atomic_files import temp_beside
+from mvmpc.atomic_files import write_bytes_atomic
 
 __all__ = ["file_sha256", "git_commit", "jsonable", "package_versions", "provenance",
-           "write_bytes_atomic", "write_json_atomic", "write_text_atomic"]
+           "write_json_atomic", "write_text_atomic"]
 
 #: Distributions whose versions are recorded (import name -> distribution name).
 _PACKAGES: dict[str, str] = {
@@ -166,35 +166,6 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
         The content.
     """
     return write_bytes_atomic(path, text.encode("utf-8"))
-
-
-def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``,
-    so that ``path`` always holds either the old or the new content.
-
-    Parameters
-    ----------
-    path : str or path-like
-        The file.
-    data : bytes
-        The content.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = temp_beside(path)  # mode 0666 less the umask, as open() would make it
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
 
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:

@@ -29,8 +29,9 @@ The usual pattern::
     ledger.save()
     ledger.reraise()                      # re-raise the KeyboardInterrupt, if there was one
 
-The atomic writers (:func:`write_atomic`, :func:`write_csv_atomic`, :func:`write_parquet_atomic`)
-write through a temporary file in the target's folder and ``os.replace``.
+The atomic writers (:func:`~mvmpc.atomic_files.write_atomic`, re-exported here,
+:func:`write_csv_atomic`, :func:`write_parquet_atomic`) write through a temporary file in the
+target's folder and ``os.replace`` (:mod:`mvmpc.atomic_files`).
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from mvmpc.atomic_files import write_atomic
 from mvmpc.csv_files import write_csv
 from mvmpc.scenarios.provenance import write_json_atomic
 
@@ -56,28 +58,6 @@ TRACEBACK_LIMIT = 20
 def now_utc() -> str:
     """The current UTC time, ISO 8601 to the second."""
     return datetime.now(UTC).isoformat(timespec="seconds")
-
-
-def write_atomic(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
-    """Call ``write(tmp)`` for a temporary file beside ``path``, then replace ``path`` with it
-    (the temporary file is removed if ``write`` fails).
-
-    Parameters
-    ----------
-    path : str or path-like
-        The file (replaced atomically).
-    write : callable
-        Writes the content to the path it is given.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
 
 
 def write_csv_atomic(frame: Any, path: str | os.PathLike, *,

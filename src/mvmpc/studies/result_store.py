@@ -40,7 +40,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from mvmpc.scenarios.provenance import package_versions, write_bytes_atomic
+from mvmpc.atomic_files import write_bytes_atomic
+from mvmpc.scenarios.provenance import package_versions
 from mvmpc.studies.parallel import record_bytes
 
 __all__ = ["Origins", "ResultStore", "ResultStoreWarning", "StoreKey", "code_fingerprint",
