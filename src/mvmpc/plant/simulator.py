@@ -173,6 +173,8 @@ class Plant(PlantBase):
                 self._u[i, K.U_QREF] = s_dg[i].imag
 
         self.stats = SolverStats()
+        self._evals = 0  # right-hand-side evaluations (the bus voltages' memo key)
+        self._v_memo: tuple[tuple, NDArray[np.complex128]] | None = None
         # integrator memory (kernel.integrate): previous derivative, predictor/stopping state
         self._f_prev = np.zeros_like(self._x)
         self._hist = np.zeros(K.NHIST)
@@ -339,6 +341,7 @@ class Plant(PlantBase):
                 self._ld_j, self._ld_s0, self._ld_par)
 
     def _eval(self) -> None:
+        self._evals += 1  # the network solution moves: bus voltages read before are stale
         st = K.rhs(self._x, *self._kargs(), self._vj, self._f, self._aux,
                    self.config.network_tol_pu)
         if st != K.OK:
@@ -627,14 +630,24 @@ class Plant(PlantBase):
         self._dirty = True
 
     def _bus_voltages(self) -> NDArray[np.complex128]:
+        """The bus voltages at the present state (p.u.), kept until the state moves: a sample
+        reads them for the measurement and again for the losses. The states move only through
+        an integration (the step count), a network rebuild or an evaluation of the right-hand
+        side (every reference, event or load change marks the plant dirty, which evaluates it
+        on the next read); the key holds all three with the time. Callers only read the array.
+        """
         self._check_alive()
         if self._dirty:
             self._eval()
+        key = (self._t, self.stats.steps, self.stats.network_rebuilds, self._evals)
+        if self._v_memo is not None and self._v_memo[0] == key:
+            return self._v_memo[1]
         tot = K.injection_currents(self._x, self._ityp, self._par, self._u, self._jdg,
                                    self._ymach, self._ld_j, self._ld_s0, self._ld_par, self._vj)
         v = np.empty(len(self.bus_names), dtype=complex)
         v[self._others] = K.bus_voltages(self._netk, tot)
         v[self._slacks] = self._v_slacks
+        self._v_memo = (key, v)
         return v
 
     def _slack_rows_at(self) -> tuple:
