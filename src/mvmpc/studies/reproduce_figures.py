@@ -138,8 +138,10 @@ class FigureWriter:
     * ``"child"``: as soon as a run's figures are ready, a forked child process draws them and
       exits while this process goes on with the next run: on two cores the drawing moves off the
       runs' core (the child inherits the finished runs' frames; nothing is sent back but its
-      exit status). Of the last figures, which nothing is left to overlap, this process draws
-      half in :meth:`finish`. :meth:`finish` waits for the children and draws again, in this
+      exit status). The first run's figures are drawn here, at once, so that the children
+      inherit matplotlib's warm caches (a process's first figure costs about 0.2 s more); of the
+      last figures, which nothing is left to overlap, this process draws half in
+      :meth:`finish`. :meth:`finish` waits for the children and draws again, in this
       process, the figures of a child that failed or hung (so that the error is this process's
       to raise).
       Without ``os.fork`` this is ``"after"``.
@@ -172,6 +174,9 @@ class FigureWriter:
         self._futures: list[Future[Path]] = []
         self._ready: list[tuple[_Figure, dict[str, ClosedLoopResult]]] = []
         self._children: list[tuple[int, list[tuple[_Figure, dict[str, ClosedLoopResult]]]]] = []
+        self._warm = False  # "child": this process has drawn a figure (its caches are warm)
+        self._early: list[tuple[list[tuple[_Figure, dict[str, ClosedLoopResult]]],
+                                list[BaseException | None]]] = []
 
     def add(self, name: str, result: ClosedLoopResult) -> None:
         """A run has finished: queue the figures that now have all their runs."""
@@ -182,6 +187,11 @@ class FigureWriter:
         jobs = [(f, snapshot) for f in ready]
         if self.mode == "thread" and self._pool is not None:
             self._futures += [self._pool.submit(f.draw, r, self._setup) for f, r in jobs]
+        elif self.mode == "child" and jobs and not self._warm:
+            # the first figures are drawn here: matplotlib's first figure of a process costs
+            # about 0.2 s more (text and font caches), which every child would pay again
+            self._warm = True
+            self._early.append((jobs, run_each(_tasks(jobs, self._setup))))
         elif self.mode == "child" and jobs:
             # the last figures: half of them are this process's, drawn by finish() while the
             # child draws the others (nothing else is left to overlap with)
@@ -229,8 +239,9 @@ class FigureWriter:
         what a failed one should have drawn."""
         children, self._children = self._children, []
         ready, self._ready = self._ready, []
-        errors = run_each(_tasks(ready, self._setup))
-        paths = [f.path for f, _ in ready]
+        early, self._early = self._early, []
+        errors = [e for _, errs in early for e in errs] + run_each(_tasks(ready, self._setup))
+        paths = [f.path for jobs, _ in early for f, _ in jobs] + [f.path for f, _ in ready]
         error = next((e for e in errors if e is not None), None)
         for pid, jobs in children:
             if not wait_child(pid, SPLIT_TIMEOUT_S):
