@@ -33,7 +33,6 @@ from mvmpc.network.user_config import (
 from mvmpc.plant.events import DGPowerStep, Event, LoadScale, TapCommand
 from mvmpc.scenarios.scenario_file import EVENT_TYPES, DGReferenceSpec, EventSpec, TapSpec
 from mvmpc.studies.compare import CompareRun
-from mvmpc.studies.compare_kpis import OSC_WINDOW_S, SETTLE_S
 from mvmpc.user_input import (
     StrictModel,
     in_range,
@@ -242,11 +241,9 @@ def quick_runs(runs: list[CompareRun], duration_s: float = QUICK_DURATION_S,
             out.append(r)
             continue
         f = duration_s / r.duration_s
-        window = OSC_WINDOW_S if r.oscillation_window_s is None else r.oscillation_window_s
-        settle = SETTLE_S if r.settle_s is None else r.settle_s
         out.append(replace(r, duration_s=duration_s,
                            events=tuple(replace(e, t_s=e.t_s * f) for e in r.events),
-                           oscillation_window_s=window * f, settle_s=settle * f))
+                           oscillation_window_s=r.window_s * f, settle_s=r.settled_from_s * f))
     return out
 
 

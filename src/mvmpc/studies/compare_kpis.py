@@ -19,6 +19,7 @@ from mvmpc.report.kpis import OUTSIDE_TOL_PU, integrate_abs, run_kpis
 from mvmpc.scenarios.closed_loop import ClosedLoopResult
 from mvmpc.signals import Measurement, Setpoints
 from mvmpc.studies.strategies import CompareRun
+from mvmpc.studies.strategy_context import OSC_WINDOW_S, SETTLE_S
 
 __all__ = [
     "MV_BUSES",
@@ -34,13 +35,6 @@ __all__ = [
     "trapz",
 ]
 
-OSC_WINDOW_S = 200.0
-"""Window (s) at the end of each run over which the oscillation metric is computed."""
-SETTLE_S = 60.0
-"""Start (s) of a run's settled part (``max_violation_settled_pu``): every strategy starts from the
-same uncontrolled point, so the largest violation of the whole run is often the same for all of
-them, the one at t = 0; from the first minute on it shows how well each holds the band (the
-reproduction's ``*_after_settle`` KPIs start there too)."""
 OSC_HYSTERESIS = 1e-3
 """Reversal hysteresis of the oscillation metric (pf, or p.u. of rating for Q commands)."""
 OSC_LIMIT = 3
@@ -235,7 +229,7 @@ def kpi_row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: CommandL
     # a user's bus names do not follow the benchmark's feeder numbering: one group (the
     # per-feeder KPIs are not part of compare.csv)
     fmap = None if buses is None else dict.fromkeys([*mv, *setup.controlled_nodes], 1)
-    settle = SETTLE_S if run.settle_s is None else run.settle_s
+    settle = run.settled_from_s
     k_all = run_kpis(df, setup, nodes=mv, feeder_map=fmap, settle_s=settle)
     k_ctrl = run_kpis(df, setup, feeder_map=fmap)
     vm = df[[f"vm_pu:{b}" for b in mv]].to_numpy(dtype=float)
@@ -262,7 +256,7 @@ def kpi_row(strategy: str, run: CompareRun, res: ClosedLoopResult, log: CommandL
     row["slack_time_s"] = k_all["slack_time_s"] if has_eps else math.nan
     st = df["step_time_s"].dropna().to_numpy(dtype=float)
     row["step_time_median_us"] = float(np.median(st)) * 1e6 if st.size else math.nan
-    window = OSC_WINDOW_S if run.oscillation_window_s is None else run.oscillation_window_s
+    window = run.window_s
     row["osc_window_s"] = float(window)
     rated = sum(float(ratings.get(d, 0.0)) for d in setup.manipulated_dgs)
     row["q_energy_tie_mvarh"] = Q_ENERGY_TIE_SHARE * rated * float(t[-1] - t[0]) / 3600.0

@@ -28,6 +28,8 @@ from mvmpc.plant.events import Event
 
 __all__ = [
     "CONTEXT_ITEMS",
+    "OSC_WINDOW_S",
+    "SETTLE_S",
     "STUDY_PLANT",
     "CompareRun",
     "ContextItem",
@@ -52,6 +54,15 @@ plant, without them.)"""
 # --------------------------------------------------------------------------------------------
 
 
+OSC_WINDOW_S = 200.0
+"""Window (s) at the end of each run over which the oscillation metric is computed."""
+SETTLE_S = 60.0
+"""Start (s) of a run's settled part (``max_violation_settled_pu``): every strategy starts from the
+same uncontrolled point, so the largest violation of the whole run is often the same for all of
+them, the one at t = 0; from the first minute on it shows how well each holds the band (the
+reproduction's ``*_after_settle`` KPIs start there too)."""
+
+
 @dataclass(frozen=True)
 class CompareRun:
     """One operating point × disturbance set.
@@ -68,13 +79,13 @@ class CompareRun:
     events : tuple of Event
     oscillation_window_s : float, optional
         The window (s) at the run's end over which the oscillation metric counts command
-        reversals; None: :data:`~mvmpc.studies.compare_kpis.OSC_WINDOW_S`. A ``--quick`` run
+        reversals; None: :data:`OSC_WINDOW_S`. A ``--quick`` run
         compressed in time has it compressed by the same factor
         (:func:`~mvmpc.studies.compare_config.quick_runs`).
     settle_s : float, optional
         Start (s) of the run's settled part, over which ``max_violation_settled_pu`` is taken
         (every strategy starts from the same uncontrolled point); None:
-        :data:`~mvmpc.studies.compare_kpis.SETTLE_S`. Compressed by ``--quick`` as the window.
+        :data:`SETTLE_S`. Compressed by ``--quick`` as the window.
     """
 
     name: str
@@ -84,6 +95,17 @@ class CompareRun:
     events: tuple[Event, ...] = ()
     oscillation_window_s: float | None = None
     settle_s: float | None = None
+
+    @property
+    def window_s(self) -> float:
+        """The oscillation window in force (s): ``oscillation_window_s``, else
+        :data:`OSC_WINDOW_S`."""
+        return OSC_WINDOW_S if self.oscillation_window_s is None else self.oscillation_window_s
+
+    @property
+    def settled_from_s(self) -> float:
+        """The start of the settled part in force (s): ``settle_s``, else :data:`SETTLE_S`."""
+        return SETTLE_S if self.settle_s is None else self.settle_s
 
 
 @dataclass(frozen=True)
