@@ -280,21 +280,28 @@ def sort_probe(header: str, key_cells: int = 1) -> str:
 SORT_PROBE = sort_probe("final tap")
 
 
+def _dom_and_screenshot(chromium, tmp_path: Path, page: Path, shot_name: str,
+                        height: int) -> tuple[str, str, Path]:
+    """One browser run on ``page`` (removed afterwards): the DOM after the page's scripts, the
+    browser's stderr, and a 1400-pixel-wide screenshot in the artifacts folder."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shot = ARTIFACTS / shot_name
+    shot.unlink(missing_ok=True)
+    rc, dom, err = chromium.run(tmp_path / "profile",
+                                ["--dump-dom", f"--screenshot={shot}",
+                                 f"--window-size=1400,{height}", page.resolve().as_uri()])
+    page.unlink()
+    assert rc == 0, err[-2000:]
+    return dom, err, shot
+
+
 def test_report_renders_in_headless_chromium(repro_dir: Path, tmp_path: Path, chromium):
     # a copy of the page with a probe at its end that sorts the KPI table by clicking headers
     probe = repro_dir / "report_probe.html"
     page = (repro_dir / HTML_FILE).read_text(encoding="utf-8")
     probe.write_text(page.replace("</body>", SORT_PROBE + "</body>"), encoding="utf-8")
 
-    # one browser run writes the DOM after the page's scripts and a screenshot of the page
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    shot = ARTIFACTS / "report_screenshot.png"
-    shot.unlink(missing_ok=True)
-    rc, dom, err = chromium.run(tmp_path / "profile",
-                                ["--dump-dom", f"--screenshot={shot}", "--window-size=1400,3000",
-                                 probe.resolve().as_uri()])
-    probe.unlink()
-    assert rc == 0, err[-2000:]
+    dom, err, shot = _dom_and_screenshot(chromium, tmp_path, probe, "report_screenshot.png", 3000)
     # the page's error recorder ran (it stamps data-count) and recorded nothing
     errors = re.search(r'<pre id="js-errors"([^>]*)>(.*?)</pre>', dom, re.S)
     assert errors is not None
@@ -597,14 +604,8 @@ def test_compare_report_renders_in_headless_chromium(compare_dir: Path, tmp_path
     page = (compare_dir / HTML_FILE).read_text(encoding="utf-8")
     probe.write_text(page.replace("</body>", sort_probe(header, 2) + "</body>"),
                      encoding="utf-8")
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    shot = ARTIFACTS / "compare_report_screenshot.png"
-    shot.unlink(missing_ok=True)
-    rc, dom, err = chromium.run(tmp_path / "profile",
-                                ["--dump-dom", f"--screenshot={shot}", "--window-size=1400,4000",
-                                 probe.resolve().as_uri()])
-    probe.unlink()
-    assert rc == 0, err[-2000:]
+    dom, err, shot = _dom_and_screenshot(chromium, tmp_path, probe,
+                                         "compare_report_screenshot.png", 4000)
     errors = re.search(r'<pre id="js-errors"([^>]*)>(.*?)</pre>', dom, re.S)
     assert errors is not None
     assert 'data-count="0"' in errors.group(1), errors.group(2)[:2000]
