@@ -1,11 +1,12 @@
 """The paper's Figures 3-12 from a reproduction's runs (PNG files in the output folder).
 
-:func:`write_figures` draws them after the runs; :class:`FigureWriter` draws each one in a
-background thread as soon as the runs it shows have finished (what :func:`mvmpc.studies.reproduce.
-reproduce` uses when its runs are on worker processes), with the same files as a result.
+:func:`write_figures` draws them after the runs; :class:`FigureWriter` draws them as the runs
+finish (:data:`FIGURE_MODES`): in a forked child process per finished run while the next run
+computes (what :func:`mvmpc.studies.reproduce.reproduce` uses in one process), in a background
+thread (with its runs on worker processes), or after the runs; the files are the same whichever.
 
-Drawn after the runs (:func:`write_figures`, :meth:`FigureWriter.finish` without the thread),
-the figures are split between this process and one forked child (:func:`_draw_split`,
+Drawn after the runs (:func:`write_figures`, :class:`FigureWriter` in mode ``"after"``), the
+figures are split between this process and one forked child (:func:`_draw_split`,
 :func:`mvmpc.report.fork_split.run_split`): on two cores that halves the stage's wall time
 (matplotlib holds the GIL, so a thread would not), and the files are the same bytes whichever
 process draws them (the child inherits this process's matplotlib state). Without ``os.fork``,
