@@ -10,7 +10,8 @@ of compiling them. Nothing else comes back from the child: it is given no result
 in-memory caches end with it. The compiled code is the same either way, so are the results.
 
 Nothing is forked without ``os.fork`` or when this process has the kernels already; a child
-still running when the study ends is stopped (:func:`~mvmpc.report.fork_split.wait_child`).
+still running once the study has its model and references (it is not needed any more) is
+stopped (:func:`~mvmpc.report.fork_split.wait_child`).
 """
 
 from __future__ import annotations
