@@ -148,6 +148,51 @@ def test_given_runs_are_the_benchmark_comparison_s_runs(tmp_path):
         compare(tmp_path / "bad", runs=[])
 
 
+def test_figures_drawn_during_the_jobs_are_the_bytes_drawn_after(tmp_path, monkeypatch):
+    """Each run's KPI bars and N18 overlay are drawn by a forked child as soon as the run's
+    strategies have ended: the files equal those one process draws after the jobs."""
+    import os
+
+    from mvmpc.studies import compare_outputs
+
+    early: list[set[str]] = []
+    collect = compare_outputs.EarlyFigures.collect
+
+    def recording(self):
+        got = collect(self)
+        early.append(got)
+        return got
+
+    monkeypatch.setattr(compare_outputs.EarlyFigures, "collect", recording)
+    compare(tmp_path / "early", quick=True, strategies=["no_control"])
+    assert early == [{f"{k}_{r}.png" for k in ("kpis", "n18") for r in ("exp1_7am", "exp2_7am")}]
+    monkeypatch.delattr(os, "fork")  # every figure in this process, after the jobs
+    compare(tmp_path / "after", quick=True, strategies=["no_control"])
+    assert early[-1] == set()
+    pngs = sorted(p.name for p in (tmp_path / "early").glob("*.png"))
+    assert len(pngs) == 6 and pngs == sorted(p.name for p in (tmp_path / "after").glob("*.png"))
+    for name in pngs:
+        assert (tmp_path / "early" / name).read_bytes() == (tmp_path / "after" / name).read_bytes()
+    # a child that fails: this process draws its figures again, the same bytes
+    monkeypatch.undo()
+    monkeypatch.setattr(compare_outputs.EarlyFigures, "collect", recording)
+    parent, plot_n18 = os.getpid(), compare_outputs.plot_n18
+
+    def fails_in_a_child(*args, **kwargs):
+        if os.getpid() != parent:
+            raise RuntimeError("a child's figure failed")
+        return plot_n18(*args, **kwargs)
+
+    monkeypatch.setattr(compare_outputs, "plot_n18", fails_in_a_child)
+    res = compare(tmp_path / "redrawn", quick=True, strategies=["no_control"])
+    assert early[-1] == set()  # both children failed (each run's n18 figure)
+    assert not json.loads((tmp_path / "redrawn" / "compare.json").read_text()).get("write_errors")
+    assert sorted(p.name for p in res["files"]["figures"]) == pngs
+    for name in pngs:
+        redrawn = (tmp_path / "redrawn" / name).read_bytes()
+        assert redrawn == (tmp_path / "after" / name).read_bytes()
+
+
 def test_unknown_strategy_is_named(tmp_path):
     with pytest.raises(ValueError, match="mpc_magic"):
         compare(tmp_path, quick=True, strategies=["mpc_magic"])

@@ -164,7 +164,7 @@ from mvmpc.studies.compare_kpis import (
     kpi_row,
     reversals,
 )
-from mvmpc.studies.compare_outputs import call_provenance, finish, write_outputs
+from mvmpc.studies.compare_outputs import EarlyFigures, call_provenance, finish, write_outputs
 from mvmpc.studies.compare_study import CompareStudy, user_study
 from mvmpc.studies.compare_writers import CSV_COLUMNS, TRACE_COLUMNS
 from mvmpc.studies.ledger import RunLedger, now_utc
@@ -434,6 +434,7 @@ class _Call:
     worst: dict[str, str | None] = field(default_factory=dict)
     pareto: dict[str, Any] | None = None
     from_store: dict[str, Any] | None = None
+    early: EarlyFigures | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -580,7 +581,13 @@ def compare(
     labels = [f"{r.name}/{n}" for r in study.runs for n in entries]
     c.ledger = RunLedger(out / "progress.json", jobs=labels, provenance=call_provenance(c, seeds),
                          t0=w0, started_utc=started)
-    c.res = run_compare_jobs(study, entries, c.inputs, c.ledger, out=out, local_dgs=c.ldgs,
-                             other_dgs=other_dgs, workers=workers, note=c.note)
-    write_outputs(c, figures=figures, candidate=candidate)
+    c.early = EarlyFigures(out, study) if figures else None
+    try:
+        c.res = run_compare_jobs(study, entries, c.inputs, c.ledger, out=out, local_dgs=c.ldgs,
+                                 other_dgs=other_dgs, workers=workers, note=c.note,
+                                 run_done=c.early.run_done if c.early is not None else None)
+        write_outputs(c, figures=figures, candidate=candidate)
+    finally:
+        if c.early is not None:  # children still drawing after an error or an interrupt
+            c.early.close()
     return finish(c)

@@ -103,6 +103,12 @@ class JobResults:
         Run name -> strategy -> time series.
     settings : dict
         Strategy -> its controller's settings (from its first finished job).
+    run_done : callable, optional
+        Called with a run's name, the KPI rows so far and the run's time series by strategy
+        once every strategy of that run has ended (succeeded or failed): what depends on that
+        run alone can be written then (:class:`~mvmpc.studies.compare_outputs.EarlyFigures`).
+    ended : dict of str to int
+        Run name -> its jobs that have ended.
     """
 
     out: Path
@@ -114,6 +120,8 @@ class JobResults:
     rows: list[dict[str, Any]] = field(default_factory=list)
     frames: dict[str, dict[str, pd.DataFrame]] = field(default_factory=dict)
     settings: dict[str, dict[str, Any]] = field(default_factory=dict)
+    run_done: Callable[[str, list[dict[str, Any]], dict[str, pd.DataFrame]], None] | None = None
+    ended: dict[str, int] = field(default_factory=dict)
 
     def start(self, job: tuple[CompareRun, str]) -> None:
         """A job is starting.
@@ -140,6 +148,14 @@ class JobResults:
         label = f"{run.name}/{name}"
         if self.parallel:
             self.note(f"{run.name} {name}")
+        try:
+            self._record(run, name, label, outcome)
+        finally:
+            self.ended[run.name] = self.ended.get(run.name, 0) + 1
+        if self.run_done is not None and self.ended[run.name] == len(self.entries):
+            self.run_done(run.name, list(self.rows), dict(self.frames.get(run.name, {})))
+
+    def _record(self, run: CompareRun, name: str, label: str, outcome: Outcome) -> None:
         if not outcome.ok:
             self.ledger.fail(label, record=outcome.record())
             return
@@ -169,7 +185,9 @@ class JobResults:
 def run_compare_jobs(study: CompareStudy, entries: Mapping[str, StrategyEntry],
                      inputs: StudyInputs, ledger: RunLedger, *, out: Path,
                      local_dgs: tuple[str, ...], other_dgs: str, workers: int,
-                     note: Callable[[str], None]) -> JobResults:
+                     note: Callable[[str], None],
+                     run_done: Callable[[str, list[dict[str, Any]], dict[str, pd.DataFrame]],
+                                        None] | None = None) -> JobResults:
     """Every run × strategy job, serially or on the workers.
 
     Parameters
@@ -193,6 +211,8 @@ def run_compare_jobs(study: CompareStudy, entries: Mapping[str, StrategyEntry],
         Local processes (1: in this process, one job after the other).
     note : callable
         Progress callback, called with a short label.
+    run_done : callable, optional
+        :attr:`JobResults.run_done`.
 
     Returns
     -------
@@ -208,7 +228,7 @@ def run_compare_jobs(study: CompareStudy, entries: Mapping[str, StrategyEntry],
     if workers > 1:
         check_picklable(shared, "compare(workers > 1): the strategies' factories and inputs")
     order = {f"{r.name}/{n}": i for i, (r, n) in enumerate(jobs)}
-    res = JobResults(out, ledger, entries, order, note, workers > 1)
+    res = JobResults(out, ledger, entries, order, note, workers > 1, run_done=run_done)
     ledger.save()
     with ledger.interruptible():
         run_jobs(_run_job, jobs, shared, workers=workers, on_start=res.start,

@@ -10,6 +10,7 @@ are formatted by :mod:`mvmpc.studies.compare_writers` and :mod:`mvmpc.studies.co
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -17,7 +18,13 @@ from typing import TYPE_CHECKING, Any
 import pandas as pd
 
 from mvmpc.network.benchmark import OLTC_NAME
-from mvmpc.report.fork_split import run_split
+from mvmpc.report.fork_split import (
+    SPLIT_TIMEOUT_S,
+    run_each,
+    run_split,
+    start_child,
+    wait_child,
+)
 from mvmpc.scenarios.provenance import file_sha256, package_versions, provenance, write_json_atomic
 from mvmpc.studies.compare_figures import plot_bus, plot_kpis, plot_n18
 from mvmpc.studies.compare_writers import (
@@ -42,7 +49,7 @@ from mvmpc.studies.verdict import (
 if TYPE_CHECKING:
     from mvmpc.studies.compare import _Call
 
-__all__ = ["call_provenance", "finish", "write_outputs"]
+__all__ = ["EarlyFigures", "call_provenance", "finish", "write_outputs"]
 
 
 def call_provenance(c: _Call, seeds: Mapping[str, Any]) -> dict[str, Any]:
@@ -95,27 +102,104 @@ class _NotWritten(Exception):
     """A figure whose error the ledger recorded (:func:`_figures`)."""
 
 
+def _run_figures(out: Path, table: pd.DataFrame, frames: Mapping[str, pd.DataFrame],
+                 run: str, study: Any, worst: str | None) -> list[tuple[str, Any]]:
+    """The figures of one run that need only its own KPI rows and time series: the KPI bars,
+    and the voltage overlay (N18 on the benchmark, the worst controlled bus ``worst`` on a
+    user's net); (file name, drawing function) pairs."""
+    setup = study.setup
+    todo: list[tuple[str, Any]] = [(f"kpis_{run}.png",
+                                    lambda: plot_kpis(table, run, out / f"kpis_{run}.png"))]
+    if not study.foreign:
+        todo.append((f"n18_{run}.png", lambda: plot_n18(
+            frames, run, out / f"n18_{run}.png", float(setup.v_max_pu))))
+    elif worst:
+        todo.append((f"worst_{run}.png", lambda: plot_bus(
+            frames, run, out / f"worst_{run}.png", float(setup.v_max_pu), str(worst),
+            float(setup.v_min_pu), " (worst controlled bus)")))
+    return todo
+
+
+class EarlyFigures:
+    """Each run's :func:`_run_figures`, drawn by a forked child as soon as every strategy of the
+    run has ended, while the other runs compute (or, with worker processes, while this process
+    waits for them); the Pareto panels wait for the verdict, which marks its candidate.
+
+    The child inherits the rows and time series (nothing is pickled) and leaves with status 0
+    only if every figure was written; :func:`_figures` then skips those files, and draws again,
+    through the ledger's guard, those of a child that failed or hung. The files are the bytes
+    one process writes drawing them after the jobs (the rows of a finished run are those of the
+    final table, in its order). Without ``os.fork`` nothing is drawn early.
+
+    Parameters
+    ----------
+    out : Path
+        The comparison's folder.
+    study : CompareStudy
+        Its runs, set-up and what a user's net plots.
+    """
+
+    def __init__(self, out: Path, study: Any) -> None:
+        self._out, self._study = out, study
+        self._children: list[tuple[int, list[str]]] = []
+
+    def run_done(self, run: str, rows: list[dict[str, Any]],
+                 frames: dict[str, pd.DataFrame]) -> None:
+        """Every strategy of ``run`` has ended: fork the child that draws its figures.
+
+        Parameters
+        ----------
+        run : str
+            The run's name.
+        rows : list of dict
+            The KPI rows so far (those of ``run`` complete).
+        frames : dict of str to pandas.DataFrame
+            The run's time series by strategy.
+        """
+        if not hasattr(os, "fork") or not frames:
+            return
+        try:  # the figures are drawn after the jobs anyway: nothing here may stop the jobs
+            worst = (worst_node(frames, self._study.setup, buses=self._study.worst_buses)
+                     if self._study.foreign else None)
+            todo = _run_figures(self._out, kpi_table(rows), frames, run, self._study, worst)
+        except Exception:  # drawn, and the error recorded, after the jobs
+            return
+        self._children.append((start_child([fn for _, fn in todo]), [n for n, _ in todo]))
+
+    def scheduled(self) -> set[str]:
+        """The file names the children were started to write."""
+        return {name for _, names in self._children for name in names}
+
+    def collect(self) -> set[str]:
+        """Wait for every child; the file names the successful ones wrote."""
+        children, self._children = self._children, []
+        return {name for pid, names in children if wait_child(pid, SPLIT_TIMEOUT_S)
+                for name in names}
+
+    def close(self) -> None:
+        """End the children still drawing (an interrupted comparison). Idempotent."""
+        children, self._children = self._children, []
+        for pid, _ in children:
+            wait_child(pid, 0.0)
+
+
 def _figures(c: _Call) -> list[Path]:
-    """The PNGs of every finished run, about half of them drawn by a forked child
-    (:func:`mvmpc.report.fork_split.run_split`: the same bytes); a figure that fails is a
-    ``write_errors`` entry (recorded by this process, which draws again what a failed child
-    drew)."""
+    """The PNGs of every finished run: those :class:`EarlyFigures` drew during the jobs, and
+    the others (the Pareto panels), about half of them drawn by a forked child
+    (:func:`mvmpc.report.fork_split.run_split`: the same bytes) while the last run's early
+    child finishes; then what an early child did not write is drawn here. A figure that fails
+    is a ``write_errors`` entry (recorded by this process, which draws again what a failed
+    child drew)."""
     from mvmpc.report.pareto import plot_pareto_png
 
     c.note("figures")
-    out, lg, setup, frames_by_run = c.out, c.ledger, c.study.setup, c.res.frames
+    out, lg, frames_by_run = c.out, c.ledger, c.res.frames
+    scheduled = c.early.scheduled() if c.early is not None else set()
     todo: list[tuple[str, Any]] = []
     for run in [r for r in c.study.runs if r.name in frames_by_run]:
-        name, frames = run.name, frames_by_run[run.name]
-        todo.append((f"kpis_{name}.png",
-                     lambda n=name: plot_kpis(c.table, n, out / f"kpis_{n}.png")))
-        if not c.study.foreign:
-            todo.append((f"n18_{name}.png", lambda n=name, f=frames: plot_n18(
-                f, n, out / f"n18_{n}.png", float(setup.v_max_pu))))
-        elif c.worst.get(name):
-            todo.append((f"worst_{name}.png", lambda n=name, f=frames: plot_bus(
-                f, n, out / f"worst_{n}.png", float(setup.v_max_pu), str(c.worst[n]),
-                float(setup.v_min_pu), " (worst controlled bus)")))
+        name = run.name
+        todo += _run_figures(out, c.table, frames_by_run[name], name, c.study,
+                             c.worst.get(name))
         todo.append((f"pareto_{name}.png", lambda n=name: plot_pareto_png(
             {"pareto": c.pareto}, n, out / f"pareto_{n}.png")))
 
@@ -125,9 +209,15 @@ def _figures(c: _Call) -> list[Path]:
                 raise _NotWritten(label)
         return draw
 
-    errors = run_split([task(label, fn) for label, fn in todo],
-                       [_FIGURE_COST.get(label.split("_", 1)[0], 1.0) for label, _ in todo])
-    return [out / label for (label, _), e in zip(todo, errors, strict=True) if e is None]
+    # the others first, while the last run's child still draws; then what a child did not
+    left = [(label, fn) for label, fn in todo if label not in scheduled]
+    errors = run_split([task(label, fn) for label, fn in left],
+                       [_FIGURE_COST.get(label.split("_", 1)[0], 1.0) for label, _ in left])
+    drawn = c.early.collect() if c.early is not None else set()
+    again = [(label, fn) for label, fn in todo if label in scheduled and label not in drawn]
+    errors += run_each([task(label, fn) for label, fn in again])
+    failed = {label for (label, _), e in zip(left + again, errors, strict=True) if e is not None}
+    return [out / label for label, _ in todo if label not in failed]
 
 
 def _info(c: _Call) -> dict[str, Any]:
