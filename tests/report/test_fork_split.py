@@ -66,3 +66,22 @@ def test_a_hung_child_is_killed_and_its_share_run_here(tmp_path):
     assert run_split(tasks, timeout_s=0.5) == [None] * 4
     assert time.monotonic() - t0 < 10
     assert {int(p.read_text()) for p in paths} == {os.getpid()}
+
+
+def test_children_report_each_batch_and_close_ends_the_hung_ones(tmp_path):
+    from mvmpc.report.fork_split import Children
+
+    parent = os.getpid()
+    kids = Children()
+    kids.start([_writer(tmp_path / "a")], "a")
+    kids.start([_writer(tmp_path / "b", fail=True)], "b")
+    assert kids.payloads() == ["a", "b"]
+    assert kids.collect() == [("a", True), ("b", False)]
+    assert kids.payloads() == [] and kids.collect() == []
+    # both ran in another process
+    assert {int((tmp_path / n).read_text()) for n in "ab"} != {parent}
+    kids.start([_writer(tmp_path / "c", hang_in_child=True, parent=parent)], "c")
+    t0 = time.monotonic()
+    kids.close()
+    assert time.monotonic() - t0 < 10 and not (tmp_path / "c").exists()
+    assert kids.collect() == []

@@ -17,8 +17,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["SPLIT_MIN", "SPLIT_TIMEOUT_S", "halves", "run_each", "run_split", "start_child",
-           "wait_child"]
+__all__ = ["SPLIT_MIN", "SPLIT_TIMEOUT_S", "Children", "halves", "run_each", "run_split",
+           "start_child", "wait_child"]
 
 SPLIT_MIN = 4
 """Fewest tasks for which a child process takes half of them."""
@@ -136,3 +136,51 @@ def run_split(tasks: Sequence[Callable[[], Any]], costs: Sequence[float] | None 
         for i, e in zip(theirs, run_each([tasks[i] for i in theirs]), strict=True):
             out[i] = e
     return out
+
+
+class Children:
+    """Forked children (:func:`start_child`), each running a batch of tasks while this process
+    goes on, each with what the caller needs to redo the batch if the child fails (its
+    ``payload``).
+
+    A caller starts batches as they become ready, waits for all of them with :meth:`collect`
+    (then redoes those that failed, so that their errors are its own), or ends them with
+    :meth:`close` when it stops early.
+    """
+
+    def __init__(self) -> None:
+        self._running: list[tuple[int, Any]] = []
+
+    def start(self, tasks: Sequence[Callable[[], Any]], payload: Any) -> None:
+        """Fork a child that runs ``tasks``; ``payload`` comes back from :meth:`collect`.
+
+        Parameters
+        ----------
+        tasks : sequence of callable
+            Called without arguments, in the child.
+        payload : object
+            Kept here for the caller (e.g. the batch, to redo it).
+        """
+        self._running.append((start_child(tasks), payload))
+
+    def payloads(self) -> list[Any]:
+        """The payloads of the children not yet collected, in start order."""
+        return [payload for _, payload in self._running]
+
+    def collect(self, timeout_s: float = SPLIT_TIMEOUT_S) -> list[tuple[Any, bool]]:
+        """Wait for every child (each at most ``timeout_s``, then killed): ``(payload, ok)`` in
+        start order, ``ok`` when the child exited with status 0.
+
+        Parameters
+        ----------
+        timeout_s : float
+            How long to wait for each child (s).
+        """
+        running, self._running = self._running, []
+        return [(payload, wait_child(pid, timeout_s)) for pid, payload in running]
+
+    def close(self) -> None:
+        """End the children still running and reap all of them. Idempotent."""
+        running, self._running = self._running, []
+        for pid, _ in running:
+            wait_child(pid, 0.0)

@@ -18,15 +18,10 @@ from typing import TYPE_CHECKING, Any
 import pandas as pd
 
 from mvmpc.network.benchmark import OLTC_NAME
-from mvmpc.report.fork_split import (
-    SPLIT_TIMEOUT_S,
-    run_each,
-    run_split,
-    start_child,
-    wait_child,
-)
+from mvmpc.report.fork_split import Children, run_each, run_split
 from mvmpc.scenarios.provenance import file_sha256, package_versions, provenance, write_json_atomic
 from mvmpc.studies.compare_figures import plot_bus, plot_kpis, plot_n18
+from mvmpc.studies.compare_study import CompareStudy
 from mvmpc.studies.compare_writers import (
     CSV_COLUMNS,
     calm_hint,
@@ -103,7 +98,7 @@ class _NotWritten(Exception):
 
 
 def _run_figures(out: Path, table: pd.DataFrame, frames: Mapping[str, pd.DataFrame],
-                 run: str, study: Any, worst: str | None) -> list[tuple[str, Any]]:
+                 run: str, study: CompareStudy, worst: str | None) -> list[tuple[str, Any]]:
     """The figures of one run that need only its own KPI rows and time series: the KPI bars,
     and the voltage overlay (N18 on the benchmark, the worst controlled bus ``worst`` on a
     user's net); (file name, drawing function) pairs."""
@@ -139,9 +134,9 @@ class EarlyFigures:
         Its runs, set-up and what a user's net plots.
     """
 
-    def __init__(self, out: Path, study: Any) -> None:
+    def __init__(self, out: Path, study: CompareStudy) -> None:
         self._out, self._study = out, study
-        self._children: list[tuple[int, list[str]]] = []
+        self._children = Children()  # payload: the file names a child writes
 
     def run_done(self, run: str, rows: list[dict[str, Any]],
                  frames: dict[str, pd.DataFrame]) -> None:
@@ -164,23 +159,19 @@ class EarlyFigures:
             todo = _run_figures(self._out, kpi_table(rows), frames, run, self._study, worst)
         except Exception:  # drawn, and the error recorded, after the jobs
             return
-        self._children.append((start_child([fn for _, fn in todo]), [n for n, _ in todo]))
+        self._children.start([fn for _, fn in todo], [n for n, _ in todo])
 
     def scheduled(self) -> set[str]:
         """The file names the children were started to write."""
-        return {name for _, names in self._children for name in names}
+        return {name for names in self._children.payloads() for name in names}
 
     def collect(self) -> set[str]:
         """Wait for every child; the file names the successful ones wrote."""
-        children, self._children = self._children, []
-        return {name for pid, names in children if wait_child(pid, SPLIT_TIMEOUT_S)
-                for name in names}
+        return {name for names, ok in self._children.collect() if ok for name in names}
 
     def close(self) -> None:
         """End the children still drawing (an interrupted comparison). Idempotent."""
-        children, self._children = self._children, []
-        for pid, _ in children:
-            wait_child(pid, 0.0)
+        self._children.close()
 
 
 def _figures(c: _Call) -> list[Path]:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.report.figures import plot_oltc_comparison, plot_pf_refs, plot_voltages
-from mvmpc.report.fork_split import SPLIT_TIMEOUT_S, run_each, run_split, start_child, wait_child
+from mvmpc.report.fork_split import Children, run_each, run_split
 from mvmpc.scenarios.closed_loop import ClosedLoopResult
 
 # paper figure numbers of Experiment 1: (voltages, power factors) per hour
@@ -174,7 +174,7 @@ class FigureWriter:
                       if mode == "thread" else None)
         self._futures: list[Future[Path]] = []
         self._ready: list[tuple[_Figure, dict[str, ClosedLoopResult]]] = []
-        self._children: list[tuple[int, list[tuple[_Figure, dict[str, ClosedLoopResult]]]]] = []
+        self._children = Children()  # "child": payload = the batch of (figure, results)
         self._warm = False  # "child": this process has drawn a figure (its caches are warm)
         self._early: list[tuple[list[tuple[_Figure, dict[str, ClosedLoopResult]]],
                                 list[BaseException | None]]] = []
@@ -198,7 +198,7 @@ class FigureWriter:
             # child draws the others (nothing else is left to overlap with)
             mine = jobs[: len(jobs) // 2] if not self._pending else []
             theirs = jobs[len(mine):]
-            self._children.append((start_child(_tasks(theirs, self._setup)), theirs))
+            self._children.start(_tasks(theirs, self._setup), theirs)
             self._ready += mine
         else:
             self._ready += jobs
@@ -238,14 +238,13 @@ class FigureWriter:
     def _finish_children(self) -> list[Path]:
         """Draw this process's share of the last figures, wait for each child, and draw here
         what a failed one should have drawn."""
-        children, self._children = self._children, []
         ready, self._ready = self._ready, []
         early, self._early = self._early, []
         errors = [e for _, errs in early for e in errs] + run_each(_tasks(ready, self._setup))
         paths = [f.path for jobs, _ in early for f, _ in jobs] + [f.path for f, _ in ready]
         error = next((e for e in errors if e is not None), None)
-        for pid, jobs in children:
-            if not wait_child(pid, SPLIT_TIMEOUT_S):
+        for jobs, ok in self._children.collect():
+            if not ok:
                 errors = run_each(_tasks(jobs, self._setup))
                 error = error or next((e for e in errors if e is not None), None)
             paths += [f.path for f, _ in jobs]
@@ -260,6 +259,4 @@ class FigureWriter:
         self._ready = []
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
-        children, self._children = self._children, []
-        for pid, _ in children:
-            wait_child(pid, 0.0)
+        self._children.close()
