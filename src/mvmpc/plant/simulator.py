@@ -632,14 +632,14 @@ class Plant(PlantBase):
     def _bus_voltages(self) -> NDArray[np.complex128]:
         """The bus voltages at the present state (p.u.), kept until the state moves: a sample
         reads them for the measurement and again for the losses. The states move only through
-        an integration (the step count), a network rebuild or an evaluation of the right-hand
-        side (every reference, event or load change marks the plant dirty, which evaluates it
-        on the next read); the key holds all three with the time. Callers only read the array.
-        """
+        an integration (the step count) or an evaluation of the right-hand side (every
+        reference, event, load change or network rebuild marks the plant dirty, which
+        evaluates it on the next read); the key holds both with the time. Callers only read the
+        array."""
         self._check_alive()
         if self._dirty:
             self._eval()
-        key = (self._t, self.stats.steps, self.stats.network_rebuilds, self._evals)
+        key = (self._t, self.stats.steps, self._evals)
         if self._v_memo is not None and self._v_memo[0] == key:
             return self._v_memo[1]
         tot = K.injection_currents(self._x, self._ityp, self._par, self._u, self._jdg,
