@@ -15,7 +15,8 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src" / "mvmpc"
 
 #: Top-level modules every layer may use (plain data and conventions, no behaviour of a layer).
-BASE = {"signals", "conventions", "yaml_files", "csv_files", "user_input", "atomic_files"}
+BASE = {"signals", "conventions", "yaml_files", "csv_files", "user_input", "atomic_files",
+        "blas_threads"}
 
 #: What each package may import besides itself and BASE.
 ALLOWED: dict[str, set[str]] = {

@@ -391,3 +391,18 @@ def test_the_python_power_flow_gives_the_numba_paths_references(monkeypatch, sol
     for f in ("v_ref_pu", "pf_ref", "q_mvar", "v_mv_pu", "q_bounds_mvar", "message"):
         assert getattr(ours, f) == getattr(theirs, f), f
     assert ours.losses_mw == pytest.approx(theirs.losses_mw, abs=1e-12)
+
+
+@pytest.mark.parametrize("hour", ["7am", "7pm"])
+def test_the_references_do_not_depend_on_the_blas_thread_count(hour):
+    # OpenBLAS on two threads sums a product's parts in another order: without one thread
+    # inside the OPF, 7pm's references differed from a one-thread solve by 3e-13 Mvar, and a
+    # reproduction whose OPFs a worker process solved differed from the serial one
+    from threadpoolctl import threadpool_limits
+
+    net = benchmark_net(hour)
+    with threadpool_limits(limits=2, user_api="blas"):
+        two = opf_references(net, SETUP, cache=False)
+    with threadpool_limits(limits=1, user_api="blas"):
+        one = opf_references(net, SETUP, cache=False)
+    _same_result(two, one)

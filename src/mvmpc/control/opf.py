@@ -53,6 +53,7 @@ import pandapower as pp
 from pandapower.optimal_powerflow import OPFNotConverged
 from pandapower.powerflow import LoadflowNotConverged
 
+from mvmpc.blas_threads import one_blas_thread
 from mvmpc.control.opf_config import Q_MODES, SOLVERS, OPFConfig
 from mvmpc.control.opf_solver import (
     ReactivePowerOPF,
@@ -627,6 +628,14 @@ def _cached_solve(net: ByContent, setup: ControlSetup, cfg: OPFConfig) -> OPFRes
 
 
 def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float) -> OPFResult:
+    """:func:`_solve_chain` on one BLAS thread, so that its result's last bits are the same in
+    any process and on any number of cores (:mod:`mvmpc.blas_threads`)."""
+    with one_blas_thread():
+        return _solve_chain(net, setup, cfg, t0)
+
+
+def _solve_chain(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig,
+                 t0: float) -> OPFResult:
     """The OPF and its fallback chain (the body of :func:`opf_references`).
 
     With the array solver on a net with constant-power loads the chain's plant points are array
@@ -657,7 +666,7 @@ def _solve(net: pp.pandapowerNet, setup: ControlSetup, cfg: OPFConfig, t0: float
             if ratio > 1.0:
                 why = f"the array OPF's point exceeds the branch loading limits ({where})"
         if why is not None:
-            res = _solve(net, setup, replace(cfg, solver="pandapower"), t0)
+            res = _solve_chain(net, setup, replace(cfg, solver="pandapower"), t0)
             return replace(res, n_opf_solves=res.n_opf_solves + n_solves,
                            message=f"{res.message} (solved with pandapower runopp: {why})")
         pt = confirmed
