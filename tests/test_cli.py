@@ -30,6 +30,9 @@ def test_bad_workers_and_candidate_are_user_errors(tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert "--workers must be an integer >= 1" in err and len(err.strip().splitlines()) == 1
+    assert main(["reproduce", "--out", str(tmp_path / "r"), "--workers", "two"]) == 2
+    err = capsys.readouterr().err
+    assert "--workers: must be an integer >= 1 or auto, got 'two'" in err
     assert main(["compare", "--out", str(tmp_path / "c"), "--candidate", "mpc_magic"]) == 2
     err = capsys.readouterr().err
     assert "--candidate: 'mpc_magic' is not a strategy compare runs" in err and "qu_eu" in err

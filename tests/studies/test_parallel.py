@@ -17,7 +17,14 @@ from PIL import Image
 from mvmpc.control import opf
 from mvmpc.identification.run import identify_benchmark
 from mvmpc.studies.compare import compare
-from mvmpc.studies.parallel import Outcome, beside, run_jobs
+from mvmpc.studies.parallel import (
+    Outcome,
+    auto_workers,
+    beside,
+    busy_cores,
+    idle_cores,
+    run_jobs,
+)
 from mvmpc.studies.reproduce import ReproductionPlan, reproduce
 
 # wall-clock columns: the only ones allowed to differ between a serial and a parallel run
@@ -30,6 +37,43 @@ def _collect(jobs, fn, shared, workers):
     got: dict = {}
     run_jobs(fn, jobs, shared, workers=workers, on_done=lambda j, o: got.__setitem__(j, o))
     return got
+
+
+def test_auto_workers_takes_the_idle_cores_and_no_more_than_the_jobs():
+    # an idle 2-core machine: two workers; one core busy (load 1): serial
+    # an idle 2-core machine: two workers; one core busy with other work: serial
+    assert auto_workers(12, cores=2, busy=0.2) == 2
+    assert auto_workers(12, cores=2, busy=0.6) == 1
+    assert auto_workers(12, cores=2, busy=2.0) == 1
+    assert auto_workers(12, cores=8, busy=3.2) == 5
+    assert auto_workers(3, cores=8, busy=0.0) == 3
+    assert auto_workers(1, cores=8, busy=0.0) == 1  # one job: no worker to start
+    # an unreadable load counts as an idle machine, never as fewer than one core
+    assert idle_cores(cores=4, busy=float("nan")) == 4
+    assert idle_cores(cores=2, busy=9.0) == 1
+    # this machine's own figures give a count within its cores
+    assert 1 <= auto_workers(100) <= (multiprocessing.cpu_count() or 1)
+
+
+def test_busy_cores_sees_a_process_that_spins():
+    if busy_cores() is None:
+        pytest.skip("no /proc/stat on this platform")
+    stop = multiprocessing.get_context("fork").Event()
+    p = multiprocessing.get_context("fork").Process(target=_spin, args=(stop,))
+    p.start()
+    try:
+        time.sleep(0.2)
+        busy = busy_cores(window_s=0.5)
+    finally:
+        stop.set()
+        p.join(10)
+    # the spinning process keeps one core busy (whatever else runs beside this test)
+    assert busy is not None and 0.8 <= busy <= (multiprocessing.cpu_count() or 1) + 1e-9
+
+
+def _spin(stop) -> None:
+    while not stop.is_set():
+        pass
 
 
 def test_run_jobs_gives_the_same_outcomes_on_two_workers():

@@ -76,6 +76,7 @@ from pathlib import Path
 from typing import Any
 
 from mvmpc.studies.compare_kpis import CommandLog
+from mvmpc.studies.parallel import machine_cpu_s
 
 __all__ = ["COLD_MODES", "bench_reproduce", "format_bench_reproduce", "kpi_max_abs_diff",
            "machine_cpu_s", "time_open_loop", "time_opf", "time_reproduction"]
@@ -116,28 +117,6 @@ def _cpu_s() -> float:
     drawn after the runs are split with a forked child: its CPU time belongs to the stage)."""
     t = os.times()
     return time.process_time() + t.children_user + t.children_system
-
-
-def machine_cpu_s() -> float | None:
-    """CPU time (s) the whole machine has spent so far (every process, user + nice + system +
-    interrupts, Linux ``/proc/stat``); None where that file is not readable.
-
-    A difference of two readings around a reproduction is the CPU time of all its processes
-    (worker processes and the fork server included, which no ``rusage`` of this process counts)
-    plus that of anything else running meanwhile: on an otherwise idle machine, the
-    reproduction's work; divided by the number of cores, the least wall time any schedule of
-    it could take there.
-    """
-    try:
-        with open("/proc/stat", encoding="ascii") as f:
-            fields = f.readline().split()
-        ticks = os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, AttributeError):
-        return None
-    if not fields or fields[0] != "cpu" or len(fields) < 8:
-        return None
-    user, nice, system, _idle, _iowait, irq, softirq = (int(x) for x in fields[1:8])
-    return (user + nice + system + irq + softirq) / ticks
 
 
 def _machine_cpu_delta(c0: float | None) -> float | None:

@@ -120,9 +120,34 @@ def _user_net(args: argparse.Namespace):
         raise UserError(str(exc)) from None
 
 
-def _check_workers(workers: int) -> None:
-    if workers < 1:
-        raise UserError(f"--workers must be an integer >= 1, got {workers}")
+def _check_workers(workers: int | str) -> None:
+    if workers != "auto" and (not isinstance(workers, int) or workers < 1):
+        raise UserError(f"--workers must be an integer >= 1 or auto, got {workers}")
+
+
+def _workers_arg(text: str) -> int | str:
+    """``--workers``: ``auto`` or an integer (checked by :func:`_check_workers`)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be an integer >= 1 or auto, got {text!r}") from None
+
+
+def _resolve_workers(workers: int | str, n_jobs: int | None = None) -> int:
+    """The number of worker processes: ``workers`` itself, or for ``auto`` one per idle core
+    up to ``n_jobs`` (:func:`mvmpc.studies.parallel.auto_workers`; None: more jobs than
+    cores, as in every full reproduction and comparison)."""
+    _check_workers(workers)
+    if workers != "auto":
+        return int(workers)
+    import os
+
+    from mvmpc.studies.parallel import auto_workers
+
+    return auto_workers(n_jobs if n_jobs is not None else (os.cpu_count() or 1) + 1)
 
 
 def _compare_strategies(text: str) -> list[str]:

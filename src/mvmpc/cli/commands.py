@@ -16,12 +16,13 @@ from mvmpc.cli.checks import (
     _NET_FORMS,
     UserError,
     _benchmark_model,
-    _check_workers,
     _compare_strategies,
     _out_dir,
     _out_file,
     _progress_bar,
+    _resolve_workers,
     _user_net,
+    _workers_arg,
 )
 
 # --------------------------------------------------------------------------------------------
@@ -172,9 +173,10 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     rep.add_argument("--model", default=None, help="reuse an identified model (.npz)")
     rep.add_argument("--quick", action="store_true",
                      help="7am, 300 s, paper controller only (a smoke run)")
-    rep.add_argument("--workers", type=int, default=1,
-                     help="local processes for the closed-loop runs (default 1: serial; the "
-                          "results are the same)")
+    rep.add_argument("--workers", type=_workers_arg, default="auto", metavar="N|auto",
+                     help="local processes for the closed-loop runs (default auto: one per "
+                          "idle core, serial when fewer than two are idle; the results are "
+                          "the same)")
     rep.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_store_options(rep)
     rep.set_defaults(func=_cmd_reproduce)
@@ -191,10 +193,15 @@ def _early_workers(workers: int) -> None:
     prestart(workers)
 
 
+def _processes(workers: int) -> str:
+    return "in this process" if workers == 1 else f"on {workers} worker processes"
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    _check_workers(args.workers)
+    # --quick: one run, no worker
+    workers = _resolve_workers(args.workers, 1 if args.quick else None)
     store = _store(args)
-    _early_workers(1 if args.quick else args.workers)  # --quick: one run, no worker
+    _early_workers(workers)
 
     from mvmpc.identification.model import ModelFileError
     from mvmpc.studies.reproduce import ReproductionPlan, reproduce, short_plan
@@ -214,13 +221,14 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     try:
         summary = reproduce(args.out, plan=plan, model_path=args.model, progress=note,
-                            workers=args.workers, store=store)
+                            workers=workers, store=store)
     except (ModelFileError, ValueError) as exc:
         bar.close()
         raise UserError(str(exc)) from None
     bar.close()
     failed = [n for n, k in summary["runs"].items() if k["status"] != "ok"]
-    print(f"{len(summary['runs'])} runs in {summary['wall_s']:.1f} s; results in {args.out}/ "
+    print(f"{len(summary['runs'])} runs in {summary['wall_s']:.1f} s "
+          f"({_processes(workers)}); results in {args.out}/ "
           f"(report.md, summary.json, fig*.png, one folder per run)")
     for name in failed:
         print(f"run {name} FAILED: {summary['runs'][name]['error']}", file=sys.stderr)
@@ -244,9 +252,10 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
                       help=f"a net instead of the benchmark: {_NET_FORMS} (docs/networks.md)")
     cmp_.add_argument("--config", default=None, metavar="FILE.yaml",
                       help="with --net: controlled buses, DGs, band, runs (default: automatic)")
-    cmp_.add_argument("--workers", type=int, default=1,
-                      help="local processes for the run x strategy jobs (default 1: serial; "
-                           "the results are the same)")
+    cmp_.add_argument("--workers", type=_workers_arg, default="auto", metavar="N|auto",
+                      help="local processes for the run x strategy jobs (default auto: one "
+                           "per idle core, serial when fewer than two are idle; the results "
+                           "are the same)")
     cmp_.add_argument("--strategies", default=None, metavar="A,B,...",
                       help="comma-separated strategies, and the words auto (the default set) "
                            "and all (every default); with --net auto leaves out the paper's "
@@ -264,12 +273,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from mvmpc.studies.compare import compare
     from mvmpc.studies.strategies import STRATEGIES
 
-    _check_workers(args.workers)
+    workers = _resolve_workers(args.workers)
     store = _store(args)
     if args.candidate is not None and args.candidate not in STRATEGIES:
         raise UserError(f"--candidate: {args.candidate!r} is not a strategy compare runs; "
                         f"choose from {', '.join(STRATEGIES)}")
-    _early_workers(args.workers)
+    _early_workers(workers)
     cc = _user_net(args)
     strategies = _compare_strategies(args.strategies) if args.strategies else (
         cc.strategies if cc is not None else None)
@@ -285,7 +294,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         bar.update(1)
 
     try:
-        kw = {"model": model, "quick": args.quick, "progress": note, "workers": args.workers,
+        kw = {"model": model, "quick": args.quick, "progress": note, "workers": workers,
               "candidate": args.candidate, "strategies": strategies, "store": store}
         if cc is None:
             result = compare(args.out, **kw)
@@ -301,7 +310,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         print(result["hint"])
     figs = "n18_*.png" if cc is None else "worst_*.png"
     print(f"results in {args.out}/ (compare.md, compare.csv, kpis_*.png, {figs}, report.html) "
-          f"after {result['wall_s']:.0f} s")
+          f"after {result['wall_s']:.0f} s ({_processes(workers)})")
     return 0
 
 

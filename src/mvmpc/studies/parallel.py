@@ -24,12 +24,14 @@ cancels what has not started, terminates the workers and re-raises.
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import os
 import pickle
 import signal
 import sys
 import threading
+import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import (
@@ -46,8 +48,21 @@ from multiprocessing.reduction import ForkingPickler
 from types import MappingProxyType
 from typing import Any, TypeVar
 
-__all__ = ["Outcome", "beside", "check_picklable", "check_workers", "forkserver_method",
-           "main_module_hint", "prestart", "record_bytes", "run_jobs"]
+__all__ = [
+    "Outcome",
+    "auto_workers",
+    "beside",
+    "busy_cores",
+    "check_picklable",
+    "check_workers",
+    "forkserver_method",
+    "idle_cores",
+    "machine_cpu_s",
+    "main_module_hint",
+    "prestart",
+    "record_bytes",
+    "run_jobs",
+]
 
 J = TypeVar("J")
 S = TypeVar("S")
@@ -97,6 +112,101 @@ def check_workers(workers: Any) -> int:
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     return workers
+
+
+def machine_cpu_s() -> float | None:
+    """CPU time (s) the whole machine has spent so far (every process, user + nice + system +
+    interrupts, Linux ``/proc/stat``); None where that file is not readable.
+
+    A difference of two readings around a study is the CPU time of all its processes (worker
+    processes and the fork server included, which no ``rusage`` of this process counts) plus
+    that of anything else running meanwhile; over a wall-clock interval, the number of cores
+    kept busy.
+    """
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = f.readline().split()
+        ticks = os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not fields or fields[0] != "cpu" or len(fields) < 8:
+        return None
+    user, nice, system, _idle, _iowait, irq, softirq = (int(x) for x in fields[1:8])
+    return (user + nice + system + irq + softirq) / ticks
+
+
+def busy_cores(window_s: float = 0.1) -> float | None:
+    """How many cores other work keeps busy now: the machine's CPU time over ``window_s``
+    seconds of wall-clock time (:func:`machine_cpu_s`; this process sleeps meanwhile, so it
+    does not count itself); None where the machine's CPU time is not readable.
+
+    Parameters
+    ----------
+    window_s : float
+        The sampling window (s); the clock tick of ``/proc/stat`` (10 ms) makes 0.1 s good to
+        a tenth of a core.
+    """
+    c0, t0 = machine_cpu_s(), time.perf_counter()
+    if c0 is None:
+        return None
+    time.sleep(window_s)
+    c1, t1 = machine_cpu_s(), time.perf_counter()
+    if c1 is None or t1 <= t0:
+        return None
+    return max(0.0, (c1 - c0) / (t1 - t0))
+
+
+def idle_cores(cores: int | None = None, busy: float | None = None) -> int:
+    """The cores this process may use that nothing else is busy on, at least 1: the cores it
+    may run on (its CPU affinity) less those other work keeps busy, rounded.
+
+    Parameters
+    ----------
+    cores : int, optional
+        The usable cores (default: ``os.sched_getaffinity``, else ``os.cpu_count``).
+    busy : float, optional
+        The cores busy with other work (default: :func:`busy_cores`, else the one-minute load
+        average where the platform has no ``/proc/stat``, else 0).
+    """
+    if cores is None:
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):
+            cores = os.cpu_count() or 1
+    if busy is None:
+        busy = busy_cores()
+    if busy is None:
+        try:
+            busy = os.getloadavg()[0]
+        except (AttributeError, OSError):
+            busy = 0.0
+    if not math.isfinite(busy) or busy < 0:
+        busy = 0.0
+    return max(1, int(cores) - round(busy))
+
+
+def auto_workers(n_jobs: int, cores: int | None = None, busy: float | None = None) -> int:
+    """The number of worker processes ``--workers auto`` uses for ``n_jobs`` independent jobs:
+    one per idle core (:func:`idle_cores`), no more than there are jobs; 1 (serial, no worker
+    started) when fewer than two cores are idle or there is one job.
+
+    Why the machine's present load decides: on this 2-core machine two workers ran a
+    reproduction's runs 1.5× as fast as one process and a comparison's jobs 1.6× when nothing
+    else ran, but 0.8–1.1× as fast while other jobs kept the cores busy (``mvmpc bench
+    parallel``, docs/benchmarks.md): the workers' start-up is then a loss. The load is sampled
+    (0.1 s of ``/proc/stat``) rather than read from the load average, which still counts a job
+    that ended a minute ago. The results do not depend on the number of workers.
+
+    Parameters
+    ----------
+    n_jobs : int
+        The study's independent jobs (runs, or run × strategy pairs).
+    cores, busy : optional
+        As :func:`idle_cores` (given, for a test; default: this machine's).
+    """
+    free = idle_cores(cores, busy)
+    n = min(free, int(n_jobs))
+    return n if n >= 2 else 1
 
 
 def _mappingproxy(d: Mapping[str, Any]) -> MappingProxyType:
