@@ -65,6 +65,17 @@ def test_python_dash_m_mvmpc_is_the_command(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "mvmpc", "network", "--pf", "2"], cwd=tmp_path,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and bad.stderr.startswith("mvmpc: error:")
+    # the entry point freezes the objects before the interpreter exits: what the command wrote
+    # is whole (a PNG matplotlib read back) and its standard output complete
+    png = tmp_path / "profile.png"
+    plot = subprocess.run([sys.executable, "-m", "mvmpc", "network", "--plot", str(png)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert plot.returncode == 0 and "Losses (MW)" in plot.stdout
+    from PIL import Image
+
+    with Image.open(png) as im:
+        im.load()
+        assert im.size[0] > 100
 
 
 def test_no_progress_leaves_stderr_to_the_errors(tmp_path, capsys):

@@ -1,7 +1,7 @@
 """``python -m mvmpc``: the ``mvmpc`` command, for an environment whose scripts folder is not
 on ``PATH``."""
 
-from mvmpc.cli import main
+from mvmpc.cli import run
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run()

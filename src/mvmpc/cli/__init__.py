@@ -9,6 +9,7 @@ status 2; no traceback (:mod:`mvmpc.cli.checks`). The sub-commands are in
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 from collections.abc import Callable, Sequence
 
@@ -52,8 +53,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def run() -> None:
+    """Entry point of the ``mvmpc`` console script and of ``python -m mvmpc``: :func:`main` on
+    the command line's arguments, then exit with its status.
+
+    Before exiting, every object is frozen (:func:`gc.freeze`), so the interpreter's last
+    garbage collections skip them: they took 0.5 s after an import of pandapower alone and
+    0.9-1.3 s after a reproduction, with the command's work done (its files are written and
+    closed by then, and the handlers registered with :mod:`atexit` still run).
+    """
+    code = main()
+    gc.freeze()
+    sys.exit(code)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``mvmpc`` console script."""
+    """The ``mvmpc`` command on ``argv`` (default: the command line's arguments); returns the
+    exit status (2 for a user error, printed in one line)."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -1,8 +1,6 @@
 """``python -m mvmpc.cli``: the ``mvmpc`` command."""
 
-import sys
-
-from mvmpc.cli import main
+from mvmpc.cli import run
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
