@@ -104,7 +104,9 @@ t1 = time.perf_counter()
 out = time_reproduction(sys.argv[1], _plan(sys.argv[2] == "quick"), workers=int(sys.argv[3]),
                         store=ResultStore(sys.argv[4]))
 out["import_s"] = t1 - t0
-print(json.dumps(out))
+print(json.dumps(out), flush=True)
+import gc
+gc.freeze()  # as the command's entry point does before it exits (mvmpc.cli.run)
 """
 
 
