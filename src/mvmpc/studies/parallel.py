@@ -138,7 +138,8 @@ def machine_cpu_s() -> float | None:
 def busy_cores(window_s: float = 0.1) -> float | None:
     """How many cores other work keeps busy now: the machine's CPU time over ``window_s``
     seconds of wall-clock time (:func:`machine_cpu_s`; this process sleeps meanwhile, so it
-    does not count itself); None where the machine's CPU time is not readable.
+    does not count itself), at most the machine's cores; None where the machine's CPU time is
+    not readable.
 
     Parameters
     ----------
@@ -153,7 +154,8 @@ def busy_cores(window_s: float = 0.1) -> float | None:
     c1, t1 = machine_cpu_s(), time.perf_counter()
     if c1 is None or t1 <= t0:
         return None
-    return max(0.0, (c1 - c0) / (t1 - t0))
+    # the clock tick's rounding can give a little more than every core
+    return min(max(0.0, (c1 - c0) / (t1 - t0)), float(os.cpu_count() or 1))
 
 
 def idle_cores(cores: int | None = None, busy: float | None = None) -> int:
