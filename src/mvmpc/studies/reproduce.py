@@ -116,10 +116,10 @@ def reproduce(
         When the figures are drawn (:data:`~mvmpc.studies.reproduce_figures.FIGURE_MODES`,
         :class:`~mvmpc.studies.reproduce_figures.FigureWriter`): ``"after"`` the runs,
         ``"thread"`` (a background thread as each run finishes) or ``"child"`` (a forked child
-        process per finished run). Default: ``"thread"`` with ``workers`` > 1, when this process
-        is idle during the runs; ``"child"`` otherwise (in-process runs and a thread share the
-        GIL; a child draws on the other core: ``mvmpc bench reproduce`` measures the modes).
-        Same files either way.
+        process per finished run). Default ``"child"``: in-process runs and a thread share the
+        GIL, a child draws on the other core (``mvmpc bench reproduce`` measures the modes);
+        with ``workers`` > 1 a thread left 1.3-2.1 s of figures and reports after the runs and
+        children 0.7-1.1 s (three reproductions each, alternating). Same files either way.
     store : ResultStore, optional
         Where the identified model (with its held-out validation) and the OPF references are
         kept between processes (:mod:`mvmpc.studies.result_store`): found there, they are not
@@ -182,9 +182,7 @@ def reproduce(
     if figures:
         from mvmpc.studies.reproduce_figures import FigureWriter
 
-        # with worker processes this process is idle during the runs: it draws their figures
-        writer = FigureWriter(out, setup, mode=figure_mode or ("thread" if workers > 1
-                                                               else "child"))
+        writer = FigureWriter(out, setup, mode=figure_mode or "child")
     runs = _Runs(out, ledger, setup, note, workers > 1, writer)
     try:
         with ledger.interruptible():
