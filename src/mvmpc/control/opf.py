@@ -65,6 +65,7 @@ from mvmpc.conventions import pf_from_pq, q_from_pf
 from mvmpc.network import ControlSetup, control_setup
 from mvmpc.network.arrays import NetworkModelError
 from mvmpc.network.content import ByContent, net_fingerprint, shared_network_arrays
+from mvmpc.network.net_copy import copy_net
 
 __all__ = ["Q_MODES", "SOLVERS", "OPFConfig", "OPFResult", "cached_opf_references", "mv_bus_mask",
            "opf_references", "remember_opf_references"]
@@ -335,7 +336,7 @@ class _Problem:
     # -- OPF ---------------------------------------------------------------------------------
     def opf_net(self, v_lo: float, v_hi: float) -> pp.pandapowerNet:
         """A fresh OPF copy: manipulated DGs controllable in Q, all else fixed, loss cost."""
-        n = copy.deepcopy(self.plant)
+        n = copy_net(self.plant)
         m = self.cfg.band_margin_pu
         n.bus["min_vm_pu"] = np.where(self.mv, v_lo + m, _UNCONSTRAINED_PU[0])
         n.bus["max_vm_pu"] = np.where(self.mv, v_hi - m, _UNCONSTRAINED_PU[1])

@@ -30,6 +30,7 @@ from mvmpc.identification.validation import ValidationResult, validate_model
 from mvmpc.network import HOURS, benchmark_net, control_setup
 from mvmpc.network.content import ByContent, net_fingerprint
 from mvmpc.network.control_setup import ControlSetup
+from mvmpc.network.net_copy import copy_net
 from mvmpc.plant import PLANT_VERSION, Plant, PlantConfig
 
 
@@ -235,7 +236,7 @@ def _identify(
     else:
         # Without initial_pf the plant starts every DG in Q mode at the net's q_mvar: make that 0
         # for the manipulated DGs (the benchmark's is 0 already: unity power factor).
-        net = copy.deepcopy(net)
+        net = copy_net(net)
         manip = net.sgen.name.isin(list(setup.manipulated_dgs)).to_numpy()
         net.sgen.loc[manip, "q_mvar"] = 0.0
         base = Plant(net, plant_config)

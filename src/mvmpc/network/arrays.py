@@ -8,7 +8,6 @@ and tests compare the resulting power flow with ``runpp`` to 1e-8 p.u.).
 
 from __future__ import annotations
 
-import copy
 import warnings
 from dataclasses import dataclass
 
@@ -17,6 +16,8 @@ import pandapower as pp
 import pandas as pd
 from numpy.typing import NDArray
 from scipy import sparse
+
+from mvmpc.network.net_copy import copy_net
 
 
 class NetworkModelError(ValueError):
@@ -153,7 +154,7 @@ def ybus_of(net: pp.pandapowerNet) -> tuple[sparse.csr_matrix, NDArray[np.int64]
         pandapower indices of those buses.
     base_mva : float
     """
-    work = copy.deepcopy(net)
+    work = copy_net(net)
     # A power flow with no injections leaves pandapower's internal model (Ybus with taps and
     # shunts) in work._ppc. It starts from the DC solution, which carries the transformers' phase
     # shifts: from a flat start a 150-degree group (Dyn5/YNd5, every SimBench MV grid and

@@ -7,7 +7,6 @@ Names are part of the interface: MV buses ``N01`` (132 kV side of the OLTC) ... 
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import math
 import re
@@ -16,6 +15,7 @@ from typing import Any
 
 import pandapower as pp
 
+from mvmpc.network.net_copy import copy_net
 from mvmpc.network.tables import _TABLES, _data_file, assumptions, check_hour, read_table
 
 OLTC_NAME = "TR AT/MT"
@@ -93,7 +93,7 @@ def benchmark_net(hour: str = "7am", *, tap_pos: int | None = None) -> pp.pandap
     """
     check_hour(hour)
     tap = None if tap_pos is None else int(tap_pos)
-    return copy.deepcopy(_built_net(hour, tap, data_fingerprint()))
+    return copy_net(_built_net(hour, tap, data_fingerprint()))
 
 
 @lru_cache(maxsize=16)
@@ -104,7 +104,7 @@ def _built_net(hour: str, tap_pos: int | None, fingerprint: str) -> pp.pandapowe
     that changed data files (an editable install being edited) give a new build.
     """
     a = assumptions()
-    net = copy.deepcopy(_empty_net(float(a["lines"]["frequency_hz"])))
+    net = copy_net(_empty_net(float(a["lines"]["frequency_hz"])))
     net.name = f"Farina MV benchmark {hour}"
     bus = _create_substation(net, a, tap_pos)
     _create_lines(net, bus, a)

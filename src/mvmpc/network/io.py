@@ -12,7 +12,6 @@ file whose bytes changed is parsed anew.
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import math
@@ -26,6 +25,8 @@ from typing import Any
 import numpy as np
 import pandapower as pp
 import pandas as pd
+
+from mvmpc.network.net_copy import copy_net
 
 __all__ = ["NetworkFileError", "check_switches", "check_tables", "load_net", "read_json_net",
            "validate_net"]
@@ -448,7 +449,7 @@ def _parsed_net(digest: str, text: str) -> pp.pandapowerNet:
             _PARSED[digest] = net
             while len(_PARSED) > _PARSED_MAX:
                 _PARSED.popitem(last=False)
-    return copy.deepcopy(net)
+    return copy_net(net)
 
 
 def load_net(path: str | os.PathLike[str]) -> pp.pandapowerNet:

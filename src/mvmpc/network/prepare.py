@@ -103,7 +103,6 @@ cause and what to try.
 
 from __future__ import annotations
 
-import copy
 import math
 import warnings
 from typing import Any
@@ -114,6 +113,7 @@ import pandas as pd
 from mvmpc.network.element_loads import elements_as_loads, zero_rated_sgens
 from mvmpc.network.io import check_tables
 from mvmpc.network.naming import name_elements
+from mvmpc.network.net_copy import copy_net
 from mvmpc.network.preparation_record import (
     PreparationStep,
     PreparedNet,
@@ -665,7 +665,7 @@ def prepare_net(net: Any, label: str, *, case: str | None = None, substation: in
         Islands (step 11) are checked by :func:`check_connected`, after validation.
     """
     check_tables(net, label, optional=(("sgen", "sn_mva"),))
-    net = copy.deepcopy(net)
+    net = copy_net(net)
     steps: list[PreparationStep | None] = [name_elements(net), drop_controllers(net)]
     if substation is not None:
         net, step = select_substation(net, substation, label)

@@ -27,7 +27,6 @@ derivative: taps are discrete).
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -39,6 +38,7 @@ from scipy import sparse
 from mvmpc.network.arrays import NetworkArrays, NetworkModelError
 from mvmpc.network.content import shared_network_arrays
 from mvmpc.network.jacobian import PolarJacobian
+from mvmpc.network.net_copy import copy_net
 from mvmpc.network.powerflow import FactorisedNetwork
 
 __all__ = [
@@ -273,7 +273,7 @@ class NetworkLinearisation:
                 raise ValueError(f"load_exponents must be finite, got {load_exponents!r}")
             load_exponents = (kp, kq)
         self.load_exponents = load_exponents
-        self._net = copy.deepcopy(net)
+        self._net = copy_net(net)
         names = () if oltc is None else ((oltc,) if isinstance(oltc, str) else tuple(oltc))
         self.oltc_names: tuple[str, ...] = names
         self._oltc_idxs: dict[str, int] = {}
@@ -331,7 +331,7 @@ class NetworkLinearisation:
         if key not in self._by_tap:
             net = self._net
             if key is not None and key != self._key(None):
-                net = copy.deepcopy(net)
+                net = copy_net(net)
                 for name, t in zip(self.oltc_names, key, strict=True):
                     net.trafo.loc[self._oltc_idxs[name], "tap_pos"] = t
             arr = shared_network_arrays(net)  # read-only, cached by the net's content

@@ -29,7 +29,6 @@ power flow converges at its operating point. Every problem raises
 
 from __future__ import annotations
 
-import copy
 import functools
 import hashlib
 import math
@@ -49,6 +48,7 @@ from mvmpc.network.io import (
     read_json_net,
     validate_net,
 )
+from mvmpc.network.net_copy import copy_net
 from mvmpc.network.powerflow import solve_power_flow
 from mvmpc.network.preparation_record import PreparationStep
 from mvmpc.network.prepare import check_connected, prepare_net
@@ -186,7 +186,7 @@ def _simbench_net(spec: NetSpec) -> Any:
             f"{{sw,no_sw}}, e.g. simbench:1-MV-rural--0-sw, and the same with their LV grids, "
             f"1-MVLV-..., e.g. simbench:1-MVLV-rural-1.108-0-sw (list them: python -c \"import "
             f"mvmpc.network.sources as s; print(s.simbench_codes())\")", path=spec.text)
-    return copy.deepcopy(_shipped_simbench_net(spec.name))
+    return copy_net(_shipped_simbench_net(spec.name))
 
 
 @functools.lru_cache(maxsize=4)
@@ -206,7 +206,7 @@ def _shipped_simbench_net(code: str) -> Any:
 def _pandapower_net(spec: NetSpec) -> Any:
     if spec.name not in PANDAPOWER_NETS:
         _check_builder(spec)  # the one-line error for a name that builds no net
-    return copy.deepcopy(_shipped_pandapower_net(spec.name))
+    return copy_net(_shipped_pandapower_net(spec.name))
 
 
 def _check_builder(spec: NetSpec) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import warnings
 from dataclasses import dataclass
 
@@ -12,6 +11,7 @@ import pandas as pd
 
 from mvmpc.network.benchmark import BUSBAR, OLTC_NAME
 from mvmpc.network.control_setup import ControlSetup, control_setup
+from mvmpc.network.net_copy import copy_net
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ def solved_copy(net: pp.pandapowerNet, label: str = "") -> pp.pandapowerNet:
     RuntimeError
         If the power flow does not converge.
     """
-    work = copy.deepcopy(net)
+    work = copy_net(net)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:

@@ -18,7 +18,6 @@ field (a dotted path such as ``band_pu[1]``) and says what is allowed.
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import math
 import os
@@ -35,6 +34,7 @@ from mvmpc.network.benchmark import OLTC_FLAG, OLTC_NAME
 from mvmpc.network.control_setup import ControlSetup
 from mvmpc.network.dg_choice import DGRoles, auto_dg_roles
 from mvmpc.network.io import NetworkFileError
+from mvmpc.network.net_copy import copy_net
 from mvmpc.network.sources import (
     DEFAULT_RATING_PF,
     NetSource,
@@ -444,7 +444,7 @@ def control_config_from_mapping(data: Any, net: pp.pandapowerNet, *, label: str 
     if spec.cross_field_problems():
         _raise(label, spec.cross_field_problems())
 
-    net = copy.deepcopy(net)
+    net = copy_net(net)
     filled = list(filled_ratings)
     try:
         filled += _fill_ratings(net, spec.dg_rating.power_factor, net_label)

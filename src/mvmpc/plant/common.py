@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mvmpc.network.arrays import NetworkModelError
 from mvmpc.network.benchmark import oltc_names
+from mvmpc.network.net_copy import copy_net
 from mvmpc.plant.events import (
     DGPowerStep,
     DGReconnect,
@@ -562,7 +563,7 @@ class PlantBase(EventHandling):
         net = self._net
         if any(net.trafo.at[self._oltc_idxs[n], "tap_pos"] != t
                for n, t in zip(self.oltc_names, key, strict=True)):
-            net = copy.deepcopy(net)
+            net = copy_net(net)
             for n, t in zip(self.oltc_names, key, strict=True):
                 net.trafo.loc[self._oltc_idxs[n], "tap_pos"] = t
         return net

@@ -42,7 +42,6 @@ options) are not used; the network tolerance of the power flow is ``tol_pu``.
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from collections.abc import Sequence
@@ -54,6 +53,7 @@ from scipy import sparse
 
 from mvmpc.network.arrays import NetworkArrays
 from mvmpc.network.content import shared_network_arrays
+from mvmpc.network.net_copy import copy_net
 from mvmpc.network.powerflow import FactorisedNetwork, fixed_point_iteration
 from mvmpc.plant.common import PlantBase, SimulationError, checked_dg_net, kpf
 from mvmpc.plant.devices import PlantConfig
@@ -135,7 +135,7 @@ class QuasiStaticPlant(PlantBase):
         self.step_s = float(step_s)
         self._tol = float(tol_pu)
         self._max_iter = int(max_iter)
-        net = copy.deepcopy(net)
+        net = copy_net(net)
         initial_pf = checked_dg_net(net, initial_pf)
         self._net = net
 

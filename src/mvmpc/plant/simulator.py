@@ -28,7 +28,6 @@ Modelling statement
 
 from __future__ import annotations
 
-import copy
 import itertools
 import math
 import time
@@ -42,6 +41,7 @@ from scipy import sparse
 
 from mvmpc.network.arrays import NetworkArrays, NetworkModelError
 from mvmpc.network.content import shared_network_arrays
+from mvmpc.network.net_copy import copy_net
 from mvmpc.network.powerflow import FactorisedNetwork
 from mvmpc.network.sparse_lu import SparseLU
 from mvmpc.plant import kernel as K
@@ -110,7 +110,7 @@ class Plant(PlantBase):
         initial_pf: dict[str, float] | None = None,
     ) -> None:
         self.config = cfg = config or PlantConfig()
-        net = copy.deepcopy(net)
+        net = copy_net(net)
         initial_pf = checked_dg_net(net, initial_pf)
         for name, pf in initial_pf.items():
             m = net.sgen.name == name

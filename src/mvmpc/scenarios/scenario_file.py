@@ -14,7 +14,6 @@ range) and cross-field rules (event times within the run).
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import math
 from collections.abc import Mapping
@@ -30,6 +29,7 @@ from pydantic_core import PydanticCustomError
 from mvmpc.network.arrays import NetworkModelError
 from mvmpc.network.benchmark import OLTC_NAME, benchmark_net
 from mvmpc.network.io import NetworkFileError, load_net
+from mvmpc.network.net_copy import copy_net
 from mvmpc.network.tables import HOURS
 from mvmpc.plant import Plant
 from mvmpc.plant.devices import LoadModel, PlantConfig
@@ -408,7 +408,7 @@ class Scenario:
 
     def build_net(self) -> pp.pandapowerNet:
         """A fresh copy of the pandapower net, with the initial tap applied."""
-        net = copy.deepcopy(self._net)
+        net = copy_net(self._net)
         tap = self.spec.initial.tap
         name = self.oltc
         if tap is not None and name is not None:

@@ -54,6 +54,8 @@ import pandas as pd
 from numpy.typing import NDArray
 from scipy.interpolate import PchipInterpolator
 
+from mvmpc.network.net_copy import copy_net
+
 __all__ = [
     "MAX_YEAR_BYTES",
     "STEP_S",
@@ -354,9 +356,8 @@ class DayOnGrid:
         net : pandapowerNet
             The prepared net (not modified).
         """
-        import copy
 
-        out = copy.deepcopy(net)
+        out = copy_net(net)
         lpos = {n: j for j, n in enumerate(self.load_names)}
         spos = {n: j for j, n in enumerate(self.sgen_names)}
         for i, name in zip(out.load.index, out.load.name.astype(str), strict=True):

@@ -38,7 +38,6 @@ Rules (``docs/sweeps.md``, "On your own net")
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import re
@@ -47,6 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mvmpc.network.net_copy import copy_net
 from mvmpc.studies.sweep_spec import (
     UNAVAILABLE,
     SweepNames,
@@ -164,7 +164,7 @@ def _case_net(net: Any, case: str, label: str) -> Any:
     from mvmpc.network.prepare import study_case_factors
     from mvmpc.network.sources import check_initial_power_flow
 
-    out = copy.deepcopy(net)
+    out = copy_net(net)
     f = study_case_factors(out, case, label)
     out.load["p_mw"] = out.load.p_mw.astype(float) * f["load_p"]
     out.load["q_mvar"] = out.load.q_mvar.astype(float) * f["load_q"]
