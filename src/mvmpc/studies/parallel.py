@@ -1,7 +1,8 @@
 """Independent jobs of a study on the local cores (``--workers N``), or one after the other.
 
 :func:`run_jobs` runs ``fn(job, shared)`` for every job: in this process when ``workers`` is 1
-(the default of ``compare`` and ``reproduce``), else on a
+(the default of the functions ``compare`` and ``reproduce``; the commands' default
+``--workers auto`` takes one worker per idle core, :func:`auto_workers`), else on a
 :class:`concurrent.futures.ProcessPoolExecutor` of ``workers`` processes. ``shared`` (models, OPF
 references, nets: everything the jobs have in common) is pickled once per worker process, not
 once per job, by the pool's initializer. Results are handed to ``on_done`` in this process as
