@@ -1,5 +1,9 @@
 """The command line: output a user reads, files it writes, clean errors."""
 
+import sys
+
+import pytest
+
 from mvmpc.cli import main
 
 
@@ -65,14 +69,29 @@ def test_python_dash_m_mvmpc_is_the_command(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "mvmpc", "network", "--pf", "2"], cwd=tmp_path,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and bad.stderr.startswith("mvmpc: error:")
-    # the entry point freezes the objects before the interpreter exits: what the command wrote
-    # is whole (a PNG matplotlib read back) and its standard output complete
-    png = tmp_path / "profile.png"
-    plot = subprocess.run([sys.executable, "-m", "mvmpc", "network", "--plot", str(png)],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert plot.returncode == 0 and "Losses (MW)" in plot.stdout
+
+
+def test_the_entry_point_exits_with_main_s_status_after_its_output(tmp_path, monkeypatch,
+                                                                   capsys):
+    # run() freezes the objects before exiting (the interpreter's last collections skipped):
+    # what the command wrote is whole and its status is main's
+    import gc
+
     from PIL import Image
 
+    from mvmpc.cli import run
+
+    png = tmp_path / "profile.png"
+    for argv, status in ((["network", "--plot", str(png)], 0), (["network", "--pf", "2"], 2)):
+        monkeypatch.setattr(sys, "argv", ["mvmpc", *argv])
+        try:
+            with pytest.raises(SystemExit) as ended:
+                run()
+        finally:
+            gc.unfreeze()  # this test process goes on collecting
+        assert ended.value.code == status
+    out = capsys.readouterr()
+    assert "Losses (MW)" in out.out and out.err.startswith("mvmpc: error:")
     with Image.open(png) as im:
         im.load()
         assert im.size[0] > 100
