@@ -18,6 +18,7 @@ from mvmpc.control import opf
 from mvmpc.identification.run import identify_benchmark
 from mvmpc.studies.compare import compare
 from mvmpc.studies.parallel import (
+    AUTO_MAX_WORKERS,
     Outcome,
     auto_workers,
     beside,
@@ -48,6 +49,7 @@ def test_auto_workers_takes_the_idle_cores_and_no_more_than_the_jobs():
     assert auto_workers(12, cores=8, busy=3.2) == 5
     assert auto_workers(3, cores=8, busy=0.0) == 3
     assert auto_workers(1, cores=8, busy=0.0) == 1  # one job: no worker to start
+    assert auto_workers(75, cores=64, busy=0.0) == AUTO_MAX_WORKERS == 8  # not 64 unasked
     # an unreadable load counts as an idle machine, never as fewer than one core
     assert idle_cores(cores=4, busy=float("nan")) == 4
     assert idle_cores(cores=2, busy=9.0) == 1

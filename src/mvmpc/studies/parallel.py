@@ -50,6 +50,7 @@ from types import MappingProxyType
 from typing import Any, TypeVar
 
 __all__ = [
+    "AUTO_MAX_WORKERS",
     "Outcome",
     "auto_workers",
     "beside",
@@ -188,10 +189,17 @@ def idle_cores(cores: int | None = None, busy: float | None = None) -> int:
     return max(1, int(cores) - round(busy))
 
 
+#: The most workers ``--workers auto`` starts: each holds its own imports and the study's
+#: inputs (300 MB resident after the imports alone), so a many-core machine is not filled
+#: with them unasked; ``--workers N`` takes more.
+AUTO_MAX_WORKERS = 8
+
+
 def auto_workers(n_jobs: int, cores: int | None = None, busy: float | None = None) -> int:
     """The number of worker processes ``--workers auto`` uses for ``n_jobs`` independent jobs:
-    one per idle core (:func:`idle_cores`), no more than there are jobs; 1 (serial, no worker
-    started) when fewer than two cores are idle or there is one job.
+    one per idle core (:func:`idle_cores`), no more than there are jobs nor
+    :data:`AUTO_MAX_WORKERS`; 1 (serial, no worker started) when fewer than two cores are idle
+    or there is one job.
 
     Why the machine's present load decides: on this 2-core machine two workers ran a
     reproduction's runs 1.5× as fast as one process and a comparison's jobs 1.6× when nothing
@@ -208,7 +216,7 @@ def auto_workers(n_jobs: int, cores: int | None = None, busy: float | None = Non
         As :func:`idle_cores` (given, for a test; default: this machine's).
     """
     free = idle_cores(cores, busy)
-    n = min(free, int(n_jobs))
+    n = min(free, int(n_jobs), AUTO_MAX_WORKERS)
     return n if n >= 2 else 1
 
 
