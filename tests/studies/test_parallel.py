@@ -41,18 +41,20 @@ def _collect(jobs, fn, shared, workers):
 
 
 def test_auto_workers_takes_the_idle_cores_and_no_more_than_the_jobs():
-    # an idle 2-core machine: two workers; one core busy (load 1): serial
     # an idle 2-core machine: two workers; one core busy with other work: serial
-    assert auto_workers(12, cores=2, busy=0.2) == 2
-    assert auto_workers(12, cores=2, busy=0.6) == 1
-    assert auto_workers(12, cores=2, busy=2.0) == 1
-    assert auto_workers(12, cores=8, busy=3.2) == 5
-    assert auto_workers(3, cores=8, busy=0.0) == 3
-    assert auto_workers(1, cores=8, busy=0.0) == 1  # one job: no worker to start
-    assert auto_workers(75, cores=64, busy=0.0) == AUTO_MAX_WORKERS == 8  # not 64 unasked
+    assert auto_workers(12, cores=2, busy=0.2, machine_cores=2) == 2
+    assert auto_workers(12, cores=2, busy=0.6, machine_cores=2) == 1
+    assert auto_workers(12, cores=2, busy=2.0, machine_cores=2) == 1
+    assert auto_workers(12, cores=8, busy=3.2, machine_cores=8) == 5
+    assert auto_workers(3, cores=8, busy=0.0, machine_cores=8) == 3
+    assert auto_workers(1, cores=8, busy=0.0, machine_cores=8) == 1  # one job: no worker to start
+    # not 64 workers unasked
+    assert auto_workers(75, cores=64, busy=0.0, machine_cores=64) == AUTO_MAX_WORKERS == 8
     # an unreadable load counts as an idle machine, never as fewer than one core
-    assert idle_cores(cores=4, busy=float("nan")) == 4
-    assert idle_cores(cores=2, busy=9.0) == 1
+    assert idle_cores(cores=4, busy=float("nan"), machine_cores=4) == 4
+    assert idle_cores(cores=2, busy=9.0, machine_cores=2) == 1
+    # four cores of a 64-core host whose other work keeps 30 busy: about two of the four
+    assert idle_cores(cores=4, busy=30.0, machine_cores=64) == 2
     # this machine's own figures give a count within its cores
     assert 1 <= auto_workers(100) <= (multiprocessing.cpu_count() or 1)
 

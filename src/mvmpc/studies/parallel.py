@@ -160,17 +160,21 @@ def busy_cores(window_s: float = 0.1) -> float | None:
     return min(max(0.0, (c1 - c0) / (t1 - t0)), float(os.cpu_count() or 1))
 
 
-def idle_cores(cores: int | None = None, busy: float | None = None) -> int:
+def idle_cores(cores: int | None = None, busy: float | None = None,
+               machine_cores: int | None = None) -> int:
     """The cores this process may use that nothing else is busy on, at least 1: the cores it
-    may run on (its CPU affinity) less those other work keeps busy, rounded.
+    may run on (its CPU affinity) less its share of those other work keeps busy, rounded.
 
     Parameters
     ----------
     cores : int, optional
         The usable cores (default: ``os.sched_getaffinity``, else ``os.cpu_count``).
     busy : float, optional
-        The cores busy with other work (default: :func:`busy_cores`, else the one-minute load
-        average where the platform has no ``/proc/stat``, else 0).
+        The machine's cores busy with other work (default: :func:`busy_cores`, else the
+        one-minute load average where the platform has no ``/proc/stat``, else 0).
+    machine_cores : int, optional
+        The machine's cores (default ``os.cpu_count``). A process allowed fewer of them (a
+        container's CPU set) counts ``busy`` in proportion: the load is taken as spread evenly.
     """
     if cores is None:
         try:
@@ -186,7 +190,8 @@ def idle_cores(cores: int | None = None, busy: float | None = None) -> int:
             busy = 0.0
     if not math.isfinite(busy) or busy < 0:
         busy = 0.0
-    return max(1, int(cores) - round(busy))
+    machine = max(int(machine_cores or os.cpu_count() or cores), int(cores))
+    return max(1, int(cores) - round(busy * int(cores) / machine))
 
 
 #: The most workers ``--workers auto`` starts: each holds its own imports and the study's
@@ -195,7 +200,8 @@ def idle_cores(cores: int | None = None, busy: float | None = None) -> int:
 AUTO_MAX_WORKERS = 8
 
 
-def auto_workers(n_jobs: int, cores: int | None = None, busy: float | None = None) -> int:
+def auto_workers(n_jobs: int, cores: int | None = None, busy: float | None = None,
+                 machine_cores: int | None = None) -> int:
     """The number of worker processes ``--workers auto`` uses for ``n_jobs`` independent jobs:
     one per idle core (:func:`idle_cores`), no more than there are jobs nor
     :data:`AUTO_MAX_WORKERS`; 1 (serial, no worker started) when fewer than two cores are idle
@@ -212,10 +218,10 @@ def auto_workers(n_jobs: int, cores: int | None = None, busy: float | None = Non
     ----------
     n_jobs : int
         The study's independent jobs (runs, or run × strategy pairs).
-    cores, busy : optional
+    cores, busy, machine_cores : optional
         As :func:`idle_cores` (given, for a test; default: this machine's).
     """
-    free = idle_cores(cores, busy)
+    free = idle_cores(cores, busy, machine_cores)
     n = min(free, int(n_jobs), AUTO_MAX_WORKERS)
     return n if n >= 2 else 1
 
