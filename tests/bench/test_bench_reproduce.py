@@ -73,6 +73,11 @@ def test_bench_reproduce_short_plan():
     assert split["replay_max_dv_pu"] == 0.0
     assert split["replay_ratio"] == pytest.approx(split["wall_s"] / split["replay_s"])
     assert 0 < split["replay_plant_s"] < split["replay_s"]
+    # with the rest skip off in both: the ratio of the two, and the run's voltages within the
+    # skip's bound (rest_tol times the slowest time constant, 5e-10 p.u.: docs/modelling.md)
+    assert split["norest_ratio"] == pytest.approx(split["norest_wall_s"]
+                                                  / split["norest_open_loop_s"])
+    assert split["norest_max_dv_pu"] <= 5e-10
     b = res["benchmark_net"]
     assert 0 < b["cached_median_s"] <= b["cached_max_s"] and b["build_s"] > 0
     opf = res["opf"]  # the array solver against runopp, 7am only in the quick bench
@@ -84,7 +89,7 @@ def test_bench_reproduce_short_plan():
     text = format_bench_reproduce(res)
     for word in ("cold load", "warm pass", "fig. after", "exp1_7am_paper", "open-loop plant",
                  "KPIs", "benchmark_net", "OPF, first solve", "replaying its own setpoints",
-                 "CPU, every process", "least wall"):
+                 "CPU, every process", "least wall", "every step integrated in both"):
         assert word in text
     # with workers the third pass is a serial one, its column found by label whatever the
     # order the runs finished in

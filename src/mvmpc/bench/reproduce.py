@@ -72,6 +72,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -530,7 +531,12 @@ def _split_run(spec: Any, setup: Any, repeats: int = SPLIT_REPEATS) -> dict[str,
     loop's trajectory); ``replay_max_dv_pu`` checks that the replay is that trajectory. Each
     of the three is timed ``repeats`` times, one after the other, and its fastest repeat kept:
     a single first run of this process's many is slowed by what came before it (0.71 s
-    against 0.54 s for the same run repeated)."""
+    against 0.54 s for the same run repeated).
+
+    The same run and the open-loop plant are also timed with the rest skip off in both
+    (``PlantConfig.rest_tol = 0``: every step integrated, the setting when issue 13 set its
+    1.5x target): ``norest_*``, with ``norest_max_dv_pu`` the largest difference of the run's
+    voltages with and without the skip."""
     from mvmpc.control.opf import opf_references
     from mvmpc.identification.run import identify_benchmark
     from mvmpc.network import benchmark_net
@@ -550,17 +556,28 @@ def _split_run(spec: Any, setup: Any, repeats: int = SPLIT_REPEATS) -> dict[str,
     rec = runs[0][3]
     for _ in range(repeats):
         replays.append(run_controller(spec, _Replay(rec), setup, references=refs))
+    full = replace(spec, plant=replace(spec.plant, rest_tol=0.0))
+    full_runs, full_opens = [], []
+    for _ in range(repeats):
+        full_runs.append(run_controller(full, paper_controller(full, model, setup, refs), setup,
+                                        references=refs))
+    for _ in range(repeats):
+        full_opens.append(time_open_loop(full, setup))
     wall, cpu, res, _ = min(runs, key=lambda r: r[0])
     o, o_cpu = min(opens)
     rep = min(replays, key=lambda r: r.wall_s)
+    full_run = min(full_runs, key=lambda r: r.wall_s)
     vm = [c for c in res.frame.columns if c.startswith("vm_pu:")]
     dv = float((res.frame[vm] - rep.frame[vm]).abs().to_numpy().max())
+    dv_full = float((res.frame[vm] - full_run.frame[vm]).abs().to_numpy().max())
     return {"run": spec.name, "repeats": repeats, "wall_s": wall,
             "plant_wall_s": res.plant_wall_s, "other_s": wall - res.plant_wall_s,
             "open_loop_s": o, "ratio": wall / o, "cpu_s": cpu, "open_loop_cpu_s": o_cpu,
             "cpu_ratio": cpu / o_cpu if o_cpu > 0 else None,
             "replay_s": rep.wall_s, "replay_plant_s": rep.plant_wall_s,
-            "replay_ratio": wall / rep.wall_s, "replay_max_dv_pu": dv}
+            "replay_ratio": wall / rep.wall_s, "replay_max_dv_pu": dv,
+            "norest_wall_s": full_run.wall_s, "norest_open_loop_s": min(full_opens),
+            "norest_ratio": full_run.wall_s / min(full_opens), "norest_max_dv_pu": dv_full}
 
 
 def format_bench_reproduce(r: dict[str, Any]) -> str:
@@ -628,6 +645,11 @@ def format_bench_reproduce(r: dict[str, Any]) -> str:
             lines.append(f"    replaying its own setpoints: {s['replay_s']:.2f} s (plant "
                          f"{s['replay_plant_s']:.2f} s; the run {s['replay_ratio']:.2f}x the "
                          f"replay; voltages equal to {s['replay_max_dv_pu']:.1e} p.u.)")
+        if "norest_wall_s" in s:
+            lines.append(f"    every step integrated in both (rest_tol = 0): "
+                         f"{s['norest_wall_s']:.2f} s vs {s['norest_open_loop_s']:.2f} s open loop "
+                         f"({s['norest_ratio']:.2f}x; the run's voltages within "
+                         f"{s['norest_max_dv_pu']:.1e} p.u. of the run with the skip)")
     if "opf" in r:
         o = r["opf"]
         lines.append("OPF, first solve of each hour (cache bypassed): array solver vs runopp")
