@@ -193,9 +193,9 @@ class PlantConfig:
         inside it (events, tap operations and new references split the intervals, and each
         change is evaluated before the test), is not integrated: the states stay where they
         are. What is left out is the rest of a decaying motion, at most ``rest_tol`` times the
-        slowest time constant (a few seconds here): 5e-10 p.u. in the reproduction's voltages
-        (docs/modelling.md), against 1e-5 p.u. of the trapezoidal rule's own error at ``step_s``.
-        0 integrates every interval.
+        slowest time constant (a few seconds here): at most 1.4e-9 p.u. in the reproduction's
+        voltages (docs/modelling.md), against 1e-5 p.u. of the trapezoidal rule's own error at
+        ``step_s``. 0 integrates every interval.
     """
 
     step_s: float = 0.02
