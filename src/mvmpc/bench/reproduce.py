@@ -19,9 +19,8 @@ What is timed, on the full :class:`~mvmpc.studies.reproduce.ReproductionPlan` (i
    compiled, the content-keyed caches filled by the first pass (benchmark nets, network arrays,
    OPF results); then a third pass like the warm one with the figures drawn after the runs
    (``figure_mode="after"``; the default draws each run's figures in a forked child process
-   while the next runs compute when serial, in a background thread with worker processes),
-   which shows what drawing beside the runs gains. ``workers`` (``--workers``) is that of every
-   timed reproduction, cold ones included.
+   while the next runs compute), which shows what drawing beside the runs gains. ``workers``
+   (``--workers``) is that of every timed reproduction, cold ones included.
 
 Each pass reports the wall time of every stage, from the reproduction's own progress labels
 (``identification at 7am``, ``OPF references at <hour>``, ``closed-loop runs``, one per run,
@@ -415,7 +414,7 @@ def bench_reproduce(
         with tempfile.TemporaryDirectory(prefix="mvmpc-bench-") as tmp:
             p = time_reproduction(Path(tmp) / "out", _plan(quick),
                                   workers=1 if name == "warm_serial" else workers,
-                                  figure_mode="after" if name == "warm_figures_after" else None)
+                                  figure_mode="after" if name == "warm_figures_after" else "child")
         p["groups"] = _stage_groups(p["stages"])
         p["cpu_groups"] = _stage_groups(p["stages"], 2)
         passes[name] = p

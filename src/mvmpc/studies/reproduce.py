@@ -89,7 +89,7 @@ def reproduce(
     progress: Callable[[str], None] | None = None,
     figures: bool = True,
     workers: int = 1,
-    figure_mode: str | None = None,
+    figure_mode: str = "child",
     store: ResultStore | None = None,
 ) -> dict:
     """Run the reproduction and write everything under ``out_dir``.
@@ -112,11 +112,11 @@ def reproduce(
         :mod:`mvmpc.studies.parallel`); with more, one more solves the OPFs beside the
         identification (:mod:`mvmpc.studies.opf_beside`). The KPIs are the same either way,
         wall-clock times excepted.
-    figure_mode : str, optional
+    figure_mode : str, default "child"
         When the figures are drawn (:data:`~mvmpc.studies.reproduce_figures.FIGURE_MODES`,
         :class:`~mvmpc.studies.reproduce_figures.FigureWriter`): ``"after"`` the runs,
         ``"thread"`` (a background thread as each run finishes) or ``"child"`` (a forked child
-        process per finished run). Default ``"child"``: in-process runs and a thread share the
+        process per finished run). ``"child"``: in-process runs and a thread share the
         GIL, a child draws on the other core (``mvmpc bench reproduce`` measures the modes);
         with ``workers`` > 1 a thread left 1.3-2.1 s of figures and reports after the runs and
         children 0.7-1.1 s (three reproductions each, alternating). Same files either way.
@@ -182,7 +182,7 @@ def reproduce(
     if figures:
         from mvmpc.studies.reproduce_figures import FigureWriter
 
-        writer = FigureWriter(out, setup, mode=figure_mode or "child")
+        writer = FigureWriter(out, setup, mode=figure_mode)
     runs = _Runs(out, ledger, setup, note, workers > 1, writer)
     try:
         with ledger.interruptible():

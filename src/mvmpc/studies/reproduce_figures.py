@@ -1,9 +1,9 @@
 """The paper's Figures 3-12 from a reproduction's runs (PNG files in the output folder).
 
 :func:`write_figures` draws them after the runs; :class:`FigureWriter` draws them as the runs
-finish (:data:`FIGURE_MODES`): in a forked child process per finished run while the next run
-computes (what :func:`mvmpc.studies.reproduce.reproduce` uses in one process), in a background
-thread (with its runs on worker processes), or after the runs; the files are the same whichever.
+finish (:data:`FIGURE_MODES`): in a forked child process per finished run while the next runs
+compute (what :func:`mvmpc.studies.reproduce.reproduce` uses), in a background thread, or after
+the runs; the files are the same whichever.
 
 Drawn after the runs (:func:`write_figures`, :class:`FigureWriter` in mode ``"after"``), the
 figures are split between this process and one forked child (:func:`_draw_split`,
@@ -161,7 +161,7 @@ class FigureWriter:
         One of :data:`FIGURE_MODES`.
     """
 
-    def __init__(self, out: Path, setup: ControlSetup, *, mode: str = "thread") -> None:
+    def __init__(self, out: Path, setup: ControlSetup, *, mode: str = "child") -> None:
         if mode not in FIGURE_MODES:
             raise ValueError(f"figure mode must be one of {', '.join(FIGURE_MODES)}, got {mode!r}")
         if mode == "child" and not hasattr(os, "fork"):
