@@ -48,6 +48,7 @@ def test_auto_workers_takes_the_idle_cores_and_no_more_than_the_jobs():
     assert auto_workers(12, cores=8, busy=3.2, machine_cores=8) == 5
     assert auto_workers(3, cores=8, busy=0.0, machine_cores=8) == 3
     assert auto_workers(1, cores=8, busy=0.0, machine_cores=8) == 1  # one job: no worker to start
+    assert auto_workers(cores=4, busy=0.0, machine_cores=4) == 4  # no job limit given
     # not 64 workers unasked
     assert auto_workers(75, cores=64, busy=0.0, machine_cores=64) == AUTO_MAX_WORKERS == 8
     # an unreadable load counts as an idle machine, never as fewer than one core

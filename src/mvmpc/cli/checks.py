@@ -138,16 +138,14 @@ def _workers_arg(text: str) -> int | str:
 
 def _resolve_workers(workers: int | str, n_jobs: int | None = None) -> int:
     """The number of worker processes: ``workers`` itself, or for ``auto`` one per idle core
-    up to ``n_jobs`` (:func:`mvmpc.studies.parallel.auto_workers`; None: more jobs than
-    cores, as in every full reproduction and comparison)."""
+    up to ``n_jobs`` (:func:`mvmpc.studies.parallel.auto_workers`; None: no job limit, as
+    in every full reproduction and comparison)."""
     _check_workers(workers)
     if workers != "auto":
         return int(workers)
-    import os
-
     from mvmpc.studies.parallel import auto_workers
 
-    return auto_workers(n_jobs if n_jobs is not None else (os.cpu_count() or 1) + 1)
+    return auto_workers(n_jobs)
 
 
 def _compare_strategies(text: str) -> list[str]:

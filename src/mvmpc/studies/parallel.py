@@ -200,8 +200,8 @@ def idle_cores(cores: int | None = None, busy: float | None = None,
 AUTO_MAX_WORKERS = 8
 
 
-def auto_workers(n_jobs: int, cores: int | None = None, busy: float | None = None,
-                 machine_cores: int | None = None) -> int:
+def auto_workers(n_jobs: int | None = None, cores: int | None = None,
+                 busy: float | None = None, machine_cores: int | None = None) -> int:
     """The number of worker processes ``--workers auto`` uses for ``n_jobs`` independent jobs:
     one per idle core (:func:`idle_cores`), no more than there are jobs nor
     :data:`AUTO_MAX_WORKERS`; 1 (serial, no worker started) when fewer than two cores are idle
@@ -216,13 +216,14 @@ def auto_workers(n_jobs: int, cores: int | None = None, busy: float | None = Non
 
     Parameters
     ----------
-    n_jobs : int
-        The study's independent jobs (runs, or run × strategy pairs).
+    n_jobs : int, optional
+        The study's independent jobs (runs, or run × strategy pairs); None: no fewer than the
+        workers it could start (a full reproduction or comparison).
     cores, busy, machine_cores : optional
         As :func:`idle_cores` (given, for a test; default: this machine's).
     """
     free = idle_cores(cores, busy, machine_cores)
-    n = min(free, int(n_jobs), AUTO_MAX_WORKERS)
+    n = min(free, AUTO_MAX_WORKERS, AUTO_MAX_WORKERS if n_jobs is None else int(n_jobs))
     return n if n >= 2 else 1
 
 
