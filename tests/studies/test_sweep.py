@@ -4,6 +4,7 @@ resumes to the same table as an uninterrupted run."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import time
@@ -266,6 +267,30 @@ def test_the_local_clusters_workers_are_seen_alive_and_gone():
     while _workers_alive() and time.monotonic() < deadline:
         time.sleep(0.1)
     assert _workers_alive() == []
+
+
+def test_a_second_cluster_on_the_machine_is_no_warning():
+    # another cluster's HTTP server on distributed's default port 8787 (or whatever holds it)
+    import socket
+    import warnings
+
+    from mvmpc.studies.sweep_dask import _local_cluster
+
+    other = socket.socket()
+    with contextlib.suppress(OSError):  # taken already: the case itself
+        other.bind(("127.0.0.1", 8787))
+        other.listen()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            cluster = _local_cluster(1)
+        try:
+            host, port = cluster.scheduler.http_server.address, cluster.scheduler.http_server.port
+            assert host == "127.0.0.1" and port != 8787  # this machine only
+        finally:
+            cluster.close()
+    finally:
+        other.close()
 
 
 def test_ctrl_c_on_dask_cancels_the_rest_and_resumes_to_the_uninterrupted_table(

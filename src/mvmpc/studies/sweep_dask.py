@@ -113,18 +113,28 @@ def connect(address: str, timeout_s: float = 20.0) -> Any:
         raise fail(exc) from None
 
 
+#: Where the local cluster's scheduler serves HTTP: this machine only, a port the system picks.
+HTTP_ADDRESS = "127.0.0.1:0"
+
+
 def _local_cluster(n_workers: int) -> Any:
     """A local Dask cluster of ``n_workers`` single-threaded worker processes, forked from
     mvmpc's fork server (:func:`mvmpc.studies.parallel.forkserver_method`: mvmpc and the
     sweep's task module already imported, one BLAS thread) rather than spawned, where a worker
-    imports mvmpc on its first task (about 2.5 s)."""
+    imports mvmpc on its first task (about 2.5 s).
+
+    No dashboard; the scheduler's HTTP server (health and metrics, which distributed starts
+    even without one) takes a free port of the loopback interface (:data:`HTTP_ADDRESS`)
+    rather than 8787, which a second cluster on the machine (another sweep, a user's own) had
+    taken, with a warning."""
     import dask
     from distributed import LocalCluster
 
     with dask.config.set({"distributed.worker.multiprocessing-method": forkserver_method()}):
         try:
             return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                dashboard_address=None, silence_logs=logging.ERROR)
+                                dashboard_address=None, silence_logs=logging.ERROR,
+                                scheduler_kwargs={"dashboard_address": HTTP_ADDRESS})
         except RuntimeError as exc:  # "Nanny failed to start.": a worker died at its start
             hint = main_module_hint()
             if not hint:
