@@ -43,6 +43,20 @@ def test_bad_workers_and_candidate_are_user_errors(tmp_path, capsys):
     assert not (tmp_path / "c").exists() and not (tmp_path / "r").exists()  # nothing started
 
 
+def test_a_refused_net_starts_no_worker(tmp_path, capsys, monkeypatch):
+    # the inputs are read before the workers' fork server is started (and before auto samples
+    # the load): a bad net costs no worker process
+    from mvmpc.studies import parallel
+
+    started: list[int] = []
+    monkeypatch.setattr(parallel, "prestart", started.append)
+    for workers in ("2", "auto"):
+        assert main(["compare", "--net", str(tmp_path / "missing.json"), "--out",
+                     str(tmp_path / "c"), "--workers", workers]) == 2
+        assert "missing.json" in capsys.readouterr().err
+    assert started == [] and not (tmp_path / "c").exists()
+
+
 def test_compare_on_two_workers_from_the_command_line(tmp_path, capsys):
     # the CLI starts the workers' fork server before it imports the study
     import pandas as pd

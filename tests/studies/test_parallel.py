@@ -19,11 +19,13 @@ from mvmpc.identification.run import identify_benchmark
 from mvmpc.studies.compare import compare
 from mvmpc.studies.parallel import (
     AUTO_MAX_WORKERS,
+    LoadWindow,
     Outcome,
     auto_workers,
     beside,
     busy_cores,
     idle_cores,
+    machine_cpu_s,
     run_jobs,
 )
 from mvmpc.studies.reproduce import ReproductionPlan, reproduce
@@ -74,6 +76,26 @@ def test_busy_cores_sees_a_process_that_spins():
         p.join(10)
     # the spinning process keeps one core busy (whatever else runs beside this test)
     assert busy is not None and 0.8 <= busy <= (multiprocessing.cpu_count() or 1) + 1e-9
+
+
+def test_a_load_window_leaves_out_this_process_s_own_work():
+    if machine_cpu_s() is None:
+        pytest.skip("no /proc/stat on this platform")
+    # a window opened 10 s ago, over which the machine spent 15 CPU-seconds and this process 10
+    # of them: the other work kept 0.5 cores busy, and nothing is waited for
+    w = LoadWindow(machine_cpu_s() - 15.0, time.process_time() - 10.0, time.perf_counter() - 10.0)
+    t0 = time.perf_counter()
+    busy = busy_cores(since=w)
+    assert time.perf_counter() - t0 < 0.05
+    # the few microseconds of the call, read at /proc/stat's 10-ms tick on every core
+    assert busy == pytest.approx(0.5, abs=0.01 * (multiprocessing.cpu_count() or 1))
+    # a window just opened is waited out to its 0.1 s
+    w = LoadWindow.start()
+    t0 = time.perf_counter()
+    assert busy_cores(since=w) is not None and time.perf_counter() - t0 >= 0.1
+    # a one-job study is serial without a sample
+    t0 = time.perf_counter()
+    assert auto_workers(1) == 1 and time.perf_counter() - t0 < 0.05
 
 
 def _spin(stop) -> None:

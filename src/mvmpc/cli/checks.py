@@ -136,16 +136,28 @@ def _workers_arg(text: str) -> int | str:
             f"must be an integer >= 1 or auto, got {text!r}") from None
 
 
-def _resolve_workers(workers: int | str, n_jobs: int | None = None) -> int:
+def _load_window(workers: int | str):
+    """For ``--workers auto``, a :class:`~mvmpc.studies.parallel.LoadWindow` opened now, which
+    :func:`_resolve_workers` closes: the command's start-up work in between is the load
+    sample; None for a given number."""
+    if workers != "auto":
+        return None
+    from mvmpc.studies.parallel import LoadWindow
+
+    return LoadWindow.start()
+
+
+def _resolve_workers(workers: int | str, n_jobs: int | None = None, since=None) -> int:
     """The number of worker processes: ``workers`` itself, or for ``auto`` one per idle core
     up to ``n_jobs`` (:func:`mvmpc.studies.parallel.auto_workers`; None: no job limit, as
-    in every full reproduction and comparison)."""
+    in every full reproduction and comparison), the load sampled since the window ``since``
+    (:func:`_load_window`; default: from now)."""
     _check_workers(workers)
     if workers != "auto":
         return int(workers)
     from mvmpc.studies.parallel import auto_workers
 
-    return auto_workers(n_jobs)
+    return auto_workers(n_jobs, since=since)
 
 
 def _compare_strategies(text: str) -> list[str]:

@@ -16,7 +16,9 @@ from mvmpc.cli.checks import (
     _NET_FORMS,
     UserError,
     _benchmark_model,
+    _check_workers,
     _compare_strategies,
+    _load_window,
     _out_dir,
     _out_file,
     _progress_bar,
@@ -270,16 +272,20 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
+    # --workers auto: the load is sampled over the imports and the reading of the net, and no
+    # worker is started for inputs that are refused
+    window = _load_window(args.workers)
     from mvmpc.studies.compare import compare
     from mvmpc.studies.strategies import STRATEGIES
 
-    workers = _resolve_workers(args.workers)
+    _check_workers(args.workers)
     store = _store(args)
     if args.candidate is not None and args.candidate not in STRATEGIES:
         raise UserError(f"--candidate: {args.candidate!r} is not a strategy compare runs; "
                         f"choose from {', '.join(STRATEGIES)}")
-    _early_workers(workers)
     cc = _user_net(args)
+    workers = _resolve_workers(args.workers, since=window)
+    _early_workers(workers)
     strategies = _compare_strategies(args.strategies) if args.strategies else (
         cc.strategies if cc is not None else None)
     if cc is None:

@@ -51,6 +51,7 @@ from typing import Any, TypeVar
 
 __all__ = [
     "AUTO_MAX_WORKERS",
+    "LoadWindow",
     "Outcome",
     "auto_workers",
     "beside",
@@ -137,31 +138,68 @@ def machine_cpu_s() -> float | None:
     return (user + nice + system + irq + softirq) / ticks
 
 
-def busy_cores(window_s: float = 0.1) -> float | None:
-    """How many cores other work keeps busy now: the machine's CPU time over ``window_s``
-    seconds of wall-clock time (:func:`machine_cpu_s`; this process sleeps meanwhile, so it
-    does not count itself), at most the machine's cores; None where the machine's CPU time is
-    not readable.
+@dataclass(frozen=True)
+class LoadWindow:
+    """The start of a window over which :func:`busy_cores` samples the machine's load: the
+    machine's CPU time, this process's own and the wall clock, read together
+    (:meth:`start`).
+
+    A command opens one before its own start-up work (reading the net, importing the study) and
+    resolves ``--workers auto`` after it: the work done meanwhile is the sample, and nothing
+    waits for one.
+
+    Attributes
+    ----------
+    machine_cpu_s : float or None
+        :func:`machine_cpu_s` at the start (None where it is not readable).
+    own_cpu_s : float
+        This process's CPU time (s, every thread: :func:`time.process_time`) at the start.
+    t_s : float
+        :func:`time.perf_counter` at the start (s).
+    """
+
+    machine_cpu_s: float | None
+    own_cpu_s: float
+    t_s: float
+
+    @classmethod
+    def start(cls) -> LoadWindow:
+        """A window starting now."""
+        return cls(machine_cpu_s(), time.process_time(), time.perf_counter())
+
+
+def busy_cores(window_s: float = 0.1, since: LoadWindow | None = None) -> float | None:
+    """How many cores other work keeps busy now: the machine's CPU time over at least
+    ``window_s`` seconds of wall-clock time less this process's own
+    (:func:`machine_cpu_s`, :func:`time.process_time`), at most the machine's cores; None where
+    the machine's CPU time is not readable.
 
     Parameters
     ----------
     window_s : float
-        The sampling window (s); the clock tick of ``/proc/stat`` (10 ms) makes 0.1 s good to
+        The shortest window (s): one opened ``since`` earlier than that is waited out (this
+        process sleeping meanwhile); the clock tick of ``/proc/stat`` (10 ms) makes 0.1 s good to
         a tenth of a core.
+    since : LoadWindow, optional
+        Where the window starts (default: now). The processes this one started meanwhile count
+        as other work.
     """
-    c0, t0 = machine_cpu_s(), time.perf_counter()
-    if c0 is None:
+    w = since if since is not None else LoadWindow.start()
+    if w.machine_cpu_s is None:
         return None
-    time.sleep(window_s)
-    c1, t1 = machine_cpu_s(), time.perf_counter()
-    if c1 is None or t1 <= t0:
+    rest = window_s - (time.perf_counter() - w.t_s)
+    if rest > 0:
+        time.sleep(rest)
+    c1, own1, t1 = machine_cpu_s(), time.process_time(), time.perf_counter()
+    if c1 is None or t1 <= w.t_s:
         return None
-    # the clock tick's rounding can give a little more than every core
-    return min(max(0.0, (c1 - c0) / (t1 - t0)), float(os.cpu_count() or 1))
+    other = (c1 - w.machine_cpu_s) - (own1 - w.own_cpu_s)
+    # the clock tick's rounding can give a little more than every core, or less than none
+    return min(max(0.0, other / (t1 - w.t_s)), float(os.cpu_count() or 1))
 
 
 def idle_cores(cores: int | None = None, busy: float | None = None,
-               machine_cores: int | None = None) -> int:
+               machine_cores: int | None = None, since: LoadWindow | None = None) -> int:
     """The cores this process may use that nothing else is busy on, at least 1: the cores it
     may run on (its CPU affinity) less its share of those other work keeps busy, rounded.
 
@@ -175,6 +213,8 @@ def idle_cores(cores: int | None = None, busy: float | None = None,
     machine_cores : int, optional
         The machine's cores (default ``os.cpu_count``). A process allowed fewer of them (a
         container's CPU set) counts ``busy`` in proportion: the load is taken as spread evenly.
+    since : LoadWindow, optional
+        The start of :func:`busy_cores`' window, when ``busy`` is not given (default: now).
     """
     if cores is None:
         try:
@@ -182,7 +222,7 @@ def idle_cores(cores: int | None = None, busy: float | None = None,
         except (AttributeError, OSError):
             cores = os.cpu_count() or 1
     if busy is None:
-        busy = busy_cores()
+        busy = busy_cores(since=since)
     if busy is None:
         try:
             busy = os.getloadavg()[0]
@@ -201,7 +241,8 @@ AUTO_MAX_WORKERS = 8
 
 
 def auto_workers(n_jobs: int | None = None, cores: int | None = None,
-                 busy: float | None = None, machine_cores: int | None = None) -> int:
+                 busy: float | None = None, machine_cores: int | None = None,
+                 since: LoadWindow | None = None) -> int:
     """The number of worker processes ``--workers auto`` uses for ``n_jobs`` independent jobs:
     one per idle core (:func:`idle_cores`), no more than there are jobs nor
     :data:`AUTO_MAX_WORKERS`; 1 (serial, no worker started) when fewer than two cores are idle
@@ -211,18 +252,21 @@ def auto_workers(n_jobs: int | None = None, cores: int | None = None,
     reproduction's runs 1.5× as fast as one process and a comparison's jobs 1.6× when nothing
     else ran, but 0.8–1.1× as fast while other jobs kept the cores busy (``mvmpc bench
     parallel``, docs/benchmarks.md): the workers' start-up is then a loss. The load is sampled
-    (0.1 s of ``/proc/stat``) rather than read from the load average, which still counts a job
-    that ended a minute ago. The results do not depend on the number of workers.
+    (``/proc/stat`` over at least 0.1 s, :func:`busy_cores`) rather than read from the load
+    average, which still counts a job that ended a minute ago; a study of one job is serial
+    without a sample. The results do not depend on the number of workers.
 
     Parameters
     ----------
     n_jobs : int, optional
         The study's independent jobs (runs, or run × strategy pairs); None: no fewer than the
         workers it could start (a full reproduction or comparison).
-    cores, busy, machine_cores : optional
-        As :func:`idle_cores` (given, for a test; default: this machine's).
+    cores, busy, machine_cores, since : optional
+        As :func:`idle_cores` (given, for a test; default: this machine's, sampled from now).
     """
-    free = idle_cores(cores, busy, machine_cores)
+    if n_jobs is not None and int(n_jobs) < 2:
+        return 1
+    free = idle_cores(cores, busy, machine_cores, since)
     n = min(free, AUTO_MAX_WORKERS, AUTO_MAX_WORKERS if n_jobs is None else int(n_jobs))
     return n if n >= 2 else 1
 
