@@ -209,6 +209,29 @@ def test_simulate_folder_report(sim_dir: Path):
     assert "open loop" in page
 
 
+def test_a_network_file_gone_bad_since_the_run_is_named_in_the_report(tmp_path: Path):
+    # the page reads the run's network file as mvmpc reads any (mvmpc.network.io), and says
+    # why it has no network drawing when that file no longer parses
+    import pandapower as pp
+
+    from mvmpc.network import benchmark_net
+    from mvmpc.scenarios.open_loop import simulate
+    from mvmpc.scenarios.scenario_file import load_scenario
+
+    net_file = tmp_path / "net.json"
+    pp.to_json(benchmark_net("7am"), str(net_file))
+    scen = tmp_path / "s.yaml"
+    scen.write_text("network: {file: net.json}\nduration_s: 4\n", encoding="utf-8")
+    out = tmp_path / "out"
+    simulate(load_scenario(scen), out, progress=False)
+    assert plot_div_ids(write_html_report(out).read_text(encoding="utf-8"))[0] == "plot-network"
+    net_file.write_text('{"_module": "pandapower.auxiliary", "_class": "pandapowerNet"',
+                        encoding="utf-8")
+    page = write_html_report(out).read_text(encoding="utf-8")
+    assert "plot-network" not in plot_div_ids(page)
+    assert "the network file cannot be read" in page and "malformed JSON" in page
+
+
 def test_not_an_output_folder_is_a_clear_error(tmp_path: Path):
     with pytest.raises(ValueError, match=r"is not an mvmpc output folder.*summary\.json"):
         write_html_report(tmp_path)

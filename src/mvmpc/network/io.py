@@ -12,6 +12,7 @@ file whose bytes changed is parsed anew.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -436,6 +437,20 @@ _PARSED_MAX = 16
 _PARSED_LOCK = threading.Lock()
 
 
+@functools.lru_cache(maxsize=1)
+def _empty_template() -> pp.pandapowerNet:
+    """``pandapower.create_empty_network()``, built once per process; never handed out."""
+    return pp.create_empty_network()
+
+
+def _empty_net() -> pp.pandapowerNet:
+    """A copy of :func:`_empty_template`: what ``pandapower.from_json_string`` fills with the
+    file's tables (its ``empty_dict_like_object``), instead of building an empty net of ~90
+    typed tables for every parse: about 40 % of the parse of the benchmark net
+    (docs/benchmarks.md), and the same net (tested)."""
+    return copy_net(_empty_template())
+
+
 def _parsed_net(digest: str, text: str) -> pp.pandapowerNet:
     """A deep copy of ``pandapower.from_json_string(text)``, parsed once per ``digest`` (the
     sha256 of the bytes ``text`` was decoded from). A parse that raises is not kept."""
@@ -444,7 +459,7 @@ def _parsed_net(digest: str, text: str) -> pp.pandapowerNet:
         if net is not None:
             _PARSED.move_to_end(digest)
     if net is None:
-        net = pp.from_json_string(text)
+        net = pp.from_json_string(text, empty_dict_like_object=_empty_net())
         with _PARSED_LOCK:
             _PARSED[digest] = net
             while len(_PARSED) > _PARSED_MAX:

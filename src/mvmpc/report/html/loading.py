@@ -145,12 +145,12 @@ def _network_for(out: _Output) -> tuple[Any, str | None, str | None]:
         path = Path(str(network["file"]))
         if not path.is_absolute() and info.get("scenario_file"):
             path = Path(str(info["scenario_file"])).parent / path
-        try:
-            import pandapower as pp
+        from mvmpc.network.io import NetworkFileError, read_json_net
 
-            net = pp.from_json(str(path))
-        except Exception as exc:  # pandapower raises many kinds for a bad file
-            return None, None, f"the network file {path} cannot be read ({type(exc).__name__})"
+        try:
+            net = read_json_net(path)
+        except NetworkFileError as exc:
+            return None, None, f"the network file cannot be read: {exc}"
         return net, network.get("oltc") or OLTC_NAME, None
     return None, None, "run.json does not say which network was simulated"
 
