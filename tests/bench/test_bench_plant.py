@@ -34,6 +34,7 @@ def _direct_runpp(changes_load, changes_dg):
     return net.res_bus.set_index(net.bus.name).loc[list(NODES), "vm_pu"].to_numpy()
 
 
+@pytest.mark.slow  # 160 s of the quasi-static plant against pandapower's power flow
 def test_quasi_static_matches_direct_runpp_at_event_states():
     # 160 s: the events at 20 s (N32.2 x1.5), 100 s (DG2 -> 1.75 MW), 150 s (N08 x2) have happened
     r = pandapower_quasi_static("7am", 160.0)

@@ -8,6 +8,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 SCRIPT = r"""
 import json, sys
 from mvmpc.control.opf import opf_references
@@ -30,6 +32,7 @@ print(json.dumps({"child_ok": child_ok, "again": again, "stats": stats}))
 """
 
 
+@pytest.mark.slow  # a fresh process compiling the kernels into an empty cache: ~10 s
 def test_the_parent_loads_what_the_child_compiled(tmp_path):
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}  # empty: nothing compiled
     proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
