@@ -1,5 +1,6 @@
 """The command line: output a user reads, files it writes, clean errors."""
 
+import subprocess
 import sys
 
 import pytest
@@ -55,6 +56,27 @@ def test_a_refused_net_starts_no_worker(tmp_path, capsys, monkeypatch):
                      str(tmp_path / "c"), "--workers", workers]) == 2
         assert "missing.json" in capsys.readouterr().err
     assert started == [] and not (tmp_path / "c").exists()
+
+
+EARLY_START = r"""
+import sys
+from mvmpc.cli import main
+from mvmpc.studies import parallel
+seen = []
+parallel.prestart = lambda w: seen.append((w, "mvmpc.studies.compare" in sys.modules))
+code = main(sys.argv[1:])
+print(code, seen)
+"""
+
+
+def test_the_benchmark_s_fork_server_starts_before_the_study_is_imported(tmp_path):
+    # in a fresh process: the benchmark has no file to read first, so the server is asked for
+    # before the study's imports (the candidate, checked after them, is then refused)
+    proc = subprocess.run([sys.executable, "-c", EARLY_START, "compare", "--out",
+                           str(tmp_path / "c"), "--workers", "2", "--candidate", "nope"],
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.stdout.split() == ["2", "[(2,", "False)]"], proc.stdout + proc.stderr
+    assert "--candidate: 'nope'" in proc.stderr
 
 
 def test_compare_on_two_workers_from_the_command_line(tmp_path, capsys):

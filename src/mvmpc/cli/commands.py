@@ -272,20 +272,28 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    # --workers auto: the load is sampled over the imports and the reading of the net, and no
-    # worker is started for inputs that are refused
     window = _load_window(args.workers)
+    _check_workers(args.workers)
+    store = _store(args)
+    workers = None
+    if args.net is None:
+        # the benchmark, no file to read first: the fork server imports beside this process's
+        # imports of the study (its first job 1.4 s sooner, docs/benchmarks.md); a refused
+        # --candidate or --model has then started it for nothing, and it ends with this process
+        workers = _resolve_workers(args.workers, since=window)
+        _early_workers(workers)
     from mvmpc.studies.compare import compare
     from mvmpc.studies.strategies import STRATEGIES
 
-    _check_workers(args.workers)
-    store = _store(args)
     if args.candidate is not None and args.candidate not in STRATEGIES:
         raise UserError(f"--candidate: {args.candidate!r} is not a strategy compare runs; "
                         f"choose from {', '.join(STRATEGIES)}")
     cc = _user_net(args)
-    workers = _resolve_workers(args.workers, since=window)
-    _early_workers(workers)
+    if workers is None:
+        # a user's net: read (and refused, or not) before any worker starts; --workers auto
+        # samples the load over the imports and the reading
+        workers = _resolve_workers(args.workers, since=window)
+        _early_workers(workers)
     strategies = _compare_strategies(args.strategies) if args.strategies else (
         cc.strategies if cc is not None else None)
     if cc is None:
