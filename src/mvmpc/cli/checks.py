@@ -7,6 +7,10 @@ several sub-commands share (output paths, ``--workers``, ``--model``, ``--net`` 
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the studies' imports stay out of the command line's start-up
+    from mvmpc.studies.parallel import LoadWindow
 
 
 class UserError(Exception):
@@ -136,7 +140,7 @@ def _workers_arg(text: str) -> int | str:
             f"must be an integer >= 1 or auto, got {text!r}") from None
 
 
-def _load_window(workers: int | str):
+def _load_window(workers: int | str) -> LoadWindow | None:
     """For ``--workers auto``, a :class:`~mvmpc.studies.parallel.LoadWindow` opened now, which
     :func:`_resolve_workers` closes: the command's start-up work in between is the load
     sample; None for a given number."""
@@ -147,7 +151,8 @@ def _load_window(workers: int | str):
     return LoadWindow.start()
 
 
-def _resolve_workers(workers: int | str, n_jobs: int | None = None, since=None) -> int:
+def _resolve_workers(workers: int | str, n_jobs: int | None = None,
+                     since: LoadWindow | None = None) -> int:
     """The number of worker processes: ``workers`` itself, or for ``auto`` one per idle core
     up to ``n_jobs`` (:func:`mvmpc.studies.parallel.auto_workers`; None: no job limit, as
     in every full reproduction and comparison), the load sampled since the window ``since``

@@ -144,9 +144,9 @@ class LoadWindow:
     machine's CPU time, this process's own and the wall clock, read together
     (:meth:`start`).
 
-    A command opens one before its own start-up work (reading the net, importing the study) and
-    resolves ``--workers auto`` after it: the work done meanwhile is the sample, and nothing
-    waits for one.
+    A command opens one before its own start-up work and resolves ``--workers auto`` after it
+    (``compare --net``: after its imports and the reading of the net): the work done meanwhile
+    is the sample, and nothing waits for one.
 
     Attributes
     ----------
