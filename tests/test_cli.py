@@ -55,6 +55,10 @@ def test_a_refused_net_starts_no_worker(tmp_path, capsys, monkeypatch):
         assert main(["compare", "--net", str(tmp_path / "missing.json"), "--out",
                      str(tmp_path / "c"), "--workers", workers]) == 2
         assert "missing.json" in capsys.readouterr().err
+    # a configuration without its net is refused before any worker too
+    assert main(["compare", "--config", str(tmp_path / "c.yaml"), "--out", str(tmp_path / "c"),
+                 "--workers", "2"]) == 2
+    assert "--config needs --net" in capsys.readouterr().err
     assert started == [] and not (tmp_path / "c").exists()
 
 

@@ -276,7 +276,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     _check_workers(args.workers)
     store = _store(args)
     workers = None
-    if args.net is None:
+    if args.net is None and args.config is None:
         # the benchmark, no file to read first: the fork server imports beside this process's
         # imports of the study (its first job 1.4 s sooner, docs/benchmarks.md); a refused
         # --candidate or --model has then started it for nothing, and it ends with this process
