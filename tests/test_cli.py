@@ -73,6 +73,19 @@ print(code, seen)
 """
 
 
+def test_a_quick_reproduction_starts_no_worker_whatever_workers_says(tmp_path, capsys,
+                                                                     monkeypatch):
+    # one run: the fork server is not started, and the run is this process's own
+    from mvmpc.studies import parallel
+
+    started: list[int] = []
+    monkeypatch.setattr(parallel, "prestart", started.append)
+    assert main(["reproduce", "--quick", "--out", str(tmp_path / "r"), "--workers", "2",
+                 "--no-progress", "--no-cache"]) == 0
+    assert "(in this process)" in capsys.readouterr().out
+    assert started and set(started) == {1}  # asked, by the CLI and the study, for none
+
+
 def test_the_benchmark_s_fork_server_starts_before_the_study_is_imported(tmp_path):
     # in a fresh process: the benchmark has no file to read first, so the server is asked for
     # before the study's imports (the candidate, checked after them, is then refused)

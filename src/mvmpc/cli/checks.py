@@ -154,12 +154,12 @@ def _load_window(workers: int | str) -> LoadWindow | None:
 def _resolve_workers(workers: int | str, n_jobs: int | None = None,
                      since: LoadWindow | None = None) -> int:
     """The number of worker processes: ``workers`` itself, or for ``auto`` one per idle core
-    up to ``n_jobs`` (:func:`mvmpc.studies.parallel.auto_workers`; None: no job limit, as
-    in every full reproduction and comparison), the load sampled since the window ``since``
-    (:func:`_load_window`; default: from now)."""
+    (:func:`mvmpc.studies.parallel.auto_workers`, the load sampled since the window ``since``,
+    :func:`_load_window`; default: from now); either way no more than ``n_jobs`` (None: no job
+    limit, as in every full reproduction and comparison), so a one-job study starts none."""
     _check_workers(workers)
     if workers != "auto":
-        return int(workers)
+        return int(workers) if n_jobs is None else min(int(workers), max(1, int(n_jobs)))
     from mvmpc.studies.parallel import auto_workers
 
     return auto_workers(n_jobs, since=since)
